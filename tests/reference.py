@@ -1,12 +1,12 @@
-"""Independent numpy reference of the model of ../shared/spec/model.md (no casadi, no models/).
+"""Independent numpy reference of the model of models/MODEL.md (no casadi, no models/ code).
 
-Written from the spec only, to check models/ against: rotation R_BR = Rz(phi) Ry(theta)
+Written from the conventions document only, to check models/ against: rotation R_BR = Rz(phi) Ry(theta)
 Rx(psi), leg vectors and lengths, inverse kinematics alpha = (L - L0) / lambda, the leg matrix
 (dL/dt = A (v, omega)), the ring twist from the angle rates, the kinetic energy T of (3.2),
 Newton-Euler inverse dynamics of the ring and the interface load on the payload.
 
 The moving body is treated here as two separate rigid bodies (ring, payload) wherever that is
-the more direct route (momentum rates), and as the composite of model.md (parallel axis) for T,
+the more direct route (momentum rates), and as the composite body of MODEL.md (parallel axis) for T,
 so that the two treatments also check each other (tests/test_model.py).
 
 Conventions: pose q = (x_c, y_c, z_c, psi, theta, phi); twist w = (v, omega) in B; wrench
@@ -92,7 +92,7 @@ def pose_rate(q, w) -> np.ndarray:
 # -- geometry ---------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class Mechanism:
-    """The numbers of model.md's geometry and mass tables, SI, angles in radians."""
+    """The numbers of MODEL.md's geometry and mass tables, SI, angles in radians."""
 
     r_b: float
     r_r: float
@@ -107,7 +107,7 @@ class Mechanism:
 
     @classmethod
     def from_mapping(cls, d) -> "Mechanism":
-        """From any mapping with model.md's names (e.g. Params.to_dict())."""
+        """From any mapping with MODEL.md's parameter names (e.g. Params.to_dict())."""
         names = [f.name for f in dataclasses.fields(cls)]
         return cls(**{n: (tuple(d[n]) if isinstance(d[n], (list, tuple)) else float(d[n]))
                       for n in names if n in d})
@@ -233,7 +233,7 @@ def composite(mech: Mechanism, payload: Payload):
 
 
 def kinetic_energy(mech: Mechanism, q, w, payload: Payload = Payload()) -> float:
-    """T (3.2) of model.md: input links plus the composite body [J]."""
+    """T (3.2) of MODEL.md: input links plus the composite body [J]."""
     p, R = _pose(q)
     v, om = np.asarray(w[:3], float), np.asarray(w[3:], float)
     ad = leg_matrix(mech, q) @ np.asarray(w, float) / mech.lam
