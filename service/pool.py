@@ -11,8 +11,13 @@ process, so a crash or a hang is charged to exactly the request that caused it.
   answers ``busy``).
 * A request's budget runs from its arrival: a request still queued at its deadline is answered
   ``timeout`` without a solve; a solve still running ``kill_grace`` past it is killed, the
-  worker replaced and the request answered ``timeout``.
+  worker replaced and the request answered ``timeout``. A batch's job (``submit(...,
+  from_start=True)``) has its clocks start only when a ready worker takes it, so that time
+  spent waiting, or waiting for a replaced worker to import the planner, is never charged to
+  it; its ``kill_after`` is a hard limit counted from there.
 * A worker that dies mid-solve is replaced and its request answered ``internal``.
+* Workers ignore SIGINT from their first instruction (they are started with it blocked), so
+  a terminal's Ctrl-C reaches only the process that owns the pool.
 * :meth:`WorkerPool.stop` takes no new request and goes on solving those in flight for a grace
   period; then it kills the solves under way and refuses them, and whatever is still queued,
   with ``busy`` ("shutting down").
@@ -64,7 +69,11 @@ class Outcome:
 
 def _worker_main(conn, plan_spec) -> None:
     """A worker process: solve jobs from ``conn`` until it closes or sends None."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the serving process's to handle
+    # Ctrl-C is the pool owner's to handle. The worker was started with SIGINT blocked (see
+    # _blocked_sigint), so a Ctrl-C during the interpreter's start stayed pending: ignore it
+    # from now on, then unblock (a pending SIGINT is dropped).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     try:
         os.dup2(2, 1)  # native prints (Ipopt's banner) go to stderr: the service's stdout stays clean
     except OSError:
@@ -86,12 +95,24 @@ def _worker_main(conn, plan_spec) -> None:
         conn.send(("done", bodies, dt))
 
 
+class _blocked_sigint:
+    """Block SIGINT in this thread while a worker starts: the child inherits the mask and so
+    never gets a KeyboardInterrupt before :func:`_worker_main` ignores SIGINT."""
+
+    def __enter__(self) -> None:
+        self._old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def __exit__(self, *exc: Any) -> None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+
+
 class _Worker:
     def __init__(self, ctx, plan_spec):
         self.conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=_worker_main, args=(child, plan_spec), daemon=True,
                                 name="dockplan-worker")
-        self.proc.start()
+        with _blocked_sigint():
+            self.proc.start()
         child.close()
         self.pid: int | None = None
 
@@ -135,6 +156,8 @@ class _Item:
     job: Job
     done: Callable[[Outcome], None]
     received: float
+    from_start: bool = False
+    kill_after: float | None = None
     settled: bool = False
 
 
@@ -243,13 +266,27 @@ class WorkerPool:
         """Process ids of the current workers (None while one is being replaced)."""
         return [w.pid if w is not None else None for w in self._workers]
 
-    def submit(self, job: Job, done: Callable[[Outcome], None]) -> bool:
-        """Queue ``job``; False (and no ``done`` call) when the pool is full or stopping."""
+    def submit(self, job: Job, done: Callable[[Outcome], None], *, from_start: bool = False,
+               kill_after: float | None = None) -> bool:
+        """Queue ``job``; False (and no ``done`` call) when the pool is full or stopping.
+
+        Parameters
+        ----------
+        from_start : bool
+            Start the job's budget (``job.timeout`` [s]) when a ready worker takes it rather
+            than at its arrival, and never time it out while it waits (a batch's case).
+        kill_after : float, optional
+            Hard limit [s] on the solve, counted from when a ready worker takes it: past it
+            the worker is killed and replaced and the job answered ``timeout`` (default: the
+            budget's end plus ``kill_grace``).
+        """
+        if kill_after is not None and not kill_after > 0:
+            raise ValueError(f"kill_after must be positive, got {kill_after!r}")
         with self._lock:
             if self._stopping or self._in_flight >= self.capacity:
                 return False
             self._in_flight += 1
-            self._pending.append(_Item(job, done, time.monotonic()))
+            self._pending.append(_Item(job, done, time.monotonic(), from_start, kill_after))
             self._cond.notify()
         return True
 
@@ -295,6 +332,8 @@ class WorkerPool:
         return w
 
     def _run_slot(self, slot: int) -> None:
+        # Workers this thread replaces inherit its signal mask: SIGINT blocked (see _Worker).
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         while True:
             item = self._take()
             if item is None:
@@ -317,7 +356,7 @@ class WorkerPool:
             self._settle(item, Outcome([_busy("the service is shutting down; retry on another instance",
                                               job.id)], None, waited, None))
             return
-        if start >= deadline:
+        if start >= deadline and not item.from_start:
             self._settle(item, Outcome([error_body(Timeout(
                 f"the request waited {waited:.3f} s for a worker, beyond its timeout of {job.timeout:g} s"),
                 job.id)], None, waited, None))
@@ -333,12 +372,15 @@ class WorkerPool:
                 self._settle(item, Outcome([error_body(PlannerError(
                     "no worker process could be started for this request"), job.id)], None, waited, None))
                 return
+        began = time.monotonic()  # a ready worker takes the job
+        if item.from_start:
+            deadline = began + job.timeout
         try:
-            w.conn.send(dataclasses.replace(job, timeout=deadline - time.monotonic()))
+            w.conn.send(dataclasses.replace(job, timeout=deadline - began))
         except (OSError, ValueError):
             self._crashed(slot, w, item, waited)
             return
-        hard = deadline + self._kill_grace
+        hard = deadline + self._kill_grace if item.kill_after is None else began + item.kill_after
         watch = [w.conn, w.proc.sentinel, self._wake_r]
         while True:
             limit = hard if self._stop_at is None else min(hard, self._stop_at)
@@ -364,11 +406,14 @@ class WorkerPool:
                 self._settle(item, Outcome([_busy("the service is shutting down: the solve was stopped; "
                                                   "retry on another instance", job.id)], None, waited, w.pid))
                 return
-            log.warning("request %r exceeded its timeout of %g s: killing worker %d", job.id, job.timeout, w.pid)
+            if item.kill_after is not None:
+                why = f"the solve gave no reply within its hard limit of {item.kill_after:g} s"
+            else:
+                why = f"the solve exceeded the request's timeout of {job.timeout:g} s"
+            log.warning("request %r: %s: killing worker %d", job.id, why, w.pid)
             self._retire(slot)  # answer first, then pay for the new worker's start
             self._settle(item, Outcome([error_body(Timeout(
-                f"the solve exceeded the request's timeout of {job.timeout:g} s; "
-                "its worker was stopped and replaced"), job.id)], None, waited, w.pid))
+                f"{why}; its worker was stopped and replaced"), job.id)], None, waited, w.pid))
             self._replace(slot)
             return
 

@@ -2,7 +2,9 @@
 
 * :func:`fake_plan`, a stand-in plan function (``"service.testing:fake_plan"``) whose behaviour
   the request's ``id`` selects, so that a test can make a worker slow, hang, crash or fail
-  with a request that still passes the real validation;
+  with a request that still passes the real validation (the service's tests and the batch's);
+  with ``$DOCKPLAN_FAKE_LOG`` set it appends ``<id> <pid>`` per call to that file, so that a
+  test counts the solves the workers really ran;
 * :func:`free_port`, :func:`loopback_config`: Zenoh configurations on ``tcp/127.0.0.1`` with
   multicast scouting off;
 * :func:`make_pki`: a throw-away certificate authority, server and client certificates for
@@ -21,11 +23,14 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["fake_plan", "fake_reply", "valid_request", "free_port", "loopback_config", "Pki", "make_pki"]
+__all__ = ["fake_plan", "fake_reply", "valid_request", "free_port", "loopback_config", "Pki", "make_pki",
+           "FAKE_LOG_ENV"]
 
 # Samples of a fake reply when the request gives no reply.samples: about the size of a real
 # 40-interval Hermite-Simpson plan (81 nodes).
 FAKE_SAMPLES = 81
+# Environment variable naming the file fake_plan logs its calls to ("<id> <pid>" per line).
+FAKE_LOG_ENV = "DOCKPLAN_FAKE_LOG"
 
 
 def valid_request(**fields: Any) -> dict[str, Any]:
@@ -85,11 +90,17 @@ def fake_plan(request: bytes | str | dict, *, timeout: float | None = None) -> d
     ``"hang"``     sleep without end, ignoring the budget (the pool must kill the worker);
     ``"crash"``    the worker process exits at once (``os._exit``);
     ``"raise"``    the plan function raises RuntimeError;
-    ``"infeasible"`` an infeasible reply; anything else: a solved :func:`fake_reply`.
+    ``"infeasible"`` an infeasible reply; ``"echo"`` a solved reply whose ``echo`` field is
+    the request as received (the parsed JSON) and ``budget`` the ``timeout`` passed [s];
+    anything else: a solved :func:`fake_reply`.
     A suffix ``"#..."`` is ignored (``"sleep:1#3"`` sleeps 1 s).
     """
     req = request if isinstance(request, dict) else json.loads(request)
     rid = str(req.get("id", ""))
+    log = os.environ.get(FAKE_LOG_ENV)
+    if log:
+        with open(log, "a", encoding="utf-8") as fh:
+            fh.write(f"{rid or None} {os.getpid()}\n")
     how = rid.split("#", 1)[0]  # "#..." tells requests of the same behaviour apart
     if how.startswith("sleep:"):
         s = float(how.split(":", 1)[1])
@@ -109,6 +120,8 @@ def fake_plan(request: bytes | str | dict, *, timeout: float | None = None) -> d
         return {"status": "infeasible", "id": rid, "reason": "fake: the torque limit is too low",
                 "verification": {"max_state_error": 0.0, "max_limit_violation": 0.0},
                 "solver": {"status": "Infeasible_Problem_Detected", "iterations": 30, "solve_time": 0.1}}
+    elif how == "echo":
+        return {**fake_reply(req), "echo": req, "budget": timeout}
     return fake_reply(req)
 
 

@@ -1,0 +1,170 @@
+"""Cases of a batch: reading a CASES file, the command line's request overrides, writing one.
+
+A CASES file is a JSON-lines file (one request per line) or a folder of ``*.json`` request
+files. :func:`load_cases` reads it into :class:`Case` objects with unique, file-safe names
+(the result of a case is ``<name>.json``); :func:`merge_overrides` applies the command line's
+``--set``/``--model-file``/``--timeout``/``--intervals``/``--method`` to a request, and
+:func:`write_cases` writes requests as a CASES file (the envelope sweep's output).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+__all__ = ["Case", "load_cases", "merge_overrides", "prepare_request", "write_cases", "strict_json",
+           "RESERVED_NAMES"]
+
+_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+# Longest case name used as a file name (the rest of a long id is cut; uniqueness is kept by
+# a numeric suffix). 100 characters stays well inside every file system's 255-byte limit.
+_MAX_NAME = 100
+# Names a case may not take in its results folder: "summary" (summary.csv's stem).
+RESERVED_NAMES = frozenset({"summary"})
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One request of a batch.
+
+    Attributes
+    ----------
+    name : str
+        Unique, file-safe name; the result file is ``<name>.json``.
+    source : str
+        Where it came from (``file:line`` or the request file).
+    text : str
+        The request as read (raw JSON text).
+    request : dict or None
+        The parsed JSON object, or None when the text is not a JSON object (the planner's own
+        parser then names the problem).
+    """
+
+    name: str
+    source: str
+    text: str
+    request: dict | None
+
+
+def strict_json(text: str | bytes) -> Any:
+    """``json.loads`` refusing NaN and Infinity (as JSON itself does).
+
+    Raises
+    ------
+    ValueError
+        Not JSON, or a NaN/Infinity token.
+    """
+    def refuse(token: str) -> Any:
+        raise ValueError(f"{token} is not a JSON number")
+    return json.loads(text, parse_constant=refuse)
+
+
+def _case_from_text(text: str, source: str, fallback: str, used: set[str]) -> Case:
+    try:
+        obj = strict_json(text)
+        request = obj if isinstance(obj, dict) else None
+    except (ValueError, RecursionError):
+        request = None
+    rid = request.get("id") if request is not None else None
+    base = _SAFE.sub("_", rid).strip("._")[:_MAX_NAME] if isinstance(rid, str) else ""
+    base = base or fallback
+    name, k = base, 1
+    while name.lower() in used or name.lower() in RESERVED_NAMES:
+        k += 1
+        name = f"{base}-{k}"
+    used.add(name.lower())
+    return Case(name=name, source=source, text=text, request=request)
+
+
+def load_cases(path: str | os.PathLike) -> list[Case]:
+    """Read CASES: a JSON-lines file (blank lines skipped) or a folder of ``*.json`` files.
+
+    Every non-blank line (every file) becomes a case, even when it is not valid JSON: the
+    batch then records the planner's refusal for it rather than dropping it silently.
+    Names come from the request's ``id`` (made file-safe and unique), else ``line-<n>`` or
+    the file's stem.
+
+    Raises
+    ------
+    FileNotFoundError, ValueError
+        When CASES does not exist or holds no case.
+    """
+    p = Path(path)
+    used: set[str] = set()
+    cases: list[Case] = []
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.suffix.lower() == ".json" and f.is_file())
+        for f in files:
+            cases.append(_case_from_text(f.read_text(encoding="utf-8", errors="replace"), str(f),
+                                         _SAFE.sub("_", f.stem) or "case", used))
+    elif p.is_file():
+        with p.open(encoding="utf-8", errors="replace") as fh:
+            for n, line in enumerate(fh, start=1):
+                if not line.strip():
+                    continue
+                cases.append(_case_from_text(line.strip(), f"{p}:{n}", f"line-{n:04d}", used))
+    else:
+        raise FileNotFoundError(f"CASES {str(p)!r}: no such file or folder")
+    if not cases:
+        raise ValueError(f"CASES {str(p)!r} holds no request (a JSON-lines file or a folder of *.json)")
+    return cases
+
+
+def merge_overrides(request: Mapping[str, Any], *, model: Mapping[str, Any] | None = None,
+                    model_base: Mapping[str, Any] | None = None, timeout: float | None = None,
+                    grid: Mapping[str, Any] | None = None) -> dict:
+    """A copy of ``request`` with command-line overrides applied (the command line wins).
+
+    ``model_base`` (the values of another parameter file that differ from the default) goes
+    under the request's own ``model`` overrides, ``model`` (``--set``) over them; ``timeout``
+    [s] replaces the request's; ``grid`` entries replace the request's grid entries.
+    A field of the wrong type in the request is left as it is, for the planner to refuse.
+    """
+    req = dict(request)
+    if model or model_base:
+        own = req.get("model", {})
+        if isinstance(own, Mapping):
+            req["model"] = {**(model_base or {}), **own, **(model or {})}
+    if timeout is not None:
+        req["timeout"] = timeout
+    if grid:
+        own = req.get("grid", {})
+        if isinstance(own, Mapping):
+            req["grid"] = {**own, **grid}
+    return req
+
+
+def prepare_request(case: Case, model: Mapping[str, Any] | None = None,
+                    timeout: float | None = None, grid: Mapping[str, Any] | None = None,
+                    model_base: Mapping[str, Any] | None = None) -> dict | str:
+    """The request to plan: the case's object with :func:`merge_overrides` applied, or its raw
+    text when it is not a JSON object (so that the planner's parser names the problem)."""
+    if case.request is None:
+        return case.text
+    return merge_overrides(case.request, model=model, model_base=model_base, timeout=timeout, grid=grid)
+
+
+def write_cases(requests: Iterable[Mapping[str, Any]], path: str | os.PathLike) -> Path:
+    """Write requests as a JSON-lines CASES file (one compact JSON object per line).
+
+    Raises
+    ------
+    ValueError
+        A request holds NaN or Infinity (not JSON).
+    """
+    p = Path(path)
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".part")
+    try:
+        with tmp.open("w", encoding="utf-8") as fh:
+            for r in requests:
+                fh.write(json.dumps(r, separators=(",", ":"), allow_nan=False) + "\n")
+    except ValueError:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, p)
+    return p

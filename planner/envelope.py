@@ -1,0 +1,77 @@
+"""The contact-envelope sweep: a full factorial set of capture requests over contact conditions.
+
+:class:`EnvelopeSweep` holds the values of each condition (the sweep is every combination;
+"grid" is kept for a request's transcription), :func:`envelope_cases` builds one request per
+combination with :func:`planner.contact.contact_request`, each with an ``id`` naming its point.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from typing import Any, Callable, Mapping
+
+__all__ = ["EnvelopeSweep", "envelope_cases"]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EnvelopeSweep:
+    """The values of each contact condition; the sweep is every combination.
+
+    Units: closing_speed, lateral_speed m/s (lateral_speed signed along the offset direction:
+    positive moves further out); lateral_offset m; azimuth deg (direction of the lateral
+    offset and speed in the y-z plane, from +y towards +z); tilt deg (combined pitch/yaw
+    misalignment, split along tilt_azimuth deg: pitch = tilt cos, yaw = tilt sin); roll deg;
+    rate deg/s (signed: the roll rate omega_x, and the combined pitch/yaw rate split like
+    the tilt, omega_y = rate cos, omega_z = rate sin, so that a positive rate adds to the
+    misalignment; |omega| is then sqrt(2) |rate|); payload_mass kg.
+    Defaults span the IDSS contact envelope of models/MODEL.md.
+    """
+
+    closing_speed: tuple[float, ...] = (0.05, 0.10)
+    lateral_offset: tuple[float, ...] = (0.0, 0.10)
+    lateral_speed: tuple[float, ...] = (0.0, 0.04)
+    azimuth: tuple[float, ...] = (45.0,)
+    tilt: tuple[float, ...] = (0.0, 4.0)
+    tilt_azimuth: tuple[float, ...] = (45.0,)
+    roll: tuple[float, ...] = (0.0, 4.0)
+    rate: tuple[float, ...] = (0.0, 0.2)
+    payload_mass: tuple[float, ...] = (5000.0, 12000.0, 25000.0)
+    kind: str = "capture"
+
+    def axes(self) -> tuple[tuple[float, ...], ...]:
+        """The value tuples in the order of :func:`envelope_cases`' product."""
+        return (self.closing_speed, self.lateral_offset, self.lateral_speed, self.azimuth, self.tilt,
+                self.tilt_azimuth, self.roll, self.rate, self.payload_mass)
+
+    def size(self) -> int:
+        """Number of combinations (cases)."""
+        return math.prod(len(v) for v in self.axes())
+
+
+def envelope_cases(sweep: EnvelopeSweep, contact_request: Callable[..., dict], *,
+                   model: Mapping[str, Any] | None = None,
+                   request_grid: Mapping[str, Any] | None = None,
+                   timeout: float | None = None) -> list[dict]:
+    """The sweep's requests, built with ``contact_request`` (planner.contact.contact_request),
+    each with an ``id`` naming its point; ``model`` overrides, ``request_grid`` (the
+    transcription) and ``timeout`` [s] added to each."""
+    out = []
+    for n, (s, d, u, az, tl, taz, rl, rt, m) in enumerate(itertools.product(*sweep.axes()), start=1):
+        a, ta = math.radians(az), math.radians(taz)
+        offset = (d * math.cos(a), d * math.sin(a))
+        lat_v = (u * math.cos(a), u * math.sin(a))
+        mis = (math.radians(rl), math.radians(tl) * math.cos(ta), math.radians(tl) * math.sin(ta))
+        rates = (math.radians(rt), math.radians(rt) * math.cos(ta), math.radians(rt) * math.sin(ta))
+        req = dict(contact_request(s, lateral_offset=offset, lateral_speed=lat_v, misalignment=mis,
+                                   rates=rates, payload_mass=m, kind=sweep.kind))
+        req["id"] = (f"env{n:04d}_v{s:g}_d{d:g}_u{u:g}_az{az:g}_tilt{tl:g}_taz{taz:g}_roll{rl:g}"
+                     f"_rate{rt:g}_m{m:g}")
+        if model:
+            req["model"] = {**(req.get("model") or {}), **model}
+        if request_grid:
+            req["grid"] = {**(req.get("grid") or {}), **request_grid}
+        if timeout is not None:
+            req.setdefault("timeout", timeout)
+        out.append(req)
+    return out

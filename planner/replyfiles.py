@@ -1,0 +1,259 @@
+"""Reply files: a plan reply written to and read back from ``.json``, ``.npz`` or ``.csv``.
+
+``.json`` is the reply as sent; ``.npz`` holds one array per per-sample field and
+``reply_json``, the JSON text of every other field; ``.csv`` is a table (a header line
+``name [unit]`` and one row per sample) with every other field in ``<stem>.meta.json``
+beside it. :func:`read_reply` reads all three back (a ``.csv`` with its ``.meta.json``).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import re
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from .cases import strict_json
+
+__all__ = ["REPLY_FORMATS", "write_reply", "read_reply", "csv_meta_path", "reply_columns",
+           "check_output_path"]
+
+REPLY_FORMATS = (".json", ".npz", ".csv")
+"""The file formats of a reply, by suffix (what ``plan -o`` writes and ``check`` reads)."""
+
+_ARRAY_LABELS = {
+    "t": ["t"],
+    "phase": ["phase"],
+    "alpha": [f"alpha_{i}" for i in range(1, 7)],
+    "alpha_dot": [f"alpha_dot_{i}" for i in range(1, 7)],
+    "tau": [f"tau_{i}" for i in range(1, 7)],
+    "pose": ["x_c", "y_c", "z_c", "psi", "theta", "phi"],
+    "velocity": ["v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z"],
+    "leg_length": [f"leg_length_{i}" for i in range(1, 7)],
+    "interface_load": ["axial", "lateral", "bending", "torsion"],
+}
+# "-": dimensionless (phase is an index into the reply's phases).
+_ARRAY_UNITS = {
+    "t": ["s"], "phase": ["-"], "alpha": ["rad"] * 6, "alpha_dot": ["rad/s"] * 6,
+    "tau": ["N m"] * 6, "pose": ["m"] * 3 + ["rad"] * 3, "velocity": ["m/s"] * 3 + ["rad/s"] * 3,
+    "leg_length": ["m"] * 6, "interface_load": ["N", "N", "N m", "N m"],
+}
+_INTEGER_ARRAYS = ("phase",)
+_HEADER = re.compile(r"^\s*(?P<name>[^\[\]]*?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
+
+
+def _array_fields(reply: Mapping[str, Any]) -> list[str]:
+    """The names of the reply's per-sample arrays (same length as ``t``), t first."""
+    t = reply.get("t")
+    if not isinstance(t, list) or not t:
+        return []
+    n = len(t)
+    names = ["t"]
+    for k, v in reply.items():
+        if k == "t" or not isinstance(v, list) or len(v) != n:
+            continue
+        try:
+            a = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            continue
+        if a.ndim in (1, 2):
+            names.append(k)
+    return names
+
+
+def reply_columns(reply: Mapping[str, Any]) -> tuple[list[str], list[str], np.ndarray]:
+    """The reply's arrays as one table.
+
+    Returns
+    -------
+    names : list of str
+        Column names (``t``, ``alpha_1`` ... ``torsion``, ``phase``, in the reply's order).
+    units : list of str
+        Their units ("" when unknown, "-" dimensionless).
+    data : ndarray, shape (N, columns)
+    """
+    names, units, cols = [], [], []
+    for k in _array_fields(reply):
+        a = np.asarray(reply[k], dtype=float)
+        a = a.reshape(len(a), -1)
+        labels = _ARRAY_LABELS.get(k)
+        if labels is None or len(labels) != a.shape[1]:
+            labels = [k] if a.shape[1] == 1 else [f"{k}_{i}" for i in range(1, a.shape[1] + 1)]
+            u = [""] * a.shape[1]
+        else:
+            u = _ARRAY_UNITS[k]
+        names += labels
+        units += u
+        cols.append(a)
+    data = np.hstack(cols) if cols else np.zeros((0, 0))
+    return names, units, data
+
+
+def csv_meta_path(path: str | os.PathLike) -> Path:
+    """Where :func:`write_reply` puts the non-array fields of a .csv reply: ``<stem>.meta.json``."""
+    p = Path(path)
+    return p.with_name(p.stem + ".meta.json")
+
+
+def check_output_path(path: str | os.PathLike, formats: tuple[str, ...] = REPLY_FORMATS) -> Path:
+    """Refuse, before any work, an output file that cannot be written.
+
+    Raises
+    ------
+    ValueError
+        The suffix is not one of ``formats``, or the folder (or its nearest existing parent)
+        is not a writable folder.
+    """
+    p = Path(path)
+    if p.suffix.lower() not in formats:
+        raise ValueError(f"unknown format {p.suffix or '(no suffix)'!r}: use {', '.join(formats)}")
+    if p.is_dir():
+        raise ValueError("is a folder, not a file")
+    parent = p.parent.resolve()
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{str(parent)!r} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"the folder {str(parent)!r} is not writable")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ValueError("the file exists and is not writable")
+    return p
+
+
+def write_reply(reply: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Write a reply by the file's suffix: ``.json`` (the whole reply), ``.npz`` or ``.csv``.
+
+    ``.npz``: one array per per-sample field (``t``, ``alpha``, ... with their reply shapes)
+    and ``reply_json``, the JSON text of every other field (``np.load(f)["reply_json"].item()``).
+    ``.csv``: a plain table, a header line ``name [unit]`` (``t [s]``, ``alpha_1 [rad]`` ...
+    ``tau_1 [N m]`` ... ``axial [N]`` ... ``phase [-]``) and one row per sample, readable by
+    any CSV reader; every other field, with the columns' names and units, goes to
+    ``<stem>.meta.json`` beside it.
+
+    Raises
+    ------
+    ValueError
+        For any other suffix.
+    """
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext not in REPLY_FORMATS:
+        raise ValueError(f"unknown output extension {ext!r} for {str(p)!r}: use {', '.join(REPLY_FORMATS)}")
+    arrays = _array_fields(reply)
+    rest = {k: v for k, v in reply.items() if k not in arrays}
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".part")
+    if ext == ".json":
+        tmp.write_text(json.dumps(reply, separators=(",", ":")) + "\n", encoding="utf-8")
+    elif ext == ".npz":
+        data = {k: np.asarray(reply[k], dtype=float) for k in arrays}
+        for k in _INTEGER_ARRAYS:
+            if k in data:
+                data[k] = data[k].astype(np.int64)
+        data["reply_json"] = np.array(json.dumps(rest))
+        with tmp.open("wb") as fh:
+            np.savez_compressed(fh, **data)
+    else:
+        names, units, table = reply_columns(reply)
+        shapes = {k: np.asarray(reply[k]).ndim for k in arrays}
+        meta = {**rest, "columns": names, "units": dict(zip(names, units)),
+                "arrays": {k: {"ndim": shapes[k]} for k in arrays}}
+        meta_path = csv_meta_path(p)
+        meta_tmp = meta_path.with_name(meta_path.name + ".part")
+        meta_tmp.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
+        os.replace(meta_tmp, meta_path)
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow([f"{n} [{u}]" if u else n for n, u in zip(names, units)])
+        for row in table:
+            w.writerow([repr(float(x)) if math.isfinite(x) else "nan" for x in row])
+        tmp.write_text(buf.getvalue(), encoding="utf-8")
+    os.replace(tmp, p)
+    return p
+
+
+def _read_csv(p: Path) -> dict[str, Any]:
+    meta_path = csv_meta_path(p)
+    try:
+        meta = strict_json(meta_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{str(p)!r}: a .csv reply needs its {meta_path.name} beside it "
+                         f"(written with it by plan -o)") from None
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"{str(meta_path)!r}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("columns"), list):
+        raise ValueError(f"{str(meta_path)!r}: not the metadata of a dockplan .csv reply")
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+        header = [_HEADER.match(h).group("name") for h in rows[0]]
+        table = np.array([[float(x) for x in r] for r in rows[1:]], dtype=float).reshape(len(rows) - 1, len(header))
+    except (IndexError, ValueError, AttributeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{str(p)!r}: not a dockplan .csv reply ({exc})") from None
+    if header != meta["columns"]:
+        raise ValueError(f"{str(p)!r}: its columns do not match {meta_path.name}")
+    arrays = meta.pop("arrays", None)
+    meta.pop("columns"), meta.pop("units", None)
+    if not isinstance(arrays, dict):  # written before the array shapes were kept
+        arrays = {k: {"ndim": 1 if len(v) == 1 else 2} for k, v in _ARRAY_LABELS.items()}
+    col = {name: i for i, name in enumerate(header)}
+    reply = dict(meta)
+    for k, spec in arrays.items():
+        labels = _ARRAY_LABELS.get(k, [k])
+        if not all(c in col for c in labels):
+            labels = sorted((c for c in header if re.fullmatch(rf"{re.escape(k)}_\d+", c)),
+                            key=lambda c: int(c.rsplit("_", 1)[1]))
+        if not labels:
+            continue
+        a = table[:, [col[c] for c in labels]]
+        a = a[:, 0] if spec.get("ndim") == 1 else a
+        reply[k] = a.astype(np.int64).tolist() if k in _INTEGER_ARRAYS else a.tolist()
+    return reply
+
+
+def read_reply(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a reply written by :func:`write_reply` (.json, .npz, or .csv with its .meta.json)
+    or received from anywhere (.json). NaN and Infinity are refused, as JSON does.
+
+    Raises
+    ------
+    ValueError
+        When the file is not a reply (not an object with a ``status``), or of another format.
+    OSError
+        When it cannot be read.
+    """
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext == ".npz":
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                if "reply_json" not in z.files:
+                    raise ValueError(f"{str(p)!r}: not a dockplan reply (.npz without reply_json)")
+                reply = strict_json(str(z["reply_json"].item()))
+                for k in z.files:
+                    if k != "reply_json":
+                        reply[k] = z[k].tolist()
+        except (OSError, EOFError) as exc:
+            if isinstance(exc, FileNotFoundError):
+                raise
+            raise ValueError(f"{str(p)!r}: not a readable .npz file ({exc})") from None
+    elif ext == ".csv":
+        reply = _read_csv(p)
+    else:
+        formats = "a reply is read from .json, .npz, or .csv with its .meta.json"
+        try:
+            reply = strict_json(p.read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise ValueError(f"{str(p)!r}: not a JSON text ({formats})") from None
+        except (ValueError, RecursionError) as exc:
+            raise ValueError(f"{str(p)!r}: not valid JSON ({exc}; {formats})") from None
+    if not isinstance(reply, dict) or "status" not in reply:
+        raise ValueError(f"{str(p)!r}: not a reply (a JSON object with a 'status')")
+    return reply

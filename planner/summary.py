@@ -1,0 +1,348 @@
+"""Text summaries of replies, the batch's summary rows and ``summary.csv``, the printed table.
+
+:func:`summarize_reply` gives the lines ``cli.py plan``/``query`` print; :func:`summary_row`
+flattens a case and its reply into one row (status, horizon, peaks, solve time, and the
+contact conditions read back from the request), :func:`write_summary` writes
+``summary.csv`` (every header carries its unit, ``horizon [s]``), :func:`read_summary`
+reads it back (older files without the units too), :func:`format_table` the printed table.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import re
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .cases import Case
+
+__all__ = ["reply_peaks", "summarize_reply", "verification_line", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
+           "summary_row", "write_summary", "read_summary", "format_table", "status_counts",
+           "LIMIT_UNITS"]
+
+LIMIT_UNITS = {
+    "torque": "N m", "speed": "rad/s", "stroke_min": "m", "stroke_max": "m", "cone_base": "rad",
+    "cone_ring": "rad", "singularity": "det ratio", "axial": "N", "lateral": "N", "bending": "N m",
+    "torsion": "N m",
+}
+"""Units of the limits a verification names (``verification.worst``): value and bound."""
+
+_LOWER_BOUNDS = ("stroke_min", "singularity")  # limits that are floors, not ceilings
+
+
+def _num(x: Any) -> float | None:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return None
+    return float(x)
+
+
+def reply_peaks(reply: Mapping[str, Any]) -> dict[str, Any]:
+    """Peaks of the reply: ``tau`` (6 per-leg max |tau| [N m]), ``alpha_dot`` (6 [rad/s]),
+    ``interface`` {axial, lateral, bending, torsion} (max magnitude [N, N, N m, N m]), from
+    ``peaks`` when the reply has it, else from the arrays; missing ones are None."""
+    peaks = reply.get("peaks") if isinstance(reply.get("peaks"), Mapping) else {}
+    out: dict[str, Any] = {"tau": None, "alpha_dot": None, "interface": None}
+    for k in ("tau", "alpha_dot"):
+        v = peaks.get(k)
+        if isinstance(v, list) and len(v) == 6:
+            out[k] = [abs(float(x)) for x in v]
+        elif isinstance(reply.get(k), list) and reply[k]:
+            out[k] = np.max(np.abs(np.asarray(reply[k], dtype=float)), axis=0).tolist()
+    v = peaks.get("interface")
+    if isinstance(v, Mapping):
+        out["interface"] = {k: _num(v.get(k)) for k in ("axial", "lateral", "bending", "torsion")}
+    elif isinstance(reply.get("interface_load"), list) and reply["interface_load"]:
+        a = np.max(np.abs(np.asarray(reply["interface_load"], dtype=float)), axis=0)
+        out["interface"] = dict(zip(("axial", "lateral", "bending", "torsion"), map(float, a)))
+    return out
+
+
+def _pct(value: float | None, limit: float | None) -> str:
+    if value is None or limit is None or limit <= 0:
+        return ""
+    return f" ({100 * value / limit:.0f} %)"
+
+
+def _g(x: float | None, fmt: str = ".4g") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
+    """A short human summary of a reply: status, horizon, peaks against limits, solve time,
+    verification (the lines ``cli.py plan`` and ``cli.py query`` print); only the lines that
+    apply (a refused request has no solve and no verification)."""
+    lines: list[str] = []
+    status = reply.get("status", "?")
+    head = f"status        {status}"
+    if reply.get("id") is not None:
+        head += f"   (id {reply['id']})"
+    lines.append(head)
+    if status == "error":
+        err = reply.get("error") if isinstance(reply.get("error"), Mapping) else {}
+        field = f" [field {err.get('field')}]" if err.get("field") else ""
+        lines.append(f"error         {err.get('code', '?')}{field}: {err.get('message', '')}")
+    if status == "infeasible" or reply.get("reason"):
+        lines.append(f"reason        {reply.get('reason', '')}")
+    kind, horizon = reply.get("kind"), _num(reply.get("horizon"))
+    if horizon is None and isinstance(reply.get("t"), list) and reply["t"]:
+        horizon = float(reply["t"][-1])
+    if horizon is not None:
+        phases = reply.get("phases") if isinstance(reply.get("phases"), list) else []
+        ph = ", ".join(f"{p.get('kind')} {_num(p.get('t_start')) or 0:.2f}-{_num(p.get('t_end')) or 0:.2f} s"
+                       for p in phases if isinstance(p, Mapping))
+        lines.append(f"horizon       {horizon:.3f} s" + (f"   {kind}" if kind else "") + (f": {ph}" if ph else ""))
+    limits = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
+    peaks = reply_peaks(reply)
+    if peaks["tau"] is not None:
+        tmax = _num(limits.get("tau_max"))
+        legs = "  ".join(f"{x:.3f}" for x in peaks["tau"])
+        lim = f"   limit {tmax:g} N m{_pct(max(peaks['tau']), tmax)}" if tmax else ""
+        lines.append(f"peak |tau|    legs 1-6: {legs} N m{lim}")
+    if peaks["alpha_dot"] is not None:
+        amax = _num(limits.get("alpha_dot_max"))
+        lim = f"   limit {amax:g} rad/s{_pct(max(peaks['alpha_dot']), amax)}" if amax else ""
+        lines.append(f"peak speed    {max(peaks['alpha_dot']):.3f} rad/s{lim}")
+    if peaks["interface"] is not None:
+        parts = []
+        for k, unit in (("axial", "N"), ("lateral", "N"), ("bending", "N m"), ("torsion", "N m")):
+            v, lim = peaks["interface"].get(k), _num(limits.get(f"{k}_max"))
+            parts.append(f"{k} {_g(v, '.1f')}" + (f"/{lim:g}" if lim else "") + f" {unit}{_pct(v, lim)}")
+        lines.append("peak loads    " + ";  ".join(parts))
+    solver = reply.get("solver") if isinstance(reply.get("solver"), Mapping) else {}
+    if solver.get("status") is not None or solver.get("iterations"):  # a solve ran
+        bits = [f"{_num(solver.get('solve_time')):.3f} s" if _num(solver.get("solve_time")) is not None else "-"]
+        if _num(solver.get("build_time")) is not None:
+            bits.append(f"build {solver['build_time']:.3f} s")
+        if solver.get("iterations") is not None:
+            bits.append(f"{solver['iterations']} iterations")
+        if solver.get("method"):
+            n = solver.get("intervals", "?")
+            n = "+".join(map(str, n)) if isinstance(n, (list, tuple)) else n
+            bits.append(f"{solver['method']}, {n} intervals")
+        if solver.get("refinements"):
+            bits.append(f"{solver['refinements']} refinements")
+        if solver.get("status"):
+            bits.append(f"Ipopt: {solver['status']}")
+        lines.append("solve time    " + ", ".join(bits))
+    ver = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
+    if any(v is not None for k, v in ver.items() if not k.startswith("_")):
+        lines.append(verification_line(ver))
+    return lines
+
+
+def _violation(name: str, rel: float, worst: Mapping[str, Any] | None) -> str:
+    """One violated limit with units: ``torque 4.21 N m > 4 N m (+5.2 %, leg 3, t 1.20 s)``."""
+    unit = LIMIT_UNITS.get(name, "")
+    if not isinstance(worst, Mapping) or _num(worst.get("value")) is None or _num(worst.get("limit")) is None:
+        return f"{name} by {100 * rel:.3g} % of its limit"
+    op = "<" if name in _LOWER_BOUNDS else ">"
+    where = [f"{'-' if op == '<' else '+'}{100 * rel:.3g} %"]
+    if worst.get("leg") is not None:
+        where.append(f"leg {worst['leg']}")
+    if _num(worst.get("t")) is not None:
+        where.append(f"t {worst['t']:.2f} s")
+    return (f"{name} {worst['value']:.4g} {unit} {op} {worst['limit']:.4g} {unit}".replace("  ", " ")
+            + f" ({', '.join(where)})")
+
+
+def verification_line(ver: Mapping[str, Any]) -> str:
+    """The verification as one line: state, pose and angle errors [rad, rad/s, m, rad], the
+    largest relative limit violation, each violated limit with its value and bound in units,
+    passed or FAILED."""
+    bits = [f"state error {_g(_num(ver.get('max_state_error')), '.2e')} (rad, rad/s)"]
+    if _num(ver.get("max_pose_error")) is not None:
+        bits.append(f"pose error {ver['max_pose_error']:.2e} m")
+    if _num(ver.get("max_angle_error")) is not None:
+        bits.append(f"angle error {ver['max_angle_error']:.2e} rad")
+    bits.append(f"limit violation {_g(_num(ver.get('max_limit_violation')), '.2e')} (relative)")
+    viol = ver.get("limit_violations")
+    worst = ver.get("worst") if isinstance(ver.get("worst"), Mapping) else {}
+    if isinstance(viol, Mapping):
+        bad = {k: v for k, v in viol.items() if _num(v) and v > 0}
+        if bad:
+            bits.append("violated: " + "; ".join(_violation(k, v, worst.get(k)) for k, v in bad.items()))
+    if "passed" in ver:
+        bits.append("passed" if ver["passed"] else "FAILED")
+    return "verification  " + ", ".join(bits)
+
+
+# --------------------------------------------------------------------------------------------
+# Summary rows
+# --------------------------------------------------------------------------------------------
+SUMMARY_UNITS: dict[str, str] = {
+    "case": "", "status": "", "code": "", "detail": "", "kind": "", "payload_mass": "kg",
+    "closing_speed": "m/s", "lateral_offset": "m", "lateral_speed": "m/s", "tilt_deg": "deg",
+    "roll_deg": "deg", "roll_rate_deg_s": "deg/s", "tilt_rate_deg_s": "deg/s", "rate_deg_s": "deg/s",
+    "horizon": "s", "tau_peak": "N m", "tau_max": "N m", "alpha_dot_peak": "rad/s", "axial": "N",
+    "lateral": "N", "bending": "N m", "torsion": "N m", "solve_time": "s", "iterations": "",
+    "max_state_error": "rad, rad/s", "max_limit_violation": "relative", "passed": "", "file": "",
+}
+SUMMARY_COLUMNS = list(SUMMARY_UNITS)
+"""Keys of a summary row, in the order of summary.csv's columns. The CSV header of each is
+``key [unit]`` (:data:`SUMMARY_UNITS`); text columns have no unit. payload_mass kg;
+closing_speed (= -v_x at the start), lateral_speed (|(v_y, v_z)|) m/s; lateral_offset
+(|(y_c, z_c)|) m; tilt_deg (|(theta, phi)|), roll_deg (|psi|) deg; roll_rate_deg_s (|omega_x|),
+tilt_rate_deg_s (|(omega_y, omega_z)|) and rate_deg_s (|omega|, both together) deg/s; horizon,
+solve_time s; tau_peak, tau_max N m; alpha_dot_peak rad/s; axial, lateral N; bending, torsion
+N m. The contact columns are read back from the request's start state."""
+
+_TEXT_COLUMNS = ("case", "status", "code", "detail", "kind", "file", "passed")
+_HEADER = re.compile(r"^(?P<key>[^\[\]]*?)\s*(\[[^\]]*\])?$")
+
+
+def _header(key: str) -> str:
+    unit = SUMMARY_UNITS.get(key, "")
+    return f"{key} [{unit}]" if unit else key
+
+
+def _contact_columns(request: Mapping[str, Any] | None) -> dict[str, Any]:
+    keys = ("kind", "payload_mass", "closing_speed", "lateral_offset", "lateral_speed", "tilt_deg",
+            "roll_deg", "roll_rate_deg_s", "tilt_rate_deg_s", "rate_deg_s")
+    out: dict[str, Any] = {k: None for k in keys}
+    if not isinstance(request, Mapping):
+        return out
+    out["kind"] = request.get("kind") if isinstance(request.get("kind"), str) else None
+    pl = request.get("payload")
+    out["payload_mass"] = _num(pl.get("mass")) if isinstance(pl, Mapping) else 0.0
+    start = request.get("start") if isinstance(request.get("start"), Mapping) else {}
+    try:
+        q = np.asarray(start.get("pose"), dtype=float)
+        if q.shape == (6,):
+            out["lateral_offset"] = float(np.hypot(q[1], q[2]))
+            out["roll_deg"] = float(abs(math.degrees(q[3])))
+            out["tilt_deg"] = float(math.degrees(np.hypot(q[4], q[5])))
+    except (TypeError, ValueError):
+        pass
+    try:
+        w = np.asarray(start.get("velocity", [0.0] * 6), dtype=float)
+        if w.shape == (6,):
+            out["closing_speed"] = float(-w[0])
+            out["lateral_speed"] = float(np.hypot(w[1], w[2]))
+            out["roll_rate_deg_s"] = float(abs(math.degrees(w[3])))
+            out["tilt_rate_deg_s"] = float(math.degrees(np.hypot(w[4], w[5])))
+            out["rate_deg_s"] = float(math.degrees(np.linalg.norm(w[3:])))
+    except (TypeError, ValueError):
+        pass
+    return out
+
+
+def summary_row(case: Case, reply: Mapping[str, Any], file: str = "") -> dict[str, Any]:
+    """One summary row (keys :data:`SUMMARY_COLUMNS`) for a case and its reply."""
+    row: dict[str, Any] = {k: None for k in SUMMARY_COLUMNS}
+    row.update(_contact_columns(case.request))
+    row["case"], row["file"] = case.name, file
+    status = reply.get("status")
+    row["status"] = status if isinstance(status, str) else "error"
+    err = reply.get("error") if isinstance(reply.get("error"), Mapping) else {}
+    row["code"] = err.get("code")
+    detail = err.get("message") if status == "error" else reply.get("reason")
+    if status == "error" and err.get("field"):
+        detail = f"{err['field']}: {detail}"
+    row["detail"] = (str(detail)[:200] if detail else None)
+    if isinstance(reply.get("kind"), str):
+        row["kind"] = reply["kind"]
+    row["horizon"] = _num(reply.get("horizon"))
+    if row["horizon"] is None and isinstance(reply.get("t"), list) and reply["t"]:
+        row["horizon"] = _num(reply["t"][-1])
+    peaks = reply_peaks(reply)
+    limits = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
+    row["tau_peak"] = max(peaks["tau"]) if peaks["tau"] else None
+    row["tau_max"] = _num(limits.get("tau_max"))
+    row["alpha_dot_peak"] = max(peaks["alpha_dot"]) if peaks["alpha_dot"] else None
+    if peaks["interface"]:
+        for k in ("axial", "lateral", "bending", "torsion"):
+            row[k] = peaks["interface"].get(k)
+    solver = reply.get("solver") if isinstance(reply.get("solver"), Mapping) else {}
+    row["solve_time"] = _num(solver.get("solve_time"))
+    row["iterations"] = solver.get("iterations") if isinstance(solver.get("iterations"), int) else None
+    ver = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
+    row["max_state_error"] = _num(ver.get("max_state_error"))
+    row["max_limit_violation"] = _num(ver.get("max_limit_violation"))
+    row["passed"] = ver.get("passed") if isinstance(ver.get("passed"), bool) else None
+    return row
+
+
+def write_summary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike) -> Path:
+    """Write summary rows as CSV (columns :data:`SUMMARY_COLUMNS`, headers ``key [unit]``;
+    an empty cell is not known)."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".part")
+    with tmp.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow([_header(k) for k in SUMMARY_COLUMNS])
+        for r in rows:
+            w.writerow(["" if r.get(k) is None else r.get(k) for k in SUMMARY_COLUMNS])
+    os.replace(tmp, p)
+    return p
+
+
+def read_summary(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """Read a summary.csv back into rows keyed as :data:`SUMMARY_COLUMNS` (the units of the
+    headers dropped; files written before the headers had units read the same); numbers as
+    float, empty cells as None."""
+    rows = []
+    with Path(path).open(newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, [])
+        keys = [_HEADER.match(h.strip()).group("key") for h in header]
+        for cells in reader:
+            out: dict[str, Any] = {}
+            for k, v in zip(keys, cells):
+                if v == "":
+                    out[k] = None
+                elif k in _TEXT_COLUMNS:
+                    out[k] = v
+                else:
+                    try:
+                        out[k] = float(v)
+                    except ValueError:
+                        out[k] = v
+            rows.append(out)
+    return rows
+
+
+_TABLE = [("case", "case", "s"), ("status", "status", "s"), ("horizon", "horizon s", ".2f"),
+          ("tau_peak", "tau N m", ".3f"), ("axial", "axial N", ".0f"), ("lateral", "lateral N", ".0f"),
+          ("bending", "bend N m", ".0f"), ("torsion", "tors N m", ".0f"),
+          ("solve_time", "solve s", ".3f"), ("detail", "detail", "s")]
+# Widest detail text printed in the table (the CSV keeps 200 characters).
+_DETAIL_WIDTH = 60
+
+
+def status_counts(rows: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    """{"solved": n, "infeasible": n, "error": n} (in that order, zeros kept)."""
+    counts = {"solved": 0, "infeasible": 0, "error": 0}
+    for r in rows:
+        s = r.get("status") or "error"
+        counts[s] = counts.get(s, 0) + 1
+    return counts
+
+
+def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The printed summary: one line per case and a count of statuses."""
+    cells = [[h for _, h, _ in _TABLE]]
+    for r in rows:
+        line = []
+        for k, _, fmt in _TABLE:
+            v = r.get(k)
+            if v is None:
+                line.append("-")
+            elif fmt == "s":
+                s = str(v)
+                line.append(s if len(s) <= _DETAIL_WIDTH else s[:_DETAIL_WIDTH - 3] + "...")
+            else:
+                line.append(format(float(v), fmt))
+        cells.append(line)
+    widths = [max(len(c[i]) for c in cells) for i in range(len(_TABLE))]
+    out = []
+    for j, c in enumerate(cells):
+        out.append("  ".join(s.ljust(w) if i in (0, 1, len(c) - 1) else s.rjust(w)
+                             for i, (s, w) in enumerate(zip(c, widths))).rstrip())
+        if j == 0:
+            out.append("  ".join("-" * w for w in widths))
+    counts = status_counts(rows)
+    out.append(f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    return "\n".join(out)
