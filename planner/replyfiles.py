@@ -13,6 +13,7 @@ import json
 import math
 import os
 import re
+import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -110,10 +111,10 @@ def check_output_path(path: str | os.PathLike, formats: tuple[str, ...] = REPLY_
         is not a writable folder.
     """
     p = Path(path)
-    if p.suffix.lower() not in formats:
-        raise ValueError(f"unknown format {p.suffix or '(no suffix)'!r}: use {', '.join(formats)}")
     if p.is_dir():
         raise ValueError("is a folder, not a file")
+    if p.suffix.lower() not in formats:
+        raise ValueError(f"unknown format {p.suffix or '(no suffix)'!r}: use {', '.join(formats)}")
     parent = p.parent.resolve()
     while not parent.exists():
         parent = parent.parent
@@ -233,17 +234,20 @@ def read_reply(path: str | os.PathLike) -> dict[str, Any]:
     ext = p.suffix.lower()
     if ext == ".npz":
         try:
-            with np.load(p, allow_pickle=False) as z:
-                if "reply_json" not in z.files:
-                    raise ValueError(f"{str(p)!r}: not a dockplan reply (.npz without reply_json)")
-                reply = strict_json(str(z["reply_json"].item()))
-                for k in z.files:
-                    if k != "reply_json":
-                        reply[k] = z[k].tolist()
-        except (OSError, EOFError) as exc:
-            if isinstance(exc, FileNotFoundError):
-                raise
+            z = np.load(p, allow_pickle=False)
+        except FileNotFoundError:
+            raise
+        except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
             raise ValueError(f"{str(p)!r}: not a readable .npz file ({exc})") from None
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise ValueError(f"{str(p)!r}: not a dockplan reply (a .npy array, not an .npz archive)")
+        with z:
+            if "reply_json" not in z.files:
+                raise ValueError(f"{str(p)!r}: not a dockplan reply (.npz without reply_json)")
+            reply = strict_json(str(z["reply_json"].item()))
+            for k in z.files:
+                if k != "reply_json":
+                    reply[k] = z[k].tolist()
     elif ext == ".csv":
         reply = _read_csv(p)
     else:

@@ -178,7 +178,7 @@ SUMMARY_UNITS: dict[str, str] = {
     "roll_deg": "deg", "roll_rate_deg_s": "deg/s", "tilt_rate_deg_s": "deg/s", "rate_deg_s": "deg/s",
     "horizon": "s", "tau_peak": "N m", "tau_max": "N m", "alpha_dot_peak": "rad/s", "axial": "N",
     "lateral": "N", "bending": "N m", "torsion": "N m", "solve_time": "s", "iterations": "",
-    "max_state_error": "rad, rad/s", "max_limit_violation": "relative", "passed": "", "file": "",
+    "max_state_error": "rad or rad/s", "max_limit_violation": "relative", "passed": "", "file": "",
 }
 SUMMARY_COLUMNS = list(SUMMARY_UNITS)
 """Keys of a summary row, in the order of summary.csv's columns. The CSV header of each is

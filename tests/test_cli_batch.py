@@ -1,12 +1,13 @@
-"""planner.offline (batch runner, reply files, summaries, envelope grid) and planner.plot, with an
-injected plan function, so that every path (solved, infeasible, refused, raising, crashing,
-hanging, interrupted) is exercised deterministically and fast. The same machinery with the real
-planner is tested in tests/test_cli_plan.py.
+"""The offline machinery (planner.cases, planner.replyfiles, planner.summary,
+planner.envelope, service.batch) and planner.plot, with the service's fake plan function
+(service.testing.fake_plan), so that every path (solved, infeasible, refused, raising,
+crashing, hanging, interrupted) is exercised deterministically and fast. The same machinery
+with the real planner is tested in tests/test_cli_plan.py.
 
-The fake plan function lives in this module: the batch's workers are spawned processes, which
-import it by name (pytest puts tests/ on sys.path, and spawn passes sys.path on). It appends one
-line per call to the file named by $DOCKPLAN_FAKE_LOG, so that the tests count the solves the
-workers really ran, independently of what the runner reports.
+The fake appends one line per call to the file named by $DOCKPLAN_FAKE_LOG, so that the tests
+count the solves the workers really ran, independently of what the runner reports. Its
+behaviour is chosen by the request id ("hang", "crash", "raise", "infeasible", "echo";
+"#..." tells cases apart).
 """
 from __future__ import annotations
 
@@ -24,18 +25,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import offline
+from planner import cases as cases_mod
+from planner import envelope, replyfiles, summary
 from planner.plot import plot_envelope, plot_reply
+from service import batch
+from service.testing import FAKE_LOG_ENV, fake_plan
 
 ROOT = Path(__file__).resolve().parents[1]
-FAKE = "test_cli_batch:fake_plan"
+FAKE = "service.testing:fake_plan"
 N_SAMPLES = 21
 LIMITS = {"tau_max": 4.0, "alpha_dot_max": 100.0, "L_min": 0.4, "L_max": 0.86, "cone": 1.22,
           "axial_max": 3000.0, "lateral_max": 1500.0, "bending_max": 2800.0, "torsion_max": 1000.0}
 
 
 def fake_reply(rid: str | None = None, n: int = N_SAMPLES, horizon: float = 6.0) -> dict:
-    """A solved reply with every field of contract.md, of smooth made-up trajectories."""
+    """A solved reply with every field of the reply contract, of smooth made-up trajectories."""
     t = np.linspace(0.0, horizon, n)
     s = np.sin(np.pi * t / horizon)
     k = np.arange(1, 7)
@@ -67,33 +71,6 @@ def fake_reply(rid: str | None = None, n: int = N_SAMPLES, horizon: float = 6.0)
     return r
 
 
-def fake_plan(request):
-    """Stand-in planner: behaviour chosen by the id's prefix (see the module docstring)."""
-    rid = request.get("id") if isinstance(request, dict) else None
-    log = os.environ.get("DOCKPLAN_FAKE_LOG")
-    if log:
-        with open(log, "a") as fh:
-            fh.write(f"{rid} {os.getpid()}\n")
-    if not isinstance(request, dict):
-        return {"status": "error", "error": {"code": "invalid_request", "message": "not JSON", "field": None}}
-    rid = str(rid)
-    if rid.startswith("inf"):
-        return {"status": "infeasible", "id": rid, "reason": "torque: needs 5.1 N m > tau_max 4 N m",
-                "verification": {}, "solver": {"status": "Infeasible_Problem_Detected", "iterations": 30,
-                                               "solve_time": 0.2}}
-    if rid.startswith("raise"):
-        raise RuntimeError("planner bug")
-    if rid.startswith("crash"):
-        os.kill(os.getpid(), signal.SIGKILL)
-    if rid.startswith("slow") and not os.environ.get("DOCKPLAN_FAKE_FAST"):
-        time.sleep(120)
-    if rid.startswith("echo"):
-        r = fake_reply(rid)
-        r["echo"] = request
-        return r
-    return fake_reply(rid)
-
-
 def alive(pid: int) -> bool:
     """Whether pid is a live process (a zombie awaiting its reaping is dead already)."""
     try:
@@ -115,8 +92,7 @@ def worker_pids(log: Path) -> set[int]:
 @pytest.fixture
 def fake_log(tmp_path, monkeypatch) -> Path:
     log = tmp_path / "calls.log"
-    monkeypatch.setenv("DOCKPLAN_FAKE_LOG", str(log))
-    monkeypatch.delenv("DOCKPLAN_FAKE_FAST", raising=False)
+    monkeypatch.setenv(FAKE_LOG_ENV, str(log))
     return log
 
 
@@ -137,7 +113,7 @@ def req(rid: str, **extra) -> dict:
 def test_load_cases_from_jsonl_keeps_every_line_with_unique_names(tmp_path):
     f = write_jsonl(tmp_path / "c.jsonl", [req("a"), "", req("a"), "{not json", "[1, 2]",
                                             req("we/ird id"), {"kind": "align"}, req("summary")])
-    cases = offline.load_cases(f)
+    cases = cases_mod.load_cases(f)
     names = [c.name for c in cases]
     assert names == ["a", "a-2", "line-0004", "line-0005", "we_ird_id", "line-0007", "summary-2"]
     assert len(set(n.lower() for n in names)) == len(names)
@@ -152,103 +128,146 @@ def test_load_cases_from_a_folder(tmp_path):
     (d / "b.json").write_text(json.dumps(req("beta")))
     (d / "a.json").write_text(json.dumps({"kind": "align"}))
     (d / "notes.txt").write_text("ignored")
-    cases = offline.load_cases(d)
+    cases = cases_mod.load_cases(d)
     assert [c.name for c in cases] == ["a", "beta"]
 
 
 def test_load_cases_refuses_missing_or_empty(tmp_path):
     with pytest.raises(FileNotFoundError, match="no such file"):
-        offline.load_cases(tmp_path / "nope.jsonl")
+        cases_mod.load_cases(tmp_path / "nope.jsonl")
     (tmp_path / "empty.jsonl").write_text("\n\n")
     with pytest.raises(ValueError, match="holds no request"):
-        offline.load_cases(tmp_path / "empty.jsonl")
+        cases_mod.load_cases(tmp_path / "empty.jsonl")
 
 
 def test_nan_in_a_case_is_left_to_the_planner(tmp_path):
     f = write_jsonl(tmp_path / "c.jsonl", ['{"kind": "capture", "duration": NaN}'])
-    (case,) = offline.load_cases(f)
+    (case,) = cases_mod.load_cases(f)
     assert case.request is None
-    assert offline.prepare_request(case, model={"tau_max": 5}) == case.text
+    assert cases_mod.prepare_request(case, model={"tau_max": 5}) == case.text
 
 
 def test_overrides_the_command_line_wins():
     own = {"kind": "capture", "model": {"tau_max": 3.0, "m_r": 50.0}, "grid": {"intervals": 40, "method": "x"},
            "timeout": 9.0}
-    r = offline.merge_overrides(own, model={"tau_max": 5.0}, model_base={"tau_max": 4.5, "J_in": 1e-3, "m_r": 45.0},
+    r = cases_mod.merge_overrides(own, model={"tau_max": 5.0}, model_base={"tau_max": 4.5, "J_in": 1e-3, "m_r": 45.0},
                                 timeout=2.0, grid={"intervals": 20})
     assert r["model"] == {"tau_max": 5.0, "m_r": 50.0, "J_in": 1e-3}  # file < request < --set
     assert r["grid"] == {"intervals": 20, "method": "x"} and r["timeout"] == 2.0
     assert own["model"] == {"tau_max": 3.0, "m_r": 50.0}  # not mutated
-    assert offline.merge_overrides({"kind": "align", "model": "bad"}, model={"a": 1})["model"] == "bad"
+    assert cases_mod.merge_overrides({"kind": "align", "model": "bad"}, model={"a": 1})["model"] == "bad"
 
 
 # -- batch ---------------------------------------------------------------------------------------
 def test_batch_of_mixed_cases_records_every_status(tmp_path, fake_log):
-    f = write_jsonl(tmp_path / "cases.jsonl", [req("ok-1"), req("inf-1"), "{broken", req("raise-1"),
-                                                req("crash-1"), req("ok-2")])
-    cases = offline.load_cases(f)
+    f = write_jsonl(tmp_path / "cases.jsonl", [req("ok#1"), req("infeasible#1"), "{broken", req("raise#1"),
+                                                req("crash#1"), req("ok#2")])
+    cases = cases_mod.load_cases(f)
+    assert [c.name for c in cases] == ["ok_1", "infeasible_1", "line-0003", "raise_1", "crash_1", "ok_2"]
     out = tmp_path / "out"
-    res = offline.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
-    assert not res.interrupted and res.missing == [] and res.skipped == []
+    res = batch.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
+    assert not res.interrupted and res.missing == [] and res.skipped == [] and res.failure is None
     assert sorted(res.planned) == sorted(c.name for c in cases)
     by = {r["case"]: r for r in res.rows}
     assert [r["case"] for r in res.rows] == [c.name for c in cases]  # CASES order
-    assert by["ok-1"]["status"] == by["ok-2"]["status"] == "solved"
-    assert by["inf-1"]["status"] == "infeasible" and "tau_max" in by["inf-1"]["detail"]
+    assert by["ok_1"]["status"] == by["ok_2"]["status"] == "solved"
+    assert by["infeasible_1"]["status"] == "infeasible" and "torque limit" in by["infeasible_1"]["detail"]
     assert by["line-0003"]["status"] == "error" and by["line-0003"]["code"] == "invalid_request"
-    assert by["raise-1"]["code"] == "internal" and "RuntimeError: planner bug" in by["raise-1"]["detail"]
-    assert by["crash-1"]["code"] == "internal" and "worker process died" in by["crash-1"]["detail"]
-    # One result file per case, each a reply; the summary CSV has them all.
+    assert by["raise_1"]["code"] == "internal" and "RuntimeError: fake planner failure" in by["raise_1"]["detail"]
+    assert by["crash_1"]["code"] == "internal"
+    assert "worker process solving this request exited with code 70" in by["crash_1"]["detail"]
+    # One result file per case, each a reply; the summary CSV has them all, units in the headers.
     for c in cases:
         reply = json.loads((out / f"{c.name}.json").read_text())
         assert reply["status"] == by[c.name]["status"]
     with (out / "summary.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["case"] for r in rows] == [c.name for c in cases]
-    assert rows[0]["horizon"] == "6.0" and float(rows[0]["tau_peak"]) == pytest.approx(1.1)
-    assert float(rows[0]["closing_speed"]) == pytest.approx(0.08) and float(rows[0]["payload_mass"]) == 12000.0
+    solved = fake_plan(req("ok#1"))
+    fake_log.write_text("".join(line + "\n" for line in fake_log.read_text().splitlines()[:-1]))  # not a worker's
+    assert float(rows[0]["horizon [s]"]) == solved["horizon"]
+    assert float(rows[0]["tau_peak [N m]"]) == max(solved["peaks"]["tau"])
+    assert float(rows[0]["closing_speed [m/s]"]) == pytest.approx(0.08)
+    assert float(rows[0]["payload_mass [kg]"]) == 12000.0
     assert not list(out.glob("*.part"))
-    # Every case reached a worker exactly once (the crash too).
-    assert sorted(calls(fake_log)) == sorted(["ok-1", "inf-1", "None", "raise-1", "crash-1", "ok-2"])
-    table = offline.format_table(res.rows)
+    # Every case that passed validation reached a worker exactly once (the crash too); the
+    # broken line was refused without a solve, as the service refuses it.
+    assert sorted(calls(fake_log)) == sorted(["ok#1", "infeasible#1", "raise#1", "crash#1", "ok#2"])
+    table = summary.format_table(res.rows)
     assert "6 cases: 2 solved, 1 infeasible, 3 error" in table
     assert table.splitlines()[0].split()[:3] == ["case", "status", "horizon"]
 
 
 def test_batch_resumes_recomputing_only_what_is_missing(tmp_path, fake_log):
-    f = write_jsonl(tmp_path / "cases.jsonl", [req(f"ok-{i}") for i in range(5)])
-    cases = offline.load_cases(f)
+    f = write_jsonl(tmp_path / "cases.jsonl", [req(f"ok#{i}") for i in range(5)])
+    cases = cases_mod.load_cases(f)
     out = tmp_path / "out"
-    offline.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
+    batch.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
     assert len(calls(fake_log)) == 5
-    (out / "ok-3.json").unlink()
-    (out / "ok-1.json").write_text('{"status": "solv')  # a torn file counts as not done
+    (out / "ok_3.json").unlink()
+    (out / "ok_1.json").write_text('{"status": "solv')  # a torn file counts as not done
     fake_log.unlink()
-    res = offline.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
-    assert sorted(calls(fake_log)) == ["ok-1", "ok-3"]
-    assert sorted(res.planned) == ["ok-1", "ok-3"] and sorted(res.skipped) == ["ok-0", "ok-2", "ok-4"]
+    res = batch.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
+    assert sorted(calls(fake_log)) == ["ok#1", "ok#3"]
+    assert sorted(res.planned) == ["ok_1", "ok_3"] and sorted(res.skipped) == ["ok_0", "ok_2", "ok_4"]
     assert [r["status"] for r in res.rows] == ["solved"] * 5
     fake_log.unlink()
-    res = offline.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
+    res = batch.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
     assert calls(fake_log) == [] and res.planned == []
 
 
 def test_kill_after_replaces_a_hung_worker(tmp_path, fake_log):
-    cases = offline.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("slow-1"), req("ok-1"), req("ok-2")]))
-    res = offline.run_batch(cases, tmp_path / "out", jobs=2, plan=FAKE, kill_after=1.0, progress=False)
+    """A hung case is killed at --kill-after; the cases after it, on the replaced worker, are
+    not charged the new worker's start (on a loaded machine it takes seconds, far more than the
+    1 s limit): their clock starts when the worker is ready."""
+    lines = [req("hang#1"), req("ok#1"), req("hang#2"), req("ok#2"), req("ok#3")]
+    cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", lines))
+    res = batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE, kill_after=1.0, progress=False)
     by = {r["case"]: r for r in res.rows}
-    assert by["slow-1"]["status"] == "error" and by["slow-1"]["code"] == "timeout"
-    assert by["ok-1"]["status"] == by["ok-2"]["status"] == "solved"
+    for name in ("hang_1", "hang_2"):
+        assert by[name]["status"] == "error" and by[name]["code"] == "timeout"
+        assert "hard limit of 1 s" in by[name]["detail"]
+    assert [by[n]["status"] for n in ("ok_1", "ok_2", "ok_3")] == ["solved"] * 3
+    # Three worker processes: the first, and one replacement per hung case.
+    assert len(worker_pids(fake_log)) == 3
 
 
 def test_overrides_reach_the_plan_function(tmp_path, fake_log):
-    cases = offline.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("echo-1", model={"m_r": 50.0})]))
-    res = offline.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE, model={"tau_max": 5.0},
-                            timeout=3.0, grid={"intervals": 20}, progress=False)
-    echo = json.loads((tmp_path / "out" / "echo-1.json").read_text())["echo"]
+    cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("echo", model={"m_r": 50.0})]))
+    res = batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE, model={"tau_max": 5.0},
+                          timeout=3.0, grid={"intervals": 20}, progress=False)
+    reply = json.loads((tmp_path / "out" / "echo.json").read_text())
+    echo = reply["echo"]
     assert echo["model"] == {"m_r": 50.0, "tau_max": 5.0}
     assert echo["timeout"] == 3.0 and echo["grid"] == {"intervals": 20}
+    assert 0 < reply["budget"] <= 3.0  # the solve's budget is the request's timeout
     assert res.rows[0]["status"] == "solved"
+    kept = json.loads((tmp_path / "out" / "requests" / "echo.json").read_text())
+    assert kept == echo  # the request as planned is kept beside its result
+
+
+def test_progress_lines_off_a_terminal(tmp_path, fake_log, capsys):
+    cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1"), req("infeasible#1")]))
+    batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE)  # stderr is not a terminal here
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["batch: 1/2 ok_1: solved (1 solved, 0 infeasible, 0 error)",
+                   "batch: 2/2 infeasible_1: infeasible (1 solved, 1 infeasible, 0 error)"]
+    batch.run_batch(cases, tmp_path / "out2", jobs=1, plan=FAKE, progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_progress_without_tqdm_prints_lines_even_when_asked_for_a_bar(tmp_path, fake_log, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # import tqdm -> ModuleNotFoundError
+    cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1")]))
+    batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE, progress=True)
+    assert capsys.readouterr().err.splitlines() == ["batch: 1/1 ok_1: solved (1 solved, 0 infeasible, 0 error)"]
+
+
+def test_a_plan_function_that_cannot_start_fails_the_run_without_recording(tmp_path):
+    cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1")]))
+    res = batch.run_batch(cases, tmp_path / "out", jobs=1, plan="service.testing:no_such_plan", progress=False)
+    assert res.failure and "no_such_plan" in res.failure and res.missing == ["ok_1"] and res.rows == []
+    assert not (tmp_path / "out" / "ok_1.json").exists()
 
 
 def test_remote_batch_goes_through_plan_many(tmp_path):
@@ -256,12 +275,12 @@ def test_remote_batch_goes_through_plan_many(tmp_path):
 
     def plan_many(requests):
         seen.append(len(requests))
-        return [fake_plan(r) if isinstance(r, dict) and not str(r.get("id")).startswith(("raise", "crash"))
+        return [fake_plan(r) if not str(r.get("id")).startswith(("raise", "crash"))
                 else {"status": "error", "error": {"code": "busy", "message": "full", "field": None}}
                 for r in requests]
 
-    cases = offline.load_cases(write_jsonl(tmp_path / "c.jsonl", [req(f"ok-{i}") for i in range(5)] + [req("raise")]))
-    res = offline.run_batch(cases, tmp_path / "out", jobs=1, plan_many=plan_many, chunk=2, progress=False)
+    cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req(f"ok#{i}") for i in range(5)] + [req("raise")]))
+    res = batch.run_remote_batch(cases, tmp_path / "out", plan_many, chunk=2, progress=False)
     assert seen == [2, 2, 2]
     assert [r["status"] for r in res.rows] == ["solved"] * 5 + ["error"]
     assert res.rows[-1]["code"] == "busy"
@@ -275,51 +294,57 @@ def test_remote_batch_goes_through_plan_many(tmp_path):
             raise ConnectionError("no router")
         return [fake_plan(r) for r in requests]
 
-    more = offline.load_cases(write_jsonl(tmp_path / "d.jsonl", [req(f"ok-{i}") for i in range(5)]))
-    res = offline.run_batch(more, tmp_path / "out2", plan_many=broken, chunk=2, progress=False)
+    more = cases_mod.load_cases(write_jsonl(tmp_path / "d.jsonl", [req(f"ok#{i}") for i in range(5)]))
+    res = batch.run_remote_batch(more, tmp_path / "out2", broken, chunk=2, progress=False)
     assert res.failure == "ConnectionError: no router" and not res.interrupted
-    assert [r["case"] for r in res.rows] == ["ok-0", "ok-1"] and res.missing == ["ok-2", "ok-3", "ok-4"]
-    assert sorted(p.name for p in (tmp_path / "out2").glob("ok-*.json")) == ["ok-0.json", "ok-1.json"]
+    assert [r["case"] for r in res.rows] == ["ok_0", "ok_1"] and res.missing == ["ok_2", "ok_3", "ok_4"]
+    assert sorted(p.name for p in (tmp_path / "out2").glob("ok_*.json")) == ["ok_0.json", "ok_1.json"]
 
 
 def test_retry_errors_replans_failures_but_not_refusals(tmp_path, fake_log):
-    cases = offline.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok-1"), req("raise-1"), "{bad"]))
+    cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1"), req("raise#1"), "{bad"]))
     out = tmp_path / "out"
-    offline.run_batch(cases, out, jobs=1, plan=FAKE, progress=False)
+    batch.run_batch(cases, out, jobs=1, plan=FAKE, progress=False)
     fake_log.unlink()
-    offline.run_batch(cases, out, jobs=1, plan=FAKE, progress=False)
+    batch.run_batch(cases, out, jobs=1, plan=FAKE, progress=False)
     assert calls(fake_log) == []
-    res = offline.run_batch(cases, out, jobs=1, plan=FAKE, progress=False, retry_errors=True)
-    assert calls(fake_log) == ["raise-1"] and res.planned == ["raise-1"]
+    res = batch.run_batch(cases, out, jobs=1, plan=FAKE, progress=False, retry_errors=True)
+    assert calls(fake_log) == ["raise#1"] and res.planned == ["raise_1"]
 
 
 _INTERRUPTIBLE = """
-import sys
-sys.path[:0] = [{tests!r}, {root!r}]
-from planner import offline
-cases = offline.load_cases({cases!r})
-res = offline.run_batch(cases, {out!r}, jobs=2, plan="test_cli_batch:fake_plan", progress=False)
+import signal, sys
+sys.path[:0] = [{root!r}]
+from planner.cases import load_cases
+from service.batch import run_batch
+cases = load_cases({cases!r})
+res = run_batch(cases, {out!r}, jobs=2, plan="service.testing:fake_plan", progress=False)
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # a press after the batch returned is not the batch's
 print("INTERRUPTED" if res.interrupted else "DONE", len(res.rows), len(res.missing), flush=True)
 sys.exit(130 if res.interrupted else 0)
 """
 
 
-def test_ctrl_c_stops_cleanly_keeping_what_is_done_and_rerun_resumes(tmp_path, fake_log):
-    """SIGINT to the whole process group, as a terminal's Ctrl-C does, while two workers hang."""
-    lines = [req("ok-1"), req("ok-2"), req("slow-1"), req("slow-2"), req("ok-3")]
+@pytest.mark.parametrize("presses", [1, 2], ids=["one Ctrl-C", "two Ctrl-C"])
+def test_ctrl_c_stops_cleanly_keeping_what_is_done_and_rerun_resumes(tmp_path, fake_log, presses):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C does, while two workers hang;
+    a second press right after the first must not lose what is done either."""
+    lines = [req("ok#1"), req("ok#2"), req("hang#1"), req("hang#2"), req("ok#3")]
     f = write_jsonl(tmp_path / "cases.jsonl", lines)
     out = tmp_path / "out"
-    script = _INTERRUPTIBLE.format(tests=str(ROOT / "tests"), root=str(ROOT), cases=str(f), out=str(out))
+    script = _INTERRUPTIBLE.format(root=str(ROOT), cases=str(f), out=str(out))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
-        # Wait until both workers are inside a slow case: ok-1, ok-2 done, slow-1, slow-2 taken.
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and sorted(calls(fake_log)) != ["ok-1", "ok-2", "slow-1", "slow-2"]:
+        # Wait until both workers are inside a hung case: ok#1, ok#2 done, hang#1, hang#2 taken.
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and sorted(calls(fake_log)) != ["hang#1", "hang#2", "ok#1", "ok#2"]:
             time.sleep(0.05)
-        assert sorted(calls(fake_log)) == ["ok-1", "ok-2", "slow-1", "slow-2"]
-        os.killpg(proc.pid, signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=30)
+        assert sorted(calls(fake_log)) == ["hang#1", "hang#2", "ok#1", "ok#2"]
+        for _ in range(presses):
+            os.killpg(proc.pid, signal.SIGINT)
+            time.sleep(0.01)
+        stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -327,62 +352,101 @@ def test_ctrl_c_stops_cleanly_keeping_what_is_done_and_rerun_resumes(tmp_path, f
     assert proc.returncode == 130, stderr
     assert stdout.split() == ["INTERRUPTED", "2", "3"]
     assert "Traceback" not in stderr  # workers ignore SIGINT; the parent handles it
-    assert sorted(p.name for p in out.glob("*.json")) == ["ok-1.json", "ok-2.json"]
+    assert sorted(p.name for p in out.glob("*.json")) == ["ok_1.json", "ok_2.json"]
     assert not list(out.glob("*.part"))
-    rows = offline.read_summary(out / "summary.csv")
-    assert [r["case"] for r in rows] == ["ok-1", "ok-2"]
-    # No worker survived the interruption (both were inside a 120 s sleep).
+    rows = summary.read_summary(out / "summary.csv")
+    assert [r["case"] for r in rows] == ["ok_1", "ok_2"]
+    # No worker survived the interruption (both were inside a hang).
     pids = worker_pids(fake_log)
     assert len(pids) == 2 and not any(alive(p) for p in pids)
-    # Rerun: only the three missing cases are planned.
+    # Rerun: only the three missing cases are planned (the hung ones stopped by --kill-after).
     fake_log.unlink()
-    os.environ["DOCKPLAN_FAKE_FAST"] = "1"
-    try:
-        res = offline.run_batch(offline.load_cases(f), out, jobs=2, plan=FAKE, progress=False)
-    finally:
-        del os.environ["DOCKPLAN_FAKE_FAST"]
-    assert sorted(calls(fake_log)) == ["ok-3", "slow-1", "slow-2"]
-    assert [r["case"] for r in res.rows] == ["ok-1", "ok-2", "slow-1", "slow-2", "ok-3"]
-    assert all(r["status"] == "solved" for r in res.rows)
+    res = batch.run_batch(cases_mod.load_cases(f), out, jobs=2, plan=FAKE, kill_after=1.0, progress=False)
+    assert sorted(calls(fake_log)) == ["hang#1", "hang#2", "ok#3"]
+    assert [r["case"] for r in res.rows] == ["ok_1", "ok_2", "hang_1", "hang_2", "ok_3"]
+    assert [r["status"] for r in res.rows] == ["solved", "solved", "error", "error", "solved"]
 
 
 # -- reply files ---------------------------------------------------------------------------------
 def test_reply_round_trips_through_json_npz_and_csv(tmp_path):
     r = fake_reply("rt")
     for ext in ("json", "npz"):
-        p = offline.write_reply(r, tmp_path / f"r.{ext}")
-        back = offline.read_reply(p)
+        p = replyfiles.write_reply(r, tmp_path / f"r.{ext}")
+        back = replyfiles.read_reply(p)
         assert back == json.loads(json.dumps(r)), ext
-    p = offline.write_reply(r, tmp_path / "r.csv")
+    p = replyfiles.write_reply(r, tmp_path / "r.csv")
     with p.open(newline="") as fh:
         rows = list(csv.reader(fh))
-    assert len(rows) == 1 + N_SAMPLES and rows[0][:2] == ["t", "alpha_1"]
+    assert len(rows) == 1 + N_SAMPLES and rows[0][:2] == ["t [s]", "alpha_1 [rad]"]
     assert len(rows[0]) == 1 + 6 * 6 + 4 + 1
-    data = np.genfromtxt(p, delimiter=",", names=True)
-    np.testing.assert_array_equal(data["t"], r["t"])  # repr() of floats: exact round trip
-    np.testing.assert_array_equal(data["tau_3"], np.asarray(r["tau"])[:, 2])
-    np.testing.assert_array_equal(data["theta"], np.asarray(r["pose"])[:, 4])
-    np.testing.assert_array_equal(data["torsion"], np.asarray(r["interface_load"])[:, 3])
-    np.testing.assert_array_equal(data["phase"], r["phase"])
+    # Every header carries its unit.
+    assert {"tau_1 [N m]", "alpha_dot_6 [rad/s]", "x_c [m]", "psi [rad]", "v_x [m/s]", "omega_z [rad/s]",
+            "leg_length_3 [m]", "axial [N]", "lateral [N]", "bending [N m]", "torsion [N m]", "phase [-]"} <= set(rows[0])
+    col = {h: i for i, h in enumerate(rows[0])}
+    data = np.array(rows[1:], dtype=float)
+    np.testing.assert_array_equal(data[:, col["t [s]"]], r["t"])  # repr() of floats: exact round trip
+    np.testing.assert_array_equal(data[:, col["tau_3 [N m]"]], np.asarray(r["tau"])[:, 2])
+    np.testing.assert_array_equal(data[:, col["theta [rad]"]], np.asarray(r["pose"])[:, 4])
+    np.testing.assert_array_equal(data[:, col["torsion [N m]"]], np.asarray(r["interface_load"])[:, 3])
+    np.testing.assert_array_equal(data[:, col["phase [-]"]], r["phase"])
     meta = json.loads((tmp_path / "r.meta.json").read_text())
     assert meta["status"] == "solved" and meta["verification"] == r["verification"]
-    assert meta["columns"] == rows[0] and meta["units"]["tau_1"] == "N m" and meta["units"]["psi"] == "rad"
+    assert [f"{c} [{meta['units'][c]}]" for c in meta["columns"]] == rows[0]
+    assert meta["units"]["tau_1"] == "N m" and meta["units"]["psi"] == "rad"
     assert "tau" not in meta
+    # The .csv reads back, with its .meta.json, to the same reply.
+    assert replyfiles.read_reply(p) == json.loads(json.dumps(r))
     with pytest.raises(ValueError, match="unknown output extension"):
-        offline.write_reply(r, tmp_path / "r.txt")
+        replyfiles.write_reply(r, tmp_path / "r.txt")
+
+
+def test_read_reply_of_a_csv_needs_its_meta_and_reads_the_unitless_headers_of_old_files(tmp_path):
+    r = fake_reply("old")
+    p = replyfiles.write_reply(r, tmp_path / "r.csv")
+    lines = p.read_text().splitlines()
+    header = [h.split(" [", 1)[0] for h in lines[0].split(",")]
+    p.write_text("\n".join([",".join(header)] + lines[1:]) + "\n")  # as written before the units
+    meta = json.loads((tmp_path / "r.meta.json").read_text())
+    del meta["arrays"]
+    (tmp_path / "r.meta.json").write_text(json.dumps(meta))
+    assert replyfiles.read_reply(p) == json.loads(json.dumps(r))
+    (tmp_path / "r.meta.json").unlink()
+    with pytest.raises(ValueError, match="needs its r.meta.json"):
+        replyfiles.read_reply(p)
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path):
+    assert replyfiles.check_output_path(tmp_path / "new" / "r.npz") == tmp_path / "new" / "r.npz"
+    with pytest.raises(ValueError, match=r"unknown format '\.txt': use \.json, \.npz, \.csv"):
+        replyfiles.check_output_path(tmp_path / "r.txt")
+    with pytest.raises(ValueError, match="is a folder"):
+        replyfiles.check_output_path(tmp_path)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if os.access(ro, os.W_OK):
+            pytest.skip("running as a user who may write anywhere (root)")
+        with pytest.raises(ValueError, match="not writable"):
+            replyfiles.check_output_path(ro / "r.json")
+    finally:
+        ro.chmod(0o700)
 
 
 def test_read_reply_refuses_what_is_not_a_reply(tmp_path):
     (tmp_path / "a.json").write_text('{"t": [0, 1]}')
     (tmp_path / "b.json").write_text('{"status": "solved", "objective": NaN}')
     (tmp_path / "c.json").write_bytes(b"\x89PNG\r\n")
-    for name, match in (("a.json", "not a reply"), ("b.json", "not valid JSON"), ("c.json", "not")):
+    (tmp_path / "d.txt").write_text("t,alpha_1\n0,1\n")
+    (tmp_path / "e.npz").write_bytes(b"not a zip")
+    for name, match in (("a.json", "not a reply"), ("b.json", "not valid JSON"), ("c.json", "not"),
+                        ("d.txt", r"read from \.json, \.npz, or \.csv"), ("e.npz", "not a readable .npz")):
         with pytest.raises(ValueError, match=match):
-            offline.read_reply(tmp_path / name)
+            replyfiles.read_reply(tmp_path / name)
 
 
 def test_summary_lines_of_each_status():
-    lines = offline.summarize_reply(fake_reply("s1"))
+    lines = summary.summarize_reply(fake_reply("s1"))
     text = "\n".join(lines)
     assert lines[0] == "status        solved   (id s1)"
     assert "horizon       6.000 s   sequence: capture 0.00-3.00 s, align 3.00-6.00 s" in text
@@ -390,17 +454,60 @@ def test_summary_lines_of_each_status():
     assert "axial 1200.0/3000 N (40 %)" in text and "torsion 20.0/1000 N m (2 %)" in text
     assert "solve time    0.042 s, build 0.800 s, 17 iterations, hermite-simpson, 20 intervals" in text
     assert "verification  state error 1.00e-07 (rad, rad/s)" in text and text.endswith("passed")
-    inf = offline.summarize_reply(fake_plan({"id": "inf-2"}))
-    assert inf[0].startswith("status        infeasible") and "reason        torque: needs 5.1" in inf[1]
-    err = offline.summarize_reply({"status": "error", "error": {"code": "invalid_request", "message": "must be 6 numbers",
-                                                                "field": "start.pose"}})
-    assert err[1] == "error         invalid_request [field start.pose]: must be 6 numbers"
+    inf = summary.summarize_reply(fake_plan({"id": "infeasible"}))
+    assert inf[0].startswith("status        infeasible") and "reason        fake: the torque limit" in inf[1]
+    # A refused request: what the planner's reply carries (no solve ran, nothing verified),
+    # and only the lines that apply.
+    err = summary.summarize_reply({"status": "error", "id": "r7", "reason": None, "objective": None,
+                                   "error": {"code": "invalid_request", "message": "must be 6 numbers",
+                                             "field": "start.pose"},
+                                   "verification": {"max_state_error": None, "max_limit_violation": None},
+                                   "solver": {"status": None, "iterations": 0, "solve_time": 0.0}})
+    assert err == ["status        error   (id r7)",
+                   "error         invalid_request [field start.pose]: must be 6 numbers"]
+
+
+def test_violations_print_with_their_units():
+    ver = {"max_state_error": 1e-7, "max_limit_violation": 0.05, "passed": False,
+           "limit_violations": {"torque": 0.05, "speed": 0.0, "stroke_min": 0.01, "singularity": 0.2},
+           "worst": {"torque": {"value": 4.2, "limit": 4.0, "leg": 3, "t": 1.25},
+                     "speed": {"value": 1.0, "limit": 2.0, "leg": 1, "t": 0.0},
+                     "stroke_min": {"value": 0.396, "limit": 0.4, "leg": 2, "t": 3.0},
+                     "singularity": {"value": 0.08, "limit": 0.1, "leg": None, "t": 2.5}}}
+    line = summary.verification_line(ver)
+    assert "limit violation 5.00e-02 (relative)" in line
+    assert "torque 4.2 N m > 4 N m (+5 %, leg 3, t 1.25 s)" in line
+    assert "stroke_min 0.396 m < 0.4 m (-1 %, leg 2, t 3.00 s)" in line
+    assert "singularity 0.08 det ratio < 0.1 det ratio (-20 %, t 2.50 s)" in line
+    assert "speed" not in line and line.endswith("FAILED")
+
+
+def test_summary_csv_headers_carry_units_and_old_files_read_back(tmp_path):
+    rows = [summary.summary_row(cases_mod.Case("c1", "x", "{}", req("c1", start={
+        "pose": [0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+        "velocity": [-0.1, 0.0, 0.0, math.radians(0.2), math.radians(0.2) / math.sqrt(2),
+                     math.radians(0.2) / math.sqrt(2)]})), fake_reply("c1"))]
+    p = summary.write_summary(rows, tmp_path / "summary.csv")
+    with p.open(newline="") as fh:
+        header = next(csv.reader(fh))
+    assert header[:2] == ["case", "status"] and "horizon [s]" in header and "tau_peak [N m]" in header
+    assert all("[" in h for h in header if h not in ("case", "status", "code", "detail", "kind",
+                                                     "iterations", "passed", "file"))
+    back = summary.read_summary(p)
+    assert back[0]["horizon"] == 6.0 and back[0]["case"] == "c1"
+    # An --rate of 0.2 deg/s: 0.2 about x and 0.2 combined about y, z; |omega| is 0.2 sqrt 2.
+    assert back[0]["roll_rate_deg_s"] == pytest.approx(0.2) and back[0]["tilt_rate_deg_s"] == pytest.approx(0.2)
+    assert back[0]["rate_deg_s"] == pytest.approx(0.2 * math.sqrt(2))
+    old = tmp_path / "old.csv"
+    old.write_text("case,status,horizon,tau_peak,closing_speed\nc1,solved,6.0,1.1,0.1\n")
+    assert summary.read_summary(old) == [{"case": "c1", "status": "solved", "horizon": 6.0, "tau_peak": 1.1,
+                                         "closing_speed": 0.1}]
 
 
 def test_peaks_fall_back_to_the_arrays():
     r = fake_reply()
     del r["peaks"]
-    p = offline.reply_peaks(r)
+    p = summary.reply_peaks(r)
     np.testing.assert_allclose(p["tau"], np.max(np.abs(r["tau"]), axis=0))
     assert p["interface"]["axial"] == pytest.approx(1200.0)
 
@@ -432,15 +539,16 @@ def test_plot_envelope_from_a_summary(tmp_path):
         rows.append({"case": f"c{i}", "status": "solved" if (v, m) != (0.1, 25000) else "infeasible",
                      "closing_speed": v, "payload_mass": float(m), "lateral_offset": 0.1 * (i % 2),
                      "lateral_speed": 0.04, "tilt_deg": 4.0 * (i % 2), "roll_deg": 0.0, "rate_deg_s": 0.2})
-    offline.write_summary(rows, tmp_path / "summary.csv")
-    p = plot_envelope(offline.read_summary(tmp_path / "summary.csv"), tmp_path / "env.png")
+    summary.write_summary(rows, tmp_path / "summary.csv")
+    p = plot_envelope(summary.read_summary(tmp_path / "summary.csv"), tmp_path / "env.png")
     assert png_size(p) == (1800, 1350)
     with pytest.raises(ValueError, match="contact conditions"):
         plot_envelope([{"case": "x", "status": "solved"}], tmp_path / "y.png")
 
 
 def test_matplotlib_is_not_imported_by_the_offline_machinery():
-    code = "import sys, planner.offline, planner.plot; print('matplotlib' in sys.modules)"
+    code = ("import sys, planner.cases, planner.replyfiles, planner.summary, planner.envelope, service.batch, "
+            "planner.plot; print('matplotlib' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.stdout.strip() == "False", r.stderr
 
@@ -454,8 +562,8 @@ def test_envelope_grid_spans_every_combination():
         got.append((closing_speed, lateral_offset, lateral_speed, misalignment, rates, payload_mass, kind))
         return {"kind": kind, "start": {"pose": [0.5, *lateral_offset, *misalignment]}}
 
-    grid = offline.EnvelopeGrid(azimuth=(0.0, 90.0))
-    reqs = offline.envelope_cases(grid, contact_request, model={"tau_max": 5.0}, request_grid={"intervals": 20})
+    grid = envelope.EnvelopeSweep(azimuth=(0.0, 90.0))
+    reqs = envelope.envelope_cases(grid, contact_request, model={"tau_max": 5.0}, request_grid={"intervals": 20})
     assert grid.size() == 2 * 2 * 2 * 2 * 2 * 2 * 2 * 3 == len(reqs) == 384
     assert len({r["id"] for r in reqs}) == len(reqs)
     assert all(r["model"] == {"tau_max": 5.0} and r["grid"] == {"intervals": 20} for r in reqs)
@@ -473,7 +581,7 @@ def test_envelope_grid_spans_every_combination():
 
 
 def test_write_cases_is_json_lines(tmp_path):
-    p = offline.write_cases([{"kind": "capture", "id": "a"}, {"kind": "align"}], tmp_path / "c.jsonl")
-    assert [c.name for c in offline.load_cases(p)] == ["a", "line-0002"]
+    p = cases_mod.write_cases([{"kind": "capture", "id": "a"}, {"kind": "align"}], tmp_path / "c.jsonl")
+    assert [c.name for c in cases_mod.load_cases(p)] == ["a", "line-0002"]
     with pytest.raises(ValueError):
-        offline.write_cases([{"x": float("nan")}], tmp_path / "d.jsonl")
+        cases_mod.write_cases([{"x": float("nan")}], tmp_path / "d.jsonl")

@@ -163,3 +163,32 @@ def test_a_plan_function_that_cannot_be_imported_fails_the_start():
     p = WorkerPool(1, plan="service.testing:no_such_plan")
     with pytest.raises(PoolError, match="no function"):
         p.start()
+
+
+def test_a_batch_job_is_clocked_from_when_a_ready_worker_takes_it(pool):
+    """from_start: the budget runs from the start of the solve, not from the arrival; a
+    service request with the same budget times out in the queue instead (test above)."""
+    rec = Recorder()
+    assert submit(pool, rec, "sleep:1.0", timeout=10)
+    assert pool.submit(job("echo", timeout=0.3), rec.done("echo"), from_start=True)
+    got = rec.wait("sleep:1.0", "echo")
+    ok, body = reply_of(got["echo"])
+    assert ok and body["status"] == "solved"
+    assert got["echo"].wait_time >= 0.3  # it did wait longer than its budget for the worker
+    assert body["budget"] == pytest.approx(0.3, abs=1e-9)  # and still got all of it
+
+
+def test_kill_after_is_a_hard_limit_from_the_start_of_the_solve(pool):
+    """A hung job is killed at kill_after; the next one, queued while the replacement worker
+    starts (seconds on a loaded machine), is not charged that start."""
+    rec = Recorder()
+    assert pool.submit(job("hang", timeout=60), rec.done("hang"), from_start=True, kill_after=0.5)
+    assert pool.submit(job("sleep:0.2", timeout=60), rec.done("sleep:0.2"), from_start=True, kill_after=0.5)
+    got = rec.wait("hang", "sleep:0.2")
+    ok, body = reply_of(got["hang"])
+    assert not ok and body["error"]["code"] == "timeout"
+    assert "hard limit of 0.5 s" in body["error"]["message"] and body["id"] == "hang"
+    ok, body = reply_of(got["sleep:0.2"])
+    assert ok and body["status"] == "solved"
+    with pytest.raises(ValueError, match="kill_after must be positive"):
+        pool.submit(job("x"), rec.done("x"), kill_after=0.0)
