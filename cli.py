@@ -2,35 +2,43 @@
 """dockplan command line: plan, batch, envelope, check, model, serve, query, bench.
 
 Run ``python cli.py --help`` (or ``dockplan --help`` once installed) and ``... COMMAND --help``.
-Every command is a thin layer over a library function (planner.api, planner.offline,
-planner.verify, models, service), imported only when the command runs, so ``--help`` and the
+Each command is a pair here: ``add_<command>(sub)``, its parser, right above
+``cmd_<command>(args)``, its handler, a thin layer over a library function (planner.api,
+planner.cases / replyfiles / summary / envelope, planner.verify, models, service.batch,
+service.serve, service.client), imported only when the command runs, so ``--help`` and the
 ``model`` commands never build a solver.
 
 Exit codes (what scripts can rely on):
 
 ===  ========================================================================================
 0    solved (plan, query); done (batch, envelope, model, bench); the plan passed (check)
-2    invalid input: bad options or vectors, an unreadable file, a request refused as
-     ``invalid_request``, a parameter override refused
+2    invalid input: bad options or vectors, an unreadable file, an output that cannot be
+     written, a request refused as ``invalid_request``, a parameter override refused, an
+     address already in use (serve), an optional part not installed (``dockplan[plot]``)
 3    infeasible (plan, query: no plan within the limits); check: the plan did not pass
-4    error: ``solver_failed``, ``timeout``, ``busy``, ``internal``, or a part not available
+4    error: ``solver_failed``, ``timeout``, ``busy``, ``internal``, or no service answered
 130  interrupted (Ctrl-C); a batch keeps every result finished before
 ===  ========================================================================================
 """
 from __future__ import annotations
 
 import argparse
+import ast
 import contextlib
+import errno
+import functools
+import inspect
 import json
 import logging
 import math
 import os
+import socket
 import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INVALID", "EXIT_INFEASIBLE", "EXIT_ERROR",
-           "EXIT_INTERRUPTED", "exit_code"]
+           "EXIT_INTERRUPTED", "exit_code", "CLIError", "format_bench_table"]
 
 log = logging.getLogger("dockplan.cli")
 
@@ -42,10 +50,11 @@ EXIT_INTERRUPTED = 130
 
 EXIT_CODES_HELP = """exit codes:
   0    solved (plan, query); done (batch, envelope, model, bench); passed (check)
-  2    invalid input: bad options or vectors, unreadable file, request refused as
-       invalid_request, parameter override refused
+  2    invalid input: bad options or vectors, unreadable file, output not writable, request
+       refused as invalid_request, parameter override refused, address in use (serve),
+       optional part not installed (dockplan[plot])
   3    infeasible: no plan within the limits (plan, query); check: the plan did not pass
-  4    error: solver_failed, timeout, busy, internal, or a part not available
+  4    error: solver_failed, timeout, busy, internal, or no service answered
   130  interrupted (Ctrl-C); a batch keeps what is done and resumes on rerun
 units: SI (m, s, kg, N, N m), angles in radians unless an option says deg; vectors in the
 base frame B (x the docking axis towards the target); velocity is (v, omega), acceleration
@@ -61,9 +70,12 @@ _VECTORS = {
     "--alpha": (6, "alpha_1..alpha_6 [rad]"),
     "--wrench": (6, "F_x, F_y, F_z [N], M_x, M_y, M_z [N m] about the ring centre, in B, applied by the target to the ring"),
 }
-# List options of the envelope grid (any count >= 1).
+# List options of the envelope sweep (any count >= 1).
 _LISTS = ("--closing-speed", "--lateral-offset", "--lateral-speed", "--azimuth", "--tilt",
           "--tilt-azimuth", "--roll", "--rate", "--payload-mass")
+# Formats of a plot (matplotlib's savefig by suffix).
+_PLOT_FORMATS = (".png", ".svg", ".pdf")
+_PLOT_EXTRA = "install dockplan[plot] (pip install 'dockplan[plot]') for plots"
 
 
 class CLIError(Exception):
@@ -89,9 +101,8 @@ def exit_code(reply: Mapping[str, Any]) -> int:
 # Option types
 # --------------------------------------------------------------------------------------------
 def _numbers(text: str, what: str) -> list[float]:
-    parts = [s.strip() for s in text.split(",")]
     out = []
-    for s in parts:
+    for s in (s.strip() for s in text.split(",")):
         try:
             v = float(s)
         except ValueError:
@@ -124,14 +135,21 @@ def _list_type(unit: str) -> Callable[[str], tuple[float, ...]]:
     return parse
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
-    return v
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {v}")
+        return v
+
+    parse.__name__ = "integer"
+    return parse
+
+
+_positive_int = _int_at_least(1)
 
 
 def _positive_float(text: str) -> float:
@@ -150,7 +168,7 @@ def _setting(text: str) -> tuple[str, Any]:
         raise argparse.ArgumentTypeError(f"expected name=value (e.g. tau_max=5 or g=[0,0,-9.81]), got {text!r}")
     try:
         v = json.loads(value, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
-    except ValueError:
+    except (ValueError, RecursionError):
         raise argparse.ArgumentTypeError(f"the value of {name.strip()!r} must be a JSON number or list, "
                                          f"got {value!r}") from None
     return name.strip(), v
@@ -174,11 +192,18 @@ def _join_negative_values(argv: list[str]) -> list[str]:
 
 
 # --------------------------------------------------------------------------------------------
-# Parser
+# Option groups shared by commands
 # --------------------------------------------------------------------------------------------
 class _Formatter(argparse.RawDescriptionHelpFormatter):
     def __init__(self, prog):
         super().__init__(prog, max_help_position=34)
+
+
+@functools.cache
+def _service_settings() -> dict[str, Any]:
+    """service/settings.toml (the defaults the help texts state)."""
+    from service.settings import settings
+    return settings()
 
 
 def _model_options(p: argparse.ArgumentParser) -> None:
@@ -186,250 +211,50 @@ def _model_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--model-file", metavar="FILE", dest="model_file",
                    help="parameter file (TOML, the format of models/default.toml) instead of the default")
     g.add_argument("--set", metavar="NAME=VALUE", dest="set", action="append", type=_setting, default=[],
-                   help="override one parameter by its model.md name, SI units / rad, value as JSON "
-                        "(e.g. --set tau_max=5 --set g=[0,0,-9.81]); repeatable; wins over the "
-                        "file and over a request's own 'model'")
+                   help="override one parameter by its name (models/MODEL.md, 'model info'), SI units / "
+                        "rad, value as JSON (e.g. --set tau_max=5 --set g=[0,0,-9.81]); repeatable; wins "
+                        "over the file and over a request's own 'model'")
 
 
-def _grid_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("transcription (override the request's 'grid')")
+def _transcription_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("transcription and budget (override the request's 'grid' and 'timeout')")
     g.add_argument("--intervals", type=_positive_int, metavar="N",
                    help="collocation intervals per phase")
     g.add_argument("--method", metavar="NAME",
                    help="transcription: hermite-simpson or legendre-gauss-radau (see the request schema)")
     g.add_argument("--timeout", type=_positive_float, metavar="S",
-                   help="wall-clock budget per solve [s] (replaces the request's 'timeout')")
+                   help="wall-clock budget of each solve [s] (replaces the request's 'timeout'; "
+                        f"without either: {_service_settings()['pool']['default_timeout']:g} s on a service "
+                        "and in a batch)")
 
 
-def _service_options(p: argparse.ArgumentParser, *, listen: bool) -> None:
-    g = p.add_argument_group("Zenoh")
+def _zenoh_options(p: argparse.ArgumentParser, *, listen: bool, title: str = "Zenoh") -> argparse._ArgumentGroup:
+    """--mode, --connect, --listen (where a session listens), --config, --prefix: the Zenoh
+    session flags of every command that opens one, mapped onto the Zenoh config."""
+    z = _service_settings()["zenoh"]
+    g = p.add_argument_group(title)
+    modes = ("peer", "client", "router") if listen else ("peer", "client")
+    g.add_argument("--mode", choices=modes, default=None,
+                   help="Zenoh session mode (default: " + (
+                       "peer, or client when only --connect is given)" if listen else "client)"))
     g.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
-                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+                   help="endpoint of a planner or router to connect to, e.g. tcp/127.0.0.1:7447 "
+                        "(repeatable; default " + (
+                            "none)" if listen else f"{_service_settings()['client']['connect']}, the embedded service)"))
     if listen:
         g.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
-                       help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    g.add_argument("--mode", choices=("peer", "client", "router"), default=None,
-                   help="Zenoh session mode (default: the service's default)")
-    g.add_argument("--config", metavar="FILE", help="Zenoh configuration file (json5), passed through")
+                       help=f"endpoint to listen on (repeatable; default {z['default_listen']} when "
+                            "neither --listen nor --connect is given)")
+    g.add_argument("--config", metavar="FILE",
+                   help="Zenoh configuration file (json5), passed through; the flags above go on top")
     g.add_argument("--prefix", metavar="KEY", default=None,
-                   help="key prefix of the planner, e.g. dockplan/port1 (default: dockplan)")
+                   help=f"key prefix of the planner, e.g. dockplan/port1 (default {z['prefix']})")
+    return g
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argparse parser of every command."""
-    top = argparse.ArgumentParser(
-        prog="dockplan", formatter_class=_Formatter,
-        description="Minimum-torque capture, alignment and retraction plans for the 6-RUPU "
-                    "docking manipulator (CasADi + Ipopt), offline or as a Zenoh service.",
-        epilog=EXIT_CODES_HELP)
-    top.add_argument("-v", "--verbose", action="count", default=0, help="more log output on stderr (-vv: debug)")
-    top.add_argument("--model-file", metavar="FILE", dest="g_model_file",
-                     help="parameter file for every command that uses the model (also accepted after the command)")
-    top.add_argument("--set", metavar="NAME=VALUE", dest="g_set", action="append", type=_setting, default=[],
-                     help="parameter override, SI / rad, value as JSON, repeatable (also accepted after "
-                          "the command, where it wins)")
-    sub = top.add_subparsers(dest="command", metavar="COMMAND")
-
-    def command(name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=help, description=description or help, formatter_class=_Formatter,
-                              epilog=EXIT_CODES_HELP)
-
-    # plan
-    p = command("plan", "plan one request (default: the embedded IDSS-corner capture, align, retract)",
-                "Plan one request and print a short summary: status, horizon [s], peak torque per "
-                "leg [N m] against tau_max, peak interface loads (axial, lateral [N], bending, "
-                "torsion [N m]) against their limits, solve time [s], verification error.")
-    p.add_argument("request", nargs="?", metavar="REQUEST.json",
-                   help="the request (api.md), '-' for stdin; omitted: planner.default_request(), an "
-                        "IDSS-corner capture of a 12 t vehicle, then align, then retract")
-    p.add_argument("-o", "--output", metavar="FILE",
-                   help="write the full reply: .json (as sent), .npz (arrays + reply_json) or .csv "
-                        "(one row per sample, other fields as '#' lines)")
-    p.add_argument("--plot", metavar="FILE.png",
-                   help="draw the plan: ring pose, leg lengths, input speeds and torques with their "
-                        "limits, interface loads with theirs (.png, .svg or .pdf)")
-    p.add_argument("--json", action="store_true", help="print the reply as JSON instead of the summary")
-    p.add_argument("--save-request", metavar="FILE",
-                   help="also write the request as planned (after the overrides below), e.g. for "
-                        "'check --request' or to edit and plan again")
-    p.add_argument("--request-only", action="store_true",
-                   help="print the request as it would be planned (JSON) and stop, without solving")
-    _grid_options(p)
-    _model_options(p)
-    p.set_defaults(func=cmd_plan)
-
-    # batch
-    p = command("batch", "plan many requests in worker processes, resumable",
-                "Plan every case of CASES in worker processes (or on running planner services with "
-                "--via zenoh), with a progress bar. Writes DIR/<case>.json per case and "
-                "DIR/summary.csv (status, horizon [s], peak torque [N m], peak interface loads "
-                "[N, N m], solve time [s], and the contact conditions read from each request), and "
-                "prints the table. A failing case never stops the batch; rerunning skips the cases "
-                "whose result file exists; Ctrl-C stops cleanly, keeping what is done (exit 130). "
-                "Exit 0 when every case has a result, whatever its status (see summary.csv).")
-    p.add_argument("cases", metavar="CASES", help="a JSON-lines file (one request per line) or a folder of *.json requests")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="folder for the results (created)")
-    p.add_argument("-j", "--jobs", type=_positive_int, default=None, metavar="N",
-                   help="worker processes (default: the number of cores); with --via zenoh, requests "
-                        "in flight per service instance (default: each instance's worker count)")
-    p.add_argument("--kill-after", type=_positive_float, metavar="S",
-                   help="hard wall-clock limit per case [s]: a worker still busy is killed and the case "
-                        "recorded as a timeout error (the planner's own 'timeout' is softer); with "
-                        "--via zenoh, how long to wait for each reply")
-    p.add_argument("--via", choices=("local", "zenoh"), default="local",
-                   help="local worker processes (default) or running planner services over Zenoh")
-    p.add_argument("--retry-errors", action="store_true",
-                   help="plan again the cases whose result is an error (timeout, busy, solver_failed, "
-                        "internal; not invalid_request), besides the missing ones")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (it shows only on a terminal anyway)")
-    p.add_argument("--no-table", action="store_true", help="do not print the per-case table (counts only)")
-    _grid_options(p)
-    _model_options(p)
-    _service_options(p, listen=False)
-    p.set_defaults(func=cmd_batch)
-
-    # envelope
-    p = command("envelope", "build the contact-envelope sweep as a CASES file, or plot its results",
-                "Build a full-factorial grid of contact conditions (defaults: the IDSS envelope of "
-                "model.md, 192 cases) as a JSON-lines CASES file for 'batch', each request made by "
-                "planner.contact.contact_request; or, with --plot, draw which cases of a batch's "
-                "summary.csv were solved.")
-    p.add_argument("-o", "--output", metavar="CASES.jsonl", help="write the cases here")
-    p.add_argument("--plot", nargs=2, metavar=("SUMMARY.csv", "FILE.png"),
-                   help="plot the feasible cases of a batch summary instead")
-    g = p.add_argument_group("grid (comma-separated values; the sweep is every combination)")
-    g.add_argument("--closing-speed", type=_list_type("m/s"), default=(0.05, 0.10), metavar="LIST",
-                   help="closing speed at latching [m/s] (default 0.05,0.10)")
-    g.add_argument("--lateral-offset", type=_list_type("m"), default=(0.0, 0.10), metavar="LIST",
-                   help="lateral misalignment |(y_c, z_c)| [m] (default 0,0.10)")
-    g.add_argument("--lateral-speed", type=_list_type("m/s"), default=(0.0, 0.04), metavar="LIST",
-                   help="lateral speed along the offset direction [m/s], signed: + moves further out, "
-                        "- back towards the axis (default 0,0.04)")
-    g.add_argument("--azimuth", type=_list_type("deg"), default=(45.0,), metavar="LIST",
-                   help="direction of the lateral offset and speed in the y-z plane [deg from +y to +z] (default 45)")
-    g.add_argument("--tilt", type=_list_type("deg"), default=(0.0, 4.0), metavar="LIST",
-                   help="combined pitch/yaw misalignment [deg] (default 0,4)")
-    g.add_argument("--tilt-azimuth", type=_list_type("deg"), default=(45.0,), metavar="LIST",
-                   help="split of the tilt: pitch = tilt cos(a), yaw = tilt sin(a) [deg] (default 45)")
-    g.add_argument("--roll", type=_list_type("deg"), default=(0.0, 4.0), metavar="LIST",
-                   help="roll misalignment [deg] (default 0,4)")
-    g.add_argument("--rate", type=_list_type("deg/s"), default=(0.0, 0.2), metavar="LIST",
-                   help="angular rate of the target [deg/s], signed: roll rate about x, and the same "
-                        "combined pitch/yaw rate split along --tilt-azimuth (default 0,0.2)")
-    g.add_argument("--payload-mass", type=_list_type("kg"), default=(5000.0, 12000.0, 25000.0), metavar="LIST",
-                   help="captured vehicle mass [kg] (default 5000,12000,25000)")
-    g.add_argument("--kind", choices=("capture", "sequence"), default="capture",
-                   help="capture only, or capture then align then retract (default capture)")
-    _grid_options(p)
-    _model_options(p)
-    p.set_defaults(func=cmd_envelope)
-
-    # check
-    p = command("check", "re-verify a saved plan independently (re-simulation and limits)",
-                "Re-simulate a reply's plan from its start state under its own torques and re-check "
-                "every limit, independently of the solver that made it (planner.verify.check_reply). "
-                "Prints the state error (alpha [rad], alpha_dot [rad/s]), the pose error [m, rad] and "
-                "the largest limit violation. Exit 0 when it passes, 3 when it does not.")
-    p.add_argument("reply", metavar="REPLY.json", help="a reply (.json, or .npz written by plan -o)")
-    p.add_argument("--request", metavar="REQUEST.json",
-                   help="the request it answers (payload, model overrides, limits), when the reply alone does not say")
-    p.add_argument("--json", action="store_true", help="print the verification as JSON")
-    _model_options(p)
-    p.set_defaults(func=cmd_check)
-
-    # model
-    p = command("model", "the mechanism model: parameters, kinematics, dynamics (JSON output)",
-                "Evaluate the model of model.md and print JSON. Poses are (x_c, y_c, z_c [m], psi, "
-                "theta, phi [rad]) with R_BR = Rz(phi) Ry(theta) Rx(psi); velocity (v [m/s], omega "
-                "[rad/s]) and acceleration (dv/dt [m/s^2], domega/dt [rad/s^2]) in B. Negative "
-                "numbers may follow the option directly (--pose -0.1,0,0,0,0,0).")
-    msub = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND")
-
-    def mcommand(name: str, help: str, func, description: str | None = None) -> argparse.ArgumentParser:
-        q = msub.add_parser(name, help=help, description=description or help, formatter_class=_Formatter,
-                            epilog=EXIT_CODES_HELP)
-        _model_options(q)
-        q.set_defaults(func=func)
-        return q
-
-    mcommand("info", "the parameters by their model.md names, with units, and their digest", cmd_model_info,
-             "Print the parameters (SI, rad) by the names of model.md and of a request's 'model', "
-             "their units, the digest (models.Params.digest(), the reply's model_digest) and derived "
-             "values: lambda = lead/(2 pi) [m/rad], the home and retracted poses, home leg lengths [m].")
-    q = mcommand("ik", "inverse kinematics: pose -> input angles, leg lengths, joint angles", cmd_model_ik,
-                 "Closed-form inverse kinematics at a pose: alpha [rad], leg lengths [m], leg unit "
-                 "directions (B), Hooke joint angles from the x axes at base and ring [rad], whether "
-                 "the stroke and cone limits hold, and the distance from singularity.")
-    q.add_argument("--pose", type=_vector_type("--pose"), required=True, metavar="x,y,z,psi,theta,phi",
-                   help=f"ring pose: {_POSE_UNITS}")
-    q = mcommand("fk", "forward kinematics: input angles -> pose (Newton from home or a guess)", cmd_model_fk,
-                 "Forward kinematics by Newton's method from the home pose (or --guess): the pose "
-                 "continuous with it. Exit 2 when Newton does not converge (angles out of reach).")
-    q.add_argument("--alpha", type=_vector_type("--alpha"), required=True, metavar="a1,...,a6",
-                   help="input-link angles alpha_1..alpha_6 [rad] (0 at home)")
-    q.add_argument("--guess", type=_vector_type("--guess"), metavar="x,y,z,psi,theta,phi",
-                   help=f"starting pose for Newton: {_POSE_UNITS} (default home)")
-    q = mcommand("dynamics", "inverse dynamics at a pose-space state: alpha, alpha_dot, alpha_ddot, tau, M",
-                 cmd_model_dynamics,
-                 "Inverse dynamics (exact Lagrange-Euler form of model.md) at a pose-space state: the "
-                 "input-side state alpha [rad], alpha_dot [rad/s], alpha_ddot [rad/s^2], the torques "
-                 "tau [N m] the drives must supply, the inertia matrix M [kg m^2] and the interface "
-                 "load on the payload (axial, lateral [N], bending, torsion [N m]).")
-    q.add_argument("--pose", type=_vector_type("--pose"), required=True, metavar="x,y,z,psi,theta,phi",
-                   help=f"ring pose: {_POSE_UNITS}")
-    q.add_argument("--velocity", type=_vector_type("--velocity"), default=[0.0] * 6, metavar="v,omega",
-                   help="(v [m/s], omega [rad/s]) in B (default zero)")
-    q.add_argument("--acceleration", type=_vector_type("--acceleration"), default=[0.0] * 6, metavar="dv,domega",
-                   help="(dv/dt [m/s^2], domega/dt [rad/s^2]) in B (default zero)")
-    q.add_argument("--wrench", type=_vector_type("--wrench"), default=[0.0] * 6, metavar="F,M",
-                   help="(F [N], M [N m] about the ring centre), in B, applied by the target to the ring (default zero)")
-    q.add_argument("--payload", metavar="JSON|FILE",
-                   help='captured body moving with the ring, the request\'s payload object: '
-                        '{"mass": kg, "inertia": [3 principal moments] or 3x3 [kg m^2] about its centre '
-                        'of mass in R axes, "com": [m] in R}; inline JSON or a file')
-
-    # serve
-    p = command("serve", "run a planner service on Zenoh (GET <prefix>/plan, <prefix>/info)",
-                "Serve plans over Zenoh (service.serve.main). The embedded default needs no router "
-                "and no file: a peer listening on loopback.")
-    _service_options(p, listen=True)
-    p.add_argument("--workers", type=_positive_int, metavar="N",
-                   help="solver worker processes (default: the number of cores)")
-    p.add_argument("--queue", type=int, metavar="N",
-                   help="requests that may wait for a worker; one more gets an immediate 'busy' "
-                        "(default: the service's setting)")
-    p.set_defaults(func=cmd_serve)
-
-    # query
-    p = command("query", "send one request to a running planner service and print the reply",
-                "Send a request to <prefix>/plan over Zenoh (service.client.plan) and print the "
-                "summary of the reply, as 'plan' does.")
-    p.add_argument("request", nargs="?", metavar="REQUEST.json",
-                   help="the request, '-' for stdin; omitted: planner.default_request()")
-    p.add_argument("-o", "--output", metavar="FILE", help="write the reply (.json, .npz, .csv)")
-    p.add_argument("--plot", metavar="FILE.png", help="draw the plan")
-    p.add_argument("--json", action="store_true", help="print the reply as JSON instead of the summary")
-    p.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
-                   help="endpoint of a planner or router, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--prefix", metavar="KEY", default=None, help="key prefix of the planner (default: dockplan)")
-    p.add_argument("--mode", choices=("peer", "client"), default=None, help="Zenoh session mode")
-    p.add_argument("--config", metavar="FILE", help="Zenoh configuration file (json5)")
-    p.add_argument("--timeout", type=_positive_float, metavar="S",
-                   help="how long to wait for the reply [s] (default: the client's)")
-    _model_options(p)
-    p.set_defaults(func=cmd_query)
-
-    # bench
-    p = command("bench", "benchmarks of the model, the planner and the service",
-                "Run the benchmarks of models/bench.py, planner/bench.py and service/bench.py and "
-                "print their tables (times in s or ms as each column says). A section whose module "
-                "is not available is named, never estimated; exit 4 if any selected section did not run.")
-    p.add_argument("--quick", action="store_true", help="fewer repetitions and sizes (a smoke run)")
-    p.add_argument("--only", choices=("models", "planner", "service"), action="append", default=None,
-                   help="run only this section (repeatable)")
-    p.add_argument("--json", metavar="FILE", dest="json_file", help="also save the tables as JSON")
-    p.set_defaults(func=cmd_bench)
-    return top
+def _zenoh_session_kwargs(args) -> dict[str, Any]:
+    """The service.client session options given on the command line."""
+    return {k: v for k, v in (("connect", args.connect), ("mode", args.mode), ("config", args.config)) if v}
 
 
 # --------------------------------------------------------------------------------------------
@@ -448,8 +273,8 @@ def _params_and_overrides(args) -> tuple[Any, dict, dict]:
     the default (under a request's own overrides) and the --set values (over them)."""
     import models
 
-    sets = dict(list(getattr(args, "g_set", None) or []) + list(getattr(args, "set", None) or []))
-    model_file = getattr(args, "model_file", None) or getattr(args, "g_model_file", None)
+    sets = dict(list(args.g_set) + list(getattr(args, "set", [])))
+    model_file = getattr(args, "model_file", None) or args.g_model_file
     args.model_file = model_file
     try:
         base = models.load(model_file) if model_file else models.default()
@@ -468,32 +293,67 @@ def _params_and_overrides(args) -> tuple[Any, dict, dict]:
 
 def _grid_overrides(args) -> dict:
     g = {}
-    if getattr(args, "intervals", None):
+    if args.intervals:
         g["intervals"] = args.intervals
-    if getattr(args, "method", None):
+    if args.method:
         g["method"] = args.method
     return g
 
 
 def _read_request(arg: str | None) -> dict:
-    """The request object from a file, stdin ('-') or the embedded default."""
-    if arg is None:
-        try:
-            from planner import default_request
-        except ImportError:  # the package may not re-export it
-            from planner.contact import default_request
-        return default_request()
+    """The request object from a file, stdin ('-') or the embedded default; any problem with
+    the input is one line naming it (exit 2), never a traceback."""
+    from planner import default_request
     from planner.errors import InvalidRequest
     from planner.request import loads
+
+    if arg is None:
+        return default_request()
+    where = "(stdin)" if arg == "-" else repr(arg)
     try:
         data = sys.stdin.buffer.read() if arg == "-" else Path(arg).read_bytes()
     except OSError as exc:
-        raise CLIError(f"cannot read the request {arg!r}: {exc.strerror or exc}") from None
+        raise CLIError(f"cannot read the request {where}: {exc.strerror or exc}") from None
     try:
         return loads(data)
     except InvalidRequest as exc:
-        where = f" [field {exc.field}]" if exc.field else ""
-        raise CLIError(f"the request {'(stdin)' if arg == '-' else repr(arg)} is refused{where}: {exc.message}") from None
+        field = f" [field {exc.field}]" if exc.field else ""
+        raise CLIError(f"the request {where} is refused{field}: {exc.message}") from None
+    except (ValueError, TypeError, RecursionError, MemoryError) as exc:  # whatever a file holds: not a traceback
+        raise CLIError(f"the request {where} is not a readable JSON request ({type(exc).__name__}: "
+                       f"{str(exc)[:200]})") from None
+
+
+def _require_plotting() -> None:
+    """Refuse a plot before any work when matplotlib (the dockplan[plot] extra) is missing."""
+    try:
+        import matplotlib  # noqa: F401
+    except ModuleNotFoundError as exc:
+        if exc.name != "matplotlib":
+            raise
+        raise CLIError(f"--plot needs matplotlib: {_PLOT_EXTRA}") from None
+
+
+def _check_outputs(args, *, output_formats: tuple[str, ...] | None = None) -> None:
+    """Check every output file of the command before solving: format by suffix, folder
+    writable; and that plotting is installed when --plot is given. ``output_formats``: the
+    suffixes ``-o`` takes (None: ``-o`` is not a file, or not checked here)."""
+    from planner.replyfiles import check_output_path
+
+    checks = []
+    if output_formats is not None and getattr(args, "output", None):
+        checks.append(("-o", args.output, output_formats))
+    if getattr(args, "save_request", None):
+        checks.append(("--save-request", args.save_request, (".json",)))
+    if getattr(args, "plot", None):
+        checks.append(("--plot", args.plot, _PLOT_FORMATS))
+    for flag, path, formats in checks:
+        try:
+            check_output_path(path, formats)
+        except ValueError as exc:
+            raise CLIError(f"{flag} {str(path)!r}: {exc}") from None
+    if getattr(args, "plot", None):
+        _require_plotting()
 
 
 @contextlib.contextmanager
@@ -520,21 +380,22 @@ def _native_stdout_to_stderr():
 
 
 def _report_reply(reply: Mapping[str, Any], args) -> int:
-    """Print, save and draw a reply; the exit code for its status."""
-    from planner import offline
+    """Print, save and draw a reply; the exit code for its status (outputs checked before)."""
+    from planner.replyfiles import csv_meta_path, write_reply
+    from planner.summary import summarize_reply
 
-    if getattr(args, "json", False):
+    if args.json:
         _out(json.dumps(reply, separators=(",", ":")))
     else:
-        for line in offline.summarize_reply(reply):
+        for line in summarize_reply(reply):
             _out(line)
     code = exit_code(reply)
     if args.output:
         try:
-            p = offline.write_reply(reply, args.output)
+            p = write_reply(reply, args.output)
         except (OSError, ValueError) as exc:
             raise CLIError(f"-o {args.output!r}: {exc}") from None
-        extra = f" and {offline.csv_meta_path(p)}" if p.suffix.lower() == ".csv" else ""
+        extra = f" and {csv_meta_path(p)}" if p.suffix.lower() == ".csv" else ""
         _err(f"reply written to {p}{extra}")
     if args.plot:
         if isinstance(reply.get("t"), list) and len(reply["t"]) >= 2:
@@ -547,246 +408,6 @@ def _report_reply(reply: Mapping[str, Any], args) -> int:
         else:
             _err(f"no plot: the reply (status {reply.get('status')}) has no trajectory to draw")
     return code
-
-
-# --------------------------------------------------------------------------------------------
-# Commands
-# --------------------------------------------------------------------------------------------
-def cmd_plan(args) -> int:
-    _, model_base, sets = _params_and_overrides(args)
-    request = _read_request(args.request)
-    from planner import offline
-    from planner.api import plan_request
-
-    request = offline.merge_overrides(request, model=sets, model_base=model_base, timeout=args.timeout,
-                                      grid=_grid_overrides(args))
-    if args.request_only:
-        _out(_dumps_pretty(request))
-        return EXIT_OK
-    if args.save_request:
-        try:
-            Path(args.save_request).write_text(_dumps_pretty(request) + "\n")
-        except OSError as exc:
-            raise CLIError(f"--save-request {args.save_request!r}: {exc.strerror or exc}") from None
-        _err(f"request written to {args.save_request}")
-    with _native_stdout_to_stderr():
-        reply = plan_request(request)
-    return _report_reply(reply, args)
-
-
-def cmd_query(args) -> int:
-    _, model_base, sets = _params_and_overrides(args)
-    request = _read_request(args.request)
-    from planner import offline
-
-    request = offline.merge_overrides(request, model=sets, model_base=model_base)
-    client = _import_part("service.client", "the Zenoh client (service/client.py)")
-    kwargs = _zenoh_kwargs(args, client.plan)
-    if args.timeout is not None:
-        kwargs["timeout"] = args.timeout
-    try:
-        reply = client.plan(request, **kwargs)
-    except Exception as exc:  # noqa: BLE001 - the client raises with the error body
-        body = _error_body(exc)
-        if body is None:
-            raise CLIError(f"query failed: {_short(exc)}", EXIT_ERROR) from None
-        reply = body
-    return _report_reply(reply, args)
-
-
-def _short(exc: BaseException) -> str:
-    """An exception as one line, without the source location Zenoh appends to its errors."""
-    text = str(exc).split(" at /", 1)[0].strip()
-    return f"{type(exc).__name__}: {text}"
-
-
-def _error_body(exc: BaseException) -> dict | None:
-    """The api.md error reply carried by a client exception, if any."""
-    for attr in ("reply", "body", "error_reply"):
-        v = getattr(exc, attr, None)
-        if isinstance(v, Mapping) and "status" in v:
-            return dict(v)
-    to_dict = getattr(exc, "to_dict", None)
-    if callable(to_dict):
-        d = to_dict()
-        if isinstance(d, Mapping):
-            return {"status": "error", "error": dict(d)} if "code" in d else dict(d)
-    return None
-
-
-def _import_part(module: str, what: str):
-    import importlib
-    try:
-        return importlib.import_module(module)
-    except ImportError as exc:
-        raise CLIError(f"{what} is not available: {exc}", EXIT_ERROR) from None
-
-
-def _zenoh_kwargs(args, fn: Callable) -> dict:
-    """The Zenoh options the client function accepts (by its signature)."""
-    import inspect
-    try:
-        params = inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        params = {}
-    var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-    kw = {}
-    for name in ("connect", "prefix", "mode", "config"):
-        v = getattr(args, name, None)
-        if v in (None, []):
-            continue
-        if name in params or var_kw:
-            kw[name] = v
-        else:
-            raise CLIError(f"--{name} is not supported by {fn.__module__}.{fn.__name__}", EXIT_INVALID)
-    return kw
-
-
-def cmd_batch(args) -> int:
-    _, model_base, sets = _params_and_overrides(args)
-    from planner import offline
-    try:
-        cases = offline.load_cases(args.cases)
-    except (OSError, ValueError) as exc:
-        raise CLIError(str(exc)) from None
-    options = dict(model=sets, model_base=model_base, timeout=args.timeout, grid=_grid_overrides(args),
-                   progress=False if args.no_progress else None, retry_errors=args.retry_errors)
-    _err(f"batch: {len(cases)} cases from {args.cases} -> {args.output}"
-         + (" via zenoh" if args.via == "zenoh" else ""))
-    if args.via == "zenoh":
-        client = _import_part("service.client", "the Zenoh client (service/client.py)")
-        if not hasattr(client, "plan_many"):
-            raise CLIError("service.client has no plan_many: --via zenoh is not available", EXIT_ERROR)
-        session_kw = {k: v for k, v in (("connect", args.connect), ("mode", args.mode), ("config", args.config)) if v}
-        many_kw: dict[str, Any] = {}
-        if args.prefix:
-            many_kw["prefix"] = args.prefix
-        if args.jobs:
-            many_kw["per_instance"] = args.jobs
-        if args.kill_after:
-            many_kw["timeout"] = args.kill_after
-        try:
-            session_cm = client.open_session(**session_kw)
-            session = session_cm.__enter__()
-        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
-            raise CLIError(f"cannot open a Zenoh session ({_short(exc)})", EXIT_ERROR) from None
-        try:
-            def plan_many(requests):
-                return client.plan_many(requests, session=session, **many_kw)
-
-            # Chunks of a few requests per slot keep every instance busy and write results as
-            # they come, so that an interrupted remote batch resumes too.
-            result = offline.run_batch(cases, args.output, plan_many=plan_many, jobs=args.jobs or 4,
-                                       **options)
-        finally:
-            session_cm.__exit__(None, None, None)
-    else:
-        if args.connect or args.prefix or args.mode or args.config:
-            raise CLIError("--connect, --prefix, --mode and --config need --via zenoh")
-        result = offline.run_batch(cases, args.output, jobs=args.jobs or os.cpu_count() or 1,
-                                   kill_after=args.kill_after, **options)
-    if not args.no_table:
-        _out(offline.format_table(result.rows))
-    else:
-        counts = offline.status_counts(result.rows)
-        _out(f"{len(result.rows)} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
-    _out(f"summary: {result.summary}  ({len(result.planned)} planned now, {len(result.skipped)} already done"
-         + (f", {len(result.missing)} not done" if result.missing else "") + ")")
-    if result.interrupted:
-        _err(f"batch: interrupted; {len(result.missing)} cases not done; rerun the same command to resume")
-        return EXIT_INTERRUPTED
-    if result.failure:
-        _err(f"dockplan batch: error: the service did not take the batch ({result.failure}); "
-             f"{len(result.missing)} cases not done; rerun to resume")
-        return EXIT_ERROR
-    return EXIT_OK
-
-
-def cmd_envelope(args) -> int:
-    from planner import offline
-
-    if args.plot:
-        if args.output:
-            raise CLIError("give either -o CASES.jsonl (build the sweep) or --plot SUMMARY.csv FILE.png")
-        summary, png = args.plot
-        try:
-            rows = offline.read_summary(summary)
-        except OSError as exc:
-            raise CLIError(f"cannot read {summary!r}: {exc.strerror or exc}") from None
-        from planner.plot import plot_envelope
-        try:
-            p = plot_envelope(rows, png)
-        except ValueError as exc:
-            raise CLIError(f"{summary}: {exc}") from None
-        counts = offline.status_counts(rows)
-        _out(f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
-        _err(f"plot written to {p}")
-        return EXIT_OK
-    if not args.output:
-        raise CLIError("-o CASES.jsonl is required (or --plot SUMMARY.csv FILE.png)")
-    grid = offline.EnvelopeGrid(
-        closing_speed=args.closing_speed, lateral_offset=args.lateral_offset,
-        lateral_speed=args.lateral_speed, azimuth=args.azimuth, tilt=args.tilt,
-        tilt_azimuth=args.tilt_azimuth, roll=args.roll, rate=args.rate,
-        payload_mass=args.payload_mass, kind=args.kind)
-    for name in ("closing_speed", "lateral_offset", "tilt", "payload_mass"):
-        if any(v < 0 for v in getattr(grid, name)):
-            raise CLIError(f"--{name.replace('_', '-')}: values must be >= 0 (a magnitude), got {list(getattr(grid, name))}")
-    import functools
-    from planner.contact import contact_request
-    from planner.errors import InvalidRequest
-    params, model_base, sets = _params_and_overrides(args)
-    model = {**model_base, **sets}
-    # The start pose is at the home extension of the parameters in use (h_0 may be overridden).
-    contact_request = functools.partial(contact_request, params=params)
-    try:
-        reqs = offline.envelope_cases(grid, contact_request, model=model, request_grid=_grid_overrides(args),
-                                      timeout=args.timeout)
-    except InvalidRequest as exc:
-        raise CLIError(f"the grid gives an invalid request{f' [field {exc.field}]' if exc.field else ''}: {exc.message}") from None
-    p = offline.write_cases(reqs, args.output)
-    _out(f"{len(reqs)} cases written to {p}")
-    return EXIT_OK
-
-
-def cmd_check(args) -> int:
-    from planner import offline
-    from planner.errors import InvalidRequest
-
-    try:
-        reply = offline.read_reply(args.reply)
-    except OSError as exc:
-        raise CLIError(f"cannot read {args.reply!r}: {exc.strerror or exc}") from None
-    except ValueError as exc:
-        raise CLIError(str(exc)) from None
-    request = None
-    if args.request:
-        request = _read_request(args.request)
-    _, model_base, sets = _params_and_overrides(args)
-    if model_base or sets:
-        request = offline.merge_overrides(request or {}, model=sets, model_base=model_base)
-    if not (isinstance(reply.get("t"), list) and reply["t"]):
-        raise CLIError(f"{args.reply}: the reply (status {reply.get('status')}) holds no plan to check")
-    if request is None and "payload" not in reply:
-        _err("check: no --request given and the reply carries no payload: assuming no payload and the "
-             "default model (a plan made with a payload or model overrides needs its request to check)")
-    from planner.verify import check_reply
-    try:
-        with _native_stdout_to_stderr():
-            ver = check_reply(reply, request)
-    except InvalidRequest as exc:
-        where = f" [field {exc.field}]" if exc.field else ""
-        raise CLIError(f"{args.request or args.reply}: cannot check{where}: {exc.message}") from None
-    except ValueError as exc:
-        raise CLIError(f"{args.reply}: cannot check: {exc}") from None
-    if args.json:
-        _out(json.dumps(ver, separators=(",", ":"), default=_jsonable))
-    else:
-        _out(offline._verification_line(ver))
-        stored = reply.get("verification")
-        if isinstance(stored, Mapping) and "passed" in stored:
-            _out(f"(the reply itself says: {'passed' if stored['passed'] else 'FAILED'})")
-    return EXIT_OK if ver.get("passed") else EXIT_INFEASIBLE
 
 
 def _jsonable(x):
@@ -816,6 +437,446 @@ def _print_json(obj: Any) -> None:
     _out(_dumps_pretty(obj))
 
 
+def _short(exc: BaseException) -> str:
+    """An exception as one line, without the source location Zenoh appends to its errors."""
+    text = str(exc).split(" at /", 1)[0].strip()
+    return f"{type(exc).__name__}: {text}"
+
+
+# --------------------------------------------------------------------------------------------
+# plan
+# --------------------------------------------------------------------------------------------
+def add_plan(sub) -> None:
+    p = _command(sub, "plan", "plan one request (default: the embedded IDSS-corner capture, align, retract)",
+                 "Plan one request and print a short summary: status, horizon [s], peak torque per "
+                 "leg [N m] against tau_max, peak interface loads (axial, lateral [N], bending, "
+                 "torsion [N m]) against their limits, solve time [s], verification error. Outputs "
+                 "(-o, --plot, --save-request) are checked before the solve.")
+    p.add_argument("request", nargs="?", metavar="REQUEST.json",
+                   help="the request (service/API.md), '-' for stdin; omitted: planner.default_request(), "
+                        "an IDSS-corner capture of a 12 t vehicle, then align, then retract")
+    p.add_argument("-o", "--output", metavar="FILE",
+                   help="write the full reply: .json (as sent), .npz (arrays + reply_json) or .csv "
+                        "(one row per sample, headers 'name [unit]', other fields in <stem>.meta.json)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="draw the plan: ring pose, leg lengths, input speeds and torques with their "
+                        "limits, interface loads with theirs (.png, .svg or .pdf; needs dockplan[plot])")
+    p.add_argument("--json", action="store_true", help="print the reply as JSON instead of the summary")
+    p.add_argument("--save-request", metavar="FILE.json",
+                   help="also write the request as planned (after the overrides below), e.g. for "
+                        "'check --request' or to edit and plan again")
+    p.add_argument("--request-only", action="store_true",
+                   help="print the request as it would be planned (JSON) and stop, without solving")
+    _transcription_options(p)
+    _model_options(p)
+    p.set_defaults(func=cmd_plan)
+
+
+def cmd_plan(args) -> int:
+    from planner.cases import merge_overrides
+    from planner.replyfiles import REPLY_FORMATS
+
+    _, model_base, sets = _params_and_overrides(args)
+    request = merge_overrides(_read_request(args.request), model=sets, model_base=model_base,
+                              timeout=args.timeout, grid=_grid_overrides(args))
+    if args.request_only:
+        _out(_dumps_pretty(request))
+        return EXIT_OK
+    _check_outputs(args, output_formats=REPLY_FORMATS)
+    if args.save_request:
+        try:
+            Path(args.save_request).write_text(_dumps_pretty(request) + "\n")
+        except OSError as exc:
+            raise CLIError(f"--save-request {args.save_request!r}: {exc.strerror or exc}") from None
+        _err(f"request written to {args.save_request}")
+    from planner.api import plan_request
+
+    with _native_stdout_to_stderr():
+        reply = plan_request(request)
+    return _report_reply(reply, args)
+
+
+# --------------------------------------------------------------------------------------------
+# query
+# --------------------------------------------------------------------------------------------
+def add_query(sub) -> None:
+    cs = _service_settings()["client"]
+    p = _command(sub, "query", "send one request to a running planner service and print the reply",
+                 "Send a request to <prefix>/plan over Zenoh (service.client.plan) and print the "
+                 "summary of the reply, as 'plan' does. Outputs are checked before the request is sent.")
+    p.add_argument("request", nargs="?", metavar="REQUEST.json",
+                   help="the request, '-' for stdin; omitted: planner.default_request()")
+    p.add_argument("-o", "--output", metavar="FILE", help="write the reply (.json, .npz, .csv)")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the plan (.png, .svg or .pdf; needs dockplan[plot])")
+    p.add_argument("--json", action="store_true", help="print the reply as JSON instead of the summary")
+    p.add_argument("--wait", type=_positive_float, metavar="S",
+                   help=f"how long to wait for the reply [s] (default {cs['timeout']:g} s, service/settings.toml "
+                        "client.timeout); the solve's own budget is --timeout")
+    _transcription_options(p)
+    _zenoh_options(p, listen=False)
+    _model_options(p)
+    p.set_defaults(func=cmd_query)
+
+
+def cmd_query(args) -> int:
+    from planner.cases import merge_overrides
+    from planner.replyfiles import REPLY_FORMATS
+
+    _, model_base, sets = _params_and_overrides(args)
+    request = merge_overrides(_read_request(args.request), model=sets, model_base=model_base,
+                              timeout=args.timeout, grid=_grid_overrides(args))
+    _check_outputs(args, output_formats=REPLY_FORMATS)
+    from service import client
+
+    try:
+        reply = client.plan(request, timeout=args.wait, prefix=args.prefix, **_zenoh_session_kwargs(args))
+    except client.ServiceError as exc:  # an error reply, or nobody answered: report it as a reply
+        reply = exc.to_dict()
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types (no route, bad endpoint)
+        raise CLIError(f"query failed: {_short(exc)}", EXIT_ERROR) from None
+    rid = request.get("id")
+    if isinstance(rid, str) and reply.get("id") is None:
+        reply = {**reply, "id": rid}  # a refusal before the id was read: the request's own id
+    return _report_reply(reply, args)
+
+
+# --------------------------------------------------------------------------------------------
+# batch
+# --------------------------------------------------------------------------------------------
+def add_batch(sub) -> None:
+    cs = _service_settings()["client"]
+    p = _command(sub, "batch", "plan many requests in worker processes, resumable",
+                 "Plan every case of CASES in local worker processes (--via local, the service's "
+                 "worker pool) or on running planner services (--via zenoh). Writes DIR/<case>.json "
+                 "per case, DIR/requests/<case>.json (the request as planned) and DIR/summary.csv "
+                 "(status, horizon [s], peak torque [N m], peak interface loads [N, N m], solve time "
+                 "[s], the contact conditions read from each request; every header with its unit), "
+                 "and prints the table. Progress goes to stderr: a bar on a terminal, one line per "
+                 "case otherwise. A failing case never stops the batch; rerunning skips the cases "
+                 "whose result file exists; Ctrl-C stops cleanly, keeping what is done (exit 130). "
+                 "Exit 0 when every case has a result, whatever its status (see summary.csv).")
+    p.add_argument("cases", metavar="CASES", help="a JSON-lines file (one request per line) or a folder of *.json requests")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="folder for the results (created)")
+    p.add_argument("--via", choices=("local", "zenoh"), default="local",
+                   help="local worker processes (default) or running planner services over Zenoh")
+    p.add_argument("--retry-errors", action="store_true",
+                   help="plan again the cases whose result is an error (timeout, busy, solver_failed, "
+                        "internal; not invalid_request), besides the missing ones")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar or progress lines on stderr")
+    p.add_argument("--no-table", action="store_true", help="do not print the per-case table (counts only)")
+    g = p.add_argument_group("--via local")
+    g.add_argument("-j", "--jobs", type=_positive_int, default=None, metavar="N",
+                   help="worker processes (default: the number of cores)")
+    g.add_argument("--kill-after", type=_positive_float, metavar="S",
+                   help="hard wall-clock limit per case [s], from when a ready worker takes it: a worker "
+                        "still busy is killed and the case recorded as a timeout error (default: the "
+                        f"case's budget plus {_service_settings()['pool']['kill_grace']:g} s; the budget, "
+                        "--timeout, is what the planner stops itself at)")
+    _transcription_options(p)
+    _model_options(p)
+    g = _zenoh_options(p, listen=False, title="--via zenoh")
+    g.add_argument("--per-instance", type=_positive_int, metavar="N",
+                   help="requests in flight per service instance (default: each instance's worker count)")
+    g.add_argument("--wait", type=_positive_float, metavar="S",
+                   help=f"how long to wait for each reply [s] (default {cs['timeout']:g} s, client.timeout)")
+    p.set_defaults(func=cmd_batch)
+
+
+_LOCAL_ONLY = ("jobs", "kill_after")
+_ZENOH_ONLY = ("per_instance", "wait", "connect", "mode", "config", "prefix")
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def cmd_batch(args) -> int:
+    from planner.cases import load_cases
+    from planner.summary import format_table, status_counts
+    from service import batch
+
+    wrong = [n for n in (_LOCAL_ONLY if args.via == "zenoh" else _ZENOH_ONLY) if getattr(args, n) not in (None, [])]
+    if wrong:
+        other = "local" if args.via == "zenoh" else "zenoh"
+        raise CLIError(f"{', '.join(map(_flag, wrong))} apply only to --via {other}"
+                       + (" (with --via zenoh: --per-instance for requests in flight, --wait for the reply wait)"
+                          if args.via == "zenoh" else ""))
+    _, model_base, sets = _params_and_overrides(args)
+    try:
+        cases = load_cases(args.cases)
+    except (OSError, ValueError) as exc:
+        raise CLIError(str(exc)) from None
+    options = dict(model=sets, model_base=model_base, timeout=args.timeout, grid=_grid_overrides(args),
+                   progress=False if args.no_progress else None, retry_errors=args.retry_errors)
+    _err(f"batch: {len(cases)} cases from {args.cases} -> {args.output}" + (" via zenoh" if args.via == "zenoh" else ""))
+    if args.via == "zenoh":
+        from service import client
+
+        try:
+            session_cm = client.open_session(**_zenoh_session_kwargs(args))
+            session = session_cm.__enter__()
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
+            raise CLIError(f"cannot open a Zenoh session ({_short(exc)})", EXIT_ERROR) from None
+        try:
+            def plan_many(requests):
+                return client.plan_many(requests, session=session, prefix=args.prefix,
+                                        per_instance=args.per_instance, timeout=args.wait)
+
+            # Chunks of a few requests per slot keep every instance busy and write results as
+            # they come, so that an interrupted remote batch resumes too.
+            result = batch.run_remote_batch(cases, args.output, plan_many, chunk=_REMOTE_CHUNK, **options)
+        finally:
+            session_cm.__exit__(None, None, None)
+    else:
+        result = batch.run_batch(cases, args.output, jobs=args.jobs, kill_after=args.kill_after, **options)
+    if not args.no_table:
+        _out(format_table(result.rows))
+    else:
+        counts = status_counts(result.rows)
+        _out(f"{len(result.rows)} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    _out(f"summary: {result.summary}  ({len(result.planned)} planned now, {len(result.skipped)} already done"
+         + (f", {len(result.missing)} not done" if result.missing else "") + ")")
+    if result.interrupted:
+        _err(f"batch: interrupted; {len(result.missing)} cases not done; rerun the same command to resume")
+        return EXIT_INTERRUPTED
+    if result.failure:
+        what = "the service did not take the batch" if args.via == "zenoh" else "the batch stopped"
+        _err(f"dockplan batch: error: {what} ({result.failure}); "
+             f"{len(result.missing)} cases not done; rerun to resume")
+        return EXIT_ERROR
+    return EXIT_OK
+
+
+# Requests handed to plan_many at a time with --via zenoh: enough to keep a few instances'
+# workers busy, few enough that results are written (and resumable) as they come. assumed.
+_REMOTE_CHUNK = 16
+
+
+# --------------------------------------------------------------------------------------------
+# envelope
+# --------------------------------------------------------------------------------------------
+def add_envelope(sub) -> None:
+    p = _command(sub, "envelope", "build the contact-envelope sweep as a CASES file, or plot its results",
+                 "Build a full-factorial sweep of contact conditions (defaults: the IDSS envelope of "
+                 "models/MODEL.md, 192 cases) as a JSON-lines CASES file for 'batch', each request made "
+                 "by planner.contact.contact_request; or, with --plot, draw which cases of a batch's "
+                 "summary.csv were solved.")
+    p.add_argument("-o", "--output", metavar="CASES.jsonl", help="write the cases here")
+    p.add_argument("--plot", nargs=2, metavar=("SUMMARY.csv", "FILE.png"),
+                   help="plot the feasible cases of a batch summary instead (needs dockplan[plot])")
+    g = p.add_argument_group("sweep (comma-separated values; the sweep is every combination)")
+    g.add_argument("--closing-speed", type=_list_type("m/s"), default=(0.05, 0.10), metavar="LIST",
+                   help="closing speed at latching [m/s] (default 0.05,0.10)")
+    g.add_argument("--lateral-offset", type=_list_type("m"), default=(0.0, 0.10), metavar="LIST",
+                   help="lateral misalignment |(y_c, z_c)| [m] (default 0,0.10)")
+    g.add_argument("--lateral-speed", type=_list_type("m/s"), default=(0.0, 0.04), metavar="LIST",
+                   help="lateral speed along the offset direction [m/s], signed: + moves further out, "
+                        "- back towards the axis (default 0,0.04)")
+    g.add_argument("--azimuth", type=_list_type("deg"), default=(45.0,), metavar="LIST",
+                   help="direction of the lateral offset and speed in the y-z plane [deg from +y to +z] (default 45)")
+    g.add_argument("--tilt", type=_list_type("deg"), default=(0.0, 4.0), metavar="LIST",
+                   help="combined pitch/yaw misalignment [deg] (default 0,4)")
+    g.add_argument("--tilt-azimuth", type=_list_type("deg"), default=(45.0,), metavar="LIST",
+                   help="split of the tilt: pitch = tilt cos(a), yaw = tilt sin(a) [deg] (default 45)")
+    g.add_argument("--roll", type=_list_type("deg"), default=(0.0, 4.0), metavar="LIST",
+                   help="roll misalignment [deg] (default 0,4)")
+    g.add_argument("--rate", type=_list_type("deg/s"), default=(0.0, 0.2), metavar="LIST",
+                   help="angular rate of the target [deg/s], signed: this roll rate about x and this "
+                        "combined pitch/yaw rate split along --tilt-azimuth, so |omega| = sqrt(2) |rate| "
+                        "(summary.csv: roll_rate_deg_s, tilt_rate_deg_s, and rate_deg_s = |omega|) "
+                        "(default 0,0.2)")
+    g.add_argument("--payload-mass", type=_list_type("kg"), default=(5000.0, 12000.0, 25000.0), metavar="LIST",
+                   help="captured vehicle mass [kg] (default 5000,12000,25000)")
+    g.add_argument("--kind", choices=("capture", "sequence"), default="capture",
+                   help="capture only, or capture then align then retract (default capture)")
+    _transcription_options(p)
+    _model_options(p)
+    p.set_defaults(func=cmd_envelope)
+
+
+def cmd_envelope(args) -> int:
+    from planner.summary import read_summary, status_counts
+
+    if args.plot:
+        if args.output:
+            raise CLIError("give either -o CASES.jsonl (build the sweep) or --plot SUMMARY.csv FILE.png")
+        summary, png = args.plot
+        from planner.replyfiles import check_output_path
+        try:
+            check_output_path(png, _PLOT_FORMATS)
+        except ValueError as exc:
+            raise CLIError(f"--plot {png!r}: {exc}") from None
+        _require_plotting()
+        try:
+            rows = read_summary(summary)
+        except OSError as exc:
+            raise CLIError(f"cannot read {summary!r}: {exc.strerror or exc}") from None
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise CLIError(f"{summary!r} is not a summary.csv ({exc})") from None
+        from planner.plot import plot_envelope
+        try:
+            p = plot_envelope(rows, png)
+        except ValueError as exc:
+            raise CLIError(f"{summary}: {exc}") from None
+        counts = status_counts(rows)
+        _out(f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+        _err(f"plot written to {p}")
+        return EXIT_OK
+    if not args.output:
+        raise CLIError("-o CASES.jsonl is required (or --plot SUMMARY.csv FILE.png)")
+    from planner.envelope import EnvelopeSweep, envelope_cases
+
+    sweep = EnvelopeSweep(
+        closing_speed=args.closing_speed, lateral_offset=args.lateral_offset,
+        lateral_speed=args.lateral_speed, azimuth=args.azimuth, tilt=args.tilt,
+        tilt_azimuth=args.tilt_azimuth, roll=args.roll, rate=args.rate,
+        payload_mass=args.payload_mass, kind=args.kind)
+    for name in ("closing_speed", "lateral_offset", "tilt", "payload_mass"):
+        if any(v < 0 for v in getattr(sweep, name)):
+            raise CLIError(f"{_flag(name)}: values must be >= 0 (a magnitude), got {list(getattr(sweep, name))}")
+    from planner.cases import write_cases
+    from planner.contact import contact_request
+    from planner.errors import InvalidRequest
+
+    params, model_base, sets = _params_and_overrides(args)
+    # The start pose is at the home extension of the parameters in use (h_0 may be overridden).
+    build = functools.partial(contact_request, params=params)
+    try:
+        reqs = envelope_cases(sweep, build, model={**model_base, **sets}, request_grid=_grid_overrides(args),
+                              timeout=args.timeout)
+    except InvalidRequest as exc:
+        raise CLIError(f"the sweep gives an invalid request{f' [field {exc.field}]' if exc.field else ''}: "
+                       f"{exc.message}") from None
+    try:
+        p = write_cases(reqs, args.output)
+    except OSError as exc:
+        raise CLIError(f"-o {args.output!r}: {exc.strerror or exc}") from None
+    _out(f"{len(reqs)} cases written to {p}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------------------------
+# check
+# --------------------------------------------------------------------------------------------
+def add_check(sub) -> None:
+    p = _command(sub, "check", "re-verify a saved plan independently (re-simulation and limits)",
+                 "Re-simulate a reply's plan from its start state under its own torques and re-check "
+                 "every limit, independently of the solver that made it (planner.verify.check_reply). "
+                 "Prints the state error (alpha [rad], alpha_dot [rad/s]), the pose error [m, rad] and "
+                 "the largest limit violation, each violated limit with its value and bound in units. "
+                 "Exit 0 when it passes, 3 when it does not.")
+    p.add_argument("reply", metavar="REPLY",
+                   help="a reply as plan -o writes it: .json, .npz, or .csv with its <stem>.meta.json")
+    p.add_argument("--request", metavar="REQUEST.json",
+                   help="the request it answers (payload, model overrides, limits), when the reply alone does not say")
+    p.add_argument("--json", action="store_true", help="print the verification as JSON")
+    _model_options(p)
+    p.set_defaults(func=cmd_check)
+
+
+def cmd_check(args) -> int:
+    from planner.cases import merge_overrides
+    from planner.errors import InvalidRequest
+    from planner.replyfiles import read_reply
+    from planner.summary import verification_line
+
+    try:
+        reply = read_reply(args.reply)
+    except OSError as exc:
+        raise CLIError(f"cannot read {args.reply!r}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    request = _read_request(args.request) if args.request else None
+    _, model_base, sets = _params_and_overrides(args)
+    if model_base or sets:
+        request = merge_overrides(request or {}, model=sets, model_base=model_base)
+    if not (isinstance(reply.get("t"), list) and reply["t"]):
+        raise CLIError(f"{args.reply}: the reply (status {reply.get('status')}) holds no plan to check")
+    if request is None and "payload" not in reply:
+        _err("check: no --request given and the reply carries no payload: assuming no payload and the "
+             "default model (a plan made with a payload or model overrides needs its request to check)")
+    from planner.verify import check_reply
+
+    try:
+        with _native_stdout_to_stderr():
+            ver = check_reply(reply, request)
+    except InvalidRequest as exc:
+        where = f" [field {exc.field}]" if exc.field else ""
+        raise CLIError(f"{args.request or args.reply}: cannot check{where}: {exc.message}") from None
+    except ValueError as exc:
+        raise CLIError(f"{args.reply}: cannot check: {exc}") from None
+    if args.json:
+        _out(json.dumps(ver, separators=(",", ":"), default=_jsonable))
+    else:
+        _out(verification_line(ver))
+        stored = reply.get("verification")
+        if isinstance(stored, Mapping) and "passed" in stored:
+            _out(f"(the reply itself says: {'passed' if stored['passed'] else 'FAILED'})")
+    return EXIT_OK if ver.get("passed") else EXIT_INFEASIBLE
+
+
+# --------------------------------------------------------------------------------------------
+# model
+# --------------------------------------------------------------------------------------------
+def add_model(sub) -> None:
+    p = _command(sub, "model", "the mechanism model: parameters, kinematics, dynamics (JSON output)",
+                 "Evaluate the model of models/MODEL.md and print JSON. Poses are (x_c, y_c, z_c [m], "
+                 "psi, theta, phi [rad]) with R_BR = Rz(phi) Ry(theta) Rx(psi); velocity (v [m/s], "
+                 "omega [rad/s]) and acceleration (dv/dt [m/s^2], domega/dt [rad/s^2]) in B. Negative "
+                 "numbers may follow the option directly (--pose -0.1,0,0,0,0,0). ik, fk and dynamics "
+                 "check every limit that applies (stroke, cone, singularity margin; speed and torque "
+                 "where rates are given) in 'within_limits', and name each one violated on stderr.")
+    p.set_defaults(func=cmd_model)
+    msub = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND")
+
+    def mcommand(name: str, help: str, func, description: str) -> argparse.ArgumentParser:
+        q = msub.add_parser(name, help=help, description=description, formatter_class=_Formatter,
+                            epilog=EXIT_CODES_HELP)
+        _model_options(q)
+        q.set_defaults(func=func)
+        return q
+
+    mcommand("info", "the parameters by their names, with units, descriptions and their digest", cmd_model_info,
+             "Print the parameters (SI, rad) by the names of models/MODEL.md and of a request's "
+             "'model', their units and one-line descriptions, the digest (models.Params.digest(), "
+             "the reply's model_digest) and derived values: lambda = lead/(2 pi) [m/rad], the home "
+             "and retracted poses, home leg lengths [m].")
+    q = mcommand("ik", "inverse kinematics: pose -> input angles, leg lengths, joint angles", cmd_model_ik,
+                 "Closed-form inverse kinematics at a pose: alpha [rad], leg lengths [m], leg unit "
+                 "directions (B), Hooke joint angles from the x axes at base and ring [rad], whether "
+                 "the stroke, cone and singularity-margin limits hold, and the distance from singularity.")
+    q.add_argument("--pose", type=_vector_type("--pose"), required=True, metavar="x,y,z,psi,theta,phi",
+                   help=f"ring pose: {_POSE_UNITS}")
+    q = mcommand("fk", "forward kinematics: input angles -> pose (Newton from home or a guess)", cmd_model_fk,
+                 "Forward kinematics by Newton's method from the home pose (or --guess): the pose "
+                 "continuous with it, its leg lengths [m] and whether the stroke, cone and "
+                 "singularity-margin limits hold there. Exit 2 when Newton does not converge (angles "
+                 "out of reach).")
+    q.add_argument("--alpha", type=_vector_type("--alpha"), required=True, metavar="a1,...,a6",
+                   help="input-link angles alpha_1..alpha_6 [rad] (0 at home)")
+    q.add_argument("--guess", type=_vector_type("--guess"), metavar="x,y,z,psi,theta,phi",
+                   help=f"starting pose for Newton: {_POSE_UNITS} (default home)")
+    q = mcommand("dynamics", "inverse dynamics at a pose-space state: alpha, alpha_dot, alpha_ddot, tau, M",
+                 cmd_model_dynamics,
+                 "Inverse dynamics (exact Lagrange-Euler form of models/MODEL.md) at a pose-space state: "
+                 "the input-side state alpha [rad], alpha_dot [rad/s], alpha_ddot [rad/s^2], the torques "
+                 "tau [N m] the drives must supply, the inertia matrix M [kg m^2] and the interface "
+                 "load on the payload (axial, lateral [N], bending, torsion [N m]), each checked "
+                 "against its limit.")
+    q.add_argument("--pose", type=_vector_type("--pose"), required=True, metavar="x,y,z,psi,theta,phi",
+                   help=f"ring pose: {_POSE_UNITS}")
+    q.add_argument("--velocity", type=_vector_type("--velocity"), default=[0.0] * 6, metavar="v,omega",
+                   help="(v [m/s], omega [rad/s]) in B (default zero)")
+    q.add_argument("--acceleration", type=_vector_type("--acceleration"), default=[0.0] * 6, metavar="dv,domega",
+                   help="(dv/dt [m/s^2], domega/dt [rad/s^2]) in B (default zero)")
+    q.add_argument("--wrench", type=_vector_type("--wrench"), default=[0.0] * 6, metavar="F,M",
+                   help="(F [N], M [N m] about the ring centre), in B, applied by the target to the ring (default zero)")
+    q.add_argument("--payload", metavar="JSON|FILE",
+                   help='captured body moving with the ring, the request\'s payload object: '
+                        '{"mass": kg, "inertia": [3 principal moments] or 3x3 [kg m^2] about its centre '
+                        'of mass in R axes, "com": [m] in R}; inline JSON or a file')
+
+
 def cmd_model(args) -> int:
     raise CLIError("model: give a subcommand: info, ik, fk or dynamics (see dockplan model --help)")
 
@@ -836,36 +897,91 @@ def _units(path) -> dict[str, str]:
     return {k: v.get("unit", "") for k, v in raw.items() if isinstance(v, dict)}
 
 
+@functools.cache
+def _parameter_descriptions() -> dict[str, str]:
+    """One line per parameter: the field documentation of :class:`models.Params`."""
+    import models
+    cls = ast.parse(inspect.getsource(models.Params)).body[0]
+    out = {}
+    for field, doc in zip(cls.body, cls.body[1:]):
+        if isinstance(field, ast.AnnAssign) and isinstance(field.target, ast.Name) and \
+                isinstance(doc, ast.Expr) and isinstance(doc.value, ast.Constant) and isinstance(doc.value.value, str):
+            out[field.target.id] = " ".join(doc.value.value.split())
+    return out
+
+
 def cmd_model_info(args) -> int:
     import models
     params, _, sets = _params_and_overrides(args)
+    names = params.to_dict()
+    descriptions = _parameter_descriptions()
     _print_json({
         "file": str(Path(args.model_file).resolve() if args.model_file else models.DEFAULT_FILE),
         "overrides": sets,
         "digest": params.digest(),
-        "parameters": params.to_dict(),
+        "parameters": names,
         "units": _units(args.model_file),
+        "descriptions": {k: descriptions.get(k, "") for k in names},
         "derived": {"lambda": params.lam, "q_home": params.q_home, "q_retracted": params.q_retracted,
                     "L0": params.home_leg_lengths()},
     })
     return EXIT_OK
 
 
-def cmd_model_ik(args) -> int:
+def _limit_checks(m, q, *, alpha_dot=None, tau=None, interface=None) -> tuple[dict[str, bool], list[str]]:
+    """Every limit that applies at pose q [m, rad] (and at the rates, torques [N m] and
+    interface loads given): {name: holds}, and one line with units per violation."""
     import numpy as np
-    m = _model(args)
     p = m.params
+    ik = m.ik(q)
+    checks: dict[str, bool] = {}
+    bad: list[str] = []
+
+    def per_leg(name: str, values, low: float | None, high: float | None, unit: str, what: str) -> None:
+        v = np.asarray(values, float)
+        out_low = v < low if low is not None else np.zeros(v.shape, bool)
+        out_high = v > high if high is not None else np.zeros(v.shape, bool)
+        checks[name] = not bool(np.any(out_low | out_high))
+        for i in np.flatnonzero(out_low):
+            bad.append(f"{name}: leg {i + 1} {what} {v[i]:.4g} {unit} below {low:g} {unit}")
+        for i in np.flatnonzero(out_high):
+            bad.append(f"{name}: leg {i + 1} {what} {v[i]:.4g} {unit} above {high:g} {unit}")
+
+    per_leg("stroke", ik["leg_length"], p.L_min, p.L_max, "m", "length")
+    angles = np.maximum(ik["base_angle"], ik["ring_angle"])
+    per_leg("cone", angles, None, p.cone, "rad", "joint angle")
+    det = m.conditioning(q)["det_ratio"]
+    checks["singularity"] = bool(det >= p.singularity_margin)
+    if not checks["singularity"]:
+        bad.append(f"singularity: det(A)/det(A at home) {det:.4g} below singularity_margin {p.singularity_margin:g}")
+    if alpha_dot is not None:
+        per_leg("speed", np.abs(alpha_dot), None, p.alpha_dot_max, "rad/s", "|alpha_dot|")
+    if tau is not None:
+        per_leg("torque", np.abs(tau), None, p.tau_max, "N m", "|tau|")
+    if interface is not None:
+        for k, unit in (("axial", "N"), ("lateral", "N"), ("bending", "N m"), ("torsion", "N m")):
+            limit, v = getattr(p, f"{k}_max"), abs(float(interface[k]))
+            checks[k] = bool(v <= limit)
+            if not checks[k]:
+                bad.append(f"{k}: {v:.4g} {unit} above {k}_max {limit:g} {unit}")
+    return checks, bad
+
+
+def _report_limits(name: str, bad: list[str]) -> None:
+    for line in bad:
+        _err(f"model {name}: outside the limits: {line}")
+
+
+def cmd_model_ik(args) -> int:
+    m = _model(args)
     ik = m.ik(args.pose)
-    L = ik["leg_length"]
+    checks, bad = _limit_checks(m, args.pose)
     _print_json({
-        "pose": args.pose, "alpha": ik["alpha"], "leg_length": L, "leg_direction": ik["leg_direction"],
-        "base_angle": ik["base_angle"], "ring_angle": ik["ring_angle"],
-        "within_limits": {
-            "stroke": bool(np.all((L >= p.L_min) & (L <= p.L_max))),
-            "cone": bool(np.all(ik["base_angle"] <= p.cone) and np.all(ik["ring_angle"] <= p.cone)),
-        },
-        "conditioning": m.conditioning(args.pose),
+        "pose": args.pose, "alpha": ik["alpha"], "leg_length": ik["leg_length"],
+        "leg_direction": ik["leg_direction"], "base_angle": ik["base_angle"], "ring_angle": ik["ring_angle"],
+        "within_limits": checks, "conditioning": m.conditioning(args.pose),
     })
+    _report_limits("ik", bad)
     return EXIT_OK
 
 
@@ -876,7 +992,9 @@ def cmd_model_fk(args) -> int:
         q = m.fk(args.alpha, args.guess)
     except models.KinematicsError as exc:
         raise CLIError(f"--alpha: {exc}") from None
-    _print_json({"alpha": args.alpha, "pose": q, "leg_length": m.ik(q)["leg_length"]})
+    checks, bad = _limit_checks(m, q)
+    _print_json({"alpha": args.alpha, "pose": q, "leg_length": m.ik(q)["leg_length"], "within_limits": checks})
+    _report_limits("fk", bad)
     return EXIT_OK
 
 
@@ -888,11 +1006,12 @@ def _payload_arg(text: str | None):
     if not text.lstrip().startswith("{"):
         try:
             src = Path(text).read_text()
-        except OSError as exc:
-            raise CLIError(f"--payload: {text!r} is neither a JSON object nor a readable file ({exc.strerror or exc})") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise CLIError(f"--payload: {text!r} is neither a JSON object nor a readable file ({why})") from None
     try:
         obj = json.loads(src, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"{c} is not a number")))
-    except ValueError as exc:
+    except (ValueError, RecursionError) as exc:
         raise CLIError(f"--payload: not valid JSON ({exc})") from None
     try:
         return obj, models.payload_from_request(obj, "--payload")
@@ -907,38 +1026,105 @@ def cmd_model_dynamics(args) -> int:
     q, w, wd, W = (np.asarray(v, float) for v in (args.pose, args.velocity, args.acceleration, args.wrench))
     alpha, alpha_dot, alpha_ddot = m.alpha_state(q, w, wd)
     tau = m.inverse_dynamics_pose(q, w, wd, W)
+    loads = m.interface_loads(q, w, wd)
+    checks, bad = _limit_checks(m, q, alpha_dot=alpha_dot, tau=tau, interface=loads)
     _print_json({
         "pose": q, "velocity": w, "acceleration": wd, "wrench": W, "payload": obj,
         "alpha": alpha, "alpha_dot": alpha_dot, "alpha_ddot": alpha_ddot, "tau": tau,
-        "M": m.mass_matrix(q), "interface_load": m.interface_loads(q, w, wd),
+        "M": m.mass_matrix(q), "interface_load": loads, "within_limits": checks,
     })
+    _report_limits("dynamics", bad)
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------------------------
+# serve
+# --------------------------------------------------------------------------------------------
+def add_serve(sub) -> None:
+    st = _service_settings()
+    p = _command(sub, "serve", "run a planner service on Zenoh (GET <prefix>/plan, <prefix>/info)",
+                 "Serve plans over Zenoh (service.serve.main). The embedded default needs no router "
+                 f"and no file: a peer listening on {st['zenoh']['default_listen']}, prefix "
+                 f"{st['zenoh']['prefix']}, one worker per core, a queue of {st['pool']['queue']}. A TCP "
+                 "address already in use is refused before the service starts (exit 2).")
+    _zenoh_options(p, listen=True)
+    p.add_argument("--workers", type=_positive_int, metavar="N",
+                   help=f"solver worker processes (default: the number of cores, {os.cpu_count()} here)")
+    p.add_argument("--queue", type=_int_at_least(0), metavar="N",
+                   help="requests that may wait for a worker; one more gets an immediate 'busy' "
+                        f"(default {st['pool']['queue']}, service/settings.toml pool.queue)")
+    p.set_defaults(func=cmd_serve)
+
+
+def _tcp_address(endpoint: str) -> tuple[str, int] | None:
+    """(host, port) of a tcp/ or tls/ endpoint (TCP underneath), else None."""
+    proto, sep, rest = endpoint.partition("/")
+    if not sep or proto not in ("tcp", "tls"):
+        return None
+    addr = rest.split("#", 1)[0].split("?", 1)[0]
+    host, sep, port = addr.rpartition(":")
+    if not sep or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+def _check_listen_free(endpoints: Sequence[str]) -> None:
+    """Refuse, before the service starts, a TCP endpoint to listen on whose address is taken."""
+    for e in endpoints:
+        addr = _tcp_address(e)
+        if addr is None or addr[1] == 0:
+            continue
+        try:
+            infos = socket.getaddrinfo(addr[0] or None, addr[1], type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+        except socket.gaierror as exc:
+            raise CLIError(f"--listen {e}: cannot resolve {addr[0]!r} ({exc.strerror})") from None
+        family, kind, proto, _, sockaddr = infos[0]
+        with socket.socket(family, kind, proto) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Zenoh: TIME_WAIT is no conflict
+            try:
+                s.bind(sockaddr)
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    raise CLIError(f"cannot listen on {e}: the address is already in use (another planner "
+                                   f"or Zenoh router?); choose another with --listen tcp/HOST:PORT") from None
+                raise CLIError(f"cannot listen on {e}: {exc.strerror or exc}; choose another with --listen") from None
+
+
 def cmd_serve(args) -> int:
-    serve = _import_part("service.serve", "the planner service (service/serve.py)")
-    argv: list[str] = []
-    if args.mode:
-        argv += ["--mode", args.mode]
-    for e in args.listen:
-        argv += ["--listen", e]
-    for e in args.connect:
-        argv += ["--connect", e]
-    if args.prefix:
-        argv += ["--prefix", args.prefix]
-    if args.workers:
-        argv += ["--workers", str(args.workers)]
-    if args.queue is not None:
-        if args.queue < 0:
-            raise CLIError(f"--queue must be >= 0, got {args.queue}")
-        argv += ["--queue", str(args.queue)]
-    if args.config:
-        argv += ["--config", args.config]
-    rc = serve.main(argv)
+    from service import serve
+
+    listen = list(args.listen)
+    if not listen and not args.connect and not args.config and args.mode != "client":
+        listen_check = [_service_settings()["zenoh"]["default_listen"]]  # what the service will listen on
+    else:
+        listen_check = listen
+    _check_listen_free(listen_check)
+    try:
+        rc = serve.main(mode=args.mode, listen=listen or None, connect=list(args.connect) or None,
+                        prefix=args.prefix, workers=args.workers, queue=args.queue, config=args.config)
+    except serve.ServeError as exc:  # Zenoh could not open: the message names the endpoint
+        raise CLIError(f"{exc} (change the address with --listen, the peers with --connect)") from None
+    except ValueError as exc:  # flags that do not make a session (e.g. a client that listens)
+        raise CLIError(str(exc)) from None
     return int(rc or 0)
 
 
+# --------------------------------------------------------------------------------------------
+# bench
+# --------------------------------------------------------------------------------------------
 _BENCH_SECTIONS = (("models", "models.bench"), ("planner", "planner.bench"), ("service", "service.bench"))
+
+
+def add_bench(sub) -> None:
+    p = _command(sub, "bench", "benchmarks of the model, the planner and the service",
+                 "Run the benchmarks of models/bench.py, planner/bench.py and service/bench.py and "
+                 "print their tables (times in s or ms as each column says). A section whose module "
+                 "is not available is named, never estimated; exit 4 if any selected section did not run.")
+    p.add_argument("--quick", action="store_true", help="fewer repetitions and sizes (a smoke run)")
+    p.add_argument("--only", choices=("models", "planner", "service"), action="append", default=None,
+                   help="run only this section (repeatable)")
+    p.add_argument("--json", metavar="FILE", dest="json_file", help="also save the tables as JSON")
+    p.set_defaults(func=cmd_bench)
 
 
 def format_bench_table(table: Mapping[str, Any]) -> str:
@@ -974,8 +1160,7 @@ def cmd_bench(args) -> int:
         if name not in selected:
             continue
         try:
-            mod = importlib.import_module(module)
-            run = mod.run
+            run = importlib.import_module(module).run
         except (ImportError, AttributeError) as exc:
             unavailable.append(name)
             _err(f"bench: section {name} unavailable ({module}: {exc}); no figures for it")
@@ -993,15 +1178,45 @@ def cmd_bench(args) -> int:
             _out(format_bench_table(t))
             _out()
     if args.json_file:
-        Path(args.json_file).write_text(json.dumps({"tables": tables, "unavailable": unavailable},
-                                                   indent=1, default=_jsonable) + "\n")
+        try:
+            Path(args.json_file).write_text(json.dumps({"tables": tables, "unavailable": unavailable},
+                                                       indent=1, default=_jsonable) + "\n")
+        except OSError as exc:
+            raise CLIError(f"--json {args.json_file!r}: {exc.strerror or exc}") from None
         _err(f"bench: tables written to {args.json_file}")
     return EXIT_ERROR if unavailable else EXIT_OK
 
 
 # --------------------------------------------------------------------------------------------
-# Entry point
+# Parser and entry point
 # --------------------------------------------------------------------------------------------
+def _command(sub, name: str, help: str, description: str) -> argparse.ArgumentParser:
+    return sub.add_parser(name, help=help, description=description, formatter_class=_Formatter,
+                          epilog=EXIT_CODES_HELP)
+
+
+_COMMANDS = (add_plan, add_batch, add_envelope, add_check, add_model, add_serve, add_query, add_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of every command."""
+    top = argparse.ArgumentParser(
+        prog="dockplan", formatter_class=_Formatter,
+        description="Minimum-torque capture, alignment and retraction plans for the 6-RUPU "
+                    "docking manipulator (CasADi + Ipopt), offline or as a Zenoh service.",
+        epilog=EXIT_CODES_HELP)
+    top.add_argument("-v", "--verbose", action="count", default=0, help="more log output on stderr (-vv: debug)")
+    top.add_argument("--model-file", metavar="FILE", dest="g_model_file",
+                     help="parameter file for every command that uses the model (also accepted after the command)")
+    top.add_argument("--set", metavar="NAME=VALUE", dest="g_set", action="append", type=_setting, default=[],
+                     help="parameter override, SI / rad, value as JSON, repeatable (also accepted after "
+                          "the command, where it wins)")
+    sub = top.add_subparsers(dest="command", metavar="COMMAND")
+    for add in _COMMANDS:
+        add(sub)
+    return top
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (see the module docstring)."""
     parser = build_parser()
@@ -1015,8 +1230,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_INVALID
-    if args.command == "model" and getattr(args, "func", None) is None:
-        args.func = cmd_model
     name = args.command + (f" {args.model_command}" if getattr(args, "model_command", None) else "")
     if args.command in ("serve", "bench") and (args.g_set or args.g_model_file):
         _err(f"dockplan {name}: error: --set and --model-file do not apply to {args.command} "
