@@ -598,9 +598,9 @@ def cmd_batch(args) -> int:
     wrong = [n for n in (_LOCAL_ONLY if args.via == "zenoh" else _ZENOH_ONLY) if getattr(args, n) not in (None, [])]
     if wrong:
         other = "local" if args.via == "zenoh" else "zenoh"
-        raise CLIError(f"{', '.join(map(_flag, wrong))} apply only to --via {other}"
-                       + (" (with --via zenoh: --per-instance for requests in flight, --wait for the reply wait)"
-                          if args.via == "zenoh" else ""))
+        raise CLIError(f"{', '.join(map(_flag, wrong))} need --via {other}"
+                       + (" (with --via zenoh: --per-instance N for the requests in flight per service, "
+                          "--wait S for the wait of each reply)" if args.via == "zenoh" else ""))
     _, model_base, sets = _params_and_overrides(args)
     try:
         cases = load_cases(args.cases)

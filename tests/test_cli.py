@@ -104,13 +104,15 @@ def test_exit_code_of_replies():
 
 
 def test_console_script_and_python_cli_py_agree():
-    """`python cli.py` runs the same main() as the `dockplan` entry point (pyproject)."""
+    """`python cli.py` runs the same main() as the installed `dockplan` console script."""
+    from importlib.metadata import entry_points
+
     r = subprocess.run([sys.executable, str(ROOT / "cli.py"), "model", "info"], capture_output=True,
                        text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["digest"] == models.default().digest()
-    text = (ROOT / "pyproject.toml").read_text()
-    assert 'dockplan = "cli:main"' in text
+    (ep,) = entry_points(group="console_scripts", name="dockplan")
+    assert ep.load() is cli.main
 
 
 # -- model info and overrides ------------------------------------------------------------------
@@ -221,14 +223,70 @@ def test_ik_matches_the_geometry(capsys, q):
     np.testing.assert_allclose(d["alpha"], (L - L0) / (p.lead / (2 * math.pi)), rtol=RTOL, atol=RTOL)
     np.testing.assert_allclose(d["leg_direction"], l / L[:, None], rtol=RTOL, atol=RTOL)
     np.testing.assert_allclose(d["base_angle"], np.arccos(l[:, 0] / L), rtol=1e-7, atol=1e-9)
-    assert d["within_limits"] == {"stroke": True, "cone": True}
+    assert d["within_limits"] == {"stroke": True, "cone": True, "singularity": True}
 
 
 def test_ik_flags_a_pose_outside_the_stroke(capsys):
-    d = run_json(capsys, "model", "ik", "--pose", "0.95,0,0,0,0,0")
-    L = np.linalg.norm(legs(models.default(), [0.95, 0, 0, 0, 0, 0]), axis=1)
-    assert np.all(L > models.default().L_max)
+    code, out, err = run(capsys, "model", "ik", "--pose", "0.95,0,0,0,0,0")
+    d = json.loads(out)
+    p = models.default()
+    L = np.linalg.norm(legs(p, [0.95, 0, 0, 0, 0, 0]), axis=1)
+    assert np.all(L > p.L_max)
+    assert code == 0 and d["within_limits"]["stroke"] is False
+    # Named on stderr, leg by leg, with units.
+    lines = err.splitlines()
+    assert len([x for x in lines if x.startswith("model ik: outside the limits: stroke: leg")]) == 6
+    assert f"stroke: leg 1 length {L[0]:.4g} m above {p.L_max:g} m" in err
+
+
+def test_ik_flags_the_singularity_margin(capsys):
+    """A pose inside the stroke and cone whose det ratio is under the margin is flagged."""
+    q = [0.5, 0.0, 0.0, 0.3, 0.0, 0.0]
+    L = np.linalg.norm(legs(models.default(), q), axis=1)
+    assert np.all((L > models.default().L_min) & (L < models.default().L_max))
+    code, out, err = run(capsys, "model", "ik", "--pose", ",".join(map(str, q)), "--set", "singularity_margin=0.95")
+    d = json.loads(out)
+    det = d["conditioning"]["det_ratio"]
+    assert 0 < det < 0.95
+    assert d["within_limits"] == {"stroke": True, "cone": True, "singularity": False}
+    assert f"singularity: det(A)/det(A at home) {det:.4g} below singularity_margin 0.95" in err
+    d = run_json(capsys, "model", "ik", "--pose", ",".join(map(str, q)))  # the default margin 0.25
+    assert d["within_limits"]["singularity"] is True
+
+
+def test_fk_flags_angles_that_leave_the_stroke(capsys):
+    """alpha = 500 rad on every leg is reachable by Newton but far past the upper stop."""
+    p = models.default()
+    code, out, err = run(capsys, "model", "fk", "--alpha", ",".join(["500"] * 6))
+    assert code == 0, err
+    d = json.loads(out)
+    # Independent: every leg is L0 + lambda alpha long (alpha = (L - L0) / lambda).
+    L0 = np.linalg.norm(legs(p, p.q_home), axis=1)
+    np.testing.assert_allclose(d["leg_length"], L0 + p.lead / (2 * math.pi) * 500.0, rtol=1e-9)
     assert d["within_limits"]["stroke"] is False
+    assert "model fk: outside the limits: stroke: leg 1 length" in err and f"above {p.L_max:g} m" in err
+
+
+def test_dynamics_flags_speed_and_torque(capsys):
+    p = models.default()
+    code, out, err = run(capsys, "model", "dynamics", "--pose", "0.5,0,0,0,0,0", "--velocity", "1,0,0,0,0,0",
+                         "--acceleration", "50,0,0,0,0,0")
+    d = json.loads(out)
+    assert code == 0
+    ad = np.abs(d["alpha_dot"])
+    tau = np.abs(d["tau"])
+    assert d["within_limits"]["speed"] is bool(np.all(ad <= p.alpha_dot_max))
+    assert d["within_limits"]["torque"] is bool(np.all(tau <= p.tau_max)) is False
+    assert "torque: leg 1 |tau|" in err and f"above {p.tau_max:g} N m" in err
+
+
+def test_model_info_describes_every_parameter(capsys):
+    d = run_json(capsys, "model", "info")
+    assert set(d["descriptions"]) == set(d["parameters"])
+    assert all(len(v) > 10 for v in d["descriptions"].values()), d["descriptions"]
+    assert "home" in d["descriptions"]["h_0"].lower() and "singular" not in d["descriptions"]["h_0"]
+    assert "det" in d["descriptions"]["singularity_margin"]
+    assert "base" in d["descriptions"]["beta"].lower() and "ring" in d["descriptions"]["rho"].lower()
 
 
 @pytest.mark.parametrize("q", POSES[1:])

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import cli
-from planner import offline
+from planner import replyfiles, summary
 from planner.contact import contact_request
 from planner.request import parse
 
@@ -85,7 +85,7 @@ def test_plan_summary_lines(capsys, tmp_path):
     code, out, err = run(capsys, "plan", req, "-o", tmp_path / "r.npz")
     assert code == 0, err
     lines = out.splitlines()
-    reply = offline.read_reply(tmp_path / "r.npz")
+    reply = replyfiles.read_reply(tmp_path / "r.npz")
     assert lines[0] == "status        solved   (id cli-2)"
     assert lines[1].startswith(f"horizon       {reply['horizon']:.3f} s   capture")
     peaks = " ".join(f"{x:.3f}" for x in reply["peaks"]["tau"]).replace(" ", "  ")
@@ -132,6 +132,52 @@ def test_plan_unparsable_request_exits_2(capsys, tmp_path, text, match):
 def test_plan_missing_file_exits_2(capsys, tmp_path):
     code, _, err = run(capsys, "plan", tmp_path / "nope.json")
     assert code == 2 and "cannot read the request" in err
+
+
+@pytest.mark.parametrize("content", [
+    b'{"kind": "capture", "timeout": ' + b"1" * 4301 + b"}",   # past Python's int-conversion limit
+    b"\xff\xfe\x00{\x00",                                     # not UTF-8
+    b"[" * 100_000 + b"]" * 100_000,                           # nesting deeper than any parser's recursion
+    b"",
+], ids=["huge integer", "not utf-8", "deep nesting", "empty"])
+def test_plan_never_prints_a_traceback_for_a_bad_file(capsys, tmp_path, content):
+    req = tmp_path / "bad.json"
+    req.write_bytes(content)
+    code, out, err = run(capsys, "plan", req)
+    assert code == cli.EXIT_INVALID and out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"dockplan plan: error: the request {str(req)!r}")
+
+
+@pytest.fixture
+def no_solve(monkeypatch):
+    """Fail the test if a solve starts: outputs must be refused before."""
+    import planner.api
+
+    monkeypatch.setattr(planner.api, "plan_request", lambda *a, **k: pytest.fail("solved before checking outputs"))
+
+
+@pytest.mark.parametrize("flag, name, match", [
+    ("-o", "r.txt", "unknown format '.txt': use .json, .npz, .csv"),
+    ("--plot", "p.jpgx", "unknown format '.jpgx': use .png, .svg, .pdf"),
+    ("--save-request", "s.yaml", "unknown format '.yaml': use .json"),
+    ("-o", "afile/r.json", "is not a folder"),
+])
+def test_plan_checks_its_outputs_before_solving(capsys, tmp_path, no_solve, flag, name, match):
+    (tmp_path / "afile").write_text("")
+    code, out, err = run(capsys, "plan", flag, tmp_path / name)
+    assert code == cli.EXIT_INVALID and out == ""
+    assert f"dockplan plan: error: {flag} " in err and match in err
+
+
+def test_plot_without_matplotlib_is_refused_before_solving(capsys, tmp_path, no_solve, monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ModuleNotFoundError
+    code, _, err = run(capsys, "plan", "--plot", tmp_path / "p.png")
+    assert code == cli.EXIT_INVALID and "install dockplan[plot]" in err
+    code, _, err = run(capsys, "envelope", "--plot", tmp_path / "summary.csv", tmp_path / "e.png")
+    assert code == cli.EXIT_INVALID and "install dockplan[plot]" in err
+    code, _, err = run(capsys, "plan", "-o", tmp_path / "r.json", "--request-only")
+    assert code == 0  # nothing to draw: matplotlib not needed
 
 
 def test_plan_reads_stdin_and_applies_overrides(capsys, monkeypatch):
@@ -193,6 +239,19 @@ def test_check_refuses_what_it_cannot_check(capsys, tmp_path):
     assert code == 2 and "not valid JSON" in err
     code, _, err = run(capsys, "check", tmp_path / "missing.json")
     assert code == 2 and "cannot read" in err
+    (tmp_path / "r.txt").write_text("t,alpha_1\n")
+    code, _, err = run(capsys, "check", tmp_path / "r.txt")
+    assert code == 2 and "a reply is read from .json, .npz, or .csv with its .meta.json" in err
+
+
+def test_check_reads_every_format_plan_writes(solved, capsys, tmp_path):
+    d, _ = solved
+    reply = replyfiles.read_reply(d / "reply.json")
+    for ext in ("npz", "csv"):
+        p = replyfiles.write_reply(reply, tmp_path / f"r.{ext}")
+        code, out, err = run(capsys, "check", p, "--request", d / "saved.json")
+        assert code == 0, err
+        assert out.startswith("verification  state error") and "passed" in out
 
 
 # -- batch -----------------------------------------------------------------------------------
@@ -206,7 +265,7 @@ def test_batch_of_mixed_cases_and_resume(capsys, tmp_path):
     out = tmp_path / "out"
     code, stdout, err = run(capsys, "batch", cases, "-o", out, "--jobs", "2", "--no-progress")
     assert code == 0, err
-    rows = {r["case"]: r for r in offline.read_summary(out / "summary.csv")}
+    rows = {r["case"]: r for r in summary.read_summary(out / "summary.csv")}
     assert list(rows) == ["ok-a", "fast", "separating", "line-0004", "no-start", "ok-b"]
     assert rows["ok-a"]["status"] == rows["ok-b"]["status"] == "solved"
     assert rows["fast"]["status"] == rows["separating"]["status"] == "infeasible"
@@ -232,7 +291,7 @@ def test_batch_of_mixed_cases_and_resume(capsys, tmp_path):
     after = {p.name: p.stat().st_mtime_ns for p in out.glob("*.json")}
     assert set(after) == set(mtimes)
     assert [n for n in after if after[n] != mtimes.get(n)] == ["ok-b.json"]
-    assert offline.read_summary(out / "summary.csv")[-1]["status"] == "solved"
+    assert summary.read_summary(out / "summary.csv")[-1]["status"] == "solved"
 
 
 def test_batch_refuses_bad_cases_and_options(capsys, tmp_path):
@@ -273,7 +332,7 @@ def test_ctrl_c_on_a_cli_batch_keeps_what_is_done(tmp_path):
     assert "Traceback" not in stderr
     done = sorted(p.stem for p in out.glob("*.json"))
     assert "c20" in done and len(done) < 4
-    rows = offline.read_summary(out / "summary.csv")
+    rows = summary.read_summary(out / "summary.csv")
     assert [r["case"] for r in rows] == done and all(r["status"] == "solved" for r in rows)
     assert f"{len(done)} planned now, 0 already done, {4 - len(done)} not done" in stdout
 
@@ -306,7 +365,7 @@ def test_envelope_sweep_batch_and_plot(capsys, tmp_path):
     assert code == 0
     code, _, err = run(capsys, "batch", cases, "-o", out, "--jobs", "2", "--no-progress", "--no-table")
     assert code == 0, err
-    rows = offline.read_summary(out / "summary.csv")
+    rows = summary.read_summary(out / "summary.csv")
     status = {(r["closing_speed"], r["payload_mass"]): r["status"] for r in rows}
     assert status[(0.05, 5000.0)] == status[(0.05, 25000.0)] == "solved"
     assert status[(0.5, 25000.0)] == "infeasible"

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -22,7 +23,7 @@ from pathlib import Path
 import pytest
 
 import cli
-from planner import offline
+from planner import replyfiles, summary
 
 import zenoh  # noqa: E402
 
@@ -71,13 +72,36 @@ def write(path: Path, obj) -> Path:
 
 def test_query_prints_the_summary_and_saves_the_reply(service, capsys, tmp_path):
     req = write(tmp_path / "r.json", valid_request(id="q-1"))
-    code, out, err = run(capsys, "query", req, "--connect", service, "-o", tmp_path / "reply.json", "--timeout", "30")
+    code, out, err = run(capsys, "query", req, "--connect", service, "-o", tmp_path / "reply.json", "--wait", "30")
     assert code == 0, err
     assert out.startswith("status        solved   (id q-1)")
     assert "peak |tau|" in out and "verification" in out
     assert json.loads((tmp_path / "reply.json").read_text())["id"] == "q-1"
     code, out, _ = run(capsys, "query", req, "--connect", service, "--json")
     assert code == 0 and json.loads(out)["status"] == "solved"
+
+
+def test_query_timeout_is_the_solve_budget_and_wait_the_reply_wait(service, capsys, tmp_path):
+    """--timeout goes into the request (the solve's budget, as in plan and batch); --wait is how
+    long the client waits. The fake echoes the request it got and the budget it was given."""
+    req = write(tmp_path / "e.json", valid_request(id="echo"))
+    code, out, err = run(capsys, "query", req, "--connect", service, "--timeout", "7", "--wait", "30", "--json")
+    assert code == 0, err
+    reply = json.loads(out)
+    assert reply["echo"]["timeout"] == 7.0 and 0 < reply["budget"] <= 7.0
+    # A solve longer than --wait: the client stops waiting (exit 4), whatever the budget.
+    slow = write(tmp_path / "s.json", valid_request(id="sleep:3"))
+    code, out, _ = run(capsys, "query", slow, "--connect", service, "--timeout", "10", "--wait", "0.5")
+    assert code == cli.EXIT_ERROR and out.startswith("status        error   (id sleep:3)")
+    time.sleep(3)  # let the fake's single worker finish before the next test
+
+
+def test_query_keeps_the_id_of_an_error(service, capsys, tmp_path):
+    bad = write(tmp_path / "b.json", {"kind": "dock", "id": "bad-1", "start": {"pose": [0.5, 0, 0, 0, 0, 0]}})
+    code, out, _ = run(capsys, "query", bad, "--connect", service)
+    assert code == cli.EXIT_INVALID
+    assert out.splitlines()[0] == "status        error   (id bad-1)"
+    assert out.splitlines()[1].startswith("error         invalid_request [field kind]")
 
 
 def test_query_exit_codes_follow_the_reply(service, capsys, tmp_path):
@@ -94,7 +118,7 @@ def test_query_exit_codes_follow_the_reply(service, capsys, tmp_path):
 def test_query_without_a_service_is_an_error(capsys, tmp_path):
     req = write(tmp_path / "r.json", valid_request())
     # Nothing listening: the session cannot open.
-    code, out, err = run(capsys, "query", req, "--connect", f"tcp/127.0.0.1:{free_port()}", "--timeout", "1")
+    code, out, err = run(capsys, "query", req, "--connect", f"tcp/127.0.0.1:{free_port()}", "--wait", "1")
     assert code == cli.EXIT_ERROR and out == ""
     assert "dockplan query: error: query failed" in err and "Unable to connect" in err
     # A Zenoh peer without a planner: the query goes out and nobody answers.
@@ -103,7 +127,7 @@ def test_query_without_a_service_is_an_error(capsys, tmp_path):
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(loopback_config("peer", listen=[endpoint])):
-        code, out, _ = run(capsys, "query", req, "--connect", endpoint, "--timeout", "1")
+        code, out, _ = run(capsys, "query", req, "--connect", endpoint, "--wait", "1")
     assert code == cli.EXIT_ERROR
     assert "error         timeout" in out and "no planner answered" in out
 
@@ -116,7 +140,7 @@ def test_batch_via_zenoh(service, capsys, tmp_path):
     out = tmp_path / "out"
     code, stdout, err = run(capsys, "batch", cases, "-o", out, "--via", "zenoh", "--connect", service, "--no-progress")
     assert code == 0, err
-    rows = {r["case"]: r for r in offline.read_summary(out / "summary.csv")}
+    rows = {r["case"]: r for r in summary.read_summary(out / "summary.csv")}
     assert {k: r["status"] for k, r in rows.items()} == {
         "a": "solved", "infeasible": "infeasible", "line-0003": "error", "raise": "error", "b": "solved"}
     assert rows["line-0003"]["code"] == "invalid_request" and rows["raise"]["code"] == "internal"
@@ -145,21 +169,78 @@ def test_batch_via_zenoh_without_a_service_records_nothing(capsys, tmp_path):
 
 
 def test_serve_passes_its_flags_to_the_service(capsys, monkeypatch):
+    """serve calls service.serve.main with keyword arguments the real main accepts."""
+    import inspect
+
     from service import serve
 
+    real = inspect.signature(serve.main)
     seen = []
-    monkeypatch.setattr(serve, "main", lambda argv=None, **kw: seen.append(argv) or 0)
-    code, _, _ = run(capsys, "serve", "--mode", "router", "--listen", "tcp/0.0.0.0:7447", "--listen", "tls/0.0.0.0:7448",
-                     "--connect", "tcp/10.0.0.1:7447", "--prefix", "dockplan/port1", "--workers", "2", "--queue", "0",
-                     "--config", "z.json5")
-    assert code == 0
-    assert seen == [["--mode", "router", "--listen", "tcp/0.0.0.0:7447", "--listen", "tls/0.0.0.0:7448",
-                     "--connect", "tcp/10.0.0.1:7447", "--prefix", "dockplan/port1", "--workers", "2",
-                     "--queue", "0", "--config", "z.json5"]]
-    # The real service's parser takes every flag the CLI passes.
-    a = serve.build_parser().parse_args(seen[0])
-    assert (a.mode, a.listen, a.prefix, a.workers, a.queue) == ("router", ["tcp/0.0.0.0:7447", "tls/0.0.0.0:7448"],
-                                                              "dockplan/port1", 2, 0)
+    monkeypatch.setattr(serve, "main", lambda **kw: seen.append(kw) or 0)
+    port = free_port()
+    code, _, err = run(capsys, "serve", "--mode", "router", "--listen", f"tcp/127.0.0.1:{port}", "--listen",
+                       "tls/127.0.0.1:7448", "--connect", "tcp/10.0.0.1:7447", "--prefix", "dockplan/port1",
+                       "--workers", "2", "--queue", "0", "--config", "z.json5")
+    assert code == 0, err
+    assert seen == [dict(mode="router", listen=[f"tcp/127.0.0.1:{port}", "tls/127.0.0.1:7448"],
+                         connect=["tcp/10.0.0.1:7447"], prefix="dockplan/port1", workers=2, queue=0,
+                         config="z.json5")]
+    real.bind(**seen[0])  # every keyword is one of service.serve.main's
+    code, _, err = run(capsys, "serve", "--queue", "-1")
+    assert code == 2 and "--queue" in err and "at least 0" in err
+
+
+def test_serve_refuses_an_address_in_use_before_starting(capsys, monkeypatch):
+    from service import serve
+
+    monkeypatch.setattr(serve, "main", lambda **kw: pytest.fail("the service must not start"))
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+        code, out, err = run(capsys, "serve", "--listen", endpoint)
+    assert code == cli.EXIT_INVALID and out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"cannot listen on {endpoint}: the address is already in use" in err and "--listen" in err
+
+
+def test_serve_reports_a_service_that_cannot_open(capsys, monkeypatch):
+    """service.serve.main raises ServeError (a RuntimeError naming the endpoint) when Zenoh cannot open."""
+    from service import serve
+
+    class ServeError(RuntimeError):
+        pass
+
+    def fail(**kw):
+        raise ServeError("cannot open the Zenoh session on tcp/127.0.0.1:9: Address already in use")
+
+    monkeypatch.setattr(serve, "ServeError", ServeError, raising=False)
+    monkeypatch.setattr(serve, "main", fail)
+    code, _, err = run(capsys, "serve", "--listen", f"tcp/127.0.0.1:{free_port()}")
+    assert code == cli.EXIT_INVALID and "Traceback" not in err and err.count("\n") == 1
+    assert "tcp/127.0.0.1:9: Address already in use" in err and "--listen" in err
+
+
+def test_serve_help_states_the_defaults(capsys):
+    from service.settings import settings
+
+    code, out, _ = run(capsys, "serve", "--help")
+    st = settings()
+    text = " ".join(out.split())
+    assert code == 0 and st["zenoh"]["default_listen"] in text and f"a queue of {st['pool']['queue']}" in text
+    code, out, _ = run(capsys, "query", "--help")
+    assert f"default {st['client']['timeout']:g} s" in " ".join(out.split())
+
+
+def test_batch_flags_mean_one_thing_per_mode(capsys, tmp_path):
+    cases = write(tmp_path / "c.jsonl", json.dumps(valid_request(id="a")) + "\n")
+    for flag, value in (("--jobs", "2"), ("--kill-after", "5")):
+        code, _, err = run(capsys, "batch", cases, "-o", tmp_path / "o", "--via", "zenoh", flag, value)
+        assert code == 2 and f"{flag} need --via local" in err and "--per-instance" in err
+    for flag, value in (("--per-instance", "2"), ("--wait", "5"), ("--prefix", "x")):
+        code, _, err = run(capsys, "batch", cases, "-o", tmp_path / "o", flag, value)
+        assert code == 2 and f"{flag} need --via zenoh" in err
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.slow
@@ -181,7 +262,7 @@ def test_cli_serve_subprocess_with_the_real_planner(tmp_path):
         req = write(tmp_path / "align.json", {"kind": "align", "id": "e2e", "start": {"pose": [0.45, 0.03, 0, 0, 0.02, 0]},
                                               "grid": {"intervals": 20}})
         r = subprocess.run([sys.executable, str(ROOT / "cli.py"), "query", str(req), "--connect", endpoint,
-                            "--timeout", "90"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+                            "--wait", "90"], capture_output=True, text=True, cwd=ROOT, timeout=120)
         assert r.returncode == 0, r.stdout + r.stderr
         assert r.stdout.startswith("status        solved   (id e2e)")
         os.killpg(proc.pid, signal.SIGINT)
