@@ -657,10 +657,9 @@ _REMOTE_CHUNK = 16
 # --------------------------------------------------------------------------------------------
 def add_envelope(sub) -> None:
     p = _command(sub, "envelope", "build the contact-envelope sweep as a CASES file, or plot its results",
-                 "Build a full-factorial sweep of contact conditions (defaults: the IDSS envelope of "
-                 "models/MODEL.md, 192 cases) as a JSON-lines CASES file for 'batch', each request made "
-                 "by planner.contact.contact_request; or, with --plot, draw which cases of a batch's "
-                 "summary.csv were solved.")
+                 "Build a full-factorial sweep of contact conditions (defaults: the IDSS envelope of models/MODEL.md, "
+                 "192 cases) as a JSON-lines CASES file for 'batch', each request made by planner.contact."
+                 "contact_request; or, with --plot, draw which cases of a batch's summary.csv were solved.")
     p.add_argument("-o", "--output", metavar="CASES.jsonl", help="write the cases here")
     p.add_argument("--plot", nargs=2, metavar=("SUMMARY.csv", "FILE.png"),
                    help="plot the feasible cases of a batch summary instead (needs dockplan[plot])")

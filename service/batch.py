@@ -171,7 +171,23 @@ class _Run:
         self.progress.update(case.name, str(reply.get("status")),
                              status_counts({"status": r.get("status")} for r in self.replies.values()))
 
-    def finish(self, interrupted: bool, failure: str | None) -> BatchResult:
+    def execute(self, body: Callable[[], None], cleanup: Callable[[], None] = lambda: None) -> BatchResult:
+        """Run ``body`` (which plans and records), catching Ctrl-C and :class:`_Failed`; then,
+        with a second Ctrl-C ignored, ``cleanup`` and the summary."""
+        interrupted, failure = False, None
+        try:
+            body()
+        except KeyboardInterrupt:
+            interrupted = True
+        except _Failed as exc:
+            failure = str(exc)
+        finally:
+            with _sigint_ignored():
+                cleanup()
+                result = self._finish(interrupted, failure)
+        return result
+
+    def _finish(self, interrupted: bool, failure: str | None) -> BatchResult:
         self.progress.close()
         rows = [summary_row(c, self.replies[c.name], f"{c.name}.json") for c in self.cases if c.name in self.replies]
         missing = [c.name for c in self.cases if c.name not in self.replies]
@@ -230,32 +246,29 @@ def run_batch(cases: Sequence[Case], out_dir: str | os.PathLike, *, jobs: int | 
     """
     run = _Run(cases, out_dir, dict(model=model, model_base=model_base, timeout=timeout, grid=grid),
                retry_errors, progress)
-    interrupted, failure = False, None
     outcomes: queue.Queue[tuple[Case, Outcome]] = queue.Queue()
-    pool: WorkerPool | None = None
-    try:
-        if run.todo:
-            pool = WorkerPool(min(jobs or os.cpu_count() or 1, len(run.todo)), plan=plan, queue=0)
-            try:
-                pool.start()
-            except PoolError as exc:
-                pool = None
-                raise _Failed(f"the workers could not start: {exc}") from None
-            _run_local(run, pool, outcomes, kill_after)
-    except KeyboardInterrupt:
-        interrupted = True
-    except _Failed as exc:
-        failure = str(exc)
-    finally:
-        with _sigint_ignored():
-            if pool is not None:
-                pool.stop(grace=0.0)
-            while not outcomes.empty():  # solves that finished before the stop are kept
-                case, o = outcomes.get_nowait()
-                if o.plan_time is not None and case.name not in run.replies:
-                    run.record(case, _reply(o, case))
-            result = run.finish(interrupted, failure)
-    return result
+    started: list[WorkerPool] = []
+
+    def body() -> None:
+        if not run.todo:
+            return
+        pool = WorkerPool(min(jobs or os.cpu_count() or 1, len(run.todo)), plan=plan, queue=0)
+        try:
+            pool.start()
+        except PoolError as exc:
+            raise _Failed(f"the workers could not start: {exc}") from None
+        started.append(pool)
+        _run_local(run, pool, outcomes, kill_after)
+
+    def cleanup() -> None:
+        for pool in started:
+            pool.stop(grace=0.0)
+        while not outcomes.empty():  # solves that finished before the stop are kept
+            case, o = outcomes.get_nowait()
+            if o.plan_time is not None and case.name not in run.replies:
+                run.record(case, _reply(o, case))
+
+    return run.execute(body, cleanup)
 
 
 def _reply(outcome: Outcome, case: Case) -> dict:
@@ -309,8 +322,8 @@ def run_remote_batch(cases: Sequence[Case], out_dir: str | os.PathLike,
         raise ValueError(f"chunk must be at least 1, got {chunk}")
     run = _Run(cases, out_dir, dict(model=model, model_base=model_base, timeout=timeout, grid=grid),
                retry_errors, progress)
-    interrupted, failure = False, None
-    try:
+
+    def body() -> None:
         for i in range(0, len(run.todo), chunk):
             part = run.todo[i:i + chunk]
             reqs = [run.prep(c) for c in part]
@@ -324,11 +337,5 @@ def run_remote_batch(cases: Sequence[Case], out_dir: str | os.PathLike,
                 if not isinstance(r, dict) or "status" not in r:
                     r = error_reply(PlannerError(f"not a reply: {type(r).__name__}"), _case_id(c))
                 run.record(c, r)
-    except KeyboardInterrupt:
-        interrupted = True
-    except _Failed as exc:
-        failure = str(exc)
-    finally:
-        with _sigint_ignored():
-            result = run.finish(interrupted, failure)
-    return result
+
+    return run.execute(body)
