@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import importlib
 import logging
 import multiprocessing
 import os
@@ -80,6 +81,10 @@ def _worker_main(conn, plan_spec) -> None:
         pass
     try:
         plan = resolve_plan(plan_spec)
+        # What handler.solve imports on its first call (the planner package, and with it
+        # CasADi: seconds on a loaded machine) is imported now, before the worker reports
+        # ready, so that no request's budget or hard limit pays for it.
+        importlib.import_module("planner.errors")
     except Exception as exc:  # noqa: BLE001 - reported to the pool, which fails to start
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
