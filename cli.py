@@ -606,6 +606,12 @@ def cmd_batch(args) -> int:
         cases = load_cases(args.cases)
     except (OSError, ValueError) as exc:
         raise CLIError(str(exc)) from None
+    try:
+        Path(args.output).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"-o {args.output!r}: cannot make the results folder ({exc.strerror or exc})") from None
+    if not os.access(args.output, os.W_OK | os.X_OK):
+        raise CLIError(f"-o {args.output!r}: the results folder is not writable")
     options = dict(model=sets, model_base=model_base, timeout=args.timeout, grid=_grid_overrides(args),
                    progress=False if args.no_progress else None, retry_errors=args.retry_errors)
     _err(f"batch: {len(cases)} cases from {args.cases} -> {args.output}" + (" via zenoh" if args.via == "zenoh" else ""))
@@ -628,7 +634,10 @@ def cmd_batch(args) -> int:
         finally:
             session_cm.__exit__(None, None, None)
     else:
-        result = batch.run_batch(cases, args.output, jobs=args.jobs, kill_after=args.kill_after, **options)
+        try:
+            result = batch.run_batch(cases, args.output, jobs=args.jobs, kill_after=args.kill_after, **options)
+        except OSError as exc:  # a result that cannot be written (disk full, folder removed)
+            raise CLIError(f"-o {args.output!r}: {exc.strerror or exc}; rerun to resume", EXIT_ERROR) from None
     if not args.no_table:
         _out(format_table(result.rows))
     else:
@@ -1055,15 +1064,24 @@ def add_serve(sub) -> None:
     p.set_defaults(func=cmd_serve)
 
 
+_PORT_MAX = 65535
+
+
 def _tcp_address(endpoint: str) -> tuple[str, int] | None:
-    """(host, port) of a tcp/ or tls/ endpoint (TCP underneath), else None."""
+    """(host, port) of a tcp/ or tls/ endpoint (TCP underneath), None for another protocol.
+
+    Raises
+    ------
+    CLIError
+        A tcp/ or tls/ endpoint without a valid HOST:PORT.
+    """
     proto, sep, rest = endpoint.partition("/")
     if not sep or proto not in ("tcp", "tls"):
         return None
     addr = rest.split("#", 1)[0].split("?", 1)[0]
     host, sep, port = addr.rpartition(":")
-    if not sep or not port.isdigit():
-        return None
+    if not sep or not host or not port.isdigit() or int(port) > _PORT_MAX:
+        raise CLIError(f"--listen {endpoint}: not an endpoint {proto}/HOST:PORT (PORT 0-{_PORT_MAX})")
     return host.strip("[]"), int(port)
 
 
@@ -1090,6 +1108,7 @@ def _check_listen_free(endpoints: Sequence[str]) -> None:
 
 
 def cmd_serve(args) -> int:
+    import zenoh
     from service import serve
 
     listen = list(args.listen)
@@ -1101,6 +1120,9 @@ def cmd_serve(args) -> int:
     try:
         rc = serve.main(mode=args.mode, listen=listen or None, connect=list(args.connect) or None,
                         prefix=args.prefix, workers=args.workers, queue=args.queue, config=args.config)
+    except zenoh.ZError as exc:  # Zenoh refused the configuration or could not open
+        raise CLIError(f"cannot start the service: {_short(exc)} (check --listen, --connect, --mode, "
+                       "--config)") from None
     except serve.ServeError as exc:  # Zenoh could not open: the message names the endpoint
         raise CLIError(f"{exc} (change the address with --listen, the peers with --connect)") from None
     except ValueError as exc:  # flags that do not make a session (e.g. a client that listens)

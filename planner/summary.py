@@ -182,20 +182,25 @@ SUMMARY_UNITS: dict[str, str] = {
 }
 SUMMARY_COLUMNS = list(SUMMARY_UNITS)
 """Keys of a summary row, in the order of summary.csv's columns. The CSV header of each is
-``key [unit]`` (:data:`SUMMARY_UNITS`); text columns have no unit. payload_mass kg;
+``key [unit]`` (:data:`SUMMARY_UNITS`; rate_deg_s is headed ``omega_norm [deg/s]``); text
+columns have no unit. payload_mass kg;
 closing_speed (= -v_x at the start), lateral_speed (|(v_y, v_z)|) m/s; lateral_offset
 (|(y_c, z_c)|) m; tilt_deg (|(theta, phi)|), roll_deg (|psi|) deg; roll_rate_deg_s (|omega_x|),
 tilt_rate_deg_s (|(omega_y, omega_z)|) and rate_deg_s (|omega|, both together) deg/s; horizon,
 solve_time s; tau_peak, tau_max N m; alpha_dot_peak rad/s; axial, lateral N; bending, torsion
 N m. The contact columns are read back from the request's start state."""
 
+# A header that names its column better than the row key: rate_deg_s is |omega|, the norm of
+# the roll and pitch/yaw rates together (an envelope --rate r gives sqrt(2) r there).
+_HEADER_NAMES = {"rate_deg_s": "omega_norm"}
+_KEYS_OF_HEADERS = {v: k for k, v in _HEADER_NAMES.items()}
 _TEXT_COLUMNS = ("case", "status", "code", "detail", "kind", "file", "passed")
 _HEADER = re.compile(r"^(?P<key>[^\[\]]*?)\s*(\[[^\]]*\])?$")
 
 
 def _header(key: str) -> str:
-    unit = SUMMARY_UNITS.get(key, "")
-    return f"{key} [{unit}]" if unit else key
+    unit, name = SUMMARY_UNITS.get(key, ""), _HEADER_NAMES.get(key, key)
+    return f"{name} [{unit}]" if unit else name
 
 
 def _contact_columns(request: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -287,7 +292,8 @@ def read_summary(path: str | os.PathLike) -> list[dict[str, Any]]:
     with Path(path).open(newline="", encoding="utf-8") as fh:
         reader = csv.reader(fh)
         header = next(reader, [])
-        keys = [_HEADER.match(h.strip()).group("key") for h in header]
+        names = [_HEADER.match(h.strip()).group("key") for h in header]
+        keys = [_KEYS_OF_HEADERS.get(n, n) for n in names]
         for cells in reader:
             out: dict[str, Any] = {}
             for k, v in zip(keys, cells):

@@ -491,6 +491,7 @@ def test_summary_csv_headers_carry_units_and_old_files_read_back(tmp_path):
     with p.open(newline="") as fh:
         header = next(csv.reader(fh))
     assert header[:2] == ["case", "status"] and "horizon [s]" in header and "tau_peak [N m]" in header
+    assert {"roll_rate_deg_s [deg/s]", "tilt_rate_deg_s [deg/s]", "omega_norm [deg/s]"} <= set(header)
     assert all("[" in h for h in header if h not in ("case", "status", "code", "detail", "kind",
                                                      "iterations", "passed", "file"))
     back = summary.read_summary(p)

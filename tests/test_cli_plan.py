@@ -302,6 +302,9 @@ def test_batch_refuses_bad_cases_and_options(capsys, tmp_path):
     assert code == 2 and "need --via zenoh" in err
     code, _, err = run(capsys, "batch", tmp_path / "c.jsonl", "-o", tmp_path / "o", "--jobs", "0")
     assert code == 2 and "--jobs" in err
+    (tmp_path / "afile").write_text("")
+    code, _, err = run(capsys, "batch", tmp_path / "c.jsonl", "-o", tmp_path / "afile")
+    assert code == 2 and "cannot make the results folder" in err and "Traceback" not in err
 
 
 def test_ctrl_c_on_a_cli_batch_keeps_what_is_done(tmp_path):

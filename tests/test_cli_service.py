@@ -204,6 +204,28 @@ def test_serve_refuses_an_address_in_use_before_starting(capsys, monkeypatch):
     assert f"cannot listen on {endpoint}: the address is already in use" in err and "--listen" in err
 
 
+@pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:", "tcp/127.0.0.1:http", "tcp/:7447", "tls/127.0.0.1:70000"])
+def test_serve_refuses_a_malformed_listen_endpoint(capsys, monkeypatch, endpoint):
+    from service import serve
+
+    monkeypatch.setattr(serve, "main", lambda **kw: pytest.fail("the service must not start"))
+    code, _, err = run(capsys, "serve", "--listen", endpoint)
+    assert code == cli.EXIT_INVALID and err.count("\n") == 1
+    assert f"--listen {endpoint}: not an endpoint" in err and "HOST:PORT" in err
+
+
+def test_serve_reports_a_zenoh_error_in_one_line(capsys, monkeypatch):
+    from service import serve
+
+    def fail(**kw):
+        raise zenoh.ZError("invalid locator at /root/.cargo/zenoh/src/lib.rs:62.")
+
+    monkeypatch.setattr(serve, "main", fail)
+    code, _, err = run(capsys, "serve", "--listen", "udp/127.0.0.1:7447")
+    assert code == cli.EXIT_INVALID and err.count("\n") == 1 and "Traceback" not in err
+    assert "cannot start the service: ZError: invalid locator (check --listen" in err
+
+
 def test_serve_reports_a_service_that_cannot_open(capsys, monkeypatch):
     """service.serve.main raises ServeError (a RuntimeError naming the endpoint) when Zenoh cannot open."""
     from service import serve
