@@ -321,7 +321,7 @@ def _read_request(arg: str | None) -> dict:
         raise CLIError(f"the request {where} is refused{field}: {exc.message}") from None
     except (ValueError, TypeError, RecursionError, MemoryError) as exc:  # whatever a file holds: not a traceback
         raise CLIError(f"the request {where} is not a readable JSON request ({type(exc).__name__}: "
-                       f"{str(exc)[:200]})") from None
+                       f"{exc})") from None
 
 
 def _require_plotting() -> None:

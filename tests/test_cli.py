@@ -2,7 +2,7 @@
 ``model`` commands, each checked against an independent computation.
 
 The model commands print JSON; the checks recompute what they print from the geometry of
-model.md with numpy (leg lengths, alpha = (L - L0) / lambda), from the closed-form statics of
+models/MODEL.md with numpy (leg lengths, alpha = (L - L0) / lambda), from the closed-form statics of
 an axial force at home, and by round trips (ik then fk). Tolerances: round-off, relative 1e-9
 (metre-scale lengths, a 6x6 Newton solve of condition about 10; see tests/test_model.py).
 """
@@ -47,7 +47,7 @@ def rot(psi: float, theta: float, phi: float) -> np.ndarray:
 
 
 def legs(params: models.Params, q) -> np.ndarray:
-    """Leg vectors l_i = p + R b_i - a_i (6, 3) from model.md's geometry."""
+    """Leg vectors l_i = p + R b_i - a_i (6, 3) from the geometry of models/MODEL.md."""
     q = np.asarray(q, float)
     a = np.array([[0.0, params.r_b * math.cos(b), params.r_b * math.sin(b)] for b in params.beta])
     b = np.array([[0.0, params.r_r * math.cos(r), params.r_r * math.sin(r)] for r in params.rho])
@@ -122,7 +122,7 @@ def test_model_info_prints_parameters_units_and_digest(capsys):
     assert d["digest"] == p.digest()
     assert d["parameters"] == json.loads(json.dumps(p.to_dict()))
     assert d["units"]["tau_max"] == "N m" and d["units"]["beta"] == "rad"
-    # Every model.md name of the default table is there.
+    # Every parameter name of models/MODEL.md of the default table is there.
     for name in ("r_b", "r_r", "beta", "rho", "h_0", "x_retracted", "lead", "J_in", "tau_max",
                  "alpha_dot_max", "L_min", "L_max", "cone", "m_r", "I_r", "axial_max",
                  "lateral_max", "bending_max", "torsion_max"):
