@@ -122,7 +122,7 @@ def test_model_info_prints_parameters_units_and_digest(capsys):
     assert d["digest"] == p.digest()
     assert d["parameters"] == json.loads(json.dumps(p.to_dict()))
     assert d["units"]["tau_max"] == "N m" and d["units"]["beta"] == "rad"
-    # Every parameter name of models/MODEL.md of the default table is there.
+    # Every name of the default table of models/MODEL.md is there.
     for name in ("r_b", "r_r", "beta", "rho", "h_0", "x_retracted", "lead", "J_in", "tau_max",
                  "alpha_dot_max", "L_min", "L_max", "cone", "m_r", "I_r", "axial_max",
                  "lateral_max", "bending_max", "torsion_max"):
