@@ -273,6 +273,8 @@ class CollocationNLP:
         self._cb = _Deadline()
         opts = {"ipopt": opts_ipopt, "print_time": False, "hess_lag": hess_lag, "jac_g": jac_g, "grad_f": grad_f,
                 "iteration_callback": self._cb, "iteration_callback_ignore_errors": False}
+        self.derivatives = {"f_g": ca.Function("nlp_f_g", [V, Pv], [f, g], ["x", "p"], ["f", "g"]),
+                            "grad_f": grad_f, "jac_g": jac_g, "hess_lag": hess_lag}
         self.solver = ca.nlpsol("collocation", "ipopt", {"x": V, "p": Pv, "f": f, "g": g}, opts)
         self.build_time = time.perf_counter() - t0
         log.info("built %s: %d variables, %d constraints in %.3f s", shape, self.nv, self.ng, self.build_time)

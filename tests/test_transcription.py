@@ -1,0 +1,75 @@
+"""The collocation NLP against independent computations.
+
+* The hand-assembled exact derivatives (element Jacobian and Hessian blocks placed and summed by
+  index arithmetic) against CasADi's own automatic differentiation of the whole NLP, at random
+  points near the guess and random multipliers, for both transcriptions and more than one phase.
+* The optimum against the plain Opti transcription of :mod:`planner.bench` (rebuilt from
+  scratch, compressed Hermite-Simpson, forward dynamics, no scaling): the same discretized
+  problem written another way must have the same optimal objective.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from planner import Planner, parse
+from planner.bench import cases, plain_opti
+from planner.transcription import CollocationNLP, Shape
+
+GRIDS = [("hermite-simpson", 3, 3), ("legendre-gauss-radau", 3, 2), ("legendre-gauss-radau", 2, 3)]
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner()
+
+
+def _nlp(kind: str, method: str, intervals: int, degree: int):
+    base = cases()["sequence" if kind == "sequence" else "capture"]
+    req = parse(dict(base, grid={"method": method, "intervals": intervals, "degree": degree}))
+    return req, CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription))
+
+
+@pytest.mark.parametrize("kind", ["capture", "sequence"])
+@pytest.mark.parametrize("method,intervals,degree", GRIDS)
+def test_hand_assembled_derivatives_equal_casadi_ad(planner, kind, method, intervals, degree):
+    """Jacobian of g, gradient of f and the upper triangle of the Lagrangian Hessian, entry by
+    entry (structural zeros included) against AD of f and g as one expression. Both are exact:
+    they differ by round-off only, so 1e-9 of the largest entry (plus 1e-12) bounds it."""
+    req, nlp = _nlp(kind, method, intervals, degree)
+    n_int = nlp.n_int
+    frac = np.random.default_rng(1).dirichlet(np.full(n_int, 5.0))  # a non-uniform mesh
+    v0 = planner.guess(nlp, req.problem, frac)
+    pvec = nlp.parameters(req.problem, frac)
+    pvec[-1] = 0.3  # a time weight too, so the horizon terms are exercised
+    fd = nlp.derivatives
+    V, P = ca.MX.sym("V", len(v0)), ca.MX.sym("P", len(pvec))
+    f, g = fd["f_g"](V, P)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+    ad = ca.Function("ad", [V, P, lam_f, lam_g],
+                     [ca.gradient(f, V), ca.jacobian(g, V), ca.triu(ca.hessian(lam_f * f + ca.dot(lam_g, g), V)[0])])
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        v = v0 + 0.05 * rng.standard_normal(len(v0))
+        lf, lg = rng.uniform(0.5, 2.0), rng.standard_normal(g.numel())
+        grad_ad, jac_ad, hess_ad = (np.array(ca.densify(m)) for m in ad(v, pvec, lf, lg))
+        grad = np.array(fd["grad_f"](v, pvec)[1]).ravel()
+        jac = np.array(ca.densify(fd["jac_g"](v, pvec)[1]))
+        hess = np.array(ca.densify(fd["hess_lag"](v, pvec, lf, lg)))
+        for mine, ref in ((grad, grad_ad.ravel()), (jac, jac_ad), (hess, hess_ad)):
+            assert np.all(np.isfinite(ref)) and np.abs(ref).max() > 0
+            assert np.abs(mine - ref).max() <= 1e-9 * np.abs(ref).max() + 1e-12
+
+
+def test_optimum_equals_the_plain_opti_transcription(planner):
+    """The IDSS-corner capture on 6 intervals: our NLP (separated Hermite-Simpson, implicit
+    dynamics, scaled) and the plain Opti one (compressed form, forward dynamics, unscaled) are
+    the same discretized problem. Both stop at Ipopt tol 1e-6 on an objective of order one, so
+    the optima agree to well within 1e-5 relative (measured: 2e-8)."""
+    req = parse(dict(cases()["capture"], grid={"intervals": 6}))
+    plan = planner.solve(req.problem, req.transcription)
+    assert plan.status == "solved" and plan.solver["refinements"] == 0  # the 6-interval optimum itself
+    _, obj, _, status = plain_opti(req.problem, 6)
+    assert status == "Solve_Succeeded"
+    assert plan.objective == pytest.approx(obj, rel=1e-5)
