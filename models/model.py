@@ -257,13 +257,11 @@ class Model:
         """M (6, 6) [kg m^2] at pose q."""
         return np.array(self.functions["mass_matrix"](q, self._pl(payload)))
 
-    def inverse_dynamics(self, alpha, alpha_dot, alpha_ddot, wrench=None, payload=None) -> np.ndarray:
-        """tau (6,) [N m] from the alpha-side state, toppra's ``inv_dyn(q, qd, qdd)`` signature.
-
-        The pose is obtained by FK from the last pose this model solved for (warm start).
-        """
-        q = self.fk(alpha, getattr(self, "_last_q", None))
-        self._last_q = q
+    def inverse_dynamics(self, alpha, alpha_dot, alpha_ddot, wrench=None, payload=None, guess=None) -> np.ndarray:
+        """tau (6,) [N m] from the alpha-side state (toppra's ``inv_dyn(q, qd, qdd)`` signature
+        with the defaults). The pose comes from FK started at ``guess`` (6,) (default home): a
+        caller that walks along a path passes the previous pose (see planner.retime)."""
+        q = self.fk(alpha, guess)
         W = np.zeros(6) if wrench is None else np.asarray(wrench, float)
         return _v(self.functions["inverse_dynamics"](q, alpha_dot, alpha_ddot, W, self._pl(payload)))
 

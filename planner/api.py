@@ -1,8 +1,10 @@
-"""The one entry point: a request (dict or JSON) in, the api.md reply (dict) out.
+"""The one entry point: a request (dict or JSON) in, the service/API.md reply (dict) out.
 
 :func:`plan_request` never raises for a user's error: bad input, infeasibility, solver failure
-and timeouts are all replies. The process keeps one :class:`~planner.solve.Planner`, so problems
-of the same shape reuse their built NLP.
+and timeouts are all replies; its clock starts when it is called. The process keeps one
+:class:`~planner.solve.Planner` (:func:`shared_planner`), so problems of the same shape reuse their
+built NLP. The reply is built here, at the edge, from the typed :class:`~planner.results.Plan`
+(:func:`reply_from_plan`); :func:`solve_request` is the Python API (parsed request -> Plan).
 """
 from __future__ import annotations
 
@@ -16,21 +18,28 @@ import numpy as np
 
 from models import Params, default
 
+from . import limits as lim_
 from . import verify as ver
+from .config import default_settings
 from .errors import PlannerError, SolverFailed, Timeout, error_reply
-from .problem import CONSTRAINTS, KINDS, METHODS, settings
+from .problem import CONSTRAINTS, KINDS, METHODS, Problem
 from .request import ARRAY_FIELDS, Request, loads, parse
-from .solve import Plan, Planner
+from .results import Plan, Verification
+from .solve import Planner
 
-__all__ = ["plan_request", "plan", "reply_from_plan", "info", "planner", "resample"]
+__all__ = ["plan_request", "solve_request", "reply_from_plan", "reply_arrays", "info", "shared_planner",
+           "payload_object", "version", "CHECK_FIELDS", "plan"]
 
 log = logging.getLogger(__name__)
+
+# The arrays a re-check of a reply (planner.verify.check_reply, cli.py check) needs.
+CHECK_FIELDS = ("t", "tau", "pose", "velocity")
 
 _PLANNER: Planner | None = None
 
 
-def planner() -> Planner:
-    """This process's planner (built NLPs are cached in it)."""
+def shared_planner() -> Planner:
+    """This process's planner (built NLPs are cached in it), on the default settings."""
     global _PLANNER
     if _PLANNER is None:
         _PLANNER = Planner()
@@ -38,28 +47,43 @@ def planner() -> Planner:
 
 
 def version() -> str:
+    """The installed dockplan version."""
     try:
         return importlib.metadata.version("dockplan")
     except importlib.metadata.PackageNotFoundError:
         return "0+unknown"
 
 
-def plan(req: Request, *, timeout: float | None = None) -> Plan:
-    """Solve a parsed request (Python API); returns the :class:`Plan` whatever its status."""
-    budgets = [b for b in (timeout, req.timeout) if b is not None]
-    deadline = time.monotonic() + min(budgets) if budgets else math.inf
-    return planner().solve(req.problem, req.transcription, deadline=deadline)
+def _deadline(start: float, *budgets: float | None) -> float:
+    given = [b for b in budgets if b is not None]
+    return start + min(given) if given else math.inf
+
+
+def solve_request(req: Request, *, timeout: float | None = None, start: float | None = None,
+                  planner: Planner | None = None) -> Plan:
+    """Solve a parsed request (Python API); returns the :class:`Plan` whatever its status.
+
+    timeout [s] (and the request's own) count from ``start`` (time.monotonic(), default now).
+    """
+    t0 = time.monotonic() if start is None else start
+    pl = planner if planner is not None else shared_planner()
+    return pl.solve(req.problem, req.transcription, deadline=_deadline(t0, timeout, req.timeout))
+
+
+# Compatibility name of solve_request for planner/__init__.py (to be dropped once it imports
+# solve_request).
+plan = solve_request
 
 
 def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None) -> dict[str, Any]:
-    """Plan one request; the reply dict of api.md (status solved, infeasible or error)."""
+    """Plan one request; the reply dict of service/API.md (status solved, infeasible or error)."""
+    start = time.monotonic()
     rid = None
     try:
         data = loads(request) if isinstance(request, (bytes, bytearray, memoryview, str)) else request
         rid = data.get("id") if isinstance(data, Mapping) and isinstance(data.get("id"), str) else None
         req = parse(data)
-        result = plan(req, timeout=timeout)
-        return reply_from_plan(req, result)
+        return reply_from_plan(req, solve_request(req, timeout=timeout, start=start))
     except PlannerError as exc:
         return _with_always_fields(error_reply(exc, rid))
     except Exception as exc:  # an internal fault is still an answer
@@ -76,51 +100,79 @@ def _with_always_fields(reply: dict[str, Any]) -> dict[str, Any]:
     return reply
 
 
-def _limits(p: Params) -> dict[str, float]:
-    return {k: getattr(p, k) for k in ("tau_max", "alpha_dot_max", "L_min", "L_max", "cone", "axial_max",
-                                       "lateral_max", "bending_max", "torsion_max", "singularity_margin")}
+def _verification(v: Verification | None, note: str | None = None) -> dict[str, Any]:
+    if v is None:
+        out: dict[str, Any] = {"max_state_error": None, "max_limit_violation": None}
+        if note:
+            out["note"] = note
+        return out
+    if note:
+        v = Verification(**{**v.__dict__, "note": note})
+    return v.to_dict()
 
 
-def reply_from_plan(req: Request, result: Plan) -> dict[str, Any]:
-    """The api.md reply of a plan (arrays only for solved plans)."""
+def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = None) -> dict[str, Any]:
+    """The service/API.md reply of a plan (arrays only for solved plans).
+
+    The arrays sent are the ones verified: with ``reply.samples`` the resampled arrays (torque
+    linear between them, as the reply declares) are re-simulated; when they no longer reproduce
+    the plan within the tolerances, the plan's own samples are sent instead and
+    ``verification.note`` says so. ``verification.note`` also says when ``reply.fields`` leaves
+    out an array a re-check needs (CHECK_FIELDS).
+    """
+    pl = planner if planner is not None else shared_planner()
     pr = req.problem
     p = pr.params
     out: dict[str, Any] = {"id": req.id, "status": None, "reason": result.reason, "error": None,
                            "kind": pr.kind, "objective": result.objective, "model_digest": p.digest()}
-    solver = dict(result.solver)
-    out["solver"] = solver
+    out["solver"] = result.solver.to_dict()
     if result.status == "infeasible":
         out["status"] = "infeasible"
     elif result.status == "timeout":
         out["status"] = "error"
         out["error"] = Timeout(result.reason or "the wall-clock budget ran out").to_dict()
-    elif result.status != "solved":
+    elif result.status == "solver_failed":
         out["status"] = "error"
-        out["error"] = SolverFailed(result.reason or f"Ipopt: {solver.get('status')}").to_dict()
+        out["error"] = SolverFailed(result.reason or f"solver: {result.solver.status}").to_dict()
     else:
         out["status"] = "solved"
-    v = result.verification or {}
-    out["verification"] = {"max_state_error": v.get("max_state_error"),
-                           "max_limit_violation": v.get("max_limit_violation"),
-                           **{k: v[k] for k in v if k not in ("max_state_error", "max_limit_violation")}}
     if out["status"] != "solved":
+        out["verification"] = _verification(result.verification)
         if out["id"] is None:
             out.pop("id")
         return out
+    notes = []
+    verification = result.verification
+    sampled = None
+    if req.samples:
+        sampled = result.sample(np.linspace(0.0, float(result.t[-1]), req.samples))
+        check = ver.verify(p, sampled["t"], sampled["x"], sampled["tau"], np.asarray(pr.payload), pr.constraints,
+                           pl.settings).verification
+        if check.passed:
+            verification = check
+        else:
+            notes.append(f"reply.samples = {req.samples}: the torque linear between {req.samples} samples does not "
+                         f"reproduce the plan (re-simulated pose error {check.max_pose_error * 1e3:.3f} mm, angle "
+                         f"error {np.degrees(check.max_angle_error):.4f} deg, limit violation "
+                         f"{check.max_limit_violation:.2e}); the plan's own {len(result.t)} samples are sent, as "
+                         f"verified")
+            sampled = None
+    fields = req.fields if req.fields is not None else ARRAY_FIELDS
+    left_out = [k for k in CHECK_FIELDS if k not in fields]
+    if left_out:
+        notes.append(f"reply.fields leaves out {', '.join(left_out)}: a re-check of this reply (cli.py check) "
+                     f"needs {', '.join(CHECK_FIELDS)}")
+    out["verification"] = _verification(verification, "; ".join(notes) or None)
     # What a re-check needs besides the arrays: the payload, the overrides and the limits on.
     out["payload"] = payload_object(pr.payload)
     base = default().to_dict()
     out["model_overrides"] = {k: v for k, v in p.to_dict().items() if v != base[k]}
     out["constraints"] = sorted(pr.constraints)
-    arrays = plan_arrays(pr, result, req.samples)
+    arrays = reply_arrays(pr, result, pl, sampled)
     out["horizon"] = float(result.t[-1])
     out["phases"] = _phases(pr, result)
-    out["limits"] = _limits(p)
-    out["peaks"] = {"tau": np.max(np.abs(arrays["tau"]), axis=0).tolist(),
-                    "alpha_dot": np.max(np.abs(arrays["alpha_dot"]), axis=0).tolist(),
-                    "interface": dict(zip(("axial", "lateral", "bending", "torsion"),
-                                          np.max(np.abs(arrays["interface_load"]), axis=0).tolist()))}
-    fields = req.fields if req.fields is not None else ARRAY_FIELDS
+    out["limits"] = lim_.reply_limits(p)
+    out["peaks"] = lim_.reply_peaks(arrays)
     for k in ARRAY_FIELDS:
         if k in fields:
             out[k] = arrays[k].tolist()
@@ -130,13 +182,13 @@ def reply_from_plan(req: Request, result: Plan) -> dict[str, Any]:
 
 
 def payload_object(v) -> dict[str, Any]:
-    """The api.md payload object {mass, inertia (3x3), com} of a payload 10-vector."""
+    """The service/API.md payload object {mass, inertia (3x3), com} of a payload 10-vector."""
     v = [float(x) for x in v]
     I = [[v[4], v[7], v[8]], [v[7], v[5], v[9]], [v[8], v[9], v[6]]]
     return {"mass": v[0], "inertia": I, "com": v[1:4]}
 
 
-def _phases(pr, result: Plan) -> list[dict[str, Any]]:
+def _phases(pr: Problem, result: Plan) -> list[dict[str, Any]]:
     out, t0 = [], 0.0
     for k, ph in enumerate(pr.phases):
         t1 = t0 + float(result.horizons[k])
@@ -145,35 +197,15 @@ def _phases(pr, result: Plan) -> list[dict[str, Any]]:
     return out
 
 
-def resample(result: Plan, params: Params, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The plan on n evenly spaced times: (t, x (n, 12), a (n, 6), tau (n, 6), phase (n,)).
-
-    States by piecewise cubic Hermite interpolation with the plan's own derivatives
-    (dq/dt from the twist, dw/dt = a); torques and twist rates linearly (the declared control).
-    """
-    t = np.linspace(0.0, float(result.t[-1]), n)
-    model = planner().model(params)
-    M = len(result.t)
-    qdot = np.array(model.functions["pose_rate"].map(M)(result.x[:, 0:6].T, result.x[:, 6:12].T)).T
-    xd = np.hstack([qdot, result.a])
-    k = np.clip(np.searchsorted(result.t, t, side="right") - 1, 0, M - 2)
-    h = result.t[k + 1] - result.t[k]
-    s = ((t - result.t[k]) / h)[:, None]
-    h00, h10, h01, h11 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s, -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
-    x = h00 * result.x[k] + h10 * h[:, None] * xd[k] + h01 * result.x[k + 1] + h11 * h[:, None] * xd[k + 1]
-    lin = lambda Y: Y[k] + s * (Y[k + 1] - Y[k])  # noqa: E731
-    phase = result.phase[np.clip(np.searchsorted(result.t, t, side="left"), 0, M - 1)]
-    return t, x, lin(result.a), lin(result.tau), phase
-
-
-def plan_arrays(pr, result: Plan, samples: int | None = None) -> dict[str, np.ndarray]:
-    """Every reply array of a solved plan (optionally resampled)."""
+def reply_arrays(pr: Problem, result: Plan, planner: Planner, sampled: dict[str, np.ndarray] | None = None
+                 ) -> dict[str, np.ndarray]:
+    """Every reply array of a solved plan, on its own samples or on ``sampled`` (:meth:`Plan.sample`)."""
     p = pr.params
-    if samples:
-        t, x, a, tau, phase = resample(result, p, samples)
+    if sampled is not None:
+        t, x, a, tau, phase = (sampled[k] for k in ("t", "x", "a", "tau", "phase"))
     else:
         t, x, a, tau, phase = result.t, result.x, result.a, result.tau, result.phase
-    model = planner().model(p)
+    model = planner.model(p)
     F = model.functions
     n = len(t)
     q, w = x[:, 0:6].T, x[:, 6:12].T
@@ -183,14 +215,14 @@ def plan_arrays(pr, result: Plan, samples: int | None = None) -> dict[str, np.nd
         "t": t, "pose": x[:, 0:6], "velocity": x[:, 6:12], "tau": tau, "phase": phase.astype(int),
         "alpha": np.array(ik[0]).T, "leg_length": np.array(ik[1]).T,
         "alpha_dot": np.array(F["input_rates"].map(n)(q, w)).T,
-        "interface_load": ver.interface_from_accel(p, x, a, payload),
+        "interface_load": ver.interface_from_accel(model, x, a, payload),
     }
 
 
 def info(params: Params | None = None) -> dict[str, Any]:
     """What this planner is and can plan: version, parameters and their digest, capabilities."""
     p = params if params is not None else default()
-    s = settings()
+    s = default_settings().to_dict()
     return {
         "service": "dockplan",
         "version": version(),

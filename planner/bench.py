@@ -22,7 +22,8 @@ from models import dynamics as dyn
 from models import kinematics as kin
 
 from .contact import default_request
-from .problem import Problem, Transcription, settings
+from .config import Settings, default_settings
+from .problem import Problem, Transcription
 from .request import parse
 from .solve import Planner
 from .transcription import path_bounds, point_function
@@ -49,16 +50,18 @@ def _median_solve(planner: Planner, problem: Problem, tr: Transcription, n: int)
     times, plan = [], None
     for _ in range(n):
         plan = planner.solve(problem, tr)
-        times.append(plan.solver["solve_time"])
+        times.append(plan.solver.solve_time)
     return statistics.median(times), plan
 
 
-def plain_opti(problem: Problem, intervals: int) -> tuple[float, float | None, int, str]:
+def plain_opti(problem: Problem, intervals: int, settings: Settings | None = None
+               ) -> tuple[float, float | None, int, str]:
     """Build and solve the problem as a plain Opti transcription (single-phase problems).
 
     Returns (wall time of build + solve [s], objective, iterations, Ipopt status).
     """
     t0 = time.perf_counter()
+    settings = settings if settings is not None else default_settings()
     p = problem.params
     ph = problem.phases[0]
     T = ph.duration_max
@@ -72,9 +75,9 @@ def plain_opti(problem: Problem, intervals: int) -> tuple[float, float | None, i
     acc = dyn.forward_dynamics_pose(p, x[0:6], x[6:12], u, ca.MX.zeros(6), pl)
     f = ca.Function("f", [x, u], [ca.vertcat(kin.pose_rate(x[0:6], x[6:12]), acc)])
     acc_f = ca.Function("acc", [x, u], [acc])
-    path = point_function(p)[1]
-    lb, ub = path_bounds(p, problem.constraints, 1)
-    m = settings()["margins"]["limit"]
+    path = point_function(p, settings)[1]
+    lb, ub = path_bounds(p, problem.constraints, 1, settings)
+    m = settings["margins"]["limit"]
     cost = 0
     for k in range(N):
         xk, xk1, uk, uk1 = X[:, k], X[:, k + 1], U[:, k], U[:, k + 1]
@@ -100,8 +103,8 @@ def plain_opti(problem: Problem, intervals: int) -> tuple[float, float | None, i
         opti.subject_to(opti.bounded(-p.tau_max * (1 - m), ca.vec(U), p.tau_max * (1 - m)))
     opti.minimize(problem.weight_torque * cost)
     opti.set_initial(X, ca.repmat(ca.DM(problem.x0), 1, N + 1))
-    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": settings()["ipopt"]["tol"],
-                                                 "max_iter": settings()["ipopt"]["max_iter"]})
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": settings["ipopt"]["tol"],
+                                                 "max_iter": settings["ipopt"]["max_iter"]})
     try:
         sol = opti.solve()
         obj, st = float(sol.value(opti.f)), sol.stats()
@@ -124,7 +127,7 @@ def run(*, quick: bool = False) -> list[dict[str, Any]]:
             req = parse(dict(cs[kind], grid={"method": "hermite-simpson", "intervals": n}))
             first = planner.solve(req.problem, req.transcription)  # builds the shape
             med, plan = _median_solve(planner, req.problem, req.transcription, reps)
-            row = [kind, n, round(first.solver["build_time"], 3), round(med * 1e3, 1), plan.solver["iterations"],
+            row = [kind, n, round(first.solver.build_time, 3), round(med * 1e3, 1), plan.solver.iterations,
                    plan.status, round(plan.objective, 6) if plan.objective is not None else None]
             if kind != "sequence" and (not quick or n == 40):
                 opti_runs = [plain_opti(req.problem, n) for _ in range(1 if quick else 2)]
@@ -152,7 +155,7 @@ def run(*, quick: bool = False) -> list[dict[str, Any]]:
         old = os.environ.get("DOCKPLAN_JIT")
         os.environ["DOCKPLAN_JIT"] = "1"
         try:
-            jp = Planner()
+            jp = Planner(planner.settings)
             req = parse(dict(cs["capture"], grid={"method": "hermite-simpson", "intervals": 40}))
             first = jp.solve(req.problem, req.transcription)
             med, plan = _median_solve(jp, req.problem, req.transcription, max(reps, 5))
@@ -160,12 +163,12 @@ def run(*, quick: bool = False) -> list[dict[str, Any]]:
             for dv in np.linspace(-0.004, 0.004, 5):
                 near = parse(dict(req_dict_near(cs["capture"], dv), grid={"intervals": 40}))
                 wplan = jp.solve(near.problem, near.transcription, warm=plan)
-                warm_t.append(wplan.solver["solve_time"])
+                warm_t.append(wplan.solver.solve_time)
             tables.append({
                 "title": "planner: IDSS-corner capture, 12 t, 40 HS intervals, element derivatives compiled (DOCKPLAN_JIT=1)",
                 "columns": ["build incl. compile or cache load [s]", "solve median [ms]", "iterations",
                             "warm-started neighbour solve median [ms]", "objective"],
-                "rows": [[round(first.solver["build_time"], 2), round(med * 1e3, 1), plan.solver["iterations"],
+                "rows": [[round(first.solver.build_time, 2), round(med * 1e3, 1), plan.solver.iterations,
                           round(statistics.median(warm_t) * 1e3, 1), round(plan.objective, 6)]],
                 "notes": "element blocks compiled with gcc once per machine, parameter set and method (any mesh), cached under ~/.cache/dockplan.",
             })

@@ -8,35 +8,33 @@ grid, and a problem *shape* (:meth:`Problem.shape` plus the transcription) is bu
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
-import tomllib
-from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from models import Params
 
+from .config import SETTINGS_FILE, Settings, default_settings
 from .errors import InvalidRequest
 
 __all__ = [
     "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "Transcription", "Phase", "Problem",
-    "settings", "x_min_coaxial", "stop_time", "capture_horizon",
+    "settings", "x_min_coaxial", "stop_time", "capture_horizon", "phase_goal", "SETTINGS_FILE",
 ]
 
 KINDS = ("capture", "align", "retract", "sequence")
 PHASE_KINDS = ("capture", "align", "retract")
 METHODS = ("hermite-simpson", "legendre-gauss-radau")
+# The request's limit switches (each enables the limits of planner.limits with that switch).
 CONSTRAINTS = ("torque", "speed", "stroke", "cone", "singularity", "interface")
 
-SETTINGS_FILE = Path(__file__).with_name("settings.toml")
 
-
-@functools.cache
-def settings() -> dict[str, Any]:
-    """The planner settings of planner/settings.toml (read once)."""
-    return tomllib.loads(SETTINGS_FILE.read_text())
+def settings() -> Settings:
+    """The default planner settings (planner/settings.toml, loaded once): the accessor for the
+    request layer, which validates against the defaults. Builders take their settings as an
+    argument instead."""
+    return default_settings()
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -146,22 +144,24 @@ def x_min_coaxial(p: Params) -> float:
     return hi
 
 
-def stop_time(p: Params, pose: np.ndarray, velocity: np.ndarray) -> float:
+def stop_time(p: Params, pose: np.ndarray, velocity: np.ndarray, settings: Settings | None = None) -> float:
     """Time to rest under constant deceleration over ``guess.stroke_use`` of the axial room
     left, at the linear speed of ``velocity`` [s] (inf when at rest or out of room)."""
     room = max(float(pose[0]) - x_min_coaxial(p), 0.0)
     speed = float(np.linalg.norm(velocity[0:3]))
     if speed <= 0 or room <= 0:
         return math.inf
-    return 2 * settings()["guess"]["stroke_use"] * room / speed
+    s = settings if settings is not None else default_settings()
+    return 2 * s["guess"]["stroke_use"] * room / speed
 
 
-def capture_horizon(p: Params, pose: np.ndarray, velocity: np.ndarray) -> float:
+def capture_horizon(p: Params, pose: np.ndarray, velocity: np.ndarray, settings: Settings | None = None) -> float:
     """Default capture horizon [s]: :func:`stop_time` within the settings' capture bounds.
     (With a free horizon the min-torque optimum is flat past the stop: holding at rest costs
     no torque.)"""
-    d = settings()["duration"]["capture"]
-    return float(np.clip(stop_time(p, pose, velocity), d["min"], d["max"]))
+    s = settings if settings is not None else default_settings()
+    d = s["duration"]["capture"]
+    return float(np.clip(stop_time(p, pose, velocity, s), d["min"], d["max"]))
 
 
 def phase_goal(kind: str, params: Params, goal: np.ndarray | None, last: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -41,6 +41,19 @@ class Retimed:
     reason: str | None = None
 
 
+class _FKWarmStart:
+    """toppra's ``inv_dyn(alpha, alpha_dot, alpha_ddot)`` along a path, FK warm-started from the
+    pose of the previous call (``q``; None: from home). TOPP-RA evaluates the grid in order, so
+    each FK starts next to its answer."""
+
+    def __init__(self, model: Model):
+        self.model, self.q = model, None
+
+    def inverse_dynamics(self, alpha, alpha_dot, alpha_ddot) -> np.ndarray:
+        self.q = self.model.fk(alpha, self.q)
+        return self.model.inverse_dynamics(alpha, alpha_dot, alpha_ddot, guess=self.q)
+
+
 def retime(path: np.ndarray, *, params: Params | None = None, payload: np.ndarray | None = None,
            kind: str = "pose", gridpoints: int = 200, samples: int = 200, interface: bool = True,
            sd_start: float = 0.0, sd_end: float = 0.0) -> Retimed:
@@ -60,8 +73,9 @@ def retime(path: np.ndarray, *, params: Params | None = None, payload: np.ndarra
         raise ValueError("path has zero length")
     spline = toppra.SplineInterpolator(chord, alpha, bc_type="natural")
     vlim = np.tile([-p.alpha_dot_max, p.alpha_dot_max], (6, 1))
+    warm = _FKWarmStart(model)
     cons = [constraint.JointVelocityConstraint(vlim),
-            constraint.JointTorqueConstraint(model.inverse_dynamics, np.tile([-p.tau_max, p.tau_max], (6, 1)),
+            constraint.JointTorqueConstraint(warm.inverse_dynamics, np.tile([-p.tau_max, p.tau_max], (6, 1)),
                                              np.zeros(6), discretization_scheme=constraint.DiscretizationType.Interpolation)]
     if interface:
         lat = p.lateral_max / math.sqrt(2)
@@ -71,7 +85,7 @@ def retime(path: np.ndarray, *, params: Params | None = None, payload: np.ndarra
         g = np.concatenate([lim, lim])
 
         def loads(a, ad, add, *_):
-            q, w, wdot = model.pose_state(a, ad, add, getattr(model, "_last_q", None))
+            q, w, wdot = model.pose_state(a, ad, add, warm.q)
             f, m = model.functions["interface_load"](q, w, wdot, model.payload)
             return np.concatenate([np.array(f).ravel(), np.array(m).ravel()])
 
@@ -92,6 +106,6 @@ def retime(path: np.ndarray, *, params: Params | None = None, payload: np.ndarra
         q = model.fk(a[k], guess)
         guess = q
         poses.append(q)
-    model._last_q = None
-    taus = np.array([model.inverse_dynamics(a[k], ad[k], add[k]) for k in range(samples)])
+    warm = _FKWarmStart(model)
+    taus = np.array([warm.inverse_dynamics(a[k], ad[k], add[k]) for k in range(samples)])
     return Retimed(T, t, a, ad, add, taus, np.array(poses))

@@ -1,8 +1,12 @@
-"""The solver: cached NLPs per problem shape, initial guesses, mesh refinement, verdicts.
+"""The planner: cached NLPs per problem shape, initial guesses, mesh refinement, verdicts.
 
-:class:`Planner` is built once (per process) and solves many problems; :meth:`Planner.solve`
-returns a :class:`Plan` whatever happens (solved, infeasible, failed, timeout), with the last
-iterate when there is one.
+:class:`Planner` is built once (per process, with its settings) and solves many problems;
+:meth:`Planner.solve` returns a :class:`~planner.results.Plan` whatever happens (solved,
+infeasible, timeout, solver_failed), with the last iterate when there is one. It sees the
+solver only through the four outcomes of :mod:`planner.backends`, the NLP's variables only
+through its :class:`~planner.layout.Layout`, and the limits through :mod:`planner.limits`. The
+deadline (time.monotonic) is looked at before every expensive step: the a-priori checks, an NLP
+build, the guess, the solve (which the backend also stops) and the verification.
 """
 from __future__ import annotations
 
@@ -19,50 +23,22 @@ import numpy as np
 from models import Model, Params
 from models import kinematics as kin
 
+from . import limits as lim_
 from . import verify as ver
-from .problem import Problem, Transcription, capture_horizon, settings, stop_time, x_min_coaxial
-from .transcription import CollocationNLP, Shape, path_layout
+from .backends import BackendResult, Outcome
+from .config import Settings, default_settings
+from .problem import Problem, Transcription, capture_horizon, stop_time, x_min_coaxial
+from .results import Plan, SolverStats
+from .transcription import CollocationNLP, Shape
 
 __all__ = ["Plan", "Planner", "precheck"]
 
 log = logging.getLogger(__name__)
 
-_INFEASIBLE_STATUSES = ("Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility")
+_OUT_OF_TIME = "the wall-clock budget ran out"
 
 
-@dataclasses.dataclass(frozen=True)
-class Plan:
-    """A solve's outcome.
-
-    status : "solved" | "infeasible" | "failed" | "timeout"
-    t : (N,) sample times [s]; x : (N, 12) states (q, w); a : (N, 6) twist rates; tau : (N, 6)
-    torques [N m]; horizons : (P,) phase horizons [s]; phase : (N,) phase index of each sample.
-    objective : the objective value (weights times the integral of tau^T tau and the horizon).
-    torque_integral : integral of tau^T tau [N^2 m^2 s]. verification : see planner.verify.verify.
-    solver : Ipopt status, iterations, times, transcription, refinements.
-    """
-
-    status: str
-    reason: str | None
-    t: np.ndarray | None
-    x: np.ndarray | None
-    a: np.ndarray | None
-    tau: np.ndarray | None
-    horizons: np.ndarray | None
-    phase: np.ndarray | None
-    objective: float | None
-    torque_integral: float | None
-    verification: dict[str, Any]
-    solver: dict[str, Any]
-
-    def sample(self, t: np.ndarray) -> dict[str, np.ndarray]:
-        """States and torques at times t (linear interpolation of the samples), like rockit's sample."""
-        t = np.asarray(t, float)
-        return {"x": np.stack([np.interp(t, self.t, self.x[:, i]) for i in range(12)], axis=1),
-                "tau": np.stack([np.interp(t, self.t, self.tau[:, i]) for i in range(6)], axis=1)}
-
-
-def precheck(problem: Problem, model: Model) -> str | None:
+def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
     """Cheap a-priori feasibility checks; the reason when the problem is certainly infeasible."""
     p = problem.params
     x0 = problem.x0
@@ -70,18 +46,18 @@ def precheck(problem: Problem, model: Model) -> str | None:
     cons = problem.constraints
     # The start (and a fixed goal) must lie inside the workspace, the start rate within limits.
     zero_u = np.zeros((1, 6))
-    lim = ver.limit_report(p, x0[None, :], zero_u, payload, cons - {"interface", "torque"}, np.zeros(1))
+    lim = ver.limit_report(p, x0[None, :], zero_u, payload, cons - {"interface", "torque"}, np.zeros(1), settings)
     for name, v in lim["violations"].items():
         if v > 0:
-            w = lim["worst"][name]
-            return _describe(name, w, "at the start state")
+            return lim_.limit_message(name, lim["worst"][name], "at the start state")
     last = problem.phases[-1]
     if np.all(np.array(last.end_lb) == np.array(last.end_ub)):
         goal = np.concatenate([last.end_ub, np.zeros(6)])
-        lim = ver.limit_report(p, goal[None, :], zero_u, payload, cons & {"stroke", "cone", "singularity"}, None)
+        lim = ver.limit_report(p, goal[None, :], zero_u, payload, cons & {"stroke", "cone", "singularity"}, None,
+                               settings)
         for name, v in lim["violations"].items():
             if v > 0:
-                return _describe(name, lim["worst"][name], "at the goal pose")
+                return lim_.limit_message(name, lim["worst"][name], "at the goal pose")
     m_p = float(payload[0])
     weight = m_p * float(np.linalg.norm(p.g))
     if "interface" in cons and weight > 0:
@@ -101,9 +77,8 @@ def precheck(problem: Problem, model: Model) -> str | None:
                     f"capture needs a closing contact (v_x <= 0)")
         if "interface" in cons and m_p > 0:
             room = problem.start_pose[0] - x_min_coaxial(p)
-            s = settings()["precheck"]
             e_axial = 0.5 * m_p * vp[0] ** 2
-            e_avail = p.axial_max * (room + s["axial_room_slack"])
+            e_avail = p.axial_max * (room + settings["precheck"]["axial_room_slack"])
             if e_axial > e_avail:
                 return (f"interface axial load: stopping the payload's axial kinetic energy {e_axial:.1f} J within "
                         f"the stroke left ({room:.3f} m) needs more than axial_max = {p.axial_max:.0f} N "
@@ -111,39 +86,24 @@ def precheck(problem: Problem, model: Model) -> str | None:
     return None
 
 
-def _describe(name: str, w: dict[str, Any], where: str) -> str:
-    leg = f" leg {w['leg']}" if w.get("leg") else ""
-    labels = {
-        "stroke_min": ("leg length stroke", "L_min", "m"), "stroke_max": ("leg length stroke", "L_max", "m"),
-        "speed": ("input-link speed limit", "alpha_dot_max", "rad/s"), "torque": ("torque limit", "tau_max", "N m"),
-        "cone_base": ("Hooke joint cone at the base", "cone", "rad"),
-        "cone_ring": ("Hooke joint cone at the ring", "cone", "rad"),
-        "singularity": ("singularity keep-out (det ratio)", "singularity_margin", ""),
-        "axial": ("interface axial load", "axial_max", "N"), "lateral": ("interface lateral load", "lateral_max", "N"),
-        "bending": ("interface bending moment", "bending_max", "N m"),
-        "torsion": ("interface torsion moment", "torsion_max", "N m"),
-    }
-    what, lim, unit = labels[name]
-    when = f" at t = {w['t']:.3f} s" if w.get("t") is not None and where == "" else ""
-    return (f"{what}:{leg} {w['value']:.4g} {unit} against {lim} = {w['limit']:.4g} {unit} {where}{when}").replace(
-        "  ", " ").strip()
-
-
 class Planner:
     """Builds NLPs per shape (kept in an LRU cache) and solves problems with verification.
 
     Parameters
     ----------
+    settings : the planner settings (default: planner/settings.toml).
     cache_size : number of built NLPs kept (each a few MB).
     """
 
-    def __init__(self, cache_size: int = 16):
+    def __init__(self, settings: Settings | None = None, cache_size: int = 16):
+        self.settings = settings if settings is not None else default_settings()
         self._nlps: collections.OrderedDict[Shape, CollocationNLP] = collections.OrderedDict()
         self._models: dict[str, Model] = {}
         self.cache_size = cache_size
         self._guess_fn = _guess_function()
 
     def model(self, params: Params) -> Model:
+        """The model of a parameter set (built once)."""
         key = params.digest()
         if key not in self._models:
             self._models[key] = Model(params)
@@ -155,11 +115,15 @@ class Planner:
         if shape in self._nlps:
             self._nlps.move_to_end(shape)
             return self._nlps[shape], True
-        nlp = CollocationNLP(problem.params, shape)
+        nlp = CollocationNLP(problem.params, shape, self.settings)
         self._nlps[shape] = nlp
         while len(self._nlps) > self.cache_size:
             self._nlps.popitem(last=False)
         return nlp, False
+
+    def cached_shapes(self) -> tuple[Shape, ...]:
+        """The shapes whose NLP is built, oldest first."""
+        return tuple(self._nlps)
 
     # -- guesses ------------------------------------------------------------------------
     def guess(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray) -> np.ndarray:
@@ -171,16 +135,17 @@ class Planner:
         T = np.empty(P)
         q0, w0 = np.asarray(problem.start_pose, float), np.asarray(problem.start_velocity, float)
         X_all, A_all = [], []
-        ends = nlp.phase_end_points()
+        L = nlp.layout
+        ends = L.phase_end_points()
         starts = np.concatenate([[0], ends[:-1]])
-        d = nlp.points_per_interval
+        d = L.points_per_interval
         for k, ph in enumerate(problem.phases):
             lo, hi = ph.duration_min, ph.duration_max
             qdot0 = np.array(ca.DM(self._guess_fn["pose_rate"](q0, w0))).ravel()
             if lo == hi:
                 Tk = lo
             elif ph.kind == "capture":
-                Tk = capture_horizon(p, q0, w0)
+                Tk = capture_horizon(p, q0, w0, self.settings)
             elif problem.weight_time > 0:
                 Tk = self._toppra_horizon(problem, q0, ph) or math.sqrt(max(lo, 1e-3) * hi)
             else:
@@ -189,7 +154,7 @@ class Planner:
             T[k] = Tk
             lb, ub = np.array(ph.end_lb), np.array(ph.end_ub)
             # Capture: come to rest within stroke_use of the axial room, then hold.
-            Ts = min(Tk, stop_time(p, q0, w0)) if ph.kind == "capture" else Tk
+            Ts = min(Tk, stop_time(p, q0, w0, self.settings)) if ph.kind == "capture" else Tk
             stop = q0 + 0.5 * Ts * qdot0
             qg = np.where(np.isfinite(lb) & (lb == ub), lb, np.clip(stop, lb, ub))
             # Local times of this phase's points.
@@ -198,7 +163,7 @@ class Planner:
             tl = np.concatenate([[0.0], np.cumsum(fr)]) * Tk
             pts = [0.0]
             for i in range(len(fr)):
-                pts.extend(tl[i] + (tl[i + 1] - tl[i]) * nlp.taus[1:])
+                pts.extend(tl[i] + (tl[i + 1] - tl[i]) * L.taus[1:])
             pts = np.array(pts)
             out = self._guess_fn["path"].map(len(pts))(q0, qdot0, qg, Ts, ca.DM(np.minimum(pts, Ts)).T)
             X = np.array(out[0]).T
@@ -215,7 +180,7 @@ class Planner:
         n = len(X)
         U = np.array(model.functions["inverse_dynamics_pose"].map(n)(
             X[:, 0:6].T, X[:, 6:12].T, A.T, np.zeros((6, n)), np.tile(np.asarray(problem.payload)[:, None], (1, n)))).T
-        return nlp.pack(T, X, A, nlp.knot_controls(U))
+        return L.pack(T, X, A, L.knot_controls(U))
 
     def _toppra_horizon(self, problem: Problem, q0: np.ndarray, ph) -> float | None:
         """TOPP-RA's time-optimal traversal of the straight pose path of a rest-to-rest phase
@@ -226,178 +191,174 @@ class Planner:
         goal = np.where(lb == ub, lb, np.clip(q0, lb, ub))
         if np.allclose(goal, q0):
             return None
-        path = np.linspace(q0, goal, settings()["guess"]["toppra_waypoints"])
+        g = self.settings["guess"]
+        path = np.linspace(q0, goal, g["toppra_waypoints"])
         rt = retime(path, params=problem.params, payload=np.asarray(problem.payload),
                     interface="interface" in problem.constraints, samples=2)
-        return None if rt.duration is None else rt.duration * settings()["guess"]["toppra_slack"]
+        return None if rt.duration is None else rt.duration * g["toppra_slack"]
 
     # -- solve --------------------------------------------------------------------------
     def solve(self, problem: Problem, tr: Transcription, *, deadline: float = math.inf,
               warm: Plan | None = None) -> Plan:
-        """Solve, verify by re-simulation, refine the mesh where the error is, and decide."""
+        """Solve, verify by re-simulation, refine the mesh where the error is, and decide.
+
+        deadline : time.monotonic() past which the answer is a timeout (with the last verified
+        iterate when there is one).
+        """
         t_start = time.perf_counter()
-        model = self.model(problem.params)
-        reason = precheck(problem, model)
-        info: dict[str, Any] = {"status": "not_run", "iterations": 0, "solve_time": 0.0, "build_time": 0.0,
-                                "method": tr.method, "intervals": list(tr.per_phase(len(problem.phases))),
-                                "degree": tr.degree if tr.method == "legendre-gauss-radau" else None,
-                                "refinements": 0, "cached": True}
-        if reason is not None:
-            info["wall_time"] = time.perf_counter() - t_start
-            return Plan("infeasible", reason, None, None, None, None, None, None, None, None, {}, info)
-        vs = settings()["verification"]
+        S = self.settings
+        vs = S["verification"]
         intervals = list(tr.per_phase(len(problem.phases)))
+        stats = SolverStats(method=tr.method, intervals=tuple(intervals),
+                            degree=tr.degree if tr.method == "legendre-gauss-radau" else None)
+
+        def done(**kw: Any) -> SolverStats:
+            return dataclasses.replace(stats, wall_time=time.perf_counter() - t_start, **kw)
+
+        def out_of_time() -> bool:
+            return time.monotonic() > deadline
+
+        if out_of_time():
+            return _timeout(None, done())
+        model = self.model(problem.params)
+        reason = precheck(problem, model, S)
+        if reason is not None:
+            return Plan(status="infeasible", reason=reason, solver=done())
         fracs = [np.full(n, 1.0 / n) for n in intervals]
         guess_plan = warm
         last: Plan | None = None
         for attempt in range(int(vs["max_refinements"]) + 1):
             tr_k = dataclasses.replace(tr, intervals=tuple(intervals))
+            if out_of_time():
+                return _timeout(last, done())
             nlp, cached = self.nlp(problem, tr_k)
             if not cached:
-                info["build_time"] += nlp.build_time
-                info["cached"] = False
+                stats = dataclasses.replace(stats, build_time=stats.build_time + nlp.build_time, cached=False)
             frac = np.concatenate(fracs)
+            if out_of_time():
+                return _timeout(last, done())
             if guess_plan is not None and guess_plan.t is not None:
                 v0 = self._guess_from_plan(nlp, problem, frac, guess_plan)
             else:
                 v0 = self.guess(nlp, problem, frac)
-            if time.monotonic() > deadline:
-                info["wall_time"] = time.perf_counter() - t_start
-                return _timeout(last, info)
-            sol = nlp.solve(problem, frac, v0, deadline=deadline)
-            info["status"] = sol["status"]
-            info["iterations"] += sol["iterations"]
-            info["solve_time"] += sol["solve_time"]
-            info["intervals"] = intervals[:]
-            T, X, A, U = nlp.unpack(sol["x"])
-            t = nlp.times(T, frac)
-            J = nlp.torque_integral(sol["x"], sol["p"])
+            if out_of_time():
+                return _timeout(last, done())
+            res, given = nlp.solve(problem, frac, v0, deadline=deadline)
+            stats = dataclasses.replace(stats, status=res.status, iterations=stats.iterations + res.iterations,
+                                        solve_time=stats.solve_time + res.solve_time, intervals=tuple(intervals))
+            L = nlp.layout
+            T, X, A, U = L.unpack(res.x)
+            t = L.times(T, frac)
+            J = nlp.torque_integral(res.x, given["p"])
             obj = problem.weight_torque * J + problem.weight_time * float(np.sum(T))
-            plan_args = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=nlp.point_phase(), objective=obj,
-                             torque_integral=J)
-            if sol["status"] == "User_Requested_Stop":
-                info["wall_time"] = time.perf_counter() - t_start
-                return _timeout(Plan("timeout", None, verification={}, solver=dict(info), **plan_args), info)
-            if not sol["success"]:
-                if sol["status"] in _INFEASIBLE_STATUSES:
-                    reason = self._infeasibility_reason(nlp, problem, sol, t)
-                    info["wall_time"] = time.perf_counter() - t_start
-                    return Plan("infeasible", reason, verification={}, solver=dict(info), **plan_args)
-                info["wall_time"] = time.perf_counter() - t_start
-                return Plan("failed", f"Ipopt stopped with {sol['status']} after {sol['iterations']} iterations",
-                            verification={}, solver=dict(info), **plan_args)
-            v = ver.verify(problem.params, t, X, U, np.asarray(problem.payload), problem.constraints)
-            sample_err = v.pop("_sample_error")
-            v.pop("_X_sim")
-            last = Plan("solved" if v["passed"] else "failed", None, verification=v, solver=dict(info), **plan_args)
-            if v["passed"]:
+            iterate = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=L.point_phase(), objective=obj, torque_integral=J)
+            if res.outcome is Outcome.TIMEOUT:
+                return _timeout(Plan(status="timeout", solver=stats, **iterate), done())
+            if res.outcome is Outcome.INFEASIBLE:
+                reason = self._infeasibility_reason(nlp, problem, res, given, t)
+                return Plan(status="infeasible", reason=reason, solver=done(), **iterate)
+            if res.outcome is Outcome.FAILED:
+                return Plan(status="solver_failed", solver=done(), **iterate,
+                            reason=f"{_backend_label(nlp.backend_name)} stopped with {res.status} after {res.iterations} iterations")
+            if out_of_time():
+                return _timeout(last, done())
+            checked = ver.verify(problem.params, t, X, U, np.asarray(problem.payload), problem.constraints, S)
+            v = checked.verification
+            last = Plan(status="solved" if v.passed else "solver_failed", verification=v, solver=stats, **iterate)
+            if v.passed:
                 break
-            if v["max_limit_violation"] > vs["limit_tolerance"] and \
-                    v["max_pose_error"] <= vs["pose_tolerance"] and v["max_angle_error"] <= vs["angle_tolerance"]:
-                # The motion is accurate but a limit is crossed between nodes: refine everywhere
-                # the limit binds is not localized here; refine uniformly.
-                bad = np.ones(nlp.n_int, dtype=bool)
+            if v.max_limit_violation > vs["limit_tolerance"] and \
+                    v.max_pose_error <= vs["pose_tolerance"] and v.max_angle_error <= vs["angle_tolerance"]:
+                # The motion is accurate but a limit is crossed between nodes: where the limit
+                # binds is not localized here; refine uniformly.
+                bad = np.ones(L.n_int, dtype=bool)
             else:
-                # Localize: intervals whose end sample's error grew past a third of the threshold.
-                d = nlp.points_per_interval
-                e = sample_err[d::d]
+                # Localize: intervals whose end sample's error grew past a share of the largest growth.
+                d = L.points_per_interval
+                e = checked.sample_error[d::d]
                 growth = np.diff(np.concatenate([[0.0], e]))
-                bad = growth > settings()["refinement"]["share"] * max(growth.max(), 1e-300)
+                bad = growth > S["refinement"]["share"] * max(growth.max(), 1e-300)
             if attempt == int(vs["max_refinements"]):
                 break
-            info["refinements"] += 1
-            intervals, fracs = _refine(intervals, fracs, bad, int(vs["refine_factor"]),
-                                       settings()["grid"]["max_intervals"])
+            stats = dataclasses.replace(stats, refinements=stats.refinements + 1)
+            intervals, fracs = _refine(intervals, fracs, bad, int(vs["refine_factor"]), S["grid"]["max_intervals"])
             guess_plan = last
-        info["wall_time"] = time.perf_counter() - t_start
         assert last is not None
         if last.status != "solved":
             v = last.verification
-            reason = (f"verification failed after {info['refinements']} mesh refinements: pose error "
-                      f"{v['max_pose_error'] * 1e3:.3f} mm, angle error {math.degrees(v['max_angle_error']):.4f} deg, "
-                      f"limit violation {v['max_limit_violation']:.2e}")
-            return dataclasses.replace(last, reason=reason, solver=dict(info))
-        return dataclasses.replace(last, solver=dict(info))
+            reason = (f"verification failed after {stats.refinements} mesh refinements: pose error "
+                      f"{v.max_pose_error * 1e3:.3f} mm, angle error {math.degrees(v.max_angle_error):.4f} deg, "
+                      f"limit violation {v.max_limit_violation:.2e}")
+            return dataclasses.replace(last, reason=reason, solver=done())
+        return dataclasses.replace(last, solver=done())
 
     def _guess_from_plan(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray, plan: Plan) -> np.ndarray:
-        """Interpolate a previous plan onto this NLP's points (same phases)."""
+        """A previous plan (same phases) on this NLP's points: states by cubic Hermite with the
+        plan's derivatives, twist rates and torques linearly (:meth:`Plan.sample`)."""
         T = np.asarray(plan.horizons, float)
-        if len(T) != nlp.shape.n_phases:
+        L = nlp.layout
+        if len(T) != L.n_phases:
             return self.guess(nlp, problem, frac)
-        t = nlp.times(T, frac)
-        X = np.stack([np.interp(t, plan.t, plan.x[:, i]) for i in range(12)], axis=1)
-        A = np.stack([np.interp(t, plan.t, plan.a[:, i]) for i in range(6)], axis=1)
-        U = np.stack([np.interp(t, plan.t, plan.tau[:, i]) for i in range(6)], axis=1)
+        s = plan.sample(np.clip(L.times(T, frac), 0.0, plan.t[-1]))
+        X = s["x"]
         X[0] = problem.x0
-        return nlp.pack(T, X, A, nlp.knot_controls(U))
+        return L.pack(T, X, s["a"], L.knot_controls(s["tau"]))
 
-    def _infeasibility_reason(self, nlp: CollocationNLP, problem: Problem, sol: dict[str, Any], t: np.ndarray) -> str:
-        """Name the limits that bind at Ipopt's last iterate, with figures.
+    def _infeasibility_reason(self, nlp: CollocationNLP, problem: Problem, res: BackendResult,
+                              given: dict[str, np.ndarray], t: np.ndarray) -> str:
+        """Name the limits that bind at the last iterate, with figures.
 
         A limit binds where its constraint sits at its bound with a nonzero multiplier (the
         restoration phase's answer to "which limits keep the motion from being feasible");
         violated limits are named first.
         """
         p = problem.params
-        g, lbg, ubg, lam = sol["g"], sol["lbg"], sol["ubg"], sol["lam_g"]
-        viol = np.maximum(lbg - g, g - ubg)
+        L = nlp.layout
+        inf_s = self.settings["infeasibility"]
+        g, lbg, ubg, lam = res.g, given["lbg"], given["ubg"], res.lam_g
+        with np.errstate(invalid="ignore"):
+            viol = np.maximum(lbg - g, g - ubg)
         viol = np.where(np.isfinite(viol), viol, 0.0)
         gap = np.minimum(np.abs(g - lbg), np.abs(ubg - g))
-        tol = settings()["infeasibility"]["active_tolerance"]
-        active = np.where((gap <= tol) | (viol > 0), np.abs(lam), 0.0)
-        path_v, path_a, path_g = nlp.path_values(viol), nlp.path_values(active), nlp.path_values(g)
-        tp = t[nlp.path_points]
+        active = np.where((gap <= inf_s["active_tolerance"]) | (viol > 0), np.abs(lam), 0.0)
+        path_v, path_a, path_g = L.path_values(viol), L.path_values(active), L.path_values(g)
+        tp = t[L.path_points]
         found = []
-        for name, sl in path_layout().items():
+        for lim, sl in zip(lim_.POINT_LIMITS, lim_.path_layout().values()):
             score_v, score_a = path_v[:, sl], path_a[:, sl]
             score = np.where(score_v > 1e-6, 1e6 + score_v, score_a)
             if score.size and score.max() > 1e-9:
                 k, j = np.unravel_index(int(np.argmax(score)), score.shape)
-                found.append((float(score[k, j]), _path_message(p, name, path_g[k, sl][j], j, tp[k])))
-        T, X, A, U = nlp.unpack(sol["x"])
-        if "torque" in problem.constraints:
-            o = nlp._off
-            lamU = np.abs(sol["lam_x"][o["U"]:]).reshape(-1, 6)
+                found.append((float(score[k, j]), lim.message(p, float(path_g[k, sl][j]), int(j), float(tp[k]))))
+        T, X, A, U = L.unpack(res.x)
+        Uk = L.knot_controls(U)
+        for lim in lim_.LIMITS:
+            if lim.where != "knot" or lim.switch not in problem.constraints:
+                continue
+            lamU = np.abs(res.lam_x[L.u_index])
             if lamU.max() > 1e-9:
-                Uk = nlp.knot_controls(U)
                 k, j = np.unravel_index(int(np.argmax(lamU)), lamU.shape)
-                tk = t[nlp.u_points[k]]
-                found.append((float(lamU[k, j]), f"torque limit: leg {j + 1} at {Uk[k, j]:+.3f} N m "
-                                                  f"(tau_max = {p.tau_max} N m) at t = {tk:.3f} s"))
+                found.append((float(lamU[k, j]), lim.message(p, float(Uk[k, j]), int(j), float(t[L.u_points[k]]))))
         for k, ph in enumerate(problem.phases):
-            lamT = abs(sol["lam_x"][k])
+            lamT = abs(res.lam_x[L.T_index[k]])
             if lamT > 1e-9 and T[k] >= ph.duration_max * (1 - 1e-6):
                 what = "fixed at" if ph.duration_min == ph.duration_max else "at its maximum"
                 found.append((float(lamT), f"horizon: phase {k} ({ph.kind}) {what} {ph.duration_max:.3f} s"))
         found.sort(key=lambda f: -f[0])
-        parts = [msg for _, msg in found[:settings()["infeasibility"]["report"]]]
+        parts = [msg for _, msg in found[:inf_s["report"]]]
         if not parts:
             parts.append("the motion cannot be brought to rest within the limits")
-        return f"Ipopt: {sol['status']}; binding: " + "; ".join(parts)
+        return f"{_backend_label(nlp.backend_name)}: {res.status}; binding: " + "; ".join(parts)
 
 
-def _path_message(p: Params, name: str, val: float, j: int, t: float) -> str:
-    leg = f" leg {j + 1}" if name in ("stroke", "speed", "cone_base", "cone_ring") else ""
-    if name == "stroke":
-        return f"leg length stroke:{leg} {val:.4f} m outside [{p.L_min}, {p.L_max}] m at t = {t:.3f} s"
-    if name == "speed":
-        return f"input-link speed limit:{leg} {val * p.alpha_dot_max:.2f} rad/s (alpha_dot_max = {p.alpha_dot_max}) at t = {t:.3f} s"
-    if name in ("cone_base", "cone_ring"):
-        where = "base" if name == "cone_base" else "ring"
-        return (f"Hooke joint cone at the {where}:{leg} {math.degrees(math.acos(min(1, max(-1, val)))):.2f} deg "
-                f"(cone = {math.degrees(p.cone):.2f} deg) at t = {t:.3f} s")
-    if name == "singularity":
-        return f"singularity keep-out: det ratio {val:.3f} (singularity_margin = {p.singularity_margin}) at t = {t:.3f} s"
-    lim = {"axial": p.axial_max, "lateral": p.lateral_max, "bending": p.bending_max, "torsion": p.torsion_max}[name]
-    unit = "N" if name in ("axial", "lateral") else "N m"
-    value = val * lim if name in ("axial", "torsion") else math.sqrt(max(val, 0)) * lim
-    return f"interface {name} load: {abs(value):.1f} {unit} ({name}_max = {lim:.0f} {unit}) at t = {t:.3f} s"
+def _backend_label(name: str) -> str:
+    return {"ipopt": "Ipopt"}.get(name, name)
 
 
-def _timeout(last: Plan | None, info: dict[str, Any]) -> Plan:
+def _timeout(last: Plan | None, stats: SolverStats) -> Plan:
     if last is None:
-        return Plan("timeout", "the wall-clock budget ran out", None, None, None, None, None, None, None, None, {}, info)
-    return dataclasses.replace(last, status="timeout", reason="the wall-clock budget ran out", solver=dict(info))
+        return Plan(status="timeout", reason=_OUT_OF_TIME, solver=stats)
+    return dataclasses.replace(last, status="timeout", reason=_OUT_OF_TIME, solver=stats)
 
 
 def _refine(intervals: list[int], fracs: list[np.ndarray], bad: np.ndarray, factor: int, cap: int

@@ -6,9 +6,14 @@ CVODES at tight tolerances, from the plan's start state, under the torque the re
 linear interpolation between the samples. Limits are re-evaluated on the simulated motion (at
 the samples and between them) against the parameter values themselves, not the tightened ones
 the NLP used. The same code checks a reply received from anywhere (:func:`check_reply`).
+
+:func:`verify` returns a :class:`Verified`: the typed :class:`~planner.results.Verification`
+(the reply's ``verification``) and the diagnostics mesh refinement needs. The limits checked are
+those of the registry :mod:`planner.limits`.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any, Mapping
 
@@ -19,18 +24,21 @@ from models import PAYLOAD_SIZE, Model, Params, default, payload_from_request
 from models import dynamics as dyn
 from models import kinematics as kin
 
-from .problem import settings
+from .config import Settings, default_settings
+from .limits import LIMITS
+from .limits import check as check_limits
+from .results import Verification
 
-__all__ = ["Simulator", "check_reply", "limit_report"]
+__all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors"]
 
 
 class Simulator:
     """Forward simulation of the mechanism under piecewise-linear torques, for one parameter set."""
 
-    def __init__(self, params: Params):
+    def __init__(self, params: Params, settings: Settings | None = None):
         self.params = params
         self.model = Model(params)
-        v = settings()["verification"]
+        v = (settings if settings is not None else default_settings())["verification"]
         n = int(v["check_points_per_interval"])
         x = ca.SX.sym("x", 12)
         u0, u1 = ca.SX.sym("u0", 6), ca.SX.sym("u1", 6)
@@ -83,81 +91,77 @@ class Simulator:
 
 
 @functools.lru_cache(maxsize=8)
-def _simulator(params: Params) -> Simulator:
-    return Simulator(params)
+def _simulator(params: Params, settings: Settings) -> Simulator:
+    return Simulator(params, settings)
+
+
+class _Samples(Mapping[str, np.ndarray]):
+    """What the limit checks read at sampled states X (M, 12) under torques U (M, 6), computed
+    on first use: tau, L, alpha_dot, cone_base, cone_ring [rad], det, interface (M, 4)."""
+
+    def __init__(self, sim: "Simulator", X: np.ndarray, U: np.ndarray, payload: np.ndarray):
+        self.sim, self.X, self.U, self.payload = sim, X, U, payload
+        self._cache: dict[str, np.ndarray] = {"tau": U}
+
+    def _ik(self) -> None:
+        ik = self.sim.model.functions["inverse_kinematics"].map(len(self.X))(self.X[:, 0:6].T)
+        self._cache.update(L=np.array(ik[1]).T, cone_base=np.array(ik[3]).T, cone_ring=np.array(ik[4]).T)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self._cache:
+            F, M, q, w = self.sim.model.functions, len(self.X), self.X[:, 0:6].T, self.X[:, 6:12].T
+            if key in ("L", "cone_base", "cone_ring"):
+                self._ik()
+            elif key == "alpha_dot":
+                self._cache[key] = np.array(F["input_rates"].map(M)(q, w)).T
+            elif key == "det":
+                self._cache[key] = np.array(F["singularity"].map(M)(q)).ravel()
+            elif key == "interface":
+                self._cache[key] = _interface_loads(self.sim, self.X, self.U, self.payload)
+            else:
+                raise KeyError(key)
+        return self._cache[key]
+
+    def __iter__(self):
+        return iter(("tau", "L", "alpha_dot", "cone_base", "cone_ring", "det", "interface"))
+
+    def __len__(self) -> int:
+        return 7
 
 
 def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
-                 enabled: frozenset[str] | None = None, t: np.ndarray | None = None) -> dict[str, Any]:
-    """Relative violations of every limit (0 where it holds) on states X (M, 12) under torques U.
+                 enabled: frozenset[str] | None = None, t: np.ndarray | None = None,
+                 settings: Settings | None = None) -> dict[str, Any]:
+    """Relative violations of every enabled limit (0 where it holds) on states X (M, 12) under
+    torques U (M, 6), the checks of :mod:`planner.limits`.
 
-    Returns {"violations": {name: relative excess}, "worst": {name: (value, limit, leg, t)}}.
+    Returns {"violations": {key: relative excess}, "worst": {key: {value, limit, leg, t}}}.
     The twist rate at each state comes from the forward dynamics (for the interface loads).
     """
-    p = params
-    sim = _simulator(p)
-    model = sim.model
-    enabled = enabled if enabled is not None else frozenset(
-        ("torque", "speed", "stroke", "cone", "singularity", "interface"))
-    F = model.functions
-    M = len(X)
-    viol: dict[str, float] = {}
-    worst: dict[str, Any] = {}
-
-    def record(name: str, values: np.ndarray, limit: float, rel: np.ndarray) -> None:
-        idx = np.unravel_index(int(np.argmax(rel)), rel.shape)
-        viol[name] = float(max(0.0, rel[idx]))
-        leg = int(idx[1]) + 1 if rel.ndim == 2 else None
-        worst[name] = {"value": float(values[idx]), "limit": float(limit), "leg": leg,
-                       "t": None if t is None else float(t[idx[0]])}
-
-    q, w = X[:, 0:6], X[:, 6:12]
-    if "torque" in enabled:
-        record("torque", np.abs(U), p.tau_max, np.abs(U) / p.tau_max - 1)
-    ik = F["inverse_kinematics"].map(M)(q.T)
-    L = np.array(ik[1]).T
-    base_ang, ring_ang = np.array(ik[3]).T, np.array(ik[4]).T
-    ad = np.array(F["input_rates"].map(M)(q.T, w.T)).T
-    if "speed" in enabled:
-        record("speed", np.abs(ad), p.alpha_dot_max, np.abs(ad) / p.alpha_dot_max - 1)
-    if "stroke" in enabled:
-        record("stroke_min", L, p.L_min, (p.L_min - L) / p.L_min)
-        record("stroke_max", L, p.L_max, (L - p.L_max) / p.L_max)
-    if "cone" in enabled:
-        record("cone_base", base_ang, p.cone, base_ang / p.cone - 1)
-        record("cone_ring", ring_ang, p.cone, ring_ang / p.cone - 1)
-    if "singularity" in enabled:
-        det = np.array(F["singularity"].map(M)(q.T)).ravel()
-        record("singularity", det, p.singularity_margin, (p.singularity_margin - det) / p.singularity_margin)
-    if "interface" in enabled:
-        il = interface_loads(p, X, U, payload)
-        record("axial", np.abs(il[:, 0]), p.axial_max, np.abs(il[:, 0]) / p.axial_max - 1)
-        record("lateral", il[:, 1], p.lateral_max, il[:, 1] / p.lateral_max - 1)
-        record("bending", il[:, 2], p.bending_max, il[:, 2] / p.bending_max - 1)
-        record("torsion", np.abs(il[:, 3]), p.torsion_max, np.abs(il[:, 3]) / p.torsion_max - 1)
+    sim = _simulator(params, settings if settings is not None else default_settings())
+    enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
+    viol, worst = check_limits(_Samples(sim, X, U, payload), params, enabled, t)
     return {"violations": viol, "worst": worst}
 
 
-def interface_loads(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarray) -> np.ndarray:
-    """(axial, lateral, bending, torsion) on the payload at states X (M, 12) under torques U, (M, 4)."""
-    sim = _simulator(params)
+def _interface_loads(sim: "Simulator", X: np.ndarray, U: np.ndarray, payload: np.ndarray) -> np.ndarray:
     M = len(X)
     A = np.array(sim.accel.map(M)(X.T, U.T, np.tile(payload[:, None], (1, M)))).T
-    return interface_from_accel(params, X, A, payload)
+    return interface_from_accel(sim.model, X, A, payload)
 
 
-def interface_from_accel(params: Params, X: np.ndarray, A: np.ndarray, payload: np.ndarray) -> np.ndarray:
+def interface_from_accel(model: Model, X: np.ndarray, A: np.ndarray, payload: np.ndarray) -> np.ndarray:
     """(axial, lateral, bending, torsion) [N, N, N m, N m] from states X (M, 12) and twist rates A (M, 6)."""
-    F = _simulator(params).model.functions["interface_load"]
+    F = model.functions["interface_load"]
     M = len(X)
     f, m = F.map(M)(X[:, 0:6].T, X[:, 6:12].T, A.T, np.tile(payload[:, None], (1, M)))
     f, m = np.array(f).T, np.array(m).T
     return np.stack([f[:, 0], np.hypot(f[:, 1], f[:, 2]), np.hypot(m[:, 1], m[:, 2]), m[:, 0]], axis=1)
 
 
-def state_errors(params: Params, X_plan: np.ndarray, X_sim: np.ndarray) -> dict[str, float]:
+def state_errors(model: Model, X_plan: np.ndarray, X_sim: np.ndarray) -> dict[str, float]:
     """Deviation of the re-simulated states from the plan's at the samples."""
-    F = _simulator(params).model.functions
+    F = model.functions
     M = len(X_plan)
 
     def alpha(X):
@@ -172,19 +176,25 @@ def state_errors(params: Params, X_plan: np.ndarray, X_sim: np.ndarray) -> dict[
             "max_pose_error": float(np.max(dq[:, 0:3])), "max_angle_error": float(np.max(dq[:, 3:6]))}
 
 
-def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
-           enabled: frozenset[str] | None = None) -> dict[str, Any]:
-    """Re-simulate a plan (times t (N,), states X (N, 12), torques U (N, 6)) and check it.
+@dataclasses.dataclass(frozen=True)
+class Verified:
+    """A verification and its diagnostics: the per-sample error (N,) as a fraction of the
+    pose/angle tolerance (for mesh refinement) and the re-simulated states (N, 12)."""
 
-    Returns the reply's ``verification`` object: max_state_error (max of the alpha [rad] and
-    alpha_dot [rad/s] deviations), max_pose_error [m], max_angle_error [rad],
-    max_limit_violation (relative, 0 when every limit holds), limit_violations, worst, passed,
-    and per-sample errors for mesh refinement (``_sample_pose_error`` etc., stripped from replies).
-    """
-    vs = settings()["verification"]
-    sim = _simulator(params)
+    verification: Verification
+    sample_error: np.ndarray
+    x_sim: np.ndarray
+
+
+def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
+           enabled: frozenset[str] | None = None, settings: Settings | None = None) -> Verified:
+    """Re-simulate a plan (times t (N,), states X (N, 12), torques U (N, 6) linear between the
+    samples) and check every enabled limit on the re-simulated motion."""
+    settings = settings if settings is not None else default_settings()
+    vs = settings["verification"]
+    sim = _simulator(params, settings)
     Xs, sub_x, sub_u, sub_t = sim.simulate(t, U, X[0], payload)
-    err = open_loop = state_errors(params, X, Xs)
+    err = open_loop = state_errors(sim.model, X, Xs)
     mode = "open-loop"
     if any(params.g):
         # Under gravity the mechanism at rest under constant torques is unstable (real
@@ -194,29 +204,19 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
         # segment, and the open-loop departure is reported as well.
         mode = "segments"
         Xs, sub_x, sub_u, sub_t = sim.simulate(t, U, X[0], payload, restart=X)
-        err = state_errors(params, X, Xs)
-    Xall = np.vstack([Xs, sub_x])
-    Uall = np.vstack([U, sub_u])
-    tall = np.concatenate([t, sub_t])
-    lim = limit_report(params, Xall, Uall, payload, enabled, tall)
+        err = state_errors(sim.model, X, Xs)
+    lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), payload, enabled,
+                       np.concatenate([t, sub_t]), settings)
     maxviol = max(lim["violations"].values(), default=0.0)
     passed = (err["max_pose_error"] <= vs["pose_tolerance"] and err["max_angle_error"] <= vs["angle_tolerance"]
               and maxviol <= vs["limit_tolerance"])
     pose_err = np.max(np.abs(X[:, 0:3] - Xs[:, 0:3]), axis=1) / vs["pose_tolerance"]
     ang_err = np.max(np.abs(X[:, 3:6] - Xs[:, 3:6]), axis=1) / vs["angle_tolerance"]
-    return {
-        "max_state_error": max(err["max_alpha_error"], err["max_alpha_dot_error"]),
-        **err,
-        "mode": mode,
-        "open_loop": {k: v for k, v in open_loop.items()},
-        "max_limit_violation": maxviol,
-        "limit_violations": lim["violations"],
-        "worst": lim["worst"],
-        "tolerances": {"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"], "limit": vs["limit_tolerance"]},
-        "passed": bool(passed),
-        "_sample_error": np.maximum(pose_err, ang_err),
-        "_X_sim": Xs,
-    }
+    v = Verification(max_state_error=max(err["max_alpha_error"], err["max_alpha_dot_error"]), **err, mode=mode,
+                     open_loop=dict(open_loop), max_limit_violation=maxviol, limit_violations=lim["violations"],
+                     worst=lim["worst"], tolerances={"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"],
+                                                     "limit": vs["limit_tolerance"]}, passed=bool(passed))
+    return Verified(v, np.maximum(pose_err, ang_err), Xs)
 
 
 def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = None,
@@ -249,7 +249,4 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
     X = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
     if not (t.ndim == 1 and U.shape == (len(t), 6) and X.shape == (len(t), 12)):
         raise ValueError(f"reply arrays disagree in shape: t {t.shape}, tau {U.shape}, pose+velocity {X.shape}")
-    out = verify(p, t, X, U, payload, enabled)
-    out.pop("_sample_error")
-    out.pop("_X_sim")
-    return out
+    return verify(p, t, X, U, payload, enabled).verification.to_dict()

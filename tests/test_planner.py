@@ -10,6 +10,7 @@ import pytest
 import models
 from planner import InvalidRequest, Planner, Transcription, check_reply, contact_request, default_request, loads, parse, plan_request
 from planner.retime import retime
+from planner.config import Settings, default_settings
 from planner.transcription import CollocationNLP, Shape
 
 DEG = math.pi / 180
@@ -79,12 +80,13 @@ def test_torque_integral_is_exact_for_the_declared_interpolation(method):
     compare with the closed form of an affine torque tau(t) = c0 + c1 t, int = sum over legs
     of (c0^2 T + c0 c1 T^2 + c1^2 T^3 / 3)."""
     req = parse(dict(CAPTURE, duration=3.0, grid={"method": method, "intervals": 5, "degree": 3}))
-    nlp = CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription))
+    nlp = CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription), default_settings())
+    L = nlp.layout
     frac = np.full(5, 0.2)
-    t = nlp.times(np.array([3.0]), frac)
+    t = L.times(np.array([3.0]), frac)
     c0, c1 = np.linspace(-1, 1, 6), np.linspace(0.3, -0.2, 6)
     U = c0[None, :] + c1[None, :] * t[:, None]
-    v = nlp.pack([3.0], np.zeros((nlp.n_points, 12)), np.zeros((nlp.n_points, 6)), nlp.knot_controls(U))
+    v = L.pack([3.0], np.zeros((L.n_points, 12)), np.zeros((L.n_points, 6)), L.knot_controls(U))
     T = 3.0
     exact = float(np.sum(c0 ** 2 * T + c0 * c1 * T ** 2 + c1 ** 2 * T ** 3 / 3))
     assert nlp.torque_integral(v, nlp.parameters(req.problem, frac)) == pytest.approx(exact, rel=1e-12)
@@ -95,7 +97,7 @@ def test_shape_is_built_once_and_reused(planner):
     first = planner.solve(req.problem, req.transcription)
     second = planner.solve(req.problem, req.transcription)
     assert first.status == second.status == "solved"
-    assert second.solver["cached"] and second.solver["build_time"] == 0.0
+    assert second.solver.cached and second.solver.build_time == 0.0
     assert second.objective == pytest.approx(first.objective, rel=1e-9)
 
 
@@ -104,7 +106,7 @@ def test_hermite_simpson_and_radau_agree(planner):
     hs = planner.solve(parse(CAPTURE).problem, Transcription(method="hermite-simpson", intervals=40))
     lgr = planner.solve(parse(CAPTURE).problem, Transcription(method="legendre-gauss-radau", intervals=20, degree=3))
     assert hs.status == lgr.status == "solved", (hs.reason, lgr.reason)
-    assert lgr.verification["passed"]
+    assert lgr.verification.passed
     assert lgr.objective == pytest.approx(hs.objective, rel=0.01)
 
 
@@ -117,20 +119,23 @@ def test_warm_start_from_a_neighbouring_plan(planner):
     warm = planner.solve(near.problem, near.transcription, warm=base)
     assert cold.status == warm.status == "solved"
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
-    assert warm.solver["iterations"] <= cold.solver["iterations"]
+    assert warm.solver.iterations <= cold.solver.iterations
 
 
 def test_coarse_mesh_is_refined_until_verified(planner):
-    """On 2 intervals the re-simulated motion departs from the plan by more than 0.5 mm: the
-    mesh is refined (intervals split where the error grows) and the plan solved again."""
+    """On 2 intervals the re-simulated motion departs from the plan by more than 0.5 mm (shown
+    by a planner allowed no refinement), so the mesh is refined (intervals split where the
+    error grows) and the plan solved again, then verified."""
     req = parse(dict(CAPTURE, grid={"intervals": 2}))
+    s = default_settings().to_dict()
+    s["verification"]["max_refinements"] = 0
+    unrefined = Planner(Settings(s)).solve(req.problem, req.transcription)
+    assert unrefined.status == "solver_failed" and "verification failed after 0 mesh refinements" in unrefined.reason
+    assert unrefined.verification.max_pose_error > unrefined.verification.tolerances["pose"]
     plan = planner.solve(req.problem, req.transcription)
-    assert plan.solver["refinements"] >= 1
-    assert plan.solver["intervals"][0] > 2
-    if plan.status == "solved":
-        assert plan.verification["passed"]
-    else:  # refinement bound reached: reported, not hidden
-        assert "verification failed" in plan.reason
+    assert plan.status == "solved", plan.reason
+    assert plan.solver.refinements >= 1 and plan.solver.intervals[0] > 2
+    assert plan.verification.passed and plan.verification.max_pose_error <= 0.5e-3
 
 
 def test_timeout_is_an_error_reply():

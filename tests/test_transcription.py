@@ -15,6 +15,7 @@ import pytest
 
 from planner import Planner, parse
 from planner.bench import cases, plain_opti
+from planner.config import default_settings
 from planner.transcription import CollocationNLP, Shape
 
 GRIDS = [("hermite-simpson", 3, 3), ("legendre-gauss-radau", 3, 2), ("legendre-gauss-radau", 2, 3)]
@@ -28,7 +29,7 @@ def planner():
 def _nlp(kind: str, method: str, intervals: int, degree: int):
     base = cases()["sequence" if kind == "sequence" else "capture"]
     req = parse(dict(base, grid={"method": method, "intervals": intervals, "degree": degree}))
-    return req, CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription))
+    return req, CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription), default_settings())
 
 
 @pytest.mark.parametrize("kind", ["capture", "sequence"])
@@ -38,7 +39,7 @@ def test_hand_assembled_derivatives_equal_casadi_ad(planner, kind, method, inter
     entry (structural zeros included) against AD of f and g as one expression. Both are exact:
     they differ by round-off only, so 1e-9 of the largest entry (plus 1e-12) bounds it."""
     req, nlp = _nlp(kind, method, intervals, degree)
-    n_int = nlp.n_int
+    n_int = nlp.layout.n_int
     frac = np.random.default_rng(1).dirichlet(np.full(n_int, 5.0))  # a non-uniform mesh
     v0 = planner.guess(nlp, req.problem, frac)
     pvec = nlp.parameters(req.problem, frac)
@@ -69,7 +70,7 @@ def test_optimum_equals_the_plain_opti_transcription(planner):
     the optima agree to well within 1e-5 relative (measured: 2e-8)."""
     req = parse(dict(cases()["capture"], grid={"intervals": 6}))
     plan = planner.solve(req.problem, req.transcription)
-    assert plan.status == "solved" and plan.solver["refinements"] == 0  # the 6-interval optimum itself
+    assert plan.status == "solved" and plan.solver.refinements == 0  # the 6-interval optimum itself
     _, obj, _, status = plain_opti(req.problem, 6)
     assert status == "Solve_Succeeded"
     assert plan.objective == pytest.approx(obj, rel=1e-5)

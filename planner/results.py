@@ -1,0 +1,147 @@
+"""Typed results of the planner: a :class:`Plan`, its :class:`SolverStats` and :class:`Verification`.
+
+Plain frozen data; the reply dict (service/API.md) is built from them at the edge
+(:mod:`planner.api`). ``Plan.status`` words map one to one onto the reply:
+
+===============  ============================================
+Plan.status      reply
+===============  ============================================
+solved           status "solved"
+infeasible       status "infeasible" (reason: the binding limits)
+timeout          status "error", error.code "timeout"
+solver_failed    status "error", error.code "solver_failed"
+===============  ============================================
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from models import kinematics as kin
+
+__all__ = ["PLAN_STATUSES", "SolverStats", "Verification", "Plan"]
+
+PLAN_STATUSES = ("solved", "infeasible", "timeout", "solver_failed")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SolverStats:
+    """How a plan was solved: the backend's own status word (Ipopt's return status; "not_run"
+    before any solve), iterations and solve time [s] summed over the mesh refinements, NLP build
+    time [s] (0 when every shape came from the cache), the final transcription, the number of
+    refinements, whether every NLP was cached, the wall time of the whole solve [s]."""
+
+    status: str = "not_run"
+    iterations: int = 0
+    solve_time: float = 0.0
+    build_time: float = 0.0
+    method: str
+    intervals: tuple[int, ...]
+    degree: int | None
+    refinements: int = 0
+    cached: bool = True
+    wall_time: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The reply's ``solver`` object."""
+        d = dataclasses.asdict(self)
+        d["intervals"] = list(self.intervals)
+        return d
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Verification:
+    """A re-simulation check (see :func:`planner.verify.verify`).
+
+    max_state_error : max of the alpha [rad] and alpha_dot [rad/s] deviations, plan vs
+    re-simulation; max_alpha_error [rad], max_alpha_dot_error [rad/s], max_pose_error [m],
+    max_angle_error [rad]; mode "open-loop" or "segments" (each segment from the planned
+    state); open_loop : the open-loop figures (same keys); max_limit_violation : largest
+    relative excess (0 when every limit holds); limit_violations and worst per check of
+    :mod:`planner.limits`; tolerances {pose [m], angle [rad], limit [relative]}; passed.
+    note : what the reply's arrays are, when not the plan itself (reply.samples, reply.fields).
+    """
+
+    max_state_error: float
+    max_alpha_error: float
+    max_alpha_dot_error: float
+    max_pose_error: float
+    max_angle_error: float
+    mode: str
+    open_loop: dict[str, float]
+    max_limit_violation: float
+    limit_violations: dict[str, float]
+    worst: dict[str, dict[str, Any]]
+    tolerances: dict[str, float]
+    passed: bool
+    note: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The reply's ``verification`` object (plain data; ``note`` only when there is one)."""
+        d = dataclasses.asdict(self)
+        if d["note"] is None:
+            d.pop("note")
+        return d
+
+
+@functools.cache
+def _pose_rate() -> ca.Function:
+    q, w = ca.SX.sym("q", 6), ca.SX.sym("w", 6)
+    return ca.Function("pose_rate", [q, w], [kin.pose_rate(q, w)])
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Plan:
+    """A solve's outcome.
+
+    status : one of PLAN_STATUSES (see the module docstring); reason : why, when not solved.
+    t : (N,) sample times [s]; x : (N, 12) states (q, w); a : (N, 6) twist rates; tau : (N, 6)
+    torques [N m]; horizons : (P,) phase horizons [s]; phase : (N,) phase index of each sample
+    (None, all of them, when no iterate exists). objective : weights times (integral of
+    tau^T tau, horizon); torque_integral [N^2 m^2 s]; verification : the re-simulation check
+    (None when not verified); solver : how it was solved.
+    """
+
+    status: str
+    solver: SolverStats
+    reason: str | None = None
+    t: np.ndarray | None = None
+    x: np.ndarray | None = None
+    a: np.ndarray | None = None
+    tau: np.ndarray | None = None
+    horizons: np.ndarray | None = None
+    phase: np.ndarray | None = None
+    objective: float | None = None
+    torque_integral: float | None = None
+    verification: Verification | None = None
+
+    def __post_init__(self) -> None:
+        if self.status not in PLAN_STATUSES:
+            raise ValueError(f"plan status {self.status!r} is not one of {PLAN_STATUSES}")
+
+    def sample(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """The plan at times t (M,) [s] within [0, t[-1]]: states x (M, 12) by piecewise cubic
+        Hermite interpolation with the plan's own derivatives (dq/dt from the twist, dw/dt = a),
+        twist rates a (M, 6) and torques tau (M, 6) linearly (the declared control), phase (M,)."""
+        if self.t is None:
+            raise ValueError(f"a {self.status} plan without an iterate has nothing to sample")
+        t = np.asarray(t, float)
+        T, X = self.t, self.x
+        M = len(T)
+        qdot = np.array(_pose_rate().map(M)(X[:, 0:6].T, X[:, 6:12].T)).T
+        xd = np.hstack([qdot, self.a])
+        k = np.clip(np.searchsorted(T, t, side="right") - 1, 0, M - 2)
+        h = (T[k + 1] - T[k])[:, None]
+        s = ((t - T[k]) / h[:, 0])[:, None]
+        h00, h10, h01, h11 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s, -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
+        x = h00 * X[k] + h10 * h * xd[k] + h01 * X[k + 1] + h11 * h * xd[k + 1]
+
+        def lin(Y):
+            return Y[k] + s * (Y[k + 1] - Y[k])
+
+        phase = self.phase[np.clip(np.searchsorted(T, t, side="left"), 0, M - 1)]
+        return {"t": t, "x": x, "a": lin(self.a), "tau": lin(self.tau), "phase": phase}
