@@ -1,4 +1,4 @@
-"""Contact conditions at latching (model.md, the IDSS envelope) as plan requests.
+"""Contact conditions at latching (models/MODEL.md, the IDSS envelope) as plan requests.
 
 A closing speed s means the target pushes the ring towards the base: v_x = -s at latching.
 Lateral misalignment is (y_c, z_c) and angular misalignment (psi, theta, phi) at the home
@@ -10,14 +10,15 @@ from typing import Any, Sequence
 
 from models import Params, default
 
-from .problem import settings
+from .config import Settings, default_settings
 
 __all__ = ["contact_request", "vehicle_payload", "default_request"]
 
 
-def vehicle_payload(mass: float) -> dict[str, Any]:
-    """The api.md payload of a vehicle of ``mass`` kg (the settings' reference shape, scaled)."""
-    v = settings()["vehicle"]
+def vehicle_payload(mass: float, settings: Settings | None = None) -> dict[str, Any]:
+    """The service/API.md payload of a vehicle of ``mass`` kg (the settings' reference shape,
+    scaled; default settings: planner/settings.toml)."""
+    v = (settings if settings is not None else default_settings())["vehicle"]
     scale = mass / v["reference_mass"]
     return {"mass": float(mass), "inertia": [float(i * scale) for i in v["reference_inertia"]],
             "com": [float(c) for c in v["com"]]}
@@ -33,7 +34,7 @@ def contact_request(closing_speed: float, lateral_offset: Sequence[float] = (0.0
     closing_speed [m/s] (positive closes); lateral_offset (y, z) [m]; lateral_speed (vy, vz)
     [m/s]; misalignment (roll psi, pitch theta, yaw phi) [rad]; rates (omega_x, omega_y,
     omega_z) in B [rad/s]; payload_mass [kg] (a vehicle of the reference shape) or an explicit
-    api.md ``payload``; ``extra`` fields (id, duration, grid, ...) are copied into the request.
+    service/API.md ``payload``; ``extra`` fields (id, duration, grid, ...) are copied into the request.
     """
     p = params if params is not None else default()
     pose = [p.h_0, float(lateral_offset[0]), float(lateral_offset[1]), *map(float, misalignment)]
@@ -47,8 +48,10 @@ def contact_request(closing_speed: float, lateral_offset: Sequence[float] = (0.0
     return req
 
 
-def default_request() -> dict[str, Any]:
-    """The embedded default: an IDSS-corner capture of a 12 t vehicle, then align and retract."""
-    c = settings()["default_case"]
+def default_request(settings: Settings | None = None) -> dict[str, Any]:
+    """The embedded default: an IDSS-corner capture of a 12 t vehicle, then align and retract
+    (the settings' ``default_case``; default settings: planner/settings.toml)."""
+    c = (settings if settings is not None else default_settings())["default_case"]
     return contact_request(c["closing_speed"], c["lateral_offset"], c["lateral_speed"], c["misalignment"],
-                           c["rates"], payload_mass=c["payload_mass"], kind="sequence", id="default")
+                           c["rates"], payload=vehicle_payload(c["payload_mass"], settings), kind="sequence",
+                           id="default")

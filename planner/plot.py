@@ -14,6 +14,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .limits import LIMITS, Limit
+
 __all__ = ["plot_reply", "plot_envelope"]
 
 log = logging.getLogger(__name__)
@@ -24,7 +26,10 @@ _REPLY_SIZE_IN = (12.0, 11.0)
 _ENVELOPE_SIZE_IN = (12.0, 9.0)
 _DPI = 150
 _LIMIT_STYLE = {"color": "0.25", "linestyle": "--", "linewidth": 1.0}
-_LOADS = (("axial", "N"), ("lateral", "N"), ("bending", "N m"), ("torsion", "N m"))
+
+def _limits_on(array: str) -> list[Limit]:
+    """The registry's limits drawn on a reply array, in registry order."""
+    return [lim for lim in LIMITS if lim.reply_array == array]
 
 
 def _arr(reply: Mapping[str, Any], name: str, cols: int) -> np.ndarray | None:
@@ -81,7 +86,7 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     Parameters
     ----------
     reply : dict
-        A reply of api.md (status "solved" or with arrays; at least ``t``).
+        A reply of service/API.md (status "solved" or with arrays; at least ``t``).
     path : path
         Output file; the format follows its extension (.png, .svg, .pdf).
     title : str, optional
@@ -135,7 +140,7 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     L = _arr(reply, "leg_length", 6)
     if L is not None:
         ax.plot(t, L, label=legs)
-        for name in ("L_min", "L_max"):
+        for name in (n for lim in _limits_on("leg_length") for n in lim.parameters):
             v = _limit(limits, name)
             if v is not None:
                 ax.axhline(v, **_LIMIT_STYLE, label=f"{name} {v:g} m")
@@ -145,9 +150,9 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     ax.set_ylabel("leg length [m]")
     ax.set_title("leg lengths and stops")
 
-    for ax, name, lim_name, unit, label in (
-            (axes[1, 1], "alpha_dot", "alpha_dot_max", "rad/s", "input-link speed"),
-            (axes[2, 0], "tau", "tau_max", "N m", "input-link torque")):
+    for ax, name, label in ((axes[1, 1], "alpha_dot", "input-link speed"), (axes[2, 0], "tau", "input-link torque")):
+        (lim,) = _limits_on(name)
+        lim_name, unit = lim.parameters[0], lim.checks[0].unit
         a = _arr(reply, name, 6)
         if a is not None:
             ax.plot(t, a, label=legs)
@@ -164,13 +169,15 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     ax = axes[2, 1]
     il = _arr(reply, "interface_load", 4)
     if il is not None:
-        for k, (name, unit) in enumerate(_LOADS):
-            v = _limit(limits, f"{name}_max")
+        loads = _limits_on("interface_load")
+        for lim in loads:
+            name, unit, k = lim.name, lim.checks[0].unit, lim.column
+            v = _limit(limits, lim.parameters[0])
             if v:
                 ax.plot(t, 100 * np.abs(il[:, k]) / v, label=f"{name} (limit {v:g} {unit})")
             else:
                 ax.plot(t, np.abs(il[:, k]), label=f"{name} [{unit}] (no limit given)")
-        if any(_limit(limits, f"{n}_max") for n, _ in _LOADS):
+        if any(_limit(limits, lim.parameters[0]) for lim in loads):
             ax.axhline(100.0, **_LIMIT_STYLE)
         ax.legend(loc="best", fontsize="x-small")
     else:

@@ -1,5 +1,5 @@
 """Ready-made planning problems for the tests (as rockit's tests/problems.py): the IDSS contact
-envelope of model.md as plan requests, and cases outside it."""
+envelope of models/MODEL.md as plan requests, and cases outside it."""
 from __future__ import annotations
 
 import itertools
@@ -9,7 +9,7 @@ from planner import contact_request
 
 DEG = math.pi / 180.0
 
-# The IDSS envelope (model.md): closing 0.05-0.10 m/s, lateral speed <= 0.04 m/s, lateral
+# The IDSS envelope (models/MODEL.md): closing 0.05-0.10 m/s, lateral speed <= 0.04 m/s, lateral
 # misalignment <= 0.10 m, pitch/yaw <= 4 deg combined, roll <= 4 deg, rates <= 0.2 deg/s,
 # vehicles of about 5 t to 25 t.
 S_MIN, S_MAX = 0.05, 0.10

@@ -1,4 +1,4 @@
-"""The feasibility suite: the IDSS contact envelope of model.md, solved and verified.
+"""The feasibility suite: the IDSS contact envelope of models/MODEL.md, solved and verified.
 
 Every in-envelope case must be solved by the planner and pass its own verification; each
 solved plan is then re-checked independently of the solver: re-simulated by

@@ -3,12 +3,14 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
 
 import models
 from planner import InvalidRequest, Planner, Transcription, check_reply, contact_request, default_request, loads, parse, plan_request
+from planner.api import reply_from_plan, solve_request
 from planner.retime import retime
 from planner.config import Settings, default_settings
 from planner.transcription import CollocationNLP, Shape
@@ -143,6 +145,40 @@ def test_timeout_is_an_error_reply():
     assert reply["status"] == "error" and reply["error"]["code"] == "timeout"
 
 
+@pytest.mark.parametrize("timeout", [1e-3, 5e-324])
+def test_a_tiny_timeout_builds_nothing(timeout):
+    """The deadline counts from the call and is looked at before every expensive step: a budget
+    spent before the first NLP build answers timeout without building the (new) shape."""
+    fresh = Planner()
+    req = parse(dict(CAPTURE, grid={"intervals": 7}))
+    plan = solve_request(req, timeout=timeout, start=time.monotonic() - 2 * timeout, planner=fresh)
+    assert plan.status == "timeout" and plan.reason == "the wall-clock budget ran out"
+    assert fresh.cached_shapes() == () and plan.solver.iterations == 0 and plan.solver.build_time == 0.0
+    reply = reply_from_plan(req, plan, planner=fresh)
+    assert reply["status"] == "error" and reply["error"]["code"] == "timeout"
+
+
+@pytest.mark.parametrize("samples", [2, 5])
+def test_too_few_samples_send_the_verified_plan(samples):
+    """With few samples the torque linear between them is not the plan's torque: the reply then
+    carries the plan's own (verified) samples, says so, and checks on its own."""
+    reply = plan_request(dict(CAPTURE, reply={"samples": samples}))
+    assert reply["status"] == "solved" and reply["verification"]["passed"]
+    assert len(reply["t"]) > samples and f"reply.samples = {samples}" in reply["verification"]["note"]
+    check = check_reply(reply)
+    assert check["passed"] and check["max_pose_error"] == pytest.approx(reply["verification"]["max_pose_error"],
+                                                                         rel=1e-6, abs=1e-12)
+
+
+def test_resampled_reply_is_verified_as_sent():
+    """Enough samples: the reply's own arrays are what was re-simulated (same figures)."""
+    reply = plan_request(dict(CAPTURE, reply={"samples": 60}))
+    assert reply["status"] == "solved" and len(reply["t"]) == 60 and "note" not in reply["verification"]
+    check = check_reply(reply)
+    assert check["passed"] and check["max_pose_error"] == pytest.approx(reply["verification"]["max_pose_error"],
+                                                                         rel=1e-6, abs=1e-12)
+
+
 # -- objectives and retiming ---------------------------------------------------------------
 def test_min_time_retract_is_no_slower_than_toppra_on_the_straight_path(planner):
     """Collocation optimizes the path as well as its timing: its minimum time cannot exceed
@@ -209,6 +245,7 @@ def test_default_sequence_reply():
 def test_reply_fields_and_samples():
     reply = plan_request(dict(CAPTURE, reply={"fields": ["t", "tau"], "samples": 50}))
     assert reply["status"] == "solved"
+    assert "leaves out pose, velocity" in reply["verification"]["note"]  # cannot be re-checked alone
     assert len(reply["t"]) == 50 and np.allclose(np.diff(reply["t"]), reply["horizon"] / 49)
     assert np.asarray(reply["tau"]).shape == (50, 6)
     assert "pose" not in reply and "alpha" not in reply

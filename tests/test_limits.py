@@ -1,0 +1,137 @@
+"""The limit registry (planner/limits.py) and the settings object (planner/config.py).
+
+The registry is checked against independent computations: its scaled NLP expressions against
+its own numeric checks on the same state (two separate formulations: CasADi SX expressions of
+models.dynamics vs the model's numeric functions with the twist rate from the forward
+dynamics), its coverage of the request's switches and of the reply, and its behaviour for
+limits so large that their square overflows.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import models
+from planner import contact_request, parse, plan_request
+from planner import limits as L
+from planner.config import Settings, SettingsError, default_settings, load
+from planner.problem import CONSTRAINTS
+from planner.transcription import path_bounds, point_function
+from planner.verify import limit_report
+
+
+def test_the_registry_covers_every_switch_and_the_path_vector():
+    assert {lim.switch for lim in L.LIMITS} == set(CONSTRAINTS)
+    keys = [c["key"] for c in L.table()]
+    assert len(keys) == len(set(keys))
+    assert set(keys) == {"torque", "speed", "stroke_min", "stroke_max", "cone_base", "cone_ring", "singularity",
+                         "axial", "lateral", "bending", "torsion"}
+    _, path = point_function(models.default(), default_settings())
+    assert path.size1_out(0) == L.N_PATH == sum(s.stop - s.start for s in L.path_layout().values())
+
+
+def test_nlp_expressions_agree_with_the_numeric_checks(states):
+    """At seeded states, each scaled path expression (SX, twist rate a given) against the
+    verification's check of the same limit (numeric, twist rate from the forward dynamics
+    under the inverse-dynamics torque of a): round-off apart (1e-7 relative)."""
+    p = models.default()
+    m = models.Model(p)
+    _, path = point_function(p, default_settings())
+    sl = L.path_layout()
+    for q, w, wd, pl in states:
+        x = np.concatenate([q, w])
+        tau = m.inverse_dynamics_pose(q, w, wd, payload=pl)
+        g = np.array(path(x, wd, pl)).ravel()
+        rep = limit_report(p, x[None, :], tau[None, :], pl, frozenset(CONSTRAINTS), np.zeros(1))
+        worst = {k: v["value"] for k, v in rep["worst"].items()}
+        expect = {
+            "torque": np.abs(tau).max(),
+            "speed": np.abs(g[sl["speed"]]).max() * p.alpha_dot_max,
+            "stroke_min": g[sl["stroke"]].min(), "stroke_max": g[sl["stroke"]].max(),
+            "cone_base": math.acos(g[sl["cone_base"]].min()), "cone_ring": math.acos(g[sl["cone_ring"]].min()),
+            "singularity": g[sl["singularity"]][0],
+            "axial": abs(g[sl["axial"]][0]) * p.axial_max, "lateral": math.sqrt(g[sl["lateral"]][0]) * p.lateral_max,
+            "bending": math.sqrt(g[sl["bending"]][0]) * p.bending_max, "torsion": abs(g[sl["torsion"]][0]) * p.torsion_max,
+        }
+        for k, v in expect.items():
+            assert worst[k] == pytest.approx(v, rel=1e-7, abs=1e-9), k
+
+
+def test_disabled_limits_are_free_and_enabled_ones_tightened():
+    p = models.default()
+    m = default_settings()["margins"]["limit"]
+    lb, ub = path_bounds(p, frozenset({"speed"}), 1, default_settings())
+    sp = L.path_layout()["speed"]
+    assert np.all(ub[sp] == 1 - m) and np.all(lb[sp] == -(1 - m))
+    rest = np.ones(L.N_PATH, dtype=bool)
+    rest[sp] = False
+    assert np.all(np.isinf(lb[rest])) and np.all(np.isinf(ub[rest]))
+
+
+def test_huge_limits_do_not_overflow():
+    """lateral_max, bending_max >= 1e160: their square overflows a double. The constraint is
+    scaled before squaring: finite values and bounds, and a capture plans as without the limit."""
+    big = {"lateral_max": 1e200, "bending_max": 1e300}
+    p = models.default().replace(big)
+    _, path = point_function(p, default_settings())
+    x = np.concatenate([p.q_home, [0.01, 0.02, 0.0, 0.0, 0.001, 0.0]])
+    pl = models.payload_vector(1000.0, None, [1.0, 0.2, 0.0])
+    g = np.array(path(x, np.full(6, 0.1), pl)).ravel()
+    assert np.all(np.isfinite(g))
+    sl = L.path_layout()
+    assert 0 <= g[sl["lateral"]][0] <= 1e-300  # (|F| / 1e200)^2 of loads of a few N
+    reply = plan_request(contact_request(0.08, (0.05, 0.02), payload_mass=12000.0, model=big, id="big"))
+    assert reply["status"] == "solved", (reply.get("reason"), reply.get("error"))
+    assert reply["verification"]["passed"] and reply["limits"]["lateral_max"] == 1e200
+
+
+def test_reply_limits_and_peaks_come_from_the_registry():
+    reply = plan_request(contact_request(0.08, (0.05, 0.02), payload_mass=12000.0, id="peaks"))
+    assert reply["status"] == "solved"
+    p = models.default()
+    assert reply["limits"] == {k: getattr(p, k) for k in (
+        "tau_max", "alpha_dot_max", "L_min", "L_max", "cone", "axial_max", "lateral_max", "bending_max",
+        "torsion_max", "singularity_margin")}
+    tau, il = np.abs(reply["tau"]), np.abs(reply["interface_load"])
+    assert reply["peaks"]["tau"] == tau.max(axis=0).tolist()
+    assert reply["peaks"]["alpha_dot"] == np.abs(reply["alpha_dot"]).max(axis=0).tolist()
+    assert reply["peaks"]["interface"] == dict(zip(("axial", "lateral", "bending", "torsion"), il.max(axis=0).tolist()))
+    for row in L.table():  # every listed peak can be read from the reply, with its parameter
+        assert row["parameter"] in reply["limits"] and row["key"] in reply["verification"]["limit_violations"]
+        if row["peak"] is not None:
+            node = reply["peaks"]
+            for k in row["peak"]:
+                node = node[k]
+            assert np.max(node) > 0
+
+
+def test_settings_refuse_unknown_keys_naming_them(tmp_path):
+    d = default_settings().to_dict()
+    d["grid"]["intervalz"] = 3
+    with pytest.raises(SettingsError, match=r"grid\.intervalz"):
+        Settings(d)
+    f = tmp_path / "s.toml"
+    f.write_text(default_settings_text().replace("[margins]", "[margins]\nlimt = 1"))
+    with pytest.raises(SettingsError, match=r"margins\.limt"):
+        load(f)
+    s = default_settings()
+    with pytest.raises(TypeError):
+        s["grid"]["method"] = "x"  # read-only
+    assert load() == s and hash(load()) == hash(s)
+
+
+def default_settings_text() -> str:
+    from planner.config import SETTINGS_FILE
+
+    return SETTINGS_FILE.read_text()
+
+
+def test_request_switch_off_frees_its_limits():
+    """constraints {interface: false}: the interface checks are neither imposed nor reported."""
+    req = parse(dict(contact_request(0.08, payload_mass=12000.0), constraints={"interface": False}))
+    assert "interface" not in req.problem.constraints
+    reply = plan_request(dict(contact_request(0.08, payload_mass=12000.0), constraints={"interface": False}))
+    assert reply["status"] == "solved"
+    assert not {"axial", "lateral", "bending", "torsion"} & set(reply["verification"]["limit_violations"])
