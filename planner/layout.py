@@ -6,18 +6,19 @@ the variables of each element, the constraint rows of each kind and which rows a
 
 Order, stage by stage (as rockit orders an OCP for a stagewise solver such as fatrop):
 
-* first the phase horizons T (P,), the only variables shared between stages;
-* then per interval i (stage i) its points' states x = (q, w), then their algebraic twist rates
-  a, then its control (the torque at its knot); the last stage holds the final point and the
-  final knot's torque;
-* constraints: the start point's (dynamics residual and limits at t = 0), then per interval its
-  collocation defects, its dynamics residuals and its limits, then the total-duration row.
+* variables: per interval i (stage i) the horizon T_i of its phase, its points' states
+  x = (q, w), their algebraic twist rates a, and its control (the torque at its knot); the last
+  stage holds the final point and the final knot's torque;
+* constraints: per stage the rows at its knot (dynamics residual and limits; the start point's
+  for stage 0), then those of its interval's inner points, its collocation defects and the link
+  T_{i+1} = T_i when the next interval is of the same phase; last the total-duration row (the
+  sum of the phase horizons, bounded only when a request gives a total).
 
-The phase horizons are kept as global variables rather than per-stage copies with equality
-links: with the default fixed horizons, copies would add one variable and one link row per
-interval that Ipopt then has to carry (changing its iterates) for no benefit to the solver in
-use. A strictly stagewise solver (fatrop) needs them per stage; that change is local to
-:meth:`Layout.horizon_index` and the element index of this module.
+The horizons are per-stage variables with equality links (the way rockit hands a free time to
+fatrop), not globals: no stage then refers to a variable of a stage other than its neighbour,
+but the total-duration row. A phase's bounds sit on its first interval's copy (the links carry
+them to the others, and with a fixed horizon no link row is left without a free variable, which
+would make the constraint Jacobian rank deficient); :attr:`Layout.T_index` names those copies.
 
 The point layout: Hermite-Simpson knot, midpoint, knot, ... (d = 2 points per interval after its
 start); Legendre-Gauss-Radau start, then the d Radau points of each interval. Torques are decision
@@ -77,50 +78,83 @@ class Layout:
         self.phase_of_interval = np.repeat(np.arange(P), self.intervals)
         self.u_points = np.arange(0, Np, d)  # the knots: where the torque is a decision value
         self.scales = scales
-        # -- variables, stage by stage --
-        stage_size = np.array([(NX + NA) * d + NU] * Ni + [NX + NA + NU])
-        self.stage_start = P + np.concatenate([[0], np.cumsum(stage_size)])  # (Ni + 2,)
+        # -- variables, stage by stage: [T_i, x at its points, a at its points, its knot torque] --
+        stage_size = np.array([1 + (NX + NA) * d + NU] * Ni + [NX + NA + NU])
+        self.stage_start = np.concatenate([[0], np.cumsum(stage_size)])  # (Ni + 2,)
         self.nv = int(self.stage_start[-1])
         k = np.arange(Np)
         stage, j = np.minimum(k // d, Ni), np.where(k // d < Ni, k % d, 0)
+        lead = np.where(stage < Ni, 1, 0)  # the stage's horizon copy comes first
         n_here = np.where(stage < Ni, d, 1)  # points in the point's stage
-        base = self.stage_start[stage]
+        base = self.stage_start[stage] + lead
         self.x_index = (base + NX * j)[:, None] + np.arange(NX)
         self.a_index = (base + NX * n_here + NA * j)[:, None] + np.arange(NA)
         ks = np.arange(Ni + 1)
-        self.u_index = (self.stage_start[ks] + (NX + NA) * np.where(ks < Ni, d, 1))[:, None] + np.arange(NU)
-        self.T_index = np.arange(P)
-        # Element variables: T of its phase, x and a at its d + 1 points, its two knot torques.
+        self.u_index = (self.stage_start[ks] + np.where(ks < Ni, 1 + (NX + NA) * d, NX + NA))[:, None] + np.arange(NU)
+        self.interval_T_index = self.stage_start[:Ni].copy()  # (Ni,): each element's horizon copy
+        first = np.concatenate([[0], np.cumsum(self.intervals)[:-1]])
+        self.T_index = self.interval_T_index[first]  # (P,): the copy carrying each phase's bounds
+        # Element variables: its horizon copy, x and a at its d + 1 points, its two knot torques.
         self.element_index = np.stack([
-            np.concatenate([[self.T_index[self.phase_of_interval[i]]],
+            np.concatenate([[self.interval_T_index[i]],
                             self.x_index[i * d:i * d + d + 1].ravel(), self.a_index[i * d:i * d + d + 1].ravel(),
                             self.u_index[[i, i + 1]].ravel()]) for i in range(Ni)], axis=1)
         self.start_index = np.concatenate([self.x_index[0], self.a_index[0], self.u_index[0]])
         # -- constraint rows, stage by stage --
+        # The NLP is assembled in "raw" order: the start point's rows, each element's block
+        # (defects, residuals at its points 1..d, limits at its own path points), the links
+        # T_{i+1} - T_i = 0 (interval i + 1 of the same phase), the total duration. raw_rows
+        # maps each raw row to its stagewise row: per stage s, the rows at its knot (the start
+        # point's, or element s - 1's at its end point), then element s's other rows (at its
+        # inner points, then its defects), then its link; the total last.
+        self.link_intervals = np.array([i for i in range(Ni - 1) if self.phase_of_interval[i + 1] ==
+                                        self.phase_of_interval[i]], dtype=int)
         own_path = list(own_path)
         self.path_points = np.array([0] + [i * d + jj for i in range(Ni) for jj in own_path])
         self.n_c0 = NA + n_path
         self.n_c = n_def + NA * d + n_path * len(own_path)
-        self.ng = self.n_c0 + Ni * self.n_c + 1
-        self.total_row = self.ng - 1
-        rows = [NA + np.arange(n_path)]
-        dyn = [np.arange(NA)]
+        n_link = len(self.link_intervals)
+        self.ng = self.n_c0 + Ni * self.n_c + n_link + 1
+        # Element-local rows: which belong to its end point (the next stage's knot).
+        local_point = np.concatenate([np.full(n_def, -1), np.repeat(np.arange(1, d + 1), NA),
+                                      np.repeat(own_path, n_path)])
+        at_end = local_point == d
+        inner = np.concatenate([np.flatnonzero(~at_end & (local_point >= 0)), np.flatnonzero(local_point < 0)])
+        end = np.flatnonzero(at_end)
+        raw_link = self.n_c0 + Ni * self.n_c + np.arange(n_link)
+        link_of = dict(zip(self.link_intervals.tolist(), raw_link.tolist()))
+        order = list(range(self.n_c0))  # stage 0's knot: the start point
         for i in range(Ni):
             b = self.n_c0 + i * self.n_c
-            dyn.append(b + np.arange(n_def + NA * d))
+            order.extend((b + inner).tolist())
+            if i in link_of:
+                order.append(link_of[i])
+            order.extend((b + end).tolist())  # the next stage's knot
+        order.append(self.ng - 1)
+        self.raw_rows = np.empty(self.ng, dtype=int)
+        self.raw_rows[np.array(order)] = np.arange(self.ng)
+        self.total_row = self.ng - 1
+        self.raw_link = raw_link
+        self.link_row = self.raw_rows[raw_link]
+        path_raw = [NA + np.arange(n_path)]
+        dyn_raw = [np.arange(NA)]
+        for i in range(Ni):
+            b = self.n_c0 + i * self.n_c
+            dyn_raw.append(b + np.arange(n_def + NA * d))
             for m in range(len(own_path)):
-                rows.append(b + n_def + NA * d + n_path * m + np.arange(n_path))
-        self.g_path_index = np.stack(rows)  # (len(path_points), n_path)
-        self.g_dynamics_index = np.concatenate(dyn)
-        self.equality = np.zeros(self.ng, dtype=bool)  # defects and residuals; limits are inequalities
+                path_raw.append(b + n_def + NA * d + n_path * m + np.arange(n_path))
+        self.g_path_index = self.raw_rows[np.stack(path_raw)]  # (len(path_points), n_path)
+        self.g_dynamics_index = self.raw_rows[np.concatenate(dyn_raw)]
+        self.equality = np.zeros(self.ng, dtype=bool)  # defects, residuals, links; limits are inequalities
         self.equality[self.g_dynamics_index] = True
+        self.equality[self.link_row] = True
 
     # -- packing ------------------------------------------------------------------------
     def pack(self, T, X, A, U) -> np.ndarray:
         """Scaled decision vector (nv,) from physical T (P,), X (Np, 12), A (Np, 6), knot torques U (Nu, 6)."""
         s = self.scales
         v = np.empty(self.nv)
-        v[self.T_index] = np.asarray(T, float) / s.horizon
+        v[self.interval_T_index] = np.asarray(T, float)[self.phase_of_interval] / s.horizon
         v[self.x_index] = np.asarray(X, float) / s.x
         v[self.a_index] = np.asarray(A, float) / s.a
         v[self.u_index] = np.asarray(U, float) / s.u
@@ -141,10 +175,6 @@ class Layout:
     def knot_controls(self, U_points: np.ndarray) -> np.ndarray:
         """The control decision values (Nu, 6) from torques at all points (Np, 6)."""
         return np.asarray(U_points)[self.u_points]
-
-    def horizon_index(self, interval: int) -> int:
-        """Variable index of the horizon an interval's element uses."""
-        return int(self.T_index[self.phase_of_interval[interval]])
 
     # -- time and phases ----------------------------------------------------------------
     def phase_end_points(self) -> np.ndarray:

@@ -132,21 +132,28 @@ class CollocationNLP:
         c0 = E0(z0, pl)
         VT = V[L.T_index.tolist()]
         Ttot = ca.sum1(VT) * L.scales.horizon
-        g = ca.vertcat(c0, ca.vec(C), Ttot)
+        li = L.link_intervals
+        links = V[L.interval_T_index[li + 1].tolist()] - V[L.interval_T_index[li].tolist()]
+        g_raw = ca.vertcat(c0, ca.vec(C), links, Ttot)
+        g = g_raw[np.argsort(L.raw_rows).tolist()]  # raw row of each stagewise row
         f = ca.sum2(Fo) + wts[1] * ca.sum1(VT)
         assert g.numel() == L.ng
         self._torque_integral = ca.Function("torque_integral", [V, Pv], [ca.sum2(Jt)])
 
-        # Jacobian of g: element blocks placed by their rows and columns (no overlaps).
+        # Jacobian of g: element blocks placed by their rows and columns (no overlaps), the
+        # links (+-1) and the total duration (the horizon scale) constant.
         sJ, sJ0 = JE.sparsity_out(0), JE0.sparsity_out(0)
         rJ, cJ = (np.array(v) for v in sJ.get_triplet())
         rJ0, cJ0 = (np.array(v) for v in sJ0.get_triplet())
-        rows = [rJ0, *[L.n_c0 + i * L.n_c + rJ for i in range(Ni)], np.full(P, L.total_row)]
-        cols = [idx0[cJ0], *[idx[cJ, i] for i in range(Ni)], L.T_index]
+        raw = [rJ0, *[L.n_c0 + i * L.n_c + rJ for i in range(Ni)], L.raw_link, L.raw_link, np.full(P, L.ng - 1)]
+        rows = [L.raw_rows[r] for r in raw]
+        cols = [idx0[cJ0], *[idx[cJ, i] for i in range(Ni)], L.interval_T_index[li + 1], L.interval_T_index[li],
+                L.T_index]
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         spJ, mapJ = ca.Sparsity.triplet(L.ng, L.nv, rows.tolist(), cols.tolist(), True)
         JEm = JE.map(Ni, mapping)(Z, frac.T, PL, W)
-        vals = ca.vertcat(JE0(z0, pl).nz[:], JEm.nz[:], ca.DM.ones(P) * L.scales.horizon)
+        vals = ca.vertcat(JE0(z0, pl).nz[:], JEm.nz[:], ca.DM.ones(len(li)), -ca.DM.ones(len(li)),
+                          ca.DM.ones(P) * L.scales.horizon)
         inv = np.empty(len(mapJ), dtype=int)
         inv[np.array(mapJ)] = np.arange(len(mapJ))
         jac = ca.MX(spJ, vals[inv.tolist()])
@@ -166,7 +173,7 @@ class CollocationNLP:
                           spH.nnz(), len(mapH))
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", L.ng)
         lam0 = lam_g[0:L.n_c0]
-        lamC = ca.reshape(lam_g[L.n_c0:L.n_c0 + L.n_c * Ni], L.n_c, Ni)
+        lamC = ca.reshape(lam_g[L.raw_rows[L.n_c0:L.n_c0 + L.n_c * Ni].tolist()], L.n_c, Ni)
         HEm = HE.map(Ni, mapping)(Z, frac.T, PL, W, lamC, ca.repmat(lam_f, 1, Ni))
         hvals = ca.mtimes(S, ca.vertcat(HE0(z0, pl, lam0).nz[:], HEm.nz[:]))
         hess = ca.MX(spH, hvals)
@@ -270,7 +277,7 @@ class CollocationNLP:
         s = L.scales
         Np = L.n_points
         lbx, ubx = np.full(L.nv, -inf), np.full(L.nv, inf)
-        for k, ph in enumerate(problem.phases):
+        for k, ph in enumerate(problem.phases):  # on each phase's first copy; the links carry them
             lbx[L.T_index[k]], ubx[L.T_index[k]] = ph.duration_min / s.horizon, ph.duration_max / s.horizon
         Xl = np.full((Np, 12), -inf)
         Xu = np.full((Np, 12), inf)
@@ -308,7 +315,10 @@ class CollocationNLP:
         returns its result and the bounds and parameters it was given (lbx, ubx, lbg, ubg, p)."""
         lbx, ubx, lbg, ubg = self.bounds(problem)
         pvec = self.parameters(problem, frac)
-        res = self._solve(x0=np.clip(guess, lbx, ubx), p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
+        L = self.layout
+        x0 = np.clip(guess, lbx, ubx)
+        x0[L.interval_T_index] = x0[L.T_index][L.phase_of_interval]  # the linked copies agree
+        res = self._solve(x0=x0, p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
                           lam_x0=lam_x, lam_g0=lam_g, deadline=deadline)
         return res, {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": pvec}
 

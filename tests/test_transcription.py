@@ -74,3 +74,25 @@ def test_optimum_equals_the_plain_opti_transcription(planner):
     _, obj, _, status = plain_opti(req.problem, 6)
     assert status == "Solve_Succeeded"
     assert plan.objective == pytest.approx(obj, rel=1e-5)
+
+
+def test_layout_is_stagewise():
+    """Every element and every link row touches only its own stage and the next one's first
+    point; the horizons are per-stage copies linked within a phase; rows follow stage order."""
+    _, nlp = _nlp("sequence", "hermite-simpson", 3, 3)
+    L = nlp.layout
+    stage_of = np.searchsorted(L.stage_start, np.arange(L.nv), side="right") - 1
+    for i in range(L.n_int):
+        stages = set(stage_of[L.element_index[:, i]])
+        assert stages <= {i, i + 1} and stage_of[L.interval_T_index[i]] == i
+    jac = nlp.derivatives["jac_g"].sparsity_out(1)
+    rows, cols = (np.array(v) for v in jac.get_triplet())
+    body = rows != L.total_row
+    first_stage_of_row = np.full(L.ng, L.n_int + 1)
+    np.minimum.at(first_stage_of_row, rows[body], stage_of[cols[body]])
+    assert np.all(np.diff(first_stage_of_row[:L.total_row]) >= 0)  # constraints in stage order
+    assert len(L.link_intervals) == L.n_int - L.n_phases and np.all(L.equality[L.link_row])
+    v = L.pack([2.0, 3.0, 4.0], np.zeros((L.n_points, 12)), np.zeros((L.n_points, 6)), np.zeros((L.n_int + 1, 6)))
+    T, *_ = L.unpack(v)
+    assert np.allclose(T, [2.0, 3.0, 4.0])
+    assert np.allclose(v[L.interval_T_index] * L.scales.horizon, np.repeat([2.0, 3.0, 4.0], 3))
