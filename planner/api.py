@@ -8,6 +8,7 @@ built NLP. The reply is built here, at the edge, from the typed :class:`~planner
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import logging
 import math
@@ -106,9 +107,7 @@ def _verification(v: Verification | None, note: str | None = None) -> dict[str, 
         if note:
             out["note"] = note
         return out
-    if note:
-        v = Verification(**{**v.__dict__, "note": note})
-    return v.to_dict()
+    return (dataclasses.replace(v, note=note) if note else v).to_dict()
 
 
 def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = None) -> dict[str, Any]:

@@ -65,10 +65,11 @@ class Layout:
     n_path : limit rows per path point.
     own_path : local indices (1..d) of an interval's points that carry the limits.
     scales : variable scales (pack/unpack are to and from scaled vectors).
+    n_interval : rows of the interval limits (on an interval's knot torques) per interval.
     """
 
     def __init__(self, intervals: Sequence[int], taus: np.ndarray, n_def: int, n_path: int,
-                 own_path: Sequence[int], scales: Scales):
+                 own_path: Sequence[int], scales: Scales, n_interval: int = 0):
         self.intervals = tuple(int(n) for n in intervals)
         self.n_phases = P = len(self.intervals)
         self.n_int = Ni = sum(self.intervals)
@@ -102,7 +103,7 @@ class Layout:
         self.start_index = np.concatenate([self.x_index[0], self.a_index[0], self.u_index[0]])
         # -- constraint rows, stage by stage --
         # The NLP is assembled in "raw" order: the start point's rows, each element's block
-        # (defects, residuals at its points 1..d, limits at its own path points), the links
+        # (defects, residuals at its points 1..d, limits at its own path points, interval limits), the links
         # T_{i+1} - T_i = 0 (interval i + 1 of the same phase), the total duration. raw_rows
         # maps each raw row to its stagewise row: per stage s, the rows at its knot (the start
         # point's, or element s - 1's at its end point), then element s's other rows (at its
@@ -112,12 +113,12 @@ class Layout:
         own_path = list(own_path)
         self.path_points = np.array([0] + [i * d + jj for i in range(Ni) for jj in own_path])
         self.n_c0 = NA + n_path
-        self.n_c = n_def + NA * d + n_path * len(own_path)
+        self.n_c = n_def + NA * d + n_path * len(own_path) + n_interval
         n_link = len(self.link_intervals)
         self.ng = self.n_c0 + Ni * self.n_c + n_link + 1
         # Element-local rows: which belong to its end point (the next stage's knot).
         local_point = np.concatenate([np.full(n_def, -1), np.repeat(np.arange(1, d + 1), NA),
-                                      np.repeat(own_path, n_path)])
+                                      np.repeat(own_path, n_path), np.full(n_interval, -1)])
         at_end = local_point == d
         inner = np.concatenate([np.flatnonzero(~at_end & (local_point >= 0)), np.flatnonzero(local_point < 0)])
         end = np.flatnonzero(at_end)
@@ -144,6 +145,8 @@ class Layout:
             for m in range(len(own_path)):
                 path_raw.append(b + n_def + NA * d + n_path * m + np.arange(n_path))
         self.g_path_index = self.raw_rows[np.stack(path_raw)]  # (len(path_points), n_path)
+        self.g_interval_index = self.raw_rows[(self.n_c0 + np.arange(Ni) * self.n_c + self.n_c - n_interval)[:, None]
+                                              + np.arange(n_interval)]  # (Ni, n_interval)
         self.g_dynamics_index = self.raw_rows[np.concatenate(dyn_raw)]
         self.equality = np.zeros(self.ng, dtype=bool)  # defects, residuals, links; limits are inequalities
         self.equality[self.g_dynamics_index] = True

@@ -13,10 +13,11 @@ reply's ``limits`` and ``peaks`` and the plots all iterate over :data:`LIMITS`.
 To add a limit: one :class:`Limit` in :data:`LIMITS` (the bound from a model parameter, the
 expression scaled to order one without squaring a parameter, the numeric check in SI units) and,
 if it has a new switch, the switch in ``planner.problem.CONSTRAINTS`` and the request schema. A
-point limit needs nothing else. A knot limit today is a bound on the knot torques
-(``knot_bounds``); a limit on differences of knot torques (a torque rate, [N m/s]) is a knot
-limit whose ``expression`` reads ``Q["u0"]``, ``Q["u1"]`` and ``Q["h"]`` (the two knot torques of
-an interval and its length, all in an element) and whose check reads ``S.tau`` and ``S.t``.
+point limit needs nothing else. A ``"knot"`` limit is a bound on the knot torques
+(``knot_bounds``, variable bounds). An ``"interval"`` limit constrains each interval's two knot
+torques and its length: its ``expression`` reads ``Q["u0"]``, ``Q["u1"]`` (N m, (6,)) and
+``Q["h"]`` (s), e.g. a torque rate (u1 - u0) / h / tau_dot_max within +-(1 - m) (the torque is
+linear on an interval, so this is its exact rate); its check reads the sampled torques.
 """
 from __future__ import annotations
 
@@ -29,7 +30,8 @@ import numpy as np
 from models import Params
 
 __all__ = ["Check", "Limit", "LIMITS", "POINT_LIMITS", "N_PATH", "path_layout", "path_expression",
-           "path_bounds", "check", "table", "reply_limits", "reply_peaks", "limit_message"]
+           "path_bounds", "interval_limits", "interval_expression", "interval_bounds", "check", "table",
+           "reply_limits", "reply_peaks", "limit_message"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +56,7 @@ class Limit:
 
     name: str
     switch: str
-    where: str  # "point" | "knot"
+    where: str  # "point" | "knot" | "interval"
     size: int
     checks: tuple[Check, ...]
     parameters: tuple[str, ...]
@@ -210,6 +212,31 @@ def path_bounds(p: Params, enabled: frozenset[str], margin: float) -> tuple[np.n
     for lim, sl in zip(POINT_LIMITS, path_layout().values()):
         if lim.switch in enabled:
             lb[sl], ub[sl] = lim.bounds(p, margin)
+    return lb, ub
+
+
+def interval_limits() -> tuple[Limit, ...]:
+    """The limits imposed per interval, in registry order."""
+    return tuple(lim for lim in LIMITS if lim.where == "interval")
+
+
+def interval_expression(p: Params, Q: Mapping[str, Any]):
+    """The scaled interval limits of one interval, stacked, from its knot torques and length ``Q``."""
+    import casadi as ca
+
+    return ca.vertcat(*[lim.expression(p, Q) for lim in interval_limits()])
+
+
+def interval_bounds(p: Params, enabled: frozenset[str], margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the scaled interval limits of one interval (free when switched off)."""
+    lims = interval_limits()
+    n = sum(lim.size for lim in lims)
+    lb, ub = np.full(n, -math.inf), np.full(n, math.inf)
+    i = 0
+    for lim in lims:
+        if lim.switch in enabled:
+            lb[i:i + lim.size], ub[i:i + lim.size] = lim.bounds(p, margin)
+        i += lim.size
     return lb, ub
 
 

@@ -26,7 +26,6 @@ import dataclasses
 import logging
 import math
 import time
-from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -110,8 +109,9 @@ class CollocationNLP:
         # collocation point.
         own_path = [1, 2] if hs and nlp_s["path_at_midpoints"] else ([2] if hs else list(range(1, d + 1)))
         n_def = 24 if hs else 12 * d
+        n_iv = sum(lim.size for lim in lim_.interval_limits())
         self.layout = L = Layout(shape.intervals, taus, n_def, N_PATH, own_path,
-                                 Scales.from_settings(settings["scaling"]))
+                                 Scales.from_settings(settings["scaling"]), n_iv)
         Ni = L.n_int
         self.np_ = PAYLOAD_SIZE + Ni + 2
 
@@ -205,8 +205,8 @@ class CollocationNLP:
 
         Element variables z (scaled): T of its phase, x and a at its d + 1 points, torques at
         its controls (HS: the two knots; LGR: every point). Outputs: constraints c =
-        (collocation defects, dynamics residuals at points 1..d, path at ``own_path``), the
-        objective term and the torque integral.
+        (collocation defects, dynamics residuals at points 1..d, path at ``own_path``, the
+        interval limits of :mod:`planner.limits`), the objective term and the torque integral.
         """
         sc = self.settings["scaling"]
         L = self.layout
@@ -234,7 +234,8 @@ class CollocationNLP:
             defects = ca.vec(xsd @ (X @ ca.DM(D[1:, :].T) - h * F[:, 1:]))
         resid = [pt(X[:, j], A[:, j], U[:, j], pl)[1] for j in range(1, d + 1)]
         path = [pth(X[:, j], A[:, j], pl) for j in own_path]
-        c = ca.vertcat(defects, *resid, *path)
+        ivl = lim_.interval_expression(p, {"u0": Uc[:, 0], "u1": Uc[:, 1], "h": h})
+        c = ca.vertcat(defects, *resid, *path, ivl)
         seg = ca.DM(np.diff(L.taus))
         ua, ub = U[:, :-1], U[:, 1:]
         Jt = h / 3 * ca.dot(seg, ca.sum1(ua * ua + ua * ub + ub * ub).T)
@@ -298,6 +299,8 @@ class CollocationNLP:
         lbg, ubg = np.zeros(L.ng), np.zeros(L.ng)
         pl, pu = path_bounds(p, problem.constraints, len(L.path_points), self.settings)
         lbg[L.g_path_index.ravel()], ubg[L.g_path_index.ravel()] = pl, pu
+        il, iu = lim_.interval_bounds(p, problem.constraints, m)
+        lbg[L.g_interval_index], ubg[L.g_interval_index] = il, iu
         if problem.total_duration is None:
             lbg[L.total_row], ubg[L.total_row] = -inf, inf
         else:

@@ -15,6 +15,7 @@ import pytest
 
 from planner import Planner, parse
 from planner.bench import cases, plain_opti
+from planner import limits as L
 from planner.config import default_settings
 from planner.transcription import CollocationNLP, Shape
 
@@ -44,6 +45,10 @@ def test_hand_assembled_derivatives_equal_casadi_ad(planner, kind, method, inter
     v0 = planner.guess(nlp, req.problem, frac)
     pvec = nlp.parameters(req.problem, frac)
     pvec[-1] = 0.3  # a time weight too, so the horizon terms are exercised
+    _assert_derivatives_exact(nlp, v0, pvec)
+
+
+def _assert_derivatives_exact(nlp, v0: np.ndarray, pvec: np.ndarray) -> None:
     fd = nlp.derivatives
     V, P = ca.MX.sym("V", len(v0)), ca.MX.sym("P", len(pvec))
     f, g = fd["f_g"](V, P)
@@ -96,3 +101,31 @@ def test_layout_is_stagewise():
     T, *_ = L.unpack(v)
     assert np.allclose(T, [2.0, 3.0, 4.0])
     assert np.allclose(v[L.interval_T_index] * L.scales.horizon, np.repeat([2.0, 3.0, 4.0], 3))
+
+
+def test_an_interval_limit_on_torque_differences_is_imposed(monkeypatch):
+    """The registry expresses a limit on differences of knot torques (the torque-rate limit the
+    next work adds): registered as an "interval" limit, it gets rows in every element with exact
+    derivatives, and the plan's knot torques then change no faster than the bound, which binds
+    (half the unconstrained plan's peak rate)."""
+    req = parse(dict(cases()["capture"], grid={"intervals": 10}))
+    free = Planner().solve(req.problem, req.transcription)
+    d = 2  # Hermite-Simpson: knots at every other point
+    peak = float(np.max(np.abs(np.diff(free.tau[::d], axis=0)) / np.diff(free.t[::d])[:, None]))
+    rate = 0.5 * peak
+    limit = L.Limit("tau_rate", "torque", "interval", 6, (), ("tau_max",), lambda p, val, j, t: "",
+                    expression=lambda p, Q: (Q["u1"] - Q["u0"]) / Q["h"] / rate,
+                    bounds=lambda p, m: (-(1 - m), 1 - m))
+    monkeypatch.setattr(L, "LIMITS", L.LIMITS + (limit,))
+    planner = Planner()
+    nlp, _ = planner.nlp(req.problem, req.transcription)
+    assert nlp.layout.g_interval_index.shape == (10, 6)
+    frac = np.full(10, 0.1)
+    _assert_derivatives_exact(nlp, planner.guess(nlp, req.problem, frac), nlp.parameters(req.problem, frac))
+    plan = planner.solve(req.problem, req.transcription)
+    assert plan.status == "solved", plan.reason
+    knots = np.abs(np.diff(plan.tau[::d], axis=0)) / np.diff(plan.t[::d])[:, None]
+    m = default_settings()["margins"]["limit"]
+    assert knots.max() <= rate * (1 - m) * (1 + 1e-6)  # Ipopt's feasibility tolerance, relative
+    assert knots.max() >= rate * (1 - m) * (1 - 1e-3)  # it binds
+    assert plan.objective > free.objective
