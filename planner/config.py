@@ -92,6 +92,8 @@ class Settings(Mapping[str, Mapping[str, Any]]):
         return self._data[section]
 
     def __getattr__(self, section: str) -> Mapping[str, Any]:
+        if section.startswith("_"):
+            raise AttributeError(section)
         try:
             return self._data[section]
         except KeyError:
@@ -112,6 +114,9 @@ class Settings(Mapping[str, Mapping[str, Any]]):
     def to_dict(self) -> dict[str, Any]:
         """Plain (JSON-able) nested dicts and lists."""
         return _thaw(self._data)
+
+    def __reduce__(self):
+        return (Settings, (self.to_dict(), self.source))
 
 
 def load(path: str | Path = SETTINGS_FILE) -> Settings:

@@ -9,6 +9,7 @@ limits so large that their square overflows.
 from __future__ import annotations
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -120,6 +121,7 @@ def test_settings_refuse_unknown_keys_naming_them(tmp_path):
     with pytest.raises(TypeError):
         s["grid"]["method"] = "x"  # read-only
     assert load() == s and hash(load()) == hash(s)
+    assert pickle.loads(pickle.dumps(s)) == s  # crosses process boundaries
 
 
 def default_settings_text() -> str:
