@@ -6,6 +6,8 @@
 * The optimum against the plain Opti transcription of :mod:`planner.bench` (rebuilt from
   scratch, compressed Hermite-Simpson, forward dynamics, no scaling): the same discretized
   problem written another way must have the same optimal objective.
+* The stagewise layout, an interval limit on knot-torque differences, the Ipopt backend's four
+  outcomes on a two-variable NLP, and settings passed in rather than read globally.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import pytest
 from planner import Planner, parse
 from planner.bench import cases, plain_opti
 from planner import limits as L
-from planner.config import default_settings
+from planner.config import Settings, default_settings
 from planner.transcription import CollocationNLP, Shape
 
 GRIDS = [("hermite-simpson", 3, 3), ("legendre-gauss-radau", 3, 2), ("legendre-gauss-radau", 2, 3)]
@@ -129,3 +131,50 @@ def test_an_interval_limit_on_torque_differences_is_imposed(monkeypatch):
     assert knots.max() <= rate * (1 - m) * (1 + 1e-6)  # Ipopt's feasibility tolerance, relative
     assert knots.max() >= rate * (1 - m) * (1 - 1e-3)  # it binds
     assert plan.objective > free.objective
+
+
+def _tiny_nlp():
+    """min (x - 2)^2 s.t. x0 + x1 >= 1 on two variables, with its exact derivatives."""
+    x, p = ca.MX.sym("x", 2), ca.MX.sym("p", 1)
+    f = (x[0] - 2) ** 2 + (x[1] - p) ** 2
+    g = x[0] + x[1]
+    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", 1)
+    der = {"grad_f": ca.Function("gf", [x, p], [f, ca.gradient(f, x)], ["x", "p"], ["f", "grad_f_x"]),
+           "jac_g": ca.Function("jg", [x, p], [g, ca.jacobian(g, x)], ["x", "p"], ["g", "jac_g_x"]),
+           "hess_lag": ca.Function("hl", [x, p, lf, lg], [ca.triu(ca.hessian(lf * f + lg * g, x)[0])],
+                                   ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])}
+    return {"x": x, "p": p, "f": f, "g": g}, der
+
+
+@pytest.mark.parametrize("case,outcome", [("feasible", "solved"), ("infeasible", "infeasible"),
+                                          ("past_deadline", "timeout"), ("one_iteration", "failed")])
+def test_ipopt_backend_maps_its_statuses_to_four_outcomes(case, outcome):
+    import math
+    import time
+
+    from planner.backends import Outcome, backend
+
+    nlp, der = _tiny_nlp()
+    opts = dict(default_settings()["ipopt"])
+    if case == "one_iteration":
+        opts["max_iter"] = 1
+    solve = backend("ipopt").build(nlp, der, opts)
+    ub = 0.0 if case == "infeasible" else 10.0  # infeasible: x0 + x1 >= 1 with x0, x1 <= 0
+    deadline = time.monotonic() - 1.0 if case == "past_deadline" else math.inf
+    res = solve(x0=[0.0, 0.0], p=[0.5], lbx=[-10, -10], ubx=[ub, ub], lbg=[1.0], ubg=[math.inf], deadline=deadline)
+    assert res.outcome is Outcome(outcome), res.status
+    if case == "feasible":
+        assert np.allclose(res.x, [2.0, 0.5], atol=1e-6) and res.iterations > 0
+
+
+def test_the_planner_uses_the_settings_it_is_given():
+    """Settings are passed in, not read globally: a planner on a tighter pose tolerance reports
+    and applies it, the default planner is unaffected."""
+    s = default_settings().to_dict()
+    s["verification"]["pose_tolerance"] = 1e-9  # beyond any 6-interval plan
+    s["verification"]["max_refinements"] = 0
+    req = parse(dict(cases()["capture"], grid={"intervals": 6}))
+    strict = Planner(Settings(s)).solve(req.problem, req.transcription)
+    assert strict.verification.tolerances["pose"] == 1e-9 and strict.status == "solver_failed"
+    plain = Planner().solve(req.problem, req.transcription)
+    assert plain.verification.tolerances["pose"] == 0.5e-3 and plain.status == "solved"
