@@ -3,13 +3,16 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
 
 import models
 from planner import InvalidRequest, Planner, Transcription, check_reply, contact_request, default_request, loads, parse, plan_request
+from planner.api import reply_from_plan, solve_request
 from planner.retime import retime
+from planner.config import Settings, default_settings
 from planner.transcription import CollocationNLP, Shape
 
 DEG = math.pi / 180
@@ -79,12 +82,13 @@ def test_torque_integral_is_exact_for_the_declared_interpolation(method):
     compare with the closed form of an affine torque tau(t) = c0 + c1 t, int = sum over legs
     of (c0^2 T + c0 c1 T^2 + c1^2 T^3 / 3)."""
     req = parse(dict(CAPTURE, duration=3.0, grid={"method": method, "intervals": 5, "degree": 3}))
-    nlp = CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription))
+    nlp = CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription), default_settings())
+    L = nlp.layout
     frac = np.full(5, 0.2)
-    t = nlp.times(np.array([3.0]), frac)
+    t = L.times(np.array([3.0]), frac)
     c0, c1 = np.linspace(-1, 1, 6), np.linspace(0.3, -0.2, 6)
     U = c0[None, :] + c1[None, :] * t[:, None]
-    v = nlp.pack([3.0], np.zeros((nlp.n_points, 12)), np.zeros((nlp.n_points, 6)), nlp.knot_controls(U))
+    v = L.pack([3.0], np.zeros((L.n_points, 12)), np.zeros((L.n_points, 6)), L.knot_controls(U))
     T = 3.0
     exact = float(np.sum(c0 ** 2 * T + c0 * c1 * T ** 2 + c1 ** 2 * T ** 3 / 3))
     assert nlp.torque_integral(v, nlp.parameters(req.problem, frac)) == pytest.approx(exact, rel=1e-12)
@@ -95,7 +99,7 @@ def test_shape_is_built_once_and_reused(planner):
     first = planner.solve(req.problem, req.transcription)
     second = planner.solve(req.problem, req.transcription)
     assert first.status == second.status == "solved"
-    assert second.solver["cached"] and second.solver["build_time"] == 0.0
+    assert second.solver.cached and second.solver.build_time == 0.0
     assert second.objective == pytest.approx(first.objective, rel=1e-9)
 
 
@@ -104,7 +108,7 @@ def test_hermite_simpson_and_radau_agree(planner):
     hs = planner.solve(parse(CAPTURE).problem, Transcription(method="hermite-simpson", intervals=40))
     lgr = planner.solve(parse(CAPTURE).problem, Transcription(method="legendre-gauss-radau", intervals=20, degree=3))
     assert hs.status == lgr.status == "solved", (hs.reason, lgr.reason)
-    assert lgr.verification["passed"]
+    assert lgr.verification.passed
     assert lgr.objective == pytest.approx(hs.objective, rel=0.01)
 
 
@@ -117,25 +121,62 @@ def test_warm_start_from_a_neighbouring_plan(planner):
     warm = planner.solve(near.problem, near.transcription, warm=base)
     assert cold.status == warm.status == "solved"
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
-    assert warm.solver["iterations"] <= cold.solver["iterations"]
+    assert warm.solver.iterations <= cold.solver.iterations
 
 
 def test_coarse_mesh_is_refined_until_verified(planner):
-    """On 2 intervals the re-simulated motion departs from the plan by more than 0.5 mm: the
-    mesh is refined (intervals split where the error grows) and the plan solved again."""
+    """On 2 intervals the re-simulated motion departs from the plan by more than 0.5 mm (shown
+    by a planner allowed no refinement), so the mesh is refined (intervals split where the
+    error grows) and the plan solved again, then verified."""
     req = parse(dict(CAPTURE, grid={"intervals": 2}))
+    s = default_settings().to_dict()
+    s["verification"]["max_refinements"] = 0
+    unrefined = Planner(Settings(s)).solve(req.problem, req.transcription)
+    assert unrefined.status == "solver_failed" and "verification failed after 0 mesh refinements" in unrefined.reason
+    assert unrefined.verification.max_pose_error > unrefined.verification.tolerances["pose"]
     plan = planner.solve(req.problem, req.transcription)
-    assert plan.solver["refinements"] >= 1
-    assert plan.solver["intervals"][0] > 2
-    if plan.status == "solved":
-        assert plan.verification["passed"]
-    else:  # refinement bound reached: reported, not hidden
-        assert "verification failed" in plan.reason
+    assert plan.status == "solved", plan.reason
+    assert plan.solver.refinements >= 1 and plan.solver.intervals[0] > 2
+    assert plan.verification.passed and plan.verification.max_pose_error <= 0.5e-3
 
 
 def test_timeout_is_an_error_reply():
     reply = plan_request(dict(CAPTURE, timeout=1e-4))
     assert reply["status"] == "error" and reply["error"]["code"] == "timeout"
+
+
+@pytest.mark.parametrize("timeout", [1e-3, 5e-324])
+def test_a_tiny_timeout_builds_nothing(timeout):
+    """The deadline counts from the call and is looked at before every expensive step: a budget
+    spent before the first NLP build answers timeout without building the (new) shape."""
+    fresh = Planner()
+    req = parse(dict(CAPTURE, grid={"intervals": 7}))
+    plan = solve_request(req, timeout=timeout, start=time.monotonic() - 2 * timeout, planner=fresh)
+    assert plan.status == "timeout" and plan.reason == "the wall-clock budget ran out"
+    assert fresh.cached_shapes() == () and plan.solver.iterations == 0 and plan.solver.build_time == 0.0
+    reply = reply_from_plan(req, plan, planner=fresh)
+    assert reply["status"] == "error" and reply["error"]["code"] == "timeout"
+
+
+@pytest.mark.parametrize("samples", [2, 5])
+def test_too_few_samples_send_the_verified_plan(samples):
+    """With few samples the torque linear between them is not the plan's torque: the reply then
+    carries the plan's own (verified) samples, says so, and checks on its own."""
+    reply = plan_request(dict(CAPTURE, reply={"samples": samples}))
+    assert reply["status"] == "solved" and reply["verification"]["passed"]
+    assert len(reply["t"]) > samples and f"reply.samples = {samples}" in reply["verification"]["note"]
+    check = check_reply(reply)
+    assert check["passed"] and check["max_pose_error"] == pytest.approx(reply["verification"]["max_pose_error"],
+                                                                         rel=1e-6, abs=1e-12)
+
+
+def test_resampled_reply_is_verified_as_sent():
+    """Enough samples: the reply's own arrays are what was re-simulated (same figures)."""
+    reply = plan_request(dict(CAPTURE, reply={"samples": 60}))
+    assert reply["status"] == "solved" and len(reply["t"]) == 60 and "note" not in reply["verification"]
+    check = check_reply(reply)
+    assert check["passed"] and check["max_pose_error"] == pytest.approx(reply["verification"]["max_pose_error"],
+                                                                         rel=1e-6, abs=1e-12)
 
 
 # -- objectives and retiming ---------------------------------------------------------------
@@ -204,6 +245,7 @@ def test_default_sequence_reply():
 def test_reply_fields_and_samples():
     reply = plan_request(dict(CAPTURE, reply={"fields": ["t", "tau"], "samples": 50}))
     assert reply["status"] == "solved"
+    assert "leaves out pose, velocity" in reply["verification"]["note"]  # cannot be re-checked alone
     assert len(reply["t"]) == 50 and np.allclose(np.diff(reply["t"]), reply["horizon"] / 49)
     assert np.asarray(reply["tau"]).shape == (50, 6)
     assert "pose" not in reply and "alpha" not in reply
