@@ -35,15 +35,14 @@ from __future__ import annotations
 
 import functools
 import logging
-import math
-from typing import Any, Mapping
 
 import casadi as ca
 import numpy as np
 
 from . import dynamics as dyn
 from . import kinematics as kin
-from .params import Params, ParameterError, check_inertia, default
+from .params import Params, default
+from .payload import payload_from_request  # re-exported: it moved to the CasADi-free models.payload
 
 __all__ = ["Model", "KinematicsError", "payload_from_request"]
 
@@ -58,47 +57,6 @@ _FK_MAX_ITER = 50
 
 class KinematicsError(ValueError):
     """Forward kinematics did not converge (the angles are unreachable from the guess)."""
-
-
-def payload_from_request(payload: Mapping[str, Any] | None, field: str = "payload") -> np.ndarray:
-    """The api.md payload object ``{"mass", "inertia", "com"}`` as the 10-vector, validated."""
-    if payload is None:
-        return np.zeros(dyn.PAYLOAD_SIZE)
-    if not isinstance(payload, Mapping):
-        raise ParameterError(field, "must be an object with mass, inertia, com")
-    unknown = sorted(set(payload) - {"mass", "inertia", "com"})
-    if unknown:
-        raise ParameterError(f"{field}.{unknown[0]}", "unknown field (known: mass, inertia, com)")
-    mass = payload.get("mass", 0.0)
-    if isinstance(mass, bool) or not isinstance(mass, (int, float)) or not math.isfinite(mass) or mass < 0:
-        raise ParameterError(f"{field}.mass", f"must be a finite number >= 0 kg, got {mass!r}")
-    com = payload.get("com", [0.0, 0.0, 0.0])
-    com_a = _finite_array(f"{field}.com", com, (3,))
-    inertia = payload.get("inertia", [0.0, 0.0, 0.0])
-    I = np.asarray(inertia, dtype=object)
-    if I.shape == (3,):
-        I = np.diag(_finite_array(f"{field}.inertia", inertia, (3,)))
-    elif I.shape == (3, 3):
-        I = _finite_array(f"{field}.inertia", inertia, (3, 3))
-    else:
-        raise ParameterError(f"{field}.inertia", f"must be 3 principal moments or a 3x3 matrix, got shape {I.shape}")
-    if mass > 0 and np.any(I != 0):
-        check_inertia(f"{field}.inertia", I)  # all zeros: a point mass, which is physical
-    elif np.any(I != 0):
-        raise ParameterError(f"{field}.inertia", "a payload of zero mass has zero inertia")
-    return dyn.payload_vector(float(mass), I, com_a)
-
-
-def _finite_array(field: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterError(field, f"must be numbers of shape {shape}, got {value!r}") from None
-    if a.shape != shape:
-        raise ParameterError(field, f"must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ParameterError(field, "must be finite numbers")
-    return a
 
 
 class Model:

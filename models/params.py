@@ -1,8 +1,10 @@
 """Parameters of the docking manipulator: one frozen, validated object loaded from a file.
 
-The names are those of ``../shared/spec/model.md`` and of the request's ``model`` field.
-Bad values are refused at load with :class:`ParameterError` (a ``ValueError``) naming the
-parameter, the value and the reason.
+The names are those of the model conventions (models/MODEL.md) and of the request's ``model``
+field. Bad values are refused at load with :class:`ParameterError` (a ``ValueError``) naming the
+parameter, the value and the reason. When a check fails on a parameter that the overrides did
+not set (e.g. a smaller ``cone`` puts the home pose outside the workspace), the error names the
+override that makes it fail, not the parameter the check is about.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["Params", "ParameterError", "DEFAULT_FILE", "load", "default"]
+__all__ = ["Params", "ParameterError", "DEFAULT_FILE", "load", "default", "describe"]
 
 log = logging.getLogger(__name__)
 
@@ -27,13 +29,33 @@ DEFAULT_FILE = Path(__file__).with_name("default.toml")
 class ParameterError(ValueError):
     """A parameter is unknown, of the wrong type or shape, or physically impossible.
 
-    ``name`` is the parameter's name (the dotted request path is ``model.<name>``).
+    ``name`` is the parameter's name (the dotted request path is ``model.<name>``); ``reason``
+    the message without it; ``inputs`` the parameters the failed check reads (``(name,)`` for a
+    check of one value).
     """
 
-    def __init__(self, name: str, message: str):
+    def __init__(self, name: str, message: str, inputs: tuple[str, ...] = ()):
         super().__init__(f"{name}: {message}")
         self.name = name
         self.reason = message
+        self.inputs = tuple(inputs) or (name,)
+
+
+# Longest text of a refused value quoted in a message; longer ones are cut (a message names the
+# value, it does not echo a request back). assumed.
+_SHOWN_CHARS = 80
+
+
+def describe(value: Any) -> str:
+    """A short text of a user's value for a message: its repr, cut at 80 characters; an integer
+    too long for ``repr`` (Python refuses int-to-text past 4300 digits) by its digit count."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"an integer of about {int(value.bit_length() * math.log10(2)) + 1} digits"
+    try:
+        text = repr(value)
+    except (ValueError, RecursionError):
+        return f"a {type(value).__name__} too large to show"
+    return text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS - 3] + "..."
 
 
 _VECTOR6 = ("beta", "rho")
@@ -144,15 +166,35 @@ class Params:
         data = self.to_dict()
         for name, value in overrides.items():
             if name not in data:
-                raise ParameterError(name, f"unknown parameter (known: {', '.join(sorted(data))})")
+                raise ParameterError(describe(name) if not isinstance(name, str) else name,
+                                     f"unknown parameter (known: {', '.join(sorted(data))})")
             data[name] = value
-        return from_dict(data)
+        try:
+            return from_dict(data)
+        except ParameterError as exc:
+            raise _blame(exc, list(overrides)) from None
+
+
+def _blame(exc: ParameterError, given: list[str]) -> ParameterError:
+    """``exc`` renamed after the override(s) that make it fail, when its own parameter was not
+    overridden: the one override given, or the first given that the failed check reads."""
+    base = exc.name.split("[", 1)[0]
+    if base in given or not given:
+        return exc
+    involved = [n for n in given if n in exc.inputs] or (given if len(given) == 1 else [])
+    if not involved:
+        return exc
+    by = "this value" if len(involved) == 1 else f"the overrides {', '.join(involved)} together"
+    return ParameterError(involved[0], f"with {by} the check of {exc.name} fails: {exc.reason}", exc.inputs)
 
 
 def _number(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(name, f"must be a number, got {value!r}")
-    v = float(value)
+        raise ParameterError(name, f"must be a number, got {describe(value)}")
+    try:
+        v = float(value)
+    except OverflowError:
+        raise ParameterError(name, f"must be finite, got {describe(value)} (beyond the float range)") from None
     if not math.isfinite(v):
         raise ParameterError(name, f"must be finite, got {value!r}")
     return v
@@ -160,7 +202,7 @@ def _number(name: str, value: Any) -> float:
 
 def _vector(name: str, value: Any, n: int) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ParameterError(name, f"must be a list of {n} numbers, got {value!r}")
+        raise ParameterError(name, f"must be a list of {n} numbers, got {describe(value)}")
     return tuple(_number(f"{name}[{i}]", v) for i, v in enumerate(value))
 
 
@@ -184,6 +226,10 @@ def from_dict(data: Mapping[str, Any]) -> Params:
     return Params(**kw)
 
 
+# The parameters the coaxial workspace check of a pose reads (besides the pose's own).
+_GEOMETRY = ("r_b", "r_r", "beta", "rho", "L_min", "L_max", "cone")
+
+
 def _validate(p: Params) -> None:
     for name in ("r_b", "r_r", "h_0", "x_retracted", "lead", "J_in", "tau_max", "alpha_dot_max",
                  "L_min", "L_max", "m_r", "axial_max", "lateral_max", "bending_max", "torsion_max"):
@@ -195,18 +241,26 @@ def _validate(p: Params) -> None:
     if not 0 < p.singularity_margin < 1:
         raise ParameterError("singularity_margin", f"must be in (0, 1), got {p.singularity_margin!r}")
     if p.L_min >= p.L_max:
-        raise ParameterError("L_min", f"must be below L_max ({p.L_max!r}), got {p.L_min!r}")
+        raise ParameterError("L_min", f"must be below L_max ({p.L_max!r}), got {p.L_min!r}", ("L_min", "L_max"))
     check_inertia("I_r", np.diag(p.I_r))
     if p.x_retracted >= p.h_0:
-        raise ParameterError("x_retracted", f"must be below h_0 ({p.h_0!r}), got {p.x_retracted!r}")
+        raise ParameterError("x_retracted", f"must be below h_0 ({p.h_0!r}), got {p.x_retracted!r}",
+                             ("x_retracted", "h_0"))
     _check_pose_in_workspace(p, "h_0", p.h_0, "home")
     L0 = p.home_leg_lengths()
     u = (p.q_home[:3] + p.ring_points() - p.base_points()) / L0[:, None]
     A = np.hstack([u, np.cross(p.ring_points(), u)])
-    s = np.linalg.svd(A, compute_uv=False)
+    try:
+        s = np.linalg.svd(A, compute_uv=False) if np.all(np.isfinite(A)) else None
+    except np.linalg.LinAlgError:
+        s = None
+    if s is None:
+        raise ParameterError("rho", "the leg matrix at home is not finite (degenerate geometry); check r_b, r_r, "
+                                    "beta and rho", ("r_b", "r_r", "beta", "rho", "h_0"))
     if s[-1] < 1e-6 * s[0]:
         raise ParameterError("rho", f"the geometry is singular at home (singular values of the leg "
-                                    f"matrix {np.array2string(s, precision=3)}); check beta and rho")
+                                    f"matrix {np.array2string(s, precision=3)}); check beta and rho",
+                             ("r_b", "r_r", "beta", "rho", "h_0"))
     _check_pose_in_workspace(p, "x_retracted", p.x_retracted, "retracted")
 
 
@@ -217,19 +271,19 @@ def _check_pose_in_workspace(p: Params, name: str, x: float, what: str) -> None:
     for i, L in enumerate(Ls):
         if not p.L_min <= L <= p.L_max:
             raise ParameterError(name, f"{what} leg {i + 1} length {L:.4f} m is outside the stroke "
-                                       f"[{p.L_min}, {p.L_max}] m")
+                                       f"[{p.L_min}, {p.L_max}] m", (name, *_GEOMETRY))
     angles = np.arccos(np.clip(l[:, 0] / Ls, -1, 1))
     for i, a in enumerate(angles):
         if a > p.cone:
             raise ParameterError(name, f"{what} leg {i + 1} makes {math.degrees(a):.2f} deg with the x "
-                                       f"axis, beyond the cone {math.degrees(p.cone):.2f} deg")
+                                       f"axis, beyond the cone {math.degrees(p.cone):.2f} deg", (name, *_GEOMETRY))
 
 
 def check_inertia(name: str, inertia: np.ndarray) -> None:
     """Refuse an inertia (3x3, kg m^2) that is not symmetric, positive or physical."""
     I = np.asarray(inertia, dtype=float)
     if I.shape != (3, 3) or not np.all(np.isfinite(I)):
-        raise ParameterError(name, f"must be 3 finite principal moments or a 3x3 matrix, got {inertia!r}")
+        raise ParameterError(name, f"must be 3 finite principal moments or a 3x3 matrix, got {describe(inertia)}")
     if not np.allclose(I, I.T, rtol=1e-9, atol=1e-12 * max(1.0, float(np.abs(I).max()))):
         raise ParameterError(name, "inertia matrix must be symmetric")
     ev = np.linalg.eigvalsh(I)

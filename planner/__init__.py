@@ -6,14 +6,16 @@ problem shape, built once), :mod:`planner.solve` (the planner: guesses, Ipopt, m
 refinement, verdicts), :mod:`planner.verify` (re-simulation and limit checks),
 :mod:`planner.retime` (TOPP-RA), :mod:`planner.contact` (contact conditions) and
 :mod:`planner.api` (request in, reply out).
+
+Names are imported on first use (PEP 562): the errors, problems and request validation need
+numpy and jsonschema only; CasADi is loaded by the first use of the planner itself (``plan``,
+``Planner``, ``check_reply``, ...), so that a serving process validating requests does not pay
+for it.
 """
-from .api import info, plan, plan_request
-from .contact import contact_request, default_request, vehicle_payload
-from .errors import Busy, InvalidRequest, PlannerError, SolverFailed, Timeout, error_reply
-from .problem import Phase, Problem, Transcription
-from .request import ARRAY_FIELDS, Request, loads, parse
-from .solve import Plan, Planner
-from .verify import check_reply
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __all__ = [
     "plan_request", "plan", "info", "contact_request", "default_request", "vehicle_payload",
@@ -21,3 +23,28 @@ __all__ = [
     "Phase", "Problem", "Transcription", "ARRAY_FIELDS", "Request", "loads", "parse",
     "Plan", "Planner", "check_reply",
 ]
+
+# name -> the submodule that defines it
+_WHERE = {
+    "plan_request": "api", "plan": "api", "info": "api",
+    "contact_request": "contact", "default_request": "contact", "vehicle_payload": "contact",
+    "PlannerError": "errors", "InvalidRequest": "errors", "SolverFailed": "errors", "Timeout": "errors",
+    "Busy": "errors", "error_reply": "errors",
+    "Phase": "problem", "Problem": "problem", "Transcription": "problem",
+    "ARRAY_FIELDS": "request", "Request": "request", "loads": "request", "parse": "request",
+    "Plan": "solve", "Planner": "solve",
+    "check_reply": "verify",
+}
+
+
+def __getattr__(name: str) -> Any:
+    where = _WHERE.get(name)
+    if where is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{where}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

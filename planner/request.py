@@ -1,9 +1,13 @@
 """Plan requests: JSON in, a validated :class:`Request` out, with errors that name the field.
 
-Validation has two layers: the published JSON Schema (planner/request.schema.json) for
-structure and types, then the physics (finite numbers, a payload inertia that exists, model
-overrides, poses inside the workspace are left to the planner's a-priori checks). Every
-refusal is :class:`planner.errors.InvalidRequest` with ``field`` the dotted request path.
+Validation has three layers: the shape of the plain data (every number finite and
+float-representable, nesting, string, array and object sizes within the schema's
+``x-limits``), checked without recursion so that no input can exhaust the stack; the published
+JSON Schema (planner/request.schema.json) for structure and types; then the physics (a payload
+inertia that exists, model overrides, durations whose bounds are consistent; poses inside the
+workspace are left to the planner's a-priori checks). Every refusal is
+:class:`planner.errors.InvalidRequest` with ``field`` the dotted request path (None when the
+request as a whole is at fault). No CasADi is imported here.
 """
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ import dataclasses
 import functools
 import json
 import math
+import numbers
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -22,11 +27,13 @@ from models import ParameterError, Params, default, payload_from_request
 from .errors import InvalidRequest
 from .problem import CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, settings
 
-__all__ = ["ARRAY_FIELDS", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema"]
+__all__ = ["ARRAY_FIELDS", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema", "limits",
+           "check_plain", "reply_floor"]
 
 ARRAY_FIELDS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase")
 MAX_REQUEST_BYTES: int = settings()["request"]["max_bytes"]
 SCHEMA_FILE = Path(__file__).with_name("request.schema.json")
+REPLY_SCHEMA_FILE = Path(__file__).with_name("reply.schema.json")
 
 _SEQUENCE = ("capture", "align", "retract")
 
@@ -55,26 +62,118 @@ class Request:
     max_bytes: int | None = None
 
 
-class _NonFinite:
-    """Placeholder for NaN/Infinity in the JSON text, so that the field can be named."""
+@functools.cache
+def limits() -> dict[str, int]:
+    """The size limits of a request (the schema's ``x-limits``, each with its reasoning there):
+    ``max_depth`` (containers nested), ``max_string`` (characters of a string or key),
+    ``max_items`` (of an array), ``max_keys`` (of an object)."""
+    return {k: int(v["value"]) for k, v in schema()["x-limits"].items() if isinstance(v, dict)}
 
-    def __init__(self, text: str):
+
+class _BadNumber:
+    """Placeholder for a number of the JSON text that is no finite float (NaN, Infinity, 1e400,
+    an integer beyond the float range or too long to convert), so that its field can be named."""
+
+    def __init__(self, text: str, why: str):
         self.text = text
+        self.why = why
 
 
-def _find_nonfinite(value: Any, path: str) -> None:
-    if isinstance(value, _NonFinite):
-        raise InvalidRequest(f"{value.text} is not a number JSON allows (numbers must be finite)", path or None)
-    if isinstance(value, list):
-        for i, v in enumerate(value):
-            _find_nonfinite(v, f"{path}[{i}]")
-    elif isinstance(value, dict):
-        for k, v in value.items():
-            _find_nonfinite(v, f"{path}.{k}" if path else str(k))
+def _parse_constant(text: str) -> _BadNumber:
+    return _BadNumber(text, f"{text} is not a number JSON allows (numbers must be finite)")
+
+
+def _parse_float(text: str) -> float | _BadNumber:
+    v = float(text)
+    return v if math.isfinite(v) else _BadNumber(text, f"{_short(text)} is beyond the float range "
+                                                       f"(numbers must be finite)")
+
+
+# Digits of the largest float (1.8e308): a longer integer literal is beyond the float range, and
+# is never converted (Python refuses int-from-text past 4300 digits).
+_INT_DIGITS_MAX = 309
+
+
+def _parse_int(text: str) -> int | _BadNumber:
+    digits = len(text.lstrip("-"))
+    if digits <= _INT_DIGITS_MAX:
+        v = int(text)
+        if _float_ok(v):
+            return v
+    return _BadNumber(text, f"an integer of {digits} digits is beyond the float range (numbers must be finite)")
+
+
+def _float_ok(v: Any) -> bool:
+    """Whether the number ``v`` converts to a finite float."""
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _short(text: str) -> str:
+    return text if len(text) <= 24 else f"{text[:20]}..."
+
+
+def _join(path: str, key: Any) -> str:
+    return f"{path}[{key}]" if isinstance(key, int) else (f"{path}.{key}" if path else str(key))
+
+
+def check_plain(value: Any) -> None:
+    """Refuse what the schema cannot check safely, naming the path: a number that is not a
+    finite float (or an integer beyond the float range), a key that is not a string, nesting,
+    strings, arrays and objects beyond :func:`limits`. Iterative: any depth, even a cycle, is
+    refused without recursion.
+
+    Raises
+    ------
+    InvalidRequest
+        ``field`` the dotted path of the offending value (None for the request itself).
+    """
+    lim = limits()
+    stack: list[tuple[Any, str, int]] = [(value, "", 0)]
+    while stack:
+        v, path, depth = stack.pop()
+        field = path or None
+        if isinstance(v, _BadNumber):
+            raise InvalidRequest(v.why, field)
+        if isinstance(v, bool) or v is None:
+            continue
+        if isinstance(v, numbers.Number):
+            if not _float_ok(v):
+                raise InvalidRequest("must be finite" if not isinstance(v, numbers.Integral) else
+                                     f"an integer of about {int(int(v).bit_length() * math.log10(2)) + 1} digits "
+                                     f"is beyond the float range (numbers must be finite)", field)
+        elif isinstance(v, str):
+            if len(v) > lim["max_string"]:
+                raise InvalidRequest(f"a string of {len(v)} characters exceeds the limit of {lim['max_string']}",
+                                     field)
+        elif isinstance(v, (Mapping, list, tuple)):
+            if depth >= lim["max_depth"]:
+                raise InvalidRequest(f"nested more than {lim['max_depth']} levels deep", field)
+            if isinstance(v, Mapping):
+                if len(v) > lim["max_keys"]:
+                    raise InvalidRequest(f"an object of {len(v)} fields exceeds the limit of {lim['max_keys']}",
+                                         field)
+                for k in v:
+                    if not isinstance(k, str):
+                        raise InvalidRequest(f"field names must be strings, got {type(k).__name__}", field)
+                    if len(k) > lim["max_string"]:
+                        raise InvalidRequest(f"a field name of {len(k)} characters exceeds the limit of "
+                                             f"{lim['max_string']}", field)
+                stack.extend((x, _join(path, k), depth + 1) for k, x in v.items())
+            else:
+                if len(v) > lim["max_items"]:
+                    raise InvalidRequest(f"an array of {len(v)} items exceeds the limit of {lim['max_items']}", field)
+                stack.extend((x, _join(path, i), depth + 1) for i, x in enumerate(v))
+        elif isinstance(v, np.ndarray):
+            raise InvalidRequest("must be plain data (lists, not numpy arrays)", field)
+    return None
 
 
 def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
-    """Parse a request's JSON text; refuses non-JSON, NaN/Infinity, non-objects and huge input."""
+    """Parse a request's JSON text; refuses non-JSON, numbers that are no finite float,
+    non-objects, deep nesting and huge input (see :func:`check_plain`)."""
     if isinstance(data, (bytearray, memoryview)):
         data = bytes(data)
     if len(data) > MAX_REQUEST_BYTES:
@@ -85,14 +184,16 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
         except UnicodeDecodeError as exc:
             raise InvalidRequest(f"request is not UTF-8 text: {exc}", None) from None
     try:
-        obj = json.loads(data, parse_constant=_NonFinite)
+        obj = json.loads(data, parse_constant=_parse_constant, parse_float=_parse_float, parse_int=_parse_int)
     except json.JSONDecodeError as exc:
         raise InvalidRequest(f"request is not valid JSON: {exc}", None) from None
     except RecursionError:
-        raise InvalidRequest("request is nested too deeply", None) from None
+        raise InvalidRequest(f"request is nested too deeply (at most {limits()['max_depth']} levels)", None) from None
+    except ValueError as exc:  # any other refusal of the decoder
+        raise InvalidRequest(f"request is not valid JSON: {exc}", None) from None
     if not isinstance(obj, dict):
         raise InvalidRequest(f"request must be a JSON object, got {type(obj).__name__}", None)
-    _find_nonfinite(obj, "")
+    check_plain(obj)
     return obj
 
 
@@ -124,17 +225,6 @@ def _schema_error(request: Mapping[str, Any]) -> None:
     raise InvalidRequest(err.message, _path(path))
 
 
-def _finite(field: str, value: Any) -> None:
-    if isinstance(value, float) and not math.isfinite(value):
-        raise InvalidRequest("must be finite", field or None)
-    if isinstance(value, list):
-        for i, v in enumerate(value):
-            _finite(f"{field}[{i}]", v)
-    if isinstance(value, dict):
-        for k, v in value.items():
-            _finite(f"{field}.{k}" if field else str(k), v)
-
-
 def _duration(field: str, value: Any, default: Any) -> tuple[float, float]:
     v = default if value is None else value
     if isinstance(v, Mapping):
@@ -159,7 +249,7 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
     """
     if not isinstance(request, Mapping):
         raise InvalidRequest(f"request must be an object, got {type(request).__name__}", None)
-    _finite("", request)
+    check_plain(request)
     _schema_error(request)
     base = params if params is not None else default()
     try:
@@ -197,6 +287,12 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         spans = [_duration("duration[0]", dur[0], None)]
     elif kind == "sequence" and dur is not None:
         total = _duration("duration", dur, None)
+        least = defaults["min_phase"] * len(kinds)
+        if total[1] < least:
+            raise InvalidRequest(f"a sequence's total duration of at most {total[1]:g} s is below the {least:g} s its "
+                                 f"{len(kinds)} phases need at least ({defaults['min_phase']:g} s each when only the "
+                                 f"total is given); ask for a total of at least {least:g} s, or give one duration "
+                                 f"per phase", "duration")
         spans = [(defaults["min_phase"], total[1])] * len(kinds)
     else:
         spans = [_duration("duration", dur, defaults[k]) for k in kinds]
@@ -239,3 +335,58 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
     return Request(problem=problem, transcription=grid, id=request.get("id"), timeout=request.get("timeout"),
                    fields=None if fields is None else tuple(fields), samples=reply.get("samples"),
                    max_bytes=reply.get("max_bytes"))
+
+
+@functools.cache
+def _reply_schema() -> dict[str, Any]:
+    return json.loads(REPLY_SCHEMA_FILE.read_text())
+
+
+def _least(prop: Mapping[str, Any]) -> Any:
+    """The shortest JSON value a reply-schema property allows (numbers 0, strings "", objects
+    with their required fields only, arrays of their minimum items)."""
+    types = prop.get("type", "null")
+    types = [types] if isinstance(types, str) else list(types)
+    if "enum" in prop:
+        return min(prop["enum"], key=lambda v: len(json.dumps(v)))
+    if "object" in types:
+        props = prop.get("properties", {})
+        return {k: _least(props.get(k, {})) for k in prop.get("required", [])}
+    if "array" in types:
+        return [_least(prop.get("items", {}))] * int(prop.get("minItems", 0))
+    if "string" in types:
+        return ""
+    if "number" in types or "integer" in types:
+        return 0
+    return None
+
+
+def reply_floor(req: Request) -> dict[str, Any]:
+    """A reply no solved reply to ``req`` can be shorter than, field by field, with ONE sample of
+    each array it asks for (what ``reply.max_bytes`` must carry at least).
+
+    The fields the reply schema (planner/reply.schema.json) requires at their shortest (numbers
+    0, status "solved"), and those the planner writes into every solved reply whose value the
+    request fixes: ``id``, ``kind``, ``model_digest``, ``payload``, ``model_overrides``,
+    ``constraints`` and the ``phases`` (times 0). Each array's sample is its schema row of
+    zeros (6 numbers; 4 for ``interface_load``).
+    """
+    rs = _reply_schema()
+    props = rs["properties"]
+    pr = req.problem
+    p = pr.params
+    out: dict[str, Any] = {k: _least(props.get(k, {})) for k in rs["required"]}
+    v = [float(x) for x in pr.payload]
+    base = default().to_dict()
+    out.update(status="solved", kind=pr.kind, model_digest=p.digest(),
+               payload={"mass": v[0], "inertia": [[v[4], v[7], v[8]], [v[7], v[5], v[9]], [v[8], v[9], v[6]]],
+                        "com": v[1:4]},
+               model_overrides={k: x for k, x in p.to_dict().items() if x != base[k]},
+               constraints=sorted(pr.constraints),
+               phases=[{"kind": ph.kind, "t_start": 0, "t_end": 0} for ph in pr.phases], horizon=0)
+    if req.id is not None:
+        out["id"] = req.id
+    for k in req.fields if req.fields is not None else ARRAY_FIELDS:
+        item = props.get(k, {}).get("items", {})
+        out[k] = [_least(item)]
+    return out

@@ -2,7 +2,7 @@
 
 * :func:`plan` sends one request to ``<prefix>/plan`` (or to one instance) and returns the
   reply dict, reassembling the parts of ``reply.max_bytes``; an error reply raises
-  :class:`PlanError` carrying the error body; no reply raises :class:`NoReply`.
+  :class:`PlanError` carrying the error body.
 * :func:`plan_many` spreads a batch over every live instance (found through their liveliness
   tokens ``<prefix>/planners/<zid>``), as many requests in flight per instance as it has
   workers, re-sending a request answered ``busy``; it returns one reply dict per request (error
@@ -10,7 +10,16 @@
 * :func:`info` and :func:`discover`: the service's info document, the live instances.
 
 Every function takes either an open ``session`` (kept open) or the options of one
-(``connect``, ``mode``, ``config``), opened and closed around the call. Queries use
+(``connect``, ``mode``, ``config``), opened and closed around the call.
+
+Errors (each says what was tried, the key and the endpoints, and what to do)::
+
+    ServiceError                      .reply: an api.md error reply dict; .code, .message, .field
+    +-- PlanError                     the service answered with an error reply (its body)
+    +-- NoReply (TimeoutError)        no planner answered within the wait (Zenoh's timeout)
+        +-- NoPlanner                 no planner serves the key: the query ended at once, unanswered
+    ConnectFailed (ConnectionError)   no Zenoh session could be opened to the endpoints
+ Queries use
 consolidation NONE, so that the parts of a reply all arrive and no query waits on more than
 the instance that answers; when two instances answer (a leader takeover), the first one's
 reply is kept.
@@ -30,8 +39,8 @@ import zenoh
 from . import protocol
 from .settings import file_config, settings
 
-__all__ = ["ServiceError", "PlanError", "NoReply", "plan", "plan_many", "info", "discover", "open_session",
-           "session_config"]
+__all__ = ["ServiceError", "PlanError", "NoReply", "NoPlanner", "ConnectFailed", "plan", "plan_many", "info",
+           "discover", "open_session", "session_config"]
 
 
 class ServiceError(Exception):
@@ -47,7 +56,12 @@ class ServiceError(Exception):
         super().__init__(f"{self.code}: {self.message}{where}")
 
     def to_dict(self) -> dict[str, Any]:
+        """The error reply dict (a copy of ``reply``)."""
         return dict(self.reply)
+
+
+def _client_reply(code: str, message: str) -> dict[str, Any]:
+    return {"status": "error", "error": {"code": code, "field": None, "message": message}}
 
 
 class PlanError(ServiceError):
@@ -55,12 +69,38 @@ class PlanError(ServiceError):
 
 
 class NoReply(ServiceError, TimeoutError):
-    """No planner answered within the timeout (none running on the prefix, or unreachable)."""
+    """No planner answered on ``key`` within ``timeout`` seconds (reply code "timeout")."""
 
-    def __init__(self, key: str, timeout: float, detail: str = ""):
-        super().__init__({"status": "error", "error": {
-            "code": "timeout", "field": None,
-            "message": f"no planner answered on {key} within {timeout:g} s{detail}"}})
+    def __init__(self, key: str, timeout: float, detail: str = "", via: str = ""):
+        self.key, self.timeout = key, timeout
+        super().__init__(_client_reply("timeout", self._text(key, timeout, detail, via)))
+
+    @staticmethod
+    def _text(key: str, timeout: float, detail: str, via: str) -> str:
+        return (f"no planner answered on {key}{via} within {timeout:g} s{detail}; a plan may need a longer wait "
+                f"(--timeout), or every instance is busy")
+
+
+class NoPlanner(NoReply):
+    """No planner serves ``key``: Zenoh ended the query at once without a reply (no queryable
+    matched it, or the instances reached declined it); raised without waiting out the timeout."""
+
+    @staticmethod
+    def _text(key: str, timeout: float, detail: str, via: str) -> str:
+        prefix = key.rsplit("/", 1)[0]
+        return (f"no planner answered on {key}{via}: none serves this key{detail} (the query ended at once, "
+                f"unanswered); start one (`dockplan serve --prefix {prefix}`), or check --prefix and --connect")
+
+
+class ConnectFailed(ConnectionError):
+    """No Zenoh session could be opened: nothing answers on the endpoints tried (no reply to
+    carry, so not a :class:`ServiceError`); ``endpoints`` are those tried."""
+
+    def __init__(self, endpoints: Sequence[str], detail: str):
+        self.endpoints = list(endpoints)
+        where = ", ".join(self.endpoints) or "the configured endpoints"
+        super().__init__(f"cannot connect to {where} ({detail}); start the planner service there "
+                         f"(`dockplan serve`) or its router, or check --connect")
 
 
 def session_config(*, connect: str | Sequence[str] | None = None, mode: str | None = None,
@@ -82,15 +122,47 @@ def session_config(*, connect: str | Sequence[str] | None = None, mode: str | No
 
 @contextlib.contextmanager
 def open_session(session: zenoh.Session | None = None, **options: Any) -> Iterator[zenoh.Session]:
-    """``session`` itself, or a session opened from :func:`session_config` options and closed after."""
+    """``session`` itself, or a session opened from :func:`session_config` options and closed after.
+
+    Raises
+    ------
+    ConnectFailed
+        Zenoh cannot open the session (nothing answers on the endpoints).
+    """
     if session is not None:
         yield session
         return
-    s = zenoh.open(session_config(**options))
+    cfg = session_config(**options)
+    try:
+        s = zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        raise ConnectFailed(_connect_endpoints(cfg), str(exc).split(" at /", 1)[0].strip()) from None
     try:
         yield s
     finally:
         s.close()
+
+
+def _connect_endpoints(cfg: zenoh.Config) -> list[str]:
+    """The endpoints a session of ``cfg`` connects to (what an error message names)."""
+    try:
+        tried = json.loads(cfg.get_json("connect/endpoints"))
+    except Exception:  # noqa: BLE001 - zenoh raises its own error type for a missing entry
+        return []
+    if isinstance(tried, dict):  # a per-mode map in a json5 file
+        tried = [e for v in tried.values() for e in v]
+    return [str(e) for e in tried]
+
+
+def _via(session: zenoh.Session | None, **options: Any) -> str:
+    """" via <endpoints>" of the session the options open ("" for a session given)."""
+    if session is not None:
+        return ""
+    try:
+        tried = _connect_endpoints(session_config(**options))
+    except Exception:  # noqa: BLE001 - a bad configuration file is reported by open_session
+        tried = []
+    return f" via {', '.join(tried) or 'the configured endpoints'}"
 
 
 def _payload(request: Mapping[str, Any] | bytes | str) -> bytes:
@@ -117,10 +189,19 @@ def _decode(body: bytes) -> Any:
                                              "message": f"the service sent a body that is not JSON: {body[:80]!r}"}}
 
 
-def _get(session: zenoh.Session, key: str, payload: bytes | None, timeout: float) -> tuple[bool, Any, dict]:
+# The body of the error reply Zenoh itself sends when a query's timeout runs out.
+_ZENOH_TIMEOUT = b"Timeout"
+
+
+def _get(session: zenoh.Session, key: str, payload: bytes | None, timeout: float,
+         via: str = "") -> tuple[bool, Any, dict]:
     """Query ``key``; ``(ok, reply dict, attachment dict)`` of the first instance that answers
-    completely, ignoring the replies of any other."""
+    completely, ignoring the replies of any other.
+
+    Raises NoReply when the wait ran out, NoPlanner when Zenoh ended the query unanswered.
+    """
     groups: dict[str | None, list[Any]] = defaultdict(list)
+    timed_out = False
     handler = session.get(key, payload=payload, encoding=zenoh.Encoding.APPLICATION_JSON,
                           consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout)
     for reply in handler:
@@ -143,13 +224,19 @@ def _get(session: zenoh.Session, key: str, payload: bytes | None, timeout: float
                     return False, {"status": "error", "error": {
                         "code": "internal", "field": None, "message": f"bad parts from {who}: {exc}"}}, att
         else:
-            body = _decode(reply.err.payload.to_bytes())
+            raw = reply.err.payload.to_bytes()
+            if raw == _ZENOH_TIMEOUT and who is None:  # Zenoh's own: the wait ran out
+                timed_out = True
+                continue
+            body = _decode(raw)
             if not isinstance(body, dict) or "error" not in body:
                 body = {"status": "error", "error": {"code": "internal", "field": None,
                                                      "message": f"error reply: {body!r}"}}
             return False, body, {}
     missing = "".join(f"; {len(p)} of {p[0]['parts']} parts from {w}" for w, p in groups.items() if p)
-    raise NoReply(key, timeout, missing)
+    if timed_out or missing:
+        raise NoReply(key, timeout, missing, via)
+    raise NoPlanner(key, timeout, "", via)
 
 
 def _key(prefix: str | None, what: str, instance: str | None) -> str:
@@ -180,19 +267,26 @@ def plan(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = No
     Returns
     -------
     dict
-        The reply (status "solved" or "infeasible"); parts are joined.
+        The api.md reply, as :func:`planner.api.plan_request` returns it: status "solved" (with
+        the arrays) or "infeasible" (with ``reason``); the parts of ``reply.max_bytes`` joined.
 
     Raises
     ------
     PlanError
-        The service answered with an error reply (``.reply`` the body, ``.code``, ``.field``).
+        The service answered with an error reply (status "error": refused or failed; ``.reply``
+        the body, ``.code``, ``.message``, ``.field``).
+    NoPlanner
+        No planner serves the key (Zenoh ended the query at once, unanswered).
     NoReply
-        Nobody answered within ``timeout``.
+        No answer within ``timeout`` (NoPlanner is a NoReply too).
+    ConnectFailed
+        No Zenoh session could be opened from ``connect``/``mode``/``config``.
     """
     timeout = float(settings()["client"]["timeout"] if timeout is None else timeout)
     key = _key(prefix, "plan", instance)
+    via = _via(session, connect=connect, mode=mode, config=config)
     with open_session(session, connect=connect, mode=mode, config=config) as s:
-        ok, body, _ = _get(s, key, _payload(request), timeout)
+        ok, body, _ = _get(s, key, _payload(request), timeout, via)
     if not ok:
         raise PlanError(body)
     return body
@@ -201,11 +295,25 @@ def plan(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = No
 def info(*, timeout: float | None = None, prefix: str | None = None, session: zenoh.Session | None = None,
          instance: str | None = None, connect: str | Sequence[str] | None = None, mode: str | None = None,
          config: str | os.PathLike | None = None) -> dict[str, Any]:
-    """The service's info document (``GET <prefix>/info``, or of one instance)."""
+    """The service's info document (``GET <prefix>/info``, or of one instance).
+
+    Returns
+    -------
+    dict
+        The planner's info (version, ``model`` parameters and ``digest``, kinds, methods,
+        objectives, constraints, defaults) plus ``instance``: its Zenoh id, prefix, workers,
+        queue, whether it leads, the live planners it knows, its process ids.
+
+    Raises
+    ------
+    PlanError, NoPlanner, NoReply, ConnectFailed
+        As :func:`plan`.
+    """
     timeout = float(settings()["client"]["info_timeout"] if timeout is None else timeout)
     key = _key(prefix, "info", instance)
+    via = _via(session, connect=connect, mode=mode, config=config)
     with open_session(session, connect=connect, mode=mode, config=config) as s:
-        ok, body, _ = _get(s, key, None, timeout)
+        ok, body, _ = _get(s, key, None, timeout, via)
     if not ok:
         raise PlanError(body)
     return body
@@ -214,7 +322,18 @@ def info(*, timeout: float | None = None, prefix: str | None = None, session: ze
 def discover(*, timeout: float | None = None, prefix: str | None = None, session: zenoh.Session | None = None,
              connect: str | Sequence[str] | None = None, mode: str | None = None,
              config: str | os.PathLike | None = None) -> list[str]:
-    """The Zenoh ids of the live planner instances on ``prefix``, sorted."""
+    """The Zenoh ids of the live planner instances on ``prefix`` (their liveliness tokens).
+
+    Returns
+    -------
+    list of str
+        The ids, sorted; empty when none is live (no error: nothing to wait for).
+
+    Raises
+    ------
+    ConnectFailed
+        No Zenoh session could be opened.
+    """
     timeout = float(settings()["client"]["info_timeout"] if timeout is None else timeout)
     key = f"{(prefix or settings()['zenoh']['prefix']).strip('/')}/planners/*"
     with open_session(session, connect=connect, mode=mode, config=config) as s:
@@ -237,10 +356,19 @@ def plan_many(requests: Sequence[Mapping[str, Any] | bytes | str], *, timeout: f
     as dicts (status "error"), not raised. ``served_by``, when given, is filled with the Zenoh
     id of the instance that answered each request.
 
+    Returns
+    -------
+    list of dict
+        One api.md reply per request, in order: solved, infeasible or error replies (an
+        error reply is returned, not raised; a request no instance could take gets an
+        "internal" error reply saying so).
+
     Raises
     ------
-    NoReply
+    NoPlanner
         No instance is live on the prefix.
+    ConnectFailed
+        No Zenoh session could be opened.
     """
     cs = settings()["client"]
     retries = int(cs["busy_retries"] if retries is None else retries)
@@ -251,7 +379,8 @@ def plan_many(requests: Sequence[Mapping[str, Any] | bytes | str], *, timeout: f
     with open_session(session, connect=connect, mode=mode, config=config) as s:
         zids = discover(session=s, prefix=prefix) if n else []
         if n and not zids:
-            raise NoReply(_key(prefix, "plan", None), float(cs["info_timeout"]), " (no live instance)")
+            raise NoPlanner(_key(prefix, "plan", None), float(cs["info_timeout"]), " (no live instance)",
+                            _via(session, connect=connect, mode=mode, config=config))
         slots: list[str] = []
         for z in zids:
             k = per_instance

@@ -20,11 +20,14 @@ import logging
 import time
 from typing import Any, Callable
 
+from planner.errors import InvalidRequest, PlannerError, error_reply
+from planner.request import loads, parse, reply_floor
+
 from . import protocol
 from .settings import settings
 
 __all__ = ["DEFAULT_PLAN", "Job", "Body", "resolve_plan", "prepare", "solve", "error_body", "handle",
-           "handle_parts"]
+           "handle_parts", "timed_solve"]
 
 log = logging.getLogger(__name__)
 
@@ -70,31 +73,43 @@ def resolve_plan(spec: str | Callable[..., dict]) -> Callable[..., dict]:
 
 def error_body(exc: BaseException, request_id: str | None = None) -> Body:
     """``(False, body)`` of the api.md error reply for ``exc`` (non-planner errors: internal)."""
-    from planner.errors import error_reply
-
     return False, protocol.encode(error_reply(exc, request_id))
 
 
 def prepare(payload: bytes | bytearray | memoryview | None) -> Job:
     """Parse and validate a request (no solve) into a :class:`Job`.
 
+    ``reply.max_bytes`` is checked against the floor of a solved reply to this request
+    (:func:`planner.request.reply_floor`): a value that cannot carry it is refused now, not
+    after the solve.
+
     Raises
     ------
     planner.errors.InvalidRequest
-        Not JSON, NaN or infinite numbers, not an object, too large, or any field wrong
-        (``field`` names it).
+        Not JSON, numbers that are not finite floats, not an object, too large or too deeply
+        nested, any field wrong (``field`` names it), or ``reply.max_bytes`` too small.
     """
-    from planner.errors import InvalidRequest
-    from planner.request import loads, parse
-
     if payload is None or len(payload) == 0:
         raise InvalidRequest("the query has no payload: send the request as JSON in it", None)
     data = bytes(payload)
     req = parse(loads(data))
+    if req.max_bytes is not None:
+        _check_max_bytes(req)
     pool = settings()["pool"]
     timeout = float(req.timeout) if req.timeout is not None else float(pool["default_timeout"])
     return Job(payload=data, id=req.id, timeout=min(timeout, float(pool["max_timeout"])),
                max_bytes=req.max_bytes)
+
+
+def _check_max_bytes(req) -> None:
+    """Refuse a ``reply.max_bytes`` that no solved reply to ``req`` can fit in."""
+    head, one = protocol.least_max_bytes(reply_floor(req))
+    need = max(head, one)
+    if req.max_bytes < need:
+        raise InvalidRequest(f"{req.max_bytes} bytes cannot carry this request's plan: part 0 needs at least {head} "
+                             f"bytes for the reply's scalar fields and a part at least {one} bytes for one sample "
+                             f"of the arrays asked for; ask for reply.max_bytes >= {need} (a lower bound: the "
+                             f"solve's figures add more), or fewer arrays with reply.fields", "reply.max_bytes")
 
 
 def _encode_reply(reply: dict[str, Any], job: Job) -> list[Body]:
@@ -104,8 +119,6 @@ def _encode_reply(reply: dict[str, Any], job: Job) -> list[Body]:
         return [(False, protocol.encode(reply))]
     if job.max_bytes is None:
         return [(True, protocol.encode(reply))]
-    from planner.errors import PlannerError
-
     try:
         parts = protocol.split(reply, job.max_bytes)
     except PlannerError as exc:
@@ -121,8 +134,6 @@ def solve(job: Job, plan: Callable[..., dict]) -> list[Body]:
     list of (ok, body)
         One body, or the parts of ``reply.max_bytes``; an error reply is one ``(False, body)``.
     """
-    from planner.errors import PlannerError
-
     try:
         reply = plan(job.payload, timeout=job.timeout)
         if not isinstance(reply, dict) or "status" not in reply:
@@ -137,8 +148,6 @@ def solve(job: Job, plan: Callable[..., dict]) -> list[Body]:
 
 def handle_parts(payload: bytes, *, plan: str | Callable[..., dict] = DEFAULT_PLAN) -> list[Body]:
     """Validate and plan one request in this process: the Zenoh reply bodies, in order."""
-    from planner.errors import PlannerError
-
     try:
         job = prepare(payload)
     except PlannerError as exc:
@@ -151,8 +160,6 @@ def handle(payload: bytes, *, plan: str | Callable[..., dict] = DEFAULT_PLAN) ->
 
     ``reply.max_bytes`` is not applied here (there is one body); see :func:`handle_parts`.
     """
-    from planner.errors import PlannerError
-
     try:
         job = dataclasses.replace(prepare(payload), max_bytes=None)
     except PlannerError as exc:

@@ -12,7 +12,8 @@ replies, each a JSON object of at most that many bytes::
 slice of every returned array (all arrays are sliced at the same samples, so a part can be
 used on its own: sample ``first + i`` of every array). The scalar and object fields (status,
 verification, solver, peaks, ...) come in part 0 only; part 0 may carry no samples when they
-fill it. :func:`join` rebuilds the reply. The bodies are compact ASCII JSON (no NaN or
+fill it. :func:`join` rebuilds the reply; :func:`least_max_bytes` tells, before a solve, the
+bytes a reply's floor needs. The bodies are compact ASCII JSON (no NaN or
 Infinity: a non-finite number, which JSON cannot carry, is sent as ``null``), so a C parser on
 a flight computer reads them as they are.
 
@@ -26,7 +27,9 @@ import json
 import math
 from typing import Any, Iterable, Mapping
 
-__all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "encode", "decode", "split", "join", "is_part"]
+from planner.errors import InvalidRequest
+
+__all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "encode", "decode", "split", "join", "is_part", "least_max_bytes"]
 
 # The per-sample arrays of a reply (api.md; the same names as planner.request.ARRAY_FIELDS,
 # which a test checks). Only these are sliced; every other field is scalar and goes in part 0.
@@ -75,6 +78,41 @@ def _arrays(reply: Mapping[str, Any]) -> tuple[list[str], int]:
     return names, (next(iter(lengths.values())) if lengths else 0)
 
 
+class _Layout:
+    """The sizes :func:`split` packs by: a reply's arrays, scalar fields and sample widths."""
+
+    def __init__(self, reply: Mapping[str, Any]):
+        self.names, self.n = _arrays(reply)
+        self.rid = reply.get("id")
+        self.scalars = {k: v for k, v in reply.items() if k not in self.names and k not in ENVELOPE and k != "id"}
+        self.rows = {k: [encode(v) for v in reply[k]] for k in self.names}
+        self.width = [sum(len(self.rows[k][i]) for k in self.names) for i in range(self.n)]
+        self._empty = {k: [] for k in self.names}
+
+    def base(self, part: int, parts: int, first: int, extra: Mapping[str, Any]) -> int:
+        """Bytes of a part with no samples (its envelope, ``extra`` and the empty arrays)."""
+        return len(encode({"id": self.rid, "part": part, "parts": parts, "first": first, **extra, **self._empty}))
+
+    def head(self) -> int:
+        """Bytes of part 0 with no samples: the scalar fields."""
+        return self.base(0, 1, 0, self.scalars)
+
+    def one_sample(self) -> int:
+        """Bytes of a later part carrying the widest sample alone."""
+        return self.base(1, 2, 0, {}) + (max(self.width) if self.width else 0)
+
+
+def least_max_bytes(reply: Mapping[str, Any]) -> tuple[int, int]:
+    """``(head, one_sample)``: the bytes :func:`split` needs for part 0 without samples, and for
+    a part carrying one sample, of ``reply``; ``max_bytes`` must be at least both.
+
+    Given a floor of the reply (its scalar fields at their shortest and one sample of its arrays,
+    :func:`planner.request.reply_floor`), both are lower bounds known before the solve.
+    """
+    lay = _Layout(reply)
+    return lay.head(), lay.one_sample()
+
+
 def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
     """Cut ``reply`` into parts whose compact JSON (:func:`encode`) is at most ``max_bytes``.
 
@@ -96,17 +134,8 @@ def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
         ``field`` "reply.max_bytes", when ``max_bytes`` cannot carry the scalar fields in part 0,
         or one sample of the requested arrays in a part.
     """
-    from planner.errors import InvalidRequest
-
-    names, n = _arrays(reply)
-    rid = reply.get("id")
-    scalars = {k: v for k, v in reply.items() if k not in names and k not in ENVELOPE and k != "id"}
-    rows = {k: [encode(v) for v in reply[k]] for k in names}
-    width = [sum(len(rows[k][i]) for k in names) for i in range(n)]
-    empty = {k: [] for k in names}
-
-    def base(part: int, parts: int, first: int, extra: Mapping[str, Any]) -> int:
-        return len(encode({"id": rid, "part": part, "parts": parts, "first": first, **extra, **empty}))
+    lay = _Layout(reply)
+    names, n, width, scalars = lay.names, lay.n, lay.width, lay.scalars
 
     def pack(parts_guess: int) -> list[tuple[int, int]] | None:
         """Greedy: a part of samples i..j-1 costs its envelope + sum(width) + (j-i-1) commas
@@ -115,7 +144,7 @@ def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
         i = 0
         while True:
             p = len(bounds)
-            size = base(p, parts_guess, i, scalars if p == 0 else {})
+            size = lay.base(p, parts_guess, i, scalars if p == 0 else {})
             j = i
             while j < n and size + width[j] + (len(names) if j > i else 0) <= max_bytes:
                 size += width[j] + (len(names) if j > i else 0)
@@ -127,22 +156,21 @@ def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
                 return bounds
             i = j
 
-    if base(0, 1, 0, scalars) > max_bytes:
+    if lay.head() > max_bytes:
         raise InvalidRequest(f"{max_bytes} bytes cannot carry the reply's scalar fields "
-                             f"({base(0, 1, 0, scalars)} bytes needed in part 0)", "reply.max_bytes")
+                             f"({lay.head()} bytes needed in part 0)", "reply.max_bytes")
     # First with the parts count at its largest (samples + 1: its digits bound every index),
     # then at what that packing gave: the envelopes only shrink, so the second packing fits
     # too and is exact.
     bounds = pack(n + 1)
     if bounds is None:
-        need = base(1, 2, 0, {}) + max(width)
         raise InvalidRequest(f"{max_bytes} bytes cannot carry one sample of the requested arrays "
-                             f"({need} bytes needed); ask for more bytes, or fewer arrays with "
+                             f"({lay.one_sample()} bytes needed); ask for more bytes, or fewer arrays with "
                              "reply.fields", "reply.max_bytes")
     bounds = pack(len(bounds)) or bounds
     parts = []
     for p, (a, b) in enumerate(bounds):
-        part: dict[str, Any] = {"id": rid, "part": p, "parts": len(bounds), "first": a}
+        part: dict[str, Any] = {"id": lay.rid, "part": p, "parts": len(bounds), "first": a}
         if p == 0:
             part.update(scalars)
         for k in names:

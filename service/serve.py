@@ -46,22 +46,31 @@ import logging
 import os
 import queue as queue_mod
 import signal
+import sys
 import threading
 import time
 from typing import Any, Callable, Sequence
 
 import zenoh
 
+from planner.errors import Busy, PlannerError
+
 from . import protocol
 from .handler import DEFAULT_PLAN, Body, error_body, prepare
 from .pool import Outcome, WorkerPool
 from .settings import file_config, settings
 
-__all__ = ["Service", "make_config", "main", "build_parser", "keys"]
+__all__ = ["Service", "ServeError", "make_config", "main", "build_parser", "keys"]
 
 log = logging.getLogger(__name__)
 
 JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+class ServeError(RuntimeError):
+    """The service cannot start: its Zenoh session does not open (an endpoint already in use, a
+    router that does not answer, a bad configuration). The message names the endpoints and the
+    flag to change."""
 
 
 def keys(prefix: str, zid: str | None = None) -> dict[str, str]:
@@ -109,6 +118,45 @@ def make_config(*, mode: str | None = None, listen: Sequence[str] | None = None,
     return cfg
 
 
+def _endpoints(config: zenoh.Config) -> dict[str, Any]:
+    """The mode and the listen/connect endpoints of a Zenoh configuration (what a message names)."""
+    out: dict[str, Any] = {}
+    for name, path in (("mode", "mode"), ("listen", "listen/endpoints"), ("connect", "connect/endpoints")):
+        try:
+            out[name] = json.loads(config.get_json(path))
+        except Exception:  # noqa: BLE001 - zenoh raises its own error type for a missing entry
+            out[name] = None
+    for name in ("listen", "connect"):  # a per-mode map {"peer": [...], ...} in json5 files
+        if isinstance(out[name], dict):
+            out[name] = out[name].get(out["mode"] or "peer", [])
+    return out
+
+
+def _zenoh_text(exc: BaseException) -> str:
+    """A Zenoh error as one line, without the source location it appends."""
+    return str(exc).split(" at /", 1)[0].strip()
+
+
+def _open(config: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open(config)``, or :class:`ServeError` naming the endpoints and the flag to change."""
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        ep = _endpoints(config)
+        listen = ", ".join(ep["listen"] or []) or "nothing"
+        connect = ", ".join(ep["connect"] or []) or "nothing"
+        text = _zenoh_text(exc)
+        if "listener" in text or "in use" in text:
+            hint = ("another service or Zenoh router may hold that endpoint: stop it, or listen on another "
+                    "endpoint with --listen (e.g. another port)")
+        elif "connect" in text.lower():
+            hint = "start the router or peer it joins first, or check --connect"
+        else:
+            hint = "check --listen, --connect, --mode and --config"
+        raise ServeError(f"cannot open the Zenoh session ({ep['mode'] or 'peer'}, listening on {listen}, connecting "
+                         f"to {connect}): {text}; {hint}") from None
+
+
 class Service:
     """One planner instance on a Zenoh session; see the module docstring.
 
@@ -126,18 +174,23 @@ class Service:
         Plan function of the workers (default ``planner.api:plan_request``).
     kill_grace : float, optional
         Seconds past a request's budget before its worker is killed (default settings).
+    inbox_max : int, optional
+        Queries that may wait for validation; one more is answered ``busy`` by Zenoh's callback
+        itself (default settings ``zenoh.inbox_max``; 0 answers every query ``busy``).
     """
 
     def __init__(self, config: zenoh.Config, *, prefix: str | None = None, workers: int | None = None,
                  queue: int | None = None, plan: str | Callable[..., dict] = DEFAULT_PLAN,
-                 kill_grace: float | None = None):
+                 kill_grace: float | None = None, inbox_max: int | None = None):
         zs = settings()["zenoh"]
         self.prefix = (prefix or zs["prefix"]).strip("/")
         if not self.prefix or any(c in self.prefix for c in "*$?#"):
             raise ValueError(f"prefix must be a key expression without wildcards, got {prefix!r}")
+        self.inbox_max = int(zs["inbox_max"] if inbox_max is None else inbox_max)
+        if self.inbox_max < 0:
+            raise ValueError(f"inbox_max must be >= 0, got {inbox_max!r}")
         self._config = config
         self.pool = WorkerPool(workers, plan=plan, queue=queue, kill_grace=kill_grace)
-        self._inbox_max = int(zs["inbox_max"])
         self._handover_timeout = float(zs["handover_timeout"])
         self._linger = float(zs["handover_linger"])
         self._discovery_timeout = float(zs["discovery_timeout"])
@@ -174,13 +227,16 @@ class Service:
 
     # ----------------------------------------------------------------------------- startup
     def start(self) -> "Service":
-        """Start the workers, open the session, declare the keys and elect; returns self."""
-        import planner.errors  # noqa: F401 - imported now, not by the first query (a second on 2 cores)
-        import planner.request  # noqa: F401
+        """Open the session, start the workers, declare the keys and elect; returns self.
 
-        self.pool.start()
+        Raises
+        ------
+        ServeError
+            The Zenoh session does not open (the message names the endpoints and the flag).
+        """
         try:
-            self.session = zenoh.open(self._config)
+            self.session = _open(self._config)  # first: a refused endpoint fails before workers spawn
+            self.pool.start()
             self.zid = str(self.session.zid())
             k = keys(self.prefix, self.zid)
             s = self.session
@@ -288,15 +344,13 @@ class Service:
             if self._refusing:
                 self._refuse(query, key, "the service is shutting down; retry on another instance")
                 return
-            if self._inbox.qsize() >= self._inbox_max:
+            if self._inbox.qsize() >= self.inbox_max:
                 self._refuse(query, key, "the service's inbox is full; retry later or on another instance")
                 return
             self._inbox.put((kind, key, query, time.perf_counter()))
         return cb
 
     def _refuse(self, query: zenoh.Query, key: str, message: str, request_id: str | None = None) -> None:
-        from planner.errors import Busy
-
         self._send(query, key, [error_body(Busy(message), request_id)])
 
     def _send(self, query: zenoh.Query, key: str, bodies: list[Body], attachment: bytes | None = None) -> None:
@@ -331,8 +385,6 @@ class Service:
                 self._send(query, key, [error_body(exc)])
 
     def _plan(self, query: zenoh.Query, key: str, arrived: float) -> None:
-        from planner.errors import PlannerError
-
         payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
             job = prepare(payload)
@@ -358,6 +410,8 @@ class Service:
         Zenoh id, prefix, workers, queue, whether it leads, the live planners it knows, the process
         ids of the service and of its workers."""
         if self._planner_info is None:
+            # Imported at the first info query, not with this module: planner.api loads CasADi,
+            # which the serving process (validation only; the workers solve) does not need.
             from planner.api import info as planner_info
 
             self._planner_info = dict(planner_info())
@@ -442,9 +496,23 @@ def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: 
          stop: threading.Event | None = None, grace: float | None = None) -> int:
     """Run one planner instance until ``stop`` is set (or SIGINT/SIGTERM); blocking.
 
-    ``argv`` (command-line flags ``--mode --listen --connect --prefix --workers --queue
-    --config``) or the keyword arguments of the same names; see :func:`make_config`.
-    ``ready`` is set once the instance serves. Returns 0 after an orderly stop.
+    The keyword arguments (see :func:`make_config` and :class:`Service`), or ``argv`` (the
+    command-line flags ``--mode --listen --connect --prefix --workers --queue --config`` of
+    :func:`build_parser`, which fill what the keywords leave unset). ``ready`` is set once the
+    instance serves. One line on stderr says when it is ready (endpoints, mode, prefix,
+    workers, queue) and one when it has stopped; stdout stays clean.
+
+    Returns
+    -------
+    int
+        0 after an orderly stop.
+
+    Raises
+    ------
+    ServeError
+        The Zenoh session does not open (e.g. ``--listen`` on an endpoint already in use).
+    ValueError
+        Inconsistent flags (e.g. ``mode="client"`` with ``listen``).
     """
     if argv is not None:
         a = build_parser().parse_args(list(argv))
@@ -461,13 +529,24 @@ def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: 
         svc = Service(cfg, prefix=prefix, workers=workers, queue=queue, plan=plan or DEFAULT_PLAN)
         svc.start()
         try:
+            ep = _endpoints(cfg)
+            _say(f"planner {svc.zid} ready: {ep['mode'] or 'peer'}, listening on "
+                 f"{', '.join(ep['listen'] or []) or 'nothing'}, connected to {', '.join(ep['connect'] or []) or 'nothing'}; "
+                 f"answering {svc.prefix}/plan and {svc.prefix}/info with {svc.pool.size} workers, queue "
+                 f"{svc.pool.queue}{' (leader)' if svc.is_leader else ''}")
             if ready is not None:
                 ready.set()
             while not stop.wait(timeout=3600.0):
                 pass
         finally:
             svc.close(grace)
+            _say(f"planner {svc.zid} stopped ({svc.prefix})")
     finally:
         for sig, old in restore.items():
             signal.signal(sig, old)
     return 0
+
+
+def _say(line: str) -> None:
+    """One status line of ``main`` on stderr (stdout stays clean for the command line's output)."""
+    print(f"dockplan serve: {line}", file=sys.stderr, flush=True)

@@ -177,7 +177,7 @@ def test_invalid_toml_is_refused(tmp_path):
     ({"beta": [0.0] * 5}, r"beta: must be a list of 6 numbers"),
     ({"I_r": [1, 1, 5]}, r"I_r: .*triangle inequality"),
     ({"h_0": 2.0}, r"h_0: home leg 1 length .* outside the stroke"),
-    ({"L_max": 0.3}, r"L_min: must be below L_max"),
+    ({"L_max": 0.3}, r"^L_max: with this value the check of L_min fails: must be below L_max \(0\.3\), got 0\.4$"),
     ({"r_r": 0.7, "rho": list(models.default().beta)}, r"rho: the geometry is singular at home"),
 ])
 def test_bad_override_is_refused(overrides, match):
@@ -249,8 +249,10 @@ def test_retracted_pose_beyond_the_cone_is_refused():
 
 def test_retracted_pose_below_the_stroke_is_refused():
     """L_min = 0.47 m: the retracted legs are 0.459 m long."""
-    with pytest.raises(ParameterError, match=r"x_retracted: retracted leg \d length 0\.45\d+ m is outside the stroke"):
+    with pytest.raises(ParameterError, match=r"^L_min: with this value the check of x_retracted fails: retracted leg "
+                                             r"\d length 0\.45\d+ m is outside the stroke") as exc:
         models.default().replace({"L_min": 0.47})
+    assert exc.value.name == "L_min" and "x_retracted" in exc.value.inputs
 
 
 def test_point_mass_payload_is_accepted():

@@ -207,17 +207,27 @@ def test_concurrent_clients_beyond_the_queue_get_busy_and_one_reply_each(pair, r
     assert codes.count("busy") == 4
 
 
-def test_a_full_inbox_is_answered_busy_by_the_callback_itself(pair, session):
-    target = pair[1]
-    key = keys("test/pair", target.zid)["own_plan"]
-    saved, target._inbox_max = target._inbox_max, 0  # every query finds the inbox "full"
+def test_a_full_inbox_is_answered_busy_by_the_callback_itself(router, session):
+    """inbox_max=0: every query finds the inbox full, and the callback answers busy itself."""
+    (svc,) = start_all([make_config(connect=[router])], "test/inbox", workers=1, queue=0, inbox_max=0)
     try:
+        key = keys("test/inbox", svc.zid)["own_plan"]
+        wait_until(lambda: get_all(session, key, b"{}", timeout=2.0), "the instance's own key to be routed")
         got = get_all(session, key, json.dumps(valid_request(id="flood")).encode())
     finally:
-        target._inbox_max = saved
+        svc.close(grace=0.0)
     assert [(ok, b["error"]["code"]) for ok, b, _, _ in got] == [(False, "busy")]
     assert "inbox is full" in got[0][1]["error"]["message"]
-    assert get_all(session, key, json.dumps(valid_request(id="calm")).encode())[0][0]
+
+
+def test_the_inbox_bound_is_a_setting_and_a_constructor_argument():
+    from service.settings import settings
+
+    cfg = make_config(listen=[f"tcp/127.0.0.1:{free_port()}"])
+    assert Service(cfg, plan=FAKE, workers=1).inbox_max == settings()["zenoh"]["inbox_max"]
+    assert Service(cfg, plan=FAKE, workers=1, inbox_max=3).inbox_max == 3
+    with pytest.raises(ValueError, match="inbox_max must be >= 0"):
+        Service(cfg, plan=FAKE, workers=1, inbox_max=-1)
 
 
 def test_the_next_instance_takes_over_when_the_leader_stops(router, session):
