@@ -54,7 +54,8 @@ def describe(value: Any) -> str:
     try:
         text = repr(value)
     except (ValueError, RecursionError):
-        return f"a {type(value).__name__} too large to show"
+        size = f" of {len(value)} items" if isinstance(value, (list, tuple, dict)) else ""
+        return f"a {type(value).__name__}{size} too large to show"
     return text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS - 3] + "..."
 
 
@@ -176,16 +177,26 @@ class Params:
 
 
 def _blame(exc: ParameterError, given: list[str]) -> ParameterError:
-    """``exc`` renamed after the override(s) that make it fail, when its own parameter was not
-    overridden: the one override given, or the first given that the failed check reads."""
+    """``exc`` named after the override(s) that make it fail: its own parameter when overridden,
+    else the first override the failed check reads (or the only override given); the message
+    names every override given that the check reads."""
     base = exc.name.split("[", 1)[0]
-    if base in given or not given:
+    involved = [n for n in given if n in exc.inputs]
+    if base in given:
+        name = exc.name
+    elif involved:
+        name = involved[0]
+    elif len(given) == 1:
+        name, involved = given[0], given
+    else:
         return exc
-    involved = [n for n in given if n in exc.inputs] or (given if len(given) == 1 else [])
-    if not involved:
+    if name == exc.name and len(involved) <= 1:
         return exc
-    by = "this value" if len(involved) == 1 else f"the overrides {', '.join(involved)} together"
-    return ParameterError(involved[0], f"with {by} the check of {exc.name} fails: {exc.reason}", exc.inputs)
+    together = f"the overrides {', '.join(involved)} together"
+    if name == exc.name:
+        return ParameterError(name, f"{exc.reason} (with {together})", exc.inputs)
+    by = "this value" if len(involved) == 1 else together
+    return ParameterError(name, f"with {by} the check of {exc.name} fails: {exc.reason}", exc.inputs)
 
 
 def _number(name: str, value: Any) -> float:

@@ -16,6 +16,7 @@ import functools
 import json
 import math
 import numbers
+import re
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -171,6 +172,47 @@ def check_plain(value: Any) -> None:
     return None
 
 
+_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{},:]')
+
+
+def _check_depth(text: str) -> None:
+    """Refuse JSON text nested deeper than ``max_depth``, naming the path of the first container
+    too deep, before the decoder (which recurses, and fails at a depth that depends on the
+    caller's stack) sees it. Invalid JSON is left to the decoder."""
+    most = limits()["max_depth"]
+    if text.count("[") + text.count("{") <= most or not text.lstrip().startswith("{"):
+        return  # shallow, or no object (refused as such; a path has to start at a field)
+    stack: list[list[Any]] = []  # per open container: [is_object, key or index, expecting a key]
+    for m in _TOKEN.finditer(text):
+        tok = m.group()
+        if tok in "[{":
+            if len(stack) >= most:
+                path = ""
+                for _, key, _ in stack:
+                    path = _join(path, key)
+                raise InvalidRequest(f"nested more than {most} levels deep", path or None)
+            stack.append([tok == "{", 0 if tok == "[" else None, tok == "{"])
+        elif tok in "]}":
+            if not stack:
+                return
+            stack.pop()
+        elif tok == ",":
+            if stack:
+                top = stack[-1]
+                if top[0]:
+                    top[2] = True
+                else:
+                    top[1] += 1
+        elif tok == ":":
+            if stack:
+                stack[-1][2] = False
+        elif stack and stack[-1][0] and stack[-1][2]:  # a key
+            try:
+                stack[-1][1] = json.loads(tok)
+            except ValueError:
+                return
+
+
 def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
     """Parse a request's JSON text; refuses non-JSON, numbers that are no finite float,
     non-objects, deep nesting and huge input (see :func:`check_plain`)."""
@@ -183,6 +225,7 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
             data = data.decode("utf-8")
         except UnicodeDecodeError as exc:
             raise InvalidRequest(f"request is not UTF-8 text: {exc}", None) from None
+    _check_depth(data)
     try:
         obj = json.loads(data, parse_constant=_parse_constant, parse_float=_parse_float, parse_int=_parse_int)
     except json.JSONDecodeError as exc:
@@ -191,6 +234,8 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
         raise InvalidRequest(f"request is nested too deeply (at most {limits()['max_depth']} levels)", None) from None
     except ValueError as exc:  # any other refusal of the decoder
         raise InvalidRequest(f"request is not valid JSON: {exc}", None) from None
+    if isinstance(obj, _BadNumber):
+        raise InvalidRequest(obj.why, None)
     if not isinstance(obj, dict):
         raise InvalidRequest(f"request must be a JSON object, got {type(obj).__name__}", None)
     check_plain(obj)
@@ -318,7 +363,8 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         if wt == 0 and wT == 0:
             raise InvalidRequest("at least one objective weight must be positive", "objective")
     if obj == "min_time" and all(ph.duration_min == ph.duration_max for ph in phases) and total is None:
-        raise InvalidRequest("min_time needs a free horizon: give duration as {min, max}", "duration")
+        raise InvalidRequest("min_time needs a free horizon: give duration as {min, max}",
+                             "duration" if "duration" in request else "objective")
 
     cons = request.get("constraints", {})
     enabled = frozenset(c for c in CONSTRAINTS if cons.get(c, True))

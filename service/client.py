@@ -225,7 +225,7 @@ def _get(session: zenoh.Session, key: str, payload: bytes | None, timeout: float
                         "code": "internal", "field": None, "message": f"bad parts from {who}: {exc}"}}, att
         else:
             raw = reply.err.payload.to_bytes()
-            if raw == _ZENOH_TIMEOUT and who is None:  # Zenoh's own: the wait ran out
+            if raw == _ZENOH_TIMEOUT:  # Zenoh's own (the service's bodies are JSON): the wait ran out
                 timed_out = True
                 continue
             body = _decode(raw)
