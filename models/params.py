@@ -146,7 +146,7 @@ class Params:
 
     # -- conversions --------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """Plain data by the names of model.md (lists for vectors)."""
+        """Plain data by the names of models/MODEL.md (lists for vectors)."""
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)

@@ -39,7 +39,7 @@ def _finite_number(value: Any) -> float | None:
 
 
 def payload_from_request(payload: Mapping[str, Any] | None, field: str = "payload") -> np.ndarray:
-    """The api.md payload object ``{"mass", "inertia", "com"}`` as the 10-vector, validated.
+    """The service/API.md payload object ``{"mass", "inertia", "com"}`` as the 10-vector, validated.
 
     Raises
     ------

@@ -20,7 +20,7 @@ ERROR_CODES = ("invalid_request", "timeout", "busy", "solver_failed", "internal"
 
 
 class PlannerError(Exception):
-    """Base of the planner's errors; ``code`` is the api.md error code."""
+    """Base of the planner's errors; ``code`` is the service/API.md error code."""
 
     code = "internal"
 
@@ -30,7 +30,7 @@ class PlannerError(Exception):
         self.field = field
 
     def to_dict(self) -> dict[str, Any]:
-        """The api.md error object {code, message, field}."""
+        """The service/API.md error object {code, message, field}."""
         return {"code": self.code, "message": self.message, "field": self.field}
 
 

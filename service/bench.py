@@ -2,7 +2,7 @@
 
 ``run(quick=False)`` starts planner instances in this process (peers listening on a free
 loopback port, multicast scouting off), a Zenoh client session connected to them, and
-returns two tables (the bench contract of notes/contract.md):
+returns two tables ({title, columns, rows, notes}, as every section of ``cli.py bench``):
 
 * **overhead**: round-trip time of ``GET dockplan/plan`` from the client, and the same minus
   the time the plan function took in the worker (reported by the service in the reply's
@@ -24,7 +24,10 @@ from typing import Any, Iterator
 import numpy as np
 import zenoh
 
+from planner.contact import contact_request
+
 from . import client, protocol
+from .serve import Service, make_config
 from .testing import free_port
 
 __all__ = ["run"]
@@ -35,8 +38,6 @@ SMALL = {"kind": "retract", "start": {"pose": [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]}, "
 
 def _capture(i: int) -> dict[str, Any]:
     """Distinct captures of the same shape (one NLP build per worker), 20 intervals."""
-    from planner.contact import contact_request
-
     req = contact_request(0.04 + 0.002 * (i % 10), lateral_offset=(0.01 * (i % 3), -0.005 * (i % 2)),
                           misalignment=(0.005 * (i % 4), 0.0, -0.004), id=f"bench-{i}")
     req["grid"] = {"intervals": 20}
@@ -45,8 +46,6 @@ def _capture(i: int) -> dict[str, Any]:
 
 def _serve(endpoint: str, workers: int, plan: str | None, ready, stop) -> None:
     """A planner instance in a process of its own (the client's GIL stays out of the figures)."""
-    from .serve import Service, make_config
-
     kw = {} if plan is None else {"plan": plan}
     svc = Service(make_config(listen=[endpoint]), prefix="bench", workers=workers, queue=workers, **kw).start()
     try:

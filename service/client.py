@@ -14,11 +14,11 @@ Every function takes either an open ``session`` (kept open) or the options of on
 
 Errors (each says what was tried, the key and the endpoints, and what to do)::
 
-    ServiceError                      .reply: an api.md error reply dict; .code, .message, .field
+    ServiceError                      .reply: a service/API.md error reply dict; .code, .message, .field
     +-- PlanError                     the service answered with an error reply (its body)
     +-- NoReply (TimeoutError)        no planner answered within the wait (Zenoh's timeout)
         +-- NoPlanner                 no planner serves the key: the query ended at once, unanswered
-    ConnectFailed (ConnectionError)   no Zenoh session could be opened to the endpoints
+    ConnectFailed (zenoh.ZError, ConnectionError)   no Zenoh session could be opened
  Queries use
 consolidation NONE, so that the parts of a reply all arrive and no query waits on more than
 the instance that answers; when two instances answer (a leader takeover), the first one's
@@ -44,7 +44,7 @@ __all__ = ["ServiceError", "PlanError", "NoReply", "NoPlanner", "ConnectFailed",
 
 
 class ServiceError(Exception):
-    """Base of the client's errors; ``reply`` is an api.md error reply dict."""
+    """Base of the client's errors; ``reply`` is a service/API.md error reply dict."""
 
     def __init__(self, reply: Mapping[str, Any]):
         self.reply = dict(reply)
@@ -92,9 +92,10 @@ class NoPlanner(NoReply):
                 f"unanswered); start one (`dockplan serve --prefix {prefix}`), or check --prefix and --connect")
 
 
-class ConnectFailed(ConnectionError):
+class ConnectFailed(zenoh.ZError, ConnectionError):
     """No Zenoh session could be opened: nothing answers on the endpoints tried (no reply to
-    carry, so not a :class:`ServiceError`); ``endpoints`` are those tried."""
+    carry, so not a :class:`ServiceError`; a ``zenoh.ZError`` still, as callers caught before);
+    ``endpoints`` are those tried."""
 
     def __init__(self, endpoints: Sequence[str], detail: str):
         self.endpoints = list(endpoints)
@@ -253,7 +254,7 @@ def plan(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = No
     Parameters
     ----------
     request : dict, bytes or str
-        The api.md request (a dict is sent as JSON).
+        The service/API.md request (a dict is sent as JSON).
     timeout : float, optional
         How long to wait for the reply [s] (default settings ``client.timeout``). The solve's
         own budget is the request's ``timeout``.
@@ -267,7 +268,7 @@ def plan(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = No
     Returns
     -------
     dict
-        The api.md reply, as :func:`planner.api.plan_request` returns it: status "solved" (with
+        The service/API.md reply, as :func:`planner.api.plan_request` returns it: status "solved" (with
         the arrays) or "infeasible" (with ``reason``); the parts of ``reply.max_bytes`` joined.
 
     Raises
@@ -359,7 +360,7 @@ def plan_many(requests: Sequence[Mapping[str, Any] | bytes | str], *, timeout: f
     Returns
     -------
     list of dict
-        One api.md reply per request, in order: solved, infeasible or error replies (an
+        One service/API.md reply per request, in order: solved, infeasible or error replies (an
         error reply is returned, not raised; a request no instance could take gets an
         "internal" error reply saying so).
 

@@ -7,7 +7,7 @@ taken off Zenoh:
   into a :class:`Job`, or raise :class:`planner.errors.InvalidRequest` naming the field;
 * :func:`solve`, in a worker process: run the plan function on the job's payload bytes and
   encode the reply into Zenoh reply bodies (split into parts for ``reply.max_bytes``). It
-  never raises: every failure becomes an api.md error body.
+  never raises: every failure becomes a service/API.md error body.
 
 :func:`handle` and :func:`handle_parts` chain the two in-process (tests, tools). A body is a
 pair ``(ok, body)``: ``ok`` False means "send with ``query.reply_err``" (status "error").
@@ -72,7 +72,7 @@ def resolve_plan(spec: str | Callable[..., dict]) -> Callable[..., dict]:
 
 
 def error_body(exc: BaseException, request_id: str | None = None) -> Body:
-    """``(False, body)`` of the api.md error reply for ``exc`` (non-planner errors: internal)."""
+    """``(False, body)`` of the service/API.md error reply for ``exc`` (non-planner errors: internal)."""
     return False, protocol.encode(error_reply(exc, request_id))
 
 

@@ -31,7 +31,7 @@ from planner.errors import InvalidRequest
 
 __all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "encode", "decode", "split", "join", "is_part", "least_max_bytes"]
 
-# The per-sample arrays of a reply (api.md; the same names as planner.request.ARRAY_FIELDS,
+# The per-sample arrays of a reply (service/API.md; the same names as planner.request.ARRAY_FIELDS,
 # which a test checks). Only these are sliced; every other field is scalar and goes in part 0.
 SAMPLE_ARRAYS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase")
 # The fields each part adds to the reply's own.
@@ -119,7 +119,7 @@ def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
     Parameters
     ----------
     reply : mapping
-        An api.md reply (any status); its arrays of :data:`SAMPLE_ARRAYS`, all of N samples.
+        An service/API.md reply (any status); its arrays of :data:`SAMPLE_ARRAYS`, all of N samples.
     max_bytes : int
         The request's ``reply.max_bytes``.
 

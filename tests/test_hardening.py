@@ -123,7 +123,7 @@ def assert_field_in_request(payload: bytes, err: dict) -> None:
 
 
 def assert_contract_reply(payload: bytes, ok: bool, body: bytes) -> dict:
-    """``body`` is an api.md reply; an error one carries a contract code (never internal) and a
+    """``body`` is a service/API.md reply; an error one carries a contract code (never internal) and a
     field of the request."""
     reply = json.loads(body)
     assert isinstance(reply, dict) and reply["status"] in ("solved", "infeasible", "error"), reply
@@ -406,7 +406,7 @@ def test_the_client_says_it_cannot_connect():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with pytest.raises(client.ConnectFailed) as exc:
         client.plan(valid_request(), connect=endpoint, timeout=1.0)
-    assert isinstance(exc.value, ConnectionError)
+    assert isinstance(exc.value, ConnectionError) and isinstance(exc.value, zenoh.ZError)
     assert endpoint in str(exc.value) and "--connect" in str(exc.value) and "serve" in str(exc.value)
 
 

@@ -1,4 +1,4 @@
-"""Parameter files, overrides and payloads: the defaults against model.md's table, and every
+"""Parameter files, overrides and payloads: the defaults against models/MODEL.md's table, and every
 refusal with its message (ParameterError names the parameter)."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 import models
 from models import ParameterError
 
-# model.md's default table, in its own units (degrees where it gives degrees).
+# models/MODEL.md's default table, in its own units (degrees where it gives degrees).
 SPEC_TABLE = {
     "r_b": 0.70, "r_r": 0.60, "h_0": 0.50, "x_retracted": 0.20, "lead": 0.010, "J_in": 3.4e-4,
     "tau_max": 4.0, "alpha_dot_max": 100.0, "L_min": 0.40, "L_max": 0.86, "m_r": 40.0,

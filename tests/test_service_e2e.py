@@ -24,8 +24,8 @@ pytestmark = pytest.mark.slow
 
 WAIT = 120.0   # s: bound of every wait (worker start-up and first NLP builds on a loaded machine)
 GRID = {"intervals": 10}
-# Ring at rest / coaxial, as the planner verifies them: 0.5 mm and 0.05 deg (issue 3), with a
-# factor 2 for the re-sampled end point.
+# Ring at rest / coaxial, as the planner verifies them: 0.5 mm and 0.05 deg (the accuracy a
+# capture plan must keep to be flown), with a factor 2 for the re-sampled end point.
 POS_TOL, ANG_TOL = 1e-3, 2 * 8.726646259971648e-4
 
 
@@ -107,7 +107,7 @@ def test_flight_software_mockup_capture_then_align_then_retract(live):
     check_limits(al, info)
     assert np.allclose(al["pose"][0], end, atol=1e-9)
     assert np.allclose(al["pose"][-1][1:3], 0.0, atol=POS_TOL) and np.allclose(al["pose"][-1][3:], 0.0, atol=ANG_TOL)
-    assert np.allclose(al["velocity"][-1], 0.0, atol=POS_TOL)  # at rest, coaxial (x is free: api.md)
+    assert np.allclose(al["velocity"][-1], 0.0, atol=POS_TOL)  # at rest, coaxial (x is free: service/API.md)
 
     retract = {"kind": "retract", "id": "fsw-retract", "start": {"pose": al["pose"][-1]}, "grid": GRID,
                "timeout": 60.0, "payload": capture["payload"], "reply": {"fields": ["t", "tau", "pose"]}}
