@@ -69,6 +69,12 @@ def payload_from_request(payload: Mapping[str, Any] | None, field: str = "payloa
         I = _finite_array(f"{field}.inertia", inertia, (3, 3))
     else:
         raise ParameterError(f"{field}.inertia", f"must be 3 principal moments or a 3x3 matrix, got shape {shape}")
+    with np.errstate(over="ignore"):
+        offset = m * float(np.dot(com_a, com_a))  # the parallel-axis term about the ring centre
+    if not np.isfinite(offset):
+        raise ParameterError(f"{field}.com", f"mass x distance^2 of the centre of mass ({describe(m)} kg at "
+                                             f"{describe(com_a.tolist())} m) overflows: the payload's inertia about "
+                                             f"the ring is no finite number")
     if m > 0 and np.any(I != 0):
         check_inertia(f"{field}.inertia", I)  # all zeros: a point mass, which is physical
     elif np.any(I != 0):

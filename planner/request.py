@@ -1,8 +1,8 @@
 """Plan requests: JSON in, a validated :class:`Request` out, with errors that name the field.
 
-Validation has three layers: the shape of the plain data (every number finite and
-float-representable, nesting, string, array and object sizes within the schema's
-``x-limits``), checked without recursion so that no input can exhaust the stack; the published
+Validation has three layers: the plain data (:mod:`planner.plain`: every number a finite
+float, nesting, string, array and object sizes within the schema's ``x-limits``), checked
+without recursion so that no input can exhaust the stack; the published
 JSON Schema (planner/request.schema.json) for structure and types; then the physics (a payload
 inertia that exists, model overrides, durations whose bounds are consistent; poses inside the
 workspace are left to the planner's a-priori checks). Every refusal is
@@ -14,9 +14,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import math
-import numbers
-import re
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -26,14 +23,14 @@ import numpy as np
 from models import ParameterError, Params, default, payload_from_request
 
 from .errors import InvalidRequest
+from .plain import SCHEMA_FILE, check_plain, decode, join_path, limits
 from .problem import CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, settings
 
 __all__ = ["ARRAY_FIELDS", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema", "limits",
-           "check_plain", "reply_floor"]
+           "check_plain", "reply_floor"]  # limits and check_plain: of planner.plain, re-exported
 
 ARRAY_FIELDS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase")
 MAX_REQUEST_BYTES: int = settings()["request"]["max_bytes"]
-SCHEMA_FILE = Path(__file__).with_name("request.schema.json")
 REPLY_SCHEMA_FILE = Path(__file__).with_name("reply.schema.json")
 
 _SEQUENCE = ("capture", "align", "retract")
@@ -63,156 +60,6 @@ class Request:
     max_bytes: int | None = None
 
 
-@functools.cache
-def limits() -> dict[str, int]:
-    """The size limits of a request (the schema's ``x-limits``, each with its reasoning there):
-    ``max_depth`` (containers nested), ``max_string`` (characters of a string or key),
-    ``max_items`` (of an array), ``max_keys`` (of an object)."""
-    return {k: int(v["value"]) for k, v in schema()["x-limits"].items() if isinstance(v, dict)}
-
-
-class _BadNumber:
-    """Placeholder for a number of the JSON text that is no finite float (NaN, Infinity, 1e400,
-    an integer beyond the float range or too long to convert), so that its field can be named."""
-
-    def __init__(self, text: str, why: str):
-        self.text = text
-        self.why = why
-
-
-def _parse_constant(text: str) -> _BadNumber:
-    return _BadNumber(text, f"{text} is not a number JSON allows (numbers must be finite)")
-
-
-def _parse_float(text: str) -> float | _BadNumber:
-    v = float(text)
-    return v if math.isfinite(v) else _BadNumber(text, f"{_short(text)} is beyond the float range "
-                                                       f"(numbers must be finite)")
-
-
-# Digits of the largest float (1.8e308): a longer integer literal is beyond the float range, and
-# is never converted (Python refuses int-from-text past 4300 digits).
-_INT_DIGITS_MAX = 309
-
-
-def _parse_int(text: str) -> int | _BadNumber:
-    digits = len(text.lstrip("-"))
-    if digits <= _INT_DIGITS_MAX:
-        v = int(text)
-        if _float_ok(v):
-            return v
-    return _BadNumber(text, f"an integer of {digits} digits is beyond the float range (numbers must be finite)")
-
-
-def _float_ok(v: Any) -> bool:
-    """Whether the number ``v`` converts to a finite float."""
-    try:
-        return math.isfinite(float(v))
-    except OverflowError:
-        return False
-
-
-def _short(text: str) -> str:
-    return text if len(text) <= 24 else f"{text[:20]}..."
-
-
-def _join(path: str, key: Any) -> str:
-    return f"{path}[{key}]" if isinstance(key, int) else (f"{path}.{key}" if path else str(key))
-
-
-def check_plain(value: Any) -> None:
-    """Refuse what the schema cannot check safely, naming the path: a number that is not a
-    finite float (or an integer beyond the float range), a key that is not a string, nesting,
-    strings, arrays and objects beyond :func:`limits`. Iterative: any depth, even a cycle, is
-    refused without recursion.
-
-    Raises
-    ------
-    InvalidRequest
-        ``field`` the dotted path of the offending value (None for the request itself).
-    """
-    lim = limits()
-    stack: list[tuple[Any, str, int]] = [(value, "", 0)]
-    while stack:
-        v, path, depth = stack.pop()
-        field = path or None
-        if isinstance(v, _BadNumber):
-            raise InvalidRequest(v.why, field)
-        if isinstance(v, bool) or v is None:
-            continue
-        if isinstance(v, numbers.Number):
-            if not _float_ok(v):
-                raise InvalidRequest("must be finite" if not isinstance(v, numbers.Integral) else
-                                     f"an integer of about {int(int(v).bit_length() * math.log10(2)) + 1} digits "
-                                     f"is beyond the float range (numbers must be finite)", field)
-        elif isinstance(v, str):
-            if len(v) > lim["max_string"]:
-                raise InvalidRequest(f"a string of {len(v)} characters exceeds the limit of {lim['max_string']}",
-                                     field)
-        elif isinstance(v, (Mapping, list, tuple)):
-            if depth >= lim["max_depth"]:
-                raise InvalidRequest(f"nested more than {lim['max_depth']} levels deep", field)
-            if isinstance(v, Mapping):
-                if len(v) > lim["max_keys"]:
-                    raise InvalidRequest(f"an object of {len(v)} fields exceeds the limit of {lim['max_keys']}",
-                                         field)
-                for k in v:
-                    if not isinstance(k, str):
-                        raise InvalidRequest(f"field names must be strings, got {type(k).__name__}", field)
-                    if len(k) > lim["max_string"]:
-                        raise InvalidRequest(f"a field name of {len(k)} characters exceeds the limit of "
-                                             f"{lim['max_string']}", field)
-                stack.extend((x, _join(path, k), depth + 1) for k, x in v.items())
-            else:
-                if len(v) > lim["max_items"]:
-                    raise InvalidRequest(f"an array of {len(v)} items exceeds the limit of {lim['max_items']}", field)
-                stack.extend((x, _join(path, i), depth + 1) for i, x in enumerate(v))
-        elif isinstance(v, np.ndarray):
-            raise InvalidRequest("must be plain data (lists, not numpy arrays)", field)
-    return None
-
-
-_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{},:]')
-
-
-def _check_depth(text: str) -> None:
-    """Refuse JSON text nested deeper than ``max_depth``, naming the path of the first container
-    too deep, before the decoder (which recurses, and fails at a depth that depends on the
-    caller's stack) sees it. Invalid JSON is left to the decoder."""
-    most = limits()["max_depth"]
-    if text.count("[") + text.count("{") <= most or not text.lstrip().startswith("{"):
-        return  # shallow, or no object (refused as such; a path has to start at a field)
-    stack: list[list[Any]] = []  # per open container: [is_object, key or index, expecting a key]
-    for m in _TOKEN.finditer(text):
-        tok = m.group()
-        if tok in "[{":
-            if len(stack) >= most:
-                path = ""
-                for _, key, _ in stack:
-                    path = _join(path, key)
-                raise InvalidRequest(f"nested more than {most} levels deep", path or None)
-            stack.append([tok == "{", 0 if tok == "[" else None, tok == "{"])
-        elif tok in "]}":
-            if not stack:
-                return
-            stack.pop()
-        elif tok == ",":
-            if stack:
-                top = stack[-1]
-                if top[0]:
-                    top[2] = True
-                else:
-                    top[1] += 1
-        elif tok == ":":
-            if stack:
-                stack[-1][2] = False
-        elif stack and stack[-1][0] and stack[-1][2]:  # a key
-            try:
-                stack[-1][1] = json.loads(tok)
-            except ValueError:
-                return
-
-
 def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
     """Parse a request's JSON text; refuses non-JSON, numbers that are no finite float,
     non-objects, deep nesting and huge input (see :func:`check_plain`)."""
@@ -225,17 +72,7 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
             data = data.decode("utf-8")
         except UnicodeDecodeError as exc:
             raise InvalidRequest(f"request is not UTF-8 text: {exc}", None) from None
-    _check_depth(data)
-    try:
-        obj = json.loads(data, parse_constant=_parse_constant, parse_float=_parse_float, parse_int=_parse_int)
-    except json.JSONDecodeError as exc:
-        raise InvalidRequest(f"request is not valid JSON: {exc}", None) from None
-    except RecursionError:
-        raise InvalidRequest(f"request is nested too deeply (at most {limits()['max_depth']} levels)", None) from None
-    except ValueError as exc:  # any other refusal of the decoder
-        raise InvalidRequest(f"request is not valid JSON: {exc}", None) from None
-    if isinstance(obj, _BadNumber):
-        raise InvalidRequest(obj.why, None)
+    obj = decode(data)
     if not isinstance(obj, dict):
         raise InvalidRequest(f"request must be a JSON object, got {type(obj).__name__}", None)
     check_plain(obj)
@@ -245,7 +82,7 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
 def _path(parts) -> str | None:
     out = ""
     for p in parts:
-        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+        out = join_path(out, p)
     return out or None
 
 

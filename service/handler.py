@@ -76,7 +76,7 @@ def error_body(exc: BaseException, request_id: str | None = None) -> Body:
     return False, protocol.encode(error_reply(exc, request_id))
 
 
-def prepare(payload: bytes | bytearray | memoryview | None) -> Job:
+def prepare(payload: bytes | bytearray | memoryview | str | None) -> Job:
     """Parse and validate a request (no solve) into a :class:`Job`.
 
     ``reply.max_bytes`` is checked against the floor of a solved reply to this request
@@ -91,7 +91,7 @@ def prepare(payload: bytes | bytearray | memoryview | None) -> Job:
     """
     if payload is None or len(payload) == 0:
         raise InvalidRequest("the query has no payload: send the request as JSON in it", None)
-    data = bytes(payload)
+    data = payload.encode("utf-8", "surrogatepass") if isinstance(payload, str) else bytes(payload)
     req = parse(loads(data))
     if req.max_bytes is not None:
         _check_max_bytes(req)

@@ -204,6 +204,13 @@ def test_the_python_api_refuses_numbers_beyond_floats_naming_the_field(value):
     assert exc.value.name == "payload.inertia"
 
 
+def test_a_payload_whose_inertia_about_the_ring_overflows_is_refused():
+    """Finite inputs whose parallel-axis term m |c|^2 is no float: refused, not sent to Ipopt."""
+    err = refused(json.dumps(valid_request(payload={"mass": 100.0, "com": [1e308, 0.0, 0.0]})).encode())
+    assert err["field"] == "payload.com" and "overflows" in err["message"]
+    assert models.payload_from_request({"mass": 1e6, "com": [1e100, 0.0, 0.0]})[1] == 1e100  # 1e206: finite
+
+
 def test_messages_never_echo_a_huge_value():
     """A value too long for repr is described by its size, and long values are cut."""
     with pytest.raises(ParameterError, match=r"m_r: must be finite, got an integer of about 5001 digits") as exc:
