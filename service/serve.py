@@ -133,8 +133,9 @@ def _endpoints(config: zenoh.Config) -> dict[str, Any]:
 
 
 def _zenoh_text(exc: BaseException) -> str:
-    """A Zenoh error as one line, without the source location it appends."""
-    return str(exc).split(" at /", 1)[0].strip()
+    """A Zenoh error as one line, without the source location it appends (brackets closed)."""
+    text = str(exc).split(" at /", 1)[0].strip().rstrip(".")
+    return text + "]" * max(0, text.count("[") - text.count("]"))
 
 
 def _open(config: zenoh.Config) -> zenoh.Session:
@@ -532,7 +533,8 @@ def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: 
             ep = _endpoints(cfg)
             _say(f"planner {svc.zid} ready: {ep['mode'] or 'peer'}, listening on "
                  f"{', '.join(ep['listen'] or []) or 'nothing'}, connected to {', '.join(ep['connect'] or []) or 'nothing'}; "
-                 f"answering {svc.prefix}/plan and {svc.prefix}/info with {svc.pool.size} workers, queue "
+                 f"answering {svc.prefix}/plan and {svc.prefix}/info with {svc.pool.size} "
+                 f"worker{'' if svc.pool.size == 1 else 's'}, queue "
                  f"{svc.pool.queue}{' (leader)' if svc.is_leader else ''}")
             if ready is not None:
                 ready.set()

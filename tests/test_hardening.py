@@ -377,7 +377,7 @@ def test_serve_says_when_it_is_ready_and_when_it_stops(capsys):
         assert lines.out == ""
         (line,) = lines.err.strip().splitlines()
         assert line.startswith("dockplan serve: planner ") and " ready: peer, listening on " + endpoint in line
-        assert "test/lines/plan" in line and "1 workers, queue 0" in line
+        assert "test/lines/plan" in line and "1 worker, queue 0" in line
     finally:
         stop.set()
         t.join(60)

@@ -51,8 +51,9 @@ def live():
         try:
             info = client.info(session=s, timeout=2.0)
             break
-        except client.NoReply:
+        except client.NoReply:  # NoPlanner (at once) until the routes reach the client
             assert time.monotonic() < end, "no answer on dockplan/info"
+            time.sleep(0.05)
     yield {"session": s, "info": info, "endpoint": endpoint}
     s.close()
     stop.set()
