@@ -200,8 +200,9 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         if wt == 0 and wT == 0:
             raise InvalidRequest("at least one objective weight must be positive", "objective")
     if obj == "min_time" and all(ph.duration_min == ph.duration_max for ph in phases) and total is None:
-        raise InvalidRequest("min_time needs a free horizon: give duration as {min, max}",
-                             "duration" if "duration" in request else "objective")
+        given = "is fixed" if "duration" in request else "is missing (the default is fixed)"
+        raise InvalidRequest(f"min_time needs a free horizon: duration {given}; give it as {{min, max}}",
+                             "duration")
 
     cons = request.get("constraints", {})
     enabled = frozenset(c for c in CONSTRAINTS if cons.get(c, True))

@@ -19,10 +19,10 @@ Errors (each says what was tried, the key and the endpoints, and what to do)::
     +-- NoReply (TimeoutError)        no planner answered within the wait (Zenoh's timeout)
         +-- NoPlanner                 no planner serves the key: the query ended at once, unanswered
     ConnectFailed (zenoh.ZError, ConnectionError)   no Zenoh session could be opened
- Queries use
-consolidation NONE, so that the parts of a reply all arrive and no query waits on more than
-the instance that answers; when two instances answer (a leader takeover), the first one's
-reply is kept.
+
+Queries use consolidation NONE, so that the parts of a reply all arrive and no query waits on
+more than the instance that answers; when two instances answer (a leader takeover), the first
+one's reply is kept.
 """
 from __future__ import annotations
 

@@ -298,11 +298,11 @@ def test_duration_bounds_out_of_order_are_refused():
     assert err["field"] == "duration[1]" and "exceeds max" in err["message"]
 
 
-def test_min_time_without_duration_names_the_objective():
+def test_min_time_without_a_free_duration_names_the_duration_to_give():
     err = refused(json.dumps(valid_request(objective="min_time")).encode())
-    assert err["field"] == "objective" and "free horizon" in err["message"]
+    assert err["field"] == "duration" and "free horizon: duration is missing" in err["message"]
     err = refused(json.dumps(valid_request(objective="min_time", duration=5.0)).encode())
-    assert err["field"] == "duration"
+    assert err["field"] == "duration" and "free horizon: duration is fixed" in err["message"]
 
 
 # ------------------------------------------------------------ class 8: overrides blamed
