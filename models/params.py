@@ -300,8 +300,8 @@ def check_inertia(name: str, inertia: np.ndarray) -> None:
     ev = np.linalg.eigvalsh(I)
     if ev[0] <= 0:
         raise ParameterError(name, f"principal moments must be positive, got {ev.tolist()}")
-    tol = 1e-9 * ev.sum()
-    if ev[0] + ev[1] < ev[2] - tol:
+    e = ev / ev[2]  # relative to the largest: no overflow for moments near the float range
+    if e[0] + e[1] < 1.0 - 1e-9 * e.sum():
         raise ParameterError(name, f"principal moments {ev.tolist()} break the triangle inequality "
                                    f"(I1 + I2 >= I3 for any rigid body)")
 

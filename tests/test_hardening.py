@@ -211,6 +211,13 @@ def test_a_payload_whose_inertia_about_the_ring_overflows_is_refused():
     assert models.payload_from_request({"mass": 1e6, "com": [1e100, 0.0, 0.0]})[1] == 1e100  # 1e206: finite
 
 
+def test_the_triangle_inequality_holds_near_the_float_range():
+    """Moments whose sum overflows are still compared (1 + 1e308 < 1.7e308: no rigid body)."""
+    with pytest.raises(ParameterError, match="triangle inequality"):
+        models.payload_from_request({"mass": 1.0, "inertia": [1.0, 1e308, 1.7e308]})
+    assert models.payload_from_request({"mass": 1.0, "inertia": [1e308, 1e308, 1.7e308]})[6] == 1.7e308
+
+
 def test_messages_never_echo_a_huge_value():
     """A value too long for repr is described by its size, and long values are cut."""
     with pytest.raises(ParameterError, match=r"m_r: must be finite, got an integer of about 5001 digits") as exc:
