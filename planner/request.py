@@ -227,12 +227,16 @@ def _reply_schema() -> dict[str, Any]:
 
 
 def _least(prop: Mapping[str, Any]) -> Any:
-    """The shortest JSON value a reply-schema property allows (numbers 0, strings "", objects
-    with their required fields only, arrays of their minimum items)."""
-    types = prop.get("type", "null")
-    types = [types] if isinstance(types, str) else list(types)
+    """The shortest JSON value a reply-schema property allows: numbers 0, strings "", objects
+    with their required fields only, arrays of their minimum items, the shortest of an enum or
+    of ``oneOf``/``anyOf`` alternatives; 0 (the shortest JSON text) when the schema says nothing."""
     if "enum" in prop:
         return min(prop["enum"], key=lambda v: len(json.dumps(v)))
+    alternatives = prop.get("oneOf") or prop.get("anyOf")
+    if alternatives:
+        return min((_least(a) for a in alternatives), key=lambda v: len(json.dumps(v)))
+    types = prop.get("type")
+    types = [types] if isinstance(types, str) else list(types or [])
     if "object" in types:
         props = prop.get("properties", {})
         return {k: _least(props.get(k, {})) for k in prop.get("required", [])}
@@ -240,9 +244,9 @@ def _least(prop: Mapping[str, Any]) -> Any:
         return [_least(prop.get("items", {}))] * int(prop.get("minItems", 0))
     if "string" in types:
         return ""
-    if "number" in types or "integer" in types:
-        return 0
-    return None
+    if "null" in types and not {"number", "integer", "boolean"} & set(types):
+        return None
+    return 0
 
 
 def reply_floor(req: Request) -> dict[str, Any]:
