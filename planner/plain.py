@@ -113,6 +113,8 @@ def check_plain(value: Any) -> None:
         if isinstance(v, bool) or v is None:
             continue
         if isinstance(v, numbers.Number):
+            if not isinstance(v, numbers.Real):
+                raise InvalidRequest(f"must be a real number, got {type(v).__name__}", field)
             if not _float_ok(v):
                 raise InvalidRequest("must be finite" if not isinstance(v, numbers.Integral) else
                                      f"an integer of about {int(int(v).bit_length() * math.log10(2)) + 1} digits "
@@ -141,7 +143,6 @@ def check_plain(value: Any) -> None:
                 stack.extend((x, join_path(path, i), depth + 1) for i, x in enumerate(v))
         elif isinstance(v, np.ndarray):
             raise InvalidRequest("must be plain data (lists, not numpy arrays)", field)
-    return None
 
 
 _TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{},:]')

@@ -19,6 +19,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import zenoh
 from hypothesis import HealthCheck, given, settings as hsettings, strategies as st
@@ -28,8 +29,7 @@ from models import ParameterError
 from planner.errors import ERROR_CODES, InvalidRequest
 from planner.request import limits, parse, reply_floor
 from service import client, handler, protocol
-from service.serve import ServeError, Service, make_config
-from service.serve import main as serve_main
+from service.serve import ServeError, main as serve_main
 from service.settings import settings as service_settings
 from service.testing import fake_reply, free_port, loopback_config, valid_request
 
@@ -265,6 +265,12 @@ def test_the_python_api_refuses_deep_and_cyclic_data():
     with pytest.raises(InvalidRequest, match="field names must be strings") as exc:
         parse(valid_request(model={1: 2.0}))
     assert exc.value.field == "model"
+    with pytest.raises(InvalidRequest, match="must be a real number") as exc:
+        parse(valid_request(timeout=1j))
+    assert exc.value.field == "timeout"
+    with pytest.raises(InvalidRequest, match="not numpy arrays") as exc:
+        parse(valid_request(start={"pose": np.zeros(6)}))
+    assert exc.value.field == "start.pose"
 
 
 def test_sizes_beyond_the_limits_are_refused_naming_the_field():
