@@ -1,16 +1,19 @@
 """Plan requests: JSON in, a validated :class:`Request` out, with errors that name the field.
 
-Validation has two layers: the published JSON Schema (planner/request.schema.json) for
-structure and types, then the physics (finite numbers, a payload inertia that exists, model
-overrides, poses inside the workspace are left to the planner's a-priori checks). Every
-refusal is :class:`planner.errors.InvalidRequest` with ``field`` the dotted request path.
+Validation has three layers: the plain data (:mod:`planner.plain`: every number a finite
+float, nesting, string, array and object sizes within the schema's ``x-limits``), checked
+without recursion so that no input can exhaust the stack; the published
+JSON Schema (planner/request.schema.json) for structure and types; then the physics (a payload
+inertia that exists, model overrides, durations whose bounds are consistent; poses inside the
+workspace are left to the planner's a-priori checks). Every refusal is
+:class:`planner.errors.InvalidRequest` with ``field`` the dotted request path (None when the
+request as a whole is at fault). No CasADi is imported here.
 """
 from __future__ import annotations
 
 import dataclasses
 import functools
 import json
-import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -20,13 +23,15 @@ import numpy as np
 from models import ParameterError, Params, default, payload_from_request
 
 from .errors import InvalidRequest
+from .plain import SCHEMA_FILE, check_plain, decode, join_path, limits
 from .problem import CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, settings
 
-__all__ = ["ARRAY_FIELDS", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema"]
+__all__ = ["ARRAY_FIELDS", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema", "limits",
+           "check_plain", "reply_floor"]  # limits and check_plain: of planner.plain, re-exported
 
 ARRAY_FIELDS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase")
 MAX_REQUEST_BYTES: int = settings()["request"]["max_bytes"]
-SCHEMA_FILE = Path(__file__).with_name("request.schema.json")
+REPLY_SCHEMA_FILE = Path(__file__).with_name("reply.schema.json")
 
 _SEQUENCE = ("capture", "align", "retract")
 
@@ -55,26 +60,9 @@ class Request:
     max_bytes: int | None = None
 
 
-class _NonFinite:
-    """Placeholder for NaN/Infinity in the JSON text, so that the field can be named."""
-
-    def __init__(self, text: str):
-        self.text = text
-
-
-def _find_nonfinite(value: Any, path: str) -> None:
-    if isinstance(value, _NonFinite):
-        raise InvalidRequest(f"{value.text} is not a number JSON allows (numbers must be finite)", path or None)
-    if isinstance(value, list):
-        for i, v in enumerate(value):
-            _find_nonfinite(v, f"{path}[{i}]")
-    elif isinstance(value, dict):
-        for k, v in value.items():
-            _find_nonfinite(v, f"{path}.{k}" if path else str(k))
-
-
 def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
-    """Parse a request's JSON text; refuses non-JSON, NaN/Infinity, non-objects and huge input."""
+    """Parse a request's JSON text; refuses non-JSON, numbers that are no finite float,
+    non-objects, deep nesting and huge input (see :func:`check_plain`)."""
     if isinstance(data, (bytearray, memoryview)):
         data = bytes(data)
     if len(data) > MAX_REQUEST_BYTES:
@@ -84,22 +72,17 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
             data = data.decode("utf-8")
         except UnicodeDecodeError as exc:
             raise InvalidRequest(f"request is not UTF-8 text: {exc}", None) from None
-    try:
-        obj = json.loads(data, parse_constant=_NonFinite)
-    except json.JSONDecodeError as exc:
-        raise InvalidRequest(f"request is not valid JSON: {exc}", None) from None
-    except RecursionError:
-        raise InvalidRequest("request is nested too deeply", None) from None
+    obj = decode(data)
     if not isinstance(obj, dict):
         raise InvalidRequest(f"request must be a JSON object, got {type(obj).__name__}", None)
-    _find_nonfinite(obj, "")
+    check_plain(obj)
     return obj
 
 
 def _path(parts) -> str | None:
     out = ""
     for p in parts:
-        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+        out = join_path(out, p)
     return out or None
 
 
@@ -122,17 +105,6 @@ def _schema_error(request: Mapping[str, Any]) -> None:
             path.append(missing[0])
             raise InvalidRequest(f"required field {missing[0]!r} is missing", _path(path))
     raise InvalidRequest(err.message, _path(path))
-
-
-def _finite(field: str, value: Any) -> None:
-    if isinstance(value, float) and not math.isfinite(value):
-        raise InvalidRequest("must be finite", field or None)
-    if isinstance(value, list):
-        for i, v in enumerate(value):
-            _finite(f"{field}[{i}]", v)
-    if isinstance(value, dict):
-        for k, v in value.items():
-            _finite(f"{field}.{k}" if field else str(k), v)
 
 
 def _duration(field: str, value: Any, default: Any) -> tuple[float, float]:
@@ -159,7 +131,7 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
     """
     if not isinstance(request, Mapping):
         raise InvalidRequest(f"request must be an object, got {type(request).__name__}", None)
-    _finite("", request)
+    check_plain(request)
     _schema_error(request)
     base = params if params is not None else default()
     try:
@@ -197,6 +169,12 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         spans = [_duration("duration[0]", dur[0], None)]
     elif kind == "sequence" and dur is not None:
         total = _duration("duration", dur, None)
+        least = defaults["min_phase"] * len(kinds)
+        if total[1] < least:
+            raise InvalidRequest(f"a sequence's total duration of at most {total[1]:g} s is below the {least:g} s its "
+                                 f"{len(kinds)} phases need at least ({defaults['min_phase']:g} s each when only the "
+                                 f"total is given); ask for a total of at least {least:g} s, or give one duration "
+                                 f"per phase", "duration")
         spans = [(defaults["min_phase"], total[1])] * len(kinds)
     else:
         spans = [_duration("duration", dur, defaults[k]) for k in kinds]
@@ -222,7 +200,9 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         if wt == 0 and wT == 0:
             raise InvalidRequest("at least one objective weight must be positive", "objective")
     if obj == "min_time" and all(ph.duration_min == ph.duration_max for ph in phases) and total is None:
-        raise InvalidRequest("min_time needs a free horizon: give duration as {min, max}", "duration")
+        given = "is fixed" if "duration" in request else "is missing (the default is fixed)"
+        raise InvalidRequest(f"min_time needs a free horizon: duration {given}; give it as {{min, max}}",
+                             "duration")
 
     cons = request.get("constraints", {})
     enabled = frozenset(c for c in CONSTRAINTS if cons.get(c, True))
@@ -239,3 +219,62 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
     return Request(problem=problem, transcription=grid, id=request.get("id"), timeout=request.get("timeout"),
                    fields=None if fields is None else tuple(fields), samples=reply.get("samples"),
                    max_bytes=reply.get("max_bytes"))
+
+
+@functools.cache
+def _reply_schema() -> dict[str, Any]:
+    return json.loads(REPLY_SCHEMA_FILE.read_text())
+
+
+def _least(prop: Mapping[str, Any]) -> Any:
+    """The shortest JSON value a reply-schema property allows: numbers 0, strings "", objects
+    with their required fields only, arrays of their minimum items, the shortest of an enum or
+    of ``oneOf``/``anyOf`` alternatives; 0 (the shortest JSON text) when the schema says nothing."""
+    if "enum" in prop:
+        return min(prop["enum"], key=lambda v: len(json.dumps(v)))
+    alternatives = prop.get("oneOf") or prop.get("anyOf")
+    if alternatives:
+        return min((_least(a) for a in alternatives), key=lambda v: len(json.dumps(v)))
+    types = prop.get("type")
+    types = [types] if isinstance(types, str) else list(types or [])
+    if "object" in types:
+        props = prop.get("properties", {})
+        return {k: _least(props.get(k, {})) for k in prop.get("required", [])}
+    if "array" in types:
+        return [_least(prop.get("items", {}))] * int(prop.get("minItems", 0))
+    if "string" in types:
+        return ""
+    if "null" in types and not {"number", "integer", "boolean"} & set(types):
+        return None
+    return 0
+
+
+def reply_floor(req: Request) -> dict[str, Any]:
+    """A reply no solved reply to ``req`` can be shorter than, field by field, with ONE sample of
+    each array it asks for (what ``reply.max_bytes`` must carry at least).
+
+    The fields the reply schema (planner/reply.schema.json) requires at their shortest (numbers
+    0, status "solved"), and those the planner writes into every solved reply whose value the
+    request fixes: ``id``, ``kind``, ``model_digest``, ``payload``, ``model_overrides``,
+    ``constraints`` and the ``phases`` (times 0). Each array's sample is its schema row of
+    zeros (6 numbers; 4 for ``interface_load``).
+    """
+    rs = _reply_schema()
+    props = rs["properties"]
+    pr = req.problem
+    p = pr.params
+    out: dict[str, Any] = {k: _least(props.get(k, {})) for k in rs["required"]}
+    v = [float(x) for x in pr.payload]
+    base = default().to_dict()
+    out.update(status="solved", kind=pr.kind, model_digest=p.digest(),
+               payload={"mass": v[0], "inertia": [[v[4], v[7], v[8]], [v[7], v[5], v[9]], [v[8], v[9], v[6]]],
+                        "com": v[1:4]},
+               model_overrides={k: x for k, x in p.to_dict().items() if x != base[k]},
+               constraints=sorted(pr.constraints),
+               phases=[{"kind": ph.kind, "t_start": 0, "t_end": 0} for ph in pr.phases], horizon=0)
+    if req.id is not None:
+        out["id"] = req.id
+    for k in req.fields if req.fields is not None else ARRAY_FIELDS:
+        item = props.get(k, {}).get("items", {})
+        out[k] = [_least(item)]
+    return out
