@@ -23,6 +23,7 @@ import numpy as np
 
 from . import kinematics as kin
 from .params import Params
+from .payload import PAYLOAD_SIZE, payload_vector
 
 __all__ = [
     "PAYLOAD_SIZE", "payload_vector", "composite_body", "spatial_inertia", "kinetic_energy",
@@ -31,18 +32,6 @@ __all__ = [
     "generalized_load", "generalized_load_paper", "interface_load",
     "singularity_measure",
 ]
-
-PAYLOAD_SIZE = 10
-
-
-def payload_vector(mass: float = 0.0, inertia=None, com=None) -> np.ndarray:
-    """Pack a payload into the 10-vector (kg, m, kg m^2). ``inertia``: 3 principal moments or 3x3."""
-    I = np.zeros((3, 3)) if inertia is None else np.asarray(inertia, dtype=float)
-    if I.shape == (3,):
-        I = np.diag(I)
-    c = np.zeros(3) if com is None else np.asarray(com, dtype=float)
-    return np.array([mass, *c, I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]], dtype=float)
-
 
 def _inertia_matrix(v):
     return ca.vertcat(ca.horzcat(v[0], v[3], v[4]), ca.horzcat(v[3], v[1], v[5]),

@@ -1,14 +1,23 @@
 """planner: direct-collocation docking trajectories (capture, align, retract) solved by Ipopt.
 
-Layers, kept apart: :mod:`planner.problem` (what to plan: plain data), :mod:`planner.request`
-(JSON requests validated into problems), :mod:`planner.transcription` (the collocation NLP of a
-problem shape, built once), :mod:`planner.solve` (the planner: guesses, Ipopt, mesh
-refinement, verdicts), :mod:`planner.verify` (re-simulation and limit checks),
-:mod:`planner.retime` (TOPP-RA), :mod:`planner.contact` (contact conditions) and
-:mod:`planner.api` (request in, reply out).
+Layers, kept apart:
+
+* what to plan: :mod:`planner.problem` (plain data), :mod:`planner.plain` and
+  :mod:`planner.request` (JSON checked, then validated into problems), :mod:`planner.config`
+  (the settings, loaded once and passed in);
+* how: :mod:`planner.limits` (every limit one object), :mod:`planner.layout` (the NLP's
+  variables and rows, stage by stage), :mod:`planner.transcription` (the collocation NLP of a
+  problem shape, built once), :mod:`planner.backends` (the NLP solver behind four outcomes),
+  :mod:`planner.solve` (guesses, mesh refinement, verdicts);
+* the result: :mod:`planner.results` (typed plans), :mod:`planner.verify` (re-simulation and
+  limit checks), :mod:`planner.feedback` (gains for the closed loop), :mod:`planner.retime`
+  (TOPP-RA);
+* at the edge: :mod:`planner.api` (request in, reply out), :mod:`planner.contact` (contact
+  conditions), :mod:`planner.cases`, :mod:`planner.replyfiles`, :mod:`planner.summary`,
+  :mod:`planner.envelope` and :mod:`planner.plot` (files, text and figures for the CLI).
 
 Names are imported on first use (PEP 562): the errors, problems and request validation need
-numpy and jsonschema only; CasADi is loaded by the first use of the planner itself (``plan``,
+numpy and jsonschema only; CasADi is loaded by the first use of the planner itself (``solve_request``,
 ``Planner``, ``check_reply``, ...), so that a serving process validating requests does not pay
 for it.
 """
@@ -18,7 +27,7 @@ import importlib
 from typing import Any
 
 __all__ = [
-    "plan_request", "plan", "info", "contact_request", "default_request", "vehicle_payload",
+    "plan_request", "solve_request", "info", "contact_request", "default_request", "vehicle_payload",
     "PlannerError", "InvalidRequest", "SolverFailed", "Timeout", "Busy", "error_reply",
     "Phase", "Problem", "Transcription", "ARRAY_FIELDS", "Request", "loads", "parse",
     "Plan", "Planner", "check_reply",
@@ -26,7 +35,7 @@ __all__ = [
 
 # name -> the submodule that defines it
 _WHERE = {
-    "plan_request": "api", "plan": "api", "info": "api",
+    "plan_request": "api", "solve_request": "api", "info": "api",
     "contact_request": "contact", "default_request": "contact", "vehicle_payload": "contact",
     "PlannerError": "errors", "InvalidRequest": "errors", "SolverFailed": "errors", "Timeout": "errors",
     "Busy": "errors", "error_reply": "errors",

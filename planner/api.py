@@ -29,7 +29,7 @@ from .results import Plan, Verification
 from .solve import Planner
 
 __all__ = ["plan_request", "solve_request", "reply_from_plan", "reply_arrays", "info", "shared_planner",
-           "payload_object", "version", "CHECK_FIELDS", "plan"]
+           "payload_object", "version", "CHECK_FIELDS"]
 
 log = logging.getLogger(__name__)
 
@@ -69,11 +69,6 @@ def solve_request(req: Request, *, timeout: float | None = None, start: float | 
     t0 = time.monotonic() if start is None else start
     pl = planner if planner is not None else shared_planner()
     return pl.solve(req.problem, req.transcription, deadline=_deadline(t0, timeout, req.timeout))
-
-
-# Compatibility name of solve_request for planner/__init__.py (to be dropped once it imports
-# solve_request).
-plan = solve_request
 
 
 def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None) -> dict[str, Any]:

@@ -269,10 +269,13 @@ def limit_message(key: str, worst: Mapping[str, Any], where: str) -> str:
 
 def table() -> list[dict[str, Any]]:
     """Every check as plain data, for summaries: key, label, unit, parameter (of the reply's
-    ``limits``), switch (of the request's ``constraints``) and peak (the keys leading to its
-    maximum in the reply's ``peaks``, or None; a per-leg peak is a list of 6)."""
+    ``limits``), switch (of the request's ``constraints``), below (the limit is a floor), peak
+    (the keys leading to its maximum in the reply's ``peaks``, or None; a per-leg peak is a
+    list of 6), and the reply array and column the peak is the maximum |value| of (column None:
+    every column, one per leg)."""
     return [{"key": c.key, "label": c.label, "unit": c.unit, "parameter": c.parameter, "switch": lim.switch,
-             "peak": None if lim.peak is None else list(lim.peak)} for lim in LIMITS for c in lim.checks]
+             "below": c.below, "peak": None if lim.peak is None else list(lim.peak),
+             "array": lim.reply_array, "column": lim.column} for lim in LIMITS for c in lim.checks]
 
 
 def reply_limits(p: Params) -> dict[str, float]:

@@ -220,7 +220,7 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     Parameters
     ----------
     rows : sequence of dict
-        Summary rows (:func:`planner.offline.read_summary` of a batch's summary.csv).
+        Summary rows (:func:`planner.summary.read_summary` of a batch's summary.csv).
     path : path
         Output file (.png, .svg, .pdf).
 

@@ -17,20 +17,19 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from . import limits
 from .cases import Case
 
 __all__ = ["reply_peaks", "summarize_reply", "verification_line", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "status_counts",
            "LIMIT_UNITS"]
 
-LIMIT_UNITS = {
-    "torque": "N m", "speed": "rad/s", "stroke_min": "m", "stroke_max": "m", "cone_base": "rad",
-    "cone_ring": "rad", "singularity": "det ratio", "axial": "N", "lateral": "N", "bending": "N m",
-    "torsion": "N m",
-}
+LIMIT_UNITS = {row["key"]: row["unit"] or "det ratio" for row in limits.table()}
 """Units of the limits a verification names (``verification.worst``): value and bound."""
 
-_LOWER_BOUNDS = ("stroke_min", "singularity")  # limits that are floors, not ceilings
+_LOWER_BOUNDS = tuple(row["key"] for row in limits.table() if row["below"])  # floors, not ceilings
+_PEAK_ROWS = [row for row in limits.table() if row["peak"] is not None]
+_PEAK_TITLES = {"tau": "|tau|", "alpha_dot": "speed", "interface": "loads"}  # the summary's words
 
 
 def _num(x: Any) -> float | None:
@@ -40,24 +39,53 @@ def _num(x: Any) -> float | None:
 
 
 def reply_peaks(reply: Mapping[str, Any]) -> dict[str, Any]:
-    """Peaks of the reply: ``tau`` (6 per-leg max |tau| [N m]), ``alpha_dot`` (6 [rad/s]),
-    ``interface`` {axial, lateral, bending, torsion} (max magnitude [N, N, N m, N m]), from
-    ``peaks`` when the reply has it, else from the arrays; missing ones are None."""
-    peaks = reply.get("peaks") if isinstance(reply.get("peaks"), Mapping) else {}
-    out: dict[str, Any] = {"tau": None, "alpha_dot": None, "interface": None}
-    for k in ("tau", "alpha_dot"):
-        v = peaks.get(k)
-        if isinstance(v, list) and len(v) == 6:
-            out[k] = [abs(float(x)) for x in v]
-        elif isinstance(reply.get(k), list) and reply[k]:
-            out[k] = np.max(np.abs(np.asarray(reply[k], dtype=float)), axis=0).tolist()
-    v = peaks.get("interface")
-    if isinstance(v, Mapping):
-        out["interface"] = {k: _num(v.get(k)) for k in ("axial", "lateral", "bending", "torsion")}
-    elif isinstance(reply.get("interface_load"), list) and reply["interface_load"]:
-        a = np.max(np.abs(np.asarray(reply["interface_load"], dtype=float)), axis=0)
-        out["interface"] = dict(zip(("axial", "lateral", "bending", "torsion"), map(float, a)))
-    return out
+    """Peaks of the reply, shaped as its ``peaks`` (:func:`planner.limits.reply_peaks`): per-leg
+    lists of 6 max |value| (``tau`` [N m], ``alpha_dot`` [rad/s]) and groups of single values
+    (``interface`` {axial, lateral, bending, torsion} [N, N, N m, N m]), from ``peaks`` when
+    the reply has them, else from the arrays; a group that can be read from neither is None."""
+    given = reply.get("peaks") if isinstance(reply.get("peaks"), Mapping) else {}
+    out: dict[str, Any] = {}
+    for row in _PEAK_ROWS:
+        group, leaf = row["peak"][0], row["peak"][-1]
+        node: Any = given
+        for k in row["peak"]:
+            node = node.get(k) if isinstance(node, Mapping) else None
+        array = reply.get(row["array"])
+        if node is None and isinstance(array, list) and array:
+            a = np.max(np.abs(np.asarray(array, dtype=float)), axis=0)
+            node = a.tolist() if row["column"] is None else float(a[row["column"]])
+        if len(row["peak"]) == 1:
+            out[group] = [abs(float(x)) for x in node] if isinstance(node, list) and len(node) == 6 else None
+        else:
+            out.setdefault(group, {})
+            if out[group] is not None:
+                out[group][leaf] = _num(node)
+    return {k: (None if isinstance(v, dict) and all(x is None for x in v.values()) else v) for k, v in out.items()}
+
+
+def _peak_lines(reply: Mapping[str, Any]) -> list[str]:
+    """The summary's peak lines, one per group of the registry's peaks, against the limits."""
+    lims = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
+    peaks = reply_peaks(reply)
+    lines, parts_of = [], {}
+    for row in _PEAK_ROWS:
+        group = row["peak"][0]
+        value, lim, unit = peaks.get(group), _num(lims.get(row["parameter"])), row["unit"]
+        if value is None:
+            continue
+        title = f"peak {_PEAK_TITLES.get(group, group)}".ljust(13)
+        if len(row["peak"]) == 1:
+            legs = "  ".join(f"{x:.3f}" for x in value)
+            bound = f"   limit {lim:g} {unit}{_pct(max(value), lim)}" if lim else ""
+            lines.append(f"{title} legs 1-6: {legs} {unit}{bound}")
+        else:
+            v = value.get(row["peak"][-1])
+            if group not in parts_of:
+                parts_of[group] = []
+                lines.append((title, parts_of[group]))
+            parts_of[group].append(f"{row['peak'][-1]} {_g(v, '.1f')}" + (f"/{lim:g}" if lim else "")
+                                   + f" {unit}{_pct(v, lim)}")
+    return [ln if isinstance(ln, str) else f"{ln[0]} " + ";  ".join(ln[1]) for ln in lines]
 
 
 def _pct(value: float | None, limit: float | None) -> str:
@@ -94,23 +122,7 @@ def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
         ph = ", ".join(f"{p.get('kind')} {_num(p.get('t_start')) or 0:.2f}-{_num(p.get('t_end')) or 0:.2f} s"
                        for p in phases if isinstance(p, Mapping))
         lines.append(f"horizon       {horizon:.3f} s" + (f"   {kind}" if kind else "") + (f": {ph}" if ph else ""))
-    limits = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
-    peaks = reply_peaks(reply)
-    if peaks["tau"] is not None:
-        tmax = _num(limits.get("tau_max"))
-        legs = "  ".join(f"{x:.3f}" for x in peaks["tau"])
-        lim = f"   limit {tmax:g} N m{_pct(max(peaks['tau']), tmax)}" if tmax else ""
-        lines.append(f"peak |tau|    legs 1-6: {legs} N m{lim}")
-    if peaks["alpha_dot"] is not None:
-        amax = _num(limits.get("alpha_dot_max"))
-        lim = f"   limit {amax:g} rad/s{_pct(max(peaks['alpha_dot']), amax)}" if amax else ""
-        lines.append(f"peak speed    {max(peaks['alpha_dot']):.3f} rad/s{lim}")
-    if peaks["interface"] is not None:
-        parts = []
-        for k, unit in (("axial", "N"), ("lateral", "N"), ("bending", "N m"), ("torsion", "N m")):
-            v, lim = peaks["interface"].get(k), _num(limits.get(f"{k}_max"))
-            parts.append(f"{k} {_g(v, '.1f')}" + (f"/{lim:g}" if lim else "") + f" {unit}{_pct(v, lim)}")
-        lines.append("peak loads    " + ";  ".join(parts))
+    lines.extend(_peak_lines(reply))
     solver = reply.get("solver") if isinstance(reply.get("solver"), Mapping) else {}
     if solver.get("status") is not None or solver.get("iterations"):  # a solve ran
         bits = [f"{_num(solver.get('solve_time')):.3f} s" if _num(solver.get("solve_time")) is not None else "-"]

@@ -8,6 +8,8 @@ Modules (import what you use; nothing heavy is imported here):
   out), :func:`~service.handler.prepare` (validate, in the serving process) and
   :func:`~service.handler.solve` (in a worker);
 * :mod:`service.pool`      worker processes, bounded queue, deadlines, crash recovery;
+* :mod:`service.batch`     batches of cases on the worker pool, or over Zenoh on every live
+  instance (resumable, Ctrl-C safe);
 * :mod:`service.serve`     the Zenoh shell: queryables, liveliness, leader election, ``main``;
 * :mod:`service.client`    :func:`~service.client.plan`, :func:`~service.client.plan_many`,
   :func:`~service.client.info`, :func:`~service.client.discover`;
@@ -16,4 +18,4 @@ Modules (import what you use; nothing heavy is imported here):
 
 Deployment, keys and security: service/DEPLOY.md.
 """
-__all__ = ["protocol", "handler", "pool", "serve", "client", "bench", "testing", "settings"]
+__all__ = ["protocol", "handler", "pool", "batch", "serve", "client", "bench", "testing", "settings"]

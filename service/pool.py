@@ -40,6 +40,8 @@ import time
 from multiprocessing.connection import wait as mp_wait
 from typing import Any, Callable
 
+from planner.errors import Busy, PlannerError, Timeout
+
 from .handler import DEFAULT_PLAN, Body, Job, error_body, resolve_plan, timed_solve
 from .settings import settings
 
@@ -351,7 +353,6 @@ class WorkerPool:
                                            time.monotonic() - item.received, None))
 
     def _serve(self, slot: int, item: _Item) -> None:
-        from planner.errors import PlannerError, Timeout
 
         job = item.job
         start = time.monotonic()
@@ -423,7 +424,6 @@ class WorkerPool:
             return
 
     def _crashed(self, slot: int, w: _Worker, item: _Item, waited: float) -> None:
-        from planner.errors import PlannerError
 
         w.proc.join(timeout=5.0)
         code = w.proc.exitcode
@@ -437,6 +437,5 @@ class WorkerPool:
 
 
 def _busy(message: str, request_id: str | None) -> Body:
-    from planner.errors import Busy
 
     return error_body(Busy(message), request_id)

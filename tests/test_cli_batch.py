@@ -421,12 +421,17 @@ def test_output_paths_are_checked_before_any_work(tmp_path):
         replyfiles.check_output_path(tmp_path / "r.txt")
     with pytest.raises(ValueError, match="is a folder"):
         replyfiles.check_output_path(tmp_path)
+    (tmp_path / "plain").write_text("a file, not a folder")
+    with pytest.raises(ValueError, match="is not a folder"):  # refused whoever runs it, root too
+        replyfiles.check_output_path(tmp_path / "plain" / "sub" / "r.json")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into a folder without write permission")
+def test_output_paths_in_read_only_folders_are_refused(tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o500)
     try:
-        if os.access(ro, os.W_OK):
-            pytest.skip("running as a user who may write anywhere (root)")
         with pytest.raises(ValueError, match="not writable"):
             replyfiles.check_output_path(ro / "r.json")
     finally:
