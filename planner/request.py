@@ -22,6 +22,7 @@ import numpy as np
 
 from models import ParameterError, Params, default, payload_from_request
 
+from . import limits as registry
 from .errors import InvalidRequest
 from .plain import SCHEMA_FILE, check_plain, decode, join_path, limits
 from .problem import CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, settings
@@ -253,17 +254,32 @@ def reply_floor(req: Request) -> dict[str, Any]:
     """A reply no solved reply to ``req`` can be shorter than, field by field, with ONE sample of
     each array it asks for (what ``reply.max_bytes`` must carry at least).
 
-    The fields the reply schema (planner/reply.schema.json) requires at their shortest (numbers
-    0, status "solved"), and those the planner writes into every solved reply whose value the
-    request fixes: ``id``, ``kind``, ``model_digest``, ``payload``, ``model_overrides``,
-    ``constraints`` and the ``phases`` (times 0). Each array's sample is its schema row of
+    The fields the reply schema (planner/reply.schema.json) requires of a solved reply at their
+    shortest (numbers 0), and those whose value the request fixes: ``id``, ``kind``,
+    ``model_digest``, ``payload``, ``model_overrides``, ``constraints``, the ``phases`` (times
+    0), the ``limits`` (the parameters of the limit registry), the ``peaks`` (zeros) and the
+    verification's ``limit_violations`` (one per enabled check). Each array's sample is its schema row of
     zeros (6 numbers; 4 for ``interface_load``).
     """
     rs = _reply_schema()
-    props = rs["properties"]
+    solved = next(part["then"] for part in rs.get("allOf", ()) if "then" in part)
+    props = {k: dict(v) for k, v in rs["properties"].items()}
+    for k, extra in solved.get("properties", {}).items():  # a solved reply's nested requirements
+        props[k]["required"] = sorted(set(props[k].get("required", ())) | set(extra.get("required", ())))
     pr = req.problem
     p = pr.params
-    out: dict[str, Any] = {k: _least(props.get(k, {})) for k in rs["required"]}
+    out: dict[str, Any] = {k: _least(props.get(k, {})) for k in [*rs["required"], *solved["required"]]}
+    rows = [row for row in registry.table() if row["switch"] in pr.constraints]
+    out["verification"]["limit_violations"] = {row["key"]: 0 for row in rows}
+    out["limits"] = registry.reply_limits(p)
+    peaks: dict[str, Any] = {}
+    for row in registry.table():
+        if row["peak"] is not None:
+            node = peaks
+            for k in row["peak"][:-1]:
+                node = node.setdefault(k, {})
+            node[row["peak"][-1]] = [0] * 6 if row["column"] is None else 0
+    out["peaks"] = peaks
     v = [float(x) for x in pr.payload]
     base = default().to_dict()
     out.update(status="solved", kind=pr.kind, model_digest=p.digest(),

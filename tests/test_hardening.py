@@ -343,7 +343,7 @@ def test_several_overrides_entering_the_failed_check_are_all_named():
 
 
 # ------------------------------------------------------ class 9: max_bytes before the solve
-@pytest.mark.parametrize("max_bytes", [256, 300, 500])
+@pytest.mark.parametrize("max_bytes", [256, 300, 500, 1000])
 def test_a_max_bytes_too_small_is_refused_before_the_solve(max_bytes):
     err = refused(json.dumps(valid_request(reply={"max_bytes": max_bytes})).encode())
     assert err["field"] == "reply.max_bytes"
@@ -365,6 +365,20 @@ def test_the_max_bytes_floor_is_exact_on_the_floor_reply():
         body = json.dumps(dict(req, reply={**req.get("reply", {}), "max_bytes": need - 1})).encode()
         with pytest.raises(InvalidRequest, match=f">= {need}"):
             handler.prepare(body)
+
+
+@pytest.mark.parametrize("fields", [None, ["t", "tau"]])
+def test_the_max_bytes_floor_never_exceeds_what_a_real_solved_reply_needs(fields):
+    """The floor is a lower bound: a real solved reply (same request) needs at least as much in
+    part 0 and per sample, so no max_bytes that could carry the plan is refused up front."""
+    from planner.api import plan_request
+
+    req = valid_request(grid={"intervals": 10}, **({"reply": {"fields": fields}} if fields else {}))
+    reply = plan_request(req)
+    assert reply["status"] == "solved"
+    head, sample = protocol.least_max_bytes(reply_floor(parse(req)))
+    real_head, real_sample = protocol.least_max_bytes(reply)
+    assert head <= real_head and sample <= real_sample
 
 
 # ----------------------------------------------------------------- class 10 and friction
