@@ -21,7 +21,7 @@ SETTINGS_FILE = Path(__file__).with_name("settings.toml")
 # Every section and key the planner reads.
 KNOWN: dict[str, frozenset[str]] = {
     "grid": frozenset({"method", "intervals", "degree", "max_intervals"}),
-    "duration": frozenset({"capture", "align", "retract", "max", "min_phase"}),
+    "duration": frozenset({"capture", "align", "retract", "max", "min", "min_phase"}),
     "scaling": frozenset({"position", "angle", "velocity", "angular_velocity", "acceleration",
                           "angular_acceleration", "torque", "force", "moment", "horizon", "objective"}),
     "solver": frozenset({"backend"}),

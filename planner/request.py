@@ -108,7 +108,9 @@ def _schema_error(request: Mapping[str, Any]) -> None:
     raise InvalidRequest(err.message, _path(path))
 
 
-def _duration(field: str, value: Any, default: Any) -> tuple[float, float]:
+def _duration(field: str, value: Any, default: Any, *, least: float | None = None) -> tuple[float, float]:
+    """(min, max) [s] of a horizon; ``least``: the shortest allowed (default: the settings'
+    ``duration.min``, the shortest phase the planner plans)."""
     v = default if value is None else value
     if isinstance(v, Mapping):
         lo, hi = float(v["min"]), float(v["max"])
@@ -117,11 +119,14 @@ def _duration(field: str, value: Any, default: Any) -> tuple[float, float]:
     else:
         lo = hi = float(v)
     cap = settings()["duration"]["max"]
+    least = settings()["duration"]["min"] if least is None else least
     if hi > cap:
         raise InvalidRequest(f"horizon {hi} s exceeds the planner's limit of {cap} s", field)
     if hi <= 0:
         raise InvalidRequest("horizon must be positive", field)
-    return lo, hi
+    if hi < least:
+        raise InvalidRequest(f"horizon {hi:.3g} s is below the shortest the planner plans ({least:g} s)", field)
+    return max(lo, least), hi
 
 
 def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
@@ -169,7 +174,7 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
             raise InvalidRequest(f"a {kind} plan has one phase, got {len(dur)} durations", "duration")
         spans = [_duration("duration[0]", dur[0], None)]
     elif kind == "sequence" and dur is not None:
-        total = _duration("duration", dur, None)
+        total = _duration("duration", dur, None, least=0.0)  # checked against the phases' needs below
         least = defaults["min_phase"] * len(kinds)
         if total[1] < least:
             raise InvalidRequest(f"a sequence's total duration of at most {total[1]:g} s is below the {least:g} s its "

@@ -630,3 +630,10 @@ def test_a_sequence_at_its_minimum_total_gets_a_contract_answer(duration):
     payload = json.dumps(dict(SEQ, duration=duration, timeout=60.0, grid={"intervals": [6, 6, 6]})).encode()
     reply = plan_request(payload)
     assert_contract_reply(payload, reply["status"] != "error", protocol.encode(reply))
+
+
+@pytest.mark.parametrize("duration", [5e-324, 1e-6, 0.001, [1.0, 1e-9, 2.0]])
+def test_a_horizon_below_the_shortest_phase_is_refused_on_duration(duration):
+    kind = {"kind": "sequence"} if isinstance(duration, list) else {}
+    err = refused(json.dumps(valid_request(duration=duration, **kind)).encode())
+    assert err["field"].startswith("duration") and "below the shortest the planner plans" in err["message"]
