@@ -258,8 +258,12 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
         frac = np.array([v[0] / v[1] for v in cells.values()])
         sc = ax.scatter(xs, ys, c=frac, cmap="RdYlGn", vmin=0.0, vmax=1.0, s=600, marker="s",
                         edgecolors="0.3")
+        cmap = sc.get_cmap()
         for (x, y), (ok, n) in cells.items():
-            ax.annotate(f"{ok}/{n}", (x, y), ha="center", va="center", fontsize="small")
+            r, g, b, _ = cmap(ok / n)
+            dark = 0.2126 * r + 0.7152 * g + 0.0722 * b < 0.5  # relative luminance of the cell
+            ax.annotate(f"{ok}/{n}", (x, y), ha="center", va="center", fontsize="small",
+                        color="white" if dark else "black")
         for axis, vals in ((ax.set_xticks, xs), (ax.set_yticks, ys)):
             u = np.unique(vals)
             if len(u) <= 8:
