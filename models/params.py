@@ -85,6 +85,8 @@ class Params:
     """Input-link inertia about its axis, rotor and screw reflected [kg m^2]."""
     tau_max: float
     """Input-link torque limit [N m]."""
+    tau_dot_max: float
+    """Input-link torque rate limit (drive current slew) [N m/s]."""
     alpha_dot_max: float
     """Input-link speed limit [rad/s]."""
     L_min: float
@@ -242,7 +244,7 @@ _GEOMETRY = ("r_b", "r_r", "beta", "rho", "L_min", "L_max", "cone")
 
 
 def _validate(p: Params) -> None:
-    for name in ("r_b", "r_r", "h_0", "x_retracted", "lead", "J_in", "tau_max", "alpha_dot_max",
+    for name in ("r_b", "r_r", "h_0", "x_retracted", "lead", "J_in", "tau_max", "tau_dot_max", "alpha_dot_max",
                  "L_min", "L_max", "m_r", "axial_max", "lateral_max", "bending_max", "torsion_max"):
         v = getattr(p, name)
         if not v > 0:

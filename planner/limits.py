@@ -1,23 +1,34 @@
 """The limits of the mechanism, one object each: the single registry :data:`LIMITS`.
 
 Each :class:`Limit` owns its name, the request switch that enables it (``constraints`` of a
-request: torque, speed, stroke, cone, singularity, interface), where it applies (``"point"``:
-at the samples, a function of the state, the twist rate and the payload; ``"knot"``: on the
-torque decision values at the knots), its size (1, or 6 for one per leg), its scaled symbolic
-expression and bounds for the NLP (tightened by the margin), its numeric checks for the
-verification (the reply's ``limit_violations`` / ``worst`` keys, against the parameter values
-themselves), its infeasibility message, the parameters the reply's ``limits`` carries, and how
-to read the reply's peak and plot it. The transcription, the verification, the reasons, the
-reply's ``limits`` and ``peaks`` and the plots all iterate over :data:`LIMITS`.
+request: torque, torque_rate, speed, stroke, cone, singularity, interface), where it applies
+(``"point"``: at the samples, a function of the state, the twist rate and the payload;
+``"knot"``: on the torque decision values at the knots; ``"interval"``: on an interval's two knot
+torques and its length), its size (1, or 6 for one per leg), its scaled symbolic expression and
+bounds for the NLP (tightened by the margins), its numeric checks for the verification (the
+reply's ``limit_violations`` / ``worst`` keys, against the parameter values themselves), its
+infeasibility message, the parameters the reply's ``limits`` carries, and how to read the
+reply's peak and plot it. The transcription, the verification, the reasons, the reply's
+``limits`` and ``peaks`` and the plots all iterate over :data:`LIMITS`.
+
+Margins. The NLP keeps every limit tightened by two amounts (settings ``[margins]``): ``limit``,
+a fraction of the limit that covers the interpolation error between the points where the
+constraint is imposed; and the limit's own loop back-off (the key :attr:`Limit.backoff`, in the
+unit its ``bounds`` take: a fraction of the limit, metres of stroke, radians of cone), the room a
+flight computer's corrections (tau - K e on top of the plan) need. ``bounds(p, m, b)`` and
+``knot_bounds(p, m, b)`` take both; ``(p, 0, 0)`` gives the hard limit, which the verification
+checks.
 
 To add a limit: one :class:`Limit` in :data:`LIMITS` (the bound from a model parameter, the
-expression scaled to order one without squaring a parameter, the numeric check in SI units) and,
-if it has a new switch, the switch in ``planner.problem.CONSTRAINTS`` and the request schema. A
-point limit needs nothing else. A ``"knot"`` limit is a bound on the knot torques
-(``knot_bounds``, variable bounds). An ``"interval"`` limit constrains each interval's two knot
-torques and its length: its ``expression`` reads ``Q["u0"]``, ``Q["u1"]`` (N m, (6,)) and
-``Q["h"]`` (s), e.g. a torque rate (u1 - u0) / h / tau_dot_max within +-(1 - m) (the torque is
-linear on an interval, so this is its exact rate); its check reads the sampled torques.
+expression scaled to order one without squaring a parameter, the numeric check in SI units, its
+back-off key in ``[margins]`` of planner/settings.toml and ``planner.config.KNOWN``) and, if it
+has a new switch, the switch in ``planner.problem.CONSTRAINTS`` and the request schema. A point
+limit needs nothing else. A ``"knot"`` limit is a bound on the knot torques (``knot_bounds``,
+variable bounds). An ``"interval"`` limit constrains each interval's two knot torques and its
+length: its ``expression`` reads ``Q["u0"]``, ``Q["u1"]`` (N m, (6,)) and ``Q["h"]`` (s), e.g.
+the torque rate (u1 - u0) / h / tau_dot_max within +-(1 - m - b) (the torque is linear on an
+interval, so this is its exact rate); its check reads the sampled torques (``tau_rate``: the
+rate of the torque linear between consecutive samples).
 """
 from __future__ import annotations
 
@@ -31,7 +42,7 @@ from models import Params
 
 __all__ = ["Check", "Limit", "LIMITS", "POINT_LIMITS", "N_PATH", "path_layout", "path_expression",
            "path_bounds", "interval_limits", "interval_expression", "interval_bounds", "check", "table",
-           "reply_limits", "reply_peaks", "limit_message"]
+           "reply_limits", "reply_peaks", "limit_message", "knot_bound"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,8 +73,10 @@ class Limit:
     parameters: tuple[str, ...]
     message: Callable[[Params, float, int, float], str]
     expression: Callable[[Params, Mapping[str, Any]], Any] | None = None  # scaled, (size,)
-    bounds: Callable[[Params, float], tuple[float, float]] | None = None  # of the expression, margin m
-    knot_bounds: Callable[[Params, float], float] | None = None  # knot limits: |u| <= this
+    # Of the expression, for the interpolation margin m and the loop back-off b (module docstring).
+    bounds: Callable[[Params, float, float], tuple[float, float]] | None = None
+    knot_bounds: Callable[[Params, float, float], float] | None = None  # knot limits: |u| <= this
+    backoff: str | None = None  # its loop back-off: a key of the settings' [margins]
     reply_array: str | None = None  # the reply array holding the quantity
     column: int | None = None  # its column there (None: every column, one per leg)
     peak: tuple[str, ...] | None = None  # where the reply's peaks carry its maximum
@@ -71,6 +84,10 @@ class Limit:
     @property
     def per_leg(self) -> bool:
         return self.size == 6
+
+    def margin(self, margins: Mapping[str, float]) -> tuple[float, float]:
+        """(interpolation margin m, loop back-off b) of this limit from the settings' ``margins``."""
+        return float(margins["limit"]), float(margins[self.backoff]) if self.backoff else 0.0
 
 
 def _t(t: float) -> str:
@@ -106,8 +123,9 @@ def _interface(name: str, col: int, unit: str, label: str, squared: bool, force:
             return (v[comp[0]] / lim) ** 2 + (v[comp[1]] / lim) ** 2
         return v[comp] / lim
 
-    def bounds(p, m):
-        return (-math.inf, (1 - m) ** 2) if squared else (-(1 - m), 1 - m)
+    def bounds(p, m, b):
+        k = 1 - m - b
+        return (-math.inf, k ** 2) if squared else (-k, k)
 
     def message(p, val, j, t):
         lim = getattr(p, param)
@@ -115,7 +133,8 @@ def _interface(name: str, col: int, unit: str, label: str, squared: bool, force:
         return f"interface {name} load: {abs(value):.1f} {unit} ({param} = {lim:.0f} {unit}) {_t(t)}"
 
     return Limit(name, "interface", "point", 1, (_abs_check(name, label, param, unit, "interface", col),), (param,),
-                 message, expr, bounds, reply_array="interface_load", column=col, peak=("interface", name))
+                 message, expr, bounds, reply_array="interface_load", column=col, peak=("interface", name),
+                 backoff="interface")
 
 
 def _stroke_message(p, val, j, t):
@@ -138,7 +157,7 @@ def _cone(where: str) -> Limit:
 
     return Limit(key, "cone", "point", 6, (Check(key, f"Hooke joint cone at the {where}", "cone", "rad", ev),),
                  ("cone",), _cone_message(where), lambda p, Q: Q[f"cos_{where}"],
-                 lambda p, m: (math.cos(p.cone * (1 - m)), math.inf))
+                 lambda p, m, b: (math.cos(max(p.cone * (1 - m) - b, 0.0)), math.inf), backoff="cone")
 
 
 def _stroke_min(S, p):
@@ -157,19 +176,25 @@ LIMITS: tuple[Limit, ...] = (
     Limit("torque", "torque", "knot", 6, (_abs_check("torque", "torque limit", "tau_max", "N m", "tau"),),
           ("tau_max",),
           lambda p, val, j, t: f"torque limit:{_leg(j)} at {val:+.3f} N m (tau_max = {p.tau_max} N m) {_t(t)}",
-          knot_bounds=lambda p, m: p.tau_max * (1 - m), reply_array="tau", peak=("tau",)),
+          knot_bounds=lambda p, m, b: p.tau_max * (1 - m - b), reply_array="tau", peak=("tau",), backoff="torque"),
+    Limit("torque_rate", "torque_rate", "interval", 6,
+          (_abs_check("torque_rate", "torque rate limit", "tau_dot_max", "N m/s", "tau_rate"),), ("tau_dot_max",),
+          lambda p, val, j, t: (f"torque rate limit:{_leg(j)} {val * p.tau_dot_max:+.2f} N m/s "
+                                f"(tau_dot_max = {p.tau_dot_max} N m/s) {_t(t)}"),
+          lambda p, Q: (Q["u1"] - Q["u0"]) / Q["h"] / p.tau_dot_max, lambda p, m, b: (-(1 - m - b), 1 - m - b),
+          backoff="torque_rate"),
     Limit("speed", "speed", "point", 6,
           (_abs_check("speed", "input-link speed limit", "alpha_dot_max", "rad/s", "alpha_dot"),), ("alpha_dot_max",),
           lambda p, val, j, t: (f"input-link speed limit:{_leg(j)} {val * p.alpha_dot_max:.2f} rad/s "
                                 f"(alpha_dot_max = {p.alpha_dot_max}) {_t(t)}"),
-          lambda p, Q: Q["alpha_dot"] / p.alpha_dot_max, lambda p, m: (-(1 - m), 1 - m),
-          reply_array="alpha_dot", peak=("alpha_dot",)),
+          lambda p, Q: Q["alpha_dot"] / p.alpha_dot_max, lambda p, m, b: (-(1 - m - b), 1 - m - b),
+          reply_array="alpha_dot", peak=("alpha_dot",), backoff="speed"),
     Limit("stroke", "stroke", "point", 6,
           (Check("stroke_min", "leg length stroke", "L_min", "m", _stroke_min, below=True),
            Check("stroke_max", "leg length stroke", "L_max", "m", _stroke_max)),
           ("L_min", "L_max"), _stroke_message, lambda p, Q: Q["L"],
-          lambda p, m: (p.L_min + m * (p.L_max - p.L_min), p.L_max - m * (p.L_max - p.L_min)),
-          reply_array="leg_length"),
+          lambda p, m, b: (p.L_min + m * (p.L_max - p.L_min) + b, p.L_max - m * (p.L_max - p.L_min) - b),
+          reply_array="leg_length", backoff="stroke"),
     _cone("base"),
     _cone("ring"),
     Limit("singularity", "singularity", "point", 1,
@@ -177,7 +202,8 @@ LIMITS: tuple[Limit, ...] = (
           ("singularity_margin",),
           lambda p, val, j, t: (f"singularity keep-out: det ratio {val:.3f} "
                                 f"(singularity_margin = {p.singularity_margin}) {_t(t)}"),
-          lambda p, Q: Q["det"], lambda p, m: (p.singularity_margin * (1 + m), math.inf)),
+          lambda p, Q: Q["det"], lambda p, m, b: (p.singularity_margin * (1 + m) + b, math.inf),
+          backoff="singularity"),
     _interface("axial", 0, "N", "interface axial load", squared=False, force=True),
     _interface("lateral", 1, "N", "interface lateral load", squared=True, force=True),
     _interface("bending", 2, "N m", "interface bending moment", squared=True, force=False),
@@ -205,14 +231,25 @@ def path_expression(p: Params, Q: Mapping[str, Any]):
     return ca.vertcat(*[lim.expression(p, Q) for lim in POINT_LIMITS])
 
 
-def path_bounds(p: Params, enabled: frozenset[str], margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds (N_PATH,) of the scaled point limits at one point, tightened by ``margin``; the
-    limits whose switch is not in ``enabled`` are free."""
+def path_bounds(p: Params, enabled: frozenset[str], margins: Mapping[str, float] | None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds (N_PATH,) of the scaled point limits at one point, tightened by the settings'
+    ``margins`` (None: the hard limits); the limits whose switch is not in ``enabled`` are free."""
     lb, ub = np.full(N_PATH, -math.inf), np.full(N_PATH, math.inf)
     for lim, sl in zip(POINT_LIMITS, path_layout().values()):
         if lim.switch in enabled:
-            lb[sl], ub[sl] = lim.bounds(p, margin)
+            lb[sl], ub[sl] = lim.bounds(p, *(lim.margin(margins) if margins is not None else (0.0, 0.0)))
     return lb, ub
+
+
+def knot_bound(p: Params, enabled: frozenset[str], margins: Mapping[str, float] | None) -> float:
+    """|u| <= this on every knot torque [N m]: the tightest enabled knot limit under the settings'
+    ``margins`` (None: the hard limits); inf when none is enabled."""
+    out = math.inf
+    for lim in LIMITS:
+        if lim.where == "knot" and lim.switch in enabled:
+            out = min(out, lim.knot_bounds(p, *(lim.margin(margins) if margins is not None else (0.0, 0.0))))
+    return out
 
 
 def interval_limits() -> tuple[Limit, ...]:
@@ -227,15 +264,17 @@ def interval_expression(p: Params, Q: Mapping[str, Any]):
     return ca.vertcat(*[lim.expression(p, Q) for lim in interval_limits()])
 
 
-def interval_bounds(p: Params, enabled: frozenset[str], margin: float) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of the scaled interval limits of one interval (free when switched off)."""
+def interval_bounds(p: Params, enabled: frozenset[str], margins: Mapping[str, float]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the scaled interval limits of one interval, tightened by the settings'
+    ``margins`` (free when switched off)."""
     lims = interval_limits()
     n = sum(lim.size for lim in lims)
     lb, ub = np.full(n, -math.inf), np.full(n, math.inf)
     i = 0
     for lim in lims:
         if lim.switch in enabled:
-            lb[i:i + lim.size], ub[i:i + lim.size] = lim.bounds(p, margin)
+            lb[i:i + lim.size], ub[i:i + lim.size] = lim.bounds(p, *lim.margin(margins))
         i += lim.size
     return lb, ub
 

@@ -20,14 +20,15 @@ from .errors import InvalidRequest
 
 __all__ = [
     "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "Transcription", "Phase", "Problem",
-    "settings", "x_min_coaxial", "stop_time", "capture_horizon", "phase_goal", "SETTINGS_FILE",
+    "settings", "x_min_coaxial", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
+    "SETTINGS_FILE",
 ]
 
 KINDS = ("capture", "align", "retract", "sequence")
 PHASE_KINDS = ("capture", "align", "retract")
 METHODS = ("hermite-simpson", "legendre-gauss-radau")
 # The request's limit switches (each enables the limits of planner.limits with that switch).
-CONSTRAINTS = ("torque", "speed", "stroke", "cone", "singularity", "interface")
+CONSTRAINTS = ("torque", "torque_rate", "speed", "stroke", "cone", "singularity", "interface")
 
 
 def settings() -> Settings:
@@ -106,7 +107,10 @@ class Problem:
     start_pose (6,) [m, rad]; start_velocity (6,) = (v, omega) in B [m/s, rad/s];
     payload (10,) (see models.dynamics.payload_vector); objective weights on the integral of
     tau^T tau [1/(N^2 m^2 s)] and on the horizon [1/s]; ``constraints`` the enabled limits;
-    ``total_duration`` an optional (min, max) on the sum of the phase horizons [s].
+    ``total_duration`` an optional (min, max) on the sum of the phase horizons [s];
+    ``start_torque`` (6,) [N m] the torque the drives hold at t = 0 (the first knot's torque is
+    fixed to it, so that the plan continues it without a step), or None: free (see
+    :func:`start_torque` for the rule a request follows).
     """
 
     kind: str
@@ -119,6 +123,7 @@ class Problem:
     weight_time: float = 0.0
     constraints: frozenset[str] = frozenset(CONSTRAINTS)
     total_duration: tuple[float, float] | None = None
+    start_torque: tuple[float, ...] | None = None
 
     @property
     def x0(self) -> np.ndarray:
@@ -178,3 +183,51 @@ def phase_goal(kind: str, params: Params, goal: np.ndarray | None, last: bool) -
         return lb, ub
     q = params.q_retracted
     return q.copy(), q.copy()
+
+
+def _rotation(angles) -> np.ndarray:
+    """R_BR = Rz(phi) Ry(theta) Rx(psi) (models/MODEL.md), numpy, (3, 3)."""
+    psi, theta, phi = (float(a) for a in angles)
+    cx, sx, cy, sy, cz, sz = math.cos(psi), math.sin(psi), math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
+    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def holding_torque(p: Params, pose, payload) -> np.ndarray:
+    """The torques (6,) [N m] that hold the ring (with ``payload``, the 10-vector) still at
+    ``pose`` (6,): zero twist and twist rate, so the legs carry the weight alone,
+    A^T tau / lambda = -(m g, (R c) x m g) (models/MODEL.md, Dynamics). Zero in orbit."""
+    pose = np.asarray(pose, float)
+    pl = np.asarray(payload, float)
+    g = np.asarray(p.g, float)
+    if not np.any(g):
+        return np.zeros(6)
+    R = _rotation(pose[3:6])
+    Rb = p.ring_points() @ R.T  # (6, 3): R b_i
+    l = pose[0:3] + Rb - p.base_points()
+    u = l / np.linalg.norm(l, axis=1, keepdims=True)
+    A = np.hstack([u, np.cross(Rb, u)])
+    m = p.m_r + pl[0]
+    rc = R @ (pl[0] * pl[1:4] / m)
+    G = np.concatenate([m * g, np.cross(rc, m * g)])
+    return p.lam * np.linalg.solve(A.T, -G)
+
+
+def start_torque(kind: str, p: Params, pose, velocity, payload) -> np.ndarray | None:
+    """The torque a plan of ``kind`` starts from (the :attr:`Problem.start_torque` rule), (6,) [N m].
+
+    The drives hold their torque through t = 0, so that no plan starts with a step:
+
+    * capture (its first phase): the torque the drives held before latching, the ring alone
+      at rest at the start pose (its holding torque: zero in orbit);
+    * align, retract, a sequence not starting with a capture: from rest (zero start velocity),
+      the holding torque of the ring with its payload at the start pose; from a moving start the
+      torque held is not known here: None (free).
+    """
+    if kind == "capture":
+        return holding_torque(p, pose, np.zeros_like(np.asarray(payload, float)))
+    if np.any(np.asarray(velocity, float) != 0):
+        return None
+    return holding_torque(p, pose, payload)

@@ -24,7 +24,7 @@ from models import ParameterError, Params, default, payload_from_request
 
 from .errors import InvalidRequest
 from .plain import SCHEMA_FILE, check_plain, decode, join_path, limits
-from .problem import CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, settings
+from .problem import CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, settings, start_torque
 
 __all__ = ["ARRAY_FIELDS", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema", "limits",
            "check_plain", "reply_floor"]  # limits and check_plain: of planner.plain, re-exported
@@ -211,9 +211,13 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         grid.per_phase(len(phases))
     except InvalidRequest:
         raise
+    # No torque step at t = 0: the plan starts from the torque the drives hold (the rule of
+    # planner.problem.start_torque); free only where that torque is not known.
+    tau0 = start_torque(kinds[0], p, pose, vel, payload)
     problem = Problem(kind=kind, phases=tuple(phases), start_pose=tuple(pose), start_velocity=tuple(vel),
                       payload=tuple(payload), params=p, weight_torque=wt, weight_time=wT,
-                      constraints=enabled, total_duration=total)
+                      constraints=enabled, total_duration=total,
+                      start_torque=None if tau0 is None else tuple(float(x) for x in tau0))
     reply = request.get("reply", {})
     fields = reply.get("fields")
     return Request(problem=problem, transcription=grid, id=request.get("id"), timeout=request.get("timeout"),

@@ -44,12 +44,21 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
     x0 = problem.x0
     payload = np.asarray(problem.payload)
     cons = problem.constraints
-    # The start (and a fixed goal) must lie inside the workspace, the start rate within limits.
+    # The start (and a fixed goal) must lie inside the workspace, the start rate within limits:
+    # the hard limits (a start inside a back-off is planned, the back-off relaxed near it).
     zero_u = np.zeros((1, 6))
-    lim = ver.limit_report(p, x0[None, :], zero_u, payload, cons - {"interface", "torque"}, np.zeros(1), settings)
+    lim = ver.limit_report(p, x0[None, :], zero_u, payload, cons - {"interface", "torque", "torque_rate"},
+                           np.zeros(1), settings)
     for name, v in lim["violations"].items():
         if v > 0:
             return lim_.limit_message(name, lim["worst"][name], "at the start state")
+    if problem.start_torque is not None:
+        tau0 = np.asarray(problem.start_torque, float)
+        bound = lim_.knot_bound(p, cons, None)
+        j = int(np.argmax(np.abs(tau0)))
+        if abs(tau0[j]) > bound:
+            return (f"torque limit: the start torque of leg {j + 1} is {tau0[j]:+.3f} N m, beyond "
+                    f"tau_max = {p.tau_max} N m (the torque the drives hold at t = 0)")
     last = problem.phases[-1]
     if np.all(np.array(last.end_lb) == np.array(last.end_ub)):
         goal = np.concatenate([last.end_ub, np.zeros(6)])

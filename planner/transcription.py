@@ -41,7 +41,8 @@ from .layout import Layout, Scales
 from .limits import N_PATH, path_layout
 from .problem import Problem, Transcription
 
-__all__ = ["Shape", "CollocationNLP", "N_PATH", "path_layout", "point_function", "path_bounds", "compiled"]
+__all__ = ["Shape", "CollocationNLP", "N_PATH", "path_layout", "point_function", "path_bounds", "recovery_ramp",
+           "relaxed", "compiled"]
 
 log = logging.getLogger(__name__)
 
@@ -84,9 +85,29 @@ def point_function(p: Params, settings: Settings) -> tuple[ca.Function, ca.Funct
 
 def path_bounds(p: Params, enabled: frozenset[str], n_points: int, settings: Settings
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of the scaled point limits at ``n_points`` points, tightened by the margin, (N_PATH n,)."""
-    lb, ub = lim_.path_bounds(p, enabled, settings["margins"]["limit"])
+    """Bounds of the scaled point limits at ``n_points`` points, tightened by the margins
+    (settings ``margins``: interpolation and loop back-off), (N_PATH n,)."""
+    lb, ub = lim_.path_bounds(p, enabled, settings["margins"])
     return np.tile(lb, n_points), np.tile(ub, n_points)
+
+
+def recovery_ramp(t: np.ndarray, recovery_time: float) -> np.ndarray:
+    """Share of the back-off imposed at times t (M,) [s]: 0 at the start, linear to 1 at
+    ``recovery_time`` and after (1 everywhere when it is 0)."""
+    if recovery_time <= 0:
+        return np.ones_like(np.asarray(t, float))
+    return np.clip(np.asarray(t, float) / recovery_time, 0.0, 1.0)
+
+
+def relaxed(tight: np.ndarray, hard: np.ndarray, violated: np.ndarray, ramp: np.ndarray) -> np.ndarray:
+    """Bounds (M, n) at M points: ``tight`` (n,) where the start keeps it; where the start
+    violates it (``violated`` (n,), within the ``hard`` (n,) limit) the hard bound at the start,
+    the tight one faded in by ``ramp`` (M,)."""
+    out = np.tile(tight, (len(ramp), 1))
+    if np.any(violated):
+        h, t = hard[violated], tight[violated]
+        out[:, violated] = h + (t - h) * ramp[:, None]
+    return out
 
 
 class CollocationNLP:
@@ -116,6 +137,11 @@ class CollocationNLP:
         self.np_ = PAYLOAD_SIZE + Ni + 2
 
         E, JE, HE, E0, JE0, HE0, GE = self._element_functions(params, hs, d, own_path)
+        # The point limits at a start state under a torque (the twist rate from the forward
+        # dynamics): which limits a start lies inside the back-off of (bounds relaxed there).
+        xs, us, ps = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+        a_s = dyn.forward_dynamics_pose(params, xs[0:6], xs[6:12], us, ca.DM.zeros(6), ps)
+        self._start_path = ca.Function("start_path", [xs, us, ps], [point_function(params, settings)[1](xs, a_s, ps)])
         assert E.size1_out(0) == L.n_c and E0.size1_out(0) == L.n_c0
         idx, idx0 = L.element_index, L.start_index
         mapping = nlp_s["map"]
@@ -270,36 +296,61 @@ class CollocationNLP:
         return float(self._torque_integral(v, pvec))
 
     # -- bounds -------------------------------------------------------------------------
-    def bounds(self, problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(lbx, ubx, lbg, ubg) for a problem of this shape."""
+    def bounds(self, problem: Problem, frac: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(lbx, ubx, lbg, ubg) for a problem of this shape on the mesh ``frac`` (Ni,) (default uniform).
+
+        Every end at rest (each phase's end) is an equilibrium: twist and twist rate zero, so
+        that its torque is the holding torque. The first knot's torque is the problem's
+        ``start_torque`` when it has one. Limits are tightened by the margins (interpolation and
+        loop back-off); a limit the start lies inside the back-off of is relaxed to its hard
+        value at the start and tightened again over ``margins.recovery_time`` (the times along
+        each phase counted at its shortest horizon, never later than the real ones).
+        """
         p = problem.params
         inf = math.inf
         L = self.layout
         s = L.scales
         Np = L.n_points
+        ms = self.settings["margins"]
+        frac = np.full(L.n_int, 1.0) / np.repeat(L.intervals, L.intervals) if frac is None else np.asarray(frac)
         lbx, ubx = np.full(L.nv, -inf), np.full(L.nv, inf)
         for k, ph in enumerate(problem.phases):  # on each phase's first copy; the links carry them
             lbx[L.T_index[k]], ubx[L.T_index[k]] = ph.duration_min / s.horizon, ph.duration_max / s.horizon
         Xl = np.full((Np, 12), -inf)
         Xu = np.full((Np, 12), inf)
         Xl[0] = Xu[0] = problem.x0
+        Al = np.full((Np, 6), -inf)
+        Au = np.full((Np, 6), inf)
         for k, e in enumerate(L.phase_end_points()):
             Xl[e, :6], Xu[e, :6] = problem.phases[k].end_lb, problem.phases[k].end_ub
             Xl[e, 6:], Xu[e, 6:] = 0.0, 0.0
+            Al[e], Au[e] = 0.0, 0.0  # at rest: an equilibrium
         # Keep the Euler angles inside the chart (pitch away from +-pi/2).
         pb = self.settings["nlp"]["pitch_bound"]
         Xl[:, 4] = np.maximum(Xl[:, 4], -pb)
         Xu[:, 4] = np.minimum(Xu[:, 4], pb)
         lbx[L.x_index], ubx[L.x_index] = Xl / s.x, Xu / s.x
-        m = self.settings["margins"]["limit"]
-        for lim in lim_.LIMITS:
-            if lim.where == "knot" and lim.switch in problem.constraints:
-                bound = lim.knot_bounds(p, m) / s.u
-                lbx[L.u_index], ubx[L.u_index] = np.maximum(lbx[L.u_index], -bound), np.minimum(ubx[L.u_index], bound)
+        lbx[L.a_index], ubx[L.a_index] = Al / s.a, Au / s.a
+        t_low = L.times(np.array([ph.duration_min for ph in problem.phases]), frac)
+        ramp = recovery_ramp(t_low, ms["recovery_time"])
+        tau0 = None if problem.start_torque is None else np.asarray(problem.start_torque, float)
+        tight_u = lim_.knot_bound(p, problem.constraints, ms)
+        if math.isfinite(tight_u):
+            hard_u = lim_.knot_bound(p, problem.constraints, None)
+            viol = np.zeros(6, dtype=bool) if tau0 is None else np.abs(tau0) > tight_u
+            bound = relaxed(np.full(6, tight_u), np.full(6, hard_u), viol, ramp[L.u_points]) / s.u
+            lbx[L.u_index], ubx[L.u_index] = -bound, bound
+        if tau0 is not None:
+            lbx[L.u_index[0]] = ubx[L.u_index[0]] = tau0 / s.u
         lbg, ubg = np.zeros(L.ng), np.zeros(L.ng)
-        pl, pu = path_bounds(p, problem.constraints, len(L.path_points), self.settings)
-        lbg[L.g_path_index.ravel()], ubg[L.g_path_index.ravel()] = pl, pu
-        il, iu = lim_.interval_bounds(p, problem.constraints, m)
+        lt, ut = lim_.path_bounds(p, problem.constraints, ms)
+        lh, uh = lim_.path_bounds(p, problem.constraints, None)
+        g0 = np.array(self._start_path(problem.x0, np.zeros(6) if tau0 is None else tau0, problem.payload)).ravel()
+        rp = ramp[L.path_points]
+        lbg[L.g_path_index] = relaxed(lt, lh, g0 < lt, rp)
+        ubg[L.g_path_index] = relaxed(ut, uh, g0 > ut, rp)
+        il, iu = lim_.interval_bounds(p, problem.constraints, ms)
         lbg[L.g_interval_index], ubg[L.g_interval_index] = il, iu
         if problem.total_duration is None:
             lbg[L.total_row], ubg[L.total_row] = -inf, inf
@@ -316,7 +367,7 @@ class CollocationNLP:
               lam_x=None, lam_g=None) -> tuple[BackendResult, dict[str, np.ndarray]]:
         """Run the backend from ``guess`` (scaled vector) until ``deadline`` (time.monotonic);
         returns its result and the bounds and parameters it was given (lbx, ubx, lbg, ubg, p)."""
-        lbx, ubx, lbg, ubg = self.bounds(problem)
+        lbx, ubx, lbg, ubg = self.bounds(problem, frac)
         pvec = self.parameters(problem, frac)
         L = self.layout
         x0 = np.clip(guess, lbx, ubx)

@@ -29,7 +29,8 @@ from .limits import LIMITS
 from .limits import check as check_limits
 from .results import Verification
 
-__all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors"]
+__all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
+           "torque_rates"]
 
 
 class Simulator:
@@ -95,12 +96,33 @@ def _simulator(params: Params, settings: Settings) -> Simulator:
     return Simulator(params, settings)
 
 
-class _Samples(Mapping[str, np.ndarray]):
-    """What the limit checks read at sampled states X (M, 12) under torques U (M, 6), computed
-    on first use: tau, L, alpha_dot, cone_base, cone_ring [rad], det, interface (M, 4)."""
+def torque_rates(t: np.ndarray | None, U: np.ndarray) -> np.ndarray:
+    """Rate [N m/s] of the torque linear between samples, (M, 6): at each sample (in any order,
+    times t (M,)) the rate over the segment from the sample before it in time; 0 at the first
+    sample, at repeated times and without times."""
+    U = np.asarray(U, float)
+    out = np.zeros_like(U)
+    if t is None or len(U) < 2:
+        return out
+    t = np.asarray(t, float)
+    order = np.argsort(t, kind="stable")
+    ts, Us = t[order], U[order]
+    dt = np.diff(ts)
+    rate = np.zeros_like(Us)
+    ok = dt > 0
+    rate[1:][ok] = (Us[1:][ok] - Us[:-1][ok]) / dt[ok][:, None]
+    out[order] = rate
+    return out
 
-    def __init__(self, sim: "Simulator", X: np.ndarray, U: np.ndarray, payload: np.ndarray):
-        self.sim, self.X, self.U, self.payload = sim, X, U, payload
+
+class _Samples(Mapping[str, np.ndarray]):
+    """What the limit checks read at sampled states X (M, 12) under torques U (M, 6) at times t
+    (M,) (or None), computed on first use: tau, tau_rate (:func:`torque_rates`), L, alpha_dot,
+    cone_base, cone_ring [rad], det, interface (M, 4)."""
+
+    def __init__(self, sim: "Simulator", X: np.ndarray, U: np.ndarray, payload: np.ndarray,
+                 t: np.ndarray | None = None):
+        self.sim, self.X, self.U, self.payload, self.t = sim, X, U, payload, t
         self._cache: dict[str, np.ndarray] = {"tau": U}
 
     def _ik(self) -> None:
@@ -118,15 +140,17 @@ class _Samples(Mapping[str, np.ndarray]):
                 self._cache[key] = np.array(F["singularity"].map(M)(q)).ravel()
             elif key == "interface":
                 self._cache[key] = _interface_loads(self.sim, self.X, self.U, self.payload)
+            elif key == "tau_rate":
+                self._cache[key] = torque_rates(self.t, self.U)
             else:
                 raise KeyError(key)
         return self._cache[key]
 
     def __iter__(self):
-        return iter(("tau", "L", "alpha_dot", "cone_base", "cone_ring", "det", "interface"))
+        return iter(("tau", "tau_rate", "L", "alpha_dot", "cone_base", "cone_ring", "det", "interface"))
 
     def __len__(self) -> int:
-        return 7
+        return 8
 
 
 def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
@@ -140,7 +164,7 @@ def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarr
     """
     sim = _simulator(params, settings if settings is not None else default_settings())
     enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
-    viol, worst = check_limits(_Samples(sim, X, U, payload), params, enabled, t)
+    viol, worst = check_limits(_Samples(sim, X, U, payload, t), params, enabled, t)
     return {"violations": viol, "worst": worst}
 
 
