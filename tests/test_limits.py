@@ -27,8 +27,8 @@ def test_the_registry_covers_every_switch_and_the_path_vector():
     assert {lim.switch for lim in L.LIMITS} == set(CONSTRAINTS)
     keys = [c["key"] for c in L.table()]
     assert len(keys) == len(set(keys))
-    assert set(keys) == {"torque", "speed", "stroke_min", "stroke_max", "cone_base", "cone_ring", "singularity",
-                         "axial", "lateral", "bending", "torsion"}
+    assert set(keys) == {"torque", "torque_rate", "speed", "stroke_min", "stroke_max", "cone_base", "cone_ring",
+                         "singularity", "axial", "lateral", "bending", "torsion"}
     _, path = point_function(models.default(), default_settings())
     assert path.size1_out(0) == L.N_PATH == sum(s.stop - s.start for s in L.path_layout().values())
 
@@ -61,11 +61,25 @@ def test_nlp_expressions_agree_with_the_numeric_checks(states):
 
 
 def test_disabled_limits_are_free_and_enabled_ones_tightened():
+    """Tightened by the interpolation margin and the limit's own loop back-off (a fraction of
+    alpha_dot_max for the speed, metres at either stop for the stroke); hard without margins."""
     p = models.default()
-    m = default_settings()["margins"]["limit"]
+    ms = default_settings()["margins"]
+    m, b = ms["limit"], ms["speed"]
+    assert b > 0 and ms["stroke"] > 0
     lb, ub = path_bounds(p, frozenset({"speed"}), 1, default_settings())
     sp = L.path_layout()["speed"]
-    assert np.all(ub[sp] == 1 - m) and np.all(lb[sp] == -(1 - m))
+    assert np.all(ub[sp] == pytest.approx(1 - m - b, rel=1e-15)) and np.all(lb[sp] == pytest.approx(-(1 - m - b)))
+    st = L.path_layout()["stroke"]
+    lb2, ub2 = L.path_bounds(p, frozenset({"stroke"}), ms)
+    span = p.L_max - p.L_min
+    assert np.allclose(lb2[st], p.L_min + m * span + ms["stroke"], rtol=0, atol=1e-15)
+    assert np.allclose(ub2[st], p.L_max - m * span - ms["stroke"], rtol=0, atol=1e-15)
+    hl, hu = L.path_bounds(p, frozenset({"stroke"}), None)
+    assert np.all(hl[st] == p.L_min) and np.all(hu[st] == p.L_max)
+    assert L.knot_bound(p, frozenset({"torque"}), ms) == pytest.approx(p.tau_max * (1 - m - ms["torque"]))
+    assert L.knot_bound(p, frozenset({"torque"}), None) == p.tau_max
+    assert L.knot_bound(p, frozenset({"speed"}), ms) == math.inf
     rest = np.ones(L.N_PATH, dtype=bool)
     rest[sp] = False
     assert np.all(np.isinf(lb[rest])) and np.all(np.isinf(ub[rest]))
@@ -93,7 +107,7 @@ def test_reply_limits_and_peaks_come_from_the_registry():
     assert reply["status"] == "solved"
     p = models.default()
     assert reply["limits"] == {k: getattr(p, k) for k in (
-        "tau_max", "alpha_dot_max", "L_min", "L_max", "cone", "axial_max", "lateral_max", "bending_max",
+        "tau_max", "tau_dot_max", "alpha_dot_max", "L_min", "L_max", "cone", "axial_max", "lateral_max", "bending_max",
         "torsion_max", "singularity_margin")}
     tau, il = np.abs(reply["tau"]), np.abs(reply["interface_load"])
     assert reply["peaks"]["tau"] == tau.max(axis=0).tolist()

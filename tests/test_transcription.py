@@ -3,10 +3,11 @@
 * The hand-assembled exact derivatives (element Jacobian and Hessian blocks placed and summed by
   index arithmetic) against CasADi's own automatic differentiation of the whole NLP, at random
   points near the guess and random multipliers, for both transcriptions and more than one phase.
-* The optimum against the plain Opti transcription of :mod:`planner.bench` (rebuilt from
-  scratch, compressed Hermite-Simpson, forward dynamics, no scaling): the same discretized
-  problem written another way must have the same optimal objective.
-* The stagewise layout, an interval limit on knot-torque differences, the Ipopt backend's four
+* The optimum against a plain Opti transcription (that of :mod:`planner.bench`, rebuilt from
+  scratch, compressed Hermite-Simpson, forward dynamics, no scaling, with the rest equilibrium,
+  start torque, torque rate and back-offs written out): the same discretized problem written
+  another way must have the same optimal objective.
+* The stagewise layout, the torque-rate limit (an interval limit on knot-torque differences), the Ipopt backend's four
   outcomes on a two-variable NLP, and settings passed in rather than read globally.
 """
 from __future__ import annotations
@@ -16,8 +17,7 @@ import numpy as np
 import pytest
 
 from planner import Planner, parse
-from planner.bench import cases, plain_opti
-from planner import limits as L
+from planner.bench import cases
 from planner.config import Settings, default_settings
 from planner.transcription import CollocationNLP, Shape
 
@@ -70,15 +70,68 @@ def _assert_derivatives_exact(nlp, v0: np.ndarray, pvec: np.ndarray) -> None:
             assert np.abs(mine - ref).max() <= 1e-9 * np.abs(ref).max() + 1e-12
 
 
+def _plain_opti(problem, N: int, settings) -> tuple[float | None, str]:
+    """The plain Opti transcription of :func:`planner.bench.plain_opti` (compressed
+    Hermite-Simpson, forward dynamics, unscaled, rebuilt from scratch) with what a plan must
+    also keep: the end at rest an equilibrium (twist rate zero), the start torque the drives
+    hold, the knot torques' rate within tau_dot_max, every limit tightened by its loop back-off
+    as well as the interpolation margin. Returns (optimal objective, Ipopt status)."""
+    from models import dynamics as dyn
+    from models import kinematics as kin
+    from planner.transcription import path_bounds, point_function
+
+    p = problem.params
+    ms = settings["margins"]
+    ph = problem.phases[0]
+    h = ph.duration_max / N
+    opti = ca.Opti()
+    X, U = opti.variable(12, N + 1), opti.variable(6, N + 1)
+    pl = ca.DM(problem.payload)
+    x, u = ca.MX.sym("x", 12), ca.MX.sym("u", 6)
+    acc = dyn.forward_dynamics_pose(p, x[0:6], x[6:12], u, ca.MX.zeros(6), pl)
+    f = ca.Function("f", [x, u], [ca.vertcat(kin.pose_rate(x[0:6], x[6:12]), acc)])
+    acc_f = ca.Function("acc", [x, u], [acc])
+    path = point_function(p, settings)[1]
+    lb, ub = path_bounds(p, problem.constraints, 1, settings)
+    cost = 0
+    rate = p.tau_dot_max * (1 - ms["limit"] - ms["torque_rate"]) * h
+    for k in range(N):
+        xk, xk1, uk, uk1 = X[:, k], X[:, k + 1], U[:, k], U[:, k + 1]
+        fk, fk1 = f(xk, uk), f(xk1, uk1)
+        xm = 0.5 * (xk + xk1) + h / 8 * (fk - fk1)
+        opti.subject_to(xk1 - xk == h / 6 * (fk + 4 * f(xm, 0.5 * (uk + uk1)) + fk1))
+        cost += h / 3 * (ca.sumsqr(uk) + ca.dot(uk, uk1) + ca.sumsqr(uk1))
+        opti.subject_to(opti.bounded(-rate, uk1 - uk, rate))
+        g = path(xk1, acc_f(xk1, uk1), pl)
+        for i in range(g.numel()):
+            if np.isfinite(lb[i]):
+                opti.subject_to(g[i] >= lb[i])
+            if np.isfinite(ub[i]):
+                opti.subject_to(g[i] <= ub[i])
+    opti.subject_to(X[:, 0] == ca.DM(problem.x0))
+    opti.subject_to(U[:, 0] == ca.DM(problem.start_torque))
+    opti.subject_to(X[6:12, N] == 0)
+    opti.subject_to(acc_f(X[:, N], U[:, N]) == 0)
+    tb = p.tau_max * (1 - ms["limit"] - ms["torque"])
+    opti.subject_to(opti.bounded(-tb, ca.vec(U), tb))
+    opti.minimize(problem.weight_torque * cost)
+    opti.set_initial(X, ca.repmat(ca.DM(problem.x0), 1, N + 1))
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": settings["ipopt"]["tol"],
+                                                 "max_iter": settings["ipopt"]["max_iter"]})
+    sol = opti.solve()
+    return float(sol.value(opti.f)), str(sol.stats()["return_status"])
+
+
 def test_optimum_equals_the_plain_opti_transcription(planner):
     """The IDSS-corner capture on 6 intervals: our NLP (separated Hermite-Simpson, implicit
-    dynamics, scaled) and the plain Opti one (compressed form, forward dynamics, unscaled) are
+    dynamics, scaled) and a plain Opti one (compressed form, forward dynamics, unscaled) are
     the same discretized problem. Both stop at Ipopt tol 1e-6 on an objective of order one, so
-    the optima agree to well within 1e-5 relative (measured: 2e-8)."""
+    the optima agree to well within 1e-5 relative."""
     req = parse(dict(cases()["capture"], grid={"intervals": 6}))
+    assert req.problem.start_torque == (0.0,) * 6 and {"torque", "torque_rate"} <= req.problem.constraints
     plan = planner.solve(req.problem, req.transcription)
     assert plan.status == "solved" and plan.solver.refinements == 0  # the 6-interval optimum itself
-    _, obj, _, status = plain_opti(req.problem, 6)
+    obj, status = _plain_opti(req.problem, 6, default_settings())
     assert status == "Solve_Succeeded"
     assert plan.objective == pytest.approx(obj, rel=1e-5)
 
@@ -105,21 +158,22 @@ def test_layout_is_stagewise():
     assert np.allclose(v[L.interval_T_index] * L.scales.horizon, np.repeat([2.0, 3.0, 4.0], 3))
 
 
-def test_an_interval_limit_on_torque_differences_is_imposed(monkeypatch):
-    """The registry expresses a limit on differences of knot torques (the torque-rate limit the
-    next work adds): registered as an "interval" limit, it gets rows in every element with exact
-    derivatives, and the plan's knot torques then change no faster than the bound, which binds
-    (half the unconstrained plan's peak rate)."""
-    req = parse(dict(cases()["capture"], grid={"intervals": 10}))
-    free = Planner().solve(req.problem, req.transcription)
+def test_the_torque_rate_limit_is_imposed_and_binds():
+    """The torque-rate limit, an "interval" limit of the registry: rows in every element with
+    exact derivatives; with tau_dot_max at half the peak knot rate of the plan made without it,
+    the knot torques change no faster than its tightened value, which binds, and the verification
+    reports the sampled rate against tau_dot_max itself."""
+    base = dict(cases()["capture"], grid={"intervals": 10})
+    planner = Planner()
+    free = planner.solve(parse(dict(base, constraints={"torque_rate": False})).problem,
+                         parse(base).transcription)
+    assert free.status == "solved", free.reason
     d = 2  # Hermite-Simpson: knots at every other point
     peak = float(np.max(np.abs(np.diff(free.tau[::d], axis=0)) / np.diff(free.t[::d])[:, None]))
-    rate = 0.5 * peak
-    limit = L.Limit("tau_rate", "torque", "interval", 6, (), ("tau_max",), lambda p, val, j, t: "",
-                    expression=lambda p, Q: (Q["u1"] - Q["u0"]) / Q["h"] / rate,
-                    bounds=lambda p, m: (-(1 - m), 1 - m))
-    monkeypatch.setattr(L, "LIMITS", L.LIMITS + (limit,))
-    planner = Planner()
+    ms = default_settings()["margins"]
+    k = 1 - ms["limit"] - ms["torque_rate"]
+    req = parse(dict(base, model={"tau_dot_max": 0.5 * peak / k}))
+    rate = req.problem.params.tau_dot_max * k
     nlp, _ = planner.nlp(req.problem, req.transcription)
     assert nlp.layout.g_interval_index.shape == (10, 6)
     frac = np.full(10, 0.1)
@@ -127,10 +181,13 @@ def test_an_interval_limit_on_torque_differences_is_imposed(monkeypatch):
     plan = planner.solve(req.problem, req.transcription)
     assert plan.status == "solved", plan.reason
     knots = np.abs(np.diff(plan.tau[::d], axis=0)) / np.diff(plan.t[::d])[:, None]
-    m = default_settings()["margins"]["limit"]
-    assert knots.max() <= rate * (1 - m) * (1 + 1e-6)  # Ipopt's feasibility tolerance, relative
-    assert knots.max() >= rate * (1 - m) * (1 - 1e-3)  # it binds
+    assert knots.max() <= rate * (1 + 1e-6)  # Ipopt's feasibility tolerance, relative
+    assert knots.max() >= rate * (1 - 1e-3)  # it binds
     assert plan.objective > free.objective
+    worst = plan.verification.worst["torque_rate"]
+    samples = np.abs(np.diff(plan.tau, axis=0)) / np.diff(plan.t)[:, None]
+    assert worst["value"] == pytest.approx(samples.max(), rel=1e-9) and worst["limit"] == req.problem.params.tau_dot_max
+    assert plan.verification.limit_violations["torque_rate"] == 0.0
 
 
 def _tiny_nlp():
