@@ -15,6 +15,7 @@ import pytest
 
 import models
 import reference as ref
+from plant import Plant
 from planner import check_reply, plan_request
 from problems import envelope_cases, outside_cases
 
@@ -37,7 +38,6 @@ def test_the_suite_spans_the_envelope():
 
 def _independent_limits(reply: dict, request: dict) -> dict[str, float]:
     """Peak of each limited quantity over the reply's samples, from the numpy reference."""
-    t = np.asarray(reply["t"])
     pose, vel, tau = (np.asarray(reply[k]) for k in ("pose", "velocity", "tau"))
     payload = ref.payload_from_vector(models.payload_from_request(request.get("payload")))
     L = np.array([ref.leg_lengths(MECH, q) for q in pose])
@@ -47,8 +47,11 @@ def _independent_limits(reply: dict, request: dict) -> dict[str, float]:
     base_angle = np.arccos(np.clip(u[:, :, 0], -1, 1))
     ring_angle = np.arccos(np.clip(np.einsum("nij,nj->ni", u, x_ring), -1, 1))
     ad = np.array([ref.leg_matrix(MECH, q) @ w / MECH.lam for q, w in zip(pose, vel)])
-    # Twist rates by central differences of the sampled twist (second order in the spacing).
-    wdot = np.gradient(vel, t, axis=0, edge_order=2)
+    # Twist rates from the reference Newton-Euler solved for them under the reply's torques at
+    # the sampled states (the independent plant's dynamics; exact, where finite differences of
+    # the twist smear the corners the torque-rate limit puts into the acceleration).
+    plant = Plant(MECH, payload)
+    wdot = np.array([plant.accel(np.concatenate([q, w]), u) for q, w, u in zip(pose, vel, tau)])
     loads = []
     for q, w, wd in zip(pose, vel, wdot):
         F, M = ref.interface_load(MECH, q, w, wd, payload)
@@ -75,8 +78,8 @@ def test_envelope_case_is_solved_and_verified(request_):
     assert check["passed"], check
     assert check["max_state_error"] == pytest.approx(v["max_state_error"], rel=1e-6, abs=1e-9)
     # Limits recomputed from the samples with the numpy reference. The NLP keeps a 0.2 %
-    # margin; the finite-difference twist rates used for the loads are good to about 1 %
-    # (the samples are ~0.1 s apart), hence the 2 % allowance on the loads alone.
+    # margin and its back-offs; the loads keep the 2 % allowance they had with twist rates by
+    # finite differences (now exact: the reference dynamics under the reply's torques).
     peaks = _independent_limits(reply, request_)
     p = PARAMS
     assert peaks["tau"] <= p.tau_max

@@ -104,9 +104,11 @@ def test_shape_is_built_once_and_reused(planner):
 
 
 def test_hermite_simpson_and_radau_agree(planner):
-    """Two transcriptions of the same problem converge to the same optimum (1 %)."""
+    """Two transcriptions of the same problem converge to the same optimum (1 %). Both with
+    the torque linear on 40 intervals: the torque-rate limit binds in the ramp from the start
+    torque, where a coarser control grid alone costs more than 1 %."""
     hs = planner.solve(parse(CAPTURE).problem, Transcription(method="hermite-simpson", intervals=40))
-    lgr = planner.solve(parse(CAPTURE).problem, Transcription(method="legendre-gauss-radau", intervals=20, degree=3))
+    lgr = planner.solve(parse(CAPTURE).problem, Transcription(method="legendre-gauss-radau", intervals=40, degree=3))
     assert hs.status == lgr.status == "solved", (hs.reason, lgr.reason)
     assert lgr.verification.passed
     assert lgr.objective == pytest.approx(hs.objective, rel=0.01)
@@ -171,9 +173,10 @@ def test_too_few_samples_send_the_verified_plan(samples):
 
 
 def test_resampled_reply_is_verified_as_sent():
-    """Enough samples: the reply's own arrays are what was re-simulated (same figures)."""
-    reply = plan_request(dict(CAPTURE, reply={"samples": 60}))
-    assert reply["status"] == "solved" and len(reply["t"]) == 60 and "note" not in reply["verification"]
+    """Enough samples: the reply's own arrays are what was re-simulated (same figures). (60 no
+    longer are: the torque's ramp from the start torque, 0.08 s long, falls between them.)"""
+    reply = plan_request(dict(CAPTURE, reply={"samples": 120}))
+    assert reply["status"] == "solved" and len(reply["t"]) == 120 and "note" not in reply["verification"]
     check = check_reply(reply)
     assert check["passed"] and check["max_pose_error"] == pytest.approx(reply["verification"]["max_pose_error"],
                                                                          rel=1e-6, abs=1e-12)
@@ -182,19 +185,28 @@ def test_resampled_reply_is_verified_as_sent():
 # -- objectives and retiming ---------------------------------------------------------------
 def test_min_time_retract_is_no_slower_than_toppra_on_the_straight_path(planner):
     """Collocation optimizes the path as well as its timing: its minimum time cannot exceed
-    TOPP-RA's time-optimal traversal of the straight path (same limits, interface off)."""
+    TOPP-RA's time-optimal traversal of the straight path under the same limits (interface off;
+    torque and speed as tightened by their back-offs; the torque rate left unbinding by a large
+    tau_dot_max) by more than the ramps TOPP-RA does without: the plan starts and ends on the
+    holding torque, linear over its first and last interval, where TOPP-RA jumps to full torque,
+    so at most one interval at each end besides the 1 %."""
     p = models.default()
+    ms = default_settings()["margins"]
     req = parse({"kind": "retract", "start": {"pose": p.q_home.tolist()}, "objective": "min_time",
-                 "duration": {"min": 0.2, "max": 10.0}, "constraints": {"interface": False}})
+                 "duration": {"min": 0.2, "max": 10.0}, "constraints": {"interface": False},
+                 "model": {"tau_dot_max": 1e4}})
     plan = planner.solve(req.problem, req.transcription)
     assert plan.status == "solved", plan.reason
+    tight = p.replace({"tau_max": p.tau_max * (1 - ms["limit"] - ms["torque"]),
+                       "alpha_dot_max": p.alpha_dot_max * (1 - ms["limit"] - ms["speed"])})
     path = np.linspace(p.q_home, p.q_retracted, 5)
-    rt = retime(path, interface=False)
+    rt = retime(path, params=tight, interface=False)
     assert rt.duration is not None
-    assert plan.horizons[0] <= rt.duration * 1.01
-    # Speed-limited: a leg runs at alpha_dot_max somewhere.
+    h = plan.horizons[0] / plan.solver.intervals[0]
+    assert plan.horizons[0] <= rt.duration * 1.01 + 2 * h
+    # Speed-limited: a leg runs at its tightened alpha_dot_max somewhere.
     ad = np.array(models.Model(p).functions["input_rates"].map(len(plan.t))(plan.x[:, :6].T, plan.x[:, 6:].T))
-    assert np.abs(ad).max() == pytest.approx(p.alpha_dot_max, rel=0.01)
+    assert np.abs(ad).max() == pytest.approx(tight.alpha_dot_max, rel=0.01)
 
 
 def test_toppra_retiming_respects_every_limit_and_is_time_optimal():
@@ -243,11 +255,11 @@ def test_default_sequence_reply():
 
 
 def test_reply_fields_and_samples():
-    reply = plan_request(dict(CAPTURE, reply={"fields": ["t", "tau"], "samples": 50}))
+    reply = plan_request(dict(CAPTURE, reply={"fields": ["t", "tau"], "samples": 120}))
     assert reply["status"] == "solved"
     assert "leaves out pose, velocity" in reply["verification"]["note"]  # cannot be re-checked alone
-    assert len(reply["t"]) == 50 and np.allclose(np.diff(reply["t"]), reply["horizon"] / 49)
-    assert np.asarray(reply["tau"]).shape == (50, 6)
+    assert len(reply["t"]) == 120 and np.allclose(np.diff(reply["t"]), reply["horizon"] / 119)
+    assert np.asarray(reply["tau"]).shape == (120, 6)
     assert "pose" not in reply and "alpha" not in reply
     for k in ("status", "id", "objective", "verification", "solver"):
         assert k in reply
