@@ -41,6 +41,7 @@ KNOWN: dict[str, frozenset[str]] = {
                                "payload_mass"}),
     "infeasibility": frozenset({"active_tolerance", "report"}),
     "objective": frozenset({"min_time_regularization"}),
+    "separation": frozenset({"rate_max", "push_stroke", "push", "stop"}),
 }
 
 

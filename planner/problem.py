@@ -20,12 +20,13 @@ from .errors import InvalidRequest
 
 __all__ = [
     "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "Transcription", "Phase", "Problem",
-    "settings", "x_min_coaxial", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
+    "settings", "x_min_coaxial", "x_max_coaxial", "separation_phases", "push_horizon", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
     "SETTINGS_FILE",
 ]
 
-KINDS = ("capture", "align", "retract", "sequence")
-PHASE_KINDS = ("capture", "align", "retract")
+KINDS = ("capture", "align", "retract", "separate", "sequence")
+# The kinds a sequence's ``phases`` names (separate plans two NLP phases: push, then stop).
+PHASE_KINDS = ("capture", "align", "retract", "separate")
 METHODS = ("hermite-simpson", "legendre-gauss-radau")
 # The request's limit switches (each enables the limits of planner.limits with that switch).
 CONSTRAINTS = ("torque", "torque_rate", "speed", "stroke", "cone", "singularity", "interface")
@@ -90,14 +91,25 @@ class Transcription:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Phase:
-    """One phase: ends at rest; its horizon within [duration_min, duration_max] [s];
-    its end pose within [end_lb, end_ub] (shape (6,); equal bounds fix a component)."""
+    """One phase: its horizon within [duration_min, duration_max] [s]; its end pose within
+    [end_lb, end_ub] (shape (6,); equal bounds fix a component); its end twist within
+    [end_velocity_lb, end_velocity_ub] (6,) [m/s, rad/s] (None: at rest, zero); its end is an
+    equilibrium of the twist rate (zero) either way.
+
+    payload : whether the payload is carried (False: the ring alone, e.g. after a release);
+    push_only : the latches are open, the ring can only push: axial interface load >= 0.
+    kind : capture, align, retract, or push and stop (the two phases of a separation).
+    """
 
     kind: str
     duration_min: float
     duration_max: float
     end_lb: tuple[float, ...]
     end_ub: tuple[float, ...]
+    end_velocity_lb: tuple[float, ...] | None = None
+    end_velocity_ub: tuple[float, ...] | None = None
+    payload: bool = True
+    push_only: bool = False
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -174,7 +186,7 @@ def phase_goal(kind: str, params: Params, goal: np.ndarray | None, last: bool) -
     inf = math.inf
     if goal is not None and last:
         return goal.copy(), goal.copy()
-    if kind == "capture":
+    if kind in ("capture", "push", "stop"):
         return np.full(6, -inf), np.full(6, inf)
     if kind == "align":
         lb = np.zeros(6)
@@ -222,12 +234,56 @@ def start_torque(kind: str, p: Params, pose, velocity, payload) -> np.ndarray | 
 
     * capture (its first phase): the torque the drives held before latching, the ring alone
       at rest at the start pose (its holding torque: zero in orbit);
-    * align, retract, a sequence not starting with a capture: from rest (zero start velocity),
+    * align, retract, separate, a sequence not starting with a capture: from rest (zero start velocity),
       the holding torque of the ring with its payload at the start pose; from a moving start the
       torque held is not known here: None (free).
     """
     if kind == "capture":
         return holding_torque(p, pose, np.zeros_like(np.asarray(payload, float)))
+    # separate: the vehicle latched and still at the start: from rest like align and retract.
     if np.any(np.asarray(velocity, float) != 0):
         return None
     return holding_torque(p, pose, payload)
+
+
+def x_max_coaxial(p: Params) -> float:
+    """Largest ring x on the coaxial line inside the stroke and the cone (bisection) [m]."""
+    a, b = p.base_points(), p.ring_points()
+
+    def ok(x: float) -> bool:
+        l = np.array([x, 0.0, 0.0]) + b - a
+        L = np.linalg.norm(l, axis=1)
+        return bool(np.all(L <= p.L_max) and np.all(np.arccos(np.clip(l[:, 0] / L, -1, 1)) <= p.cone))
+
+    lo, hi = p.h_0, p.L_max + p.h_0
+    for _ in range(60):  # 2^-60 of the bracket: round-off
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def separation_phases(p: Params, pose, speed: float, rate_max: float, spans: tuple[tuple[float, float], ...]
+                      ) -> tuple[Phase, Phase]:
+    """The two phases of a push-off from ``pose`` (6,): ``push`` (payload on, latches open: the
+    ring only pushes) ending at release, where the vehicle moves along the docking axis at
+    ``speed`` [m/s] with rates within ``rate_max`` [rad/s]; ``stop`` (the ring alone) ending at
+    rest. ``spans`` : ((min, max) of push, (min, max) of stop) [s]."""
+    inf = math.inf
+    free = np.full(6, -inf), np.full(6, inf)
+    vlb = (speed, -inf, -inf, -rate_max, -rate_max, -rate_max)
+    vub = (speed, inf, inf, rate_max, rate_max, rate_max)
+    push = Phase(kind="push", duration_min=spans[0][0], duration_max=spans[0][1], end_lb=tuple(free[0]),
+                 end_ub=tuple(free[1]), end_velocity_lb=vlb, end_velocity_ub=vub, push_only=True)
+    stop = Phase(kind="stop", duration_min=spans[1][0], duration_max=spans[1][1], end_lb=tuple(free[0]),
+                 end_ub=tuple(free[1]), payload=False)
+    return push, stop
+
+
+def push_horizon(p: Params, pose, speed: float, settings: Settings | None = None) -> float:
+    """Default push horizon [s]: constant acceleration to ``speed`` over ``separation.push_stroke``
+    of axial travel (within the stroke left), 2 d / speed, within the settings' push bounds."""
+    s = settings if settings is not None else default_settings()
+    sep = s["separation"]
+    d = min(sep["push_stroke"], max(x_max_coaxial(p) - float(pose[0]), 0.0) * s["guess"]["stroke_use"])
+    T = 2 * d / speed if speed > 0 and d > 0 else sep["push"]["max"]
+    return float(np.clip(T, sep["push"]["min"], sep["push"]["max"]))

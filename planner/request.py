@@ -24,7 +24,8 @@ from models import ParameterError, Params, default, payload_from_request
 
 from .errors import InvalidRequest
 from .plain import SCHEMA_FILE, check_plain, decode, join_path, limits
-from .problem import CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, settings, start_torque
+from .problem import (CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, push_horizon,
+                      separation_phases, settings, start_torque)
 
 __all__ = ["ARRAY_FIELDS", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema", "limits",
            "check_plain", "reply_floor"]  # limits and check_plain: of planner.plain, re-exported
@@ -144,7 +145,23 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         raise InvalidRequest(exc.reason, exc.name) from None
 
     kind = request["kind"]
-    kinds = _SEQUENCE if kind == "sequence" else (kind,)
+    if "phases" in request and kind != "sequence":
+        raise InvalidRequest(f"phases names the kinds of a sequence; a {kind} plan takes none", "phases")
+    kinds = tuple(request.get("phases", _SEQUENCE)) if kind == "sequence" else (kind,)
+    if "separate" in kinds[:-1]:
+        raise InvalidRequest("separate must be the last phase: after the push-off the vehicle is gone", "phases")
+    sep = request.get("separation")
+    if "separate" in kinds:
+        if sep is None:
+            raise InvalidRequest("required field 'separation' is missing (a separate plan needs separation.speed)",
+                                 "separation")
+        if not payload[0] > 0:
+            raise InvalidRequest("a separation pushes the vehicle off: give its payload (mass > 0)", "payload")
+    elif sep is not None:
+        raise InvalidRequest("separation applies to a separate plan (kind separate, or a sequence ending with it)",
+                             "separation")
+    # The NLP's phases: a separation is two, the push (payload on) and the stop (the ring alone).
+    nlp_kinds = tuple(x for k in kinds for x in (("push", "stop") if k == "separate" else (k,)))
     start = request["start"]
     pose = np.asarray(start["pose"], float)
     vel = np.asarray(start.get("velocity", [0.0] * 6), float)
@@ -157,34 +174,57 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
                                  f"convention's singularity)", field)
 
     defaults = settings()["duration"]
+    sep_defaults = settings()["separation"]
     dur = request.get("duration")
     total = None
-    if kind == "sequence" and isinstance(dur, list):
-        if len(dur) != len(kinds):
-            raise InvalidRequest(f"a sequence takes {len(kinds)} phase durations, got {len(dur)}", "duration")
+    n = len(nlp_kinds)
+    what = "a sequence" if kind == "sequence" else f"a {kind} plan"
+    if n > 1 and isinstance(dur, list):
+        if len(dur) != n:
+            raise InvalidRequest(f"{what} takes {n} phase durations, got {len(dur)}", "duration")
         spans = [_duration(f"duration[{i}]", d, None) for i, d in enumerate(dur)]
     elif isinstance(dur, list):
         if len(dur) != 1:
             raise InvalidRequest(f"a {kind} plan has one phase, got {len(dur)} durations", "duration")
         spans = [_duration("duration[0]", dur[0], None)]
-    elif kind == "sequence" and dur is not None:
+    elif n > 1 and dur is not None:
         total = _duration("duration", dur, None)
-        least = defaults["min_phase"] * len(kinds)
+        least = defaults["min_phase"] * n
         if total[1] < least:
-            raise InvalidRequest(f"a sequence's total duration of at most {total[1]:g} s is below the {least:g} s its "
-                                 f"{len(kinds)} phases need at least ({defaults['min_phase']:g} s each when only the "
+            raise InvalidRequest(f"{what}'s total duration of at most {total[1]:g} s is below the {least:g} s its "
+                                 f"{n} phases need at least ({defaults['min_phase']:g} s each when only the "
                                  f"total is given); ask for a total of at least {least:g} s, or give one duration "
                                  f"per phase", "duration")
-        spans = [(defaults["min_phase"], total[1])] * len(kinds)
+        spans = [(defaults["min_phase"], total[1])] * n
     else:
-        spans = [_duration("duration", dur, defaults[k]) for k in kinds]
-    if dur is None and kinds[0] == "capture":
+        spans = []
+        for i, k in enumerate(nlp_kinds):
+            if k == "push":
+                # From the pose the push starts at: the start, or the retracted pose after a retract.
+                at = pose if i == 0 else np.asarray(phase_goal(nlp_kinds[i - 1], p, None, last=False)[0])
+                at = at if np.all(np.isfinite(at)) else pose
+                T = push_horizon(p, at, float(sep["speed"]))
+                spans.append((T, T) if dur is None else _duration("duration", dur, None))
+            elif k == "stop":
+                spans.append(_duration("duration", None, sep_defaults["stop"]))
+            else:
+                spans.append(_duration("duration", dur, defaults[k]))
+    if dur is None and nlp_kinds[0] == "capture":
         T = capture_horizon(p, pose, vel)
         spans[0] = (T, T)
 
     phases = []
-    for i, k in enumerate(kinds):
-        lb, ub = phase_goal(k, p, goal, last=(i == len(kinds) - 1))
+    for i, k in enumerate(nlp_kinds):
+        if k == "stop":
+            continue  # made with its push
+        if k == "push":
+            rate_max = float(sep.get("rate_max", sep_defaults["rate_max"]))
+            push, stop = separation_phases(p, pose, float(sep["speed"]), rate_max, (spans[i], spans[i + 1]))
+            if goal is not None:  # the goal is where the ring comes to rest
+                stop = dataclasses.replace(stop, end_lb=tuple(goal), end_ub=tuple(goal))
+            phases.extend([push, stop])
+            continue
+        lb, ub = phase_goal(k, p, goal, last=(i == n - 1))
         phases.append(Phase(kind=k, duration_min=spans[i][0], duration_max=spans[i][1],
                             end_lb=tuple(lb), end_ub=tuple(ub)))
 

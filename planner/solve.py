@@ -20,14 +20,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from models import Model, Params
+from models import PAYLOAD_SIZE, Model, Params
 from models import kinematics as kin
 
 from . import limits as lim_
 from . import verify as ver
 from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
-from .problem import Problem, Transcription, capture_horizon, stop_time, x_min_coaxial
+from .problem import Problem, Transcription, capture_horizon, stop_time, x_max_coaxial, x_min_coaxial
 from .results import Plan, SolverStats
 from .transcription import CollocationNLP, Shape
 
@@ -76,6 +76,25 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             return (f"interface axial load: at rest the interface carries the payload's weight {weight:.0f} N, "
                     f"more than any orientation allows (axial_max {p.axial_max:.0f} N with lateral_max "
                     f"{p.lateral_max:.0f} N: at most {cap:.0f} N)")
+    push = [k for k, ph in enumerate(problem.phases) if ph.kind == "push"]
+    if push and "interface" in cons and m_p > 0:
+        # The push must bring the payload to the separation speed within the stroke left: its
+        # kinetic energy is at most axial_max times the axial travel left before the stops.
+        k = push[0]
+        ph = problem.phases[k]
+        speed = float(ph.end_velocity_lb[0])
+        x_start = problem.start_pose[0] if k == 0 else problem.phases[k - 1].end_lb[0]
+        if not math.isfinite(x_start):
+            x_start = problem.start_pose[0]
+        room = max(x_max_coaxial(p) - x_start, 0.0)
+        e_need = 0.5 * m_p * speed ** 2
+        e_avail = p.axial_max * (room + settings["precheck"]["axial_room_slack"])
+        if e_need > e_avail:
+            v_max = math.sqrt(2 * e_avail / m_p)
+            return (f"interface axial load: pushing the payload to {speed:.4f} m/s takes a kinetic energy of "
+                    f"{e_need:.1f} J, more than axial_max = {p.axial_max:.0f} N over the stroke left "
+                    f"({room:.3f} m) gives (at most {e_avail:.1f} J); the largest separation speed reachable "
+                    f"is below {v_max:.4f} m/s")
     if problem.phases[0].kind == "capture":
         v = np.asarray(problem.start_velocity)
         R = np.array(kin.rotation(ca.DM(problem.start_pose[3:6])))
@@ -174,21 +193,26 @@ class Planner:
             for i in range(len(fr)):
                 pts.extend(tl[i] + (tl[i + 1] - tl[i]) * L.taus[1:])
             pts = np.array(pts)
-            out = self._guess_fn["path"].map(len(pts))(q0, qdot0, qg, Ts, ca.DM(np.minimum(pts, Ts)).T)
-            X = np.array(out[0]).T
-            A = np.array(out[1]).T
-            A[pts > Ts] = 0.0
+            if ph.kind in ("push", "stop"):
+                X, A, qg, w_end = _separation_guess(ph, q0, w0, Tk, pts)
+            else:
+                out = self._guess_fn["path"].map(len(pts))(q0, qdot0, qg, Ts, ca.DM(np.minimum(pts, Ts)).T)
+                X = np.array(out[0]).T
+                A = np.array(out[1]).T
+                A[pts > Ts] = 0.0
+                w_end = np.zeros(6)
             if k > 0:
                 X, A = X[1:], A[1:]
             X_all.append(X)
             A_all.append(A)
-            q0, w0 = qg, np.zeros(6)
+            q0, w0 = qg, w_end
         X = np.vstack(X_all)
         A = np.vstack(A_all)
         model = self.model(p)
         n = len(X)
+        pl_phase = nlp.parameters(problem, frac)[0:PAYLOAD_SIZE * P].reshape(P, PAYLOAD_SIZE)
         U = np.array(model.functions["inverse_dynamics_pose"].map(n)(
-            X[:, 0:6].T, X[:, 6:12].T, A.T, np.zeros((6, n)), np.tile(np.asarray(problem.payload)[:, None], (1, n)))).T
+            X[:, 0:6].T, X[:, 6:12].T, A.T, np.zeros((6, n)), pl_phase[L.point_phase()].T)).T
         return L.pack(T, X, A, L.knot_controls(U))
 
     def _toppra_horizon(self, problem: Problem, q0: np.ndarray, ph) -> float | None:
@@ -271,7 +295,9 @@ class Planner:
                             reason=f"{_backend_label(nlp.backend_name)} stopped with {res.status} after {res.iterations} iterations")
             if out_of_time():
                 return _timeout(last, done())
-            checked = ver.verify(problem.params, t, X, U, np.asarray(problem.payload), problem.constraints, S)
+            pl_s, push_s = ver.phase_samples(np.asarray(problem.payload), [ph.payload for ph in problem.phases],
+                                             [ph.push_only for ph in problem.phases], L.point_phase())
+            checked = ver.verify(problem.params, t, X, U, pl_s, problem.constraints, S, push=push_s)
             v = checked.verification
             last = Plan(status="solved" if v.passed else "solver_failed", verification=v, solver=stats, **iterate)
             if v.passed:
@@ -386,6 +412,25 @@ def _refine(intervals: list[int], fracs: list[np.ndarray], bad: np.ndarray, fact
         out_n.append(len(nf))
         out_f.append(np.array(nf))
     return out_n, out_f
+
+
+def _separation_guess(ph, q0: np.ndarray, w0: np.ndarray, T: float, pts: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A push (from rest to the release speed along x) or a stop (from the release twist to
+    rest) at constant axial acceleration over T at local times pts: states (M, 12), twist
+    rates (M, 6), the end pose and end twist."""
+    v0 = float(w0[0])
+    v1 = float(ph.end_velocity_lb[0]) if ph.end_velocity_lb is not None else 0.0
+    acc = (v1 - v0) / T
+    X = np.zeros((len(pts), 12))
+    X[:, 0:6] = q0
+    X[:, 0] = q0[0] + v0 * pts + 0.5 * acc * pts ** 2
+    X[:, 6] = v0 + acc * pts
+    A = np.zeros((len(pts), 6))
+    A[:, 0] = acc
+    q_end = q0.copy()
+    q_end[0] = q0[0] + v0 * T + 0.5 * acc * T ** 2
+    return X, A, q_end, np.array([v1, 0, 0, 0, 0, 0], float)
 
 
 def _guess_function() -> dict[str, ca.Function]:

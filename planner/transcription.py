@@ -134,7 +134,7 @@ class CollocationNLP:
         self.layout = L = Layout(shape.intervals, taus, n_def, N_PATH, own_path,
                                  Scales.from_settings(settings["scaling"]), n_iv)
         Ni = L.n_int
-        self.np_ = PAYLOAD_SIZE + Ni + 2
+        self.np_ = PAYLOAD_SIZE * P + Ni + 2  # the payload of each phase, the mesh, the weights
 
         E, JE, HE, E0, JE0, HE0, GE = self._element_functions(params, hs, d, own_path)
         # The point limits at a start state under a torque (the twist rate from the forward
@@ -148,11 +148,13 @@ class CollocationNLP:
 
         V = ca.MX.sym("V", L.nv)
         Pv = ca.MX.sym("p", self.np_)
-        pl, frac, wts = Pv[0:PAYLOAD_SIZE], Pv[PAYLOAD_SIZE:PAYLOAD_SIZE + Ni], Pv[PAYLOAD_SIZE + Ni:]
+        npl = PAYLOAD_SIZE * P
+        PLP, frac, wts = ca.reshape(Pv[0:npl], PAYLOAD_SIZE, P), Pv[npl:npl + Ni], Pv[npl + Ni:]
+        pl = PLP[:, 0]  # the start point's: its phase's
         nz = idx.shape[0]
         Z = ca.reshape(V[idx.ravel(order="F").tolist()], nz, Ni)
         z0 = V[idx0.tolist()]
-        PL = ca.repmat(pl, 1, Ni)
+        PL = PLP[:, L.phase_of_interval.tolist()]  # each element's: its phase's
         W = ca.repmat(wts, 1, Ni)
         C, Fo, Jt = E.map(Ni, mapping)(Z, frac.T, PL, W)
         c0 = E0(z0, pl)
@@ -323,9 +325,13 @@ class CollocationNLP:
         Al = np.full((Np, 6), -inf)
         Au = np.full((Np, 6), inf)
         for k, e in enumerate(L.phase_end_points()):
-            Xl[e, :6], Xu[e, :6] = problem.phases[k].end_lb, problem.phases[k].end_ub
-            Xl[e, 6:], Xu[e, 6:] = 0.0, 0.0
-            Al[e], Au[e] = 0.0, 0.0  # at rest: an equilibrium
+            ph = problem.phases[k]
+            Xl[e, :6], Xu[e, :6] = ph.end_lb, ph.end_ub
+            Xl[e, 6:] = 0.0 if ph.end_velocity_lb is None else ph.end_velocity_lb
+            Xu[e, 6:] = 0.0 if ph.end_velocity_ub is None else ph.end_velocity_ub
+            # At rest an equilibrium; at a release the push has faded out (one twist rate there
+            # serves the phases on either side: the payload's dynamics are then the same).
+            Al[e], Au[e] = 0.0, 0.0
         # Keep the Euler angles inside the chart (pitch away from +-pi/2).
         pb = self.settings["nlp"]["pitch_bound"]
         Xl[:, 4] = np.maximum(Xl[:, 4], -pb)
@@ -346,10 +352,17 @@ class CollocationNLP:
         lbg, ubg = np.zeros(L.ng), np.zeros(L.ng)
         lt, ut = lim_.path_bounds(p, problem.constraints, ms)
         lh, uh = lim_.path_bounds(p, problem.constraints, None)
-        g0 = np.array(self._start_path(problem.x0, np.zeros(6) if tau0 is None else tau0, problem.payload)).ravel()
+        pl0 = self.parameters(problem, frac)[0:PAYLOAD_SIZE]  # the payload of the first phase
+        g0 = np.array(self._start_path(problem.x0, np.zeros(6) if tau0 is None else tau0, pl0)).ravel()
         rp = ramp[L.path_points]
         lbg[L.g_path_index] = relaxed(lt, lh, g0 < lt, rp)
         ubg[L.g_path_index] = relaxed(ut, uh, g0 > ut, rp)
+        # Latches open: the ring can only push (axial interface load >= 0) in push-only phases.
+        ax = lim_.path_layout()["axial"].start
+        push = np.array([problem.phases[k].push_only for k in L.point_phase()[L.path_points]])
+        if push.any():
+            rows = L.g_path_index[push, ax]
+            lbg[rows] = np.maximum(lbg[rows], 0.0)
         il, iu = lim_.interval_bounds(p, problem.constraints, ms)
         lbg[L.g_interval_index], ubg[L.g_interval_index] = il, iu
         if problem.total_duration is None:
@@ -359,8 +372,11 @@ class CollocationNLP:
         return lbx, ubx, lbg, ubg
 
     def parameters(self, problem: Problem, frac: np.ndarray) -> np.ndarray:
-        """The NLP parameter vector: payload, mesh fractions, objective weights (scaled)."""
-        return np.concatenate([problem.payload, frac, [problem.weight_torque, problem.weight_time]])
+        """The NLP parameter vector: the payload of each phase (zero where it is not carried),
+        mesh fractions, objective weights."""
+        pl = np.asarray(problem.payload, float)
+        per_phase = [pl if ph.payload else np.zeros_like(pl) for ph in problem.phases]
+        return np.concatenate([*per_phase, frac, [problem.weight_torque, problem.weight_time]])
 
     # -- solve --------------------------------------------------------------------------
     def solve(self, problem: Problem, frac: np.ndarray, guess: np.ndarray, *, deadline: float = math.inf,

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -30,7 +30,7 @@ from .limits import check as check_limits
 from .results import Verification
 
 __all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
-           "torque_rates"]
+           "torque_rates", "phase_samples"]
 
 
 class Simulator:
@@ -67,9 +67,11 @@ class Simulator:
         Returns the states at the samples (N, 12), and the states, torques and times at the
         sub-sample check points (M, 12), (M, 6), (M,). With ``restart`` (N, 12), every
         segment starts from restart[k] instead of where the previous one ended (segment-wise
-        re-simulation, for dynamics that are unstable in open loop).
+        re-simulation, for dynamics that are unstable in open loop). ``payload`` : (10,), or
+        (N, 10) per sample, the segment from t[k] to t[k + 1] carrying payload[k + 1] (that of
+        the phase it belongs to: a release drops the payload after its sample).
         """
-        N = len(t)
+        per = _per_sample(payload, N := len(t))
         X = np.empty((N, 12))
         X[0] = x0
         sub_x, sub_u, sub_t = [], [], []
@@ -81,7 +83,7 @@ class Simulator:
             h = float(t[k + 1] - t[k])
             if h <= 0:
                 raise ValueError(f"sample times must increase (t[{k}] = {t[k]}, t[{k + 1}] = {t[k + 1]})")
-            pvec = np.concatenate([tau[k], tau[k + 1], [h], payload])
+            pvec = np.concatenate([tau[k], tau[k + 1], [h], per[k + 1]])
             out = np.array(self.integrator(x0=x, p=pvec)["xf"])  # (12, n_sub)
             sub_x.append(out.T)
             sub_u.append(tau[k][None, :] + fr[:, None] * (tau[k + 1] - tau[k])[None, :])
@@ -89,6 +91,12 @@ class Simulator:
             x = out[:, -1]
             X[k + 1] = x
         return X, np.vstack(sub_x), np.vstack(sub_u), np.concatenate(sub_t)
+
+
+def _per_sample(payload: np.ndarray, n: int) -> np.ndarray:
+    """A payload (10,) or per-sample payloads (n, 10) as (n, 10)."""
+    pl = np.asarray(payload, float)
+    return np.tile(pl, (n, 1)) if pl.ndim == 1 else pl
 
 
 @functools.lru_cache(maxsize=8)
@@ -170,15 +178,16 @@ def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarr
 
 def _interface_loads(sim: "Simulator", X: np.ndarray, U: np.ndarray, payload: np.ndarray) -> np.ndarray:
     M = len(X)
-    A = np.array(sim.accel.map(M)(X.T, U.T, np.tile(payload[:, None], (1, M)))).T
+    A = np.array(sim.accel.map(M)(X.T, U.T, _per_sample(payload, M).T)).T
     return interface_from_accel(sim.model, X, A, payload)
 
 
 def interface_from_accel(model: Model, X: np.ndarray, A: np.ndarray, payload: np.ndarray) -> np.ndarray:
-    """(axial, lateral, bending, torsion) [N, N, N m, N m] from states X (M, 12) and twist rates A (M, 6)."""
+    """(axial, lateral, bending, torsion) [N, N, N m, N m] from states X (M, 12) and twist rates
+    A (M, 6), for a payload (10,) or one per state (M, 10)."""
     F = model.functions["interface_load"]
     M = len(X)
-    f, m = F.map(M)(X[:, 0:6].T, X[:, 6:12].T, A.T, np.tile(payload[:, None], (1, M)))
+    f, m = F.map(M)(X[:, 0:6].T, X[:, 6:12].T, A.T, _per_sample(payload, M).T)
     f, m = np.array(f).T, np.array(m).T
     return np.stack([f[:, 0], np.hypot(f[:, 1], f[:, 2]), np.hypot(m[:, 1], m[:, 2]), m[:, 0]], axis=1)
 
@@ -211,12 +220,19 @@ class Verified:
 
 
 def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
-           enabled: frozenset[str] | None = None, settings: Settings | None = None) -> Verified:
+           enabled: frozenset[str] | None = None, settings: Settings | None = None,
+           push: np.ndarray | None = None) -> Verified:
     """Re-simulate a plan (times t (N,), states X (N, 12), torques U (N, 6) linear between the
-    samples) and check every enabled limit on the re-simulated motion."""
+    samples) and check every enabled limit on the re-simulated motion.
+
+    payload : (10,), or (N, 10) per sample (see :meth:`Simulator.simulate`: a separation's
+    payload is carried up to its release sample). push : (N,) bool, the samples (and the
+    segments ending at them) where the latches are open and the ring can only push: their
+    axial interface load must be >= 0 (the ``push`` check, relative to axial_max)."""
     settings = settings if settings is not None else default_settings()
     vs = settings["verification"]
     sim = _simulator(params, settings)
+    payload = _per_sample(payload, len(t))
     Xs, sub_x, sub_u, sub_t = sim.simulate(t, U, X[0], payload)
     err = open_loop = state_errors(sim.model, X, Xs)
     mode = "open-loop"
@@ -229,8 +245,17 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
         mode = "segments"
         Xs, sub_x, sub_u, sub_t = sim.simulate(t, U, X[0], payload, restart=X)
         err = state_errors(sim.model, X, Xs)
-    lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), payload, enabled,
+    n_sub = sim.n_sub
+    rows_pl = np.vstack([payload, np.repeat(payload[1:], n_sub, axis=0)])  # the samples, then each segment's points
+    lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), rows_pl, enabled,
                        np.concatenate([t, sub_t]), settings)
+    if push is not None and np.any(push) and (enabled is None or "interface" in enabled):
+        mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
+        Xr, Ur, tr = np.vstack([Xs, sub_x])[mask], np.vstack([U, sub_u])[mask], np.concatenate([t, sub_t])[mask]
+        axial = _interface_loads(sim, Xr, Ur, rows_pl[mask])[:, 0]
+        k = int(np.argmin(axial))
+        lim["violations"]["push"] = float(max(0.0, -axial[k] / params.axial_max))
+        lim["worst"]["push"] = {"value": float(axial[k]), "limit": 0.0, "leg": None, "t": float(tr[k])}
     maxviol = max(lim["violations"].values(), default=0.0)
     passed = (err["max_pose_error"] <= vs["pose_tolerance"] and err["max_angle_error"] <= vs["angle_tolerance"]
               and maxviol <= vs["limit_tolerance"])
@@ -241,6 +266,21 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
                      worst=lim["worst"], tolerances={"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"],
                                                      "limit": vs["limit_tolerance"]}, passed=bool(passed))
     return Verified(v, np.maximum(pose_err, ang_err), Xs)
+
+
+def phase_samples(payload: np.ndarray, carried: Sequence[bool], push_only: Sequence[bool], phase: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample, from the phase index of each sample (N,) (a boundary sample belongs to the
+    phase it ends): the payload carried (N, 10) (zero in phases that do not carry it, e.g. a
+    separation's stop) and whether the ring can only push there (N,) bool."""
+    ph = np.asarray(phase, int)
+    pl = np.asarray(payload, float)
+    on = np.asarray(carried, bool)[ph]
+    return np.where(on[:, None], pl[None, :], 0.0), np.asarray(push_only, bool)[ph]
+
+
+# The phases of a reply that change what the ring carries: (carries the payload, can only push).
+_REPLY_PHASES = {"push": (True, True), "stop": (False, False)}
 
 
 def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = None,
@@ -273,4 +313,15 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
     X = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
     if not (t.ndim == 1 and U.shape == (len(t), 6) and X.shape == (len(t), 12)):
         raise ValueError(f"reply arrays disagree in shape: t {t.shape}, tau {U.shape}, pose+velocity {X.shape}")
-    return verify(p, t, X, U, payload, enabled).verification.to_dict()
+    # A separation's phases: the payload is carried up to the release, the ring only pushes.
+    kinds = [ph.get("kind") for ph in reply.get("phases") or () if isinstance(ph, Mapping)]
+    push = None
+    if any(k in _REPLY_PHASES for k in kinds):
+        if "phase" in reply:
+            phase = np.asarray(reply["phase"], int)
+        else:  # from the phase times: a boundary sample belongs to the phase it ends
+            ends = np.array([float(ph["t_end"]) for ph in reply["phases"]])
+            phase = np.minimum(np.searchsorted(ends, t, side="left"), len(ends) - 1)
+        flags = [_REPLY_PHASES.get(k, (True, False)) for k in kinds]
+        payload, push = phase_samples(payload, [f[0] for f in flags], [f[1] for f in flags], phase)
+    return verify(p, t, X, U, payload, enabled, push=push).verification.to_dict()
