@@ -60,6 +60,13 @@ def _phases(ax, reply: Mapping[str, Any], label: bool = False) -> None:
         if label and isinstance(t0, (int, float)) and isinstance(t1, (int, float)):
             ax.text(0.5 * (t0 + t1), 1.0, str(p.get("kind", "")), transform=ax.get_xaxis_transform(),
                     ha="center", va="bottom", fontsize="small", color="0.35")
+    rel = reply.get("release")
+    if isinstance(rel, Mapping) and isinstance(rel.get("t"), (int, float)) and not isinstance(rel.get("t"), bool):
+        # The separation's release: the vehicle leaves the ring here.
+        ax.axvline(float(rel["t"]), color="tab:red", linewidth=1.0, linestyle="--")
+        if label:
+            ax.text(float(rel["t"]), 0.92, " release", transform=ax.get_xaxis_transform(), ha="left", va="top",
+                    fontsize="small", color="tab:red")
 
 
 def _save(fig, path: str | os.PathLike) -> Path:

@@ -94,6 +94,12 @@ def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
         ph = ", ".join(f"{p.get('kind')} {_num(p.get('t_start')) or 0:.2f}-{_num(p.get('t_end')) or 0:.2f} s"
                        for p in phases if isinstance(p, Mapping))
         lines.append(f"horizon       {horizon:.3f} s" + (f"   {kind}" if kind else "") + (f": {ph}" if ph else ""))
+    rel = reply.get("release") if isinstance(reply.get("release"), Mapping) else None
+    if rel is not None and _num(rel.get("t")) is not None and isinstance(rel.get("velocity"), list) \
+            and len(rel["velocity"]) == 6 and all(_num(v) is not None for v in rel["velocity"]):
+        v = [float(x) for x in rel["velocity"]]
+        lines.append(f"release       t {rel['t']:.3f} s: v ({v[0]:.4f}, {v[1]:.2e}, {v[2]:.2e}) m/s, "
+                     f"omega ({v[3]:.2e}, {v[4]:.2e}, {v[5]:.2e}) rad/s")
     limits = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
     peaks = reply_peaks(reply)
     if peaks["tau"] is not None:

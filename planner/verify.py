@@ -30,7 +30,7 @@ from .limits import check as check_limits
 from .results import Verification
 
 __all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
-           "torque_rates", "phase_samples"]
+           "torque_rates", "phase_samples", "problem_samples", "release"]
 
 
 class Simulator:
@@ -277,6 +277,24 @@ def phase_samples(payload: np.ndarray, carried: Sequence[bool], push_only: Seque
     pl = np.asarray(payload, float)
     on = np.asarray(carried, bool)[ph]
     return np.where(on[:, None], pl[None, :], 0.0), np.asarray(push_only, bool)[ph]
+
+
+def problem_samples(problem, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`phase_samples` of a :class:`~planner.problem.Problem`'s phases at samples whose phase
+    index is ``phase`` (N,): payloads (N, 10) and push-only flags (N,)."""
+    return phase_samples(np.asarray(problem.payload), [ph.payload for ph in problem.phases],
+                         [ph.push_only for ph in problem.phases], phase)
+
+
+def release(problem, t: np.ndarray, x: np.ndarray, phase: np.ndarray) -> dict[str, Any] | None:
+    """The reply's ``release`` of a separation: {"t" [s], "velocity" (v, omega) in B of the
+    vehicle as it leaves (6,)} at the end of its push phase (the last sample of that phase; the
+    vehicle moves with the ring there), or None when the plan has no push."""
+    push = [k for k, ph in enumerate(problem.phases) if ph.kind == "push"]
+    if not push:
+        return None
+    k = int(np.flatnonzero(np.asarray(phase) == push[0])[-1])
+    return {"t": float(t[k]), "velocity": [float(v) for v in np.asarray(x)[k, 6:12]]}
 
 
 # The phases of a reply that change what the ring carries: (carries the payload, can only push).
