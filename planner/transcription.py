@@ -357,7 +357,8 @@ class CollocationNLP:
         rp = ramp[L.path_points]
         lbg[L.g_path_index] = relaxed(lt, lh, g0 < lt, rp)
         ubg[L.g_path_index] = relaxed(ut, uh, g0 > ut, rp)
-        # Latches open: the ring can only push (axial interface load >= 0) in push-only phases.
+        # Latches open: the ring can only push (axial interface load >= 0) in push-only phases
+        # (physics, not a limit: imposed whatever the request's switches).
         ax = lim_.path_layout()["axial"].start
         push = np.array([problem.phases[k].push_only for k in L.point_phase()[L.path_points]])
         if push.any():

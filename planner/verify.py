@@ -249,7 +249,7 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
     rows_pl = np.vstack([payload, np.repeat(payload[1:], n_sub, axis=0)])  # the samples, then each segment's points
     lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), rows_pl, enabled,
                        np.concatenate([t, sub_t]), settings)
-    if push is not None and np.any(push) and (enabled is None or "interface" in enabled):
+    if push is not None and np.any(push):  # open latches: physics, checked whatever the switches
         mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
         Xr, Ur, tr = np.vstack([Xs, sub_x])[mask], np.vstack([U, sub_u])[mask], np.concatenate([t, sub_t])[mask]
         axial = _interface_loads(sim, Xr, Ur, rows_pl[mask])[:, 0]

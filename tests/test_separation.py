@@ -168,3 +168,14 @@ def test_separation_requests_are_refused_naming_the_field(request_, field):
     with pytest.raises(InvalidRequest) as exc:
         parse(request_)
     assert exc.value.field == field
+
+
+def test_the_push_never_pulls_even_with_the_interface_limits_off():
+    """Open latches are physics, not a limit to switch off: with constraints.interface false
+    the push still keeps the axial load >= 0 and the verification still checks it."""
+    req = parse(dict(EXAMPLE, constraints={"interface": False}))
+    plan = Planner().solve(req.problem, req.transcription)
+    assert plan.status == "solved", plan.reason
+    assert "axial" not in plan.verification.limit_violations
+    assert plan.verification.limit_violations["push"] == 0.0
+    assert plan.verification.worst["push"]["value"] >= -1e-3 * P.axial_max
