@@ -17,6 +17,7 @@ import models
 import reference as ref
 from plant import Plant
 from planner import check_reply, plan_request
+from planner.config import default_settings
 from problems import envelope_cases, outside_cases
 
 PARAMS = models.default()
@@ -90,6 +91,12 @@ def test_envelope_case_is_solved_and_verified(request_):
     assert peaks["lateral"] <= p.lateral_max * 1.02
     assert peaks["bending"] <= p.bending_max * 1.02
     assert peaks["torsion"] <= p.torsion_max * 1.02
+    # The loop back-offs hold too: the torque (linear between its knots) exactly, the stroke
+    # within the interpolation margin the NLP allows between its nodes.
+    ms = default_settings()["margins"]
+    assert peaks["tau"] <= p.tau_max * (1 - ms["limit"] - ms["torque"]) * (1 + 1e-6)
+    span = ms["limit"] * (p.L_max - p.L_min)
+    assert peaks["L_min"] >= p.L_min + ms["stroke"] and peaks["L_max"] <= p.L_max - ms["stroke"] + span
     # The reply's own interface loads agree with the reference's (same 2 % + 1 N allowance).
     mine = np.abs(np.asarray(reply["interface_load"]))
     scale = np.array([p.axial_max, p.lateral_max, p.bending_max, p.torsion_max])
