@@ -29,7 +29,8 @@ KNOWN: dict[str, frozenset[str]] = {
     "verification": frozenset({"pose_tolerance", "angle_tolerance", "limit_tolerance", "integrator_reltol",
                                "integrator_abstol", "check_points_per_interval", "max_refinements",
                                "refine_factor"}),
-    "margins": frozenset({"limit"}),
+    "margins": frozenset({"limit", "torque", "torque_rate", "speed", "stroke", "cone", "singularity", "interface",
+                          "recovery_time"}),
     "request": frozenset({"max_bytes"}),
     "precheck": frozenset({"axial_room_slack"}),
     "guess": frozenset({"stroke_use", "toppra_waypoints", "toppra_slack"}),
@@ -40,6 +41,7 @@ KNOWN: dict[str, frozenset[str]] = {
                                "payload_mass"}),
     "infeasibility": frozenset({"active_tolerance", "report"}),
     "objective": frozenset({"min_time_regularization"}),
+    "separation": frozenset({"rate_max", "push_stroke", "push", "stop"}),
 }
 
 

@@ -20,14 +20,16 @@ from .errors import InvalidRequest
 
 __all__ = [
     "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "Transcription", "Phase", "Problem",
-    "settings", "x_min_coaxial", "stop_time", "capture_horizon", "phase_goal", "SETTINGS_FILE",
+    "settings", "x_min_coaxial", "x_max_coaxial", "separation_phases", "push_horizon", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
+    "SETTINGS_FILE",
 ]
 
-KINDS = ("capture", "align", "retract", "sequence")
-PHASE_KINDS = ("capture", "align", "retract")
+KINDS = ("capture", "align", "retract", "separate", "sequence")
+# The kinds a sequence's ``phases`` names (separate plans two NLP phases: push, then stop).
+PHASE_KINDS = ("capture", "align", "retract", "separate")
 METHODS = ("hermite-simpson", "legendre-gauss-radau")
 # The request's limit switches (each enables the limits of planner.limits with that switch).
-CONSTRAINTS = ("torque", "speed", "stroke", "cone", "singularity", "interface")
+CONSTRAINTS = ("torque", "torque_rate", "speed", "stroke", "cone", "singularity", "interface")
 
 
 def settings() -> Settings:
@@ -89,14 +91,25 @@ class Transcription:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Phase:
-    """One phase: ends at rest; its horizon within [duration_min, duration_max] [s];
-    its end pose within [end_lb, end_ub] (shape (6,); equal bounds fix a component)."""
+    """One phase: its horizon within [duration_min, duration_max] [s]; its end pose within
+    [end_lb, end_ub] (shape (6,); equal bounds fix a component); its end twist within
+    [end_velocity_lb, end_velocity_ub] (6,) [m/s, rad/s] (None: at rest, zero); its end is an
+    equilibrium of the twist rate (zero) either way.
+
+    payload : whether the payload is carried (False: the ring alone, e.g. after a release);
+    push_only : the latches are open, the ring can only push: axial interface load >= 0.
+    kind : capture, align, retract, or push and stop (the two phases of a separation).
+    """
 
     kind: str
     duration_min: float
     duration_max: float
     end_lb: tuple[float, ...]
     end_ub: tuple[float, ...]
+    end_velocity_lb: tuple[float, ...] | None = None
+    end_velocity_ub: tuple[float, ...] | None = None
+    payload: bool = True
+    push_only: bool = False
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -106,7 +119,10 @@ class Problem:
     start_pose (6,) [m, rad]; start_velocity (6,) = (v, omega) in B [m/s, rad/s];
     payload (10,) (see models.dynamics.payload_vector); objective weights on the integral of
     tau^T tau [1/(N^2 m^2 s)] and on the horizon [1/s]; ``constraints`` the enabled limits;
-    ``total_duration`` an optional (min, max) on the sum of the phase horizons [s].
+    ``total_duration`` an optional (min, max) on the sum of the phase horizons [s];
+    ``start_torque`` (6,) [N m] the torque the drives hold at t = 0 (the first knot's torque is
+    fixed to it, so that the plan continues it without a step), or None: free (see
+    :func:`start_torque` for the rule a request follows).
     """
 
     kind: str
@@ -119,6 +135,7 @@ class Problem:
     weight_time: float = 0.0
     constraints: frozenset[str] = frozenset(CONSTRAINTS)
     total_duration: tuple[float, float] | None = None
+    start_torque: tuple[float, ...] | None = None
 
     @property
     def x0(self) -> np.ndarray:
@@ -169,7 +186,7 @@ def phase_goal(kind: str, params: Params, goal: np.ndarray | None, last: bool) -
     inf = math.inf
     if goal is not None and last:
         return goal.copy(), goal.copy()
-    if kind == "capture":
+    if kind in ("capture", "push", "stop"):
         return np.full(6, -inf), np.full(6, inf)
     if kind == "align":
         lb = np.zeros(6)
@@ -178,3 +195,95 @@ def phase_goal(kind: str, params: Params, goal: np.ndarray | None, last: bool) -
         return lb, ub
     q = params.q_retracted
     return q.copy(), q.copy()
+
+
+def _rotation(angles) -> np.ndarray:
+    """R_BR = Rz(phi) Ry(theta) Rx(psi) (models/MODEL.md), numpy, (3, 3)."""
+    psi, theta, phi = (float(a) for a in angles)
+    cx, sx, cy, sy, cz, sz = math.cos(psi), math.sin(psi), math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
+    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def holding_torque(p: Params, pose, payload) -> np.ndarray:
+    """The torques (6,) [N m] that hold the ring (with ``payload``, the 10-vector) still at
+    ``pose`` (6,): zero twist and twist rate, so the legs carry the weight alone,
+    A^T tau / lambda = -(m g, (R c) x m g) (models/MODEL.md, Dynamics). Zero in orbit."""
+    pose = np.asarray(pose, float)
+    pl = np.asarray(payload, float)
+    g = np.asarray(p.g, float)
+    if not np.any(g):
+        return np.zeros(6)
+    R = _rotation(pose[3:6])
+    Rb = p.ring_points() @ R.T  # (6, 3): R b_i
+    l = pose[0:3] + Rb - p.base_points()
+    u = l / np.linalg.norm(l, axis=1, keepdims=True)
+    A = np.hstack([u, np.cross(Rb, u)])
+    m = p.m_r + pl[0]
+    rc = R @ (pl[0] * pl[1:4] / m)
+    G = np.concatenate([m * g, np.cross(rc, m * g)])
+    return p.lam * np.linalg.solve(A.T, -G)
+
+
+def start_torque(kind: str, p: Params, pose, velocity, payload) -> np.ndarray | None:
+    """The torque a plan of ``kind`` starts from (the :attr:`Problem.start_torque` rule), (6,) [N m].
+
+    The drives hold their torque through t = 0, so that no plan starts with a step:
+
+    * capture (its first phase): the torque the drives held before latching, the ring alone
+      at rest at the start pose (its holding torque: zero in orbit);
+    * align, retract, separate, a sequence not starting with a capture: from rest (zero start velocity),
+      the holding torque of the ring with its payload at the start pose; from a moving start the
+      torque held is not known here: None (free).
+    """
+    if kind == "capture":
+        return holding_torque(p, pose, np.zeros_like(np.asarray(payload, float)))
+    # separate: the vehicle latched and still at the start: from rest like align and retract.
+    if np.any(np.asarray(velocity, float) != 0):
+        return None
+    return holding_torque(p, pose, payload)
+
+
+def x_max_coaxial(p: Params) -> float:
+    """Largest ring x on the coaxial line inside the stroke and the cone (bisection) [m]."""
+    a, b = p.base_points(), p.ring_points()
+
+    def ok(x: float) -> bool:
+        l = np.array([x, 0.0, 0.0]) + b - a
+        L = np.linalg.norm(l, axis=1)
+        return bool(np.all(L <= p.L_max) and np.all(np.arccos(np.clip(l[:, 0] / L, -1, 1)) <= p.cone))
+
+    lo, hi = p.h_0, p.L_max + p.h_0
+    for _ in range(60):  # 2^-60 of the bracket: round-off
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def separation_phases(p: Params, pose, speed: float, rate_max: float, spans: tuple[tuple[float, float], ...]
+                      ) -> tuple[Phase, Phase]:
+    """The two phases of a push-off from ``pose`` (6,): ``push`` (payload on, latches open: the
+    ring only pushes) ending at release, where the vehicle moves along the docking axis at
+    ``speed`` [m/s] with rates within ``rate_max`` [rad/s]; ``stop`` (the ring alone) ending at
+    rest. ``spans`` : ((min, max) of push, (min, max) of stop) [s]."""
+    inf = math.inf
+    free = np.full(6, -inf), np.full(6, inf)
+    vlb = (speed, -inf, -inf, -rate_max, -rate_max, -rate_max)
+    vub = (speed, inf, inf, rate_max, rate_max, rate_max)
+    push = Phase(kind="push", duration_min=spans[0][0], duration_max=spans[0][1], end_lb=tuple(free[0]),
+                 end_ub=tuple(free[1]), end_velocity_lb=vlb, end_velocity_ub=vub, push_only=True)
+    stop = Phase(kind="stop", duration_min=spans[1][0], duration_max=spans[1][1], end_lb=tuple(free[0]),
+                 end_ub=tuple(free[1]), payload=False)
+    return push, stop
+
+
+def push_horizon(p: Params, pose, speed: float, settings: Settings | None = None) -> float:
+    """Default push horizon [s]: constant acceleration to ``speed`` over ``separation.push_stroke``
+    of axial travel (within the stroke left), 2 d / speed, within the settings' push bounds."""
+    s = settings if settings is not None else default_settings()
+    sep = s["separation"]
+    d = min(sep["push_stroke"], max(x_max_coaxial(p) - float(pose[0]), 0.0) * s["guess"]["stroke_use"])
+    T = 2 * d / speed if speed > 0 and d > 0 else sep["push"]["max"]
+    return float(np.clip(T, sep["push"]["min"], sep["push"]["max"]))

@@ -15,7 +15,9 @@ import pytest
 
 import models
 import reference as ref
+from plant import Plant
 from planner import check_reply, plan_request
+from planner.config import default_settings
 from problems import envelope_cases, outside_cases
 
 PARAMS = models.default()
@@ -37,7 +39,6 @@ def test_the_suite_spans_the_envelope():
 
 def _independent_limits(reply: dict, request: dict) -> dict[str, float]:
     """Peak of each limited quantity over the reply's samples, from the numpy reference."""
-    t = np.asarray(reply["t"])
     pose, vel, tau = (np.asarray(reply[k]) for k in ("pose", "velocity", "tau"))
     payload = ref.payload_from_vector(models.payload_from_request(request.get("payload")))
     L = np.array([ref.leg_lengths(MECH, q) for q in pose])
@@ -47,8 +48,11 @@ def _independent_limits(reply: dict, request: dict) -> dict[str, float]:
     base_angle = np.arccos(np.clip(u[:, :, 0], -1, 1))
     ring_angle = np.arccos(np.clip(np.einsum("nij,nj->ni", u, x_ring), -1, 1))
     ad = np.array([ref.leg_matrix(MECH, q) @ w / MECH.lam for q, w in zip(pose, vel)])
-    # Twist rates by central differences of the sampled twist (second order in the spacing).
-    wdot = np.gradient(vel, t, axis=0, edge_order=2)
+    # Twist rates from the reference Newton-Euler solved for them under the reply's torques at
+    # the sampled states (the independent plant's dynamics; exact, where finite differences of
+    # the twist smear the corners the torque-rate limit puts into the acceleration).
+    plant = Plant(MECH, payload)
+    wdot = np.array([plant.accel(np.concatenate([q, w]), u) for q, w, u in zip(pose, vel, tau)])
     loads = []
     for q, w, wd in zip(pose, vel, wdot):
         F, M = ref.interface_load(MECH, q, w, wd, payload)
@@ -75,8 +79,8 @@ def test_envelope_case_is_solved_and_verified(request_):
     assert check["passed"], check
     assert check["max_state_error"] == pytest.approx(v["max_state_error"], rel=1e-6, abs=1e-9)
     # Limits recomputed from the samples with the numpy reference. The NLP keeps a 0.2 %
-    # margin; the finite-difference twist rates used for the loads are good to about 1 %
-    # (the samples are ~0.1 s apart), hence the 2 % allowance on the loads alone.
+    # margin and its back-offs; the loads keep the 2 % allowance they had with twist rates by
+    # finite differences (now exact: the reference dynamics under the reply's torques).
     peaks = _independent_limits(reply, request_)
     p = PARAMS
     assert peaks["tau"] <= p.tau_max
@@ -87,6 +91,12 @@ def test_envelope_case_is_solved_and_verified(request_):
     assert peaks["lateral"] <= p.lateral_max * 1.02
     assert peaks["bending"] <= p.bending_max * 1.02
     assert peaks["torsion"] <= p.torsion_max * 1.02
+    # The loop back-offs hold too: the torque (linear between its knots) exactly, the stroke
+    # within the interpolation margin the NLP allows between its nodes.
+    ms = default_settings()["margins"]
+    assert peaks["tau"] <= p.tau_max * (1 - ms["limit"] - ms["torque"]) * (1 + 1e-6)
+    span = ms["limit"] * (p.L_max - p.L_min)
+    assert peaks["L_min"] >= p.L_min + ms["stroke"] and peaks["L_max"] <= p.L_max - ms["stroke"] + span
     # The reply's own interface loads agree with the reference's (same 2 % + 1 N allowance).
     mine = np.abs(np.asarray(reply["interface_load"]))
     scale = np.array([p.axial_max, p.lateral_max, p.bending_max, p.torsion_max])
