@@ -5,6 +5,12 @@ and timeouts are all replies; its clock starts when it is called. The process ke
 :class:`~planner.solve.Planner` (:func:`shared_planner`), so problems of the same shape reuse their
 built NLP. The reply is built here, at the edge, from the typed :class:`~planner.results.Plan`
 (:func:`reply_from_plan`); :func:`solve_request` is the Python API (parsed request -> Plan).
+
+Every solved plan is filed in a plan store (:mod:`planner.store`; the process's own unless
+one is given) under the reply's ``plan_id``; a request's ``continue`` names one, and the solve
+starts from its remainder (:class:`~planner.solve.Resume`), or cold when the store does not
+hold it (``solver.warm_start`` says which). ``gain`` (:mod:`planner.feedback`) is computed
+only when ``reply.fields`` asks for it.
 """
 from __future__ import annotations
 
@@ -19,17 +25,19 @@ import numpy as np
 
 from models import Params, default
 
+from . import feedback as fb
 from . import limits as lim_
 from . import verify as ver
 from .config import default_settings
 from .errors import PlannerError, SolverFailed, Timeout, error_reply
 from .problem import CONSTRAINTS, KINDS, METHODS, Problem
-from .request import ARRAY_FIELDS, Request, loads, parse
+from .request import ARRAY_FIELDS, GAIN_FIELD, REPLY_FIELDS, Request, loads, parse
 from .results import Plan, Verification
-from .solve import Planner
+from .solve import Planner, Resume
+from .store import Store, StoredPlan, shared_store
 
 __all__ = ["plan_request", "solve_request", "reply_from_plan", "reply_arrays", "info", "shared_planner",
-           "payload_object", "version", "CHECK_FIELDS", "plan"]
+           "payload_object", "version", "CHECK_FIELDS", "plan", "resume_of", "store_plan"]
 
 log = logging.getLogger(__name__)
 
@@ -61,14 +69,44 @@ def _deadline(start: float, *budgets: float | None) -> float:
 
 
 def solve_request(req: Request, *, timeout: float | None = None, start: float | None = None,
-                  planner: Planner | None = None) -> Plan:
+                  planner: Planner | None = None, resume: Resume | None = None) -> Plan:
     """Solve a parsed request (Python API); returns the :class:`Plan` whatever its status.
 
-    timeout [s] (and the request's own) count from ``start`` (time.monotonic(), default now).
+    timeout [s] (and the request's own) count from ``start`` (time.monotonic(), default now);
+    resume : warm start from an earlier plan (:func:`resume_of`).
     """
     t0 = time.monotonic() if start is None else start
     pl = planner if planner is not None else shared_planner()
-    return pl.solve(req.problem, req.transcription, deadline=_deadline(t0, timeout, req.timeout))
+    return pl.solve(req.problem, req.transcription, deadline=_deadline(t0, timeout, req.timeout), resume=resume)
+
+
+def resume_of(req: Request, store: Store) -> tuple[Resume | None, str | None]:
+    """The warm start of a request's ``continue`` from ``store``, and why there is none (None
+    when there is one or when the request does not continue)."""
+    c = req.continuation
+    if c is None:
+        return None, None
+    stored = store.get(c.plan_id)
+    pr = req.problem
+    if stored is None:
+        why = f"plan {c.plan_id!r} is not known here"
+    elif stored.digest != pr.params.digest() or stored.kinds != tuple(ph.kind for ph in pr.phases):
+        why = f"plan {c.plan_id!r} has other parameters or phases than this request"
+    elif c.at > float(stored.plan.t[-1]) + c.hold:
+        why = f"continue.at = {c.at:g} s is past the end of plan {c.plan_id!r} ({float(stored.plan.t[-1]):g} s)"
+    else:
+        return Resume(stored=stored, at=c.at, hold=c.hold), None
+    held = f"; start.hold = {c.hold:g} s not applied (the torque on [0, hold] is this plan's own)" if c.hold else ""
+    return None, f"planned cold: {why}{held}"
+
+
+def store_plan(req: Request, result: Plan, store: Store) -> str:
+    """File a solved plan in ``store``; its new plan_id."""
+    pid = store.new_id()
+    store.put(StoredPlan(plan_id=pid, digest=req.problem.params.digest(),
+                         kinds=tuple(ph.kind for ph in req.problem.phases),
+                         plan=dataclasses.replace(result, verification=None)))
+    return pid
 
 
 # Compatibility name of solve_request for planner/__init__.py (to be dropped once it imports
@@ -76,15 +114,24 @@ def solve_request(req: Request, *, timeout: float | None = None, start: float | 
 plan = solve_request
 
 
-def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None) -> dict[str, Any]:
-    """Plan one request; the reply dict of service/API.md (status solved, infeasible or error)."""
+def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None,
+                 store: Store | None = None) -> dict[str, Any]:
+    """Plan one request; the reply dict of service/API.md (status solved, infeasible or error).
+
+    store : where ``continue`` finds earlier plans and the solved plan is filed (default: the
+    process's own, :func:`planner.store.shared_store`).
+    """
     start = time.monotonic()
     rid = None
+    st = store if store is not None else shared_store()
     try:
         data = loads(request) if isinstance(request, (bytes, bytearray, memoryview, str)) else request
         rid = data.get("id") if isinstance(data, Mapping) and isinstance(data.get("id"), str) else None
         req = parse(data)
-        return reply_from_plan(req, solve_request(req, timeout=timeout, start=start))
+        resume, cold = resume_of(req, st)
+        result = solve_request(req, timeout=timeout, start=start, resume=resume)
+        pid = store_plan(req, result, st) if result.status == "solved" else None
+        return reply_from_plan(req, result, plan_id=pid, warm_start=resume is not None, note=cold)
     except PlannerError as exc:
         return _with_always_fields(error_reply(exc, rid))
     except Exception as exc:  # an internal fault is still an answer
@@ -110,8 +157,12 @@ def _verification(v: Verification | None, note: str | None = None) -> dict[str, 
     return (dataclasses.replace(v, note=note) if note else v).to_dict()
 
 
-def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = None) -> dict[str, Any]:
+def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = None, plan_id: str | None = None,
+                    warm_start: bool = False, note: str | None = None) -> dict[str, Any]:
     """The service/API.md reply of a plan (arrays only for solved plans).
+
+    plan_id : the reply's ``plan_id`` (solved plans); warm_start : ``solver.warm_start``;
+    note : why a ``continue`` was planned cold (into ``verification.note``).
 
     The arrays sent are the ones verified: with ``reply.samples`` the resampled arrays (torque
     linear between them, as the reply declares) are re-simulated; when they no longer reproduce
@@ -125,6 +176,7 @@ def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = Non
     out: dict[str, Any] = {"id": req.id, "status": None, "reason": result.reason, "error": None,
                            "kind": pr.kind, "objective": result.objective, "model_digest": p.digest()}
     out["solver"] = result.solver.to_dict()
+    out["solver"]["warm_start"] = bool(warm_start)
     if result.status == "infeasible":
         out["status"] = "infeasible"
     elif result.status == "timeout":
@@ -136,11 +188,11 @@ def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = Non
     else:
         out["status"] = "solved"
     if out["status"] != "solved":
-        out["verification"] = _verification(result.verification)
+        out["verification"] = _verification(result.verification, note)
         if out["id"] is None:
             out.pop("id")
         return out
-    notes = []
+    notes = [note] if note else []
     verification = result.verification
     sampled = None
     if req.samples:
@@ -175,9 +227,21 @@ def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = Non
     for k in ARRAY_FIELDS:
         if k in fields:
             out[k] = arrays[k].tolist()
+    if GAIN_FIELD in fields:
+        out[GAIN_FIELD] = _gains(req, result, pl, sampled).tolist()
+    if plan_id is not None:
+        out["plan_id"] = plan_id
     if out["id"] is None:
         out.pop("id")
     return out
+
+
+def _gains(req: Request, result: Plan, planner: Planner, sampled: dict[str, np.ndarray] | None) -> np.ndarray:
+    """The feedback gains (N, 6, 12) at the reply's samples (:func:`planner.feedback.gains`)."""
+    src = sampled if sampled is not None else {"t": result.t, "x": result.x, "a": result.a, "tau": result.tau}
+    w = fb.Weights.from_settings(planner.settings, req.feedback_q, req.feedback_r)
+    pr = req.problem
+    return fb.gains(pr.params, np.asarray(pr.payload), src["t"], src["x"], src["a"], src["tau"], w)
 
 
 def payload_object(v) -> dict[str, Any]:
@@ -231,7 +295,7 @@ def info(params: Params | None = None) -> dict[str, Any]:
         "methods": list(METHODS),
         "objectives": ["min_torque", "min_time", "weighted {min_torque, min_time}"],
         "constraints": list(CONSTRAINTS),
-        "array_fields": list(ARRAY_FIELDS),
+        "array_fields": list(REPLY_FIELDS),
         "defaults": {"grid": s["grid"], "duration": s["duration"]},
         "units": "SI; angles in radians; vectors in the base frame B",
         "schema": "planner/request.schema.json",

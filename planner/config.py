@@ -40,6 +40,9 @@ KNOWN: dict[str, frozenset[str]] = {
                                "payload_mass"}),
     "infeasibility": frozenset({"active_tolerance", "report"}),
     "objective": frozenset({"min_time_regularization"}),
+    "feedback": frozenset({"position", "angle", "velocity", "angular_velocity", "torque"}),
+    "store": frozenset({"plans"}),
+    "replan": frozenset({"min_interval"}),
 }
 
 

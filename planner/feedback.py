@@ -14,7 +14,9 @@ plan's end (the algebraic Riccati equation of the end linearization, by scipy), 
 gain is the one that holds the vehicle at rest after the plan ends.
 
 Weights (Bryson's rule: 1 / (acceptable excursion)^2 per coordinate) come from the settings'
-``[feedback]`` table and per request (``feedback``: ``Q`` 12 numbers, ``R`` 6 numbers).
+``[feedback]`` table (:meth:`Weights.from_settings`) and per request (``feedback``: ``Q`` 12
+numbers, ``R`` 6 numbers). :func:`gains` gives the reply's ``gain`` (N, 6, 12) at a plan's
+samples.
 """
 from __future__ import annotations
 
@@ -29,6 +31,8 @@ import scipy.linalg
 from models import PAYLOAD_SIZE, Params
 from models import dynamics as dyn
 from models import kinematics as kin
+
+from .config import Settings
 
 __all__ = ["Weights", "linearization", "gains"]
 
@@ -48,6 +52,16 @@ class Weights:
                 raise ValueError(f"feedback.{name}: {n} finite numbers expected, got {v!r}")
         if np.any(np.asarray(self.Q) < 0) or np.any(np.asarray(self.R) <= 0):
             raise ValueError("feedback weights: Q must be >= 0 and R > 0")
+
+    @classmethod
+    def from_settings(cls, settings: Settings, Q=None, R=None) -> "Weights":
+        """Bryson's weights of the settings' ``[feedback]`` acceptable errors, with a request's
+        ``Q`` (12,) and ``R`` (6,) replacing them where given."""
+        f = settings["feedback"]
+        err = [f["position"]] * 3 + [f["angle"]] * 3 + [f["velocity"]] * 3 + [f["angular_velocity"]] * 3
+        q = tuple(1.0 / e ** 2 for e in err) if Q is None else tuple(float(v) for v in Q)
+        r = (1.0 / f["torque"] ** 2,) * 6 if R is None else tuple(float(v) for v in R)
+        return cls(Q=q, R=r)
 
 
 @functools.lru_cache(maxsize=8)

@@ -26,10 +26,13 @@ from .errors import InvalidRequest
 from .plain import SCHEMA_FILE, check_plain, decode, join_path, limits
 from .problem import CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, settings
 
-__all__ = ["ARRAY_FIELDS", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema", "limits",
+__all__ = ["ARRAY_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema", "limits",
            "check_plain", "reply_floor"]  # limits and check_plain: of planner.plain, re-exported
 
 ARRAY_FIELDS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase")
+# The feedback gains (N x 6 x 12): sent only when reply.fields asks for them.
+GAIN_FIELD = "gain"
+REPLY_FIELDS = ARRAY_FIELDS + (GAIN_FIELD,)  # what reply.fields may name
 MAX_REQUEST_BYTES: int = settings()["request"]["max_bytes"]
 REPLY_SCHEMA_FILE = Path(__file__).with_name("reply.schema.json")
 
@@ -48,8 +51,22 @@ def _validator() -> jsonschema.Draft202012Validator:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class Continuation:
+    """A request's ``continue`` and ``start.hold``: its start state was sensed ``at`` [s] into
+    the plan ``plan_id``, whose torque the client flies for ``hold`` [s] more."""
+
+    plan_id: str
+    at: float
+    hold: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Request:
-    """A validated request: the problem, its transcription and the reply options."""
+    """A validated request: the problem, its transcription and the reply options.
+
+    continuation : ``continue`` and ``start.hold`` (None without ``continue``);
+    feedback_q (12,), feedback_r (6,) : the request's gain weights (None: the settings').
+    """
 
     problem: Problem
     transcription: Transcription
@@ -58,6 +75,9 @@ class Request:
     fields: tuple[str, ...] | None = None
     samples: int | None = None
     max_bytes: int | None = None
+    continuation: Continuation | None = None
+    feedback_q: tuple[float, ...] | None = None
+    feedback_r: tuple[float, ...] | None = None
 
 
 def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
@@ -216,9 +236,33 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
                       constraints=enabled, total_duration=total)
     reply = request.get("reply", {})
     fields = reply.get("fields")
+    fb = request.get("feedback", {})
     return Request(problem=problem, transcription=grid, id=request.get("id"), timeout=request.get("timeout"),
                    fields=None if fields is None else tuple(fields), samples=reply.get("samples"),
-                   max_bytes=reply.get("max_bytes"))
+                   max_bytes=reply.get("max_bytes"), continuation=_continuation(request, phases),
+                   feedback_q=None if "Q" not in fb else tuple(float(v) for v in fb["Q"]),
+                   feedback_r=None if "R" not in fb else tuple(float(v) for v in fb["R"]))
+
+
+def _continuation(request: Mapping[str, Any], phases: list[Phase]) -> Continuation | None:
+    """``continue`` and ``start.hold``, checked: a hold needs a continued plan and a fixed first
+    phase that it ends inside (the new mesh's first intervals end at ``hold``)."""
+    hold = float(request["start"].get("hold", 0.0))
+    cont = request.get("continue")
+    if cont is None:
+        if "hold" in request["start"]:
+            raise InvalidRequest("start.hold needs continue: the torque held on [0, hold] is the continued "
+                                 "plan's; give continue {id, at}, or leave start.hold out", "start.hold")
+        return None
+    if hold > 0:
+        first = phases[0]
+        if first.duration_min != first.duration_max:
+            raise InvalidRequest("start.hold needs a fixed horizon of the first phase (the mesh's first intervals "
+                                 "end at hold): give duration as a number", "start.hold")
+        if hold >= first.duration_min:
+            raise InvalidRequest(f"start.hold = {hold:g} s must be shorter than the first phase's "
+                                 f"{first.duration_min:g} s", "start.hold")
+    return Continuation(plan_id=cont["id"], at=float(cont["at"]), hold=hold)
 
 
 @functools.cache
@@ -277,4 +321,5 @@ def reply_floor(req: Request) -> dict[str, Any]:
     for k in req.fields if req.fields is not None else ARRAY_FIELDS:
         item = props.get(k, {}).get("items", {})
         out[k] = [_least(item)]
+    out["plan_id"] = _least(props.get("plan_id", {}))  # every solved reply names its plan
     return out

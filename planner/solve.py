@@ -29,9 +29,10 @@ from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
 from .problem import Problem, Transcription, capture_horizon, stop_time, x_min_coaxial
 from .results import Plan, SolverStats
+from .store import StoredPlan
 from .transcription import CollocationNLP, Shape
 
-__all__ = ["Plan", "Planner", "precheck"]
+__all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh"]
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +85,42 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
                         f"the stroke left ({room:.3f} m) needs more than axial_max = {p.axial_max:.0f} N "
                         f"(at most {e_avail:.1f} J)")
     return None
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Resume:
+    """A warm start from an earlier plan's remainder (a request's ``continue``).
+
+    stored : the earlier plan (same parameters and phase kinds as the problem); at : the time
+    [s] into it at which the problem's start state was sensed; hold : the time [s] from the
+    start on which the new plan's torque is the earlier plan's (its torque at ``at + t``).
+    """
+
+    stored: StoredPlan
+    at: float
+    hold: float = 0.0
+
+
+def hold_mesh(resume: Resume, intervals: int, horizon: float, settings: Settings) -> np.ndarray:
+    """Mesh fractions (intervals,) of a first phase of ``horizon`` [s] whose first intervals end
+    at the earlier plan's knots inside (0, hold) and exactly at ``hold``, the rest uniform.
+
+    The earlier torque is linear between its knots, so on these intervals a linear torque can
+    be exactly it. Knots closer than ``[replan] min_interval`` of a uniform interval to a kept
+    boundary are left out (there the new torque leaves the earlier one by at most the change
+    of slope times that distance); at most ``intervals - 1`` boundaries are kept.
+    """
+    hold = float(resume.hold)
+    gap = settings["replan"]["min_interval"] * horizon / intervals
+    kinks = resume.stored.knots() - resume.at
+    breaks: list[float] = []
+    for k in np.sort(kinks[(kinks > 0) & (kinks < hold)]):
+        if k - (breaks[-1] if breaks else 0.0) >= gap and hold - k >= gap:
+            breaks.append(float(k))
+    breaks = breaks[:max(intervals - 2, 0)] + [hold]
+    rest = intervals - len(breaks)
+    h = np.diff(np.concatenate([[0.0], breaks]))
+    return np.concatenate([h, np.full(rest, (horizon - hold) / rest)]) / horizon
 
 
 class Planner:
@@ -199,11 +236,13 @@ class Planner:
 
     # -- solve --------------------------------------------------------------------------
     def solve(self, problem: Problem, tr: Transcription, *, deadline: float = math.inf,
-              warm: Plan | None = None) -> Plan:
+              warm: Plan | None = None, resume: Resume | None = None) -> Plan:
         """Solve, verify by re-simulation, refine the mesh where the error is, and decide.
 
         deadline : time.monotonic() past which the answer is a timeout (with the last verified
-        iterate when there is one).
+        iterate when there is one). warm : a plan of the same phases to start from. resume :
+        start from an earlier plan's remainder (the guess), with its torque held on [0, hold]
+        (the first intervals end at hold, :func:`hold_mesh`; their knot torques fixed to it).
         """
         t_start = time.perf_counter()
         S = self.settings
@@ -225,6 +264,8 @@ class Planner:
         if reason is not None:
             return Plan(status="infeasible", reason=reason, solver=done())
         fracs = [np.full(n, 1.0 / n) for n in intervals]
+        if resume is not None and resume.hold > 0:
+            fracs[0] = hold_mesh(resume, intervals[0], problem.phases[0].duration_max, S)
         guess_plan = warm
         last: Plan | None = None
         for attempt in range(int(vs["max_refinements"]) + 1):
@@ -239,11 +280,14 @@ class Planner:
                 return _timeout(last, done())
             if guess_plan is not None and guess_plan.t is not None:
                 v0 = self._guess_from_plan(nlp, problem, frac, guess_plan)
+            elif resume is not None:
+                v0 = self._guess_from_remainder(nlp, problem, frac, resume)
             else:
                 v0 = self.guess(nlp, problem, frac)
             if out_of_time():
                 return _timeout(last, done())
-            res, given = nlp.solve(problem, frac, v0, deadline=deadline)
+            held = _held_torques(nlp, problem, frac, resume)
+            res, given = _solve_nlp(nlp, problem, frac, v0, deadline, held)
             stats = dataclasses.replace(stats, status=res.status, iterations=stats.iterations + res.iterations,
                                         solve_time=stats.solve_time + res.solve_time, intervals=tuple(intervals))
             L = nlp.layout
@@ -304,6 +348,30 @@ class Planner:
         X[0] = problem.x0
         return L.pack(T, X, s["a"], L.knot_controls(s["tau"]))
 
+    def _guess_from_remainder(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray,
+                              resume: Resume) -> np.ndarray:
+        """The earlier plan's remainder from ``at`` on this NLP's points (its phase k's rest
+        stretched onto the new phase k's horizon), with the difference between the sensed start
+        and the earlier plan's state at ``at`` fading out linearly over the first phase."""
+        old = resume.stored.plan
+        L = nlp.layout
+        ends = np.cumsum(old.horizons)
+        starts = ends - old.horizons
+        T = np.empty(L.n_phases)
+        s_old = np.clip(resume.at, starts, ends)  # where each new phase starts in the old time
+        for k, ph in enumerate(problem.phases):
+            T[k] = float(np.clip(ends[k] - s_old[k], max(ph.duration_min, 1e-3), ph.duration_max))
+        t = L.times(T, frac)
+        ph = L.point_phase()
+        t0 = np.concatenate([[0.0], np.cumsum(T)[:-1]])
+        local = t - t0[ph]
+        t_old = s_old[ph] + local / T[ph] * (ends[ph] - s_old[ph])
+        smp = old.sample(np.clip(t_old, 0.0, float(old.t[-1])))
+        X = smp["x"]
+        fade = np.where(ph == 0, np.clip(1.0 - local / T[0], 0.0, 1.0), 0.0)[:, None]
+        X = X + fade * (problem.x0 - X[0])
+        return L.pack(T, X, smp["a"], L.knot_controls(smp["tau"]))
+
     def _infeasibility_reason(self, nlp: CollocationNLP, problem: Problem, res: BackendResult,
                               given: dict[str, np.ndarray], t: np.ndarray) -> str:
         """Name the limits that bind at the last iterate, with figures.
@@ -349,6 +417,34 @@ class Planner:
         if not parts:
             parts.append("the motion cannot be brought to rest within the limits")
         return f"{_backend_label(nlp.backend_name)}: {res.status}; binding: " + "; ".join(parts)
+
+
+def _held_torques(nlp: CollocationNLP, problem: Problem, frac: np.ndarray, resume: Resume | None
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The knots on [0, hold] (indices) and the earlier plan's torque there (K, 6) [N m]."""
+    if resume is None or resume.hold <= 0:
+        return None
+    n0 = nlp.layout.intervals[0]
+    tk = np.concatenate([[0.0], np.cumsum(frac[:n0])]) * problem.phases[0].duration_max
+    idx = np.flatnonzero(tk <= resume.hold * (1.0 + 1e-9))
+    return idx, resume.stored.torque(resume.at + tk[idx])
+
+
+def _solve_nlp(nlp: CollocationNLP, problem: Problem, frac: np.ndarray, v0: np.ndarray, deadline: float,
+               held: tuple[np.ndarray, np.ndarray] | None) -> tuple[BackendResult, dict[str, np.ndarray]]:
+    """:meth:`CollocationNLP.solve`, with the knot torques ``held`` fixed (bounds lb = ub)."""
+    if held is None:
+        return nlp.solve(problem, frac, v0, deadline=deadline)
+    idx, U = held
+    L = nlp.layout
+    lbx, ubx, lbg, ubg = nlp.bounds(problem)
+    cols = L.u_index[idx]
+    lbx[cols] = ubx[cols] = U / L.scales.u
+    pvec = nlp.parameters(problem, frac)
+    x0 = np.clip(v0, lbx, ubx)
+    x0[L.interval_T_index] = x0[L.T_index][L.phase_of_interval]  # the linked copies agree
+    res = nlp._solve(x0=x0, p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, deadline=deadline)
+    return res, {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": pvec}
 
 
 def _backend_label(name: str) -> str:
