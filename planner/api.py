@@ -92,8 +92,8 @@ def resume_of(req: Request, store: Store) -> tuple[Resume | None, str | None]:
         why = f"plan {c.plan_id!r} is not known here"
     elif stored.digest != pr.params.digest() or stored.kinds != tuple(ph.kind for ph in pr.phases):
         why = f"plan {c.plan_id!r} has other parameters or phases than this request"
-    elif c.at > float(stored.plan.t[-1]) + c.hold:
-        why = f"continue.at = {c.at:g} s is past the end of plan {c.plan_id!r} ({float(stored.plan.t[-1]):g} s)"
+    elif c.at > float(stored.t[-1]):
+        why = f"continue.at = {c.at:g} s is past the end of plan {c.plan_id!r} ({float(stored.t[-1]):g} s)"
     else:
         return Resume(stored=stored, at=c.at, hold=c.hold), None
     held = f"; start.hold = {c.hold:g} s not applied (the torque on [0, hold] is this plan's own)" if c.hold else ""
@@ -103,9 +103,7 @@ def resume_of(req: Request, store: Store) -> tuple[Resume | None, str | None]:
 def store_plan(req: Request, result: Plan, store: Store) -> str:
     """File a solved plan in ``store``; its new plan_id."""
     pid = store.new_id()
-    store.put(StoredPlan(plan_id=pid, digest=req.problem.params.digest(),
-                         kinds=tuple(ph.kind for ph in req.problem.phases),
-                         plan=dataclasses.replace(result, verification=None)))
+    store.put(StoredPlan.of(pid, req.problem.params.digest(), tuple(ph.kind for ph in req.problem.phases), result))
     return pid
 
 

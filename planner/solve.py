@@ -353,7 +353,7 @@ class Planner:
         """The earlier plan's remainder from ``at`` on this NLP's points (its phase k's rest
         stretched onto the new phase k's horizon), with the difference between the sensed start
         and the earlier plan's state at ``at`` fading out linearly over the first phase."""
-        old = resume.stored.plan
+        old = resume.stored.as_plan()
         L = nlp.layout
         ends = np.cumsum(old.horizons)
         starts = ends - old.horizons

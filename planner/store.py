@@ -22,10 +22,14 @@ import secrets
 import threading
 from typing import Protocol
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .config import Settings, default_settings
-from .results import Plan
+
+if TYPE_CHECKING:  # results imports CasADi, which the serving process holding a store does not need
+    from .results import Plan
 
 __all__ = ["StoredPlan", "Store", "PlanStore", "JobStore", "shared_store", "instance_of"]
 
@@ -35,27 +39,50 @@ class StoredPlan:
     """A solved plan as a warm start needs it.
 
     plan_id : its name; digest : 16 hex digits of the parameters it was planned with;
-    kinds : its phase kinds; plan : the :class:`~planner.results.Plan` (samples t (N,) [s],
-    x (N, 12), a (N, 6), tau (N, 6) [N m], horizons (P,) [s], phase (N,)), without its
-    verification.
+    kinds : its phase kinds; its samples t (N,) [s], x (N, 12), a (N, 6), tau (N, 6) [N m],
+    horizons (P,) [s], phase (N,); method, intervals (per phase) and degree of its mesh. Plain
+    numpy data: a serving process keeps and pickles it without the planner's CasADi.
     """
 
     plan_id: str
     digest: str
     kinds: tuple[str, ...]
-    plan: Plan
+    t: np.ndarray
+    x: np.ndarray
+    a: np.ndarray
+    tau: np.ndarray
+    horizons: np.ndarray
+    phase: np.ndarray
+    method: str
+    intervals: tuple[int, ...]
+    degree: int | None
+
+    @classmethod
+    def of(cls, plan_id: str, digest: str, kinds: tuple[str, ...], plan: "Plan") -> "StoredPlan":
+        """The stored form of a solved :class:`~planner.results.Plan`."""
+        s = plan.solver
+        return cls(plan_id=plan_id, digest=digest, kinds=tuple(kinds), t=plan.t, x=plan.x, a=plan.a, tau=plan.tau,
+                   horizons=plan.horizons, phase=plan.phase, method=s.method, intervals=tuple(s.intervals),
+                   degree=s.degree)
+
+    def as_plan(self) -> "Plan":
+        """The solved :class:`~planner.results.Plan` of these samples (for :meth:`Plan.sample`)."""
+        from .results import Plan, SolverStats
+
+        return Plan(status="solved", t=self.t, x=self.x, a=self.a, tau=self.tau, horizons=self.horizons,
+                    phase=self.phase, solver=SolverStats(method=self.method, intervals=self.intervals,
+                                                         degree=self.degree))
 
     def torque(self, t: np.ndarray) -> np.ndarray:
         """The plan's torque (M, 6) [N m] at its own times t (M,) [s]: linear between its samples,
         its last sample after the end (the holding torque), its first before the start."""
-        p = self.plan
-        t = np.clip(np.asarray(t, float), 0.0, float(p.t[-1]))
-        return np.stack([np.interp(t, p.t, p.tau[:, j]) for j in range(p.tau.shape[1])], axis=-1)
+        t = np.clip(np.asarray(t, float), 0.0, float(self.t[-1]))
+        return np.stack([np.interp(t, self.t, self.tau[:, j]) for j in range(self.tau.shape[1])], axis=-1)
 
     def knots(self) -> np.ndarray:
         """The times [s] where its torque may kink: the ends of its intervals (the samples at
         which the torque's slope changes), (K,)."""
-        p = self.plan
+        p = self
         slope = np.diff(p.tau, axis=0) / np.maximum(np.diff(p.t), 1e-300)[:, None]
         kink = np.any(np.abs(np.diff(slope, axis=0)) > 1e-9 * (1.0 + np.abs(slope[1:])), axis=1)
         return p.t[1:-1][kink]

@@ -9,25 +9,34 @@ taken off Zenoh:
   encode the reply into Zenoh reply bodies (split into parts for ``reply.max_bytes``). It
   never raises: every failure becomes a service/API.md error body.
 
+Plans for ``continue``: the serving process keeps the plan store (:mod:`planner.store`). A job
+carries the ``plan_id`` its plan gets and, for a ``continue`` the store holds, the stored plan;
+a plan function that takes a ``store`` keyword (:func:`planner.api.plan_request` does) is given
+a :class:`planner.store.JobStore` of the two, and :func:`solve_keeping` returns the plan it
+filed, for the serving process's store.
+
 :func:`handle` and :func:`handle_parts` chain the two in-process (tests, tools). A body is a
 pair ``(ok, body)``: ``ok`` False means "send with ``query.reply_err``" (status "error").
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
+import inspect
 import logging
 import time
 from typing import Any, Callable
 
 from planner.errors import InvalidRequest, PlannerError, error_reply
 from planner.request import loads, parse, reply_floor
+from planner.store import JobStore, StoredPlan
 
 from . import protocol
 from .settings import settings
 
-__all__ = ["DEFAULT_PLAN", "Job", "Body", "resolve_plan", "prepare", "solve", "error_body", "handle",
-           "handle_parts", "timed_solve"]
+__all__ = ["DEFAULT_PLAN", "Job", "Body", "resolve_plan", "prepare", "solve", "solve_keeping", "error_body",
+           "handle", "handle_parts", "timed_solve"]
 
 log = logging.getLogger(__name__)
 
@@ -50,12 +59,21 @@ class Job:
         capped by the service's maximum.
     max_bytes : int or None
         ``reply.max_bytes``: split the reply into parts of at most this many bytes.
+    continues : str or None
+        The ``continue.id`` of the request (the plan it continues).
+    plan_id : str or None
+        The id the plan gets (None: the plan function's own store names it).
+    warm : StoredPlan or None
+        The continued plan, when the serving process's store holds it.
     """
 
     payload: bytes
     id: str | None
     timeout: float
     max_bytes: int | None = None
+    continues: str | None = None
+    plan_id: str | None = None
+    warm: StoredPlan | None = None
 
 
 def resolve_plan(spec: str | Callable[..., dict]) -> Callable[..., dict]:
@@ -98,7 +116,7 @@ def prepare(payload: bytes | bytearray | memoryview | str | None) -> Job:
     pool = settings()["pool"]
     timeout = float(req.timeout) if req.timeout is not None else float(pool["default_timeout"])
     return Job(payload=data, id=req.id, timeout=min(timeout, float(pool["max_timeout"])),
-               max_bytes=req.max_bytes)
+               max_bytes=req.max_bytes, continues=None if req.continuation is None else req.continuation.plan_id)
 
 
 def _check_max_bytes(req) -> None:
@@ -126,24 +144,46 @@ def _encode_reply(reply: dict[str, Any], job: Job) -> list[Body]:
     return [(True, protocol.encode(p)) for p in parts]
 
 
-def solve(job: Job, plan: Callable[..., dict]) -> list[Body]:
+@functools.lru_cache(maxsize=16)
+def _takes_store(plan: Callable[..., dict]) -> bool:
+    """Whether the plan function takes a ``store`` keyword."""
+    try:
+        params = inspect.signature(plan).parameters
+    except (TypeError, ValueError):
+        return False
+    return "store" in params or any(p.kind is p.VAR_KEYWORD for p in params.values())
+
+
+def solve_keeping(job: Job, plan: Callable[..., dict]) -> tuple[list[Body], StoredPlan | None]:
     """Plan ``job`` with ``plan(payload, timeout=...)`` and encode the reply; never raises.
+
+    A plan function taking ``store`` gets the job's :class:`~planner.store.JobStore` (when the
+    job has a ``plan_id``).
 
     Returns
     -------
     list of (ok, body)
         One body, or the parts of ``reply.max_bytes``; an error reply is one ``(False, body)``.
+    StoredPlan or None
+        The plan filed under ``job.plan_id`` (solved plans), for the serving process's store.
     """
+    js = JobStore(job.plan_id, job.warm) if job.plan_id is not None else None
     try:
-        reply = plan(job.payload, timeout=job.timeout)
+        kw = {"store": js} if js is not None and _takes_store(plan) else {}
+        reply = plan(job.payload, timeout=job.timeout, **kw)
         if not isinstance(reply, dict) or "status" not in reply:
             raise TypeError(f"the plan function returned {type(reply).__name__}, not a reply")
-        return _encode_reply(reply, job)
+        return _encode_reply(reply, job), (js.added if js is not None else None)
     except PlannerError as exc:
-        return [error_body(exc, job.id)]
+        return [error_body(exc, job.id)], None
     except Exception as exc:  # noqa: BLE001 - any failure of the planner is an internal error reply
         log.exception("plan function failed on request %r", job.id)
-        return [error_body(exc, job.id)]
+        return [error_body(exc, job.id)], None
+
+
+def solve(job: Job, plan: Callable[..., dict]) -> list[Body]:
+    """:func:`solve_keeping`'s reply bodies."""
+    return solve_keeping(job, plan)[0]
 
 
 def handle_parts(payload: bytes, *, plan: str | Callable[..., dict] = DEFAULT_PLAN) -> list[Body]:
@@ -167,8 +207,9 @@ def handle(payload: bytes, *, plan: str | Callable[..., dict] = DEFAULT_PLAN) ->
     return solve(job, resolve_plan(plan))[0]
 
 
-def timed_solve(job: Job, plan: Callable[..., dict]) -> tuple[list[Body], float]:
-    """:func:`solve` and its wall-clock time [s] (what a worker reports)."""
+def timed_solve(job: Job, plan: Callable[..., dict]) -> tuple[list[Body], float, StoredPlan | None]:
+    """:func:`solve_keeping` and its wall-clock time [s] (what a worker reports): the bodies,
+    the time, the plan filed."""
     t0 = time.perf_counter()
-    bodies = solve(job, plan)
-    return bodies, time.perf_counter() - t0
+    bodies, added = solve_keeping(job, plan)
+    return bodies, time.perf_counter() - t0, added

@@ -60,12 +60,15 @@ class Outcome:
     plan_time : wall-clock time of the plan function in the worker [s] (None: not solved)
     wait_time : time from arrival to the start of the solve [s]
     pid : the worker's process id (None: not solved)
+    stored : the plan the worker filed under the job's ``plan_id`` (a solved plan), for the
+        serving process's plan store; None otherwise
     """
 
     bodies: list[Body]
     plan_time: float | None
     wait_time: float
     pid: int | None
+    stored: Any = None
 
 
 def _worker_main(conn, plan_spec) -> None:
@@ -96,8 +99,8 @@ def _worker_main(conn, plan_spec) -> None:
             return
         if job is None:
             return
-        bodies, dt = timed_solve(job, plan)
-        conn.send(("done", bodies, dt))
+        bodies, dt, stored = timed_solve(job, plan)
+        conn.send(("done", bodies, dt, stored))
 
 
 class _blocked_sigint:
@@ -396,8 +399,8 @@ class WorkerPool:
                 except (EOFError, OSError):
                     self._crashed(slot, w, item, waited)
                     return
-                _, bodies, dt = msg
-                self._settle(item, Outcome(bodies, dt, waited, w.pid))
+                _, bodies, dt, stored = msg
+                self._settle(item, Outcome(bodies, dt, waited, w.pid, stored))
                 return
             if w.proc.sentinel in ready:
                 self._crashed(slot, w, item, waited)

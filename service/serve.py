@@ -37,10 +37,18 @@ inbox (or answers ``busy`` itself when the inbox is full); a dispatcher thread v
 request (:func:`service.handler.prepare`) and hands the payload bytes to the worker pool; the
 pool's runner thread sends the reply bodies (``reply`` / ``reply_err``, encoding
 application/json) and drops the query, always.
+
+Plans for ``continue`` live in the serving process, in a bounded :class:`planner.store.PlanStore`
+tagged with the instance's Zenoh id (plan ids ``<zid>-<n>``): a job goes to its worker with the
+id its plan gets and, for a ``continue`` of a plan held here, that plan; the worker returns the
+new plan, filed here when it is solved. A ``continue`` of a plan another instance made is
+planned cold (``solver.warm_start: false``); :func:`service.client.plan` sends a ``continue``
+to the instance named in its plan id while that instance is alive.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -54,6 +62,7 @@ from typing import Any, Callable, Sequence
 import zenoh
 
 from planner.errors import Busy, PlannerError
+from planner.store import PlanStore
 
 from . import protocol
 from .handler import DEFAULT_PLAN, Body, error_body, prepare
@@ -213,6 +222,7 @@ class Service:
         self.session: zenoh.Session | None = None
         self.zid: str | None = None
         self.started = threading.Event()
+        self.store: PlanStore | None = None  # made with the Zenoh id, in start()
 
     # ------------------------------------------------------------------------------ status
     @property
@@ -239,6 +249,7 @@ class Service:
             self.session = _open(self._config)  # first: a refused endpoint fails before workers spawn
             self.pool.start()
             self.zid = str(self.session.zid())
+            self.store = PlanStore(tag=self.zid)
             k = keys(self.prefix, self.zid)
             s = self.session
             self._threads = [threading.Thread(target=self._dispatch, name="dockplan-dispatch", daemon=True),
@@ -393,8 +404,14 @@ class Service:
             self._send(query, key, [error_body(exc)])
             return
         zid = self.zid
+        store = self.store
+        if store is not None:
+            warm = store.get(job.continues) if job.continues is not None else None
+            job = dataclasses.replace(job, plan_id=store.new_id(), warm=warm)
 
         def done(outcome: Outcome) -> None:
+            if outcome.stored is not None and store is not None:
+                store.put(outcome.stored)  # before the reply: a continue that follows finds it
             att = protocol.encode({"instance": zid, "plan_time": outcome.plan_time, "wait_time": outcome.wait_time,
                                    "service_time": time.perf_counter() - arrived})
             self._send(query, key, outcome.bodies, att)
