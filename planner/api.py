@@ -239,7 +239,8 @@ def _gains(req: Request, result: Plan, planner: Planner, sampled: dict[str, np.n
     src = sampled if sampled is not None else {"t": result.t, "x": result.x, "a": result.a, "tau": result.tau}
     w = fb.Weights.from_settings(planner.settings, req.feedback_q, req.feedback_r)
     pr = req.problem
-    return fb.gains(pr.params, np.asarray(pr.payload), src["t"], src["x"], src["a"], src["tau"], w)
+    return fb.gains(pr.params, np.asarray(pr.payload), src["t"], src["x"], src["a"], src["tau"], w,
+                    planner.settings["feedback"]["rk4_step"])
 
 
 def payload_object(v) -> dict[str, Any]:

@@ -34,7 +34,7 @@ from models import kinematics as kin
 
 from .config import Settings
 
-__all__ = ["Weights", "linearization", "gains"]
+__all__ = ["Weights", "linearization", "gains", "riccati"]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -99,34 +99,49 @@ def _riccati_rate(P, A, B, Rinv, Q):
     return -(A.T @ P + P @ A - PB @ Rinv @ PB.T + Q)
 
 
-def _steps(h: float, A: np.ndarray, B: np.ndarray, Rinv: np.ndarray, P: np.ndarray, Q: np.ndarray) -> int:
-    """RK4 substeps for an interval of length h: the closed-loop rates bound the step."""
-    scale = np.linalg.norm(A, 2) + np.linalg.norm(B @ Rinv @ B.T @ P, 2) + 1e-12
-    return max(1, math.ceil(h * scale / 0.5))
+def _steps(h: float, A: np.ndarray, B: np.ndarray, Rinv: np.ndarray, P: np.ndarray, Q: np.ndarray,
+           step: float) -> int:
+    """RK4 substeps for an interval of length h [s]: the fastest rate of the Riccati equation
+    (the open-loop rates, the closed loop's at P, and sqrt(|Q| |B R^-1 B^T|), its rate from
+    P = 0) times a substep at most ``step``."""
+    BRB = B @ Rinv @ B.T
+    scale = np.linalg.norm(A, 2) + np.linalg.norm(BRB @ P, 2) + math.sqrt(np.linalg.norm(Q, 2) * np.linalg.norm(BRB, 2))
+    return max(1, math.ceil(h * scale / step))
 
 
 def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
-          tau: np.ndarray, weights: Weights) -> np.ndarray:
+          tau: np.ndarray, weights: Weights, step: float = 0.25) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
-    (N, 6), torques tau (N, 6)) [N m per unit of state error]."""
+    (N, 6), torques tau (N, 6)) [N m per unit of state error]; ``step``: RK4 substep times the
+    fastest rate (settings ``[feedback] rk4_step``)."""
     A, B = linearization(params, payload, x, a, tau)
     Q = np.diag(np.asarray(weights.Q, float))
-    Rinv = np.diag(1.0 / np.asarray(weights.R, float))
+    R = np.diag(np.asarray(weights.R, float))
     # Terminal cost: the stationary solution at the end (the gain that holds it at rest).
-    P = scipy.linalg.solve_continuous_are(A[-1], B[-1], Q, np.diag(np.asarray(weights.R, float)))
-    K = np.empty((len(t), 6, 12))
+    P_end = scipy.linalg.solve_continuous_are(A[-1], B[-1], Q, R)
+    return riccati(np.asarray(t, float), A, B, Q, R, P_end, step)
+
+
+def riccati(t: np.ndarray, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+            P_end: np.ndarray, step: float = 0.25) -> np.ndarray:
+    """Gains K = R^-1 B^T P (N, 6, 12) of the Riccati equation integrated backwards from
+    P(t[-1]) = P_end (12, 12), with A (N, 12, 12) and B (N, 12, 6) linear between the samples
+    t (N,) [s] (RK4, each substep at most ``step`` over the fastest rate)."""
+    Rinv = np.linalg.inv(R)
+    P = np.asarray(P_end, float)
+    K = np.empty((len(t), B.shape[2], A.shape[1]))
     K[-1] = Rinv @ B[-1].T @ P
     for k in range(len(t) - 2, -1, -1):
-        P = _rk4_backward(P, A[k + 1], B[k + 1], A[k], B[k], Rinv, Q, float(t[k + 1] - t[k]))
+        P = _rk4_backward(P, A[k + 1], B[k + 1], A[k], B[k], Rinv, Q, float(t[k + 1] - t[k]), step)
         K[k] = Rinv @ B[k].T @ P
     return K
 
 
-def _rk4_backward(P, A1, B1, A0, B0, Rinv, Q, h):
+def _rk4_backward(P, A1, B1, A0, B0, Rinv, Q, h, step):
     """P at the start of an interval of length h from P at its end, A and B linear in between."""
     if h <= 0:
         return P
-    n = _steps(h, 0.5 * (A0 + A1), 0.5 * (B0 + B1), Rinv, P, Q)
+    n = _steps(h, 0.5 * (A0 + A1), 0.5 * (B0 + B1), Rinv, P, Q, step)
     dt = h / n
     for i in range(n):
         s1 = 1.0 - i / n  # interval fraction at the substep's end (integrating backwards)

@@ -37,13 +37,17 @@ _ARRAY_LABELS = {
     "velocity": ["v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z"],
     "leg_length": [f"leg_length_{i}" for i in range(1, 7)],
     "interface_load": ["axial", "lateral", "bending", "torsion"],
+    # gain (N x 6 x 12): drive i's gain on state error coordinate j, row by row
+    "gain": [f"gain_{i}_{j}" for i in range(1, 7) for j in range(1, 13)],
 }
 # "-": dimensionless (phase is an index into the reply's phases).
 _ARRAY_UNITS = {
     "t": ["s"], "phase": ["-"], "alpha": ["rad"] * 6, "alpha_dot": ["rad/s"] * 6,
     "tau": ["N m"] * 6, "pose": ["m"] * 3 + ["rad"] * 3, "velocity": ["m/s"] * 3 + ["rad/s"] * 3,
     "leg_length": ["m"] * 6, "interface_load": ["N", "N", "N m", "N m"],
+    "gain": ["N m/m"] * 3 + ["N m/rad"] * 3 + ["N m/(m/s)"] * 3 + ["N m/(rad/s)"] * 3,
 }
+_ARRAY_UNITS["gain"] = _ARRAY_UNITS["gain"] * 6
 _INTEGER_ARRAYS = ("phase",)
 _HEADER = re.compile(r"^\s*(?P<name>[^\[\]]*?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
 
@@ -62,7 +66,7 @@ def _array_fields(reply: Mapping[str, Any]) -> list[str]:
             a = np.asarray(v, dtype=float)
         except (TypeError, ValueError):
             continue
-        if a.ndim in (1, 2):
+        if a.ndim in (1, 2, 3):  # 3: gain, N x 6 x 12
             names.append(k)
     return names
 
@@ -163,9 +167,10 @@ def write_reply(reply: Mapping[str, Any], path: str | os.PathLike) -> Path:
             np.savez_compressed(fh, **data)
     else:
         names, units, table = reply_columns(reply)
-        shapes = {k: np.asarray(reply[k]).ndim for k in arrays}
+        shapes = {k: np.asarray(reply[k]).shape for k in arrays}
         meta = {**rest, "columns": names, "units": dict(zip(names, units)),
-                "arrays": {k: {"ndim": shapes[k]} for k in arrays}}
+                "arrays": {k: {"ndim": len(shapes[k]), **({"shape": list(shapes[k][1:])} if len(shapes[k]) > 2 else {})}
+                           for k in arrays}}
         meta_path = csv_meta_path(p)
         meta_tmp = meta_path.with_name(meta_path.name + ".part")
         meta_tmp.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
@@ -215,6 +220,8 @@ def _read_csv(p: Path) -> dict[str, Any]:
             continue
         a = table[:, [col[c] for c in labels]]
         a = a[:, 0] if spec.get("ndim") == 1 else a
+        if spec.get("ndim", 2) > 2:
+            a = a.reshape(len(a), *spec["shape"])
         reply[k] = a.astype(np.int64).tolist() if k in _INTEGER_ARRAYS else a.tolist()
     return reply
 

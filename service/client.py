@@ -9,6 +9,11 @@
   replies included, as dicts).
 * :func:`info` and :func:`discover`: the service's info document, the live instances.
 
+A request with ``continue`` goes to the instance that made the plan it continues (the Zenoh id
+its ``plan_id`` starts with, ``<prefix>/planner/<zid>/plan``) while that instance is alive (its
+liveliness token), else to ``<prefix>/plan``, where an instance that does not hold the plan
+plans cold (``solver.warm_start: false``).
+
 Every function takes either an open ``session`` (kept open) or the options of one
 (``connect``, ``mode``, ``config``), opened and closed around the call.
 
@@ -240,6 +245,29 @@ def _get(session: zenoh.Session, key: str, payload: bytes | None, timeout: float
     raise NoPlanner(key, timeout, "", via)
 
 
+def _continued_instance(request: Mapping[str, Any] | bytes | str) -> str | None:
+    """The Zenoh id named by the plan id of a request's ``continue`` (None: no continue)."""
+    from planner.store import instance_of
+
+    data = request
+    if isinstance(request, (bytes, bytearray, memoryview, str)):
+        try:
+            data = json.loads(bytes(request) if not isinstance(request, str) else request)
+        except (ValueError, UnicodeDecodeError):
+            return None
+    cont = data.get("continue") if isinstance(data, Mapping) else None
+    pid = cont.get("id") if isinstance(cont, Mapping) else None
+    return instance_of(pid) if isinstance(pid, str) else None
+
+
+def _alive(session: zenoh.Session, prefix: str | None, zid: str, timeout: float) -> bool:
+    """Whether instance ``zid`` is up (its liveliness token answers)."""
+    if any(c in zid for c in "*$?#/"):
+        return False
+    key = f"{(prefix or settings()['zenoh']['prefix']).strip('/')}/planners/{zid}"
+    return any(r.ok is not None for r in session.liveliness().get(key, timeout=timeout))
+
+
 def _key(prefix: str | None, what: str, instance: str | None) -> str:
     prefix = (prefix or settings()["zenoh"]["prefix"]).strip("/")
     return f"{prefix}/planner/{instance}/{what}" if instance else f"{prefix}/{what}"
@@ -263,7 +291,9 @@ def plan(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = No
     session : zenoh.Session, optional
         An open session to use; else one is opened from ``connect``/``mode``/``config``.
     instance : str, optional
-        The Zenoh id of one instance to ask (``<prefix>/planner/<zid>/plan``).
+        The Zenoh id of one instance to ask (``<prefix>/planner/<zid>/plan``). Without it, a
+        request with ``continue`` goes to the instance its plan id names when that one is
+        alive, else to ``<prefix>/plan``.
 
     Returns
     -------
@@ -284,9 +314,13 @@ def plan(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = No
         No Zenoh session could be opened from ``connect``/``mode``/``config``.
     """
     timeout = float(settings()["client"]["timeout"] if timeout is None else timeout)
-    key = _key(prefix, "plan", instance)
     via = _via(session, connect=connect, mode=mode, config=config)
     with open_session(session, connect=connect, mode=mode, config=config) as s:
+        if instance is None:
+            made_by = _continued_instance(request)
+            if made_by is not None and _alive(s, prefix, made_by, float(settings()["client"]["info_timeout"])):
+                instance = made_by
+        key = _key(prefix, "plan", instance)
         ok, body, _ = _get(s, key, _payload(request), timeout, via)
     if not ok:
         raise PlanError(body)

@@ -31,9 +31,11 @@ from planner.errors import InvalidRequest
 
 __all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "encode", "decode", "split", "join", "is_part", "least_max_bytes"]
 
-# The per-sample arrays of a reply (service/API.md; the same names as planner.request.ARRAY_FIELDS,
-# which a test checks). Only these are sliced; every other field is scalar and goes in part 0.
-SAMPLE_ARRAYS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase")
+# The per-sample arrays of a reply (service/API.md; the same names as planner.request.REPLY_FIELDS,
+# which a test checks). Only these are sliced, by their first axis (gain's samples are 6 x 12);
+# every other field is scalar and goes in part 0.
+SAMPLE_ARRAYS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase",
+                 "gain")
 # The fields each part adds to the reply's own.
 ENVELOPE = ("part", "parts", "first")
 

@@ -12,9 +12,9 @@ FAKE = "service.testing:fake_plan"
 
 
 def test_sample_arrays_match_the_planner():
-    from planner.request import ARRAY_FIELDS
+    from planner.request import REPLY_FIELDS
 
-    assert protocol.SAMPLE_ARRAYS == tuple(ARRAY_FIELDS)
+    assert protocol.SAMPLE_ARRAYS == tuple(REPLY_FIELDS)
 
 
 @pytest.mark.parametrize("max_bytes", [1000, 1500, 4096, 20000])
@@ -30,12 +30,25 @@ def test_split_then_join_restores_the_reply(max_bytes):
     # every part carries its slice of every array, at the same samples
     for p in decoded:
         n = len(p["t"])
-        assert all(len(p[k]) == n for k in protocol.SAMPLE_ARRAYS)
+        assert all(len(p[k]) == n for k in protocol.SAMPLE_ARRAYS if k in reply)
         assert p["t"] == reply["t"][p["first"]:p["first"] + n]
     # scalar fields in part 0 only
     assert "verification" in decoded[0] and all("verification" not in p for p in decoded[1:])
     # round trip through JSON is exact (floats are written with repr precision)
     assert protocol.join(reversed(decoded)) == json.loads(protocol.encode(reply))
+
+
+def test_split_cuts_the_gains_by_sample():
+    """gain (N x 6 x 12) is cut like every array: element i of a part is sample first + i."""
+    reply = fake_reply(valid_request(id="g"), samples=23)
+    reply["gain"] = [[[i + 0.01 * r + 0.0001 * c for c in range(12)] for r in range(6)] for i in range(23)]
+    parts = protocol.split(reply, 6000)
+    assert len(parts) > 2
+    for p in parts:
+        assert len(p["gain"]) == len(p["t"])
+        assert all(row[0][0] == p["first"] + i for i, row in enumerate(p["gain"]))
+        assert len(protocol.encode(p)) <= 6000
+    assert protocol.join(parts)["gain"] == reply["gain"]
 
 
 def test_split_packs_parts_nearly_full():
@@ -45,7 +58,8 @@ def test_split_packs_parts_nearly_full():
     for p, nxt in zip(parts[:-1], parts[1:]):
         grown = dict(p)
         for k in protocol.SAMPLE_ARRAYS:
-            grown[k] = p[k] + nxt[k][:1]
+            if k in reply:
+                grown[k] = p[k] + nxt[k][:1]
         assert len(protocol.encode(grown)) > 4096
 
 
