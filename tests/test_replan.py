@@ -1,0 +1,268 @@
+"""Replanning: ``plan_id``, ``continue`` (warm starts from a stored plan), ``start.hold``, the plan
+store, and a ``continue`` over Zenoh reaching the instance that made the plan.
+
+The torque on [0, hold] is checked against the continued plan's own reply (linear between its
+samples), evaluated independently with numpy on a fine grid.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from planner import contact_request
+from planner.api import plan_request
+from planner.request import parse
+from planner.store import JobStore, PlanStore, StoredPlan, instance_of
+from service import client, handler
+from service.serve import Service, make_config
+from service.testing import free_port, loopback_config
+
+CORNER = dict(lateral_offset=(0.0707, 0.0707), lateral_speed=(0.0283, 0.0283),
+              misalignment=(0.0698, 0.0494, 0.0494), rates=(0.0035, 0.0025, 0.0025))
+WAIT = 120.0  # s: bound of every wait (worker start-up and NLP builds on a loaded machine)
+
+
+def first_request(**extra) -> dict:
+    return contact_request(0.10, **CORNER, payload_mass=12000.0, **extra)
+
+
+def _lin(t, T, Y):
+    """Y (N, m) linear between the times T (N,), at t (M,)."""
+    return np.stack([np.interp(t, T, Y[:, j]) for j in range(Y.shape[1])], axis=-1)
+
+
+def sensed(reply: dict, at: float, error=(1e-3, 0, 0, 0, 0, 0, 2e-3, 0, 0, 0, 0, 0)) -> np.ndarray:
+    """The reply's state at ``at`` (pose and twist linear between samples) plus an error (12,)."""
+    T = np.array(reply["t"])
+    x = np.hstack([reply["pose"], reply["velocity"]])
+    return _lin(np.array([at]), T, x)[0] + np.asarray(error)
+
+
+def continuation(base: dict, reply: dict, at: float, hold: float | None = None, plan_id: str | None = None) -> dict:
+    x = sensed(reply, at)
+    start = {"pose": list(x[:6]), "velocity": list(x[6:])}
+    if hold is not None:
+        start["hold"] = hold
+    return {**base, "start": start, "duration": reply["horizon"] - at,
+            "continue": {"id": plan_id or reply["plan_id"], "at": at}}
+
+
+@pytest.fixture(scope="module")
+def first():
+    req = first_request()
+    reply = plan_request(req)
+    assert reply["status"] == "solved", reply
+    return req, reply
+
+
+def test_solved_replies_carry_unique_plan_ids(first):
+    req, reply = first
+    again = plan_request(req)
+    assert reply["plan_id"] != again["plan_id"]
+    assert instance_of(reply["plan_id"]) == instance_of(again["plan_id"]) is not None
+    assert reply["solver"]["warm_start"] is False
+    refused = plan_request({**req, "kind": "nope"})
+    assert refused["status"] == "error" and "plan_id" not in refused
+
+
+def test_a_continue_warm_starts_from_the_plan_and_needs_fewer_iterations(first):
+    req, reply = first
+    cont = continuation(req, reply, 0.25)
+    warm = plan_request(cont)
+    cold = plan_request({**cont, "continue": {"id": "unknown-1", "at": 0.25}})
+    assert warm["status"] == cold["status"] == "solved", (warm, cold)
+    assert warm["solver"]["warm_start"] is True and cold["solver"]["warm_start"] is False
+    assert "not known here" in cold["verification"]["note"]
+    assert warm["solver"]["iterations"] < cold["solver"]["iterations"], (warm["solver"], cold["solver"])
+    # the same optimum either way (the problem does not depend on where the guess came from)
+    assert warm["objective"] == pytest.approx(cold["objective"], rel=1e-4)
+    # a replan is a plan of its own: it starts at the sensed state and names a new plan
+    assert np.allclose(warm["pose"][0] + warm["velocity"][0], cont["start"]["pose"] + cont["start"]["velocity"])
+    assert warm["plan_id"] not in (reply["plan_id"], cold["plan_id"])
+
+
+@pytest.mark.parametrize("at, hold", [(0.25, 0.1), (0.1, 0.1), (1.0, 0.25)])
+def test_hold_keeps_the_continued_torque_exactly(first, at, hold):
+    req, reply = first
+    new = plan_request(continuation(req, reply, at, hold))
+    assert new["status"] == "solved" and new["solver"]["warm_start"] is True, new
+    t_new, tau_new = np.array(new["t"]), np.array(new["tau"])
+    assert np.any(np.isclose(t_new, hold, rtol=0, atol=1e-12)), "a sample at hold"
+    fine = np.linspace(0.0, hold, 401)
+    old = _lin(at + fine, np.array(reply["t"]), np.array(reply["tau"]))
+    got = _lin(fine, t_new, tau_new)
+    # both linear between samples, the new mesh's knots at the old kinks: equal to round-off
+    assert np.abs(got - old).max() <= 1e-9 * max(1.0, np.abs(old).max())
+    # and the plan takes over after hold: the torque is free there
+    assert not np.allclose(_lin(np.array([hold + 0.3]), t_new, tau_new),
+                           _lin(np.array([at + hold + 0.3]), np.array(reply["t"]), np.array(reply["tau"])),
+                           rtol=0, atol=1e-6)
+
+
+def test_hold_without_a_known_plan_is_planned_cold_and_says_so(first):
+    req, reply = first
+    new = plan_request(continuation(req, reply, 0.25, 0.1, plan_id="gone-7"))
+    assert new["status"] == "solved" and new["solver"]["warm_start"] is False
+    assert "start.hold" in new["verification"]["note"] and "not applied" in new["verification"]["note"]
+
+
+@pytest.mark.parametrize("change, field, words", [
+    (lambda r: {**r, "start": {**r["start"], "hold": 0.1}}, "start.hold", "needs continue"),
+    (lambda r: {**r, "start": {**r["start"], "hold": 0.1}, "continue": {"id": "a-1", "at": 0.2},
+                "duration": {"min": 1.0, "max": 5.0}}, "start.hold", "fixed horizon"),
+    (lambda r: {**r, "start": {**r["start"], "hold": 5.0}, "continue": {"id": "a-1", "at": 0.2},
+                "duration": 4.0}, "start.hold", "shorter"),
+    (lambda r: {**r, "start": {**r["start"], "hold": -0.1}, "continue": {"id": "a-1", "at": 0.2}}, "start.hold", ""),
+    (lambda r: {**r, "continue": {"id": "a-1"}}, "continue.at", "missing"),
+    (lambda r: {**r, "continue": {"id": "a-1", "at": -1.0}}, "continue.at", ""),
+    (lambda r: {**r, "continue": {"at": 1.0}}, "continue.id", "missing"),
+    (lambda r: {**r, "continue": {"id": "a-1", "at": 1.0, "when": 2}}, "continue.when", "unknown"),
+])
+def test_malformed_replans_are_refused_naming_the_field(change, field, words):
+    reply = plan_request(change(first_request()))
+    assert reply["status"] == "error" and reply["error"]["code"] == "invalid_request", reply
+    assert reply["error"]["field"] == field and words in reply["error"]["message"], reply["error"]
+
+
+def test_a_continue_past_the_plan_or_of_another_model_is_planned_cold(first):
+    req, reply = first
+    late = plan_request({**continuation(req, reply, 0.25), "continue": {"id": reply["plan_id"], "at": 99.0}})
+    assert late["status"] == "solved" and late["solver"]["warm_start"] is False
+    assert "past the end" in late["verification"]["note"]
+    other = plan_request({**continuation(req, reply, 0.25), "model": {"tau_max": 5.0}})
+    assert other["status"] == "solved" and other["solver"]["warm_start"] is False
+    assert "other parameters" in other["verification"]["note"]
+
+
+def _stored(pid: str) -> StoredPlan:
+    t = np.linspace(0.0, 1.0, 5)
+    return StoredPlan(plan_id=pid, digest="0" * 16, kinds=("capture",), t=t, x=np.zeros((5, 12)), a=np.zeros((5, 6)),
+                      tau=np.outer(t, np.ones(6)), horizons=np.array([1.0]), phase=np.zeros(5, int),
+                      method="hermite-simpson", intervals=(2,), degree=None)
+
+
+def test_the_store_keeps_the_most_recently_used_plans():
+    st = PlanStore(tag="abc", size=2)
+    ids = [st.new_id() for _ in range(3)]
+    assert ids == ["abc-1", "abc-2", "abc-3"] and all(instance_of(i) == "abc" for i in ids)
+    st.put(_stored(ids[0]))
+    st.put(_stored(ids[1]))
+    assert st.get(ids[0]) is not None  # now the most recently used
+    st.put(_stored(ids[2]))
+    assert len(st) == 2 and ids[1] not in st and ids[0] in st and ids[2] in st
+    assert st.get("abc-99") is None
+    with pytest.raises(ValueError, match="at least 1"):
+        PlanStore(size=0)
+    with pytest.raises(ValueError, match="no '-'"):
+        PlanStore(tag="a-b")
+    assert instance_of("no-number-x") is None and instance_of("plain") is None
+
+
+def test_the_handler_gives_a_worker_the_job_store(first):
+    req, reply = first
+    from planner.store import shared_store
+
+    stored = shared_store().get(reply["plan_id"])
+    payload = __import__("json").dumps(continuation(req, reply, 0.25)).encode()
+    job = handler.prepare(payload)
+    assert job.continues == reply["plan_id"]
+    import dataclasses
+
+    job = dataclasses.replace(job, plan_id="zid0-5", warm=stored)
+    bodies, added = handler.solve_keeping(job, plan_request)
+    body = __import__("json").loads(bodies[0][1])
+    assert body["plan_id"] == "zid0-5" and body["solver"]["warm_start"] is True
+    assert added is not None and added.plan_id == "zid0-5" and added.t[-1] == pytest.approx(body["horizon"])
+    # a plan function without a store keyword still plans (the service's test double)
+    from service.testing import fake_plan
+
+    bodies, added = handler.solve_keeping(job, fake_plan)
+    assert bodies[0][0] and added is None
+    js = JobStore("z-1", stored)
+    assert js.get(reply["plan_id"]) is stored and js.get("other-1") is None and js.new_id() == "z-1"
+
+
+# ------------------------------------------------------------------------------- over Zenoh
+@pytest.fixture(scope="module")
+def two():
+    """Two instances (1 worker each, the real planner) behind a loopback router."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(loopback_config("router", listen=[ep]))
+    svcs = [Service(make_config(connect=[ep]), prefix="test/replan", workers=1, queue=2) for _ in range(2)]
+    errors = []
+
+    def go(s):
+        try:
+            s.start()
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    ts = [threading.Thread(target=go, args=(s,)) for s in svcs]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    assert not errors, errors
+    session = zenoh.open(client.session_config(connect=ep))
+    end = time.monotonic() + WAIT
+    zids = sorted(s.zid for s in svcs)
+    while client.discover(session=session, prefix="test/replan") != zids or \
+            [s.is_leader for s in svcs].count(True) != 1:
+        assert time.monotonic() < end, "the two instances did not settle"
+        time.sleep(0.05)
+    yield svcs, session
+    session.close()
+    for s in svcs:
+        s.close(grace=0.0)
+    router.close()
+
+
+def _ask(session, request, **kw):
+    end = time.monotonic() + WAIT
+    while True:
+        try:
+            return client.plan(request, session=session, prefix="test/replan", timeout=WAIT, **kw)
+        except client.NoPlanner:  # the routes may not have reached the client yet
+            assert time.monotonic() < end
+            time.sleep(0.05)
+
+
+def test_a_continue_reaches_the_instance_that_made_the_plan(two):
+    svcs, session = two
+    follower = next(s for s in svcs if not s.is_leader)
+    req = first_request(grid={"intervals": 20})
+    reply = _ask(session, req, instance=follower.zid)
+    assert reply["status"] == "solved" and instance_of(reply["plan_id"]) == follower.zid
+    assert reply["plan_id"] in follower.store
+    # the shared key is the leader's, which does not hold the plan: the client routes by the id
+    new = _ask(session, continuation(req, reply, 0.25, 0.1))
+    assert new["status"] == "solved" and new["solver"]["warm_start"] is True, new["solver"]
+    assert instance_of(new["plan_id"]) == follower.zid
+    fine = np.linspace(0.0, 0.1, 101)
+    assert np.abs(_lin(fine, np.array(new["t"]), np.array(new["tau"]))
+                  - _lin(0.25 + fine, np.array(reply["t"]), np.array(reply["tau"]))).max() <= 1e-9
+    # asked of the leader directly, the same continue is planned cold and says so
+    leader = next(s for s in svcs if s.is_leader)
+    cold = _ask(session, continuation(req, reply, 0.25), instance=leader.zid)
+    assert cold["solver"]["warm_start"] is False and instance_of(cold["plan_id"]) == leader.zid
+
+
+def test_a_continue_whose_instance_is_gone_is_planned_cold(two):
+    svcs, session = two
+    follower = next(s for s in svcs if not s.is_leader)
+    leader = next(s for s in svcs if s.is_leader)
+    req = first_request(grid={"intervals": 20})
+    reply = _ask(session, req, instance=follower.zid)
+    assert instance_of(reply["plan_id"]) == follower.zid
+    follower.close(grace=0.0)
+    end = time.monotonic() + WAIT
+    while client.discover(session=session, prefix="test/replan") != [leader.zid]:
+        assert time.monotonic() < end, "the follower's token did not go"
+        time.sleep(0.05)
+    new = _ask(session, continuation(req, reply, 0.25))
+    assert new["status"] == "solved" and new["solver"]["warm_start"] is False
+    assert instance_of(new["plan_id"]) == leader.zid and "not known here" in new["verification"]["note"]
