@@ -240,7 +240,7 @@ def _gains(req: Request, result: Plan, planner: Planner, sampled: dict[str, np.n
     w = fb.Weights.from_settings(planner.settings, req.feedback_q, req.feedback_r)
     pr = req.problem
     return fb.gains(pr.params, np.asarray(pr.payload), src["t"], src["x"], src["a"], src["tau"], w,
-                    planner.settings["feedback"]["rk4_step"])
+                    planner.settings["feedback"]["substep"])
 
 
 def payload_object(v) -> dict[str, Any]:

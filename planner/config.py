@@ -40,7 +40,7 @@ KNOWN: dict[str, frozenset[str]] = {
                                "payload_mass"}),
     "infeasibility": frozenset({"active_tolerance", "report"}),
     "objective": frozenset({"min_time_regularization"}),
-    "feedback": frozenset({"position", "angle", "velocity", "angular_velocity", "torque", "rk4_step"}),
+    "feedback": frozenset({"position", "angle", "velocity", "angular_velocity", "torque", "substep"}),
     "store": frozenset({"plans"}),
     "replan": frozenset({"min_interval"}),
 }

@@ -94,26 +94,11 @@ def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndar
     return A, B
 
 
-def _riccati_rate(P, A, B, Rinv, Q):
-    PB = P @ B
-    return -(A.T @ P + P @ A - PB @ Rinv @ PB.T + Q)
-
-
-def _steps(h: float, A: np.ndarray, B: np.ndarray, Rinv: np.ndarray, P: np.ndarray, Q: np.ndarray,
-           step: float) -> int:
-    """RK4 substeps for an interval of length h [s]: the fastest rate of the Riccati equation
-    (the open-loop rates, the closed loop's at P, and sqrt(|Q| |B R^-1 B^T|), its rate from
-    P = 0) times a substep at most ``step``."""
-    BRB = B @ Rinv @ B.T
-    scale = np.linalg.norm(A, 2) + np.linalg.norm(BRB @ P, 2) + math.sqrt(np.linalg.norm(Q, 2) * np.linalg.norm(BRB, 2))
-    return max(1, math.ceil(h * scale / step))
-
-
 def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
-          tau: np.ndarray, weights: Weights, step: float = 0.25) -> np.ndarray:
+          tau: np.ndarray, weights: Weights, step: float = 4.0) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
-    (N, 6), torques tau (N, 6)) [N m per unit of state error]; ``step``: RK4 substep times the
-    fastest rate (settings ``[feedback] rk4_step``)."""
+    (N, 6), torques tau (N, 6)) [N m per unit of state error]; ``step``: the time constants a
+    substep of the Riccati integration spans at most (settings ``[feedback] substep``)."""
     A, B = linearization(params, payload, x, a, tau)
     Q = np.diag(np.asarray(weights.Q, float))
     R = np.diag(np.asarray(weights.R, float))
@@ -123,39 +108,67 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
 
 
 def riccati(t: np.ndarray, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
-            P_end: np.ndarray, step: float = 0.25) -> np.ndarray:
+            P_end: np.ndarray, step: float = 4.0) -> np.ndarray:
     """Gains K = R^-1 B^T P (N, 6, 12) of the Riccati equation integrated backwards from
     P(t[-1]) = P_end (12, 12), with A (N, 12, 12) and B (N, 12, 6) linear between the samples
-    t (N,) [s] (RK4, each substep at most ``step`` over the fastest rate)."""
+    t (N,) [s].
+
+    Each interval is cut into substeps spanning at most ``step`` time constants of the fastest
+    mode of the Hamiltonian H = [[A, -S], [-Q, -A^T]] (S = B R^-1 B^T) at its middle, A and B
+    taken at each substep's middle; over a substep of length d the Riccati solution is exact
+    for those A, B: [X; Y] = expm(-H d) [I; P], P <- Y X^-1 (Radon's lemma). Fast closed-loop
+    modes (heavy weights) cost no more substeps than ``step`` allows: no stiffness limit.
+    """
+    t = np.asarray(t, float)
     Rinv = np.linalg.inv(R)
+    n = A.shape[1]
+    h = np.diff(t)
+    Am, Bm = 0.5 * (A[:-1] + A[1:]), 0.5 * (B[:-1] + B[1:])
+    rate = np.abs(np.linalg.eigvals(_hamiltonian(Am, Bm, Rinv, Q))).max(axis=1)
+    m = np.where(h > 0, np.maximum(1, np.ceil(h * rate / step)), 0).astype(int)
+    k_of = np.repeat(np.arange(len(h)), m)  # the interval of each substep, in time order
+    i_of = np.concatenate([np.arange(mk) for mk in m]) if m.sum() else np.zeros(0, int)
+    frac = ((i_of + 0.5) / np.maximum(m[k_of], 1))[:, None, None]
+    As = A[k_of] + frac * (A[k_of + 1] - A[k_of])
+    Bs = B[k_of] + frac * (B[k_of + 1] - B[k_of])
+    M = _expm(-_hamiltonian(As, Bs, Rinv, Q) * (h[k_of] / np.maximum(m[k_of], 1))[:, None, None])
     P = np.asarray(P_end, float)
-    K = np.empty((len(t), B.shape[2], A.shape[1]))
+    K = np.empty((len(t), B.shape[2], n))
     K[-1] = Rinv @ B[-1].T @ P
-    for k in range(len(t) - 2, -1, -1):
-        P = _rk4_backward(P, A[k + 1], B[k + 1], A[k], B[k], Rinv, Q, float(t[k + 1] - t[k]), step)
+    ends = np.cumsum(m)  # substeps of intervals 0..k end at ends[k]
+    j = len(k_of)
+    for k in range(len(h) - 1, -1, -1):
+        while j > ends[k] - m[k]:  # this interval's substeps, backwards
+            j -= 1
+            X = M[j, :n, :n] + M[j, :n, n:] @ P
+            Y = M[j, n:, :n] + M[j, n:, n:] @ P
+            P = np.linalg.solve(X.T, Y.T)  # (Y X^-1)^T = Y X^-1: P is symmetric
+            P = 0.5 * (P + P.T)
         K[k] = Rinv @ B[k].T @ P
     return K
 
 
-def _rk4_backward(P, A1, B1, A0, B0, Rinv, Q, h, step):
-    """P at the start of an interval of length h from P at its end, A and B linear in between."""
-    if h <= 0:
-        return P
-    n = _steps(h, 0.5 * (A0 + A1), 0.5 * (B0 + B1), Rinv, P, Q, step)
-    dt = h / n
-    for i in range(n):
-        s1 = 1.0 - i / n  # interval fraction at the substep's end (integrating backwards)
+def _hamiltonian(A: np.ndarray, B: np.ndarray, Rinv: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """[[A, -B R^-1 B^T], [-Q, -A^T]] (..., 24, 24) of A (..., 12, 12), B (..., 12, 6)."""
+    S = B @ Rinv @ np.swapaxes(B, -1, -2)
+    Qb = np.broadcast_to(Q, A.shape)
+    return np.concatenate([np.concatenate([A, -S], axis=-1),
+                           np.concatenate([-Qb, -np.swapaxes(A, -1, -2)], axis=-1)], axis=-2)
 
-        def AB(s):
-            return A0 + s * (A1 - A0), B0 + s * (B1 - B0)
 
-        Aa, Ba = AB(s1)
-        Am, Bm = AB(s1 - 0.5 / n)
-        Ae, Be = AB(s1 - 1.0 / n)
-        k1 = _riccati_rate(P, Aa, Ba, Rinv, Q)
-        k2 = _riccati_rate(P - 0.5 * dt * k1, Am, Bm, Rinv, Q)
-        k3 = _riccati_rate(P - 0.5 * dt * k2, Am, Bm, Rinv, Q)
-        k4 = _riccati_rate(P - dt * k3, Ae, Be, Rinv, Q)
-        P = P - dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        P = 0.5 * (P + P.T)
-    return P
+def _expm(Ms: np.ndarray) -> np.ndarray:
+    """Matrix exponentials of a stack (K, n, n): scaling and squaring with a degree-12 Taylor
+    polynomial of the matrices scaled to 1-norm <= 1/2 (truncation 0.5^13 / 13! < 2e-14)."""
+    if len(Ms) == 0:
+        return Ms.copy()
+    norm = np.abs(Ms).sum(axis=-2).max()
+    sq = max(0, math.ceil(math.log2(max(norm, 1e-300) / 0.5)))
+    X = Ms / 2.0 ** sq
+    E = np.broadcast_to(np.eye(Ms.shape[-1]), Ms.shape).copy()
+    term = E.copy()
+    for i in range(1, 13):
+        term = term @ X / i
+        E += term
+    for _ in range(sq):
+        E = E @ E
+    return E

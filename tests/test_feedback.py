@@ -85,14 +85,13 @@ def test_the_riccati_integration_matches_the_closed_form_of_single_integrators()
     q = np.array([1.0, 4.0, 9.0, 16.0, 25.0, 100.0])
     r = np.array([1.0, 1.0, 0.5, 2.0, 4.0, 1.0])
     Q = np.diag(np.concatenate([q, np.ones(6)]))
-    step = default_settings()["feedback"]["rk4_step"]
+    step = default_settings()["feedback"]["substep"]
     K = fb.riccati(t, A, B, Q, np.diag(r), np.zeros((12, 12)), step)
     s = np.sqrt(q / r)
     expect = s[None, :] * np.tanh(s[None, :] * (t[-1] - t)[:, None])
     got = np.array([np.diag(K[k][:, 0:6]) for k in range(n)])
-    # RK4 with substeps of step / rate: error ~ step^5 / 120 per substep, accumulated over
-    # about 1 / step substeps per time constant -> 1e-4 relative bounds it with room
-    assert np.abs(got - expect).max() <= 1e-4 * expect.max()
+    # A, B constant: each substep is the exact solution, so only round-off remains
+    assert np.abs(got - expect).max() <= 1e-9 * expect.max()
     off = K.copy()
     off[:, np.arange(6), np.arange(6)] = 0.0
     assert np.abs(off).max() <= 1e-9
