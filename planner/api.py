@@ -190,8 +190,9 @@ def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = Non
     sampled = None
     if req.samples:
         sampled = result.sample(np.linspace(0.0, float(result.t[-1]), req.samples))
-        check = ver.verify(p, sampled["t"], sampled["x"], sampled["tau"], np.asarray(pr.payload), pr.constraints,
-                           pl.settings).verification
+        pl_s, push_s = ver.problem_samples(pr, sampled["phase"])
+        check = ver.verify(p, sampled["t"], sampled["x"], sampled["tau"], pl_s, pr.constraints,
+                           pl.settings, push=push_s).verification
         if check.passed:
             verification = check
         else:
@@ -215,6 +216,9 @@ def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = Non
     arrays = reply_arrays(pr, result, pl, sampled)
     out["horizon"] = float(result.t[-1])
     out["phases"] = _phases(pr, result)
+    rel = ver.release(pr, result.t, result.x, result.phase)
+    if rel is not None:
+        out["release"] = rel
     out["limits"] = lim_.reply_limits(p)
     out["peaks"] = lim_.reply_peaks(arrays)
     for k in ARRAY_FIELDS:
@@ -231,10 +235,12 @@ def reply_from_plan(req: Request, result: Plan, *, planner: Planner | None = Non
 
 def _gains(req: Request, result: Plan, planner: Planner, sampled: dict[str, np.ndarray] | None) -> np.ndarray:
     """The feedback gains (N, 6, 12) at the reply's samples (:func:`planner.feedback.gains`)."""
-    src = sampled if sampled is not None else {"t": result.t, "x": result.x, "a": result.a, "tau": result.tau}
+    src = sampled if sampled is not None else {"t": result.t, "x": result.x, "a": result.a, "tau": result.tau,
+                                               "phase": result.phase}
     w = fb.Weights.from_settings(planner.settings, req.feedback_q, req.feedback_r)
     pr = req.problem
-    return fb.gains(pr.params, np.asarray(pr.payload), src["t"], src["x"], src["a"], src["tau"], w,
+    payload = ver.problem_samples(pr, src["phase"])[0]  # per sample: a separation drops it at release
+    return fb.gains(pr.params, payload, src["t"], src["x"], src["a"], src["tau"], w,
                     planner.settings["feedback"]["substep"])
 
 
@@ -267,7 +273,7 @@ def reply_arrays(pr: Problem, result: Plan, planner: Planner, sampled: dict[str,
     n = len(t)
     q, w = x[:, 0:6].T, x[:, 6:12].T
     ik = F["inverse_kinematics"].map(n)(q)
-    payload = np.asarray(pr.payload)
+    payload = ver.problem_samples(pr, phase)[0]  # per sample: a separation drops it at release
     return {
         "t": t, "pose": x[:, 0:6], "velocity": x[:, 6:12], "tau": tau, "phase": phase.astype(int),
         "alpha": np.array(ik[0]).T, "leg_length": np.array(ik[1]).T,

@@ -79,10 +79,12 @@ def _linear_parts(params: Params) -> ca.Function:
 def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray,
                   tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A (N, 12, 12) and B (N, 12, 6) of x_dot = f(x, tau) at the samples x (N, 12), twist
-    rates a (N, 6) and torques tau (N, 6)."""
+    rates a (N, 6) and torques tau (N, 6), for a payload (10,) or one per sample (N, 10) (a
+    separation carries it in its push phase only)."""
     n = len(x)
     F = _linear_parts(params).map(n)
-    out = F(x.T, a.T, tau.T, np.tile(np.asarray(payload, float)[:, None], (1, n)))
+    pl = np.asarray(payload, float)
+    out = F(x.T, a.T, tau.T, pl.T if pl.ndim == 2 else np.tile(pl[:, None], (1, n)))
     Jq, H, Rx, Rt = (np.array(o) for o in out[:4])
     A = np.empty((n, 12, 12))
     B = np.zeros((n, 12, 6))
@@ -97,7 +99,7 @@ def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndar
 def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
           tau: np.ndarray, weights: Weights, step: float = 4.0) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
-    (N, 6), torques tau (N, 6)) [N m per unit of state error]; ``step``: the time constants a
+    (N, 6), torques tau (N, 6); payload (10,) or (N, 10)) [N m per unit of state error]; ``step``: the time constants a
     substep of the Riccati integration spans at most (settings ``[feedback] substep``)."""
     A, B = linearization(params, payload, x, a, tau)
     Q = np.diag(np.asarray(weights.Q, float))

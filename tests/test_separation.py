@@ -21,6 +21,7 @@ from plant import Plant
 from planner import InvalidRequest, Planner, check_reply, parse, plan_request
 from planner import verify as ver
 from planner.config import default_settings
+from planner.feedback import Weights
 from planner.problem import x_max_coaxial
 from planner.summary import summarize_reply
 
@@ -179,3 +180,43 @@ def test_the_push_never_pulls_even_with_the_interface_limits_off():
     assert "axial" not in plan.verification.limit_violations
     assert plan.verification.limit_violations["push"] == 0.0
     assert plan.verification.worst["push"]["value"] >= -1e-3 * P.axial_max
+
+
+def test_the_reply_carries_the_release_and_the_ring_alone_after_it():
+    """The reply as sent: ``release`` is the vehicle's motion at the last push sample, the
+    interface carries nothing once the vehicle has left (the stop phase), the reply follows the
+    published schema, and the gains after the release are designed for the ring alone (the
+    stationary LQR of the empty ring at rest, by scipy, on the independent plant's linearization)."""
+    import jsonschema
+    import scipy.linalg
+
+    reply = plan_request(dict(EXAMPLE, reply={"fields": ["t", "pose", "velocity", "tau", "phase",
+                                                         "interface_load", "gain"]}))
+    assert reply["status"] == "solved", reply
+    schema = json.loads((Path(__file__).parents[1] / "planner" / "reply.schema.json").read_text())
+    jsonschema.Draft202012Validator(schema).validate(reply)
+    phase = np.asarray(reply["phase"])
+    k = int(np.flatnonzero(phase == 0)[-1])
+    assert reply["release"]["t"] == pytest.approx(reply["t"][k])
+    assert reply["release"]["velocity"] == pytest.approx(reply["velocity"][k], abs=1e-12)
+    loads = np.asarray(reply["interface_load"])
+    assert np.all(loads[phase == 1] == 0.0) and np.abs(loads[phase == 0]).max() > 100.0
+    # The last gain: the ring alone held at rest at the end pose.
+    plant = Plant(MECH)  # no payload
+    x_end = np.concatenate([reply["pose"][-1], np.zeros(6)])
+    tau_end = np.asarray(reply["tau"][-1])
+    eps = 1e-6
+    A, B = np.zeros((12, 12)), np.zeros((12, 6))
+    for j in range(12):
+        d = np.zeros(12)
+        d[j] = eps
+        A[:, j] = (plant.rate(x_end + d, tau_end) - plant.rate(x_end - d, tau_end)) / (2 * eps)
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = eps
+        B[:, j] = (plant.rate(x_end, tau_end + d) - plant.rate(x_end, tau_end - d)) / (2 * eps)
+    w = Weights.from_settings(default_settings(), None, None)
+    Q, R = np.diag(w.Q), np.diag(w.R)
+    K = np.linalg.solve(R, B.T @ scipy.linalg.solve_continuous_are(A, B, Q, R))
+    # Central differences of O(1) rates with eps 1e-6: ~1e-9 relative; the CARE amplifies it mildly.
+    assert np.asarray(reply["gain"][-1]) == pytest.approx(K, rel=1e-4, abs=1e-6 * np.abs(K).max())
