@@ -3,7 +3,8 @@
 Used to fly plans the way a flight computer would, on a vehicle that is not the model: no
 casadi and no ``models/`` here; the dynamics are :mod:`tests.reference`'s Newton-Euler inverse
 dynamics, solved for the twist rate (it is affine in it), integrated by scipy's DOP853 at
-tight tolerances. A :class:`Sensor` adds white noise to what the flight computer sees.
+tight tolerances (:meth:`Plant.fly`) or, for a flight computer's constant-torque cycles, by a
+fixed-step RK4 (:meth:`Plant.step`). A :class:`Sensor` adds white noise to what the flight computer sees.
 
 Shapes: state x = (q (6), w (6)), pose q = (x, y, z, psi, theta, phi) [m, rad], twist
 w = (v, omega) in B [m/s, rad/s]; torques tau (6,) [N m].
@@ -29,6 +30,7 @@ class Plant:
     payload: ref.Payload = ref.Payload()
     rtol: float = 1e-10
     atol: float = 1e-12
+    substeps: int = 1
 
     def accel(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Twist rate (6,) under torques tau (6,) at state x (12,): tau = tau0 + B wdot solved."""
@@ -53,8 +55,27 @@ class Plant:
             raise RuntimeError(f"plant integration failed at t = {sol.t[-1]:.3f} s: {sol.message}")
         return sol.y[:, -1]
 
+    def step(self, x: np.ndarray, tau: np.ndarray, h: float) -> np.ndarray:
+        """The state after h [s] under constant torques tau: ``substeps`` classical RK4 steps
+        (a flight computer's 10 ms cycle is far shorter than the vehicle's time constants)."""
+        x = np.asarray(x, float)
+        tau = np.asarray(tau, float)
+        dt = h / self.substeps
+        for _ in range(self.substeps):
+            k1 = self.rate(x, tau)
+            k2 = self.rate(x + 0.5 * dt * k1, tau)
+            k3 = self.rate(x + 0.5 * dt * k2, tau)
+            k4 = self.rate(x + dt * k3, tau)
+            x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
     def leg_lengths(self, x: np.ndarray) -> np.ndarray:
         return ref.leg_lengths(self.mech, x[0:6])
+
+    def interface_wrench(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """The ring's wrench on the payload (F, M about the ring centre) in R axes (6,) under tau."""
+        F, M = ref.interface_load(self.mech, x[0:6], x[6:12], self.accel(x, tau), self.payload)
+        return np.concatenate([F, M])
 
     def input_rates(self, x: np.ndarray) -> np.ndarray:
         return ref.leg_matrix(self.mech, x[0:6]) @ x[6:12] / self.mech.lam

@@ -1,0 +1,536 @@
+"""The flight-software mockup: a capture plan flown in closed loop on a plant, as a flight computer would.
+
+The flight computer senses the state (:class:`Sensor`: white noise on the true state), commands
+``tau_cmd = tau(s) - gain(s) . e`` at ``control_rate`` (held constant over each cycle), with
+``e = (pose_meas - pose(s), velocity_meas - velocity(s))`` (12,), every array linear between
+samples, and every ``1 / replan_rate`` seconds sends a replan request through a plan function
+(:func:`planner.api.plan_request`, or :func:`service.client.plan` over Zenoh; see
+:func:`service_plan_function`): a capture from the sensed state with the time left as
+``duration``, ``continue`` = the plan it flies and the time into it, ``start.hold`` = the time it
+budgets for the reply. It flies the old plan on until ``hold``, then the new plan (at its own
+time ``hold``). A reply that is not solved leaves the old plan in charge (and is recorded).
+Past a plan's end its last sample holds (the last gain holds the vehicle at rest).
+
+The simulated clock waits for the planner: a reply that took longer than ``hold`` of wall time is
+still used at ``hold`` (it is flagged ``late``), so a flight is reproducible on a loaded machine.
+
+Two fallbacks make the loop fly against a planner that does not serve the closed-loop fields
+yet (service/API.md, "Reserved ... (not served yet)"); each is one function, to be deleted when
+the planner serves them: :func:`_local_gains` (a reply without ``gain``: the gains designed here
+with :func:`planner.feedback.gains`) and :func:`_cold_request` (a request refused for
+``continue``, ``start.hold`` or ``"gain"``: asked again without them, a cold plan from the
+sensed state).
+
+Shapes: state x = (q (6), w (6)), pose q = (x, y, z, psi, theta, phi) [m, rad], twist
+w = (v, omega) in B [m/s, rad/s]; torques (6,) [N m]; gains (6, 12).
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import math
+import time
+import tomllib
+from pathlib import Path
+from typing import Any, Callable, Mapping, Protocol, Sequence
+
+import numpy as np
+
+__all__ = ["FLIGHT_FILE", "FlightSettings", "flight_settings", "Plant", "Noise", "Sensor", "Reference",
+           "Replan", "Margins", "Flight", "FlightError", "PlanFunction", "fly", "replan_request",
+           "service_plan_function", "interface_components"]
+
+FLIGHT_FILE = Path(__file__).with_name("flight.toml")
+
+PlanFunction = Callable[[Mapping[str, Any]], dict]
+"""A request (dict) in, the service/API.md reply (dict) out; never raises for a refusal."""
+
+# The request fields of the closed loop that a planner may not serve yet (service/API.md).
+_CLOSED_LOOP_FIELDS = ("continue", "start.hold", "reply.fields")
+
+
+class FlightError(ValueError):
+    """A flight that cannot start: the first plan was not solved, or the request is no capture."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class FlightSettings:
+    """How the loop flies (planner/flight.toml).
+
+    control_rate [Hz], replan_rate [Hz] (0: open-loop flights use none), hold [s], min_left [s]
+    (no replan with less time left), fields (reply.fields asked for), Q (12,) and R (6,) the
+    feedback weights of locally designed gains, targets: speed [m/s], rate [rad/s], torque
+    (fraction over tau_max), stop [m] (allowed excursion past a leg stop).
+    """
+
+    control_rate: float
+    replan_rate: float
+    hold: float
+    min_left: float
+    fields: tuple[str, ...]
+    Q: tuple[float, ...]
+    R: tuple[float, ...]
+    speed: float
+    rate: float
+    torque: float
+    stop: float
+
+    def __post_init__(self) -> None:
+        if not self.control_rate > 0:
+            raise ValueError(f"control_rate must be > 0 Hz, got {self.control_rate!r}")
+        if not self.replan_rate >= 0:
+            raise ValueError(f"replan_rate must be >= 0 Hz, got {self.replan_rate!r}")
+        if not self.hold >= 0:
+            raise ValueError(f"hold must be >= 0 s, got {self.hold!r}")
+        if self.replan_rate > 0 and self.hold >= 1.0 / self.replan_rate:
+            raise ValueError(f"hold ({self.hold} s) must be shorter than the replan period "
+                             f"({1.0 / self.replan_rate} s)")
+        if not self.min_left >= self.hold:
+            raise ValueError(f"min_left ({self.min_left} s) must be at least hold ({self.hold} s)")
+
+    def replace(self, **changes: Any) -> "FlightSettings":
+        """A copy with ``changes`` (field names) applied and checked."""
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+@functools.cache
+def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
+    """The flight settings of ``path`` (default planner/flight.toml); an unknown key is an error."""
+    raw = tomllib.loads(Path(path).read_text())
+    known = {"loop": {"control_rate", "replan_rate", "hold", "min_left", "fields"},
+             "feedback": {"Q", "R"}, "targets": {"speed", "rate", "torque", "stop"}}
+    for section, keys in raw.items():
+        if section not in known:
+            raise ValueError(f"{path}: unknown section [{section}] (known: {', '.join(known)})")
+        for k in keys:
+            if k not in known[section]:
+                raise ValueError(f"{path}: unknown setting {section}.{k}")
+    lp, fb, tg = raw["loop"], raw["feedback"], raw["targets"]
+    return FlightSettings(control_rate=float(lp["control_rate"]), replan_rate=float(lp["replan_rate"]),
+                          hold=float(lp["hold"]), min_left=float(lp["min_left"]), fields=tuple(lp["fields"]),
+                          Q=tuple(map(float, fb["Q"])), R=tuple(map(float, fb["R"])),
+                          speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
+                          stop=float(tg["stop"]))
+
+
+class Plant(Protocol):
+    """What the loop flies: the true vehicle on the mechanism (not the planner's model)."""
+
+    def step(self, x: np.ndarray, tau: np.ndarray, h: float) -> np.ndarray:
+        """The state (12,) after h [s] from x (12,) under the constant torques tau (6,) [N m]."""
+
+    def leg_lengths(self, x: np.ndarray) -> np.ndarray:
+        """Leg lengths (6,) [m] at x."""
+
+    def interface_wrench(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """The ring's wrench on the payload (F [N], M about the ring centre [N m]) in R, (6,)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Noise:
+    """Standard deviations of the sensed state: position [m], angle [rad], speed [m/s], rate [rad/s]."""
+
+    position: float = 0.0
+    angle: float = 0.0
+    speed: float = 0.0
+    rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("position", "angle", "speed", "rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"noise {name}: a finite number >= 0 expected, got {v!r}")
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """(12,): per state coordinate."""
+        return np.repeat([self.position, self.angle, self.speed, self.rate], 3).astype(float)
+
+
+class Sensor:
+    """The sensed state: the true state plus white Gaussian noise of :class:`Noise`, seeded."""
+
+    def __init__(self, noise: Noise, seed: int = 0):
+        self.noise = noise
+        self._sigma = noise.sigma
+        self._rng = np.random.default_rng(seed)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray(x, float) + self._sigma * self._rng.standard_normal(12)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Reference:
+    """A plan as the flight computer flies it, started at absolute time ``t0`` [s].
+
+    t (N,) [s]; tau (N, 6) [N m]; pose, velocity (N, 6); gain (N, 6, 12); plan_id (or None);
+    gains_local: whether the gains were designed here (fallback) rather than sent.
+    """
+
+    t0: float
+    t: np.ndarray
+    tau: np.ndarray
+    pose: np.ndarray
+    velocity: np.ndarray
+    gain: np.ndarray
+    plan_id: str | None
+    gains_local: bool
+
+    @property
+    def end(self) -> float:
+        """The absolute time of the plan's end [s]."""
+        return self.t0 + float(self.t[-1])
+
+    def sample(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(tau (6,), pose (6,), velocity (6,), gain (6, 12)) at plan time s [s], linear between
+        samples; the first/last sample outside [0, horizon]."""
+        t = self.t
+        if s <= t[0]:
+            i, w = 0, 0.0
+        elif s >= t[-1]:
+            i, w = len(t) - 2, 1.0
+        else:
+            i = int(np.searchsorted(t, s, side="right")) - 1
+            w = (s - t[i]) / (t[i + 1] - t[i])
+
+        def lin(a):
+            return (1.0 - w) * a[i] + w * a[i + 1]
+
+        return lin(self.tau), lin(self.pose), lin(self.velocity), lin(self.gain)
+
+    def command(self, s: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tau_cmd (6,), reference state (12,)) at plan time s for the sensed state y (12,)."""
+        tau, q, w, K = self.sample(s)
+        ref = np.concatenate([q, w])
+        return tau - K @ (np.asarray(y, float) - ref), ref
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Replan:
+    """One replan: sensed at ``t`` [s] (flight time), the reply's status (and error code or
+    reason), the wall time of the call [s], whether it was used (from ``t + hold``), late (wall
+    time over hold), warm (``solver.warm_start`` when the reply says), and the fallbacks it took."""
+
+    t: float
+    status: str
+    detail: str | None
+    wall_time: float
+    used: bool
+    late: bool
+    warm_start: bool | None
+    cold_fallback: bool
+    local_gains: bool
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Margins:
+    """How a flight ended against its targets.
+
+    end_speed [m/s] and end_rate [rad/s]: |v| and |omega| of the true state at the end;
+    peak_torque [N m] (largest commanded |tau_i|) against tau_max [N m]; closest_stop [m]: the
+    smallest distance of a leg to a stop over the flight (negative: past it) and its leg (1-6);
+    interface: peak magnitudes {axial, lateral [N], bending, torsion [N m]} and their limits;
+    failures: the targets missed, as sentences (empty: met).
+    """
+
+    end_speed: float
+    end_rate: float
+    peak_torque: float
+    tau_max: float
+    closest_stop: float
+    closest_leg: int
+    interface: dict[str, float]
+    interface_limits: dict[str, float]
+    failures: tuple[str, ...]
+
+    @property
+    def met(self) -> bool:
+        return not self.failures
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Flight:
+    """What happened in a flight.
+
+    t (M+1,) [s] control instants and the end; x (M+1, 12) true states; y (M, 12) sensed
+    states; tau (M, 6) commanded torques [N m] (each held over [t_k, t_k+1]); tau_plan (M, 6)
+    the planned torque flown then; reference (M, 12) the planned state flown then; legs (M+1, 6)
+    [m]; interface (M+1, 4) axial, lateral [N], bending, torsion [N m] (under the torque that
+    follows, the last under the last torque); plans: the first reply and each used replan's;
+    replans; margins; closed_loop (False: the first plan's torques alone).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    tau: np.ndarray
+    tau_plan: np.ndarray
+    reference: np.ndarray
+    legs: np.ndarray
+    interface: np.ndarray
+    plans: tuple[dict, ...]
+    replans: tuple[Replan, ...]
+    margins: Margins
+    closed_loop: bool
+
+
+def interface_components(wrench: np.ndarray) -> np.ndarray:
+    """(axial, lateral [N], bending, torsion [N m]) of a wrench (F, M) in R axes (6,), as the
+    reply's ``interface_load``."""
+    F, M = wrench[0:3], wrench[3:6]
+    return np.array([F[0], math.hypot(F[1], F[2]), math.hypot(M[1], M[2]), M[0]])
+
+
+def replan_request(request: Mapping[str, Any], sensed: np.ndarray, left: float, plan_id: str | None,
+                   at: float, hold: float, fields: Sequence[str], number: int) -> dict[str, Any]:
+    """The replan request: ``request`` (a capture) from the sensed state ``sensed`` (12,) with
+    ``duration`` = left [s], ``continue`` = {plan_id, at [s]} (when the plan has an id),
+    ``start.hold`` = hold [s], ``reply.fields`` = fields, and ``id`` suffixed ``-r<number>``."""
+    req = copy.deepcopy(dict(request))
+    start = dict(req.get("start", {}))
+    start["pose"] = [float(v) for v in sensed[0:6]]
+    start["velocity"] = [float(v) for v in sensed[6:12]]
+    start["hold"] = float(hold)
+    req["start"] = start
+    req["duration"] = float(left)
+    if plan_id is not None:
+        req["continue"] = {"id": plan_id, "at": float(at)}
+    if fields:
+        req["reply"] = {**req.get("reply", {}), "fields": list(fields)}
+    req["id"] = f"{request.get('id', 'flight')}-r{number}"
+    return req
+
+
+def service_plan_function(**client_options: Any) -> PlanFunction:
+    """A plan function over Zenoh: :func:`service.client.plan` with ``client_options`` (session,
+    connect, prefix, timeout, ...); an error reply or no answer comes back as an error reply."""
+    from service import client
+
+    def plan(request: Mapping[str, Any]) -> dict:
+        try:
+            return client.plan(request, **client_options)
+        except client.ServiceError as exc:
+            return exc.to_dict()
+
+    return plan
+
+
+# --------------------------------------------------------------------------------------------
+# Fallbacks while the planner does not serve gain / continue / start.hold: delete both, and
+# their two call sites in _ask, once it does.
+# --------------------------------------------------------------------------------------------
+def _cold_request(request: Mapping[str, Any]) -> dict[str, Any]:
+    """FALLBACK: ``request`` without the closed-loop fields a planner refused (``continue``,
+    ``start.hold``, ``"gain"`` in reply.fields): a cold plan from the sensed state, whose torque
+    on [0, hold] is its own rather than the old plan's (the feedback absorbs the difference)."""
+    req = copy.deepcopy(dict(request))
+    req.pop("continue", None)
+    req["start"] = {k: v for k, v in req["start"].items() if k != "hold"}
+    if "reply" in req:
+        fields = [f for f in req["reply"].get("fields", []) if f != "gain"]
+        req["reply"] = {**req["reply"], "fields": fields}
+    return req
+
+
+def _local_gains(reply: Mapping[str, Any], weights: Any) -> np.ndarray:
+    """FALLBACK: gains (N, 6, 12) for a reply without ``gain``, designed here by
+    :func:`planner.feedback.gains` on the reply's model and payload (the declared one) with the
+    twist rates of the model's forward dynamics under the planned torques."""
+    from . import feedback
+    import models
+
+    params = models.default().replace(reply.get("model_overrides") or None)
+    payload = models.payload_from_request(reply.get("payload"))
+    t = np.asarray(reply["t"], float)
+    x = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
+    tau = np.asarray(reply["tau"], float)
+    a = _twist_rates(params, payload, x, tau)
+    return feedback.gains(params, payload, t, x, a, tau, weights)
+
+
+@functools.lru_cache(maxsize=8)
+def _forward(params: Any):
+    import casadi as ca
+
+    from models import PAYLOAD_SIZE
+    from models import dynamics as dyn
+
+    x, tau, pl = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+    a = dyn.forward_dynamics_pose(params, x[0:6], x[6:12], tau, ca.DM.zeros(6), pl)
+    return ca.Function("twist_rate", [x, tau, pl], [a])
+
+
+def _twist_rates(params: Any, payload: np.ndarray, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    n = len(x)
+    F = _forward(params).map(n)
+    return np.array(F(x.T, tau.T, np.tile(np.asarray(payload, float)[:, None], (1, n)))).T
+
+
+# --------------------------------------------------------------------------------------------
+def _refused_for_closed_loop(reply: Mapping[str, Any]) -> bool:
+    err = reply.get("error") or {}
+    field = err.get("field") or ""
+    return (reply.get("status") == "error" and err.get("code") == "invalid_request"
+            and any(field == f or field.startswith(f + ".") or field.startswith(f + "[")
+                    for f in _CLOSED_LOOP_FIELDS))
+
+
+def _detail(reply: Mapping[str, Any]) -> str | None:
+    if reply.get("status") == "error":
+        err = reply.get("error") or {}
+        return f"{err.get('code')}: {err.get('message')}"
+    return reply.get("reason")
+
+
+class _Weights:
+    """The feedback weights of the settings, as planner.feedback.Weights (built on first use)."""
+
+    def __init__(self, settings: FlightSettings):
+        self._s = settings
+
+    @functools.cached_property
+    def value(self):
+        from .feedback import Weights
+
+        return Weights(Q=self._s.Q, R=self._s.R)
+
+
+def _ask(plan: PlanFunction, request: dict[str, Any], weights: _Weights, t0: float
+         ) -> tuple[dict, Reference | None, float, bool]:
+    """Send ``request``; (reply, its Reference started at t0 or None when not solved, wall time
+    [s], whether the cold fallback was taken)."""
+    start = time.monotonic()
+    reply = plan(request)
+    cold = False
+    if _refused_for_closed_loop(reply):
+        reply = plan(_cold_request(request))  # FALLBACK (see _cold_request)
+        cold = True
+    wall = time.monotonic() - start
+    if reply.get("status") != "solved":
+        return reply, None, wall, cold
+    if reply.get("gain") is not None:
+        gain, local = np.asarray(reply["gain"], float), False
+    else:
+        gain, local = _local_gains(reply, weights.value), True  # FALLBACK (see _local_gains)
+    ref = Reference(t0=t0, t=np.asarray(reply["t"], float), tau=np.asarray(reply["tau"], float),
+                    pose=np.asarray(reply["pose"], float), velocity=np.asarray(reply["velocity"], float),
+                    gain=gain, plan_id=reply.get("plan_id"), gains_local=local)
+    return reply, ref, wall, cold
+
+
+def _state0(request: Mapping[str, Any]) -> np.ndarray:
+    start = request.get("start") or {}
+    return np.concatenate([np.asarray(start.get("pose"), float),
+                           np.asarray(start.get("velocity", [0.0] * 6), float)])
+
+
+def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Sensor, *,
+        settings: FlightSettings | None = None, closed_loop: bool = True,
+        x0: np.ndarray | None = None) -> Flight:
+    """Fly the capture ``request`` on ``plant``.
+
+    Parameters
+    ----------
+    request : dict
+        A service/API.md capture request (what the vehicle is declared to be: ``payload``).
+    plan : PlanFunction
+        Request in, reply out (:func:`planner.api.plan_request`, :func:`service_plan_function`).
+    plant, sensor
+        The true vehicle and what the flight computer sees of it.
+    settings : FlightSettings, optional
+        Default :func:`flight_settings`.
+    closed_loop : bool
+        False: fly the first plan's torques alone (no feedback, no replans), to compare.
+    x0 : (12,), optional
+        The true state at t = 0 (default: the request's start).
+
+    Raises
+    ------
+    FlightError
+        Not a capture, or the first plan is not solved (its reply's status and detail).
+    """
+    s = settings if settings is not None else flight_settings()
+    if request.get("kind") != "capture":
+        raise FlightError(f"kind: a flight flies a capture, got {request.get('kind')!r}")
+    weights = _Weights(s)
+    first = copy.deepcopy(dict(request))
+    if s.fields:
+        first["reply"] = {**first.get("reply", {}), "fields": list(s.fields)}
+    reply0, ref, _, _ = _ask(plan, first, weights, 0.0)
+    if ref is None:
+        raise FlightError(f"the first plan was not solved: {reply0.get('status')}: {_detail(reply0)}")
+    T = ref.end
+    dt = 1.0 / s.control_rate
+    n_steps = max(1, math.ceil(T / dt - 1e-9))
+    times = np.minimum(np.arange(n_steps + 1) * dt, T)
+    replan_every = round(s.control_rate / s.replan_rate) if (closed_loop and s.replan_rate > 0) else 0
+
+    x = _state0(request) if x0 is None else np.asarray(x0, float)
+    xs, ys, taus, tplan, refs = [x], [], [], [], []
+    plans, replans = [reply0], []
+    pending: tuple[float, Reference] | None = None
+    number = 0
+    for k in range(n_steps):
+        t, h = float(times[k]), float(times[k + 1] - times[k])
+        if pending is not None and t >= pending[0] - 1e-9:
+            ref, pending = pending[1], None
+        y = sensor(x)
+        if replan_every and k > 0 and k % replan_every == 0 and T - t >= s.min_left:
+            number += 1
+            req = replan_request(request, y, T - t, ref.plan_id, t - ref.t0, s.hold, s.fields, number)
+            reply, new, wall, cold = _ask(plan, req, weights, t)
+            warm = (reply.get("solver") or {}).get("warm_start")
+            replans.append(Replan(t=t, status=str(reply.get("status")), detail=_detail(reply), wall_time=wall,
+                                  used=new is not None, late=wall > s.hold, warm_start=warm,
+                                  cold_fallback=cold, local_gains=bool(new is not None and new.gains_local)))
+            if new is not None:
+                pending = (t + s.hold, new)
+                plans.append(reply)
+        if closed_loop:
+            tau, r = ref.command(t - ref.t0, y)
+        else:
+            tau_p, q, w, _ = ref.sample(t - ref.t0)
+            tau, r = tau_p, np.concatenate([q, w])
+        tau_p = ref.sample(t - ref.t0)[0]
+        x = plant.step(x, tau, h)
+        xs.append(x)
+        ys.append(y)
+        taus.append(tau)
+        tplan.append(tau_p)
+        refs.append(r)
+    X, U = np.array(xs), np.array(taus)
+    legs = np.array([plant.leg_lengths(xi) for xi in X])
+    U_after = np.vstack([U, U[-1:]])
+    iface = np.array([interface_components(plant.interface_wrench(xi, ui)) for xi, ui in zip(X, U_after)])
+    margins = _margins(X, U, legs, iface, reply0, s)
+    return Flight(t=times, x=X, y=np.array(ys), tau=U, tau_plan=np.array(tplan), reference=np.array(refs),
+                  legs=legs, interface=iface, plans=tuple(plans), replans=tuple(replans), margins=margins,
+                  closed_loop=closed_loop)
+
+
+def _margins(X: np.ndarray, U: np.ndarray, legs: np.ndarray, iface: np.ndarray, reply: Mapping[str, Any],
+             s: FlightSettings) -> Margins:
+    lim = reply["limits"]
+    tau_max, L_min, L_max = float(lim["tau_max"]), float(lim["L_min"]), float(lim["L_max"])
+    end_speed = float(np.linalg.norm(X[-1, 6:9]))
+    end_rate = float(np.linalg.norm(X[-1, 9:12]))
+    peak = float(np.max(np.abs(U)))
+    room = np.minimum(legs - L_min, L_max - legs)
+    k, j = np.unravel_index(int(np.argmin(room)), room.shape)
+    closest = float(room[k, j])
+    names = ("axial", "lateral", "bending", "torsion")
+    peaks = {n: float(np.max(np.abs(iface[:, i]))) for i, n in enumerate(names)}
+    ilim = {n: float(lim[f"{n}_max"]) for n in names if lim.get(f"{n}_max") is not None}
+    failures = []
+    if end_speed > s.speed:
+        failures.append(f"end speed {end_speed * 1e3:.3f} mm/s above {s.speed * 1e3:g} mm/s")
+    if end_rate > s.rate:
+        failures.append(f"end rate {math.degrees(end_rate):.4f} deg/s above {math.degrees(s.rate):g} deg/s")
+    if peak > tau_max * (1 + s.torque):
+        failures.append(f"peak torque {peak:.3f} N m above tau_max {tau_max:g} N m + {s.torque:.0%}")
+    if closest < -s.stop:
+        failures.append(f"leg {j + 1} {-closest * 1e3:.3f} mm past its stop (allowed {s.stop * 1e3:g} mm)")
+    return Margins(end_speed=end_speed, end_rate=end_rate, peak_torque=peak, tau_max=tau_max,
+                   closest_stop=closest, closest_leg=int(j) + 1, interface=peaks, interface_limits=ilim,
+                   failures=tuple(failures))

@@ -1,0 +1,116 @@
+"""The command line's plant: the planner's model carrying the true (mismatched) vehicle.
+
+``cli.py fly`` flies plans on this plant: the CasADi forward dynamics of :mod:`models.dynamics`
+with the *true* payload (not the declared one the plans are made for), integrated by classical
+RK4 over each constant-torque control cycle. The test suite flies on an independent plant
+instead (tests/plant.py, numpy only), so that a model error cannot hide itself there.
+
+Shapes: state x = (q (6), w (6)) [m, rad, m/s, rad/s]; torques (6,) [N m].
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["ModelPlant", "Mismatch", "parse_mismatch", "true_payload"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Mismatch:
+    """The true vehicle against the declared one: mass and inertia factors [1], and the centre
+    of mass ``com`` [m] further from the ring centre along its own direction (along x_R when the
+    declared one is at the centre)."""
+
+    mass: float = 1.0
+    inertia: float = 1.0
+    com: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "inertia"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"mismatch {name}: a factor > 0 expected, got {v!r}")
+        if not math.isfinite(self.com):
+            raise ValueError(f"mismatch com: a finite distance [m] expected, got {self.com!r}")
+
+
+def parse_mismatch(text: str) -> Mismatch:
+    """``"mass=1.1,inertia=1.15,com=0.05"`` -> Mismatch; a wrong item raises ValueError naming it."""
+    out: dict[str, float] = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        k, eq, v = item.partition("=")
+        k = k.strip()
+        if k not in ("mass", "inertia", "com") or not eq:
+            raise ValueError(f"{item!r}: expected NAME=VALUE with NAME one of mass, inertia, com")
+        try:
+            out[k] = float(v)
+        except ValueError:
+            raise ValueError(f"{k}: {v.strip()!r} is not a number") from None
+    return Mismatch(**out)
+
+
+def true_payload(declared: Mapping[str, Any] | None, mismatch: Mismatch) -> np.ndarray:
+    """The true payload 10-vector (models.payload) from the declared service/API.md payload."""
+    from models import payload_from_request
+
+    v = np.array(payload_from_request(declared), float)
+    c = v[1:4]
+    n = float(np.linalg.norm(c))
+    u = c / n if n > 0 else np.array([1.0, 0.0, 0.0])
+    v[0] *= mismatch.mass
+    v[1:4] = c + mismatch.com * u
+    v[4:10] *= mismatch.inertia
+    return v
+
+
+@functools.lru_cache(maxsize=8)
+def _functions(params: Any, substeps: int):
+    import casadi as ca
+
+    from models import PAYLOAD_SIZE
+    from models import dynamics as dyn
+    from models import kinematics as kin
+
+    x, tau, pl, h = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("h")
+
+    def rate(z):
+        a = dyn.forward_dynamics_pose(params, z[0:6], z[6:12], tau, ca.DM.zeros(6), pl)
+        return ca.vertcat(kin.pose_rate(z[0:6], z[6:12]), a)
+
+    z, dt = x, h / substeps
+    for _ in range(substeps):
+        k1 = rate(z)
+        k2 = rate(z + 0.5 * dt * k1)
+        k3 = rate(z + 0.5 * dt * k2)
+        k4 = rate(z + dt * k3)
+        z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function("step", [x, tau, pl, h], [z])
+    wdot = dyn.forward_dynamics_pose(params, x[0:6], x[6:12], tau, ca.DM.zeros(6), pl)
+    iface = ca.Function("interface", [x, tau, pl], [dyn.interface_load(params, x[0:6], x[6:12], wdot, pl)])
+    legs = ca.Function("legs", [x], [kin.leg_lengths(params, x[0:6])])
+    return step, iface, legs
+
+
+class ModelPlant:
+    """The model's mechanism carrying ``payload`` (10-vector, the true vehicle), integrated by
+    ``substeps`` RK4 steps per control cycle (planner.flight.Plant)."""
+
+    def __init__(self, params: Any, payload: np.ndarray, substeps: int = 2):
+        if substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps!r}")
+        self.params = params
+        self.payload = np.asarray(payload, float)
+        self._step, self._iface, self._legs = _functions(params, int(substeps))
+
+    def step(self, x: np.ndarray, tau: np.ndarray, h: float) -> np.ndarray:
+        return np.array(self._step(x, tau, self.payload, h), float).ravel()
+
+    def leg_lengths(self, x: np.ndarray) -> np.ndarray:
+        return np.array(self._legs(x), float).ravel()
+
+    def interface_wrench(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        return np.array(self._iface(x, tau, self.payload), float).ravel()
