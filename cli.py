@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""dockplan command line: plan, batch, envelope, check, model, serve, query, bench.
+"""dockplan command line: plan, batch, envelope, check, model, serve, query, fly, bench.
 
 Run ``python cli.py --help`` (or ``dockplan --help`` once installed) and ``... COMMAND --help``.
 Each command is a pair here: ``add_<command>(sub)``, its parser, right above
@@ -11,11 +11,13 @@ service.serve, service.client), imported only when the command runs, so ``--help
 Exit codes (what scripts can rely on):
 
 ===  ========================================================================================
-0    solved (plan, query); done (batch, envelope, model, bench); the plan passed (check)
+0    solved (plan, query); done (batch, envelope, model, bench); the plan passed (check);
+     the flight ended within its targets (fly)
 2    invalid input: bad options or vectors, an unreadable file, an output that cannot be
      written, a request refused as ``invalid_request``, a parameter override refused, an
      address already in use (serve), an optional part not installed (``dockplan[plot]``)
-3    infeasible (plan, query: no plan within the limits); check: the plan did not pass
+3    infeasible (plan, query: no plan within the limits); check: the plan did not pass;
+     fly: the flight missed a target
 4    error: ``solver_failed``, ``timeout``, ``busy``, ``internal``, or no service answered
 130  interrupted (Ctrl-C); a batch keeps every result finished before
 ===  ========================================================================================
@@ -53,7 +55,8 @@ EXIT_CODES_HELP = """exit codes:
   2    invalid input: bad options or vectors, unreadable file, output not writable, request
        refused as invalid_request, parameter override refused, address in use (serve),
        optional part not installed (dockplan[plot])
-  3    infeasible: no plan within the limits (plan, query); check: the plan did not pass
+  3    infeasible: no plan within the limits (plan, query); check: the plan did not pass;
+       fly: the flight missed a target
   4    error: solver_failed, timeout, busy, internal, or no service answered
   130  interrupted (Ctrl-C); a batch keeps what is done and resumes on rerun
 units: SI (m, s, kg, N, N m), angles in radians unless an option says deg; vectors in the
@@ -538,6 +541,179 @@ def cmd_query(args) -> int:
     if isinstance(rid, str) and reply.get("id") is None:
         reply = {**reply, "id": rid}  # a refusal before the id was read: the request's own id
     return _report_reply(reply, args)
+
+
+# --------------------------------------------------------------------------------------------
+# fly
+# --------------------------------------------------------------------------------------------
+def _noise_type(text: str) -> list[float]:
+    what = "4 comma-separated numbers >= 0: position [m], angle [deg], speed [m/s], rate [deg/s]"
+    v = _numbers(text, what)
+    if len(v) != 4 or min(v) < 0:
+        raise argparse.ArgumentTypeError(f"expected {what}; got {text!r}")
+    return v
+
+
+def _mismatch_type(text: str):
+    from planner.plant import parse_mismatch
+
+    try:
+        return parse_mismatch(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return v
+
+
+def add_fly(sub) -> None:
+    from planner.flight import flight_settings
+
+    fs = flight_settings()
+    p = _command(sub, "fly", "fly a capture plan in closed loop on a simulated, mismatched vehicle",
+                 "Fly a capture as the flight computer would (planner.flight.fly): sense the state "
+                 "with noise, command tau - gain . e at "
+                 f"{fs.control_rate:g} Hz, replan from the sensed state every 1/RATE s with the "
+                 "time left, 'continue' and 'start.hold', on a plant that is the model carrying the "
+                 "true vehicle (--mismatch) rather than the declared one. Prints the end state "
+                 "(speed [mm/s], rate [deg/s]), the margins (peak torque against tau_max, closest "
+                 "leg to a stop [mm], interface peaks against their limits) and the replans "
+                 "(statuses, median and max time). Exit 0 when the flight ends within the targets "
+                 f"(end speed < {fs.speed * 1e3:g} mm/s, rate < {math.degrees(fs.rate):g} deg/s, torque "
+                 f"within {fs.torque:.0%} of tau_max, legs within {fs.stop * 1e3:g} mm of their stops: "
+                 "planner/flight.toml), 3 when not (naming the targets missed).")
+    p.add_argument("request", nargs="?", metavar="REQUEST.json",
+                   help="a capture request, '-' for stdin; omitted: the capture of planner.default_request()")
+    p.add_argument("--mismatch", type=_mismatch_type, metavar="mass=F,inertia=F,com=D", default=None,
+                   help="the true vehicle against the request's payload: mass and inertia factors, "
+                        "centre of mass D [m] further from the ring centre (default: none, "
+                        "e.g. mass=1.1,inertia=1.15,com=0.05)")
+    p.add_argument("--noise", type=_noise_type, metavar="P,A,V,W", default=[0.0, 0.0, 0.0, 0.0],
+                   help="sensor noise, standard deviations: position [m], angle [deg], speed [m/s], "
+                        "rate [deg/s] (default none; e.g. 0.2e-3,0.01,0.2e-3,0.005)")
+    p.add_argument("--seed", type=_int_at_least(0), default=0, metavar="N", help="seed of the sensor noise (default 0)")
+    p.add_argument("--rate", type=_positive_float, metavar="HZ", default=None,
+                   help=f"replans per second (default {fs.replan_rate:g}, planner/flight.toml)")
+    p.add_argument("--hold", type=_nonnegative_float, metavar="S", default=None,
+                   help=f"start.hold: the time budgeted for a reply [s] (default {fs.hold:g})")
+    p.add_argument("--open-loop", action="store_true", dest="open_loop",
+                   help="fly the first plan's torques alone (no feedback, no replans), to compare")
+    p.add_argument("--via", choices=("local", "zenoh"), default="local",
+                   help="where the plans come from: this process (planner.api.plan_request) or a "
+                        "planner service over Zenoh (service.client.plan)")
+    p.add_argument("--wait", type=_positive_float, metavar="S",
+                   help="--via zenoh: how long to wait for each reply [s] (default service/settings.toml client.timeout)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="draw planned against flown: pose, twist, torques and legs (.png, .svg or .pdf; "
+                        "needs dockplan[plot])")
+    _transcription_options(p)
+    _zenoh_options(p, listen=False, title="--via zenoh")
+    _model_options(p)
+    p.set_defaults(func=cmd_fly)
+
+
+def _fly_request(args) -> dict:
+    from planner.cases import merge_overrides
+
+    _, model_base, sets = _params_and_overrides(args)
+    raw = _read_request(args.request)
+    if args.request is None:
+        raw = {**raw, "kind": "capture", "id": "default-capture"}
+    if raw.get("kind") != "capture":
+        raise CLIError(f"the request's kind is {raw.get('kind')!r}: fly flies a capture")
+    return merge_overrides(raw, model=sets, model_base=model_base, timeout=args.timeout, grid=_grid_overrides(args))
+
+
+def cmd_fly(args) -> int:
+    import statistics
+
+    import numpy as np
+
+    import models
+    from planner import flight, plant
+
+    if args.via == "local" and (args.connect or args.mode or args.config or args.prefix or args.wait):
+        raise CLIError("--connect, --mode, --config, --prefix and --wait need --via zenoh")
+    request = _fly_request(args)
+    _check_outputs(args)
+    try:
+        settings = flight.flight_settings().replace(replan_rate=args.rate, hold=args.hold)
+    except ValueError as exc:
+        raise CLIError(f"--rate/--hold: {exc}") from None
+    try:
+        params = models.default().replace(request.get("model") or None)
+        payload = plant.true_payload(request.get("payload"), args.mismatch or plant.Mismatch())
+    except (models.ParameterError, ValueError) as exc:
+        raise CLIError(f"the request is refused: {exc}") from None
+    p, a, v, w = args.noise
+    sensor = flight.Sensor(flight.Noise(p, math.radians(a), v, math.radians(w)), seed=args.seed)
+    truth = plant.ModelPlant(params, payload)
+    try:
+        with contextlib.ExitStack() as stack:
+            if args.via == "zenoh":  # one session for the whole flight
+                from service import client
+                session = stack.enter_context(client.open_session(**_zenoh_session_kwargs(args)))
+                plan = flight.service_plan_function(session=session, timeout=args.wait, prefix=args.prefix)
+            else:
+                from planner.api import plan_request
+                plan = plan_request
+            with _native_stdout_to_stderr():
+                f = flight.fly(request, plan, truth, sensor, settings=settings, closed_loop=not args.open_loop)
+    except flight.FlightError as exc:
+        raise CLIError(str(exc), exit_code(exc.reply) if exc.reply else EXIT_INVALID) from None
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types (no route, bad endpoint)
+        raise CLIError(f"flight failed: {_short(exc)}", EXIT_ERROR) from None
+    m = f.margins
+    _out(f"flight: {'open loop (first plan only)' if args.open_loop else 'closed loop'}, "
+         f"{f.t[-1]:.2f} s, true vehicle {_mismatch_text(args.mismatch)}")
+    _out(f"end: speed {m.end_speed * 1e3:.3f} mm/s (target < {settings.speed * 1e3:g}), "
+         f"rate {math.degrees(m.end_rate):.4f} deg/s (target < {math.degrees(settings.rate):g})")
+    _out(f"peak torque: {m.peak_torque:.3f} N m (tau_max {m.tau_max:g}, {m.peak_torque / m.tau_max:.0%})")
+    _out(f"closest stop: leg {m.closest_leg}, {m.closest_stop * 1e3:.2f} mm")
+    units = {"axial": "N", "lateral": "N", "bending": "N m", "torsion": "N m"}
+    _out("interface peaks: " + ", ".join(
+        f"{k} {m.interface[k]:.0f}" + (f"/{m.interface_limits[k]:.0f}" if k in m.interface_limits else "")
+        + f" {units[k]}" for k in units))
+    if f.replans:
+        times = [r.wall_time for r in f.replans]
+        counts: dict[str, int] = {}
+        for r in f.replans:
+            counts[r.status] = counts.get(r.status, 0) + 1
+        notes = [f"{sum(r.late for r in f.replans)} over hold"]
+        if any(r.cold_fallback for r in f.replans):
+            notes.append(f"{sum(r.cold_fallback for r in f.replans)} planned cold (the planner refused continue/hold)")
+        if any(r.local_gains for r in f.replans) or f.plans and "gain" not in f.plans[0]:
+            notes.append("gains designed locally (the replies carry none)")
+        _out(f"replans: {len(f.replans)} (" + ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
+             + f"), time median {statistics.median(times):.3f} s, max {max(times):.3f} s; " + "; ".join(notes))
+        for r in f.replans:
+            if not r.used:
+                _out(f"  at {r.t:.2f} s: {r.status}: {r.detail} (the old plan flew on)")
+    if args.plot:
+        from planner.plot import plot_flight
+        try:
+            out = plot_flight(f, args.plot)
+        except (OSError, ValueError) as exc:
+            raise CLIError(f"--plot {args.plot!r}: {exc}", EXIT_ERROR) from None
+        _err(f"plot written to {out}")
+    if m.met:
+        _out("within the targets")
+        return EXIT_OK
+    _out("missed: " + "; ".join(m.failures))
+    return EXIT_INFEASIBLE
+
+
+def _mismatch_text(m) -> str:
+    if m is None:
+        return "as declared"
+    return f"mass x{m.mass:g}, inertia x{m.inertia:g}, centre of mass {m.com * 1e3:+g} mm"
 
 
 # --------------------------------------------------------------------------------------------
@@ -1216,7 +1392,7 @@ def _command(sub, name: str, help: str, description: str) -> argparse.ArgumentPa
                           epilog=EXIT_CODES_HELP)
 
 
-_COMMANDS = (add_plan, add_batch, add_envelope, add_check, add_model, add_serve, add_query, add_bench)
+_COMMANDS = (add_plan, add_batch, add_envelope, add_check, add_model, add_serve, add_query, add_fly, add_bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

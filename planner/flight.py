@@ -51,7 +51,12 @@ _CLOSED_LOOP_FIELDS = ("continue", "start.hold", "reply.fields")
 
 
 class FlightError(ValueError):
-    """A flight that cannot start: the first plan was not solved, or the request is no capture."""
+    """A flight that cannot start: the request is no capture, or its first plan was not solved
+    (``reply``: that reply; None for a request that is no capture)."""
+
+    def __init__(self, message: str, reply: Mapping[str, Any] | None = None):
+        super().__init__(message)
+        self.reply = reply
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -459,7 +464,7 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
         first["reply"] = {**first.get("reply", {}), "fields": list(s.fields)}
     reply0, ref, _, _ = _ask(plan, first, weights, 0.0)
     if ref is None:
-        raise FlightError(f"the first plan was not solved: {reply0.get('status')}: {_detail(reply0)}")
+        raise FlightError(f"the first plan was not solved: {reply0.get('status')}: {_detail(reply0)}", reply0)
     T = ref.end
     dt = 1.0 / s.control_rate
     n_steps = max(1, math.ceil(T / dt - 1e-9))

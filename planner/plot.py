@@ -1,4 +1,4 @@
-"""Figures of plans and of envelope sweeps (PNG, SVG or PDF by the file's extension).
+"""Figures of plans, of envelope sweeps and of flights (PNG, SVG or PDF by the file's extension).
 
 matplotlib is imported only inside the plotting functions, so that a headless service that
 imports the planner never pays for it, and only its object-oriented API is used (no pyplot,
@@ -16,7 +16,7 @@ import numpy as np
 
 from .limits import LIMITS, Limit
 
-__all__ = ["plot_reply", "plot_envelope"]
+__all__ = ["plot_reply", "plot_envelope", "plot_flight"]
 
 log = logging.getLogger(__name__)
 
@@ -274,4 +274,102 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     n_inf = sum(r.get("status") == "infeasible" for r in rows)
     fig.suptitle(title or f"dockplan envelope: {n_ok} solved, {n_inf} infeasible, "
                           f"{len(rows) - n_ok - n_inf} error, of {len(rows)} cases")
+    return _save(fig, path)
+
+
+def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = None) -> Path:
+    """Draw a flight (:class:`planner.flight.Flight`): planned against flown.
+
+    Panels: ring centre [mm] (x_c left, y_c and z_c on a twin axis); ring angles [deg]; linear
+    velocity [mm/s]; angular velocity [deg/s]; commanded torques [N m] with +-tau_max; leg
+    lengths [m] with the stops. Flown (true) states and commanded torques are solid, the plan
+    in charge at each instant dashed (it jumps where a replan takes over). Replans are marked
+    at the bottom of each panel: grey when the new plan was used, red when not.
+
+    Parameters
+    ----------
+    flight : planner.flight.Flight
+    path : path
+        Output file; the format follows its extension (.png, .svg, .pdf).
+    title : str, optional
+        Defaults to closed/open loop, the end speed and rate and the verdict.
+
+    Raises
+    ------
+    ValueError
+        When the flight has fewer than two instants.
+    """
+    from matplotlib.figure import Figure
+
+    t = np.asarray(flight.t, float)
+    if len(t) < 2:
+        raise ValueError(f"the flight has no trajectory to draw ({len(t)} instants)")
+    tc = t[:-1]  # control instants (the commanded torque holds from each to the next)
+    X, ref, U, Up = (np.asarray(a, float) for a in (flight.x, flight.reference, flight.tau, flight.tau_plan))
+    limits = flight.plans[0].get("limits") or {} if flight.plans else {}
+    fig = Figure(figsize=_REPLY_SIZE_IN, layout="constrained")
+    axes = fig.subplots(3, 2, sharex=True)
+    dashed = {"linestyle": "--", "linewidth": 1.0}
+
+    def pair(ax, k, scale, color, label):
+        ax.plot(t, scale * X[:, k], color=color, label=f"{label} flown")
+        ax.plot(tc, scale * ref[:, k], color=color, **dashed, label=f"{label} planned")
+
+    ax = axes[0, 0]
+    pair(ax, 0, 1e3, "C0", "x_c")
+    ax2 = ax.twinx()
+    pair(ax2, 1, 1e3, "C1", "y_c")
+    pair(ax2, 2, 1e3, "C2", "z_c")
+    ax2.set_ylabel("lateral y_c, z_c [mm]")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="best", fontsize="x-small", ncol=2)
+    ax.set_ylabel("axial x_c [mm]")
+    ax.set_title("ring centre (B)")
+    for ax, ks, scale, unit, names, what in (
+            (axes[0, 1], range(3, 6), 180.0 / math.pi, "deg", ("psi", "theta", "phi"), "ring angles"),
+            (axes[1, 0], range(6, 9), 1e3, "mm/s", ("v_x", "v_y", "v_z"), "linear velocity (B)"),
+            (axes[1, 1], range(9, 12), 180.0 / math.pi, "deg/s", ("omega_x", "omega_y", "omega_z"),
+             "angular velocity (B)")):
+        for c, (k, name) in enumerate(zip(ks, names)):
+            pair(ax, k, scale, f"C{c}", name)
+        ax.legend(loc="best", fontsize="x-small", ncol=2)
+        ax.set_ylabel(f"{what.split(' (')[0]} [{unit}]")
+        ax.set_title(what)
+
+    ax = axes[2, 0]
+    for j in range(6):
+        ax.step(tc, U[:, j], where="post", color=f"C{j}", linewidth=0.8, label=f"leg {j + 1}")
+        ax.plot(tc, Up[:, j], color=f"C{j}", **dashed)
+    v = _limit(limits, "tau_max")
+    if v is not None:
+        ax.axhline(v, **_LIMIT_STYLE, label=f"+-tau_max {v:g} N m")
+        ax.axhline(-v, **_LIMIT_STYLE)
+    ax.legend(loc="best", fontsize="x-small", ncol=2)
+    ax.set_ylabel("torque [N m]")
+    ax.set_title("commanded (solid) and planned (dashed) torques")
+
+    ax = axes[2, 1]
+    L = np.asarray(flight.legs, float)
+    ax.plot(t, L, label=[f"leg {i}" for i in range(1, 7)])
+    for name in ("L_min", "L_max"):
+        v = _limit(limits, name)
+        if v is not None:
+            ax.axhline(v, **_LIMIT_STYLE, label=f"{name} {v:g} m")
+    ax.legend(loc="best", fontsize="x-small", ncol=2)
+    ax.set_ylabel("leg length [m]")
+    ax.set_title("leg lengths and stops")
+
+    for ax in axes.flat:
+        for r in flight.replans:
+            ax.axvline(r.t, ymax=0.04, color="0.5" if r.used else "red", linewidth=1.0)
+        ax.grid(True, alpha=0.3)
+    for ax in axes[2]:
+        ax.set_xlabel("t [s]")
+    if title is None:
+        m = flight.margins
+        title = (f"dockplan flight, {'closed' if flight.closed_loop else 'open'} loop: end speed "
+                 f"{m.end_speed * 1e3:.2f} mm/s, rate {math.degrees(m.end_rate):.4f} deg/s, "
+                 + ("within the targets" if m.met else "missed: " + "; ".join(m.failures)))
+    fig.suptitle(title, fontsize="medium")
     return _save(fig, path)
