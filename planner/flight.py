@@ -472,7 +472,7 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
     replan_every = round(s.control_rate / s.replan_rate) if (closed_loop and s.replan_rate > 0) else 0
 
     x = _state0(request) if x0 is None else np.asarray(x0, float)
-    xs, ys, taus, tplan, refs = [x], [], [], [], []
+    xs, ys, taus, tplan, refs, iface = [x], [], [], [], [], []
     plans, replans = [reply0], []
     pending: tuple[float, Reference] | None = None
     number = 0
@@ -498,7 +498,10 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
             tau_p, q, w, _ = ref.sample(t - ref.t0)
             tau, r = tau_p, np.concatenate([q, w])
         tau_p = ref.sample(t - ref.t0)[0]
-        x = plant.step(x, tau, h)
+        x_next = plant.step(x, tau, h)
+        # after the step: a plant may keep the twist rate of its step's start for this
+        iface.append(interface_components(plant.interface_wrench(x, tau)))
+        x = x_next
         xs.append(x)
         ys.append(y)
         taus.append(tau)
@@ -506,8 +509,8 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
         refs.append(r)
     X, U = np.array(xs), np.array(taus)
     legs = np.array([plant.leg_lengths(xi) for xi in X])
-    U_after = np.vstack([U, U[-1:]])
-    iface = np.array([interface_components(plant.interface_wrench(xi, ui)) for xi, ui in zip(X, U_after)])
+    iface.append(interface_components(plant.interface_wrench(X[-1], U[-1])))
+    iface = np.array(iface)
     margins = _margins(X, U, legs, iface, reply0, s)
     return Flight(t=times, x=X, y=np.array(ys), tau=U, tau_plan=np.array(tplan), reference=np.array(refs),
                   legs=legs, interface=iface, plans=tuple(plans), replans=tuple(replans), margins=margins,

@@ -31,6 +31,8 @@ class Plant:
     rtol: float = 1e-10
     atol: float = 1e-12
     substeps: int = 1
+    # the twist rate at the start of the last step, for interface_wrench at that state
+    _last: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
 
     def accel(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Twist rate (6,) under torques tau (6,) at state x (12,): tau = tau0 + B wdot solved."""
@@ -61,8 +63,11 @@ class Plant:
         x = np.asarray(x, float)
         tau = np.asarray(tau, float)
         dt = h / self.substeps
-        for _ in range(self.substeps):
+        for i in range(self.substeps):
             k1 = self.rate(x, tau)
+            if i == 0:
+                self._last.clear()
+                self._last[(x.tobytes(), tau.tobytes())] = k1[6:12]
             k2 = self.rate(x + 0.5 * dt * k1, tau)
             k3 = self.rate(x + 0.5 * dt * k2, tau)
             k4 = self.rate(x + dt * k3, tau)
@@ -74,7 +79,10 @@ class Plant:
 
     def interface_wrench(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """The ring's wrench on the payload (F, M about the ring centre) in R axes (6,) under tau."""
-        F, M = ref.interface_load(self.mech, x[0:6], x[6:12], self.accel(x, tau), self.payload)
+        x, tau = np.asarray(x, float), np.asarray(tau, float)
+        a = self._last.get((x.tobytes(), tau.tobytes()))
+        F, M = ref.interface_load(self.mech, x[0:6], x[6:12], self.accel(x, tau) if a is None else a,
+                                  self.payload)
         return np.concatenate([F, M])
 
     def input_rates(self, x: np.ndarray) -> np.ndarray:

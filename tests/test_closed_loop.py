@@ -298,7 +298,10 @@ def flights(live):
         return service(request)
 
     closed = flight.fly(req, plan, P, flight.Sensor(NOISE, seed=SEED))
-    open_ = flight.fly(req, plan, P, flight.Sensor(NOISE, seed=SEED), closed_loop=False)
+    # Open loop there is no control law, only the plan's torques held over each cycle: 50 Hz
+    # holds them as well as 100 Hz (the torques vary over seconds) at half the plant's cost.
+    open_ = flight.fly(req, plan, P, flight.Sensor(NOISE, seed=SEED), closed_loop=False,
+                       settings=flight.flight_settings().replace(control_rate=50.0))
     return {"closed": closed, "open": open_, "sent": sent, "plant": P}
 
 
