@@ -683,6 +683,7 @@ def cmd_fly(args) -> int:
         + f" {units[k]}" for k in units))
     if f.replans:
         times = [r.wall_time for r in f.replans]
+        ready = [r.ready_time for r in f.replans]
         counts: dict[str, int] = {}
         for r in f.replans:
             counts[r.status] = counts.get(r.status, 0) + 1
@@ -692,7 +693,9 @@ def cmd_fly(args) -> int:
         if any(r.local_gains for r in f.replans) or f.plans and "gain" not in f.plans[0]:
             notes.append("gains designed locally (the replies carry none)")
         _out(f"replans: {len(f.replans)} (" + ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
-             + f"), time median {statistics.median(times):.3f} s, max {max(times):.3f} s; " + "; ".join(notes))
+             + f"), time median {statistics.median(times):.3f} s, max {max(times):.3f} s"
+             + (f" (flyable with local gains: median {statistics.median(ready):.3f} s)"
+                if any(r.local_gains for r in f.replans) else "") + "; " + "; ".join(notes))
         for r in f.replans:
             if not r.used:
                 _out(f"  at {r.t:.2f} s: {r.status}: {r.detail} (the old plan flew on)")

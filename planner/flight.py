@@ -214,13 +214,16 @@ class Reference:
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Replan:
     """One replan: sensed at ``t`` [s] (flight time), the reply's status (and error code or
-    reason), the wall time of the call [s], whether it was used (from ``t + hold``), late (wall
-    time over hold), warm (``solver.warm_start`` when the reply says), and the fallbacks it took."""
+    reason), the wall time of the call [s] (both calls with the cold fallback) and until the plan
+    was flyable (with gains designed here) [s], whether it was used (from ``t + hold``), late
+    (ready later than hold), warm (``solver.warm_start`` when the reply says), and the
+    fallbacks it took."""
 
     t: float
     status: str
     detail: str | None
     wall_time: float
+    ready_time: float
     used: bool
     late: bool
     warm_start: bool | None
@@ -402,9 +405,10 @@ class _Weights:
 
 
 def _ask(plan: PlanFunction, request: dict[str, Any], weights: _Weights, t0: float
-         ) -> tuple[dict, Reference | None, float, bool]:
+         ) -> tuple[dict, Reference | None, float, float, bool]:
     """Send ``request``; (reply, its Reference started at t0 or None when not solved, wall time
-    [s], whether the cold fallback was taken)."""
+    of the call [s], wall time until the plan is flyable (with local gains) [s], whether the
+    cold fallback was taken)."""
     start = time.monotonic()
     reply = plan(request)
     cold = False
@@ -413,7 +417,7 @@ def _ask(plan: PlanFunction, request: dict[str, Any], weights: _Weights, t0: flo
         cold = True
     wall = time.monotonic() - start
     if reply.get("status") != "solved":
-        return reply, None, wall, cold
+        return reply, None, wall, wall, cold
     if reply.get("gain") is not None:
         gain, local = np.asarray(reply["gain"], float), False
     else:
@@ -421,7 +425,7 @@ def _ask(plan: PlanFunction, request: dict[str, Any], weights: _Weights, t0: flo
     ref = Reference(t0=t0, t=np.asarray(reply["t"], float), tau=np.asarray(reply["tau"], float),
                     pose=np.asarray(reply["pose"], float), velocity=np.asarray(reply["velocity"], float),
                     gain=gain, plan_id=reply.get("plan_id"), gains_local=local)
-    return reply, ref, wall, cold
+    return reply, ref, wall, time.monotonic() - start, cold
 
 
 def _state0(request: Mapping[str, Any]) -> np.ndarray:
@@ -462,7 +466,7 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
     first = copy.deepcopy(dict(request))
     if s.fields:
         first["reply"] = {**first.get("reply", {}), "fields": list(s.fields)}
-    reply0, ref, _, _ = _ask(plan, first, weights, 0.0)
+    reply0, ref, _, _, _ = _ask(plan, first, weights, 0.0)
     if ref is None:
         raise FlightError(f"the first plan was not solved: {reply0.get('status')}: {_detail(reply0)}", reply0)
     T = ref.end
@@ -484,10 +488,10 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
         if replan_every and k > 0 and k % replan_every == 0 and T - t >= s.min_left:
             number += 1
             req = replan_request(request, y, T - t, ref.plan_id, t - ref.t0, s.hold, s.fields, number)
-            reply, new, wall, cold = _ask(plan, req, weights, t)
+            reply, new, wall, ready, cold = _ask(plan, req, weights, t)
             warm = (reply.get("solver") or {}).get("warm_start")
             replans.append(Replan(t=t, status=str(reply.get("status")), detail=_detail(reply), wall_time=wall,
-                                  used=new is not None, late=wall > s.hold, warm_start=warm,
+                                  ready_time=ready, used=new is not None, late=ready > s.hold, warm_start=warm,
                                   cold_fallback=cold, local_gains=bool(new is not None and new.gains_local)))
             if new is not None:
                 pending = (t + s.hold, new)

@@ -298,8 +298,9 @@ def flights(live):
         return service(request)
 
     closed = flight.fly(req, plan, P, flight.Sensor(NOISE, seed=SEED))
-    # Open loop there is no control law, only the plan's torques held over each cycle: 50 Hz
-    # holds them as well as 100 Hz (the torques vary over seconds) at half the plant's cost.
+    # Open loop there is no control law, only the plan's torques held over each cycle; 50 Hz
+    # halves the plant's cost. The hold's lag changes the end speed by under 1 mm/s (10.6
+    # against 11.4 mm/s at 100 Hz on this vehicle), against a miss of several times the target.
     open_ = flight.fly(req, plan, P, flight.Sensor(NOISE, seed=SEED), closed_loop=False,
                        settings=flight.flight_settings().replace(control_rate=50.0))
     return {"closed": closed, "open": open_, "sent": sent, "plant": P}
