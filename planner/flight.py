@@ -65,7 +65,8 @@ class FlightSettings:
 
     control_rate [Hz], replan_rate [Hz] (0: open-loop flights use none), hold [s], min_left [s]
     (no replan with less time left), fields (reply.fields asked for), Q (12,) and R (6,) the
-    feedback weights of locally designed gains, targets: speed [m/s], rate [rad/s], torque
+    feedback weights of locally designed gains, R scaled so that their fastest closed-loop pole
+    is pole_per_cycle [1] times the control rate; targets: speed [m/s], rate [rad/s], torque
     (fraction over tau_max), stop [m] (allowed excursion past a leg stop).
     """
 
@@ -76,6 +77,7 @@ class FlightSettings:
     fields: tuple[str, ...]
     Q: tuple[float, ...]
     R: tuple[float, ...]
+    pole_per_cycle: float
     speed: float
     rate: float
     torque: float
@@ -91,6 +93,8 @@ class FlightSettings:
         if self.replan_rate > 0 and self.hold >= 1.0 / self.replan_rate:
             raise ValueError(f"hold ({self.hold} s) must be shorter than the replan period "
                              f"({1.0 / self.replan_rate} s)")
+        if not 0 < self.pole_per_cycle <= 1:
+            raise ValueError(f"pole_per_cycle must be in (0, 1], got {self.pole_per_cycle!r}")
         if not self.min_left >= self.hold:
             raise ValueError(f"min_left ({self.min_left} s) must be at least hold ({self.hold} s)")
 
@@ -104,7 +108,7 @@ def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
     """The flight settings of ``path`` (default planner/flight.toml); an unknown key is an error."""
     raw = tomllib.loads(Path(path).read_text())
     known = {"loop": {"control_rate", "replan_rate", "hold", "min_left", "fields"},
-             "feedback": {"Q", "R"}, "targets": {"speed", "rate", "torque", "stop"}}
+             "feedback": {"Q", "R", "pole_per_cycle"}, "targets": {"speed", "rate", "torque", "stop"}}
     for section, keys in raw.items():
         if section not in known:
             raise ValueError(f"{path}: unknown section [{section}] (known: {', '.join(known)})")
@@ -115,6 +119,7 @@ def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
     return FlightSettings(control_rate=float(lp["control_rate"]), replan_rate=float(lp["replan_rate"]),
                           hold=float(lp["hold"]), min_left=float(lp["min_left"]), fields=tuple(lp["fields"]),
                           Q=tuple(map(float, fb["Q"])), R=tuple(map(float, fb["R"])),
+                          pole_per_cycle=float(fb["pole_per_cycle"]),
                           speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
                           stop=float(tg["stop"]))
 
@@ -341,10 +346,11 @@ def _cold_request(request: Mapping[str, Any]) -> dict[str, Any]:
     return req
 
 
-def _local_gains(reply: Mapping[str, Any], weights: Any) -> np.ndarray:
+def _local_gains(reply: Mapping[str, Any], weights: "_Weights") -> np.ndarray:
     """FALLBACK: gains (N, 6, 12) for a reply without ``gain``, designed here by
     :func:`planner.feedback.gains` on the reply's model and payload (the declared one) with the
-    twist rates of the model's forward dynamics under the planned torques."""
+    twist rates of the model's forward dynamics under the planned torques, and the weights of
+    ``weights`` (their torque weight scaled on the flight's first plan, see :class:`_Weights`)."""
     from . import feedback
     import models
 
@@ -354,7 +360,8 @@ def _local_gains(reply: Mapping[str, Any], weights: Any) -> np.ndarray:
     x = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
     tau = np.asarray(reply["tau"], float)
     a = _twist_rates(params, payload, x, tau)
-    return feedback.gains(params, payload, t, x, a, tau, weights)
+    w = weights.for_plan(params, payload, t, x, a, tau)
+    return feedback.gains(params, payload, t, x, a, tau, w)
 
 
 @functools.lru_cache(maxsize=8)
@@ -392,16 +399,33 @@ def _detail(reply: Mapping[str, Any]) -> str | None:
 
 
 class _Weights:
-    """The feedback weights of the settings, as planner.feedback.Weights (built on first use)."""
+    """FALLBACK: the feedback weights of the settings, their torque weight R scaled once per
+    flight, on its first plan, so that the fastest closed-loop pole is ``pole_per_cycle`` over
+    the control period: the loop's bandwidth is then set by the control rate, whatever the
+    vehicle's mass (a fixed R gives a 5 t vehicle five times the bandwidth of a 25 t one)."""
 
     def __init__(self, settings: FlightSettings):
         self._s = settings
+        self._w = None
 
-    @functools.cached_property
-    def value(self):
-        from .feedback import Weights
+    def for_plan(self, params: Any, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
+                 tau: np.ndarray):
+        from . import feedback
 
-        return Weights(Q=self._s.Q, R=self._s.R)
+        if self._w is None:
+            target = self._s.pole_per_cycle * self._s.control_rate  # rad/s
+            A, B = feedback.linearization(params, payload, x, a, tau)
+            R = np.asarray(self._s.R, float)
+            w = feedback.Weights(Q=self._s.Q, R=tuple(R))
+            # The fastest pole goes about as R^-1/2: two corrections bring it within a few % of
+            # the target.
+            for _ in range(2):
+                K = feedback.gains(params, payload, t, x, a, tau, w)
+                fastest = max(float(np.max(np.abs(np.linalg.eigvals(A[k] - B[k] @ K[k])))) for k in range(len(t)))
+                R = R * (fastest / target) ** 2
+                w = feedback.Weights(Q=self._s.Q, R=tuple(R))
+            self._w = w
+        return self._w
 
 
 def _ask(plan: PlanFunction, request: dict[str, Any], weights: _Weights, t0: float
@@ -421,7 +445,7 @@ def _ask(plan: PlanFunction, request: dict[str, Any], weights: _Weights, t0: flo
     if reply.get("gain") is not None:
         gain, local = np.asarray(reply["gain"], float), False
     else:
-        gain, local = _local_gains(reply, weights.value), True  # FALLBACK (see _local_gains)
+        gain, local = _local_gains(reply, weights), True  # FALLBACK (see _local_gains)
     ref = Reference(t0=t0, t=np.asarray(reply["t"], float), tau=np.asarray(reply["tau"], float),
                     pose=np.asarray(reply["pose"], float), velocity=np.asarray(reply["velocity"], float),
                     gain=gain, plan_id=reply.get("plan_id"), gains_local=local)
