@@ -407,3 +407,35 @@ def test_cli_fly_refuses_bad_options(capsys):
     assert "need --via zenoh" in capsys.readouterr().err
     assert cli.main(["fly", "--hold", "0.5"]) == cli.EXIT_INVALID
     assert "hold" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("mass", [5000.0, 25000.0])
+def test_local_gains_put_the_fastest_pole_at_half_a_cycle(mass):
+    """The fallback gains' bandwidth is set by the control rate, whatever the vehicle's mass:
+    the closed-loop poles checked on a linearization of the independent plant (central
+    differences of tests/plant.py's rates, the declared vehicle), not the model's."""
+    from planner.api import plan_request
+    from planner.contact import vehicle_payload
+
+    req = capture_request()
+    req.update(payload=vehicle_payload(mass), grid={"intervals": 10})
+    reply = plan_request(req)
+    assert reply["status"] == "solved", reply["error"] or reply["reason"]
+    s = flight.flight_settings()
+    K = flight._local_gains(reply, flight._Weights(s))
+    pl = reply["payload"]
+    mech = ref.Mechanism.from_mapping(models.default().to_dict())
+    P = plant_mod.Plant(mech, ref.Payload(pl["mass"], tuple(pl["com"]), tuple(map(tuple, pl["inertia"]))))
+    fastest = 0.0
+    for k in range(0, len(reply["t"]), 4):
+        x = np.concatenate([reply["pose"][k], reply["velocity"][k]])
+        tau = np.asarray(reply["tau"][k])
+        h = 1e-6  # central differences: error ~h^2 times third derivatives of O(1): ~1e-12
+        A = np.column_stack([(P.rate(x + h * e, tau) - P.rate(x - h * e, tau)) / (2 * h) for e in np.eye(12)])
+        B = np.column_stack([(P.rate(x, tau + h * e) - P.rate(x, tau - h * e)) / (2 * h) for e in np.eye(6)])
+        ev = np.linalg.eigvals(A - B @ K[k])
+        assert np.all(ev.real < 0)  # stable at every sample checked
+        fastest = max(fastest, float(np.max(np.abs(ev))))
+    # two corrections of the R^-1/2 law on the model's linearization: within 10 % (every 4th
+    # sample only, so the largest may be missed by a little)
+    assert fastest == pytest.approx(s.pole_per_cycle * s.control_rate, rel=0.1)
