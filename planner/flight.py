@@ -15,11 +15,11 @@ The simulated clock waits for the planner: a reply that took longer than ``hold`
 still used at ``hold`` (it is flagged ``late``), so a flight is reproducible on a loaded machine.
 
 Two fallbacks make the loop fly against a planner that does not serve the closed-loop fields
-yet (service/API.md, "Reserved ... (not served yet)"); each is one function, to be deleted when
-the planner serves them: :func:`_local_gains` (a reply without ``gain``: the gains designed here
-with :func:`planner.feedback.gains`) and :func:`_cold_request` (a request refused for
-``continue``, ``start.hold`` or ``"gain"``: asked again without them, a cold plan from the
-sensed state).
+yet (service/API.md, "Reserved ... (not served yet)"); each is one function (with its helpers),
+to be deleted when the planner serves them: :func:`_local_gains` (a reply without ``gain``: the
+gains designed here with :func:`planner.feedback.gains` and the weights of :class:`_Weights`)
+and :func:`_cold_request` (a request refused for ``continue``, ``start.hold`` or ``"gain"``:
+asked again without them, a cold plan from the sensed state).
 
 Shapes: state x = (q (6), w (6)), pose q = (x, y, z, psi, theta, phi) [m, rad], twist
 w = (v, omega) in B [m/s, rad/s]; torques (6,) [N m]; gains (6, 12).
