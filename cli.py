@@ -683,19 +683,13 @@ def cmd_fly(args) -> int:
         + f" {units[k]}" for k in units))
     if f.replans:
         times = [r.wall_time for r in f.replans]
-        ready = [r.ready_time for r in f.replans]
         counts: dict[str, int] = {}
         for r in f.replans:
             counts[r.status] = counts.get(r.status, 0) + 1
-        notes = [f"{sum(r.late for r in f.replans)} over hold"]
-        if any(r.cold_fallback for r in f.replans):
-            notes.append(f"{sum(r.cold_fallback for r in f.replans)} planned cold (the planner refused continue/hold)")
-        if any(r.local_gains for r in f.replans) or f.plans and "gain" not in f.plans[0]:
-            notes.append("gains designed locally (the replies carry none)")
+        warm = sum(bool(r.warm_start) for r in f.replans)
         _out(f"replans: {len(f.replans)} (" + ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
-             + f"), time median {statistics.median(times):.3f} s, max {max(times):.3f} s"
-             + (f" (flyable with local gains: median {statistics.median(ready):.3f} s)"
-                if any(r.local_gains for r in f.replans) else "") + "; " + "; ".join(notes))
+             + f"), time median {statistics.median(times):.3f} s, max {max(times):.3f} s; "
+             + f"{warm} warm-started; {sum(r.late for r in f.replans)} over hold")
         for r in f.replans:
             if not r.used:
                 _out(f"  at {r.t:.2f} s: {r.status}: {r.detail} (the old plan flew on)")

@@ -240,8 +240,9 @@ def _gains(req: Request, result: Plan, planner: Planner, sampled: dict[str, np.n
     w = fb.Weights.from_settings(planner.settings, req.feedback_q, req.feedback_r)
     pr = req.problem
     payload = ver.problem_samples(pr, src["phase"])[0]  # per sample: a separation drops it at release
-    return fb.gains(pr.params, payload, src["t"], src["x"], src["a"], src["tau"], w,
-                    planner.settings["feedback"]["substep"])
+    f = planner.settings["feedback"]
+    return fb.gains(pr.params, payload, src["t"], src["x"], src["a"], src["tau"], w, f["substep"],
+                    max_pole=f["pole_per_cycle"] * f["control_rate"])
 
 
 def payload_object(v) -> dict[str, Any]:

@@ -42,7 +42,8 @@ KNOWN: dict[str, frozenset[str]] = {
     "infeasibility": frozenset({"active_tolerance", "report"}),
     "objective": frozenset({"min_time_regularization"}),
     "separation": frozenset({"rate_max", "push_stroke", "push", "stop"}),
-    "feedback": frozenset({"position", "angle", "velocity", "angular_velocity", "torque", "substep"}),
+    "feedback": frozenset({"position", "angle", "velocity", "angular_velocity", "torque", "substep",
+                           "control_rate", "pole_per_cycle"}),
     "store": frozenset({"plans"}),
     "replan": frozenset({"min_interval"}),
 }

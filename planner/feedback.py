@@ -97,16 +97,36 @@ def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndar
 
 
 def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
-          tau: np.ndarray, weights: Weights, step: float = 4.0) -> np.ndarray:
+          tau: np.ndarray, weights: Weights, step: float = 4.0, max_pole: float = math.inf) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
-    (N, 6), torques tau (N, 6); payload (10,) or (N, 10)) [N m per unit of state error]; ``step``: the time constants a
-    substep of the Riccati integration spans at most (settings ``[feedback] substep``)."""
+    (N, 6), torques tau (N, 6); payload (10,) or (N, 10)) [N m per unit of state error];
+    ``step``: the time constants a substep of the Riccati integration spans at most (settings
+    ``[feedback] substep``).
+
+    ``max_pole`` [rad/s]: the fastest closed-loop pole the gains may give (the loop's bandwidth,
+    bounded by the rate the flight computer applies them at). The stationary designs at the
+    plan's first, middle and last samples are checked against it, and where one is faster the
+    torque weight R is raised by (fastest / max_pole)^2 (a pole of the LQR goes about as
+    R^-1/2), then checked again; so a light vehicle does not get a bandwidth its loop rate
+    cannot hold, whatever the weights."""
     A, B = linearization(params, payload, x, a, tau)
     Q = np.diag(np.asarray(weights.Q, float))
     R = np.diag(np.asarray(weights.R, float))
+    probes = sorted({0, len(t) // 2, len(t) - 1})
+    for _ in range(3):
+        fastest = max(_fastest_pole(A[k], B[k], Q, R) for k in probes)
+        if fastest <= max_pole * (1 + 1e-3):
+            break
+        R = R * (fastest / max_pole) ** 2
     # Terminal cost: the stationary solution at the end (the gain that holds it at rest).
     P_end = scipy.linalg.solve_continuous_are(A[-1], B[-1], Q, R)
     return riccati(np.asarray(t, float), A, B, Q, R, P_end, step)
+
+
+def _fastest_pole(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> float:
+    """|largest closed-loop eigenvalue| [rad/s] of the stationary LQR of (A, B) with Q, R."""
+    K = np.linalg.solve(R, B.T @ scipy.linalg.solve_continuous_are(A, B, Q, R))
+    return float(np.max(np.abs(np.linalg.eigvals(A - B @ K))))
 
 
 def riccati(t: np.ndarray, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,

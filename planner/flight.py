@@ -14,12 +14,9 @@ Past a plan's end its last sample holds (the last gain holds the vehicle at rest
 The simulated clock waits for the planner: a reply that took longer than ``hold`` of wall time is
 still used at ``hold`` (it is flagged ``late``), so a flight is reproducible on a loaded machine.
 
-Two fallbacks make the loop fly against a planner that does not serve the closed-loop fields
-yet (service/API.md, "Reserved ... (not served yet)"); each is one function (with its helpers),
-to be deleted when the planner serves them: :func:`_local_gains` (a reply without ``gain``: the
-gains designed here with :func:`planner.feedback.gains` and the weights of :class:`_Weights`)
-and :func:`_cold_request` (a request refused for ``continue``, ``start.hold`` or ``"gain"``:
-asked again without them, a cold plan from the sensed state).
+The gains are the reply's (``"gain"`` in ``reply.fields``), designed by the planner for this
+control rate (service/API.md, "Closed loop"); a reply without them cannot be flown in closed
+loop and is not used.
 
 Shapes: state x = (q (6), w (6)), pose q = (x, y, z, psi, theta, phi) [m, rad], twist
 w = (v, omega) in B [m/s, rad/s]; torques (6,) [N m]; gains (6, 12).
@@ -46,10 +43,6 @@ FLIGHT_FILE = Path(__file__).with_name("flight.toml")
 PlanFunction = Callable[[Mapping[str, Any]], dict]
 """A request (dict) in, the service/API.md reply (dict) out; never raises for a refusal."""
 
-# The request fields of the closed loop that a planner may not serve yet (service/API.md).
-_CLOSED_LOOP_FIELDS = ("continue", "start.hold", "reply.fields")
-
-
 class FlightError(ValueError):
     """A flight that cannot start: the request is no capture, or its first plan was not solved
     (``reply``: that reply; None for a request that is no capture)."""
@@ -64,9 +57,8 @@ class FlightSettings:
     """How the loop flies (planner/flight.toml).
 
     control_rate [Hz], replan_rate [Hz] (0: open-loop flights use none), hold [s], min_left [s]
-    (no replan with less time left), fields (reply.fields asked for), Q (12,) and R (6,) the
-    feedback weights of locally designed gains, R scaled so that their fastest closed-loop pole
-    is pole_per_cycle [1] times the control rate; targets: speed [m/s], rate [rad/s], torque
+    (no replan with less time left), fields (reply.fields asked for: "gain" among them);
+    targets: speed [m/s], rate [rad/s], torque
     (fraction over tau_max), stop [m] (allowed excursion past a leg stop).
     """
 
@@ -75,9 +67,6 @@ class FlightSettings:
     hold: float
     min_left: float
     fields: tuple[str, ...]
-    Q: tuple[float, ...]
-    R: tuple[float, ...]
-    pole_per_cycle: float
     speed: float
     rate: float
     torque: float
@@ -93,8 +82,8 @@ class FlightSettings:
         if self.replan_rate > 0 and self.hold >= 1.0 / self.replan_rate:
             raise ValueError(f"hold ({self.hold} s) must be shorter than the replan period "
                              f"({1.0 / self.replan_rate} s)")
-        if not 0 < self.pole_per_cycle <= 1:
-            raise ValueError(f"pole_per_cycle must be in (0, 1], got {self.pole_per_cycle!r}")
+        if "gain" not in self.fields:
+            raise ValueError(f"fields must ask for 'gain' (the closed loop flies the reply's gains), got {self.fields!r}")
         if not self.min_left >= self.hold:
             raise ValueError(f"min_left ({self.min_left} s) must be at least hold ({self.hold} s)")
 
@@ -108,18 +97,16 @@ def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
     """The flight settings of ``path`` (default planner/flight.toml); an unknown key is an error."""
     raw = tomllib.loads(Path(path).read_text())
     known = {"loop": {"control_rate", "replan_rate", "hold", "min_left", "fields"},
-             "feedback": {"Q", "R", "pole_per_cycle"}, "targets": {"speed", "rate", "torque", "stop"}}
+             "targets": {"speed", "rate", "torque", "stop"}}
     for section, keys in raw.items():
         if section not in known:
             raise ValueError(f"{path}: unknown section [{section}] (known: {', '.join(known)})")
         for k in keys:
             if k not in known[section]:
                 raise ValueError(f"{path}: unknown setting {section}.{k}")
-    lp, fb, tg = raw["loop"], raw["feedback"], raw["targets"]
+    lp, tg = raw["loop"], raw["targets"]
     return FlightSettings(control_rate=float(lp["control_rate"]), replan_rate=float(lp["replan_rate"]),
                           hold=float(lp["hold"]), min_left=float(lp["min_left"]), fields=tuple(lp["fields"]),
-                          Q=tuple(map(float, fb["Q"])), R=tuple(map(float, fb["R"])),
-                          pole_per_cycle=float(fb["pole_per_cycle"]),
                           speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
                           stop=float(tg["stop"]))
 
@@ -174,8 +161,7 @@ class Sensor:
 class Reference:
     """A plan as the flight computer flies it, started at absolute time ``t0`` [s].
 
-    t (N,) [s]; tau (N, 6) [N m]; pose, velocity (N, 6); gain (N, 6, 12); plan_id (or None);
-    gains_local: whether the gains were designed here (fallback) rather than sent.
+    t (N,) [s]; tau (N, 6) [N m]; pose, velocity (N, 6); gain (N, 6, 12); plan_id (or None).
     """
 
     t0: float
@@ -185,7 +171,6 @@ class Reference:
     velocity: np.ndarray
     gain: np.ndarray
     plan_id: str | None
-    gains_local: bool
 
     @property
     def end(self) -> float:
@@ -219,21 +204,16 @@ class Reference:
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Replan:
     """One replan: sensed at ``t`` [s] (flight time), the reply's status (and error code or
-    reason), the wall time of the call [s] (both calls with the cold fallback) and until the plan
-    was flyable (with gains designed here) [s], whether it was used (from ``t + hold``), late
-    (ready later than hold), warm (``solver.warm_start`` when the reply says), and the
-    fallbacks it took."""
+    reason), the wall time of the call [s], whether it was used (from ``t + hold``), late (ready
+    later than hold) and warm (``solver.warm_start`` when the reply says)."""
 
     t: float
     status: str
     detail: str | None
     wall_time: float
-    ready_time: float
     used: bool
     late: bool
     warm_start: bool | None
-    cold_fallback: bool
-    local_gains: bool
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -329,68 +309,6 @@ def service_plan_function(**client_options: Any) -> PlanFunction:
     return plan
 
 
-# --------------------------------------------------------------------------------------------
-# Fallbacks while the planner does not serve gain / continue / start.hold: delete both, and
-# their two call sites in _ask, once it does.
-# --------------------------------------------------------------------------------------------
-def _cold_request(request: Mapping[str, Any]) -> dict[str, Any]:
-    """FALLBACK: ``request`` without the closed-loop fields a planner refused (``continue``,
-    ``start.hold``, ``"gain"`` in reply.fields): a cold plan from the sensed state, whose torque
-    on [0, hold] is its own rather than the old plan's (the feedback absorbs the difference)."""
-    req = copy.deepcopy(dict(request))
-    req.pop("continue", None)
-    req["start"] = {k: v for k, v in req["start"].items() if k != "hold"}
-    if "reply" in req:
-        fields = [f for f in req["reply"].get("fields", []) if f != "gain"]
-        req["reply"] = {**req["reply"], "fields": fields}
-    return req
-
-
-def _local_gains(reply: Mapping[str, Any], weights: "_Weights") -> np.ndarray:
-    """FALLBACK: gains (N, 6, 12) for a reply without ``gain``, designed here by
-    :func:`planner.feedback.gains` on the reply's model and payload (the declared one) with the
-    twist rates of the model's forward dynamics under the planned torques, and the weights of
-    ``weights`` (their torque weight scaled on the flight's first plan, see :class:`_Weights`)."""
-    from . import feedback
-    import models
-
-    params = models.default().replace(reply.get("model_overrides") or None)
-    payload = models.payload_from_request(reply.get("payload"))
-    t = np.asarray(reply["t"], float)
-    x = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
-    tau = np.asarray(reply["tau"], float)
-    a = _twist_rates(params, payload, x, tau)
-    w = weights.for_plan(params, payload, t, x, a, tau)
-    return feedback.gains(params, payload, t, x, a, tau, w)
-
-
-@functools.lru_cache(maxsize=8)
-def _forward(params: Any):
-    import casadi as ca
-
-    from models import PAYLOAD_SIZE
-    from models import dynamics as dyn
-
-    x, tau, pl = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
-    a = dyn.forward_dynamics_pose(params, x[0:6], x[6:12], tau, ca.DM.zeros(6), pl)
-    return ca.Function("twist_rate", [x, tau, pl], [a])
-
-
-def _twist_rates(params: Any, payload: np.ndarray, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    n = len(x)
-    F = _forward(params).map(n)
-    return np.array(F(x.T, tau.T, np.tile(np.asarray(payload, float)[:, None], (1, n)))).T
-
-
-# --------------------------------------------------------------------------------------------
-def _refused_for_closed_loop(reply: Mapping[str, Any]) -> bool:
-    err = reply.get("error") or {}
-    field = err.get("field") or ""
-    return (reply.get("status") == "error" and err.get("code") == "invalid_request"
-            and any(field == f or field.startswith(f + ".") or field.startswith(f + "[")
-                    for f in _CLOSED_LOOP_FIELDS))
-
-
 def _detail(reply: Mapping[str, Any]) -> str | None:
     if reply.get("status") == "error":
         err = reply.get("error") or {}
@@ -398,58 +316,18 @@ def _detail(reply: Mapping[str, Any]) -> str | None:
     return reply.get("reason")
 
 
-class _Weights:
-    """FALLBACK: the feedback weights of the settings, their torque weight R scaled once per
-    flight, on its first plan, so that the fastest closed-loop pole is ``pole_per_cycle`` over
-    the control period: the loop's bandwidth is then set by the control rate, whatever the
-    vehicle's mass (a fixed R gives a 5 t vehicle five times the bandwidth of a 25 t one)."""
-
-    def __init__(self, settings: FlightSettings):
-        self._s = settings
-        self._w = None
-
-    def for_plan(self, params: Any, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
-                 tau: np.ndarray):
-        from . import feedback
-
-        if self._w is None:
-            target = self._s.pole_per_cycle * self._s.control_rate  # rad/s
-            A, B = feedback.linearization(params, payload, x, a, tau)
-            R = np.asarray(self._s.R, float)
-            w = feedback.Weights(Q=self._s.Q, R=tuple(R))
-            # The fastest pole goes about as R^-1/2: two corrections bring it within a few % of
-            # the target.
-            for _ in range(2):
-                K = feedback.gains(params, payload, t, x, a, tau, w)
-                fastest = max(float(np.max(np.abs(np.linalg.eigvals(A[k] - B[k] @ K[k])))) for k in range(len(t)))
-                R = R * (fastest / target) ** 2
-                w = feedback.Weights(Q=self._s.Q, R=tuple(R))
-            self._w = w
-        return self._w
-
-
-def _ask(plan: PlanFunction, request: dict[str, Any], weights: _Weights, t0: float
-         ) -> tuple[dict, Reference | None, float, float, bool]:
-    """Send ``request``; (reply, its Reference started at t0 or None when not solved, wall time
-    of the call [s], wall time until the plan is flyable (with local gains) [s], whether the
-    cold fallback was taken)."""
+def _ask(plan: PlanFunction, request: dict[str, Any], t0: float) -> tuple[dict, Reference | None, float]:
+    """Send ``request``; (reply, its Reference started at t0, or None when it is not solved or
+    carries no gains, wall time of the call [s])."""
     start = time.monotonic()
     reply = plan(request)
-    cold = False
-    if _refused_for_closed_loop(reply):
-        reply = plan(_cold_request(request))  # FALLBACK (see _cold_request)
-        cold = True
     wall = time.monotonic() - start
-    if reply.get("status") != "solved":
-        return reply, None, wall, wall, cold
-    if reply.get("gain") is not None:
-        gain, local = np.asarray(reply["gain"], float), False
-    else:
-        gain, local = _local_gains(reply, weights), True  # FALLBACK (see _local_gains)
+    if reply.get("status") != "solved" or reply.get("gain") is None:
+        return reply, None, wall
     ref = Reference(t0=t0, t=np.asarray(reply["t"], float), tau=np.asarray(reply["tau"], float),
                     pose=np.asarray(reply["pose"], float), velocity=np.asarray(reply["velocity"], float),
-                    gain=gain, plan_id=reply.get("plan_id"), gains_local=local)
-    return reply, ref, wall, time.monotonic() - start, cold
+                    gain=np.asarray(reply["gain"], float), plan_id=reply.get("plan_id"))
+    return reply, ref, wall
 
 
 def _state0(request: Mapping[str, Any]) -> np.ndarray:
@@ -486,11 +364,10 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
     s = settings if settings is not None else flight_settings()
     if request.get("kind") != "capture":
         raise FlightError(f"kind: a flight flies a capture, got {request.get('kind')!r}")
-    weights = _Weights(s)
     first = copy.deepcopy(dict(request))
     if s.fields:
         first["reply"] = {**first.get("reply", {}), "fields": list(s.fields)}
-    reply0, ref, _, _, _ = _ask(plan, first, weights, 0.0)
+    reply0, ref, _ = _ask(plan, first, 0.0)
     if ref is None:
         raise FlightError(f"the first plan was not solved: {reply0.get('status')}: {_detail(reply0)}", reply0)
     T = ref.end
@@ -512,11 +389,10 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
         if replan_every and k > 0 and k % replan_every == 0 and T - t >= s.min_left:
             number += 1
             req = replan_request(request, y, T - t, ref.plan_id, t - ref.t0, s.hold, s.fields, number)
-            reply, new, wall, ready, cold = _ask(plan, req, weights, t)
+            reply, new, wall = _ask(plan, req, t)
             warm = (reply.get("solver") or {}).get("warm_start")
             replans.append(Replan(t=t, status=str(reply.get("status")), detail=_detail(reply), wall_time=wall,
-                                  ready_time=ready, used=new is not None, late=ready > s.hold, warm_start=warm,
-                                  cold_fallback=cold, local_gains=bool(new is not None and new.gains_local)))
+                                  used=new is not None, late=wall > s.hold, warm_start=warm))
             if new is not None:
                 pending = (t + s.hold, new)
                 plans.append(reply)

@@ -137,7 +137,7 @@ def test_replans_hold_and_hand_over():
     times = [r.t for r in f.replans]
     expected = [0.25 * k for k in range(1, 8) if 2.0 - 0.25 * k >= s.min_left - 1e-9]
     assert times == pytest.approx(expected)
-    assert all(r.used and r.status == "solved" and not r.cold_fallback and not r.local_gains for r in f.replans)
+    assert all(r.used and r.status == "solved" for r in f.replans)
     first = sent[0]
     assert first["reply"]["fields"] == list(s.fields) and "continue" not in first
     for k, (req, t) in enumerate(zip(sent[1:], times), start=1):
@@ -189,7 +189,7 @@ def test_the_command_law_is_tau_minus_gain_times_error():
     rep["pose"] = [[0.5 + 0.1 * t, 0, 0, 0, 0, 0] for t in rep["t"]]
     ref_ = flight.Reference(t0=0.0, t=np.asarray(rep["t"]), tau=np.asarray(rep["tau"]),
                             pose=np.asarray(rep["pose"]), velocity=np.asarray(rep["velocity"]),
-                            gain=np.asarray(rep["gain"]), plan_id=None, gains_local=False)
+                            gain=np.asarray(rep["gain"]), plan_id=None)
     y = np.random.default_rng(3).normal(size=12) * 1e-3
     y[0] += 0.5 + 0.1 * 0.37
     tau, r = ref_.command(0.37, y)
@@ -198,31 +198,6 @@ def test_the_command_law_is_tau_minus_gain_times_error():
     np.testing.assert_allclose(tau, 0.3 - K @ e, atol=1e-12)
     # past the end the last sample holds
     np.testing.assert_allclose(ref_.sample(5.0)[1], rep["pose"][-1], atol=0)
-
-
-def test_a_planner_without_the_closed_loop_fields_is_asked_again_cold(monkeypatch):
-    """Fallbacks: continue/start.hold/"gain" refused -> asked again without them; no gain ->
-    designed here. The loop still flies."""
-    seen = []
-
-    def plan(request):
-        seen.append(request)
-        if "continue" in request or "hold" in request["start"] or "gain" in request.get("reply", {}).get("fields", []):
-            field = ("continue" if "continue" in request else "start.hold" if "hold" in request["start"]
-                     else "reply.fields[4]")
-            return {"status": "error", "error": {"code": "invalid_request", "message": "unknown", "field": field}}
-        rep = reply_for(request, plan_id="x")
-        del rep["gain"]
-        return rep
-
-    local = []
-    monkeypatch.setattr(flight, "_local_gains",
-                        lambda reply, w: (local.append(1), np.zeros((len(reply["t"]), 6, 12)))[1])
-    f = flight.fly(stand_in_request(1.0), plan, Drift(), flight.Sensor(flight.Noise()))
-    assert f.replans and all(r.cold_fallback and r.local_gains and r.used for r in f.replans)
-    cold = [r for r in seen if "fields" in r.get("reply", {}) and "gain" not in r["reply"]["fields"]]
-    assert all("continue" not in r and "hold" not in r["start"] for r in cold)
-    assert len(local) == 1 + len(f.replans)
 
 
 def test_settings_noise_and_sensor():
@@ -323,8 +298,8 @@ def test_closed_loop_capture_meets_the_targets(flights, capsys):
     with capsys.disabled():
         print(f"\nclosed loop: end {speed * 1e3:.3f} mm/s, {math.degrees(rate):.4f} deg/s, peak torque "
               f"{peak:.3f} N m of {limits['tau_max']:g}, closest stop {room * 1e3:.2f} mm; {len(times)} replans "
-              f"({sum(r.used for r in f.replans)} used, {sum(r.cold_fallback for r in f.replans)} cold, "
-              f"{sum(r.local_gains for r in f.replans)} with local gains), replan time median "
+              f"({sum(r.used for r in f.replans)} used, {sum(bool(r.warm_start) for r in f.replans)} warm), "
+              f"replan time median "
               f"{statistics.median(times):.3f} s, max {max(times):.3f} s")
         for r in f.replans:
             if not r.used:
@@ -348,14 +323,15 @@ def test_the_replans_went_through_the_service_at_4_hz(flights):
     assert [r.t for r in f.replans] == pytest.approx(expected)
     # most replans were solved and flown (a few may be refused; the old plan then flies on)
     assert sum(r.used for r in f.replans) >= len(f.replans) - 2
-    replans = [r for r in sent if r.get("id", "").startswith("fly-test-r")]
-    first_tries = {}
-    for r in replans:
-        first_tries.setdefault(r["id"], r)
-    assert len(first_tries) == len(f.replans)
+    first_tries = {r["id"]: r for r in sent if r.get("id", "").startswith("fly-test-r")}
+    assert len(first_tries) == len(f.replans)  # one request per replan
+    ids = {p["plan_id"] for p in f.plans}
     for r, rp in zip(first_tries.values(), f.replans):
         assert r["start"]["hold"] == s.hold and r["duration"] == pytest.approx(T - rp.t)
         assert "gain" in r["reply"]["fields"]
+        assert r["continue"]["id"] in ids and 0 < r["continue"]["at"] <= T  # it continues the plan it flies
+    # the service found each continued plan: every solved replan was warm-started from it
+    assert all(rp.warm_start is True for rp in f.replans if rp.status == "solved")
     # the sensed start: within 6 sigma of the true state at that instant
     idx = [int(round(rp.t * s.control_rate)) for rp in f.replans]
     for r, k in zip(first_tries.values(), idx):
@@ -407,35 +383,3 @@ def test_cli_fly_refuses_bad_options(capsys):
     assert "need --via zenoh" in capsys.readouterr().err
     assert cli.main(["fly", "--hold", "0.5"]) == cli.EXIT_INVALID
     assert "hold" in capsys.readouterr().err
-
-
-@pytest.mark.parametrize("mass", [5000.0, 25000.0])
-def test_local_gains_put_the_fastest_pole_at_half_a_cycle(mass):
-    """The fallback gains' bandwidth is set by the control rate, whatever the vehicle's mass:
-    the closed-loop poles checked on a linearization of the independent plant (central
-    differences of tests/plant.py's rates, the declared vehicle), not the model's."""
-    from planner.api import plan_request
-    from planner.contact import vehicle_payload
-
-    req = capture_request()
-    req.update(payload=vehicle_payload(mass), grid={"intervals": 10})
-    reply = plan_request(req)
-    assert reply["status"] == "solved", reply["error"] or reply["reason"]
-    s = flight.flight_settings()
-    K = flight._local_gains(reply, flight._Weights(s))
-    pl = reply["payload"]
-    mech = ref.Mechanism.from_mapping(models.default().to_dict())
-    P = plant_mod.Plant(mech, ref.Payload(pl["mass"], tuple(pl["com"]), tuple(map(tuple, pl["inertia"]))))
-    fastest = 0.0
-    for k in range(0, len(reply["t"]), 4):
-        x = np.concatenate([reply["pose"][k], reply["velocity"][k]])
-        tau = np.asarray(reply["tau"][k])
-        h = 1e-6  # central differences: error ~h^2 times third derivatives of O(1): ~1e-12
-        A = np.column_stack([(P.rate(x + h * e, tau) - P.rate(x - h * e, tau)) / (2 * h) for e in np.eye(12)])
-        B = np.column_stack([(P.rate(x, tau + h * e) - P.rate(x, tau - h * e)) / (2 * h) for e in np.eye(6)])
-        ev = np.linalg.eigvals(A - B @ K[k])
-        assert np.all(ev.real < 0)  # stable at every sample checked
-        fastest = max(fastest, float(np.max(np.abs(ev))))
-    # two corrections of the R^-1/2 law on the model's linearization: within 10 % (every 4th
-    # sample only, so the largest may be missed by a little)
-    assert fastest == pytest.approx(s.pole_per_cycle * s.control_rate, rel=0.1)

@@ -97,19 +97,50 @@ def test_the_riccati_integration_matches_the_closed_form_of_single_integrators()
     assert np.abs(off).max() <= 1e-9
 
 
+GENTLE_R = [400.0] * 6  # 5 cm N m^-1 of torque correction: poles far below the 100 Hz bound
+
+
 def test_the_last_gain_holds_the_end_as_scipy_care_on_the_plant(capture):
-    _, req, reply = capture
-    pr = req.problem
+    """With weights whose poles stay far inside the bandwidth bound (nothing rescaled), the last
+    gain is scipy's CARE on the independent plant's linearization at the end, with those weights."""
+    req_dict, _, _ = capture
+    req_dict = dict(req_dict, feedback={"R": GENTLE_R})
+    reply = plan_request(req_dict)
+    pr = parse(req_dict).problem
     P = _plant(pr)
     x = np.concatenate([reply["pose"][-1], reply["velocity"][-1]])
     A, B = _fd_linearization(P, x, np.array(reply["tau"][-1]))
-    w = fb.Weights.from_settings(default_settings())
+    w = fb.Weights.from_settings(default_settings(), R=GENTLE_R)
     Q, R = np.diag(w.Q), np.diag(w.R)
     Pc = scipy.linalg.solve_continuous_are(A, B, Q, R)
     K_ref = np.linalg.solve(R, B.T @ Pc)
+    f = default_settings()["feedback"]
+    assert np.abs(np.linalg.eigvals(A - B @ K_ref)).max() < 0.5 * f["pole_per_cycle"] * f["control_rate"]
     K = np.array(reply["gain"][-1])
     # the CARE's sensitivity to the finite-difference error (1e-9 relative) stays far below 1e-4
     assert np.abs(K - K_ref).max() <= 1e-4 * np.abs(K_ref).max()
+
+
+@pytest.mark.parametrize("mass", [5000.0, 25000.0])
+def test_the_bandwidth_stays_within_what_the_loop_rate_holds_for_any_vehicle(mass):
+    """The default weights would give a light vehicle a faster loop than a heavy one (the poles go
+    as 1 / mass); the gains' fastest closed-loop pole stays at most pole_per_cycle x control_rate
+    along the plan (a few % over it between the samples the design checks), on the independent
+    plant's linearization."""
+    req = contact_request(0.08, (0.05, 0.02), payload_mass=mass, reply={"fields": FIELDS})
+    reply = plan_request(req)
+    assert reply["status"] == "solved", reply
+    P = _plant(parse(req).problem)
+    x = np.hstack([reply["pose"], reply["velocity"]])
+    tau, K = np.array(reply["tau"]), np.array(reply["gain"])
+    f = default_settings()["feedback"]
+    bound = f["pole_per_cycle"] * f["control_rate"]
+    poles = []
+    for k in range(0, len(x), 8):
+        A, B = _fd_linearization(P, x[k], tau[k])
+        poles.append(np.abs(np.linalg.eigvals(A - B @ K[k])).max())
+    assert max(poles) <= 1.1 * bound
+    assert max(poles) >= 0.5 * bound or mass > 20000.0  # a light vehicle is held at the bound, not far below
 
 
 def test_the_closed_loop_at_100_hz_is_stable_along_the_plan(capture):
