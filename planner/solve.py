@@ -101,16 +101,18 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
         R = np.array(kin.rotation(ca.DM(problem.start_pose[3:6])))
         c_p = payload[1:4]
         vp = v[0:3] + np.cross(v[3:6], R @ c_p)
-        if v[0] > 0:
-            return (f"separating: the ring moves away from the base at latching (v_x = {v[0]:+.4f} m/s); "
-                    f"capture needs a closing contact (v_x <= 0)")
         if "interface" in cons and m_p > 0:
-            room = problem.start_pose[0] - x_min_coaxial(p)
+            # A sensed state in mid-capture may move either way along the axis (a closing contact
+            # at latching has v_x < 0; a rebound, v_x > 0): the stroke left is towards the
+            # retracted end or towards full extension accordingly.
+            closing = vp[0] <= 0
+            room = (problem.start_pose[0] - x_min_coaxial(p)) if closing else (x_max_coaxial(p) - problem.start_pose[0])
             e_axial = 0.5 * m_p * vp[0] ** 2
-            e_avail = p.axial_max * (room + settings["precheck"]["axial_room_slack"])
+            e_avail = p.axial_max * (max(room, 0.0) + settings["precheck"]["axial_room_slack"])
             if e_axial > e_avail:
+                toward = "" if closing else " towards full extension (the payload moves away from the base)"
                 return (f"interface axial load: stopping the payload's axial kinetic energy {e_axial:.1f} J within "
-                        f"the stroke left ({room:.3f} m) needs more than axial_max = {p.axial_max:.0f} N "
+                        f"the stroke left{toward} ({room:.3f} m) needs more than axial_max = {p.axial_max:.0f} N "
                         f"(at most {e_avail:.1f} J)")
     return None
 

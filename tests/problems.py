@@ -60,6 +60,7 @@ def outside_cases() -> list[tuple[dict, str]]:
     return [
         (contact_request(0.30, payload_mass=12000.0, id="too-fast"), "input-link speed limit"),
         (contact_request(0.10, payload_mass=500000.0, id="too-heavy"), "interface axial load"),
-        (contact_request(-0.05, payload_mass=12000.0, id="separating"), "separating"),
+        # moving away from the base (a rebound): 2.5 kJ against at most 0.9 kJ in the 0.25 m left to full extension
+        (contact_request(-0.10, payload_mass=500000.0, id="rebound-too-heavy"), "towards full extension"),
         (contact_request(0.10, payload_mass=12000.0, id="too-short", duration=0.3), "interface axial"),
     ]

@@ -258,7 +258,7 @@ def test_check_reads_every_format_plan_writes(solved, capsys, tmp_path):
 def test_batch_of_mixed_cases_and_resume(capsys, tmp_path):
     cases = tmp_path / "cases.jsonl"
     lines = [json.dumps(feasible("ok-a")), json.dumps(too_fast("fast")),
-             json.dumps(contact_request(-0.05, payload_mass=5000.0, kind="capture", id="separating", grid=GRID)),
+             json.dumps(contact_request(-0.10, payload_mass=500000.0, kind="capture", id="separating", grid=GRID)),
              "{this is not json", json.dumps({"kind": "capture", "id": "no-start"}),
              json.dumps(feasible("ok-b", speed=0.06))]
     cases.write_text("\n".join(lines) + "\n")
@@ -269,7 +269,7 @@ def test_batch_of_mixed_cases_and_resume(capsys, tmp_path):
     assert list(rows) == ["ok-a", "fast", "separating", "line-0004", "no-start", "ok-b"]
     assert rows["ok-a"]["status"] == rows["ok-b"]["status"] == "solved"
     assert rows["fast"]["status"] == rows["separating"]["status"] == "infeasible"
-    assert "alpha_dot_max" in rows["fast"]["detail"] and "separating" in rows["separating"]["detail"]
+    assert "alpha_dot_max" in rows["fast"]["detail"] and "towards full extension" in rows["separating"]["detail"]
     assert rows["line-0004"]["status"] == rows["no-start"]["status"] == "error"
     assert rows["line-0004"]["code"] == rows["no-start"]["code"] == "invalid_request"
     assert rows["no-start"]["detail"].startswith("start:")

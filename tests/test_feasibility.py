@@ -16,7 +16,7 @@ import pytest
 import models
 import reference as ref
 from plant import Plant
-from planner import check_reply, plan_request
+from planner import check_reply, contact_request, plan_request
 from planner.config import default_settings
 from problems import envelope_cases, outside_cases
 
@@ -109,3 +109,20 @@ def test_outside_the_envelope_is_infeasible_naming_the_limit(request_, limit):
     assert reply["status"] == "infeasible", reply.get("error")
     assert limit in reply["reason"]
     assert reply["error"] is None and "tau" not in reply
+
+
+@pytest.mark.slow
+def test_a_capture_state_moving_away_from_the_base_is_planned():
+    """A state sensed in mid-capture may move away from the base (a rebound, v_x > 0): it is
+    planned, brought to rest within every limit, and re-verified from the reply alone."""
+    request_ = contact_request(-0.05, payload_mass=12000.0, id="rebound")
+    assert request_["start"]["velocity"][0] == pytest.approx(0.05)
+    reply = plan_request(request_)
+    assert reply["status"] == "solved", (reply.get("reason"), reply.get("error"))
+    assert np.allclose(reply["velocity"][-1], 0.0, atol=1e-9)
+    assert max(np.asarray(reply["pose"])[:, 0]) > request_["start"]["pose"][0]  # it moved outwards first
+    check = check_reply(reply, request_)
+    assert check["passed"], check
+    peaks = _independent_limits(reply, request_)
+    assert PARAMS.L_min <= peaks["L_min"] and peaks["L_max"] <= PARAMS.L_max
+    assert peaks["axial"] <= PARAMS.axial_max * 1.02
