@@ -6,6 +6,9 @@ result ``DIR/<name>.json`` does not exist yet, on a :class:`~service.pool.Worker
 is charged to exactly the case that caused it), writing each reply atomically as it arrives;
 :func:`run_remote_batch` does the same through a ``plan_many`` function (the Zenoh client
 spreading the cases over running planner services). Both return a :class:`BatchResult`.
+:class:`LocalPlanMany` is the local pool as a ``plan_many`` function (a list of requests in,
+their replies out), for studies that decide their next requests from the last replies
+(:mod:`planner.boundary`).
 
 A case is validated before it is sent, as the service does (:func:`service.handler.prepare`):
 a refused one is recorded as its ``invalid_request`` reply without a solve. A failing case (an
@@ -41,7 +44,7 @@ from . import protocol
 from .handler import DEFAULT_PLAN, prepare
 from .pool import Outcome, PoolError, WorkerPool
 
-__all__ = ["BatchResult", "run_batch", "run_remote_batch", "SUMMARY_FILE", "REQUESTS_DIR"]
+__all__ = ["BatchResult", "run_batch", "run_remote_batch", "LocalPlanMany", "SUMMARY_FILE", "REQUESTS_DIR"]
 
 log = logging.getLogger(__name__)
 
@@ -339,3 +342,69 @@ def run_remote_batch(cases: Sequence[Case], out_dir: str | os.PathLike,
                 run.record(c, r)
 
     return run.execute(body)
+
+
+class LocalPlanMany:
+    """``plan_many(list of requests) -> list of replies`` on a local :class:`WorkerPool`, kept
+    across calls (the workers keep their built solvers); a context manager.
+
+    Each request is validated as the service does (a refused one answered ``invalid_request``
+    without a solve); a failing request (error reply, crash, hang past ``kill_after``) gets its
+    error reply, never an exception. KeyboardInterrupt propagates (``__exit__`` stops the
+    workers).
+
+    Parameters
+    ----------
+    jobs : int, optional
+        Worker processes (default: the number of cores).
+    plan : "module:function" or callable
+        As :func:`run_batch`.
+    kill_after : float, optional
+        Hard wall-clock limit per request [s], as :func:`run_batch`.
+    """
+
+    def __init__(self, jobs: int | None = None, *, plan: str | Callable[..., dict] = DEFAULT_PLAN,
+                 kill_after: float | None = None):
+        self.pool = WorkerPool(jobs or os.cpu_count() or 1, plan=plan, queue=0)
+        self.kill_after = kill_after
+
+    def __enter__(self) -> "LocalPlanMany":
+        self.pool.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        with _sigint_ignored():
+            self.pool.stop(grace=0.0)
+
+    def __call__(self, requests: Sequence[Mapping[str, Any] | str]) -> list[dict[str, Any]]:
+        out: list[dict[str, Any] | None] = [None] * len(requests)
+        outcomes: queue.Queue[tuple[int, Outcome]] = queue.Queue()
+        pending = list(range(len(requests)))[::-1]
+        in_flight = 0
+        while pending or in_flight:
+            while pending and in_flight < self.pool.size:
+                i = pending.pop()
+                r = requests[i]
+                rid = r.get("id") if isinstance(r, Mapping) and isinstance(r.get("id"), str) else None
+                text = r if isinstance(r, str) else json.dumps(r)
+                try:
+                    job = dataclasses.replace(prepare(text.encode("utf-8")), max_bytes=None)
+                except PlannerError as exc:
+                    out[i] = error_reply(exc, rid)
+                    continue
+                except Exception as exc:  # noqa: BLE001 - a request never stops the run
+                    log.exception("validating request %d failed", i)
+                    out[i] = error_reply(exc, rid)
+                    continue
+                if not self.pool.submit(job, lambda o, i=i: outcomes.put((i, o)), from_start=True,
+                                        kill_after=self.kill_after):
+                    raise PoolError("the worker pool refused a request (stopping)")
+                in_flight += 1
+            if in_flight:
+                i, o = outcomes.get()
+                in_flight -= 1
+                try:
+                    out[i] = protocol.decode(o.bodies[0][1])
+                except (IndexError, ValueError) as exc:
+                    out[i] = error_reply(PlannerError(f"the worker's reply could not be read: {exc}"), None)
+        return [r for r in out if r is not None]

@@ -1,0 +1,444 @@
+"""Dispersion studies: the probability of a capture within every limit under dispersed contact
+states and vehicle properties.
+
+A study (:class:`Study`, read by :func:`load_study` from a JSON or TOML file, format in the
+README "Envelope studies" and ``planner/examples/dispersion.toml``) is a nominal request and,
+per quantity, a distribution: ``normal`` (mean, sigma), ``uniform`` (low, high) or
+``truncnormal`` (mean, sigma, low, high); a mean left out is the nominal's value.
+:func:`draw` takes ``n`` points of a seeded quasi-random design in the unit cube
+(``scipy.stats.qmc``: scrambled Sobol or Latin hypercube) and maps each coordinate through
+its distribution's inverse CDF; :func:`sample_cases` makes one request per point (batch
+:class:`~planner.cases.Case` objects, so that the batch runner plans them: one reply per
+sample, resumable). :func:`dispersion_report` turns the replies into the report: the capture
+probability with its confidence interval, each limit's margin distribution and the worst
+samples with their requests.
+
+Quantities (:data:`QUANTITIES`, SI units and radians): ``closing_speed`` (-v_x), the start
+pose's ``x_c``, ``lateral_offset_y``/``_z``, ``roll``, ``pitch``, ``yaw``; the start twist's
+``lateral_speed_y``/``_z``, ``omega_x``/``_y``/``_z``; the vehicle's ``payload_mass`` (its
+inertia scaled with it: the same shape) and ``com_x``/``_y``/``_z``; and any model parameter
+as ``model.<name>`` (e.g. ``model.tau_max``).
+
+A limit's margin in a solved sample is how far the re-simulated motion stays from it, as a
+fraction of the limit: 1 - peak/limit for an upper limit, (lowest - limit)/limit for a lower
+one (the leg stroke's L_min, the singularity keep-out), read from the reply's verification
+(``worst``), that is from the re-simulation and not from the solver.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import tomllib
+import warnings
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .cases import Case
+from .limits import LIMITS
+from .studies import StudySettings, study_settings
+
+__all__ = ["Dispersion", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "load_study", "study_from_dict",
+           "draw", "sample_requests", "sample_cases", "dispersion_report", "format_report", "wilson_interval",
+           "clopper_pearson_interval", "limit_margins", "StudyError"]
+
+DISTRIBUTIONS = ("normal", "uniform", "truncnormal")
+SAMPLERS = ("sobol", "lhs")
+
+# name -> (request field, index, sign, unit): the value goes to field[index] times sign.
+QUANTITIES: dict[str, tuple[str, int, float, str]] = {
+    "closing_speed": ("start.velocity", 0, -1.0, "m/s"),
+    "lateral_speed_y": ("start.velocity", 1, 1.0, "m/s"),
+    "lateral_speed_z": ("start.velocity", 2, 1.0, "m/s"),
+    "omega_x": ("start.velocity", 3, 1.0, "rad/s"),
+    "omega_y": ("start.velocity", 4, 1.0, "rad/s"),
+    "omega_z": ("start.velocity", 5, 1.0, "rad/s"),
+    "x_c": ("start.pose", 0, 1.0, "m"),
+    "lateral_offset_y": ("start.pose", 1, 1.0, "m"),
+    "lateral_offset_z": ("start.pose", 2, 1.0, "m"),
+    "roll": ("start.pose", 3, 1.0, "rad"),
+    "pitch": ("start.pose", 4, 1.0, "rad"),
+    "yaw": ("start.pose", 5, 1.0, "rad"),
+    "payload_mass": ("payload.mass", 0, 1.0, "kg"),
+    "com_x": ("payload.com", 0, 1.0, "m"),
+    "com_y": ("payload.com", 1, 1.0, "m"),
+    "com_z": ("payload.com", 2, 1.0, "m"),
+}
+
+# The checks of the limit registry by key (the verification's ``worst`` keys).
+_CHECKS = {c.key: c for lim in LIMITS for c in lim.checks}
+
+
+class StudyError(ValueError):
+    """A study file that cannot be used; the message names the field (``dispersions.<q>.<key>``)."""
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Dispersion:
+    """The distribution of one quantity (units: the quantity's, see :data:`QUANTITIES`).
+
+    distribution : "normal" (mean, sigma), "uniform" (low, high) or "truncnormal" (mean,
+    sigma, low, high: the normal restricted to [low, high]).
+    """
+
+    quantity: str
+    distribution: str
+    mean: float | None = None
+    sigma: float | None = None
+    low: float | None = None
+    high: float | None = None
+
+    def ppf(self, u: np.ndarray) -> np.ndarray:
+        """The inverse CDF at u in (0, 1) (shape kept)."""
+        from scipy import stats
+
+        u = np.asarray(u, dtype=float)
+        if self.distribution == "uniform":
+            return self.low + u * (self.high - self.low)
+        if self.distribution == "normal":
+            return self.mean + self.sigma * stats.norm.ppf(u)
+        a, b = (self.low - self.mean) / self.sigma, (self.high - self.mean) / self.sigma
+        return stats.truncnorm.ppf(u, a, b, loc=self.mean, scale=self.sigma)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Study:
+    """A dispersion study: the nominal request and the dispersed quantities (in file order).
+
+    digest : a hash of both (a results folder belongs to one study).
+    """
+
+    nominal: dict[str, Any]
+    dispersions: tuple[Dispersion, ...]
+    source: str = "<dict>"
+
+    @property
+    def digest(self) -> str:
+        text = json.dumps({"nominal": self.nominal, "dispersions": [d.to_dict() for d in self.dispersions]},
+                          sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+    @property
+    def quantities(self) -> list[str]:
+        return [d.quantity for d in self.dispersions]
+
+
+def _unit(quantity: str) -> str:
+    return QUANTITIES[quantity][3] if quantity in QUANTITIES else "(the parameter's unit, models/MODEL.md)"
+
+
+def _number(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise StudyError(f"{where}: must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _get(request: Mapping[str, Any], quantity: str) -> float | None:
+    """The nominal request's value of ``quantity`` (None when the request does not give it)."""
+    if quantity.startswith("model."):
+        v = (request.get("model") or {}).get(quantity[6:])
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+    field, i, sign, _ = QUANTITIES[quantity]
+    node: Any = request
+    for k in field.split("."):
+        node = node.get(k) if isinstance(node, Mapping) else None
+    if field == "start.velocity" and node is None:
+        return 0.0
+    if isinstance(node, list):
+        node = node[i] if i < len(node) else None
+    return sign * float(node) if isinstance(node, (int, float)) and not isinstance(node, bool) else None
+
+
+def _set(request: dict[str, Any], quantity: str, value: float, nominal: Mapping[str, Any]) -> None:
+    if quantity.startswith("model."):
+        request["model"] = {**(request.get("model") or {}), quantity[6:]: float(value)}
+        return
+    field, i, sign, _ = QUANTITIES[quantity]
+    if quantity == "payload_mass":
+        pl = dict(request.get("payload") or {})
+        m0 = float((nominal.get("payload") or {}).get("mass") or 0.0)
+        inertia = (nominal.get("payload") or {}).get("inertia")
+        if inertia is not None and m0 > 0:  # the same vehicle shape, scaled
+            pl["inertia"] = (np.asarray(inertia, dtype=float) * (float(value) / m0)).tolist()
+        pl["mass"] = float(value)
+        request["payload"] = pl
+        return
+    head, tail = field.split(".")
+    node = dict(request.get(head) or {})
+    vec = list(node.get(tail) or ([0.0] * 6 if tail == "velocity" else [0.0] * 3))
+    vec[i] = sign * float(value)
+    node[tail] = vec
+    request[head] = node
+
+
+def study_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Study:
+    """A :class:`Study` from ``{"nominal": request, "dispersions": {quantity: {...}}}``.
+
+    Raises
+    ------
+    StudyError
+        A missing or unknown field, an unknown quantity or distribution, a parameter missing or
+        impossible (sigma <= 0, low >= high, a mean outside a truncated normal's bounds); the
+        message names the field.
+    """
+    if not isinstance(data, Mapping):
+        raise StudyError(f"{source}: a study is an object with 'nominal' and 'dispersions'")
+    unknown = set(data) - {"nominal", "dispersions"}
+    if unknown:
+        raise StudyError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: nominal, dispersions)")
+    nominal = data.get("nominal")
+    if not isinstance(nominal, Mapping):
+        raise StudyError(f"{source}: 'nominal' (the nominal request, service/API.md) is missing or not an object")
+    from .errors import InvalidRequest
+    from .request import parse
+
+    try:
+        parse(dict(nominal))
+    except InvalidRequest as exc:
+        raise StudyError(f"{source}: nominal{'.' + exc.field if exc.field else ''}: {exc.message}") from None
+    disp = data.get("dispersions")
+    if not isinstance(disp, Mapping) or not disp:
+        raise StudyError(f"{source}: 'dispersions' (quantity -> distribution) is missing or empty")
+    out = []
+    for q, spec in disp.items():
+        where = f"{source}: dispersions.{q}"
+        if q not in QUANTITIES and not (q.startswith("model.") and len(q) > 6):
+            raise StudyError(f"{where}: unknown quantity (known: {', '.join(QUANTITIES)}, or model.<parameter>)")
+        if not isinstance(spec, Mapping):
+            raise StudyError(f"{where}: must be a table with 'distribution' and its parameters")
+        kind = spec.get("distribution")
+        if kind not in DISTRIBUTIONS:
+            raise StudyError(f"{where}.distribution: must be one of {', '.join(DISTRIBUTIONS)}, got {kind!r}")
+        need = {"normal": {"sigma"}, "uniform": {"low", "high"}, "truncnormal": {"sigma", "low", "high"}}[kind]
+        allowed = need | {"distribution"} | ({"mean"} if kind != "uniform" else set())
+        extra = set(spec) - allowed
+        if extra:
+            raise StudyError(f"{where}.{sorted(extra)[0]}: not a parameter of a {kind} distribution "
+                             f"(it takes {', '.join(sorted(allowed - {'distribution'}))})")
+        for k in sorted(need - set(spec)):
+            raise StudyError(f"{where}.{k}: missing (a {kind} distribution needs {', '.join(sorted(need))})")
+        vals = {k: _number(spec[k], f"{where}.{k}") for k in need | ({"mean"} & set(spec))}
+        if kind != "uniform" and "mean" not in vals:
+            m = _get(nominal, q)
+            if m is None:
+                raise StudyError(f"{where}.mean: missing, and the nominal request gives no {q}")
+            vals["mean"] = m
+        if "sigma" in vals and not vals["sigma"] > 0:
+            raise StudyError(f"{where}.sigma: must be positive, got {vals['sigma']!r}")
+        if "low" in vals and not vals["high"] > vals["low"]:
+            raise StudyError(f"{where}: high ({vals['high']!r}) must exceed low ({vals['low']!r})")
+        if kind == "truncnormal" and not vals["low"] <= vals["mean"] <= vals["high"]:
+            raise StudyError(f"{where}.mean: {vals['mean']!r} is outside [low, high]")
+        if q.startswith("model.") or QUANTITIES[q][0].startswith("payload"):
+            if q in ("com_x", "com_y", "com_z", "payload_mass") and not isinstance(nominal.get("payload"), Mapping):
+                raise StudyError(f"{where}: the nominal request has no payload to disperse")
+        out.append(Dispersion(quantity=q, distribution=kind, **vals))
+    return Study(nominal=copy.deepcopy(dict(nominal)), dispersions=tuple(out), source=source)
+
+
+def load_study(path: str | os.PathLike) -> Study:
+    """Read a study file: ``.toml``, else JSON.
+
+    Raises
+    ------
+    OSError
+        Unreadable. StudyError : not a study (the field named).
+    """
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, ValueError) as exc:
+        raise StudyError(f"{p}: not {'TOML' if p.suffix.lower() == '.toml' else 'JSON'} ({exc})") from None
+    return study_from_dict(data, str(p))
+
+
+def draw(study: Study, n: int, *, seed: int = 0, sampler: str = "sobol") -> np.ndarray:
+    """(n, d) values of the d dispersed quantities (columns in :attr:`Study.quantities` order).
+
+    ``sobol``: scrambled Sobol points (balanced when n is a power of two); ``lhs``: a Latin
+    hypercube; both seeded by ``seed``. Each coordinate u goes through its distribution's
+    inverse CDF (kept inside (0, 1): an end point of the design would map to an infinite value).
+    """
+    from scipy.stats import qmc
+
+    if n < 1:
+        raise ValueError(f"n must be at least 1, got {n}")
+    d = len(study.dispersions)
+    if sampler == "sobol":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "balance properties ... power of 2"
+            u = qmc.Sobol(d, scramble=True, seed=seed).random(n)
+    elif sampler == "lhs":
+        u = qmc.LatinHypercube(d, seed=seed).random(n)
+    else:
+        raise ValueError(f"sampler {sampler!r} is not one of {', '.join(SAMPLERS)}")
+    tiny = np.finfo(float).eps
+    u = np.clip(u, tiny, 1 - tiny)
+    return np.column_stack([disp.ppf(u[:, j]) for j, disp in enumerate(study.dispersions)])
+
+
+def sample_requests(study: Study, values: np.ndarray) -> list[dict[str, Any]]:
+    """One request per row of ``values`` (n, d): the nominal with each quantity set, and an
+    ``id`` ``<nominal id or "sample">-<k>`` (k from 1)."""
+    base = study.nominal.get("id") if isinstance(study.nominal.get("id"), str) else "sample"
+    out = []
+    for k, row in enumerate(np.atleast_2d(values), start=1):
+        r = copy.deepcopy(study.nominal)
+        for disp, v in zip(study.dispersions, row):
+            _set(r, disp.quantity, float(v), study.nominal)
+        r["id"] = f"{base[:200]}-{k:05d}"
+        out.append(r)
+    return out
+
+
+def sample_cases(study: Study, values: np.ndarray) -> list[Case]:
+    """The samples as batch cases, named ``sample-<k>`` (the reply files' stems)."""
+    return [Case(name=f"sample-{k:05d}", source=f"{study.source} sample {k}",
+                 text=json.dumps(r, separators=(",", ":")), request=r)
+            for k, r in enumerate(sample_requests(study, values), start=1)]
+
+
+# -- the report --------------------------------------------------------------------------------
+def wilson_interval(k: int, n: int, confidence: float) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k/n at ``confidence`` (two-sided)."""
+    from scipy.stats import norm
+
+    if n == 0:
+        return 0.0, 1.0
+    z = float(norm.ppf(0.5 + confidence / 2))
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def clopper_pearson_interval(k: int, n: int, confidence: float) -> tuple[float, float]:
+    """Clopper-Pearson ("exact") interval of k/n at ``confidence`` (two-sided)."""
+    from scipy.stats import beta
+
+    if n == 0:
+        return 0.0, 1.0
+    a = 1 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def limit_margins(reply: Mapping[str, Any]) -> dict[str, float]:
+    """Margin of each verified check of a solved reply (see the module docstring), from its
+    ``verification.worst``: {check key: margin}, 0 at the limit, < 0 past it."""
+    worst = ((reply.get("verification") or {}).get("worst") or {})
+    out = {}
+    for key, w in worst.items():
+        c = _CHECKS.get(key)
+        if c is None or not isinstance(w, Mapping):
+            continue
+        v, lim = w.get("value"), w.get("limit")
+        if not isinstance(v, (int, float)) or not isinstance(lim, (int, float)) or lim == 0:
+            continue
+        out[key] = (v - lim) / lim if c.below else 1 - v / lim
+    return out
+
+
+def dispersion_report(study: Study, values: np.ndarray, cases: Sequence[Case], replies: Mapping[str, Mapping],
+                      *, seed: int, sampler: str, settings: StudySettings | None = None) -> dict[str, Any]:
+    """The report of a study (plain data, ``report.json``).
+
+    Parameters
+    ----------
+    values : (n, d) the drawn values; cases : the n sample cases; replies : case name -> reply
+    (the samples done; a missing one counts as missing).
+
+    Returns
+    -------
+    dict
+        ``study`` (source, digest, n, seed, sampler, dispersions), ``counts`` per status,
+        ``capture`` (probability = solved / (solved + infeasible), ``captured``, ``determined``,
+        ``errors`` and ``missing`` (excluded from the probability), ``confidence``, the
+        ``wilson`` and ``clopper_pearson`` intervals, and ``if_errors`` the range the
+        probability would span were every error either), ``margins`` per check key (``label``,
+        ``n``, ``percentiles`` [%] -> margin, ``histogram`` edges and counts over [0, 1]; a
+        margin beyond either end counts in the end bin), ``worst`` (the infeasible samples,
+        then the solved ones of least margin: name, status, values, min margin and its check,
+        reason, request), ``samples`` (per sample: name, status, values, margins, min margin).
+    """
+    st = settings if settings is not None else study_settings()
+    qs = study.quantities
+    samples = []
+    for case, row in zip(cases, np.atleast_2d(values)):
+        r = replies.get(case.name)
+        status = "missing" if r is None else (r.get("status") if r.get("status") in ("solved", "infeasible") else "error")
+        margins = limit_margins(r) if status == "solved" else {}
+        low = min(margins.items(), key=lambda kv: kv[1]) if margins else (None, None)
+        err = (r or {}).get("error") if isinstance((r or {}).get("error"), Mapping) else {}
+        samples.append({"name": case.name, "status": status, "values": dict(zip(qs, map(float, row))),
+                        "margins": margins, "min_margin": low[1], "min_margin_check": low[0],
+                        "reason": (r or {}).get("reason") if status == "infeasible" else
+                        (f"{err.get('code')}: {err.get('message')}" if status == "error" else None)})
+    counts = {s: sum(x["status"] == s for x in samples) for s in ("solved", "infeasible", "error", "missing")}
+    k, m = counts["solved"], counts["solved"] + counts["infeasible"]
+    e, n = counts["error"], len(samples)
+    conf = st.confidence
+    capture = {"probability": (k / m) if m else None, "captured": k, "determined": m, "errors": e,
+               "missing": counts["missing"], "confidence": conf,
+               "wilson": list(wilson_interval(k, m, conf)), "clopper_pearson": list(clopper_pearson_interval(k, m, conf)),
+               "if_errors": [k / (m + e), (k + e) / (m + e)] if (m + e) else None}
+    edges = np.linspace(0.0, 1.0, st.histogram_bins + 1)
+    margins: dict[str, Any] = {}
+    for key, c in _CHECKS.items():
+        vals = np.array([x["margins"][key] for x in samples if key in x["margins"]])
+        if vals.size == 0:
+            continue
+        counts_h, _ = np.histogram(np.clip(vals, 0.0, 1.0), bins=edges)
+        margins[key] = {"label": c.label, "n": int(vals.size),
+                        "percentiles": {f"{q:g}": float(np.percentile(vals, q)) for q in st.percentiles},
+                        "histogram": {"edges": edges.tolist(), "counts": counts_h.tolist()}}
+    by_name = {c.name: c for c in cases}
+    ranked = sorted((x for x in samples if x["status"] in ("infeasible", "solved")),
+                    key=lambda x: (x["status"] != "infeasible", x["min_margin"] if x["min_margin"] is not None else 0.0))
+    worst = [{**{k2: x[k2] for k2 in ("name", "status", "values", "min_margin", "min_margin_check", "reason")},
+              "request": by_name[x["name"]].request} for x in ranked[:st.worst]]
+    return {"study": {"source": study.source, "digest": study.digest, "n": n, "seed": seed, "sampler": sampler,
+                      "dispersions": [{**d.to_dict(), "unit": _unit(d.quantity)} for d in study.dispersions]},
+            "counts": counts, "capture": capture, "margins": margins, "worst": worst, "samples": samples}
+
+
+def format_report(report: Mapping[str, Any]) -> str:
+    """The printed summary of a report (a few lines)."""
+    s, c, cap = report["study"], report["counts"], report["capture"]
+    lines = [f"study         {s['source']}: {s['n']} samples ({s['sampler']}, seed {s['seed']}) of "
+             + ", ".join(f"{d['quantity']} {d['distribution']}" for d in s["dispersions"]),
+             "results       " + ", ".join(f"{v} {k}" for k, v in c.items() if v)]
+    if cap["probability"] is None:
+        lines.append("capture       no sample determined (solved or infeasible)")
+    else:
+        pct = int(round(100 * cap["confidence"]))
+        lines.append(f"capture       P = {cap['probability']:.4f} ({cap['captured']}/{cap['determined']}); {pct} % "
+                     f"Wilson [{cap['wilson'][0]:.4f}, {cap['wilson'][1]:.4f}], Clopper-Pearson "
+                     f"[{cap['clopper_pearson'][0]:.4f}, {cap['clopper_pearson'][1]:.4f}]")
+    if cap["errors"] or cap["missing"]:
+        lines.append(f"not counted   {cap['errors']} error, {cap['missing']} missing"
+                     + (f" (with the errors either way P would be in [{cap['if_errors'][0]:.4f}, "
+                        f"{cap['if_errors'][1]:.4f}])" if cap["errors"] and cap["if_errors"] else ""))
+    if report["margins"]:
+        lines.append("margins       check               min     p5    p50  (fraction of the limit left, re-simulated)")
+        for key, mg in sorted(report["margins"].items(), key=lambda kv: kv[1]["percentiles"].get("0", 0.0)):
+            p = mg["percentiles"]
+            lines.append(f"              {key:<16} {p.get('0', float('nan')):6.3f} {p.get('5', float('nan')):6.3f} "
+                         f"{p.get('50', float('nan')):6.3f}")
+    for w in report["worst"]:
+        what = (w["reason"] or "")[:90] if w["status"] == "infeasible" else \
+            f"min margin {w['min_margin']:.3f} ({w['min_margin_check']})"
+        vals = ", ".join(f"{k}={v:.4g}" for k, v in w["values"].items())
+        lines.append(f"worst         {w['name']} {w['status']}: {what}; {vals}")
+    return "\n".join(lines)
