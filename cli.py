@@ -1,10 +1,10 @@
 #!/usr/bin/env python3
-"""dockplan command line: plan, batch, envelope, check, model, serve, query, bench.
+"""dockplan command line: plan, batch, envelope, boundary, montecarlo, check, model, serve, query, bench.
 
 Run ``python cli.py --help`` (or ``dockplan --help`` once installed) and ``... COMMAND --help``.
 Each command is a pair here: ``add_<command>(sub)``, its parser, right above
 ``cmd_<command>(args)``, its handler, a thin layer over a library function (planner.api,
-planner.cases / replyfiles / summary / envelope, planner.verify, models, service.batch,
+planner.cases / replyfiles / summary / envelope / boundary / montecarlo, planner.verify, models, service.batch,
 service.serve, service.client), imported only when the command runs, so ``--help`` and the
 ``model`` commands never build a solver.
 
@@ -764,6 +764,270 @@ def cmd_envelope(args) -> int:
 
 
 # --------------------------------------------------------------------------------------------
+# Envelope studies: boundary, montecarlo (their runner flags follow batch's rules)
+# --------------------------------------------------------------------------------------------
+def _study_runner_options(p: argparse.ArgumentParser) -> None:
+    """--via, --jobs, --kill-after (local) and the Zenoh group with --per-instance, --wait:
+    the runner flags of ``batch``, with its rules (checked by :func:`_check_via`)."""
+    cs = _service_settings()["client"]
+    p.add_argument("--via", choices=("local", "zenoh"), default="local",
+                   help="local worker processes (default) or running planner services over Zenoh "
+                        "(every live instance on the prefix)")
+    p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
+    g = p.add_argument_group("--via local")
+    g.add_argument("-j", "--jobs", type=_positive_int, default=None, metavar="N",
+                   help="worker processes (default: the number of cores)")
+    g.add_argument("--kill-after", type=_positive_float, metavar="S",
+                   help="hard wall-clock limit per plan [s], from when a ready worker takes it (default: "
+                        f"the plan's budget plus {_service_settings()['pool']['kill_grace']:g} s)")
+    _transcription_options(p)
+    _model_options(p)
+    g = _zenoh_options(p, listen=False, title="--via zenoh")
+    g.add_argument("--per-instance", type=_positive_int, metavar="N",
+                   help="requests in flight per service instance (default: each instance's worker count)")
+    g.add_argument("--wait", type=_positive_float, metavar="S",
+                   help=f"how long to wait for each reply [s] (default {cs['timeout']:g} s, client.timeout)")
+
+
+def _check_via(args) -> None:
+    """The batch's rule: local flags need --via local, Zenoh flags --via zenoh."""
+    wrong = [n for n in (_LOCAL_ONLY if args.via == "zenoh" else _ZENOH_ONLY) if getattr(args, n) not in (None, [])]
+    if wrong:
+        other = "local" if args.via == "zenoh" else "zenoh"
+        raise CLIError(f"{', '.join(map(_flag, wrong))} need --via {other}")
+
+
+@contextlib.contextmanager
+def _zenoh_session(args):
+    from service import client
+
+    try:
+        cm = client.open_session(**_zenoh_session_kwargs(args))
+        session = cm.__enter__()
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
+        raise CLIError(f"cannot open a Zenoh session ({_short(exc)})", EXIT_ERROR) from None
+    try:
+        yield session
+    finally:
+        cm.__exit__(None, None, None)
+
+
+def _study_overrides(args) -> dict[str, Any]:
+    _, model_base, sets = _params_and_overrides(args)
+    return dict(model=sets, model_base=model_base, timeout=args.timeout, grid=_grid_overrides(args))
+
+
+def add_boundary(sub) -> None:
+    from planner.studies import AXES, study_settings
+
+    ax = study_settings().axes
+    p = _command(sub, "boundary", "the largest closing speed (lateral speed, rate) captured, per case",
+                 "For each case of CASES (capture requests, as batch reads them), keep everything but one "
+                 "scalar of the start twist (--axis: the closing speed -v_x [m/s] by default) and bracket "
+                 "the largest value that is captured within every limit: a lower end solved and verified, "
+                 "an upper end infeasible, at most --tol apart (the two ends probed first, then bisection). "
+                 "A probe answered with an error or a timeout is retried once, then the case is reported "
+                 "undetermined with the reason. Writes OUT.json ({\"rows\": [{id, status, max_<axis>, "
+                 "bracket, binding, lo_request, hi_request, lo_reply_file, hi_reply_file, ...}]}) and the two "
+                 "end replies of each case in OUT.replies/ (for 'check'); a rerun reuses the probes kept "
+                 "in OUT.replies/probes/. The cases run in parallel, the bisection of each is sequential. "
+                 "Exit 0 when every case has a row, whatever its status.")
+    p.add_argument("cases", metavar="CASES", help="a JSON-lines file (one request per line) or a folder of *.json requests")
+    p.add_argument("-o", "--output", metavar="OUT.json", required=True, help="the boundary file (JSON)")
+    p.add_argument("--axis", choices=tuple(AXES), default="closing_speed",
+                   help="the scalar searched: closing_speed (-v_x) [m/s], lateral_speed |(v_y, v_z)| [m/s] along "
+                        "the case's lateral direction, rate |omega| [rad/s] along the case's own axis "
+                        "(default closing_speed)")
+    p.add_argument("--tol", type=_positive_float, metavar="X",
+                   help="bracket width to reach, in the axis's unit (default: closing_speed "
+                        f"{ax['closing_speed'].tol:g} m/s, lateral_speed {ax['lateral_speed'].tol:g} m/s, rate "
+                        f"{ax['rate'].tol:g} rad/s; planner/studies.toml)")
+    p.add_argument("--max", type=_positive_float, metavar="X",
+                   help="largest value probed (default: closing_speed "
+                        f"{ax['closing_speed'].max:g} m/s, lateral_speed {ax['lateral_speed'].max:g} m/s, rate "
+                        f"{ax['rate'].max:g} rad/s)")
+    p.add_argument("--min", type=float, metavar="X", help="smallest value probed (default 0)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="draw the boundary against vehicle mass per case family, marked by the binding limit")
+    _study_runner_options(p)
+    p.set_defaults(func=cmd_boundary)
+
+
+@contextlib.contextmanager
+def _plan_many(args):
+    """The plan_many function of --via: a local worker pool or every live Zenoh instance."""
+    if args.via == "zenoh":
+        from service import client
+
+        with _zenoh_session(args) as session:
+            def plan_many(requests):
+                return client.plan_many(requests, session=session, prefix=args.prefix,
+                                        per_instance=args.per_instance, timeout=args.wait)
+            yield plan_many
+    else:
+        from service.batch import LocalPlanMany
+        from service.pool import PoolError
+
+        try:
+            runner = LocalPlanMany(args.jobs, kill_after=args.kill_after)
+            runner.__enter__()
+        except PoolError as exc:
+            raise CLIError(f"the workers could not start: {exc}", EXIT_ERROR) from None
+        try:
+            yield runner
+        finally:
+            runner.__exit__(None, None, None)
+
+
+def cmd_boundary(args) -> int:
+    from planner.boundary import find_boundaries, write_boundaries
+    from planner.cases import load_cases
+    from planner.replyfiles import check_output_path
+    from planner.studies import AxisSettings, study_settings
+
+    _check_via(args)
+    try:
+        check_output_path(args.output, (".json",))
+    except ValueError as exc:
+        raise CLIError(f"-o {args.output!r}: {exc}") from None
+    _check_outputs(args)
+    d = study_settings().axes[args.axis]
+    try:
+        rng = AxisSettings(min=d.min if args.min is None else args.min, max=d.max if args.max is None else args.max,
+                           tol=d.tol if args.tol is None else args.tol)
+    except ValueError as exc:
+        raise CLIError(f"--min/--max/--tol: {exc}") from None
+    overrides = _study_overrides(args)
+    try:
+        cases = load_cases(args.cases)
+    except (OSError, ValueError) as exc:
+        raise CLIError(str(exc)) from None
+    out = Path(args.output)
+    _err(f"boundary: {len(cases)} cases from {args.cases}, {args.axis} in [{rng.min:g}, {rng.max:g}] to "
+         f"{rng.tol:g}" + (" via zenoh" if args.via == "zenoh" else ""))
+    with _plan_many(args) as plan_many:
+        try:
+            rows = find_boundaries(cases, plan_many, axis=args.axis, lo=rng.min, hi=rng.max, tol=rng.tol,
+                                   overrides=overrides, cache=out.with_name(out.stem + ".replies") / "probes",
+                                   progress=not args.no_progress)
+        except KeyboardInterrupt:
+            _err("boundary: interrupted; the probes done are kept: rerun the same command to resume")
+            return EXIT_INTERRUPTED
+        except Exception as exc:  # noqa: BLE001 - the transport failed (no service reachable)
+            if args.via != "zenoh":
+                raise
+            raise CLIError(f"the service did not take the probes ({_short(exc)}); rerun to resume",
+                           EXIT_ERROR) from None
+    try:
+        p = write_boundaries(rows, out, settings={"axis": args.axis, "min": rng.min, "max": rng.max, "tol": rng.tol})
+    except OSError as exc:
+        raise CLIError(f"-o {args.output!r}: {exc.strerror or exc}") from None
+    unit = {"closing_speed": "m/s", "lateral_speed": "m/s", "rate": "rad/s"}[args.axis]
+    for r in rows:
+        lo, hi = r.bracket
+        span = f"[{'-' if lo is None else f'{lo:.4f}'}, {'-' if hi is None else f'{hi:.4f}'}] {unit}"
+        note = (r.binding or "") if r.status in ("bracketed", "infeasible_at_min") else (r.reason or "")
+        _out(f"{r.name:<32} {r.status:<18} {span:<26} {note}")
+    _out(f"boundaries: {p}  ({len(rows)} cases)")
+    if args.plot:
+        from planner.plot import plot_boundary
+        try:
+            f = plot_boundary([r.to_dict() for r in rows], args.plot)
+        except (OSError, ValueError) as exc:
+            raise CLIError(f"--plot {args.plot!r}: {exc}", EXIT_ERROR) from None
+        _err(f"plot written to {f}")
+    return EXIT_OK
+
+
+def add_montecarlo(sub) -> None:
+    from planner.montecarlo import SAMPLERS
+
+    p = _command(sub, "montecarlo", "capture probability under dispersed contact states and vehicles",
+                 "Draw N samples of the dispersions of DISPERSIONS (a JSON or TOML study: the nominal request "
+                 "and per quantity a normal, uniform or truncated-normal distribution; format in the README, "
+                 "example planner/examples/dispersion.toml) with a seeded Sobol or Latin-hypercube design "
+                 "(scipy.stats.qmc), plan them through the batch runner (one DIR/sample-<k>.json per sample, "
+                 "DIR/requests/, DIR/summary.csv; resumable; Ctrl-C safe) and write DIR/report.json: the "
+                 "probability of a capture within every limit with its 95 % intervals (Wilson and "
+                 "Clopper-Pearson), each limit's margin distribution, the worst samples with their "
+                 "requests; DIR/dispersion.png with --plot. Exit 0 when every sample has a result.")
+    p.add_argument("dispersions", metavar="DISPERSIONS", help="the study file (.toml, or JSON)")
+    p.add_argument("-n", "--samples", type=_positive_int, required=True, metavar="N",
+                   help="number of samples (a power of two balances a Sobol design)")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="folder for the results (created)")
+    p.add_argument("--seed", type=_int_at_least(0), default=0, metavar="S", help="seed of the design (default 0)")
+    p.add_argument("--sampler", choices=SAMPLERS, default="sobol", help="the design (default sobol)")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the margins and the samples (needs dockplan[plot])")
+    p.add_argument("--retry-errors", action="store_true", help="plan again the samples whose result is an error")
+    _study_runner_options(p)
+    p.set_defaults(func=cmd_montecarlo)
+
+
+def cmd_montecarlo(args) -> int:
+    from planner.montecarlo import StudyError, format_report, load_study, run_study
+    from service import batch
+
+    _check_via(args)
+    _check_outputs(args)
+    try:
+        study = load_study(args.dispersions)
+    except OSError as exc:
+        raise CLIError(f"cannot read {args.dispersions!r}: {exc.strerror or exc}") from None
+    except StudyError as exc:
+        raise CLIError(str(exc)) from None
+    overrides = _study_overrides(args)
+    out = Path(args.output)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"-o {args.output!r}: cannot make the results folder ({exc.strerror or exc})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise CLIError(f"-o {args.output!r}: the results folder is not writable")
+    options = dict(overrides, progress=False if args.no_progress else None, retry_errors=args.retry_errors)
+    _err(f"montecarlo: {args.samples} samples of {study.source} -> {out}" + (" via zenoh" if args.via == "zenoh" else ""))
+    with contextlib.ExitStack() as stack:
+        if args.via == "zenoh":
+            from service import client
+
+            session = stack.enter_context(_zenoh_session(args))
+
+            def plan_many(requests):
+                return client.plan_many(requests, session=session, prefix=args.prefix,
+                                        per_instance=args.per_instance, timeout=args.wait)
+
+            def run(cases, folder):
+                return batch.run_remote_batch(cases, folder, plan_many, chunk=_REMOTE_CHUNK, **options)
+        else:
+            def run(cases, folder):
+                return batch.run_batch(cases, folder, jobs=args.jobs, kill_after=args.kill_after, **options)
+        try:
+            done = run_study(study, args.samples, out, run, seed=args.seed, sampler=args.sampler, overrides=overrides)
+        except StudyError as exc:
+            raise CLIError(str(exc)) from None
+        except OSError as exc:  # a result that cannot be written (disk full, folder removed)
+            raise CLIError(f"-o {args.output!r}: {exc.strerror or exc}; rerun to resume", EXIT_ERROR) from None
+    result = done.result
+    _out(format_report(done.report))
+    _out(f"report: {done.report_path}  ({len(result.planned)} planned now, {len(result.skipped)} already done"
+         + (f", {len(result.missing)} not done" if result.missing else "") + ")")
+    if args.plot:
+        from planner.plot import plot_dispersion
+        try:
+            f = plot_dispersion(done.report, args.plot)
+        except (OSError, ValueError) as exc:
+            raise CLIError(f"--plot {args.plot!r}: {exc}", EXIT_ERROR) from None
+        _err(f"plot written to {f}")
+    if result.interrupted:
+        _err(f"montecarlo: interrupted; {len(result.missing)} samples not done; rerun the same command to resume")
+        return EXIT_INTERRUPTED
+    if result.failure:
+        _err(f"dockplan montecarlo: error: the run stopped ({result.failure}); {len(result.missing)} samples "
+             "not done; rerun to resume")
+        return EXIT_ERROR
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------------------------
 # check
 # --------------------------------------------------------------------------------------------
 def add_check(sub) -> None:
@@ -1216,7 +1480,7 @@ def _command(sub, name: str, help: str, description: str) -> argparse.ArgumentPa
                           epilog=EXIT_CODES_HELP)
 
 
-_COMMANDS = (add_plan, add_batch, add_envelope, add_check, add_model, add_serve, add_query, add_bench)
+_COMMANDS = (add_plan, add_batch, add_envelope, add_boundary, add_montecarlo, add_check, add_model, add_serve, add_query, add_bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

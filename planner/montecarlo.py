@@ -11,7 +11,8 @@ its distribution's inverse CDF; :func:`sample_cases` makes one request per point
 :class:`~planner.cases.Case` objects, so that the batch runner plans them: one reply per
 sample, resumable). :func:`dispersion_report` turns the replies into the report: the capture
 probability with its confidence interval, each limit's margin distribution and the worst
-samples with their requests.
+samples with their requests. :func:`run_study` does it all in a results folder with a batch
+runner passed in (local worker pool or Zenoh).
 
 Quantities (:data:`QUANTITIES`, SI units and radians): ``closing_speed`` (-v_x), the start
 pose's ``x_c``, ``lateral_offset_y``/``_z``, ``roll``, ``pitch``, ``yaw``; the start twist's
@@ -45,7 +46,8 @@ from .studies import StudySettings, study_settings
 
 __all__ = ["Dispersion", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "load_study", "study_from_dict",
            "draw", "sample_requests", "sample_cases", "dispersion_report", "format_report", "wilson_interval",
-           "clopper_pearson_interval", "limit_margins", "StudyError"]
+           "clopper_pearson_interval", "limit_margins", "StudyError", "StudyRun", "run_study", "STUDY_FILE",
+           "SAMPLES_FILE", "REPORT_FILE"]
 
 DISTRIBUTIONS = ("normal", "uniform", "truncnormal")
 SAMPLERS = ("sobol", "lhs")
@@ -442,3 +444,92 @@ def format_report(report: Mapping[str, Any]) -> str:
         vals = ", ".join(f"{k}={v:.4g}" for k, v in w["values"].items())
         lines.append(f"worst         {w['name']} {w['status']}: {what}; {vals}")
     return "\n".join(lines)
+
+
+# -- a study run -------------------------------------------------------------------------------
+STUDY_FILE = "study.json"    # DIR/study.json: the study, design and drawn values DIR holds
+SAMPLES_FILE = "samples.jsonl"  # DIR/samples.jsonl: the sample requests, a CASES file
+REPORT_FILE = "report.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyRun:
+    """What :func:`run_study` did.
+
+    report : dict (:func:`dispersion_report`); report_path : Path of report.json;
+    result : the batch runner's result (``planned``, ``skipped``, ``missing``, ``interrupted``,
+    ``failure``, ``rows``: see :class:`service.batch.BatchResult`).
+    """
+
+    report: dict[str, Any]
+    report_path: Path
+    result: Any
+
+
+def _write_json(obj: Any, path: Path) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def run_study(study: Study, n: int, out_dir: str | os.PathLike, run: Any, *, seed: int = 0,
+              sampler: str = "sobol", overrides: Mapping[str, Any] | None = None,
+              settings: StudySettings | None = None) -> StudyRun:
+    """Draw the samples, plan them with ``run`` and write the report.
+
+    Parameters
+    ----------
+    study : Study
+    n : int
+        Samples.
+    out_dir : path
+        The results folder: ``study.json`` (the study's digest, n, seed, sampler, overrides and
+        the drawn values), ``samples.jsonl`` (the requests), what ``run`` writes (one
+        ``sample-<k>.json`` per sample, ``requests/``, ``summary.csv``) and ``report.json``.
+    run : callable
+        ``run(cases, out_dir) -> BatchResult``: the batch runner with its options bound
+        (:func:`service.batch.run_batch` or :func:`service.batch.run_remote_batch`); it skips
+        the samples done, so a rerun resumes.
+    seed, sampler : the design (see :func:`draw`).
+    overrides : dict, optional
+        The command-line overrides the runner applies (recorded: a folder belongs to one set).
+
+    Raises
+    ------
+    StudyError
+        ``out_dir`` already holds another study, design or set of overrides.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = json.loads(json.dumps({"study": study.digest, "n": n, "seed": seed, "sampler": sampler,
+                                  "overrides": dict(overrides or {})}))
+    meta_file = out / STUDY_FILE
+    if meta_file.exists():
+        try:
+            old = json.loads(meta_file.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            old = None
+        if not isinstance(old, dict) or {k: old.get(k) for k in meta} != meta:
+            raise StudyError(f"{out} holds another study or design ({meta_file}): use another folder, or the "
+                             "same file, number of samples, seed, sampler and overrides to resume")
+    values = draw(study, n, seed=seed, sampler=sampler)
+    cases = sample_cases(study, values)
+    _write_json({**meta, "source": study.source, "quantities": study.quantities, "values": values.tolist()},
+                meta_file)
+    from .cases import write_cases
+    from .replyfiles import read_reply
+
+    write_cases([c.request for c in cases], out / SAMPLES_FILE)
+    result = run(cases, out)
+    replies = {}
+    for c in cases:
+        f = out / f"{c.name}.json"
+        if f.exists():
+            try:
+                replies[c.name] = read_reply(f)
+            except (OSError, ValueError):
+                pass
+    report = dispersion_report(study, values, cases, replies, seed=seed, sampler=sampler, settings=settings)
+    path = out / REPORT_FILE
+    _write_json(report, path)
+    return StudyRun(report=report, report_path=path, result=result)

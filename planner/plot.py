@@ -1,4 +1,4 @@
-"""Figures of plans and of envelope sweeps (PNG, SVG or PDF by the file's extension).
+"""Figures of plans, of envelope sweeps and of envelope studies (boundaries, dispersions) (PNG, SVG or PDF by the file's extension).
 
 matplotlib is imported only inside the plotting functions, so that a headless service that
 imports the planner never pays for it, and only its object-oriented API is used (no pyplot,
@@ -16,7 +16,7 @@ import numpy as np
 
 from .limits import LIMITS, Limit
 
-__all__ = ["plot_reply", "plot_envelope"]
+__all__ = ["plot_reply", "plot_envelope", "plot_boundary", "plot_dispersion"]
 
 log = logging.getLogger(__name__)
 
@@ -274,4 +274,179 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     n_inf = sum(r.get("status") == "infeasible" for r in rows)
     fig.suptitle(title or f"dockplan envelope: {n_ok} solved, {n_inf} infeasible, "
                           f"{len(rows) - n_ok - n_inf} error, of {len(rows)} cases")
+    return _save(fig, path)
+
+
+# -- envelope studies (planner.boundary, planner.montecarlo) -----------------------------------
+_STUDY_SIZE_IN = (12.0, 6.0)
+# One marker per binding limit (cycled in this order over the names met in a figure).
+_BINDING_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "h")
+_AXIS_LABELS = {"closing_speed": "max closing speed [m/s]", "lateral_speed": "max lateral speed [m/s]",
+                "rate": "max angular rate |omega| [rad/s]"}
+
+
+def _family_label(request: Mapping[str, Any] | None, axis: str) -> str:
+    """The contact conditions of a case family, shortly: lateral offset, tilt, roll, and the
+    other twist components than the axis."""
+    start = (request or {}).get("start") or {}
+    try:
+        q = np.asarray(start.get("pose"), dtype=float)
+        w = np.asarray(start.get("velocity", [0.0] * 6), dtype=float)
+        assert q.shape == (6,) and w.shape == (6,)
+    except (TypeError, ValueError, AssertionError):
+        return "?"
+    parts = [f"d {math.hypot(q[1], q[2]):.2f} m", f"tilt {math.degrees(math.hypot(q[4], q[5])):.1f} deg",
+             f"roll {math.degrees(abs(q[3])):.1f} deg"]
+    if axis != "closing_speed":
+        parts.append(f"v {-w[0]:.3f} m/s")
+    if axis != "lateral_speed":
+        parts.append(f"lat {math.hypot(w[1], w[2]):.3f} m/s")
+    if axis != "rate":
+        parts.append(f"rate {math.degrees(np.linalg.norm(w[3:])):.2f} deg/s")
+    if isinstance((request or {}).get("model"), Mapping) and request["model"]:
+        parts.append(", ".join(f"{k}={v}" for k, v in request["model"].items()))
+    return ", ".join(parts)
+
+
+def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *, title: str | None = None) -> Path:
+    """The boundary of each case against the vehicle mass, one line per case family, each
+    point marked by the limit that binds at its upper end; the bracket [lo, hi] as an error
+    bar. A case still solved at the largest value probed is drawn there with an up-arrow; one
+    infeasible already at the smallest, at it with a cross.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        The rows of a ``boundary -o`` file (:meth:`planner.boundary.BoundaryRow.to_dict`).
+    path : path
+        Output file (.png, .svg, .pdf).
+
+    Raises
+    ------
+    ValueError
+        No row has a bracket end.
+    """
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    rows = [r for r in rows if r.get("bracket") and any(v is not None for v in r["bracket"])]
+    if not rows:
+        raise ValueError("no case has a bracket to draw (all undetermined or invalid)")
+    axis = rows[0].get("axis", "closing_speed")
+    fig = Figure(figsize=_STUDY_SIZE_IN, layout="constrained")
+    ax = fig.subplots()
+    families: dict[str, list[Mapping[str, Any]]] = {}
+    for r in rows:
+        families.setdefault(str(r.get("family", "")), []).append(r)
+    bindings = sorted({str(r.get("binding")) for r in rows if r.get("binding")})
+    marker = {b: _BINDING_MARKERS[i % len(_BINDING_MARKERS)] for i, b in enumerate(bindings)}
+    colors = [f"C{i % 10}" for i in range(len(families))]
+    for color, (fam, rs) in zip(colors, families.items()):
+        rs = sorted(rs, key=lambda r: float(r.get("payload_mass") or 0.0))
+        xs, ys = [], []
+        for r in rs:
+            m = float(r.get("payload_mass") or 0.0) / 1000.0
+            lo, hi = r["bracket"]
+            if r.get("status") == "solved_at_max":
+                ax.plot([m], [lo], marker="^", color=color, markersize=10, linestyle="none")
+                y = lo
+            elif r.get("status") == "infeasible_at_min":
+                ax.plot([m], [hi], marker="x", color=color, markersize=10, linestyle="none")
+                y = hi
+            else:
+                y = lo
+                ax.errorbar([m], [lo], yerr=[[0.0], [hi - lo]], color=color, capsize=3, linestyle="none")
+                ax.plot([m], [lo], marker=marker.get(str(r.get("binding")), "o"), color=color, markersize=8,
+                        linestyle="none", markeredgecolor="0.2")
+            xs.append(m)
+            ys.append(y)
+        src = rs[0].get("lo_request") or rs[0].get("hi_request")
+        ax.plot(xs, ys, color=color, linewidth=1.2, label=_family_label(src, axis))
+    handles = [Line2D([], [], marker=marker[b], color="0.4", linestyle="none", markersize=8, label=f"binding: {b}")
+               for b in bindings]
+    handles += [Line2D([], [], marker="^", color="0.4", linestyle="none", markersize=8, label="solved at --max"),
+                Line2D([], [], marker="x", color="0.4", linestyle="none", markersize=8, label="infeasible at --min")]
+    leg = ax.legend(loc="lower right", fontsize="small", title="case family")
+    ax.add_artist(leg)
+    ax.legend(handles=handles, loc="lower left", fontsize="small")
+    ax.set_xlabel("vehicle mass [t]")
+    ax.set_ylabel(_AXIS_LABELS.get(axis, axis))
+    ax.grid(True, alpha=0.3)
+    ax.set_ylim(bottom=0.0)
+    fig.suptitle(title or f"dockplan capture boundary: {len(rows)} cases, {len(families)} families "
+                          "(bar: the bracket, solved below, infeasible on top)")
+    return _save(fig, path)
+
+
+def plot_dispersion(report: Mapping[str, Any], path: str | os.PathLike, *, title: str | None = None) -> Path:
+    """A dispersion study: left, each check's margin over the solved samples (bar from the 5th
+    to the 95th percentile, dot at the median, tick at the minimum); right, the samples over
+    the first two dispersed quantities, captured ones coloured by their least margin,
+    infeasible ones as red crosses, errors as grey squares.
+
+    Parameters
+    ----------
+    report : dict
+        :func:`planner.montecarlo.dispersion_report`'s (``report.json``).
+    path : path
+        Output file (.png, .svg, .pdf).
+
+    Raises
+    ------
+    ValueError
+        No sample has a result.
+    """
+    from matplotlib.figure import Figure
+
+    samples = [s for s in report.get("samples", []) if s.get("status") != "missing"]
+    if not samples:
+        raise ValueError("no sample has a result yet")
+    fig = Figure(figsize=_STUDY_SIZE_IN, layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2, width_ratios=(1.0, 1.2))
+    margins = report.get("margins") or {}
+    keys = sorted(margins, key=lambda k: margins[k]["percentiles"].get("50", 0.0), reverse=True)
+    for i, k in enumerate(keys):
+        p = margins[k]["percentiles"]
+        lo, hi = p.get("5", p.get("0")), p.get("95", p.get("100"))
+        ax1.plot([lo, hi], [i, i], color="C0", linewidth=6, solid_capstyle="butt", alpha=0.6)
+        ax1.plot([p.get("50")], [i], "o", color="C0")
+        ax1.plot([p.get("0")], [i], "|", color="C3", markersize=14, markeredgewidth=2)
+        if p.get("0", 0.0) > 1.0:  # off the axis (the singularity keep-out's ratio can exceed 2)
+            ax1.annotate(f"min {p['0']:.2f} >", (1.03, i), ha="right", va="center", fontsize="small", color="0.3")
+    ax1.set_yticks(range(len(keys)), keys)
+    ax1.axvline(0.0, color="C3", linewidth=1.0)
+    ax1.set_xlim(-0.05, 1.05)
+    ax1.set_xlabel("margin: fraction of the limit left (re-simulated)")
+    ax1.set_title("margins of the captured samples (p5-p95, median, min)", fontsize="medium")
+    ax1.grid(True, axis="x", alpha=0.3)
+    qs = [d["quantity"] for d in report["study"]["dispersions"]]
+    units = {d["quantity"]: d.get("unit", "") for d in report["study"]["dispersions"]}
+    qx = "closing_speed" if "closing_speed" in qs else qs[0]
+    qy = "payload_mass" if "payload_mass" in qs and qx != "payload_mass" else ([q for q in qs if q != qx] or [qx])[0]
+    solved = [s for s in samples if s["status"] == "solved"]
+    sc = None
+    if solved:
+        sc = ax2.scatter([s["values"][qx] for s in solved], [s["values"][qy] for s in solved],
+                         c=[s["min_margin"] if s["min_margin"] is not None else np.nan for s in solved],
+                         cmap="viridis", vmin=0.0, vmax=max(0.3, max((s["min_margin"] or 0.0) for s in solved)),
+                         s=30, edgecolors="0.3", linewidths=0.4)
+        fig.colorbar(sc, ax=ax2, label="least margin of a captured sample")
+    for status, mk, col, lab in (("infeasible", "x", "C3", "infeasible"), ("error", "s", "0.5", "error")):
+        ss = [s for s in samples if s["status"] == status]
+        if ss:
+            ax2.scatter([s["values"][qx] for s in ss], [s["values"][qy] for s in ss], marker=mk, color=col,
+                        s=40, label=f"{lab} ({len(ss)})")
+    if any(s["status"] != "solved" for s in samples):
+        ax2.legend(loc="best", fontsize="small")
+    ax2.set_xlabel(f"{qx} [{units.get(qx, '')}]")
+    ax2.set_ylabel(f"{qy} [{units.get(qy, '')}]")
+    ax2.grid(True, alpha=0.3)
+    cap = report.get("capture") or {}
+    if cap.get("probability") is not None:
+        head = (f"P(capture within every limit) = {cap['probability']:.3f} ({cap['captured']}/{cap['determined']}), "
+                f"{int(round(100 * cap['confidence']))} % Wilson [{cap['wilson'][0]:.3f}, {cap['wilson'][1]:.3f}]")
+    else:
+        head = "no sample determined"
+    s = report["study"]
+    fig.suptitle(title or f"dockplan dispersion study, {s['n']} samples ({s['sampler']}, seed {s['seed']}): {head}")
     return _save(fig, path)
