@@ -238,7 +238,7 @@ def fly(reply: dict, request: dict) -> np.ndarray:
     """The plan flown on the independent plant under the reply's torques (linear between
     samples); the state at the end (12,)."""
     payload = ref.payload_from_vector(models.payload_from_request(request.get("payload")))
-    P = plant_mod.Plant(MECH, payload)
+    P = plant_mod.Plant(MECH, payload, rtol=1e-8, atol=1e-10)  # ample for a 0.5 mm check
     t, tau = np.asarray(reply["t"]), np.asarray(reply["tau"])
     x0 = np.concatenate([request["start"]["pose"], request["start"]["velocity"]])
     law = lambda s: np.array([np.interp(s, t, tau[:, j]) for j in range(6)])  # noqa: E731
