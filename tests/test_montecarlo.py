@@ -46,7 +46,7 @@ def study(**dispersions) -> mc.Study:
 
 
 def study_plan(request, *, timeout=None):
-    """The test plan function: ``<id>`` ending in a sample number listed in $HANG hangs;
+    """The test plan function: an id ending in a sample number listed in $HANG hangs;
     otherwise infeasible above 0.16 m/s of closing speed; else solved, with the torque, speed and
     axial load at fixed fractions of their limits set by the closing speed v [m/s]:
     torque 20 v, speed 5 v, axial 4 v (fractions of 4 N m, 100 rad/s, 3000 N)."""
@@ -56,8 +56,8 @@ def study_plan(request, *, timeout=None):
     if log:
         with open(log, "a", encoding="utf-8") as fh:
             fh.write(f"{rid} {os.getpid()}\n")
-    k = int(rid.rsplit("-", 1)[1])
-    if str(k) in os.environ.get("HANG", "").split(","):
+    tail = rid.rsplit("-", 1)[-1]
+    if tail.isdigit() and str(int(tail)) in os.environ.get("HANG", "").split(","):
         while True:
             time.sleep(3600)
     v = -req["start"]["velocity"][0]
@@ -323,3 +323,54 @@ def test_cli_montecarlo_refuses_bad_input(tmp_path):
     assert r.returncode == 2 and "--jobs need --via local" in r.stderr
     r = run_cli("montecarlo", tmp_path / "none.toml", "-n", "4", "-o", tmp_path / "o")
     assert r.returncode == 2 and "cannot read" in r.stderr
+
+
+# -- over Zenoh: every live instance behind a router -----------------------------------------------
+def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
+    """A zenoh-python router-mode session as the router (no zenohd), two planner instances of
+    one worker each planning with :func:`study_plan`; the dispersion study through the batch's
+    remote runner and the boundary through ``plan_many``: both instances serve, and the results
+    are those of the same study run locally."""
+    import zenoh
+
+    from planner.boundary import find_boundaries
+    from planner.cases import Case
+    from service import client
+    from service.serve import Service, make_config
+    from service.testing import free_port, loopback_config
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(loopback_config("router", listen=[ep]))
+    svcs = [Service(make_config(connect=[ep]), prefix="test/studies", workers=1, queue=1, plan=PLAN) for _ in range(2)]
+    try:
+        for s in svcs:
+            s.start()
+        with client.open_session(connect=ep) as session:
+            end = time.monotonic() + 60
+            while len(client.discover(session=session, prefix="test/studies")) < 2:
+                assert time.monotonic() < end, "both instances to be discovered"
+                time.sleep(0.05)
+            served: list = []
+
+            def plan_many(requests):
+                who: list = []
+                out = client.plan_many(requests, session=session, prefix="test/studies", timeout=30, served_by=who)
+                served.extend(who)
+                return out
+
+            s = study()
+            run = functools.partial(batch.run_remote_batch, plan_many=plan_many, chunk=16, progress=False)
+            done = mc.run_study(s, 16, tmp_path / "remote", run, seed=3)
+            assert set(served) == {x.zid for x in svcs}
+            local = mc.run_study(s, 16, tmp_path / "local", run_with(tmp_path / "local", jobs=1), seed=3)
+            assert done.report["capture"] == local.report["capture"] and done.report["margins"] == local.report["margins"]
+            served.clear()
+            cases = [Case(name=f"b{k}", source="t", text="", request=dict(NOMINAL, id=f"b{k}")) for k in range(2)]
+            rows = find_boundaries(cases, plan_many, tol=0.001, progress=False)
+            for r in rows:  # study_plan: infeasible above 0.16 m/s
+                assert r.status == "bracketed" and r.bracket[0] <= 0.16 < r.bracket[1] and r.binding == "axial"
+            assert set(served) == {x.zid for x in svcs}
+    finally:
+        for x in svcs:
+            x.close(grace=0.0)
+        router.close()
