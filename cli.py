@@ -883,7 +883,7 @@ def cmd_boundary(args) -> int:
     from planner.boundary import find_boundaries, write_boundaries
     from planner.cases import load_cases
     from planner.replyfiles import check_output_path
-    from planner.studies import AxisSettings, study_settings
+    from planner.studies import AXES, AxisSettings, study_settings
 
     _check_via(args)
     try:
@@ -922,7 +922,7 @@ def cmd_boundary(args) -> int:
         p = write_boundaries(rows, out, settings={"axis": args.axis, "min": rng.min, "max": rng.max, "tol": rng.tol})
     except OSError as exc:
         raise CLIError(f"-o {args.output!r}: {exc.strerror or exc}") from None
-    unit = {"closing_speed": "m/s", "lateral_speed": "m/s", "rate": "rad/s"}[args.axis]
+    unit = AXES[args.axis]
     for r in rows:
         lo, hi = r.bracket
         span = f"[{'-' if lo is None else f'{lo:.4f}'}, {'-' if hi is None else f'{hi:.4f}'}] {unit}"
@@ -940,7 +940,7 @@ def cmd_boundary(args) -> int:
 
 
 def add_montecarlo(sub) -> None:
-    from planner.montecarlo import SAMPLERS
+    from planner.studies import SAMPLERS
 
     p = _command(sub, "montecarlo", "capture probability under dispersed contact states and vehicles",
                  "Draw N samples of the dispersions of DISPERSIONS (a JSON or TOML study: the nominal request "

@@ -42,7 +42,7 @@ import numpy as np
 
 from .cases import Case
 from .limits import LIMITS
-from .studies import StudySettings, study_settings
+from .studies import SAMPLERS, StudySettings, study_settings
 
 __all__ = ["Dispersion", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "load_study", "study_from_dict",
            "draw", "sample_requests", "sample_cases", "dispersion_report", "format_report", "wilson_interval",
@@ -50,7 +50,6 @@ __all__ = ["Dispersion", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "lo
            "SAMPLES_FILE", "REPORT_FILE"]
 
 DISTRIBUTIONS = ("normal", "uniform", "truncnormal")
-SAMPLERS = ("sobol", "lhs")
 
 # name -> (request field, index, sign, unit): the value goes to field[index] times sign.
 QUANTITIES: dict[str, tuple[str, int, float, str]] = {

@@ -14,12 +14,15 @@ import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["AxisSettings", "StudySettings", "study_settings", "load_study_settings", "STUDIES_FILE", "AXES"]
+__all__ = ["AxisSettings", "StudySettings", "study_settings", "load_study_settings", "STUDIES_FILE", "AXES",
+           "SAMPLERS"]
 
 STUDIES_FILE = Path(__file__).with_name("studies.toml")
 
 # The scalars a boundary can be searched along, and their units.
 AXES: dict[str, str] = {"closing_speed": "m/s", "lateral_speed": "m/s", "rate": "rad/s"}
+# The designs of a dispersion study (scipy.stats.qmc): scrambled Sobol, Latin hypercube.
+SAMPLERS = ("sobol", "lhs")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

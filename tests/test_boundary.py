@@ -349,3 +349,10 @@ def test_cli_boundary_refuses_flags_of_the_other_runner(tmp_path):
     assert r.returncode == 2 and "unknown format" in r.stderr
     r = run_cli("boundary", f, "-o", tmp_path / "b.json", "--min", "0.4", "--max", "0.3")
     assert r.returncode == 2 and "max must exceed min" in r.stderr
+
+
+@pytest.mark.parametrize("command,units", [("boundary", ("[m/s]", "[rad/s]")), ("montecarlo", ("[s]",))])
+def test_study_commands_have_help_with_units_and_exit_codes(command, units):
+    r = run_cli(command, "--help")
+    assert r.returncode == 0 and "exit codes:" in r.stdout and f"usage: dockplan {command}" in r.stdout
+    assert all(u in r.stdout for u in units)
