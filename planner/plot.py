@@ -312,7 +312,8 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     """The boundary of each case against the vehicle mass, one line per case family, each
     point marked by the limit that binds at its upper end; the bracket [lo, hi] as an error
     bar. A case still solved at the largest value probed is drawn there with an up-arrow; one
-    infeasible already at the smallest, at it with a cross.
+    infeasible already at the smallest, at it with a cross; an undetermined one (a probe kept
+    failing) as an open circle at the bracket it had reached.
 
     Parameters
     ----------
@@ -338,7 +339,7 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     families: dict[str, list[Mapping[str, Any]]] = {}
     for r in rows:
         families.setdefault(str(r.get("family", "")), []).append(r)
-    bindings = sorted({str(r.get("binding")) for r in rows if r.get("binding")})
+    bindings = sorted({str(r.get("binding")) for r in rows if r.get("binding") and r.get("status") == "bracketed"})
     marker = {b: _BINDING_MARKERS[i % len(_BINDING_MARKERS)] for i, b in enumerate(bindings)}
     colors = [f"C{i % 10}" for i in range(len(families))]
     for color, (fam, rs) in zip(colors, families.items()):
@@ -353,6 +354,12 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
             elif r.get("status") == "infeasible_at_min":
                 ax.plot([m], [hi], marker="x", color=color, markersize=10, linestyle="none")
                 y = hi
+            elif r.get("status") == "undetermined":  # the bracket reached before a probe kept failing
+                if lo is None or hi is None:
+                    continue
+                y = lo
+                ax.errorbar([m], [lo], yerr=[[0.0], [hi - lo]], color=color, capsize=3, linestyle="none")
+                ax.plot([m], [lo], marker="o", markerfacecolor="none", color=color, markersize=9, linestyle="none")
             else:
                 y = lo
                 ax.errorbar([m], [lo], yerr=[[0.0], [hi - lo]], color=color, capsize=3, linestyle="none")
@@ -365,7 +372,9 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     handles = [Line2D([], [], marker=marker[b], color="0.4", linestyle="none", markersize=8, label=f"binding: {b}")
                for b in bindings]
     handles += [Line2D([], [], marker="^", color="0.4", linestyle="none", markersize=8, label="solved at --max"),
-                Line2D([], [], marker="x", color="0.4", linestyle="none", markersize=8, label="infeasible at --min")]
+                Line2D([], [], marker="x", color="0.4", linestyle="none", markersize=8, label="infeasible at --min"),
+                Line2D([], [], marker="o", markerfacecolor="none", color="0.4", linestyle="none", markersize=8,
+                       label="undetermined (bracket so far)")]
     leg = ax.legend(loc="lower right", fontsize="small", title="case family")
     ax.add_artist(leg)
     ax.legend(handles=handles, loc="lower left", fontsize="small")
