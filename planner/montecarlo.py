@@ -438,7 +438,7 @@ def format_report(report: Mapping[str, Any]) -> str:
             lines.append(f"              {key:<16} {p.get('0', float('nan')):6.3f} {p.get('5', float('nan')):6.3f} "
                          f"{p.get('50', float('nan')):6.3f}")
     for w in report["worst"]:
-        what = (w["reason"] or "")[:90] if w["status"] == "infeasible" else \
+        what = (w["reason"] or "").split("binding: ")[-1].split("; ")[0] if w["status"] == "infeasible" else \
             f"min margin {w['min_margin']:.3f} ({w['min_margin_check']})"
         vals = ", ".join(f"{k}={v:.4g}" for k, v in w["values"].items())
         lines.append(f"worst         {w['name']} {w['status']}: {what}; {vals}")
