@@ -20,8 +20,9 @@ the name of its :data:`planner.limits.LIMITS` entry.
 Probes of all cases still open are sent together, round by round, to a ``plan_many(list of
 requests) -> list of replies`` function (a local worker pool or the Zenoh client across
 every live instance): the cases run in parallel, the bisection of one case is sequential.
-With a ``cache`` folder every determined probe is kept (request and reply), and a rerun
-reuses it: an interrupted study resumes.
+With a ``cache`` folder every determined probe is kept (request and reply) as it is answered
+(at the end of its round through a ``plan_many`` that does not stream its replies, such as
+the Zenoh client's), and a rerun reuses it: an interrupted study resumes.
 
 Plain data in, plain data out: :func:`find_boundaries` returns :class:`BoundaryRow` objects,
 :meth:`BoundaryRow.to_dict` the JSON rows of ``boundary -o OUT.json``.
@@ -31,6 +32,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import hashlib
+import inspect
 import json
 import logging
 import math
@@ -394,6 +396,14 @@ class _Search:
             self.queue = [0.5 * (lo[0] + hi[0])]
 
 
+def _streams(plan_many: PlanMany) -> bool:
+    """Whether ``plan_many`` takes ``on_reply`` (service.batch.LocalPlanMany does)."""
+    try:
+        return "on_reply" in inspect.signature(plan_many).parameters
+    except (TypeError, ValueError):
+        return False
+
+
 def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "closing_speed",
                     lo: float | None = None, hi: float | None = None, tol: float | None = None,
                     settings: StudySettings | None = None, overrides: Mapping[str, Any] | None = None,
@@ -407,7 +417,9 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
     plan_many : callable
         ``plan_many(list of request dicts) -> list of reply dicts`` (same order), e.g. a local
         worker pool or :func:`service.client.plan_many`; called once per round with the probes
-        of every open case.
+        of every open case. One that takes a keyword ``on_reply(index, reply)`` (the local
+        pool, :class:`service.batch.LocalPlanMany`) gets it, so that each probe is kept as it
+        is answered; otherwise a round's probes are kept when the round ends.
     axis : str
         ``closing_speed``, ``lateral_speed`` (m/s) or ``rate`` (rad/s).
     lo, hi, tol : float, optional
@@ -448,18 +460,25 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
             s.queue = []
         cached = [store.get(r) for _, _, r in batch]
         todo = [i for i, c in enumerate(cached) if c is None]
-        got = list(plan_many([batch[i][2] for i in todo])) if todo else []
+        kept: set[int] = set()
+
+        def keep(j: int, r: Any) -> None:  # as each reply arrives (when plan_many streams them)
+            if isinstance(r, dict) and _determined(r) and j not in kept:
+                kept.add(j)
+                store.put(batch[todo[j]][2], r)
+
+        reqs = [batch[i][2] for i in todo]
+        got = list((plan_many(reqs, on_reply=keep) if _streams(plan_many) else plan_many(reqs)) if todo else [])
         if len(got) != len(todo):
             raise RuntimeError(f"plan_many returned {len(got)} replies for {len(todo)} requests")
         replies = list(cached)
-        for i, r in zip(todo, got):
+        for j, (i, r) in enumerate(zip(todo, got)):
             if not isinstance(r, dict):
                 r = {"status": "error", "error": {"code": "internal", "field": None,
                                                   "message": f"not a reply: {type(r).__name__}"}}
             replies[i] = r
             batch[i][0].probes += 1
-            if _determined(r):
-                store.put(batch[i][2], r)
+            keep(j, r)
         rounds: dict[int, list[tuple[float, dict, dict]]] = {}
         for (s, v, r), reply in zip(batch, replies):
             rounds.setdefault(id(s), []).append((v, r, reply))

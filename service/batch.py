@@ -376,8 +376,17 @@ class LocalPlanMany:
         with _sigint_ignored():
             self.pool.stop(grace=0.0)
 
-    def __call__(self, requests: Sequence[Mapping[str, Any] | str]) -> list[dict[str, Any]]:
+    def __call__(self, requests: Sequence[Mapping[str, Any] | str], *,
+                 on_reply: Callable[[int, dict], None] | None = None) -> list[dict[str, Any]]:
+        """The replies of ``requests``, in order; ``on_reply(index, reply)`` is called as each
+        arrives (so that a caller keeps what is done even when the call is interrupted)."""
         out: list[dict[str, Any] | None] = [None] * len(requests)
+
+        def settle(i: int, reply: dict[str, Any]) -> None:
+            out[i] = reply
+            if on_reply is not None:
+                on_reply(i, reply)
+
         outcomes: queue.Queue[tuple[int, Outcome]] = queue.Queue()
         pending = list(range(len(requests)))[::-1]
         in_flight = 0
@@ -390,11 +399,11 @@ class LocalPlanMany:
                 try:
                     job = dataclasses.replace(prepare(text.encode("utf-8")), max_bytes=None)
                 except PlannerError as exc:
-                    out[i] = error_reply(exc, rid)
+                    settle(i, error_reply(exc, rid))
                     continue
                 except Exception as exc:  # noqa: BLE001 - a request never stops the run
                     log.exception("validating request %d failed", i)
-                    out[i] = error_reply(exc, rid)
+                    settle(i, error_reply(exc, rid))
                     continue
                 if not self.pool.submit(job, lambda o, i=i: outcomes.put((i, o)), from_start=True,
                                         kill_after=self.kill_after):
@@ -404,7 +413,8 @@ class LocalPlanMany:
                 i, o = outcomes.get()
                 in_flight -= 1
                 try:
-                    out[i] = protocol.decode(o.bodies[0][1])
+                    reply = protocol.decode(o.bodies[0][1])
                 except (IndexError, ValueError) as exc:
-                    out[i] = error_reply(PlannerError(f"the worker's reply could not be read: {exc}"), None)
+                    reply = error_reply(PlannerError(f"the worker's reply could not be read: {exc}"), None)
+                settle(i, reply)
         return [r for r in out if r is not None]

@@ -356,3 +356,72 @@ def test_study_commands_have_help_with_units_and_exit_codes(command, units):
     r = run_cli(command, "--help")
     assert r.returncode == 0 and "exit codes:" in r.stdout and f"usage: dockplan {command}" in r.stdout
     assert all(u in r.stdout for u in units)
+
+
+_INTERRUPTIBLE = """
+import json, signal, sys
+sys.path[:0] = [{root!r}]
+from planner.cases import load_cases
+from planner.boundary import find_boundaries
+from service.batch import LocalPlanMany
+try:
+    with LocalPlanMany(2, plan="service.testing:fake_plan") as pm:
+        rows = find_boundaries(load_cases({cases!r}), pm, tol=0.01, cache={cache!r}, progress=False)
+except KeyboardInterrupt:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    print("INTERRUPTED", flush=True)
+    sys.exit(130)
+print("DONE", flush=True)
+"""
+
+
+def test_ctrl_c_stops_the_workers_and_a_rerun_reuses_the_probes_done(tmp_path, monkeypatch):
+    """SIGINT to the process group while a worker hangs in a probe (service.testing.fake_plan:
+    an id "hang#..." hangs, any other is solved): the run stops without a traceback, no worker
+    survives, the probes done are kept and a rerun plans only what is missing."""
+    import os
+    import signal
+    import time
+
+    from service.batch import LocalPlanMany
+    from service.testing import FAKE_LOG_ENV
+
+    log = tmp_path / "calls.log"
+    monkeypatch.setenv(FAKE_LOG_ENV, str(log))
+    ok, hang = contact_request(0.1, id="ok#1"), contact_request(0.1, id="hang#1")
+    f = write_cases([ok, hang], tmp_path / "cases.jsonl")
+    cache = tmp_path / "probes"
+    script = _INTERRUPTIBLE.format(root=str(ROOT), cases=str(f), cache=str(cache))
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+    def logged():
+        return [line.split() for line in log.read_text().splitlines()] if log.exists() else []
+
+    try:
+        deadline = time.monotonic() + 120
+        # Round 1: four probes on two workers; the ok case's two are answered, then both hang.
+        while time.monotonic() < deadline and sum(x[0].startswith("hang") for x in logged()) < 2:
+            time.sleep(0.05)
+        assert sum(x[0].startswith("hang") for x in logged()) == 2
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130 and stdout.split() == ["INTERRUPTED"], stderr
+    assert "Traceback" not in stderr
+    pids = {int(x[1]) for x in logged()}
+    assert len(pids) == 2 and not any(Path(f"/proc/{p}").exists() and
+                                      Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+                                      for p in pids)
+    assert len(list(cache.glob("*.json"))) == 2  # the ok case's two ends
+    # Rerun: the ok case is served from the kept probes; the hung one times out twice per end
+    # (kill_after) and is reported undetermined, not guessed.
+    log.unlink()
+    with LocalPlanMany(2, plan="service.testing:fake_plan", kill_after=1.0) as pm:
+        rows = find_boundaries(load_cases(f), pm, tol=0.01, cache=cache, progress=False)
+    assert [r.status for r in rows] == ["solved_at_max", "undetermined"]
+    assert rows[0].probes == 0 and all(x[0].startswith("hang") for x in logged())
+    assert "timeout" in rows[1].reason
