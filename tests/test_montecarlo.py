@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import os
 import signal
 import subprocess
@@ -374,3 +373,14 @@ def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
         for x in svcs:
             x.close(grace=0.0)
         router.close()
+
+
+def test_cli_studies_without_a_reachable_service_exit_4(tmp_path):
+    from planner.cases import write_cases
+    from service.testing import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    cases = write_cases([NOMINAL], tmp_path / "c.jsonl")
+    for args in (["boundary", cases, "-o", tmp_path / "b.json"], ["montecarlo", EXAMPLE, "-n", "2", "-o", tmp_path / "m"]):
+        r = run_cli(*args, "--via", "zenoh", "--connect", ep, "--no-progress")
+        assert r.returncode == 4 and "cannot open a Zenoh session" in r.stderr and "Traceback" not in r.stderr
