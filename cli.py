@@ -950,7 +950,8 @@ def add_montecarlo(sub) -> None:
                  "DIR/requests/, DIR/summary.csv; resumable; Ctrl-C safe) and write DIR/report.json: the "
                  "probability of a capture within every limit with its 95 % intervals (Wilson and "
                  "Clopper-Pearson), each limit's margin distribution, the worst samples with their "
-                 "requests; DIR/dispersion.png with --plot. Exit 0 when every sample has a result.")
+                 "requests; --plot FILE.png draws the margins and the samples. Exit 0 when every sample has a "
+                 "result.")
     p.add_argument("dispersions", metavar="DISPERSIONS", help="the study file (.toml, or JSON)")
     p.add_argument("-n", "--samples", type=_positive_int, required=True, metavar="N",
                    help="number of samples (a power of two balances a Sobol design)")
