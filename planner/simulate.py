@@ -1,0 +1,287 @@
+"""Compiled re-simulation of a plan: fixed-step Runge-Kutta with a step-doubling error bound.
+
+The same motion as :class:`planner.verify.Simulator` (the forward dynamics of the model,
+``forward_dynamics_pose``, under the torque linear between the samples, from the start state
+or, with ``restart``, segment by segment from the planned states), integrated by the classical
+fourth-order Runge-Kutta scheme with a fixed number of steps between check points instead of
+CVODES. The whole plan is one CasADi Function (a ``mapaccum`` over the segments of a step
+``mapaccum`` inside each), optionally compiled with gcc and cached like the planner's element
+functions, so a re-simulation is one call instead of one integrator call per segment.
+
+The certificate is the integration error itself. Every plan is integrated twice in the same
+call, with ``n`` and ``n / 2`` steps per check interval. For RK4 the global error of the
+coarse solution is about 16 times that of the fine one, so
+
+    |x_fine - x_coarse| / 15   estimates the error of the fine solution, and
+    |x_fine - x_coarse|        bounds it (15 times the estimate, valid once the coarse
+                               solution is in the asymptotic regime, i.e. once the estimate is
+                               small, which the acceptance below enforces).
+
+A simulation is accepted when that bound is below ``error_fraction`` of the verification
+tolerances (pose, angle; the twist against ``limit_tolerance`` times the nominal speeds); if
+not, the number of steps is doubled, up to ``max_substeps``. The fine solution is returned.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import logging
+from typing import Any, Mapping
+
+import casadi as ca
+import numpy as np
+
+from models import PAYLOAD_SIZE, Params
+from models import dynamics as dyn
+from models import kinematics as kin
+
+from .problem import settings
+
+__all__ = ["SimulationConfig", "Simulation", "RKSimulator", "simulator"]
+
+log = logging.getLogger(__name__)
+
+N_STATE = 12
+N_PARAM = 6 + 6 + 1 + PAYLOAD_SIZE  # u0, u1, h, payload of one segment
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SimulationConfig:
+    """Settings of the compiled re-simulation (``[simulation]`` and ``[verification]`` of
+    planner/settings.toml).
+
+    check_points : states checked per segment (the end of the segment is the last one).
+    substeps : RK4 steps of the fine solution per check interval (even; the coarse one takes half).
+    max_substeps : the most steps per check interval before the simulation is declared unresolved.
+    error_fraction : accepted error bound as a fraction of the verification tolerances.
+    pose_tolerance [m], angle_tolerance [rad], limit_tolerance (relative), velocity_scale [m/s],
+    angular_velocity_scale [rad/s]: what the error bound is measured against.
+    jit : compile the segment function with gcc (cached under ``nlp.cache_dir``).
+    """
+
+    check_points: int
+    substeps: int
+    max_substeps: int
+    error_fraction: float
+    pose_tolerance: float
+    angle_tolerance: float
+    limit_tolerance: float
+    velocity_scale: float
+    angular_velocity_scale: float
+    jit: bool
+
+    def __post_init__(self):
+        if self.check_points < 1:
+            raise ValueError(f"check_points must be at least 1, got {self.check_points}")
+        if self.substeps < 2 or self.substeps % 2:
+            raise ValueError(f"substeps must be even and at least 2, got {self.substeps}")
+        if self.max_substeps < self.substeps:
+            raise ValueError(f"max_substeps ({self.max_substeps}) must be at least substeps ({self.substeps})")
+        if not 0 < self.error_fraction < 1:
+            raise ValueError(f"error_fraction must lie in (0, 1), got {self.error_fraction}")
+
+    @classmethod
+    def from_settings(cls, s: Mapping[str, Any] | None = None, **overrides: Any) -> "SimulationConfig":
+        """From the planner settings (default: planner/settings.toml), fields overridable by keyword."""
+        s = settings() if s is None else s
+        sim, v, sc = s["simulation"], s["verification"], s["scaling"]
+        jit = sim["jit"]
+        from .transcription import jit_enabled  # the planner's DOCKPLAN_JIT switch applies here too
+
+        fields = dict(check_points=int(v["check_points_per_interval"]), substeps=int(sim["substeps"]),
+                      max_substeps=int(sim["max_substeps"]), error_fraction=float(sim["error_fraction"]),
+                      pose_tolerance=float(v["pose_tolerance"]), angle_tolerance=float(v["angle_tolerance"]),
+                      limit_tolerance=float(v["limit_tolerance"]), velocity_scale=float(sc["velocity"]),
+                      angular_velocity_scale=float(sc["angular_velocity"]), jit=bool(jit) or jit_enabled())
+        unknown = set(overrides) - set(fields)
+        if unknown:
+            raise TypeError(f"unknown simulation settings: {sorted(unknown)}")
+        fields.update(overrides)
+        return cls(**fields)
+
+    def error_scale(self) -> np.ndarray:
+        """Per-state allowance of the integration error bound, (12,) in the state's units."""
+        f = self.error_fraction
+        return f * np.array([self.pose_tolerance] * 3 + [self.angle_tolerance] * 3
+                            + [self.limit_tolerance * self.velocity_scale] * 3
+                            + [self.limit_tolerance * self.angular_velocity_scale] * 3)
+
+
+@dataclasses.dataclass(frozen=True)
+class Simulation:
+    """A re-simulated plan with its integration error.
+
+    x : (N, 12) states at the samples; sub_x (M, 12), sub_u (M, 6) [N m], sub_t (M,) [s]: the
+    states, torques and times at the check points (M = (N - 1) check_points, the segment ends
+    included, as :meth:`planner.verify.Simulator.simulate`). error_estimate : (N, 12) estimated
+    error of ``x`` (coarse/fine difference / 15); error_bound : (N, 12) its bound (the
+    difference itself); sub_error_bound : (M, 12) the bound at the check points. substeps :
+    RK4 steps per check interval used; resolved : whether the bound met the allowance.
+    """
+
+    x: np.ndarray
+    sub_x: np.ndarray
+    sub_u: np.ndarray
+    sub_t: np.ndarray
+    error_estimate: np.ndarray
+    error_bound: np.ndarray
+    sub_error_bound: np.ndarray
+    substeps: int
+    resolved: bool
+
+    def max_error_bound(self) -> dict[str, float]:
+        """Largest bound over samples and check points: position [m], angle [rad], v [m/s], omega [rad/s]."""
+        b = np.vstack([self.error_bound, self.sub_error_bound])
+        return {"position": float(b[:, 0:3].max()), "angle": float(b[:, 3:6].max()),
+                "velocity": float(b[:, 6:9].max()), "angular_velocity": float(b[:, 9:12].max())}
+
+
+def _rk4_step(params: Params) -> ca.Function:
+    """One RK4 step in normalized segment time: (x (12), s, ds, p (23)) -> x after ds.
+
+    On a segment of length h [s] with torque u0 + s (u1 - u0), s in [0, 1], dx/ds = h f(x, tau(s)).
+    """
+    x, s, ds = ca.SX.sym("x", N_STATE), ca.SX.sym("s"), ca.SX.sym("ds")
+    p = ca.SX.sym("p", N_PARAM)
+    u0, u1, h, pl = p[0:6], p[6:12], p[12], p[13:]
+
+    xq, tq = ca.SX.sym("xq", N_STATE), ca.SX.sym("tq")
+    tau = u0 + tq * (u1 - u0)
+    q, w = xq[0:6], xq[6:12]
+    acc = dyn.forward_dynamics_pose(params, q, w, tau, ca.DM.zeros(6), pl)
+    f = ca.Function("rhs", [xq, tq, p], [h * ca.vertcat(kin.pose_rate(q, w), acc)])
+    k1 = f(x, s, p)
+    k2 = f(x + 0.5 * ds * k1, s + 0.5 * ds, p)
+    k3 = f(x + 0.5 * ds * k2, s + 0.5 * ds, p)
+    k4 = f(x + ds * k3, s + ds, p)
+    xn = x + ds / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("rk4_step", [x, s, ds, p], [xn], ["x", "s", "ds", "p"], ["x_next"])
+
+
+def _segment_function(params: Params, check_points: int, substeps: int) -> ca.Function:
+    """One segment, fine and coarse: (xf (12), xc (12), p (23)) -> (x_end (24), checks (24, c)).
+
+    ``checks`` holds the fine states (rows 0..11) and coarse states (rows 12..23) at the c
+    check points s = 1/c, ..., 1; the fine solution takes ``substeps`` steps per check
+    interval, the coarse one half as many.
+    """
+    step = _rk4_step(params)
+    x = ca.MX.sym("x", 2 * N_STATE)
+    p = ca.MX.sym("p", N_PARAM)
+    outs = []
+    for j, n in enumerate((substeps, substeps // 2)):
+        k = check_points * n
+        ds = 1.0 / k
+        s = ca.DM(np.arange(k) * ds).T
+        traj = step.mapaccum("steps", k)(x[j * N_STATE:(j + 1) * N_STATE], s, ca.DM.ones(1, k) * ds,
+                                          ca.repmat(p, 1, k))
+        outs.append(traj[:, n - 1::n])  # (12, c) at the check points
+    checks = ca.vertcat(*outs)
+    return ca.Function(f"segment_c{check_points}_n{substeps}", [x, p], [checks[:, -1], checks],
+                       ["x", "p"], ["x_end", "checks"])
+
+
+class RKSimulator:
+    """Re-simulation of plans for one parameter set by compiled fixed-step RK4 with an error bound.
+
+    Parameters
+    ----------
+    params : the mechanism's parameters.
+    config : settings (default: :meth:`SimulationConfig.from_settings`).
+    """
+
+    def __init__(self, params: Params, config: SimulationConfig | None = None):
+        self.params = params
+        self.config = config if config is not None else SimulationConfig.from_settings()
+        self._segments: dict[int, ca.Function] = {}
+        self._plans: dict[tuple[int, int, bool], ca.Function] = {}
+
+    def segment(self, substeps: int) -> ca.Function:
+        """The (compiled when configured) segment function with ``substeps`` fine steps per check interval."""
+        if substeps not in self._segments:
+            f = _segment_function(self.params, self.config.check_points, substeps)
+            if self.config.jit:
+                from .transcription import compiled
+
+                f = compiled(f)
+            self._segments[substeps] = f
+        return self._segments[substeps]
+
+    def _plan_function(self, n_seg: int, substeps: int, restart: bool) -> ca.Function:
+        key = (n_seg, substeps, restart)
+        if key not in self._plans:
+            seg = self.segment(substeps)
+            # Open loop: the end state of each segment starts the next; restart: each segment
+            # starts from its own given state.
+            self._plans[key] = seg.map(n_seg) if restart else seg.mapaccum(n_seg)
+            if len(self._plans) > 64:
+                self._plans.pop(next(iter(self._plans)))
+        return self._plans[key]
+
+    def run(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
+            restart: np.ndarray | None = None) -> Simulation:
+        """Integrate from x0 (12,) under tau (N, 6) [N m] linear between times t (N,) [s].
+
+        With ``restart`` (N, 12) every segment starts from restart[k] (segment-wise
+        re-simulation). Returns a :class:`Simulation` with the error bound.
+        """
+        t = np.asarray(t, float)
+        tau = np.asarray(tau, float)
+        N = len(t)
+        if t.ndim != 1 or N < 2 or tau.shape != (N, 6):
+            raise ValueError(f"t must be (N,) with N >= 2 and tau (N, 6): got t {t.shape}, tau {tau.shape}")
+        h = np.diff(t)
+        if np.any(h <= 0):
+            k = int(np.argmax(h <= 0))
+            raise ValueError(f"sample times must increase (t[{k}] = {t[k]}, t[{k + 1}] = {t[k + 1]})")
+        payload = np.asarray(payload, float).reshape(PAYLOAD_SIZE)
+        c = self.config.check_points
+        n_seg = N - 1
+        P = np.vstack([tau[:-1].T, tau[1:].T, h[None, :], np.tile(payload[:, None], (1, n_seg))])
+        scale = self.config.error_scale()
+        n = self.config.substeps
+        while True:
+            if restart is None:
+                x_in = np.concatenate([x0, x0]).astype(float)
+            else:
+                r = np.asarray(restart, float)[:-1].T
+                x_in = np.vstack([r, r])
+            _, checks = self._plan_function(n_seg, n, restart is not None)(x_in, P)
+            checks = np.array(checks)  # (24, n_seg c)
+            fine, coarse = checks[:N_STATE].T, checks[N_STATE:].T
+            bound = np.abs(fine - coarse)
+            resolved = bool(np.all(bound <= scale[None, :]))
+            if resolved or 2 * n > self.config.max_substeps:
+                break
+            n *= 2
+        if not resolved:
+            log.warning("re-simulation unresolved at %d steps per check interval: error bound %s", n,
+                        np.max(bound / scale[None, :]))
+        X = np.empty((N, N_STATE))
+        X[0] = x0 if restart is None else np.asarray(restart, float)[0]
+        X[1:] = fine[c - 1::c]
+        B = np.zeros((N, N_STATE))
+        B[1:] = bound[c - 1::c]
+        fr = np.arange(1, c + 1) / c
+        sub_t = (t[:-1, None] + fr[None, :] * h[:, None]).ravel()
+        sub_u = (tau[:-1, None, :] + fr[None, :, None] * (tau[1:] - tau[:-1])[:, None, :]).reshape(-1, 6)
+        return Simulation(x=X, sub_x=fine, sub_u=sub_u, sub_t=sub_t, error_estimate=B / 15.0, error_bound=B,
+                          sub_error_bound=bound, substeps=n, resolved=resolved)
+
+    def simulate(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
+                 restart: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`planner.verify.Simulator.simulate`: (X (N, 12), sub_x (M, 12), sub_u (M, 6), sub_t (M,)).
+
+        With ``restart`` the first sample is restart[0]'s segment start, as the CVODES
+        simulator's (which keeps x0 there).
+        """
+        sim = self.run(t, tau, x0, payload, restart)
+        X = sim.x.copy()
+        X[0] = x0
+        return X, sim.sub_x, sim.sub_u, sim.sub_t
+
+
+@functools.lru_cache(maxsize=8)
+def simulator(params: Params) -> RKSimulator:
+    """The process's RK simulator of a parameter set (settings from planner/settings.toml)."""
+    return RKSimulator(params)
