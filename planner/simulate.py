@@ -26,6 +26,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
+import os
+import subprocess
 from typing import Any, Mapping
 
 import casadi as ca
@@ -56,7 +58,7 @@ class SimulationConfig:
     error_fraction : accepted error bound as a fraction of the verification tolerances.
     pose_tolerance [m], angle_tolerance [rad], limit_tolerance (relative), velocity_scale [m/s],
     angular_velocity_scale [rad/s]: what the error bound is measured against.
-    jit : compile the segment function with gcc (cached under ``nlp.cache_dir``).
+    jit : compile the segment function with gcc (cached under ``nlp.cache_dir``); DOCKPLAN_JIT=0|1 overrides.
     """
 
     check_points: int
@@ -85,14 +87,13 @@ class SimulationConfig:
         """From the planner settings (default: planner/settings.toml), fields overridable by keyword."""
         s = settings() if s is None else s
         sim, v, sc = s["simulation"], s["verification"], s["scaling"]
-        jit = sim["jit"]
-        from .transcription import jit_enabled  # the planner's DOCKPLAN_JIT switch applies here too
-
+        env = os.environ.get("DOCKPLAN_JIT")  # the planner's switch, when set, applies here too
+        jit = bool(sim["jit"]) if env is None else env.strip() not in ("", "0", "false", "no")
         fields = dict(check_points=int(v["check_points_per_interval"]), substeps=int(sim["substeps"]),
                       max_substeps=int(sim["max_substeps"]), error_fraction=float(sim["error_fraction"]),
                       pose_tolerance=float(v["pose_tolerance"]), angle_tolerance=float(v["angle_tolerance"]),
                       limit_tolerance=float(v["limit_tolerance"]), velocity_scale=float(sc["velocity"]),
-                      angular_velocity_scale=float(sc["angular_velocity"]), jit=bool(jit) or jit_enabled())
+                      angular_velocity_scale=float(sc["angular_velocity"]), jit=jit)
         unknown = set(overrides) - set(fields)
         if unknown:
             raise TypeError(f"unknown simulation settings: {sorted(unknown)}")
@@ -203,7 +204,10 @@ class RKSimulator:
             if self.config.jit:
                 from .transcription import compiled
 
-                f = compiled(f)
+                try:
+                    f = compiled(f)
+                except (OSError, subprocess.CalledProcessError) as exc:  # no compiler: interpret
+                    log.warning("re-simulation not compiled (%s); evaluating it interpreted", exc)
             self._segments[substeps] = f
         return self._segments[substeps]
 
