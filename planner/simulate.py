@@ -276,8 +276,8 @@ class RKSimulator:
                  restart: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """As :meth:`planner.verify.Simulator.simulate`: (X (N, 12), sub_x (M, 12), sub_u (M, 6), sub_t (M,)).
 
-        With ``restart`` the first sample is restart[0]'s segment start, as the CVODES
-        simulator's (which keeps x0 there).
+        X[0] is x0, also with ``restart`` (as the CVODES simulator's); :meth:`run` gives the
+        error bound as well.
         """
         sim = self.run(t, tau, x0, payload, restart)
         X = sim.x.copy()
