@@ -45,6 +45,7 @@ log = logging.getLogger(__name__)
 
 N_STATE = 12
 N_PARAM = 6 + 6 + 1 + PAYLOAD_SIZE  # u0, u1, h, payload of one segment
+PLAN_FUNCTIONS_KEPT = 64  # per-mesh-size wrappers (a few kB each) kept per simulator
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -206,7 +207,7 @@ class RKSimulator:
 
                 try:
                     f = compiled(f)
-                except (OSError, subprocess.CalledProcessError) as exc:  # no compiler: interpret
+                except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:  # no compiler: interpret
                     log.warning("re-simulation not compiled (%s); evaluating it interpreted", exc)
             self._segments[substeps] = f
         return self._segments[substeps]
@@ -218,7 +219,7 @@ class RKSimulator:
             # Open loop: the end state of each segment starts the next; restart: each segment
             # starts from its own given state.
             self._plans[key] = seg.map(n_seg) if restart else seg.mapaccum(n_seg)
-            if len(self._plans) > 64:
+            if len(self._plans) > PLAN_FUNCTIONS_KEPT:
                 self._plans.pop(next(iter(self._plans)))
         return self._plans[key]
 
