@@ -63,6 +63,9 @@ class Verification:
     state); open_loop : the open-loop figures (same keys); max_limit_violation : largest
     relative excess (0 when every limit holds); limit_violations and worst per check of
     :mod:`planner.limits`; tolerances {pose [m], angle [rad], limit [relative]}; passed.
+    integrator : "rk4" (planner/simulate.py) or "cvodes"; error_bound : RK4's bound on its own
+    integration error {position [m], angle [rad], velocity [m/s], angular_velocity [rad/s]}
+    (None with CVODES); the pose and angle errors pass only with it added.
     note : what the reply's arrays are, when not the plan itself (reply.samples, reply.fields).
     """
 
@@ -78,6 +81,8 @@ class Verification:
     worst: dict[str, dict[str, Any]]
     tolerances: dict[str, float]
     passed: bool
+    integrator: str = "cvodes"
+    error_bound: dict[str, float] | None = None
     note: str | None = None
 
     def to_dict(self) -> dict[str, Any]:

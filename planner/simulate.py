@@ -37,7 +37,7 @@ from models import PAYLOAD_SIZE, Params
 from models import dynamics as dyn
 from models import kinematics as kin
 
-from .problem import settings
+from .config import Settings, default_settings
 
 __all__ = ["SimulationConfig", "Simulation", "RKSimulator", "simulator"]
 
@@ -86,7 +86,7 @@ class SimulationConfig:
     @classmethod
     def from_settings(cls, s: Mapping[str, Any] | None = None, **overrides: Any) -> "SimulationConfig":
         """From the planner settings (default: planner/settings.toml), fields overridable by keyword."""
-        s = settings() if s is None else s
+        s = default_settings() if s is None else s
         sim, v, sc = s["simulation"], s["verification"], s["scaling"]
         env = os.environ.get("DOCKPLAN_JIT")  # the planner's switch, when set, applies here too
         jit = bool(sim["jit"]) if env is None else env.strip() not in ("", "0", "false", "no")
@@ -189,12 +189,14 @@ class RKSimulator:
     Parameters
     ----------
     params : the mechanism's parameters.
-    config : settings (default: :meth:`SimulationConfig.from_settings`).
+    config : the simulation settings (default: :meth:`SimulationConfig.from_settings` of ``settings``).
+    settings : the planner settings (default: planner/settings.toml): where compiled code is cached.
     """
 
-    def __init__(self, params: Params, config: SimulationConfig | None = None):
+    def __init__(self, params: Params, config: SimulationConfig | None = None, settings: Settings | None = None):
         self.params = params
-        self.config = config if config is not None else SimulationConfig.from_settings()
+        self.settings = settings if settings is not None else default_settings()
+        self.config = config if config is not None else SimulationConfig.from_settings(self.settings)
         self._segments: dict[int, ca.Function] = {}
         self._plans: dict[tuple[int, int, bool], ca.Function] = {}
 
@@ -206,7 +208,7 @@ class RKSimulator:
                 from .transcription import compiled
 
                 try:
-                    f = compiled(f)
+                    f = compiled(f, self.settings)
                 except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:  # no compiler: interpret
                     log.warning("re-simulation not compiled (%s); evaluating it interpreted", exc)
             self._segments[substeps] = f
@@ -224,11 +226,12 @@ class RKSimulator:
         return self._plans[key]
 
     def run(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
-            restart: np.ndarray | None = None) -> Simulation:
+            restart: np.ndarray | None = None, refine: bool = True) -> Simulation:
         """Integrate from x0 (12,) under tau (N, 6) [N m] linear between times t (N,) [s].
 
         With ``restart`` (N, 12) every segment starts from restart[k] (segment-wise
-        re-simulation). Returns a :class:`Simulation` with the error bound.
+        re-simulation). Returns a :class:`Simulation` with the error bound. ``refine`` False:
+        the first step count's answer, resolved or not (no doubling).
         """
         t = np.asarray(t, float)
         tau = np.asarray(tau, float)
@@ -256,10 +259,10 @@ class RKSimulator:
             fine, coarse = checks[:N_STATE].T, checks[N_STATE:].T
             bound = np.abs(fine - coarse)
             resolved = bool(np.all(bound <= scale[None, :]))
-            if resolved or 2 * n > self.config.max_substeps:
+            if resolved or not refine or 2 * n > self.config.max_substeps:
                 break
             n *= 2
-        if not resolved:
+        if not resolved and refine:
             log.warning("re-simulation unresolved at %d steps per check interval: error bound %s", n,
                         np.max(bound / scale[None, :]))
         X = np.empty((N, N_STATE))
@@ -287,6 +290,6 @@ class RKSimulator:
 
 
 @functools.lru_cache(maxsize=8)
-def simulator(params: Params) -> RKSimulator:
-    """The process's RK simulator of a parameter set (settings from planner/settings.toml)."""
-    return RKSimulator(params)
+def simulator(params: Params, settings: Settings | None = None) -> RKSimulator:
+    """The process's RK simulator of a parameter set (settings default: planner/settings.toml)."""
+    return RKSimulator(params, settings=settings)

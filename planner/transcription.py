@@ -41,7 +41,8 @@ from .layout import Layout, Scales
 from .limits import N_PATH, path_layout
 from .problem import Problem, Transcription
 
-__all__ = ["Shape", "CollocationNLP", "N_PATH", "path_layout", "point_function", "path_bounds", "compiled"]
+__all__ = ["Shape", "CollocationNLP", "N_PATH", "path_layout", "point_function", "path_bounds", "compiled",
+           "jit_mode", "jit_enabled", "JIT_MODES"]
 
 log = logging.getLogger(__name__)
 
@@ -259,11 +260,18 @@ class CollocationNLP:
         JE0 = ca.Function("start_jac", [z0, pl], [ca.jacobian(c0, z0)], ["z", "payload"], ["jac"])
         HE0 = ca.Function("start_hess", [z0, pl, lam0], [ca.triu(ca.hessian(ca.dot(lam0, c0), z0)[0])],
                           ["z", "payload", "lam"], ["hess"])
-        if jit_enabled(self.settings):
-            # Compile the heavy derivative blocks; E and E0 stay SX (cheap, and casadi takes
-            # the objective's gradient through them).
-            JE, HE, JE0, HE0, GE = (compiled(f, self.settings) for f in (JE, HE, JE0, HE0, GE))
-        return E, JE, HE, E0, JE0, HE0, GE
+        fns = (E, JE, HE, E0, JE0, HE0, GE)
+        mode = jit_mode(self.settings["nlp"]["jit"])
+        self.compiled_blocks = 0
+        if mode != "off":
+            # Every block compiled, the constraints and objective (E, E0) as well: the backend
+            # takes the NLP's derivatives from the blocks only (no_nlp_grad), never by
+            # differentiating through E. In "background" mode the blocks not yet cached are
+            # evaluated interpreted (and compiled for the next build).
+            out = [compiled(f, self.settings, wait=mode == "wait") for f in fns]
+            self.compiled_blocks = sum(o is not None for o in out)
+            fns = tuple(o if o is not None else f for o, f in zip(out, fns))
+        return fns
 
     def torque_integral(self, v, pvec) -> float:
         """Integral of tau^T tau of the decision vector [N^2 m^2 s]."""
@@ -339,20 +347,51 @@ def _lagrange_derivative(tc: np.ndarray) -> np.ndarray:
     return D
 
 
-def jit_enabled(settings: Settings) -> bool:
-    """Whether element derivatives are compiled: settings nlp.jit, or DOCKPLAN_JIT=1|0."""
+JIT_MODES = ("off", "wait", "background")
+
+
+def jit_mode(value: bool | str) -> str:
+    """How compiled code is used: "off", "wait" (compile now when not cached) or "background"
+    (use what is cached; otherwise evaluate interpreted now and compile for later), from a
+    settings value (true = "wait", false = "off", or a mode's name); DOCKPLAN_JIT=0|1|background
+    overrides it."""
     import os
 
     env = os.environ.get("DOCKPLAN_JIT")
-    return settings["nlp"]["jit"] if env is None else env.strip() not in ("", "0", "false", "no")
+    if env is not None:
+        e = env.strip().lower()
+        value = e if e in JIT_MODES else e not in ("", "0", "false", "no")
+    if value is True:
+        return "wait"
+    if value is False:
+        return "off"
+    if value not in JIT_MODES:
+        raise ValueError(f"jit must be true, false or one of {', '.join(JIT_MODES)}, got {value!r}")
+    return str(value)
 
 
-def compiled(f: ca.Function, settings: Settings) -> ca.Function:
+def jit_enabled(settings: Settings) -> bool:
+    """Whether element functions are compiled at all: settings nlp.jit, or DOCKPLAN_JIT."""
+    return jit_mode(settings["nlp"]["jit"]) != "off"
+
+
+_BUILDING: set[str] = set()  # shared objects this process has started compiling in the background
+
+
+def compiled(f: ca.Function, settings: Settings, *, wait: bool = True) -> ca.Function | None:
     """``f`` compiled to C (gcc, ``nlp.jit_flags``) and loaded, with the shared object cached
     under ``nlp.cache_dir`` by a hash of the function. The element functions do not depend on
-    the mesh: one compilation per machine, parameter set and method serves every shape."""
+    the mesh: one compilation per machine, parameter set and method serves every shape.
+
+    wait : when the shared object is not cached, compile it now (False: start its compilation
+    in a detached process, which outlives this one, and return None; the caller evaluates ``f``
+    interpreted meanwhile). Concurrent compilations of the same function (workers of a pool,
+    several processes) serialize on a lock file: the first compiles, the others load its result.
+    """
+    import fcntl
     import hashlib
     import os
+    import shlex
     import subprocess
     from pathlib import Path
 
@@ -362,15 +401,44 @@ def compiled(f: ca.Function, settings: Settings) -> ca.Function:
     key = hashlib.sha256((f.serialize() + " ".join(cfg["jit_flags"])).encode()).hexdigest()[:20]
     name = f"{f.name()}_{key}"
     so = cache / f"{name}.so"
-    if not so.exists():
-        cwd = os.getcwd()
-        try:
-            os.chdir(cache)
-            f.generate(f"{name}.c", {"with_header": False})
-        finally:
-            os.chdir(cwd)
-        tmp = cache / f"{name}.{os.getpid()}.so"
-        subprocess.run(["gcc", *cfg["jit_flags"], "-fPIC", "-shared", str(cache / f"{name}.c"), "-o", str(tmp)],
-                       check=True, capture_output=True)
-        os.replace(tmp, so)
+    if so.exists():
+        return ca.external(f.name(), str(so))
+    src = cache / f"{name}_{os.getpid()}.c"  # CasADi takes the file name for an identifier
+    tmp = cache / f"{name}.{os.getpid()}.so"
+    gcc = ["gcc", *cfg["jit_flags"], "-fPIC", "-shared", str(src), "-o", str(tmp)]
+    if not wait:
+        if name in _BUILDING:
+            return None
+        _BUILDING.add(name)
+        _generate(f, cache, src.name)
+        lock = shlex.quote(str(cache / f"{name}.lock"))
+        cmd = (f"exec 9>{lock}; flock -n 9 || exit 0; [ -e {shlex.quote(str(so))} ] || "
+               f"{{ {shlex.join(gcc)} && mv -f {shlex.quote(str(tmp))} {shlex.quote(str(so))}; }}; "
+               f"rm -f {shlex.quote(str(src))} {shlex.quote(str(tmp))}")
+        subprocess.Popen(["sh", "-c", cmd], start_new_session=True, stdin=subprocess.DEVNULL,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        log.info("compiling %s in the background (%s); interpreted until then", f.name(), so)
+        return None
+    with open(cache / f"{name}.lock", "w") as lk:
+        fcntl.flock(lk, fcntl.LOCK_EX)  # another process compiling it: wait for its result
+        if not so.exists():
+            try:
+                _generate(f, cache, src.name)
+                subprocess.run(gcc, check=True, capture_output=True)
+                os.replace(tmp, so)
+            finally:
+                for leftover in (src, tmp):
+                    leftover.unlink(missing_ok=True)
     return ca.external(f.name(), str(so))
+
+
+def _generate(f: ca.Function, directory, filename: str) -> None:
+    """Write f's C code to directory/filename (CasADi writes into the working directory)."""
+    import os
+
+    cwd = os.getcwd()
+    try:
+        os.chdir(directory)
+        f.generate(filename, {"with_header": False})
+    finally:
+        os.chdir(cwd)

@@ -1,9 +1,12 @@
 """Verification of a plan: re-simulate the dynamics under its torques and re-check every limit.
 
 The re-simulation integrates the forward dynamics of the model (``forward_dynamics_pose``: the
-twist rate solved from the equations of motion, not the planner's collocation equations) with
-CVODES at tight tolerances, from the plan's start state, under the torque the reply declares:
-linear interpolation between the samples. Limits are re-evaluated on the simulated motion (at
+twist rate solved from the equations of motion, not the planner's collocation equations) from
+the plan's start state, under the torque the reply declares: linear interpolation between the
+samples. The integrator is settings ``verification.integrator``: ``"rk4"``, the compiled
+fixed-step RK4 of :mod:`planner.simulate` with its step-doubling error bound (a plan passes only
+when its error plus that bound is within the tolerance; when the bound cannot be made small
+enough, CVODES takes over), or ``"cvodes"`` at tight tolerances (:class:`Simulator`). Limits are re-evaluated on the simulated motion (at
 the samples and between them) against the parameter values themselves, not the tightened ones
 the NLP used. The same code checks a reply received from anywhere (:func:`check_reply`).
 
@@ -24,6 +27,7 @@ from models import PAYLOAD_SIZE, Model, Params, default, payload_from_request
 from models import dynamics as dyn
 from models import kinematics as kin
 
+from . import simulate as rk
 from .config import Settings, default_settings
 from .limits import LIMITS
 from .limits import check as check_limits
@@ -54,10 +58,7 @@ class Simulator:
         opts = {"reltol": v["integrator_reltol"], "abstol": v["integrator_abstol"], "max_num_steps": 100000}
         self.n_sub = n
         self.integrator = ca.integrator("resim", "cvodes", dae, 0.0, grid, opts)
-        # Twist rate and everything the limits need, at a state under a torque.
-        xs, us = ca.SX.sym("x", 12), ca.SX.sym("tau", 6)
-        a_s = dyn.forward_dynamics_pose(params, xs[0:6], xs[6:12], us, ca.DM.zeros(6), pl)
-        self.accel = ca.Function("accel", [xs, us, pl], [a_s])
+        self.accel = _limit_model(params).accel
 
     def simulate(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
                  restart: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -95,11 +96,27 @@ def _simulator(params: Params, settings: Settings) -> Simulator:
     return Simulator(params, settings)
 
 
+@dataclasses.dataclass(frozen=True)
+class _LimitModel:
+    """What the limit checks evaluate, for one parameter set: the model's functions and the
+    twist rate (forward dynamics) at a state under a torque, accel(x (12), tau (6), payload) -> (6,)."""
+
+    model: Model
+    accel: ca.Function
+
+
+@functools.lru_cache(maxsize=8)
+def _limit_model(params: Params) -> _LimitModel:
+    xs, us, pl = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+    a_s = dyn.forward_dynamics_pose(params, xs[0:6], xs[6:12], us, ca.DM.zeros(6), pl)
+    return _LimitModel(Model(params), ca.Function("accel", [xs, us, pl], [a_s]))
+
+
 class _Samples(Mapping[str, np.ndarray]):
     """What the limit checks read at sampled states X (M, 12) under torques U (M, 6), computed
     on first use: tau, L, alpha_dot, cone_base, cone_ring [rad], det, interface (M, 4)."""
 
-    def __init__(self, sim: "Simulator", X: np.ndarray, U: np.ndarray, payload: np.ndarray):
+    def __init__(self, sim: _LimitModel, X: np.ndarray, U: np.ndarray, payload: np.ndarray):
         self.sim, self.X, self.U, self.payload = sim, X, U, payload
         self._cache: dict[str, np.ndarray] = {"tau": U}
 
@@ -138,13 +155,12 @@ def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarr
     Returns {"violations": {key: relative excess}, "worst": {key: {value, limit, leg, t}}}.
     The twist rate at each state comes from the forward dynamics (for the interface loads).
     """
-    sim = _simulator(params, settings if settings is not None else default_settings())
     enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
-    viol, worst = check_limits(_Samples(sim, X, U, payload), params, enabled, t)
+    viol, worst = check_limits(_Samples(_limit_model(params), X, U, payload), params, enabled, t)
     return {"violations": viol, "worst": worst}
 
 
-def _interface_loads(sim: "Simulator", X: np.ndarray, U: np.ndarray, payload: np.ndarray) -> np.ndarray:
+def _interface_loads(sim: _LimitModel, X: np.ndarray, U: np.ndarray, payload: np.ndarray) -> np.ndarray:
     M = len(X)
     A = np.array(sim.accel.map(M)(X.T, U.T, np.tile(payload[:, None], (1, M)))).T
     return interface_from_accel(sim.model, X, A, payload)
@@ -186,36 +202,65 @@ class Verified:
     x_sim: np.ndarray
 
 
+def _resimulate(params: Params, settings: Settings, t: np.ndarray, X: np.ndarray, U: np.ndarray,
+                payload: np.ndarray, restart: bool, refine: bool = True
+                ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, float] | None]:
+    """Re-simulate with the configured integrator: ((X (N, 12), sub_x, sub_u, sub_t), error bound).
+
+    The bound ({position [m], angle [rad], velocity [m/s], angular_velocity [rad/s]}) is RK4's
+    (None: CVODES, whose error at its tolerances is far below the thresholds). An RK4 run whose
+    bound stays above its allowance is redone by CVODES; ``refine`` False takes RK4's first
+    answer whatever its bound (a diagnostic only: the open-loop departure under gravity).
+    """
+    if settings["verification"].get("integrator", "rk4") == "rk4":
+        r = rk.simulator(params, settings).run(t, U, X[0], payload, restart=X if restart else None,
+                                               refine=refine)
+        if r.resolved or not refine:
+            Xs = r.x.copy()
+            Xs[0] = X[0]
+            return (Xs, r.sub_x, r.sub_u, r.sub_t), r.max_error_bound()
+    return _simulator(params, settings).simulate(t, U, X[0], payload, restart=X if restart else None), None
+
+
 def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
            enabled: frozenset[str] | None = None, settings: Settings | None = None) -> Verified:
     """Re-simulate a plan (times t (N,), states X (N, 12), torques U (N, 6) linear between the
-    samples) and check every enabled limit on the re-simulated motion."""
+    samples) and check every enabled limit on the re-simulated motion.
+
+    With RK4 (settings ``verification.integrator``) the pose and angle errors must stay within
+    the tolerances with the integration error bound added (reported as ``error_bound``).
+    """
     settings = settings if settings is not None else default_settings()
     vs = settings["verification"]
-    sim = _simulator(params, settings)
-    Xs, sub_x, sub_u, sub_t = sim.simulate(t, U, X[0], payload)
-    err = open_loop = state_errors(sim.model, X, Xs)
+    model = _limit_model(params).model
+    gravity = any(params.g)
+    # Under gravity the open-loop run is a diagnostic only (see below): RK4's first answer.
+    (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not gravity)
+    err = open_loop = state_errors(model, X, Xs)
     mode = "open-loop"
-    if any(params.g):
+    if gravity:
         # Under gravity the mechanism at rest under constant torques is unstable (real
         # eigenvalues of a few 1/s on the default stand): an open-loop re-simulation grows
         # any round-off by e^(lambda t), whatever the plan. Each segment is then re-simulated
         # from the planned state: the plan is certified dynamically consistent segment by
         # segment, and the open-loop departure is reported as well.
         mode = "segments"
-        Xs, sub_x, sub_u, sub_t = sim.simulate(t, U, X[0], payload, restart=X)
-        err = state_errors(sim.model, X, Xs)
+        (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, True)
+        err = state_errors(model, X, Xs)
     lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), payload, enabled,
                        np.concatenate([t, sub_t]), settings)
     maxviol = max(lim["violations"].values(), default=0.0)
-    passed = (err["max_pose_error"] <= vs["pose_tolerance"] and err["max_angle_error"] <= vs["angle_tolerance"]
+    b_pos, b_ang = (bound["position"], bound["angle"]) if bound is not None else (0.0, 0.0)
+    passed = (err["max_pose_error"] + b_pos <= vs["pose_tolerance"]
+              and err["max_angle_error"] + b_ang <= vs["angle_tolerance"]
               and maxviol <= vs["limit_tolerance"])
     pose_err = np.max(np.abs(X[:, 0:3] - Xs[:, 0:3]), axis=1) / vs["pose_tolerance"]
     ang_err = np.max(np.abs(X[:, 3:6] - Xs[:, 3:6]), axis=1) / vs["angle_tolerance"]
     v = Verification(max_state_error=max(err["max_alpha_error"], err["max_alpha_dot_error"]), **err, mode=mode,
                      open_loop=dict(open_loop), max_limit_violation=maxviol, limit_violations=lim["violations"],
                      worst=lim["worst"], tolerances={"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"],
-                                                     "limit": vs["limit_tolerance"]}, passed=bool(passed))
+                                                     "limit": vs["limit_tolerance"]}, passed=bool(passed),
+                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound)
     return Verified(v, np.maximum(pose_err, ang_err), Xs)
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import models
-from planner import problem as prob
+from planner.config import Settings, default_settings
 from planner import verify as ver
 from planner.contact import contact_request
 from planner.request import parse
@@ -35,13 +35,14 @@ def _motion(mass: float = 12000.0, model: dict | None = None):
 
 
 @pytest.fixture()
-def tight_cvodes(monkeypatch):
-    """CVODES at rtol 1e-12, atol 1e-14 (the settings dict is patched for this test only)."""
-    v = dict(prob.settings()["verification"], integrator_reltol=1e-12, integrator_abstol=1e-14)
-    monkeypatch.setitem(prob.settings(), "verification", v)
+def tight_cvodes():
+    """CVODES at rtol 1e-12, atol 1e-14 (settings of its own, the defaults otherwise)."""
+    d = default_settings().to_dict()
+    d["verification"].update(integrator_reltol=1e-12, integrator_abstol=1e-14)
+    tight = Settings(d, "tight CVODES")
 
     def run(p, t, tau, x0, pl, restart=None):
-        return ver.Simulator(p).simulate(t, tau, x0, pl, restart=restart)
+        return ver.Simulator(p, tight).simulate(t, tau, x0, pl, restart=restart)
     return run
 
 
@@ -53,12 +54,12 @@ def test_agrees_with_cvodes_at_samples_and_check_points(tight_cvodes):
     p, x0, pl, t, tau = _motion()
     X_ref, sub_ref, subu_ref, subt_ref = tight_cvodes(p, t, tau, x0, pl)
     sim = _rk(p).run(t, tau, x0, pl)
-    assert sim.resolved and sim.substeps == prob.settings()["simulation"]["substeps"]
+    assert sim.resolved and sim.substeps == default_settings()["simulation"]["substeps"]
     # The difference is CVODES' error plus RK's, which the bound covers.
     assert np.all(np.abs(sim.x - X_ref) <= sim.error_bound + CVODES_FLOOR)
     assert np.all(np.abs(sim.sub_x - sub_ref) <= sim.sub_error_bound + CVODES_FLOOR)
     # The bound itself is below 1 % of the verification tolerances.
-    vs = prob.settings()["verification"]
+    vs = default_settings()["verification"]
     b = sim.max_error_bound()
     assert b["position"] <= 1e-2 * vs["pose_tolerance"] and b["angle"] <= 1e-2 * vs["angle_tolerance"]
     # Same check points and torques as the CVODES simulator.
