@@ -8,6 +8,7 @@ grid, and a problem *shape* (:meth:`Problem.shape` plus the transcription) is bu
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Mapping
 
@@ -126,8 +127,11 @@ class Problem:
         return np.concatenate([self.start_pose, self.start_velocity])
 
 
+@functools.lru_cache(maxsize=32)
 def x_min_coaxial(p: Params) -> float:
-    """Smallest ring x on the coaxial line inside the stroke and the cone (bisection) [m]."""
+    """Smallest ring x on the coaxial line inside the stroke and the cone (bisection) [m].
+
+    Cached per parameter set: the bisection (1-2 ms) ran twice per capture request."""
     a, b = p.base_points(), p.ring_points()
 
     def ok(x: float) -> bool:

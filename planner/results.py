@@ -23,7 +23,7 @@ import numpy as np
 
 from models import kinematics as kin
 
-__all__ = ["PLAN_STATUSES", "SolverStats", "Verification", "Plan"]
+__all__ = ["PLAN_STATUSES", "SolverStats", "Verification", "SolverState", "Plan"]
 
 PLAN_STATUSES = ("solved", "infeasible", "timeout", "solver_failed")
 
@@ -93,6 +93,28 @@ class Verification:
         return d
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class SolverState:
+    """The backend's last point of a solve, to warm-start a later solve of the same NLP.
+
+    shape : the NLP shape it belongs to (:class:`planner.transcription.Shape`, any hashable);
+    frac : (Ni,) the mesh's interval fractions; x : (nv,) the decision vector (scaled, the
+    NLP's own order); lam_x : (nv,) bound multipliers; lam_g : (ng,) constraint multipliers.
+    Multipliers transfer only to an NLP of the same shape and mesh.
+    """
+
+    shape: Any
+    frac: np.ndarray
+    x: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+
+    def fits(self, shape: Any, frac: np.ndarray) -> bool:
+        """Whether this state belongs to an NLP of ``shape`` on the mesh ``frac`` (Ni,)."""
+        f = np.asarray(frac)
+        return self.shape == shape and self.frac.shape == f.shape and bool(np.array_equal(self.frac, f))
+
+
 @functools.cache
 def _pose_rate() -> ca.Function:
     q, w = ca.SX.sym("q", 6), ca.SX.sym("w", 6)
@@ -108,7 +130,8 @@ class Plan:
     torques [N m]; horizons : (P,) phase horizons [s]; phase : (N,) phase index of each sample
     (None, all of them, when no iterate exists). objective : weights times (integral of
     tau^T tau, horizon); torque_integral [N^2 m^2 s]; verification : the re-simulation check
-    (None when not verified); solver : how it was solved.
+    (None when not verified); solver : how it was solved; solver_state : the backend's last
+    point and multipliers (None without a solve), which a warm start of the same shape reuses.
     """
 
     status: str
@@ -123,6 +146,7 @@ class Plan:
     objective: float | None = None
     torque_integral: float | None = None
     verification: Verification | None = None
+    solver_state: SolverState | None = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.status not in PLAN_STATUSES:

@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
-import os
 import subprocess
 from typing import Any, Mapping
 
@@ -38,6 +37,7 @@ from models import dynamics as dyn
 from models import kinematics as kin
 
 from .config import Settings, default_settings
+from .transcription import JIT_MODES, compiled, compiled_path, jit_mode
 
 __all__ = ["SimulationConfig", "Simulation", "RKSimulator", "simulator"]
 
@@ -59,7 +59,9 @@ class SimulationConfig:
     error_fraction : accepted error bound as a fraction of the verification tolerances.
     pose_tolerance [m], angle_tolerance [rad], limit_tolerance (relative), velocity_scale [m/s],
     angular_velocity_scale [rad/s]: what the error bound is measured against.
-    jit : compile the segment function with gcc (cached under ``nlp.cache_dir``); DOCKPLAN_JIT=0|1 overrides.
+    jit : compile the segment function with gcc (cached under ``nlp.cache_dir``): "off", "wait"
+    (compile now when not cached), "background" (interpreted until a background compilation
+    lands); true/false stand for "wait"/"off"; DOCKPLAN_JIT overrides the settings' value.
     """
 
     check_points: int
@@ -71,9 +73,13 @@ class SimulationConfig:
     limit_tolerance: float
     velocity_scale: float
     angular_velocity_scale: float
-    jit: bool
+    jit: bool | str
 
     def __post_init__(self):
+        if isinstance(self.jit, bool):
+            object.__setattr__(self, "jit", "wait" if self.jit else "off")
+        if self.jit not in JIT_MODES:
+            raise ValueError(f"jit must be true, false or one of {', '.join(JIT_MODES)}, got {self.jit!r}")
         if self.check_points < 1:
             raise ValueError(f"check_points must be at least 1, got {self.check_points}")
         if self.substeps < 2 or self.substeps % 2:
@@ -88,8 +94,7 @@ class SimulationConfig:
         """From the planner settings (default: planner/settings.toml), fields overridable by keyword."""
         s = default_settings() if s is None else s
         sim, v, sc = s["simulation"], s["verification"], s["scaling"]
-        env = os.environ.get("DOCKPLAN_JIT")  # the planner's switch, when set, applies here too
-        jit = bool(sim["jit"]) if env is None else env.strip() not in ("", "0", "false", "no")
+        jit = jit_mode(sim["jit"])  # the planner's switch DOCKPLAN_JIT, when set, applies here too
         fields = dict(check_points=int(v["check_points_per_interval"]), substeps=int(sim["substeps"]),
                       max_substeps=int(sim["max_substeps"]), error_fraction=float(sim["error_fraction"]),
                       pose_tolerance=float(v["pose_tolerance"]), angle_tolerance=float(v["angle_tolerance"]),
@@ -198,26 +203,33 @@ class RKSimulator:
         self.settings = settings if settings is not None else default_settings()
         self.config = config if config is not None else SimulationConfig.from_settings(self.settings)
         self._segments: dict[int, ca.Function] = {}
+        self._pending: dict[int, Any] = {}  # substeps -> the shared object being compiled (a Path)
         self._plans: dict[tuple[int, int, bool], ca.Function] = {}
 
     def segment(self, substeps: int) -> ca.Function:
-        """The (compiled when configured) segment function with ``substeps`` fine steps per check interval."""
-        if substeps not in self._segments:
+        """The (compiled when configured) segment function with ``substeps`` fine steps per check
+        interval; in "background" mode interpreted until its compiled code is in the cache."""
+        landed = substeps in self._pending and self._pending[substeps].exists()
+        if substeps not in self._segments or landed:
             f = _segment_function(self.params, self.config.check_points, substeps)
-            if self.config.jit:
-                from .transcription import compiled
-
+            out = None
+            if self.config.jit != "off":
                 try:
-                    f = compiled(f, self.settings)
+                    out = compiled(f, self.settings, wait=self.config.jit == "wait")
                 except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:  # no compiler: interpret
                     log.warning("re-simulation not compiled (%s); evaluating it interpreted", exc)
-            self._segments[substeps] = f
+            if out is None and self.config.jit == "background":
+                self._pending[substeps] = compiled_path(f, self.settings)
+            else:
+                self._pending.pop(substeps, None)
+            self._segments[substeps] = out if out is not None else f
+            self._plans = {k: v for k, v in self._plans.items() if k[1] != substeps}
         return self._segments[substeps]
 
     def _plan_function(self, n_seg: int, substeps: int, restart: bool) -> ca.Function:
         key = (n_seg, substeps, restart)
+        seg = self.segment(substeps)  # first: it drops the plans of a segment whose compiled code landed
         if key not in self._plans:
-            seg = self.segment(substeps)
             # Open loop: the end state of each segment starts the next; restart: each segment
             # starts from its own given state.
             self._plans[key] = seg.map(n_seg) if restart else seg.mapaccum(n_seg)

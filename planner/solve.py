@@ -28,10 +28,10 @@ from . import verify as ver
 from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
 from .problem import Problem, Transcription, capture_horizon, stop_time, x_min_coaxial
-from .results import Plan, SolverStats
+from .results import Plan, SolverState, SolverStats
 from .transcription import CollocationNLP, Shape
 
-__all__ = ["Plan", "Planner", "precheck"]
+__all__ = ["Plan", "Planner", "precheck", "warm_multipliers"]
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +76,9 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             return (f"separating: the ring moves away from the base at latching (v_x = {v[0]:+.4f} m/s); "
                     f"capture needs a closing contact (v_x <= 0)")
         if "interface" in cons and m_p > 0:
+            reason = _impulse_check(problem, vp, m_p, settings)
+            if reason is not None:
+                return reason
             room = problem.start_pose[0] - x_min_coaxial(p)
             e_axial = 0.5 * m_p * vp[0] ** 2
             e_avail = p.axial_max * (room + settings["precheck"]["axial_room_slack"])
@@ -84,6 +87,37 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
                         f"the stroke left ({room:.3f} m) needs more than axial_max = {p.axial_max:.0f} N "
                         f"(at most {e_avail:.1f} J)")
     return None
+
+
+def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, settings: Settings) -> str | None:
+    """The capture must bring the payload's momentum m_p vp [N s] to rest within the phase's
+    longest horizon T: only the interface force acts on the vehicle (and its weight), so
+    m_p |vp| <= T (|F|max + m_p |g|), with |F| at most hypot(axial_max, lateral_max) (times the
+    verification's limit tolerance). A necessary condition: the reason when it fails."""
+    p = problem.params
+    T = float(problem.phases[0].duration_max)
+    impulse = m_p * float(np.linalg.norm(vp))
+    cap = math.hypot(p.axial_max, p.lateral_max) * (1 + settings["verification"]["limit_tolerance"])
+    avail = T * (cap + m_p * float(np.linalg.norm(p.g)))
+    if impulse <= avail:
+        return None
+    return (f"interface axial load: stopping the payload's momentum {impulse:.0f} N s within the capture's "
+            f"{T:.3f} s needs an average interface force of {impulse / T:.0f} N, more than the interface "
+            f"carries (axial_max {p.axial_max:.0f} N with lateral_max {p.lateral_max:.0f} N: at most "
+            f"{math.hypot(p.axial_max, p.lateral_max):.0f} N)")
+
+
+def warm_multipliers(nlp: CollocationNLP, frac: np.ndarray, warm: Plan | None, settings: Settings
+                     ) -> dict[str, np.ndarray]:
+    """The bound and constraint multipliers of a previous solve for this NLP's backend
+    ({"lam_x": (nv,), "lam_g": (ng,)}), when ``warm`` holds the backend's state of the same
+    shape and mesh (and settings ``solver.warm_start_multipliers`` is on); else {} (a start
+    from the primal guess alone). With them a re-plan of the same or a neighbouring problem
+    takes 1-4 iterations where a cold one takes 10-12."""
+    st = warm.solver_state if warm is not None else None
+    if st is None or not settings["solver"].get("warm_start_multipliers", True) or not st.fits(nlp.shape, frac):
+        return {}
+    return {"lam_x": st.lam_x, "lam_g": st.lam_g}
 
 
 class Planner:
@@ -243,7 +277,8 @@ class Planner:
                 v0 = self.guess(nlp, problem, frac)
             if out_of_time():
                 return _timeout(last, done())
-            res, given = nlp.solve(problem, frac, v0, deadline=deadline)
+            res, given = nlp.solve(problem, frac, v0, deadline=deadline,
+                                   **warm_multipliers(nlp, frac, guess_plan, S))
             stats = dataclasses.replace(stats, status=res.status, iterations=stats.iterations + res.iterations,
                                         solve_time=stats.solve_time + res.solve_time, intervals=tuple(intervals))
             L = nlp.layout
@@ -251,7 +286,9 @@ class Planner:
             t = L.times(T, frac)
             J = nlp.torque_integral(res.x, given["p"])
             obj = problem.weight_torque * J + problem.weight_time * float(np.sum(T))
-            iterate = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=L.point_phase(), objective=obj, torque_integral=J)
+            iterate = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=L.point_phase(), objective=obj, torque_integral=J,
+                           solver_state=SolverState(shape=nlp.shape, frac=frac, x=res.x, lam_x=res.lam_x,
+                                                    lam_g=res.lam_g))
             if res.outcome is Outcome.TIMEOUT:
                 return _timeout(Plan(status="timeout", solver=stats, **iterate), done())
             if res.outcome is Outcome.INFEASIBLE:

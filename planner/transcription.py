@@ -42,7 +42,7 @@ from .limits import N_PATH, path_layout
 from .problem import Problem, Transcription
 
 __all__ = ["Shape", "CollocationNLP", "N_PATH", "path_layout", "point_function", "path_bounds", "compiled",
-           "jit_mode", "jit_enabled", "JIT_MODES"]
+           "compiled_path", "jit_mode", "jit_enabled", "JIT_MODES"]
 
 log = logging.getLogger(__name__)
 
@@ -389,18 +389,14 @@ def compiled(f: ca.Function, settings: Settings, *, wait: bool = True) -> ca.Fun
     several processes) serialize on a lock file: the first compiles, the others load its result.
     """
     import fcntl
-    import hashlib
     import os
     import shlex
     import subprocess
-    from pathlib import Path
 
     cfg = settings["nlp"]
-    cache = Path(os.path.expanduser(os.environ.get("DOCKPLAN_CACHE", cfg["cache_dir"])))
+    so = compiled_path(f, settings)
+    cache, name = so.parent, so.stem
     cache.mkdir(parents=True, exist_ok=True)
-    key = hashlib.sha256((f.serialize() + " ".join(cfg["jit_flags"])).encode()).hexdigest()[:20]
-    name = f"{f.name()}_{key}"
-    so = cache / f"{name}.so"
     if so.exists():
         return ca.external(f.name(), str(so))
     src = cache / f"{name}_{os.getpid()}.c"  # CasADi takes the file name for an identifier
@@ -430,6 +426,19 @@ def compiled(f: ca.Function, settings: Settings, *, wait: bool = True) -> ca.Fun
                 for leftover in (src, tmp):
                     leftover.unlink(missing_ok=True)
     return ca.external(f.name(), str(so))
+
+
+def compiled_path(f: ca.Function, settings: Settings):
+    """Where the shared object of ``f`` is cached (a pathlib.Path; it need not exist): under
+    ``nlp.cache_dir`` (DOCKPLAN_CACHE overrides), named by f's name and a hash of f and the flags."""
+    import hashlib
+    import os
+    from pathlib import Path
+
+    cfg = settings["nlp"]
+    cache = Path(os.path.expanduser(os.environ.get("DOCKPLAN_CACHE", cfg["cache_dir"])))
+    key = hashlib.sha256((f.serialize() + " ".join(cfg["jit_flags"])).encode()).hexdigest()[:20]
+    return cache / f"{f.name()}_{key}.so"
 
 
 def _generate(f: ca.Function, directory, filename: str) -> None:
