@@ -28,7 +28,7 @@ from .request import parse
 from .solve import Planner
 from .transcription import path_bounds, point_function
 
-__all__ = ["run", "cases", "plain_opti"]
+__all__ = ["run", "realtime", "cases", "plain_opti", "shifted_request", "req_dict_near"]
 
 DEG = math.pi / 180
 
@@ -150,34 +150,129 @@ def run(*, quick: bool = False) -> list[dict[str, Any]]:
                   "re-simulation (not included). plain Opti: rebuilt per solve, no scaling, start state as guess. "
                   "Medians measured in one run on a shared machine."),
     }]
-    # The compiled variant of the target configuration (capture, 40 intervals).
     if not quick or os.environ.get("DOCKPLAN_JIT"):
-        old = os.environ.get("DOCKPLAN_JIT")
-        os.environ["DOCKPLAN_JIT"] = "1"
-        try:
-            jp = Planner(planner.settings)
-            req = parse(dict(cs["capture"], grid={"method": "hermite-simpson", "intervals": 40}))
-            first = jp.solve(req.problem, req.transcription)
-            med, plan = _median_solve(jp, req.problem, req.transcription, max(reps, 5))
-            warm_t = []
-            for dv in np.linspace(-0.004, 0.004, 5):
-                near = parse(dict(req_dict_near(cs["capture"], dv), grid={"intervals": 40}))
-                wplan = jp.solve(near.problem, near.transcription, warm=plan)
-                warm_t.append(wplan.solver.solve_time)
-            tables.append({
-                "title": "planner: IDSS-corner capture, 12 t, 40 HS intervals, element derivatives compiled (DOCKPLAN_JIT=1)",
-                "columns": ["build incl. compile or cache load [s]", "solve median [ms]", "iterations",
-                            "warm-started neighbour solve median [ms]", "objective"],
-                "rows": [[round(first.solver.build_time, 2), round(med * 1e3, 1), plan.solver.iterations,
-                          round(statistics.median(warm_t) * 1e3, 1), round(plan.objective, 6)]],
-                "notes": "element blocks compiled with gcc once per machine, parameter set and method (any mesh), cached under ~/.cache/dockplan.",
-            })
-        finally:
-            if old is None:
-                os.environ.pop("DOCKPLAN_JIT", None)
-            else:
-                os.environ["DOCKPLAN_JIT"] = old
+        tables.extend(realtime(quick=quick))
     return tables
+
+
+def _median_call(f, n: int) -> tuple[float, Any]:
+    """Median wall time [s] of n calls of f() and its last result."""
+    times, out = [], None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = f()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def shifted_request(req: dict[str, Any], plan, at: float) -> dict[str, Any]:
+    """The request re-planned from the plan's state ``at`` [s] in, with the time left as its
+    (fixed) duration: what a flight computer asks ``at`` seconds into the plan."""
+    x = plan.sample(np.array([at]))["x"][0]
+    left = float(np.sum(plan.horizons)) - at
+    return dict(req, id=f"{req.get('id', 'request')}-replan", start={"pose": x[:6].tolist(), "velocity": x[6:].tolist()},
+                duration=left)
+
+
+def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
+    """The real-time figures with the element blocks compiled (DOCKPLAN_JIT=1): end-to-end
+    request to reply in a warm process (parse, precheck, guess, solve, verification, reply),
+    cold (the cheap guess) and warm-started from a plan (same shape: its multipliers too), a
+    re-plan from the state 0.25 s along a plan, the sequence, the infeasible verdicts and the
+    scaling with the mesh, side by side with plain Opti in the same run."""
+    from .api import plan_request
+    from .request import parse as parse_request
+
+    reps = 3 if quick else 9
+    old = os.environ.get("DOCKPLAN_JIT")
+    os.environ["DOCKPLAN_JIT"] = "1"
+    try:
+        jp = Planner(default_settings())
+        cs = cases()
+        rows: list[list[Any]] = []
+
+        def e2e(request: dict[str, Any], n: int = reps, warm=None):
+            """Median end-to-end [ms] of the request (parse to reply dict) and the plan of the last call."""
+            def once():
+                r = parse_request(request)
+                plan = jp.solve(r.problem, r.transcription, warm=warm)
+                reply_from_plan(r, plan, planner=jp)
+                return plan
+            once()  # builds the shape (and compiles or loads its blocks)
+            return _median_call(once, n)
+
+        from .api import reply_from_plan
+
+        def row(what, target_ms, med, plan, opti_ms=None, note=""):
+            ms = med * 1e3
+            met = None if target_ms is None else ("met" if ms < target_ms else "NOT met")
+            v = plan.verification
+            rows.append([what, round(ms, 1), plan.solver.iterations, plan.status,
+                         None if plan.objective is None else round(plan.objective, 6),
+                         None if v is None else bool(v.passed), target_ms, met,
+                         None if opti_ms is None else round(opti_ms, 1),
+                         None if opti_ms is None else round(opti_ms / ms, 1), note])
+
+        cap = dict(cs["capture"], grid={"method": "hermite-simpson", "intervals": 40})
+        med, cold = e2e(cap)
+        rq = parse_request(cap)
+        opti = [plain_opti(rq.problem, 40) for _ in range(1 if quick else 3)]
+        t_opti = statistics.median(o[0] for o in opti)
+        gap = None if opti[-1][1] is None or cold.objective is None else abs(opti[-1][1] - cold.objective) / abs(opti[-1][1])
+        row("capture HS40 cold (cheap guess)", 30.0, med, cold, t_opti * 1e3,
+            "" if gap is None else f"objective {gap * 100:.4f} % from plain Opti's exact-Hessian optimum")
+        med, same = e2e(cap, warm=cold)
+        row("capture HS40 same problem, warm (multipliers)", None, med, same)
+        near = parse_request(req_dict_near(cap, 0.004))
+        med_n, near_plan = _median_call(lambda: jp.solve(near.problem, near.transcription, warm=cold), reps)
+        row("capture HS40 neighbour (+4 mm/s), warm", None, med_n, near_plan, note="solve only (no parse/reply)")
+        rep = shifted_request(cap, cold, 0.25)
+        med, replan = e2e(rep, warm=cold)
+        row("replan 0.25 s in, time left, warm", 10.0, med, replan)
+        med, replan_cold = e2e(rep)
+        row("replan 0.25 s in, time left, cold", None, med, replan_cold)
+        seq = dict(cs["sequence"], grid={"method": "hermite-simpson", "intervals": 40})
+        med, sp = e2e(seq, n=max(3, reps // 3))
+        row("sequence 3 x 40 cold", 100.0, med, sp)
+        for n in (20, 40, 80):
+            med, pn = e2e(dict(cap, grid={"method": "hermite-simpson", "intervals": n}), n=max(3, reps // 3))
+            row(f"capture HS{n} cold (scaling)", None, med, pn, note=f"{med * 1e3 / n:.2f} ms per interval")
+        out = [{
+            "title": "planner: real time, end to end in a warm process (parse to reply), element blocks compiled",
+            "columns": ["case", f"median of {reps} [ms]", "iterations", "status", "objective", "verified",
+                        "target [ms]", "target", "plain Opti [ms]", "vs plain", "note"],
+            "rows": rows,
+            "notes": ("medians measured in one run on a shared machine (compare side by side, not across runs). "
+                      "warm: Planner.solve(warm=plan) with the plan's states and, for the same NLP shape, its "
+                      "multipliers. plain Opti: rebuilt per solve, forward dynamics, start state as guess."),
+        }]
+        # Infeasible verdicts: the outside cases of the feasibility suite (the reason each names).
+        inf_rows = []
+        for rid, body in _outside_cases():
+            t0 = time.perf_counter()
+            reply = plan_request(body)
+            dt = (time.perf_counter() - t0) * 1e3
+            inf_rows.append([rid, round(dt, 1), reply["status"], (reply.get("reason") or "")[:60],
+                             100.0, "met" if dt < 100.0 else "NOT met"])
+        out.append({"title": "planner: infeasible verdicts (first 60 characters of the reason)",
+                    "columns": ["case", "end to end [ms]", "status", "reason", "target [ms]", "target"],
+                    "rows": inf_rows, "notes": "the shared process planner (plan_request); its NLPs built by then."})
+        return out
+    finally:
+        if old is None:
+            os.environ.pop("DOCKPLAN_JIT", None)
+        else:
+            os.environ["DOCKPLAN_JIT"] = old
+
+
+def _outside_cases() -> list[tuple[str, dict[str, Any]]]:
+    """Requests outside the envelope (the feasibility suite's): too fast, too heavy, separating, too short."""
+    from .contact import contact_request
+
+    return [(c["id"], c) for c in (contact_request(0.30, payload_mass=12000.0, id="too-fast"),
+                                   contact_request(0.10, payload_mass=500000.0, id="too-heavy"),
+                                   contact_request(-0.05, payload_mass=12000.0, id="separating"),
+                                   contact_request(0.10, payload_mass=12000.0, id="too-short", duration=0.3))]
 
 
 def req_dict_near(req: dict[str, Any], dv: float) -> dict[str, Any]:
