@@ -43,7 +43,7 @@ from typing import Any, Callable
 from .handler import DEFAULT_PLAN, Body, Job, error_body, resolve_plan, timed_solve
 from .settings import settings
 
-__all__ = ["WorkerPool", "Outcome", "PoolError"]
+__all__ = ["WorkerPool", "Outcome", "PoolError", "warm_up", "WARM_UP_KINDS"]
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +68,38 @@ class Outcome:
     pid: int | None
 
 
-def _worker_main(conn, plan_spec) -> None:
+WARM_UP_KINDS = ("capture", "sequence")  # the default shapes a planner worker builds before it is ready
+
+
+def warm_up(plan: Callable[..., dict]) -> dict[str, Any]:
+    """Make a worker of the planner's own plan function ready to serve at full speed.
+
+    Builds the NLPs of the default shapes (a capture and the sequence of the embedded default
+    case, the default grid) with the element blocks compiled, loading them from the cache
+    (``~/.cache/dockplan``) or compiling them now (a minute of gcc once per machine, before the
+    service declares its liveliness token), and solves each once (the first solve of an NLP
+    pays for its solver's set-up). Afterwards, unless DOCKPLAN_JIT says otherwise, NLPs of
+    other parameter sets use compiled blocks when cached and are otherwise evaluated
+    interpreted while their blocks compile in the background: no request waits on gcc.
+
+    Returns {"kinds", "statuses", "seconds" [s]} (what the worker reports with ``ready``).
+    """
+    from planner.contact import default_request
+
+    t0 = time.perf_counter()
+    user_jit = os.environ.get("DOCKPLAN_JIT")
+    if user_jit is None:
+        os.environ["DOCKPLAN_JIT"] = "1"  # compile (or load) the default shapes' blocks now
+    try:
+        statuses = [plan(dict(default_request(), kind=kind, id=f"warm-up-{kind}")).get("status")
+                    for kind in WARM_UP_KINDS]
+    finally:
+        if user_jit is None:
+            os.environ["DOCKPLAN_JIT"] = "background"
+    return {"kinds": list(WARM_UP_KINDS), "statuses": statuses, "seconds": time.perf_counter() - t0}
+
+
+def _worker_main(conn, plan_spec, warm: bool = False) -> None:
     """A worker process: solve jobs from ``conn`` until it closes or sends None."""
     # Ctrl-C is the pool owner's to handle. The worker was started with SIGINT blocked (see
     # _blocked_sigint), so a Ctrl-C during the interpreter's start stayed pending: ignore it
@@ -85,10 +116,14 @@ def _worker_main(conn, plan_spec) -> None:
         # CasADi: seconds on a loaded machine) is imported now, before the worker reports
         # ready, so that no request's budget or hard limit pays for it.
         importlib.import_module("planner.errors")
+        info = None
+        if warm and plan_spec == DEFAULT_PLAN:
+            conn.send(("warming", os.getpid()))  # the pool waits for it beyond start_timeout
+            info = warm_up(plan)
     except Exception as exc:  # noqa: BLE001 - reported to the pool, which fails to start
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
         return
-    conn.send(("ready", os.getpid()))
+    conn.send(("ready", os.getpid(), info))
     while True:
         try:
             job = conn.recv()
@@ -112,24 +147,29 @@ class _blocked_sigint:
 
 
 class _Worker:
-    def __init__(self, ctx, plan_spec):
+    def __init__(self, ctx, plan_spec, warm: bool = False):
         self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=_worker_main, args=(child, plan_spec), daemon=True,
+        self.proc = ctx.Process(target=_worker_main, args=(child, plan_spec, warm), daemon=True,
                                 name="dockplan-worker")
         with _blocked_sigint():
             self.proc.start()
         child.close()
         self.pid: int | None = None
+        self.warm_up: dict[str, Any] | None = None
 
-    def wait_ready(self, timeout: float) -> None:
+    def wait_ready(self, timeout: float | None) -> None:
         ready = mp_wait([self.conn, self.proc.sentinel], timeout=timeout)
         if self.conn in ready:
             try:
                 msg = self.conn.recv()
             except (EOFError, OSError):
                 msg = ("failed", f"worker exited with code {self.proc.exitcode} while starting")
+            if msg[0] == "warming":
+                # Imported: the warm-up (NLP builds, a compilation on an empty cache) is bounded
+                # by its own work, not by start_timeout; a worker that dies is still seen.
+                return self.wait_ready(None)
             if msg[0] == "ready":
-                self.pid = msg[1]
+                self.pid, self.warm_up = msg[1], msg[2]
                 return
             self.kill()
             raise PoolError(f"worker failed to start: {msg[1]}")
@@ -183,10 +223,14 @@ class WorkerPool:
         out of the children.
     kill_grace : float, optional
         Seconds past a request's budget before its worker is killed (default settings).
+    warm_up : bool
+        Each worker of the planner's own plan function runs :func:`warm_up` before it reports
+        ready (the service: its token comes only after; a batch need not).
     """
 
     def __init__(self, size: int | None = None, *, plan: str | Callable[..., dict] = DEFAULT_PLAN,
-                 queue: int | None = None, start_method: str = "spawn", kill_grace: float | None = None):
+                 queue: int | None = None, start_method: str = "spawn", kill_grace: float | None = None,
+                 warm_up: bool = False):
         cfg = settings()["pool"]
         self.size = int(size) if size is not None else (os.cpu_count() or 1)
         self.queue = int(queue) if queue is not None else int(cfg["queue"])
@@ -195,6 +239,7 @@ class WorkerPool:
         if self.queue < 0:
             raise ValueError(f"queue must be at least 0, got {self.queue}")
         self._plan = plan
+        self._warm = bool(warm_up)
         self._ctx = multiprocessing.get_context(start_method)
         self._kill_grace = float(cfg["kill_grace"] if kill_grace is None else kill_grace)
         self._start_timeout = float(cfg["start_timeout"])
@@ -213,7 +258,7 @@ class WorkerPool:
     # ---------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
         """Spawn the workers and wait until each has imported the plan function."""
-        spawned = [_Worker(self._ctx, self._plan) for _ in range(self.size)]
+        spawned = [_Worker(self._ctx, self._plan, self._warm) for _ in range(self.size)]
         try:
             for w in spawned:
                 w.wait_ready(self._start_timeout)
@@ -266,6 +311,10 @@ class WorkerPool:
     def in_flight(self) -> int:
         with self._lock:
             return self._in_flight
+
+    def warm_ups(self) -> list[dict[str, Any] | None]:
+        """What each current worker's :func:`warm_up` reported (None: none was run)."""
+        return [w.warm_up if w is not None else None for w in self._workers]
 
     def pids(self) -> list[int | None]:
         """Process ids of the current workers (None while one is being replaced)."""
@@ -327,7 +376,7 @@ class WorkerPool:
         if self._stopping:
             return None
         try:
-            w = _Worker(self._ctx, self._plan)
+            w = _Worker(self._ctx, self._plan, self._warm)
             w.wait_ready(self._start_timeout)
         except PoolError:
             log.exception("could not replace worker %d", slot)

@@ -178,11 +178,15 @@ class Service:
     inbox_max : int, optional
         Queries that may wait for validation; one more is answered ``busy`` by Zenoh's callback
         itself (default settings ``zenoh.inbox_max``; 0 answers every query ``busy``).
+    warm_up : bool
+        With the planner's own plan function, every worker builds and solves the default
+        shapes, with compiled element blocks, before the instance declares its liveliness
+        token (:func:`service.pool.warm_up`): the first plan is served as fast as the next.
     """
 
     def __init__(self, config: zenoh.Config, *, prefix: str | None = None, workers: int | None = None,
                  queue: int | None = None, plan: str | Callable[..., dict] = DEFAULT_PLAN,
-                 kill_grace: float | None = None, inbox_max: int | None = None):
+                 kill_grace: float | None = None, inbox_max: int | None = None, warm_up: bool = True):
         zs = settings()["zenoh"]
         self.prefix = (prefix or zs["prefix"]).strip("/")
         if not self.prefix or any(c in self.prefix for c in "*$?#"):
@@ -191,7 +195,9 @@ class Service:
         if self.inbox_max < 0:
             raise ValueError(f"inbox_max must be >= 0, got {inbox_max!r}")
         self._config = config
-        self.pool = WorkerPool(workers, plan=plan, queue=queue, kill_grace=kill_grace)
+        # Workers of the planner warm up (default shapes built and solved once, compiled
+        # blocks loaded or compiled) before the pool starts: the token is declared after that.
+        self.pool = WorkerPool(workers, plan=plan, queue=queue, kill_grace=kill_grace, warm_up=warm_up)
         self._handover_timeout = float(zs["handover_timeout"])
         self._linger = float(zs["handover_linger"])
         self._discovery_timeout = float(zs["discovery_timeout"])
