@@ -2,7 +2,11 @@
 
 ``run(quick=False)`` starts planner instances in this process (peers listening on a free
 loopback port, multicast scouting off), a Zenoh client session connected to them, and
-returns two tables ({title, columns, rows, notes}, as every section of ``cli.py bench``):
+returns its tables ({title, columns, rows, notes}, as every section of ``cli.py bench``):
+
+* **start-up** (full run only; :func:`startup`): a fresh instance's time to ready (its workers
+  warmed up before its token) and its first plan's round trip against the steady one (target:
+  at most 2x).
 
 * **overhead**: round-trip time of ``GET dockplan/plan`` from the client, and the same minus
   the time the plan function took in the worker (reported by the service in the reply's
@@ -30,7 +34,7 @@ from . import client, protocol
 from .serve import Service, make_config
 from .testing import free_port
 
-__all__ = ["run"]
+__all__ = ["run", "startup"]
 
 # A small real problem for the overhead: a retract on 10 intervals (milliseconds of Ipopt).
 SMALL = {"kind": "retract", "start": {"pose": [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]}, "grid": {"intervals": 10}}
@@ -168,6 +172,30 @@ def _throughput(quick: bool) -> dict[str, Any]:
                      "bounded by 2 and by whatever else runs on the machine (the service's own process, Zenoh)."}
 
 
+def startup(quick: bool = False) -> dict[str, Any]:
+    """A fresh instance (1 worker, warm-up on): time to ready, its first capture of the default
+    shape against the steady round trip of the same request."""
+    from planner.contact import default_request
+
+    n = 3 if quick else 9
+    payload = json.dumps(dict(default_request(), kind="capture", id="startup")).encode()
+    t0 = time.perf_counter()
+    with _instance(1) as s:
+        ready = time.perf_counter() - t0
+        first, _, att = _one(s, payload)
+        steady = [_one(s, payload)[0] for _ in range(n)]
+    med = float(np.median(steady))
+    ratio = first / med
+    return {"title": "service: start-up of a fresh instance and its first plan (default capture, 40 intervals)",
+            "columns": ["ready after [s]", "first plan RTT [ms]", f"steady RTT median of {n} [ms]", "first / steady",
+                        "target", "first plan_time [ms]"],
+            "rows": [[round(ready, 2), round(first * 1e3, 1), round(med * 1e3, 1), round(ratio, 2),
+                      "met (<= 2)" if ratio <= 2 else "NOT met (<= 2)", round(float(att["plan_time"]) * 1e3, 1)]],
+            "notes": "ready: process start to the liveliness token reaching the client, the worker's warm-up included "
+                     "(default shapes built with compiled blocks from ~/.cache/dockplan, or compiled on an empty "
+                     "cache, and solved once)."}
+
+
 def run(*, quick: bool = False) -> list[dict[str, Any]]:
-    """The service's bench tables (overhead, throughput)."""
-    return [_overhead(quick), _throughput(quick)]
+    """The service's bench tables: overhead and throughput, and (not in a quick run) start-up."""
+    return [_overhead(quick), _throughput(quick)] + ([] if quick else [startup(quick)])
