@@ -86,6 +86,14 @@ class IpoptBackend:
     # it means the constraints could not be satisfied from the last iterate).
     INFEASIBLE = frozenset(("Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility"))
     TIMEOUT = frozenset(("User_Requested_Stop",))  # the deadline callback stopped it
+    # The fast path's options (settings [ipopt]): MUMPS without its own scaling and permutation,
+    # AMD ordering, a start kept 1e-6 inside the bounds. Where a solve with them fails (or a
+    # warm-started one ends infeasible), the same problem is solved again with Ipopt's own
+    # defaults for these from the same start without multipliers: that answer is the verdict.
+    FAST_OPTIONS = frozenset(("mumps_permuting_scaling", "mumps_scaling", "mumps_pivot_order",
+                              "warm_start_init_point", "warm_start_bound_push", "warm_start_bound_frac",
+                              "warm_start_slack_bound_push", "warm_start_slack_bound_frac",
+                              "warm_start_mult_bound_push"))
 
     def build(self, nlp: Mapping[str, ca.MX], derivatives: Mapping[str, ca.Function],
               options: Mapping[str, Any]) -> Callable[..., BackendResult]:
@@ -94,26 +102,23 @@ class IpoptBackend:
         if "print_level" in opts_ipopt:
             opts_ipopt["print_level"] = int(opts_ipopt["print_level"])
         cb = _Deadline()
+        opts = {"print_time": False, "hess_lag": derivatives["hess_lag"],
+                "jac_g": derivatives["jac_g"], "grad_f": derivatives["grad_f"],
+                "calc_lam_p": False, "no_nlp_grad": True,
+                "iteration_callback": cb, "iteration_callback_ignore_errors": False}
         # The derivatives are the NLP's own (possibly compiled) blocks: CasADi is told not to
         # build its own gradient of the Lagrangian (no_nlp_grad; it would differentiate through
         # compiled code, which it cannot) and not to compute the parameters' multipliers
         # (calc_lam_p), which nothing reads: a one-iteration re-solve 24.5 -> 13.4 ms CPU.
-        opts = {"ipopt": opts_ipopt, "print_time": False, "hess_lag": derivatives["hess_lag"],
-                "jac_g": derivatives["jac_g"], "grad_f": derivatives["grad_f"],
-                "calc_lam_p": False, "no_nlp_grad": True,
-                "iteration_callback": cb, "iteration_callback_ignore_errors": False}
-        solver = ca.nlpsol("collocation", "ipopt", dict(nlp), opts)
+        solver = ca.nlpsol("collocation", "ipopt", dict(nlp), dict(opts, ipopt=opts_ipopt))
+        plain_ipopt = {k: v for k, v in opts_ipopt.items() if k not in self.FAST_OPTIONS}
+        fallback: list[Any] = []  # the solver with Ipopt's own options, built on first need
 
-        def solve(*, x0, p, lbx, ubx, lbg, ubg, lam_x0=None, lam_g0=None, deadline: float = math.inf
-                  ) -> BackendResult:
-            cb.deadline = deadline
-            args = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-            if lam_x0 is not None and lam_g0 is not None:
-                args.update(lam_x0=lam_x0, lam_g0=lam_g0)
+        def run(sv, args) -> tuple[Outcome, str, dict[str, Any], dict[str, Any], float]:
             t0 = time.perf_counter()
-            sol = solver(**args)
+            sol = sv(**args)
             dt = time.perf_counter() - t0
-            st = solver.stats()
+            st = sv.stats()
             status = str(st.get("return_status", "unknown"))
             if st.get("success", False):
                 outcome = Outcome.SOLVED
@@ -123,9 +128,25 @@ class IpoptBackend:
                 outcome = Outcome.INFEASIBLE
             else:
                 outcome = Outcome.FAILED
+            return outcome, status, sol, st, dt
+
+        def solve(*, x0, p, lbx, ubx, lbg, ubg, lam_x0=None, lam_g0=None, deadline: float = math.inf
+                  ) -> BackendResult:
+            cb.deadline = deadline
+            args = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            warm = lam_x0 is not None and lam_g0 is not None
+            outcome, status, sol, st, dt = run(solver, dict(args, lam_x0=lam_x0, lam_g0=lam_g0) if warm else args)
+            iters = int(st.get("iter_count", 0))
+            retry = outcome is Outcome.FAILED or (outcome is Outcome.INFEASIBLE and warm)
+            if retry and plain_ipopt != opts_ipopt and time.monotonic() < deadline:
+                if not fallback:
+                    fallback.append(ca.nlpsol("collocation_plain", "ipopt", dict(nlp), dict(opts, ipopt=plain_ipopt)))
+                outcome, status, sol, st, dt2 = run(fallback[0], args)
+                iters += int(st.get("iter_count", 0))
+                dt += dt2
             return BackendResult(outcome, status, np.array(sol["x"]).ravel(), np.array(sol["g"]).ravel(),
                                  float(sol["f"]), np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel(),
-                                 int(st.get("iter_count", 0)), dt)
+                                 iters, dt)
 
         solve.solver = solver  # type: ignore[attr-defined]
         return solve

@@ -181,3 +181,24 @@ def test_background_compilation_lands_in_the_cache(tmp_path, monkeypatch):
     v = np.array([0.3, -1.2, 2.0])
     assert np.allclose(np.array(g(v)).ravel(), np.array(f(v)).ravel(), rtol=0, atol=1e-14)
     assert not [p for p in tmp_path.iterdir() if p.suffix == ".c"]  # sources cleaned up
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_a_failed_fast_solve_is_redone_with_ipopts_own_options(fast):
+    """Stopped at max_iter the fast path fails; the backend then solves again from the same start
+    with Ipopt's own options (the fallback), whose iterations are counted too. Without fast
+    options there is nothing to fall back to."""
+    from planner.backends import IpoptBackend, Outcome, backend
+    from test_transcription import _tiny_nlp
+
+    nlp, der = _tiny_nlp()
+    opts = dict(default_settings()["ipopt"], max_iter=1)
+    if not fast:
+        opts = {k: v for k, v in opts.items() if k not in IpoptBackend.FAST_OPTIONS}
+    solve = backend("ipopt").build(nlp, der, opts)
+    res = solve(x0=[0.0, 0.0], p=[0.5], lbx=[-10, -10], ubx=[10, 10], lbg=[1.0], ubg=[math.inf])
+    assert res.outcome is Outcome.FAILED and res.iterations == (2 if fast else 1)
+    # Solvable: the fast path's answer stands, no second solve.
+    solve = backend("ipopt").build(nlp, der, dict(default_settings()["ipopt"]))
+    res = solve(x0=[0.0, 0.0], p=[0.5], lbx=[-10, -10], ubx=[10, 10], lbg=[1.0], ubg=[math.inf])
+    assert res.outcome is Outcome.SOLVED and np.allclose(res.x, [2.0, 0.5], atol=1e-6)
