@@ -400,7 +400,7 @@ def compiled(f: ca.Function, settings: Settings, *, wait: bool = True) -> ca.Fun
     if so.exists():
         return ca.external(f.name(), str(so))
     src = cache / f"{name}_{os.getpid()}.c"  # CasADi takes the file name for an identifier
-    tmp = cache / f"{name}.{os.getpid()}.so"
+    tmp = cache / f"{name}.{os.getpid()}.so.part"  # renamed once complete: a *.so is always whole
     gcc = ["gcc", *cfg["jit_flags"], "-fPIC", "-shared", str(src), "-o", str(tmp)]
     if not wait:
         if name in _BUILDING:

@@ -136,3 +136,23 @@ def test_bad_inputs_and_settings_are_named():
         SimulationConfig.from_settings(substeps=3)
     with pytest.raises(TypeError, match="unknown simulation settings"):
         SimulationConfig.from_settings(steps=4)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("flock") is None, reason="no gcc or flock")
+def test_background_mode_is_interpreted_until_the_compiled_code_lands(tmp_path, monkeypatch):
+    import time
+
+    monkeypatch.setenv("DOCKPLAN_CACHE", str(tmp_path))
+    monkeypatch.delenv("DOCKPLAN_JIT", raising=False)
+    p, x0, pl, t, tau = _motion()
+    rk = RKSimulator(p, SimulationConfig.from_settings(jit="background"))
+    n = rk.config.substeps
+    a = rk.run(t, tau, x0, pl)
+    assert rk.segment(n).class_name() != "External"  # interpreted meanwhile
+    end = time.monotonic() + 300.0  # bound of the wait for gcc (a loaded machine), not a timing
+    while not list(tmp_path.glob("*.so")):
+        assert time.monotonic() < end, "the background compilation never landed"
+        time.sleep(0.1)
+    b = rk.run(t, tau, x0, pl)
+    assert rk.segment(n).class_name() == "External"  # swapped in once it landed
+    assert np.allclose(a.x, b.x, rtol=0, atol=1e-12) and np.allclose(a.error_bound, b.error_bound, rtol=0, atol=1e-12)
