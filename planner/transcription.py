@@ -263,6 +263,7 @@ class CollocationNLP:
         fns = (E, JE, HE, E0, JE0, HE0, GE)
         mode = jit_mode(self.settings["nlp"]["jit"])
         self.compiled_blocks = 0
+        self._compiling: list = []  # shared objects of the blocks still interpreted ("background")
         if mode != "off":
             # Every block compiled, the constraints and objective (E, E0) as well: the backend
             # takes the NLP's derivatives from the blocks only (no_nlp_grad), never by
@@ -270,8 +271,15 @@ class CollocationNLP:
             # evaluated interpreted (and compiled for the next build).
             out = [compiled(f, self.settings, wait=mode == "wait") for f in fns]
             self.compiled_blocks = sum(o is not None for o in out)
+            if mode == "background":
+                self._compiling = [compiled_path(f, self.settings) for o, f in zip(out, fns) if o is None]
             fns = tuple(o if o is not None else f for o, f in zip(out, fns))
         return fns
+
+    def compiled_since(self) -> bool:
+        """Whether blocks this NLP evaluates interpreted ("background" mode) are all compiled
+        by now: a rebuild of the shape (about 0.5 s) would then run on compiled code."""
+        return bool(self._compiling) and all(so.exists() for so in self._compiling)
 
     def torque_integral(self, v, pvec) -> float:
         """Integral of tau^T tau of the decision vector [N^2 m^2 s]."""
