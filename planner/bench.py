@@ -6,6 +6,12 @@ every solve, Hermite-Simpson in compressed form with the forward dynamics (a lin
 inside the dynamics), no scaling, no reuse, the start state as the initial guess. It solves
 the same discretized problem (same objective, same tightened limits), so its objective must
 agree with ours; the ratio of the medians is the speed-up of the design.
+
+:func:`realtime` (full runs, or quick ones under DOCKPLAN_JIT) gives the real-time figures
+with compiled element blocks, each beside its target: a capture end to end in a warm process
+(cold, warm-started from its plan, from a neighbour), a re-plan from the state 0.25 s along a
+plan (:func:`shifted_request`), the sequence, the scaling with the mesh and the infeasible
+verdicts of the feasibility suite's outside cases.
 """
 from __future__ import annotations
 
