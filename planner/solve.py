@@ -28,11 +28,11 @@ from . import verify as ver
 from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
 from .problem import Problem, Transcription, capture_horizon, stop_time, x_max_coaxial, x_min_coaxial
-from .results import Plan, SolverStats
+from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
 from .transcription import CollocationNLP, Shape
 
-__all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh"]
+__all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh", "warm_multipliers"]
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +102,9 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
         c_p = payload[1:4]
         vp = v[0:3] + np.cross(v[3:6], R @ c_p)
         if "interface" in cons and m_p > 0:
+            reason = _impulse_check(problem, vp, m_p, settings)
+            if reason is not None:
+                return reason
             # A sensed state in mid-capture may move either way along the axis (a closing contact
             # at latching has v_x < 0; a rebound, v_x > 0): the stroke left is towards the
             # retracted end or towards full extension accordingly.
@@ -115,6 +118,37 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
                         f"the stroke left{toward} ({room:.3f} m) needs more than axial_max = {p.axial_max:.0f} N "
                         f"(at most {e_avail:.1f} J)")
     return None
+
+
+def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, settings: Settings) -> str | None:
+    """The capture must bring the payload's momentum m_p vp [N s] to rest within the phase's
+    longest horizon T: only the interface force acts on the vehicle (and its weight), so
+    m_p |vp| <= T (|F|max + m_p |g|), with |F| at most hypot(axial_max, lateral_max) (times the
+    verification's limit tolerance). A necessary condition: the reason when it fails."""
+    p = problem.params
+    T = float(problem.phases[0].duration_max)
+    impulse = m_p * float(np.linalg.norm(vp))
+    cap = math.hypot(p.axial_max, p.lateral_max) * (1 + settings["verification"]["limit_tolerance"])
+    avail = T * (cap + m_p * float(np.linalg.norm(p.g)))
+    if impulse <= avail:
+        return None
+    return (f"interface axial load: stopping the payload's momentum {impulse:.0f} N s within the capture's "
+            f"{T:.3f} s needs an average interface force of {impulse / T:.0f} N, more than the interface "
+            f"carries (axial_max {p.axial_max:.0f} N with lateral_max {p.lateral_max:.0f} N: at most "
+            f"{math.hypot(p.axial_max, p.lateral_max):.0f} N)")
+
+
+def warm_multipliers(nlp: CollocationNLP, frac: np.ndarray, warm: Plan | None, settings: Settings
+                     ) -> dict[str, np.ndarray]:
+    """The bound and constraint multipliers of a previous solve for this NLP's backend
+    ({"lam_x": (nv,), "lam_g": (ng,)}), when ``warm`` holds the backend's state of the same
+    shape and mesh (and settings ``solver.warm_start_multipliers`` is on); else {} (a start
+    from the primal guess alone). With them a re-plan of the same or a neighbouring problem
+    takes 1-4 iterations where a cold one takes 10-12."""
+    st = warm.solver_state if warm is not None else None
+    if st is None or not settings["solver"].get("warm_start_multipliers", True) or not st.fits(nlp.shape, frac):
+        return {}
+    return {"lam_x": st.lam_x, "lam_g": st.lam_g}
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -321,8 +355,9 @@ class Planner:
                 v0 = self.guess(nlp, problem, frac)
             if out_of_time():
                 return _timeout(last, done())
-            held = _held_torques(nlp, problem, frac, resume)
-            res, given = _solve_nlp(nlp, problem, frac, v0, deadline, held)
+            res, given = nlp.solve(problem, frac, v0, deadline=deadline,
+                                   fixed_knots=_held_torques(nlp, problem, frac, resume),
+                                   **warm_multipliers(nlp, frac, guess_plan, S))
             stats = dataclasses.replace(stats, status=res.status, iterations=stats.iterations + res.iterations,
                                         solve_time=stats.solve_time + res.solve_time, intervals=tuple(intervals))
             L = nlp.layout
@@ -330,7 +365,9 @@ class Planner:
             t = L.times(T, frac)
             J = nlp.torque_integral(res.x, given["p"])
             obj = problem.weight_torque * J + problem.weight_time * float(np.sum(T))
-            iterate = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=L.point_phase(), objective=obj, torque_integral=J)
+            iterate = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=L.point_phase(), objective=obj, torque_integral=J,
+                           solver_state=SolverState(shape=nlp.shape, frac=frac, x=res.x, lam_x=res.lam_x,
+                                                    lam_g=res.lam_g))
             if res.outcome is Outcome.TIMEOUT:
                 return _timeout(Plan(status="timeout", solver=stats, **iterate), done())
             if res.outcome is Outcome.INFEASIBLE:
@@ -465,23 +502,6 @@ def _held_torques(nlp: CollocationNLP, problem: Problem, frac: np.ndarray, resum
     tk = np.concatenate([[0.0], np.cumsum(frac[:n0])]) * problem.phases[0].duration_max
     idx = np.flatnonzero(tk <= resume.hold * (1.0 + 1e-9))
     return idx, resume.stored.torque(resume.at + tk[idx])
-
-
-def _solve_nlp(nlp: CollocationNLP, problem: Problem, frac: np.ndarray, v0: np.ndarray, deadline: float,
-               held: tuple[np.ndarray, np.ndarray] | None) -> tuple[BackendResult, dict[str, np.ndarray]]:
-    """:meth:`CollocationNLP.solve`, with the knot torques ``held`` fixed (bounds lb = ub)."""
-    if held is None:
-        return nlp.solve(problem, frac, v0, deadline=deadline)
-    idx, U = held
-    L = nlp.layout
-    lbx, ubx, lbg, ubg = nlp.bounds(problem)
-    cols = L.u_index[idx]
-    lbx[cols] = ubx[cols] = U / L.scales.u
-    pvec = nlp.parameters(problem, frac)
-    x0 = np.clip(v0, lbx, ubx)
-    x0[L.interval_T_index] = x0[L.T_index][L.phase_of_interval]  # the linked copies agree
-    res = nlp._solve(x0=x0, p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, deadline=deadline)
-    return res, {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": pvec}
 
 
 def _backend_label(name: str) -> str:

@@ -160,8 +160,10 @@ def test_a_worker_killed_mid_solve_fails_its_request_and_the_next_is_served(live
     from planner import default_request
 
     zid = live["info"]["instance"]["zid"]
-    req = default_request()  # the 40-interval sequence: seconds of solving
-    req.update(id="victim", timeout=60.0)
+    # A shape no worker has built (the warm-up builds the default ones): a 200-interval sequence
+    # takes seconds to build and solve, so the kill lands mid-solve.
+    req = default_request()
+    req.update(id="victim", timeout=60.0, grid={"intervals": 200})
     box: dict = {}
 
     def send():
