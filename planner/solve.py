@@ -102,9 +102,6 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
         c_p = payload[1:4]
         vp = v[0:3] + np.cross(v[3:6], R @ c_p)
         if "interface" in cons and m_p > 0:
-            reason = _impulse_check(problem, vp, m_p, settings)
-            if reason is not None:
-                return reason
             # A sensed state in mid-capture may move either way along the axis (a closing contact
             # at latching has v_x < 0; a rebound, v_x > 0): the stroke left is towards the
             # retracted end or towards full extension accordingly.
@@ -117,6 +114,8 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
                 return (f"interface axial load: stopping the payload's axial kinetic energy {e_axial:.1f} J within "
                         f"the stroke left{toward} ({room:.3f} m) needs more than axial_max = {p.axial_max:.0f} N "
                         f"(at most {e_avail:.1f} J)")
+            # Then the time: the momentum within the horizon (a too-short capture).
+            return _impulse_check(problem, vp, m_p, settings)
     return None
 
 
