@@ -23,7 +23,7 @@ log = logging.getLogger(__name__)
 
 # Figure geometry: 6 panels in 3 rows of 2 at 150 dpi gives 1800 x 1650 px, legible on a
 # README page and in a report.
-_REPLY_SIZE_IN = (12.0, 11.0)
+_REPLY_SIZE_IN = (12.0, 14.5)
 _ENVELOPE_SIZE_IN = (12.0, 9.0)
 _DPI = 150
 _LIMIT_STYLE = {"color": "0.25", "linestyle": "--", "linewidth": 1.0}
@@ -88,7 +88,8 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     Panels: ring centre [mm] against time; ring angles psi, theta, phi [deg]; leg lengths [m]
     with the stops L_min, L_max; input-link speeds [rad/s] with +-alpha_dot_max; torques [N m]
     with +-tau_max; interface loads as a percentage of their limits (axial, lateral, bending,
-    torsion; the limits in the legend). Phase boundaries are dotted vertical lines. Limits come
+    torsion; the limits in the legend); each leg's Hooke joint angle [deg] with the cone; the
+    singularity measure with its keep-out. Phase boundaries are dotted vertical lines. Limits come
     from the reply's ``limits``; a missing array leaves its panel empty with a note.
 
     Parameters
@@ -114,7 +115,7 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     t = np.asarray(t, dtype=float)
     limits = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
     fig = Figure(figsize=_REPLY_SIZE_IN, layout="constrained")
-    axes = fig.subplots(3, 2, sharex=True)
+    axes = fig.subplots(4, 2, sharex=True)
     legs = [f"leg {i}" for i in range(1, 7)]
 
     def missing(ax, what):
@@ -193,10 +194,12 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     ax.set_ylabel("|interface load| [% of limit]")
     ax.set_title("interface loads on the target (R axes)")
 
+    _joint_panels(axes[3, 0], axes[3, 1], reply, t, pose, limits, legs, missing)
+
     for k, ax in enumerate(axes.flat):
         _phases(ax, reply, label=k == 0)
         ax.grid(True, alpha=0.3)
-    for ax in axes[2]:
+    for ax in axes[3]:
         ax.set_xlabel("t [s]")
     if title is None:
         bits = [str(reply.get("kind", "plan")), str(reply.get("status", ""))]
@@ -207,6 +210,42 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
         title = "dockplan: " + ", ".join(b for b in bits if b)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def _joint_panels(ax_cone, ax_det, reply: Mapping[str, Any], t: np.ndarray, pose: np.ndarray | None,
+                  limits: Mapping[str, Any], legs: list[str], missing) -> None:
+    """The limits no reply array carries, from the pose by the model the reply was planned
+    with (its ``model_overrides``): the larger of each leg's two Hooke joint angles (base, ring)
+    [deg] against ``cone``, and the singularity measure det(A)/det(A_home) against
+    ``singularity_margin``."""
+    import models
+
+    if pose is None:
+        missing(ax_cone, "pose")
+        missing(ax_det, "pose")
+    else:
+        try:
+            params = models.default().replace(reply.get("model_overrides") or None)
+        except (ValueError, TypeError):  # overrides this planner would refuse: the default model
+            params = models.default()
+        F = models.Model(params).functions
+        n = len(t)
+        ik = F["inverse_kinematics"].map(n)(pose.T)
+        angle = np.maximum(np.array(ik[3]).T, np.array(ik[4]).T)
+        ax_cone.plot(t, np.degrees(angle), label=legs)
+        v = _limit(limits, "cone")
+        if v is not None:
+            ax_cone.axhline(np.degrees(v), **_LIMIT_STYLE, label=f"cone {np.degrees(v):.0f} deg")
+        ax_cone.legend(loc="best", fontsize="x-small", ncol=2)
+        ax_det.plot(t, np.array(F["singularity"].map(n)(pose.T)).ravel(), color="C0", label="det(A) / det(A_home)")
+        v = _limit(limits, "singularity_margin")
+        if v is not None:
+            ax_det.axhline(v, **_LIMIT_STYLE, label=f"singularity_margin {v:g}")
+        ax_det.legend(loc="best", fontsize="x-small")
+    ax_cone.set_ylabel("Hooke joint angle [deg]")
+    ax_cone.set_title("leg angle to the axis (larger of base and ring joint) and cone")
+    ax_det.set_ylabel("det ratio [-]")
+    ax_det.set_title("singularity measure and keep-out")
 
 
 # Envelope panels: pairs of summary columns (x, y) whose cells show the fraction solved.
@@ -320,7 +359,7 @@ def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = Non
     X, ref, U, Up = (np.asarray(a, float) for a in (flight.x, flight.reference, flight.tau, flight.tau_plan))
     limits = flight.plans[0].get("limits") or {} if flight.plans else {}
     fig = Figure(figsize=_REPLY_SIZE_IN, layout="constrained")
-    axes = fig.subplots(3, 2, sharex=True)
+    axes = fig.subplots(4, 2, sharex=True)
     dashed = {"linestyle": "--", "linewidth": 1.0}
 
     def pair(ax, k, scale, color, label):
