@@ -75,7 +75,7 @@ def test_plan_solves_and_writes_the_reply_and_plot(solved, capsys):
     for k, cols in (("alpha", 6), ("tau", 6), ("pose", 6), ("velocity", 6), ("leg_length", 6), ("interface_load", 4)):
         assert np.asarray(reply[k]).shape == (n, cols), k
     w, h = png_size(d / "plan.png")
-    assert (w, h) == (1800, 1650) and (d / "plan.png").stat().st_size > 60_000
+    assert (w, h) == (1800, 2175) and (d / "plan.png").stat().st_size > 60_000
     assert parse(json.loads((d / "saved.json").read_text())).id == "cli-1"
 
 
