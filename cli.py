@@ -11,8 +11,8 @@ service.serve, service.client), imported only when the command runs, so ``--help
 Exit codes (what scripts can rely on):
 
 ===  ========================================================================================
-0    solved (plan, query); done (batch, envelope, model, bench); the plan passed (check);
-     the flight ended within its targets (fly)
+0    solved (plan, query); done (batch, envelope, boundary, montecarlo, model, bench); the
+     plan passed (check); the flight ended within its targets (fly)
 2    invalid input: bad options or vectors, an unreadable file, an output that cannot be
      written, a request refused as ``invalid_request``, a parameter override refused, an
      address already in use (serve), an optional part not installed (``dockplan[plot]``)
@@ -51,7 +51,8 @@ EXIT_ERROR = 4
 EXIT_INTERRUPTED = 130
 
 EXIT_CODES_HELP = """exit codes:
-  0    solved (plan, query); done (batch, envelope, model, bench); passed (check)
+  0    solved (plan, query); done (batch, envelope, boundary, montecarlo, model, bench);
+       passed (check); within its targets (fly)
   2    invalid input: bad options or vectors, unreadable file, output not writable, request
        refused as invalid_request, parameter override refused, address in use (serve),
        optional part not installed (dockplan[plot])

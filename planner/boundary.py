@@ -97,13 +97,20 @@ def _unit(v: Sequence[float], fallbacks: Sequence[Sequence[float]]) -> list[floa
 
 def axis_value(request: Mapping[str, Any], axis: str) -> float:
     """The request's value along ``axis`` (m/s or rad/s): closing_speed = -v_x, lateral_speed
-    = |(v_y, v_z)|, rate = |omega|.
+    = |(v_y, v_z)|, rate = |omega| of the start twist; separation_speed = a push-off's
+    ``separation.speed``.
 
     Raises
     ------
     ValueError
         The request has no such start twist (the field named), or the axis is unknown.
     """
+    if axis == "separation_speed":
+        sep = request.get("separation") if isinstance(request.get("separation"), Mapping) else None
+        if request.get("kind") != "separate" or sep is None or not isinstance(sep.get("speed"), (int, float)):
+            raise ValueError("separation.speed: the separation_speed axis needs a kind 'separate' request with "
+                             "separation.speed")
+        return float(sep["speed"])
     v = _velocity(request)
     if axis == "closing_speed":
         return -v[0]
@@ -120,9 +127,14 @@ def with_axis_value(request: Mapping[str, Any], axis: str, value: float) -> dict
     closing_speed: v_x = -value. lateral_speed: (v_y, v_z) = value times the direction of the
     request's own lateral speed, else of its lateral offset (y_c, z_c) (moving further out),
     else +y. rate: omega = value times the direction of the request's own omega, else of its
-    angular misalignment (psi, theta, phi) (adding to it), else +x (roll).
+    angular misalignment (psi, theta, phi) (adding to it), else +x (roll). separation_speed:
+    ``separation.speed`` = value (a push-off's largest separation speed per vehicle).
     """
     req = copy.deepcopy(dict(request))
+    if axis == "separation_speed":
+        axis_value(req, axis)  # refuses a request that is no separation
+        req["separation"] = {**req["separation"], "speed": float(value)}
+        return req
     v = _velocity(req)
     if axis == "closing_speed":
         v[0] = -float(value)

@@ -20,7 +20,8 @@ __all__ = ["AxisSettings", "StudySettings", "study_settings", "load_study_settin
 STUDIES_FILE = Path(__file__).with_name("studies.toml")
 
 # The scalars a boundary can be searched along, and their units.
-AXES: dict[str, str] = {"closing_speed": "m/s", "lateral_speed": "m/s", "rate": "rad/s"}
+AXES: dict[str, str] = {"closing_speed": "m/s", "lateral_speed": "m/s", "rate": "rad/s",
+                        "separation_speed": "m/s"}
 # The designs of a dispersion study (scipy.stats.qmc): scrambled Sobol, Latin hypercube.
 SAMPLERS = ("sobol", "lhs")
 

@@ -425,3 +425,30 @@ def test_ctrl_c_stops_the_workers_and_a_rerun_reuses_the_probes_done(tmp_path, m
     assert [r.status for r in rows] == ["solved_at_max", "undetermined"]
     assert rows[0].probes == 0 and all(x[0].startswith("hang") for x in logged())
     assert "timeout" in rows[1].reason
+
+
+@pytest.mark.slow
+def test_largest_separation_speed_of_a_12t_push_off_checked_independently():
+    """The push-off's question: the largest separation speed a 12 t vehicle can be given from the
+    retracted pose (its default push horizon). The bracket holds to tol; the lower end passes the
+    re-check from the reply alone and its release speed is within the energy the stroke allows
+    (1/2 m v^2 <= axial_max x stroke to full extension); the upper end is infeasible for
+    Legendre-Gauss-Radau too."""
+    from planner.problem import x_max_coaxial
+
+    example = json.loads((ROOT / "planner" / "examples" / "separate.json").read_text())
+    example["grid"] = {"intervals": 12}
+    c = Case(name="sep", source="test", text=json.dumps(example), request=example)
+    tol = 0.01
+    [row] = find_boundaries([c], plan_many_inline, axis="separation_speed", lo=0.05, hi=1.0, tol=tol, progress=False)
+    lo, hi = row.bracket
+    assert row.status == "bracketed" and 0 < hi - lo <= tol * (1 + 1e-9), row.reason
+    assert axis_value(row.lo_request, "separation_speed") == pytest.approx(lo)
+    rep = row.lo_reply
+    assert rep["status"] == "solved" and check_reply(rep)["passed"]
+    m = example["payload"]["mass"]
+    stroke = x_max_coaxial(PARAMS) - example["start"]["pose"][0]
+    assert 0.5 * m * rep["release"]["velocity"][0] ** 2 <= PARAMS.axial_max * stroke
+    assert rep["release"]["velocity"][0] == pytest.approx(lo, abs=1e-6)
+    again = plan_request({**copy.deepcopy(row.hi_request), "grid": {"method": "legendre-gauss-radau", "intervals": 12}})
+    assert again["status"] == "infeasible"

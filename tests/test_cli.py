@@ -56,7 +56,8 @@ def legs(params: models.Params, q) -> np.ndarray:
 
 # -- parser, help, exit codes ------------------------------------------------------------------
 COMMANDS = [["plan"], ["batch"], ["envelope"], ["check"], ["model"], ["model", "info"], ["model", "ik"],
-            ["model", "fk"], ["model", "dynamics"], ["serve"], ["query"], ["bench"]]
+            ["model", "fk"], ["model", "dynamics"], ["serve"], ["query"], ["boundary"], ["montecarlo"], ["fly"],
+            ["bench"]]
 
 
 @pytest.mark.parametrize("command", COMMANDS, ids=" ".join)
