@@ -212,9 +212,11 @@ class Planner:
     def nlp(self, problem: Problem, tr: Transcription) -> tuple[CollocationNLP, bool]:
         """The built NLP of the problem's shape, and whether it came from the cache."""
         shape = Shape.of(problem, tr)
-        if shape in self._nlps:
+        if shape in self._nlps and not self._nlps[shape].compiled_since():
             self._nlps.move_to_end(shape)
             return self._nlps[shape], True
+        # Not built yet, or built on interpreted blocks whose compilation (in the background)
+        # has landed since: (re)build it, now on the compiled blocks.
         nlp = CollocationNLP(problem.params, shape, self.settings)
         self._nlps[shape] = nlp
         while len(self._nlps) > self.cache_size:

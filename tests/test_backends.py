@@ -183,6 +183,26 @@ def test_background_compilation_lands_in_the_cache(tmp_path, monkeypatch):
     assert not [p for p in tmp_path.iterdir() if p.suffix == ".c"]  # sources cleaned up
 
 
+def test_an_nlp_built_while_its_blocks_compiled_is_rebuilt_once_they_land(monkeypatch):
+    """A shape built on interpreted blocks (background compilation under way) is kept while the
+    compilation runs and rebuilt, on the compiled blocks, once they are in the cache."""
+    from planner.transcription import CollocationNLP
+
+    req = parse({"kind": "align", "start": {"pose": [0.45, 0.02, 0, 0, 0, 0]}, "grid": {"intervals": 4}})
+    pl = Planner()
+    first, cached = pl.nlp(req.problem, req.transcription)
+    assert not cached
+    landed = {"now": False}
+    monkeypatch.setattr(CollocationNLP, "compiled_since", lambda self: landed["now"] and self is first)
+    again, cached = pl.nlp(req.problem, req.transcription)
+    assert cached and again is first  # still compiling: the built NLP serves
+    landed["now"] = True
+    rebuilt, cached = pl.nlp(req.problem, req.transcription)
+    assert not cached and rebuilt is not first and pl.cached_shapes().count(rebuilt.shape) == 1
+    same, cached = pl.nlp(req.problem, req.transcription)
+    assert cached and same is rebuilt
+
+
 @pytest.mark.parametrize("fast", [True, False])
 def test_a_failed_fast_solve_is_redone_with_ipopts_own_options(fast):
     """Stopped at max_iter the fast path fails; the backend then solves again from the same start
