@@ -12,6 +12,7 @@
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import ipaddress
@@ -21,7 +22,7 @@ import os
 import socket
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 __all__ = ["fake_plan", "fake_reply", "valid_request", "free_port", "loopback_config", "Pki", "make_pki",
            "FAKE_LOG_ENV"]
@@ -131,6 +132,56 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def serving(*, wait: float, info: bool = True, **options: Any) -> Iterator[dict[str, Any]]:
+    """A planner service (:func:`service.serve.main` with ``options``, e.g. workers, queue,
+    plan) listening on a free loopback port, in a thread, for a test: yields {"endpoint",
+    "session" (a client session connected to it), "info" (its info document, when ``info``)}
+    once it answers (within ``wait`` [s]), and stops it (and checks it stopped) on exit."""
+    import threading
+
+    import zenoh
+
+    from . import client, serve
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    ready, stop = threading.Event(), threading.Event()
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            serve.main(listen=[endpoint], ready=ready, stop=stop, grace=0.0, **options)
+        except BaseException as exc:  # noqa: BLE001 - reported to the test
+            box["error"] = exc
+            ready.set()
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    try:
+        if not ready.wait(wait) or "error" in box:
+            raise RuntimeError(f"the service did not start: {box.get('error', 'no ready within the wait')}")
+        s = zenoh.open(client.session_config(connect=endpoint))
+        try:
+            out: dict[str, Any] = {"endpoint": endpoint, "session": s}
+            end = time.monotonic() + wait
+            while info:  # the client's session may open before the queryables reach it
+                try:
+                    out["info"] = client.info(session=s, timeout=2.0)
+                    break
+                except client.NoReply:  # NoPlanner (at once) until the routes reach the client
+                    if time.monotonic() > end:
+                        raise RuntimeError(f"no answer on dockplan/info within {wait} s") from None
+                    time.sleep(0.05)
+            yield out
+        finally:
+            s.close()
+    finally:
+        stop.set()
+        th.join(wait)
+        if th.is_alive():
+            raise RuntimeError(f"the service did not stop within {wait} s")
 
 
 def loopback_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str] = (),

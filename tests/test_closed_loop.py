@@ -15,12 +15,9 @@ from __future__ import annotations
 
 import math
 import statistics
-import threading
-import time
 
 import numpy as np
 import pytest
-import zenoh
 
 import cli
 import models
@@ -28,8 +25,7 @@ import plant as plant_mod
 import reference as ref
 from planner import default_request, flight
 from planner import plant as model_plant
-from service import client, serve
-from service.testing import free_port
+from service.testing import serving
 
 WAIT = 120.0   # s: bound of every wait on the service (worker start-up on a loaded machine)
 GRID = {"intervals": 20}   # a smaller grid than the default 40 keeps the 17 replans quick
@@ -231,34 +227,8 @@ def test_mismatch_parsing():
 # --------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def live():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    ready, stop = threading.Event(), threading.Event()
-    box: dict = {}
-
-    def run():
-        try:
-            serve.main(listen=[endpoint], workers=1, queue=1, ready=ready, stop=stop, grace=0.0)
-        except BaseException as exc:  # noqa: BLE001 - reported by the fixture
-            box["error"] = exc
-            ready.set()
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    assert ready.wait(WAIT) and "error" not in box, box
-    s = zenoh.open(client.session_config(connect=endpoint))
-    end = time.monotonic() + WAIT
-    while True:  # the client's session may open before the queryables reach it
-        try:
-            client.info(session=s, timeout=2.0)
-            break
-        except client.NoReply:
-            assert time.monotonic() < end, "no answer on dockplan/info"
-            time.sleep(0.05)
-    yield {"session": s, "endpoint": endpoint}
-    s.close()
-    stop.set()
-    th.join(WAIT)
-    assert not th.is_alive()
+    with serving(wait=WAIT, workers=1, queue=1) as svc:
+        yield svc
 
 
 @pytest.fixture(scope="module")

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from service import client, protocol, serve
-from service.testing import free_port
+from service import client, protocol
+from service.testing import serving
 
 pytestmark = pytest.mark.slow
 
@@ -31,34 +31,8 @@ POS_TOL, ANG_TOL = 1e-3, 2 * 8.726646259971648e-4
 
 @pytest.fixture(scope="module")
 def live():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    ready, stop = threading.Event(), threading.Event()
-    box: dict = {}
-
-    def run():
-        try:
-            serve.main(listen=[endpoint], workers=1, queue=1, ready=ready, stop=stop, grace=0.0)
-        except BaseException as exc:  # noqa: BLE001 - reported by the fixture
-            box["error"] = exc
-            ready.set()
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    assert ready.wait(WAIT) and "error" not in box, box
-    s = zenoh.open(client.session_config(connect=endpoint))
-    end = time.monotonic() + WAIT
-    while True:  # the client's session may open before the queryables reach it
-        try:
-            info = client.info(session=s, timeout=2.0)
-            break
-        except client.NoReply:  # NoPlanner (at once) until the routes reach the client
-            assert time.monotonic() < end, "no answer on dockplan/info"
-            time.sleep(0.05)
-    yield {"session": s, "info": info, "endpoint": endpoint}
-    s.close()
-    stop.set()
-    th.join(WAIT)
-    assert not th.is_alive()
+    with serving(wait=WAIT, workers=1, queue=1) as svc:
+        yield svc
 
 
 def ask(live, request, timeout=WAIT):

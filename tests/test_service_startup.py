@@ -15,12 +15,11 @@ import threading
 import time
 
 import pytest
-import zenoh
 
 from planner.contact import default_request
-from service import client, handler, serve
+from service import client, handler
 from service.pool import WARM_UP_KINDS, WorkerPool
-from service.testing import free_port
+from service.testing import serving
 
 pytestmark = pytest.mark.slow
 
@@ -72,44 +71,26 @@ def test_no_warm_up_for_other_plan_functions_nor_by_default():
 def test_the_token_comes_after_the_warm_up_and_the_first_plan_finds_its_nlp():
     """The liveliness token is declared only by a started (warmed) service: once a client sees
     it, the first capture of the default shape is served from a built NLP."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    ready, stop = threading.Event(), threading.Event()
-    box: dict = {}
-
-    def run():
-        try:
-            serve.main(listen=[endpoint], workers=1, queue=1, ready=ready, stop=stop, grace=0.0)
-        except BaseException as exc:  # noqa: BLE001 - reported below
-            box["error"] = exc
-            ready.set()
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    try:
-        assert ready.wait(WAIT) and "error" not in box, box
-        with client.open_session(connect=endpoint) as s:
-            end = time.monotonic() + WAIT
-            while not client.discover(session=s, timeout=1.0):  # the planner token
-                assert time.monotonic() < end, "no planner token"
-            times, replies = [], []
-            for i in range(3):
-                req = dict(default_request(), kind="capture", id=f"after-token-{i}")
-                while True:
-                    t0 = time.perf_counter()
-                    try:
-                        reply = client.plan(req, session=s, timeout=WAIT)
-                        break
-                    except client.NoReply:  # routes of the shared key still on their way
-                        assert time.monotonic() < end, "no route to dockplan/plan"
-                        time.sleep(0.05)
-                times.append(time.perf_counter() - t0)
-                replies.append(reply)
-            print("round trips [s]:", [round(t, 3) for t in times])
-            first = replies[0]
-            assert first["status"] == "solved", first.get("error")
-            assert first["solver"]["cached"] is True and first["solver"]["build_time"] == 0.0
-            assert all(r["status"] == "solved" and r["solver"]["cached"] for r in replies)
-    finally:
-        stop.set()
-        th.join(WAIT)
-    assert not th.is_alive()
+    with serving(wait=WAIT, info=False, workers=1, queue=1) as svc:
+        s = svc["session"]
+        end = time.monotonic() + WAIT
+        while not client.discover(session=s, timeout=1.0):  # the planner token
+            assert time.monotonic() < end, "no planner token"
+        times, replies = [], []
+        for i in range(3):
+            req = dict(default_request(), kind="capture", id=f"after-token-{i}")
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    reply = client.plan(req, session=s, timeout=WAIT)
+                    break
+                except client.NoReply:  # routes of the shared key still on their way
+                    assert time.monotonic() < end, "no route to dockplan/plan"
+                    time.sleep(0.05)
+            times.append(time.perf_counter() - t0)
+            replies.append(reply)
+        print("round trips [s]:", [round(t, 3) for t in times])
+        first = replies[0]
+        assert first["status"] == "solved", first.get("error")
+        assert first["solver"]["cached"] is True and first["solver"]["build_time"] == 0.0
+        assert all(r["status"] == "solved" and r["solver"]["cached"] for r in replies)
