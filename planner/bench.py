@@ -62,20 +62,24 @@ def _median_solve(planner: Planner, problem: Problem, tr: Transcription, n: int)
 
 def plain_opti(problem: Problem, intervals: int, settings: Settings | None = None
                ) -> tuple[float, float | None, int, str]:
-    """Build and solve the problem as a plain Opti transcription (single-phase problems).
+    """Build and solve the problem as a plain Opti transcription (single-phase problems):
+    compressed Hermite-Simpson, forward dynamics, unscaled, rebuilt from scratch, with what a
+    plan must also keep: the end at rest an equilibrium (twist rate zero), the start torque the
+    drives hold, the knot torques' rate within tau_dot_max, every limit tightened by its loop
+    back-off as well as the interpolation margin. The same discretized problem as the
+    planner's NLP, so the optima agree.
 
     Returns (wall time of build + solve [s], objective, iterations, Ipopt status).
     """
     t0 = time.perf_counter()
     settings = settings if settings is not None else default_settings()
     p = problem.params
+    ms = settings["margins"]
     ph = problem.phases[0]
-    T = ph.duration_max
     N = intervals
-    h = T / N
+    h = ph.duration_max / N
     opti = ca.Opti()
-    X = opti.variable(12, N + 1)
-    U = opti.variable(6, N + 1)
+    X, U = opti.variable(12, N + 1), opti.variable(6, N + 1)
     pl = ca.DM(problem.payload)
     x, u = ca.MX.sym("x", 12), ca.MX.sym("u", 6)
     acc = dyn.forward_dynamics_pose(p, x[0:6], x[6:12], u, ca.MX.zeros(6), pl)
@@ -83,30 +87,33 @@ def plain_opti(problem: Problem, intervals: int, settings: Settings | None = Non
     acc_f = ca.Function("acc", [x, u], [acc])
     path = point_function(p, settings)[1]
     lb, ub = path_bounds(p, problem.constraints, 1, settings)
-    m = settings["margins"]["limit"]
+    rate = p.tau_dot_max * (1 - ms["limit"] - ms["torque_rate"]) * h
     cost = 0
     for k in range(N):
         xk, xk1, uk, uk1 = X[:, k], X[:, k + 1], U[:, k], U[:, k + 1]
         fk, fk1 = f(xk, uk), f(xk1, uk1)
         xm = 0.5 * (xk + xk1) + h / 8 * (fk - fk1)
-        um = 0.5 * (uk + uk1)
-        fm = f(xm, um)
-        opti.subject_to(xk1 - xk == h / 6 * (fk + 4 * fm + fk1))
+        opti.subject_to(xk1 - xk == h / 6 * (fk + 4 * f(xm, 0.5 * (uk + uk1)) + fk1))
         cost += h / 3 * (ca.sumsqr(uk) + ca.dot(uk, uk1) + ca.sumsqr(uk1))
-        a = acc_f(xk1, uk1)
-        g = path(xk1, a, pl)
+        if "torque_rate" in problem.constraints:
+            opti.subject_to(opti.bounded(-rate, uk1 - uk, rate))
+        g = path(xk1, acc_f(xk1, uk1), pl)
         for i in range(g.numel()):
             if np.isfinite(lb[i]):
                 opti.subject_to(g[i] >= lb[i])
             if np.isfinite(ub[i]):
                 opti.subject_to(g[i] <= ub[i])
     opti.subject_to(X[:, 0] == ca.DM(problem.x0))
+    if problem.start_torque is not None:
+        opti.subject_to(U[:, 0] == ca.DM(problem.start_torque))
     opti.subject_to(X[6:12, N] == 0)
+    opti.subject_to(acc_f(X[:, N], U[:, N]) == 0)
     for i in range(6):
         if ph.end_lb[i] == ph.end_ub[i]:
             opti.subject_to(X[i, N] == ph.end_lb[i])
     if "torque" in problem.constraints:
-        opti.subject_to(opti.bounded(-p.tau_max * (1 - m), ca.vec(U), p.tau_max * (1 - m)))
+        tb = p.tau_max * (1 - ms["limit"] - ms["torque"])
+        opti.subject_to(opti.bounded(-tb, ca.vec(U), tb))
     opti.minimize(problem.weight_torque * cost)
     opti.set_initial(X, ca.repmat(ca.DM(problem.x0), 1, N + 1))
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": settings["ipopt"]["tol"],

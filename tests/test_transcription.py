@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from planner import Planner, parse
-from planner.bench import cases
+from planner.bench import cases, plain_opti
 from planner.config import Settings, default_settings
 from planner.transcription import CollocationNLP, Shape
 
@@ -70,58 +70,6 @@ def _assert_derivatives_exact(nlp, v0: np.ndarray, pvec: np.ndarray) -> None:
             assert np.abs(mine - ref).max() <= 1e-9 * np.abs(ref).max() + 1e-12
 
 
-def _plain_opti(problem, N: int, settings) -> tuple[float | None, str]:
-    """The plain Opti transcription of :func:`planner.bench.plain_opti` (compressed
-    Hermite-Simpson, forward dynamics, unscaled, rebuilt from scratch) with what a plan must
-    also keep: the end at rest an equilibrium (twist rate zero), the start torque the drives
-    hold, the knot torques' rate within tau_dot_max, every limit tightened by its loop back-off
-    as well as the interpolation margin. Returns (optimal objective, Ipopt status)."""
-    from models import dynamics as dyn
-    from models import kinematics as kin
-    from planner.transcription import path_bounds, point_function
-
-    p = problem.params
-    ms = settings["margins"]
-    ph = problem.phases[0]
-    h = ph.duration_max / N
-    opti = ca.Opti()
-    X, U = opti.variable(12, N + 1), opti.variable(6, N + 1)
-    pl = ca.DM(problem.payload)
-    x, u = ca.MX.sym("x", 12), ca.MX.sym("u", 6)
-    acc = dyn.forward_dynamics_pose(p, x[0:6], x[6:12], u, ca.MX.zeros(6), pl)
-    f = ca.Function("f", [x, u], [ca.vertcat(kin.pose_rate(x[0:6], x[6:12]), acc)])
-    acc_f = ca.Function("acc", [x, u], [acc])
-    path = point_function(p, settings)[1]
-    lb, ub = path_bounds(p, problem.constraints, 1, settings)
-    cost = 0
-    rate = p.tau_dot_max * (1 - ms["limit"] - ms["torque_rate"]) * h
-    for k in range(N):
-        xk, xk1, uk, uk1 = X[:, k], X[:, k + 1], U[:, k], U[:, k + 1]
-        fk, fk1 = f(xk, uk), f(xk1, uk1)
-        xm = 0.5 * (xk + xk1) + h / 8 * (fk - fk1)
-        opti.subject_to(xk1 - xk == h / 6 * (fk + 4 * f(xm, 0.5 * (uk + uk1)) + fk1))
-        cost += h / 3 * (ca.sumsqr(uk) + ca.dot(uk, uk1) + ca.sumsqr(uk1))
-        opti.subject_to(opti.bounded(-rate, uk1 - uk, rate))
-        g = path(xk1, acc_f(xk1, uk1), pl)
-        for i in range(g.numel()):
-            if np.isfinite(lb[i]):
-                opti.subject_to(g[i] >= lb[i])
-            if np.isfinite(ub[i]):
-                opti.subject_to(g[i] <= ub[i])
-    opti.subject_to(X[:, 0] == ca.DM(problem.x0))
-    opti.subject_to(U[:, 0] == ca.DM(problem.start_torque))
-    opti.subject_to(X[6:12, N] == 0)
-    opti.subject_to(acc_f(X[:, N], U[:, N]) == 0)
-    tb = p.tau_max * (1 - ms["limit"] - ms["torque"])
-    opti.subject_to(opti.bounded(-tb, ca.vec(U), tb))
-    opti.minimize(problem.weight_torque * cost)
-    opti.set_initial(X, ca.repmat(ca.DM(problem.x0), 1, N + 1))
-    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": settings["ipopt"]["tol"],
-                                                 "max_iter": settings["ipopt"]["max_iter"]})
-    sol = opti.solve()
-    return float(sol.value(opti.f)), str(sol.stats()["return_status"])
-
-
 def test_optimum_equals_the_plain_opti_transcription(planner):
     """The IDSS-corner capture on 6 intervals: our NLP (separated Hermite-Simpson, implicit
     dynamics, scaled) and a plain Opti one (compressed form, forward dynamics, unscaled) are
@@ -131,7 +79,7 @@ def test_optimum_equals_the_plain_opti_transcription(planner):
     assert req.problem.start_torque == (0.0,) * 6 and {"torque", "torque_rate"} <= req.problem.constraints
     plan = planner.solve(req.problem, req.transcription)
     assert plan.status == "solved" and plan.solver.refinements == 0  # the 6-interval optimum itself
-    obj, status = _plain_opti(req.problem, 6, default_settings())
+    _, obj, _, status = plain_opti(req.problem, 6, default_settings())
     assert status == "Solve_Succeeded"
     assert plan.objective == pytest.approx(obj, rel=1e-5)
 
