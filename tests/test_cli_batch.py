@@ -529,8 +529,8 @@ def png_size(path: Path) -> tuple[int, int]:
 def test_plot_reply_writes_a_png_of_the_plan(tmp_path):
     p = plot_reply(fake_reply("fig"), tmp_path / "sub" / "plan.png")
     w, h = png_size(p)
-    assert (w, h) == (1800, 1650)  # 12 x 11 in at 150 dpi
-    # Six panels of curves: far more than a blank canvas (which compresses to a few kB).
+    assert (w, h) == (1800, 2175)  # 12 x 14.5 in at 150 dpi
+    # Eight panels of curves: far more than a blank canvas (which compresses to a few kB).
     assert p.stat().st_size > 60_000
 
 
