@@ -266,7 +266,7 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
             reply = plan_request(body)
             dt = (time.perf_counter() - t0) * 1e3
             inf_rows.append([rid, round(dt, 1), reply["status"], (reply.get("reason") or "")[:60],
-                             100.0, "met" if dt < 100.0 else "NOT met"])
+                             100.0, "met" if dt < 100.0 and reply["status"] == "infeasible" else "NOT met"])
         out.append({"title": "planner: infeasible verdicts (first 60 characters of the reason)",
                     "columns": ["case", "end to end [ms]", "status", "reason", "target [ms]", "target"],
                     "rows": inf_rows, "notes": "the shared process planner (plan_request); its NLPs built by then."})
@@ -279,12 +279,13 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
 
 
 def _outside_cases() -> list[tuple[str, dict[str, Any]]]:
-    """Requests outside the envelope (the feasibility suite's): too fast, too heavy, separating, too short."""
+    """Requests outside the envelope (the feasibility suite's): too fast, too heavy, a rebound too
+    heavy for the stroke left towards full extension, too short."""
     from .contact import contact_request
 
     return [(c["id"], c) for c in (contact_request(0.30, payload_mass=12000.0, id="too-fast"),
                                    contact_request(0.10, payload_mass=500000.0, id="too-heavy"),
-                                   contact_request(-0.05, payload_mass=12000.0, id="separating"),
+                                   contact_request(-0.10, payload_mass=500000.0, id="rebound-too-heavy"),
                                    contact_request(0.10, payload_mass=12000.0, id="too-short", duration=0.3))]
 
 
