@@ -272,6 +272,18 @@ def _err(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
 
+
+def _draw(name: str, data: Any, path: str) -> None:
+    """Draw ``data`` with ``planner.plot.<name>`` into ``path`` (--plot); a figure that cannot be
+    drawn or written is an error naming the file (exit 4)."""
+    import planner.plot
+
+    try:
+        out = getattr(planner.plot, name)(data, path)
+    except (OSError, ValueError) as exc:
+        raise CLIError(f"--plot {path!r}: {exc}", EXIT_ERROR) from None
+    _err(f"plot written to {out}")
+
 def _params_and_overrides(args) -> tuple[Any, dict, dict]:
     """(Params, model_base, sets): the effective parameters, the model file's differences from
     the default (under a request's own overrides) and the --set values (over them)."""
@@ -403,12 +415,7 @@ def _report_reply(reply: Mapping[str, Any], args) -> int:
         _err(f"reply written to {p}{extra}")
     if args.plot:
         if isinstance(reply.get("t"), list) and len(reply["t"]) >= 2:
-            from planner.plot import plot_reply
-            try:
-                p = plot_reply(reply, args.plot)
-            except (OSError, ValueError) as exc:
-                raise CLIError(f"--plot {args.plot!r}: {exc}", EXIT_ERROR) from None
-            _err(f"plot written to {p}")
+            _draw("plot_reply", reply, args.plot)
         else:
             _err(f"no plot: the reply (status {reply.get('status')}) has no trajectory to draw")
     return code
@@ -635,8 +642,6 @@ def _fly_request(args) -> dict:
 def cmd_fly(args) -> int:
     import statistics
 
-    import numpy as np
-
     import models
     from planner import flight, plant
 
@@ -695,12 +700,7 @@ def cmd_fly(args) -> int:
             if not r.used:
                 _out(f"  at {r.t:.2f} s: {r.status}: {r.detail} (the old plan flew on)")
     if args.plot:
-        from planner.plot import plot_flight
-        try:
-            out = plot_flight(f, args.plot)
-        except (OSError, ValueError) as exc:
-            raise CLIError(f"--plot {args.plot!r}: {exc}", EXIT_ERROR) from None
-        _err(f"plot written to {out}")
+        _draw("plot_flight", f, args.plot)
     if m.met:
         _out("within the targets")
         return EXIT_OK
@@ -1104,12 +1104,7 @@ def cmd_boundary(args) -> int:
         _out(f"{r.name:<32} {r.status:<18} {span:<26} {note}")
     _out(f"boundaries: {p}  ({len(rows)} cases)")
     if args.plot:
-        from planner.plot import plot_boundary
-        try:
-            f = plot_boundary([r.to_dict() for r in rows], args.plot)
-        except (OSError, ValueError) as exc:
-            raise CLIError(f"--plot {args.plot!r}: {exc}", EXIT_ERROR) from None
-        _err(f"plot written to {f}")
+        _draw("plot_boundary", [r.to_dict() for r in rows], args.plot)
     return EXIT_OK
 
 
@@ -1186,12 +1181,7 @@ def cmd_montecarlo(args) -> int:
     _out(f"report: {done.report_path}  ({len(result.planned)} planned now, {len(result.skipped)} already done"
          + (f", {len(result.missing)} not done" if result.missing else "") + ")")
     if args.plot:
-        from planner.plot import plot_dispersion
-        try:
-            f = plot_dispersion(done.report, args.plot)
-        except (OSError, ValueError) as exc:
-            raise CLIError(f"--plot {args.plot!r}: {exc}", EXIT_ERROR) from None
-        _err(f"plot written to {f}")
+        _draw("plot_dispersion", done.report, args.plot)
     if result.interrupted:
         _err(f"montecarlo: interrupted; {len(result.missing)} samples not done; rerun the same command to resume")
         return EXIT_INTERRUPTED
