@@ -49,6 +49,13 @@ class Plant:
         """dx/dt (12,)."""
         return np.concatenate([ref.pose_rate(x[0:6], x[6:12]), self.accel(x, tau)])
 
+    def linearization(self, x: np.ndarray, tau: np.ndarray, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+        """A (12, 12) = d rate / dx and B (12, 6) = d rate / dtau at (x, tau), by central
+        differences of step h (error O(h^2) plus rounding over h: about 1e-9 relative at 1e-6)."""
+        A = np.column_stack([(self.rate(x + h * e, tau) - self.rate(x - h * e, tau)) / (2 * h) for e in np.eye(12)])
+        B = np.column_stack([(self.rate(x, tau + h * e) - self.rate(x, tau - h * e)) / (2 * h) for e in np.eye(6)])
+        return A, B
+
     def fly(self, x0: np.ndarray, tau: Callable[[float], np.ndarray], t0: float, t1: float) -> np.ndarray:
         """The state at t1 from x0 at t0 under the torque law ``tau(t)`` (12,)."""
         sol = solve_ivp(lambda t, x: self.rate(x, tau(t)), (t0, t1), np.asarray(x0, float),

@@ -206,16 +206,7 @@ def test_the_reply_carries_the_release_and_the_ring_alone_after_it():
     plant = Plant(MECH)  # no payload
     x_end = np.concatenate([reply["pose"][-1], np.zeros(6)])
     tau_end = np.asarray(reply["tau"][-1])
-    eps = 1e-6
-    A, B = np.zeros((12, 12)), np.zeros((12, 6))
-    for j in range(12):
-        d = np.zeros(12)
-        d[j] = eps
-        A[:, j] = (plant.rate(x_end + d, tau_end) - plant.rate(x_end - d, tau_end)) / (2 * eps)
-    for j in range(6):
-        d = np.zeros(6)
-        d[j] = eps
-        B[:, j] = (plant.rate(x_end, tau_end + d) - plant.rate(x_end, tau_end - d)) / (2 * eps)
+    A, B = plant.linearization(x_end, tau_end)  # central differences of the independent plant
     w = Weights.from_settings(default_settings(), None, None)
     Q, R = np.diag(w.Q), np.diag(w.R)
     f = default_settings()["feedback"]
