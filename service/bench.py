@@ -28,7 +28,7 @@ from typing import Any, Iterator
 import numpy as np
 import zenoh
 
-from planner.contact import contact_request
+from planner.contact import contact_request, default_request
 
 from . import client, protocol
 from .serve import Service, make_config
@@ -175,7 +175,6 @@ def _throughput(quick: bool) -> dict[str, Any]:
 def startup(quick: bool = False) -> dict[str, Any]:
     """A fresh instance (1 worker, warm-up on): time to ready, its first capture of the default
     shape against the steady round trip of the same request."""
-    from planner.contact import default_request
 
     n = 3 if quick else 9
     payload = json.dumps(dict(default_request(), kind="capture", id="startup")).encode()

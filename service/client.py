@@ -41,6 +41,8 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import zenoh
 
+from planner.store import instance_of
+
 from . import protocol
 from .settings import file_config, settings
 
@@ -247,8 +249,6 @@ def _get(session: zenoh.Session, key: str, payload: bytes | None, timeout: float
 
 def _continued_instance(request: Mapping[str, Any] | bytes | str) -> str | None:
     """The Zenoh id named by the plan id of a request's ``continue`` (None: no continue)."""
-    from planner.store import instance_of
-
     data = request
     if isinstance(request, (bytes, bytearray, memoryview, str)):
         try:

@@ -40,6 +40,7 @@ import time
 from multiprocessing.connection import wait as mp_wait
 from typing import Any, Callable
 
+from planner.contact import default_request
 from planner.errors import Busy, PlannerError, Timeout
 
 from .handler import DEFAULT_PLAN, Body, Job, error_body, resolve_plan, timed_solve
@@ -89,7 +90,6 @@ def warm_up(plan: Callable[..., dict]) -> dict[str, Any]:
 
     Returns {"kinds", "statuses", "seconds" [s]} (what the worker reports with ``ready``).
     """
-    from planner.contact import default_request
 
     t0 = time.perf_counter()
     user_jit = os.environ.get("DOCKPLAN_JIT")
