@@ -230,13 +230,9 @@ def test_serve_reports_a_service_that_cannot_open(capsys, monkeypatch):
     """service.serve.main raises ServeError (a RuntimeError naming the endpoint) when Zenoh cannot open."""
     from service import serve
 
-    class ServeError(RuntimeError):
-        pass
-
     def fail(**kw):
-        raise ServeError("cannot open the Zenoh session on tcp/127.0.0.1:9: Address already in use")
+        raise serve.ServeError("cannot open the Zenoh session on tcp/127.0.0.1:9: Address already in use")
 
-    monkeypatch.setattr(serve, "ServeError", ServeError, raising=False)
     monkeypatch.setattr(serve, "main", fail)
     code, _, err = run(capsys, "serve", "--listen", f"tcp/127.0.0.1:{free_port()}")
     assert code == cli.EXIT_INVALID and "Traceback" not in err and err.count("\n") == 1
