@@ -767,49 +767,20 @@ def _flag(name: str) -> str:
 def cmd_batch(args) -> int:
     from planner.cases import load_cases
     from planner.summary import format_table, status_counts
-    from service import batch
 
-    wrong = [n for n in (_LOCAL_ONLY if args.via == "zenoh" else _ZENOH_ONLY) if getattr(args, n) not in (None, [])]
-    if wrong:
-        other = "local" if args.via == "zenoh" else "zenoh"
-        raise CLIError(f"{', '.join(map(_flag, wrong))} need --via {other}"
-                       + (" (with --via zenoh: --per-instance N for the requests in flight per service, "
-                          "--wait S for the wait of each reply)" if args.via == "zenoh" else ""))
+    _check_via(args)
     _, model_base, sets = _params_and_overrides(args)
     try:
         cases = load_cases(args.cases)
     except (OSError, ValueError) as exc:
         raise CLIError(str(exc)) from None
-    try:
-        Path(args.output).mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CLIError(f"-o {args.output!r}: cannot make the results folder ({exc.strerror or exc})") from None
-    if not os.access(args.output, os.W_OK | os.X_OK):
-        raise CLIError(f"-o {args.output!r}: the results folder is not writable")
+    _results_folder(args.output)
     options = dict(model=sets, model_base=model_base, timeout=args.timeout, grid=_grid_overrides(args),
                    progress=False if args.no_progress else None, retry_errors=args.retry_errors)
     _err(f"batch: {len(cases)} cases from {args.cases} -> {args.output}" + (" via zenoh" if args.via == "zenoh" else ""))
-    if args.via == "zenoh":
-        from service import client
-
+    with _batch_runner(args, options) as run:
         try:
-            session_cm = client.open_session(**_zenoh_session_kwargs(args))
-            session = session_cm.__enter__()
-        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
-            raise CLIError(f"cannot open a Zenoh session ({_short(exc)})", EXIT_ERROR) from None
-        try:
-            def plan_many(requests):
-                return client.plan_many(requests, session=session, prefix=args.prefix,
-                                        per_instance=args.per_instance, timeout=args.wait)
-
-            # Chunks of a few requests per slot keep every instance busy and write results as
-            # they come, so that an interrupted remote batch resumes too.
-            result = batch.run_remote_batch(cases, args.output, plan_many, chunk=_REMOTE_CHUNK, **options)
-        finally:
-            session_cm.__exit__(None, None, None)
-    else:
-        try:
-            result = batch.run_batch(cases, args.output, jobs=args.jobs, kill_after=args.kill_after, **options)
+            result = run(cases, args.output)
         except OSError as exc:  # a result that cannot be written (disk full, folder removed)
             raise CLIError(f"-o {args.output!r}: {exc.strerror or exc}; rerun to resume", EXIT_ERROR) from None
     if not args.no_table:
@@ -968,7 +939,47 @@ def _check_via(args) -> None:
     wrong = [n for n in (_LOCAL_ONLY if args.via == "zenoh" else _ZENOH_ONLY) if getattr(args, n) not in (None, [])]
     if wrong:
         other = "local" if args.via == "zenoh" else "zenoh"
-        raise CLIError(f"{', '.join(map(_flag, wrong))} need --via {other}")
+        raise CLIError(f"{', '.join(map(_flag, wrong))} need --via {other}"
+                       + (" (with --via zenoh: --per-instance N for the requests in flight per service, "
+                          "--wait S for the wait of each reply)" if args.via == "zenoh" else ""))
+
+
+def _results_folder(path: str) -> Path:
+    """The -o folder of a batch or study, made if needed; refused when it cannot be written."""
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"-o {path!r}: cannot make the results folder ({exc.strerror or exc})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise CLIError(f"-o {path!r}: the results folder is not writable")
+    return Path(path)
+
+
+def _remote_plan_many(args, session):
+    """client.plan_many over every live instance with the --via zenoh flags."""
+    from service import client
+
+    def plan_many(requests):
+        return client.plan_many(requests, session=session, prefix=args.prefix,
+                                per_instance=args.per_instance, timeout=args.wait)
+
+    return plan_many
+
+
+@contextlib.contextmanager
+def _batch_runner(args, options: Mapping[str, Any]):
+    """run(cases, folder) of --via: the local worker pool (service.batch.run_batch) or every live
+    Zenoh instance (run_remote_batch, in chunks so that results are written as they come)."""
+    from service import batch
+
+    if args.via == "zenoh":
+        with _zenoh_session(args) as session:
+            plan_many = _remote_plan_many(args, session)
+            yield lambda cases, folder: batch.run_remote_batch(cases, folder, plan_many, chunk=_REMOTE_CHUNK,
+                                                               **options)
+    else:
+        yield lambda cases, folder: batch.run_batch(cases, folder, jobs=args.jobs, kill_after=args.kill_after,
+                                                    **options)
 
 
 @contextlib.contextmanager
@@ -1031,13 +1042,8 @@ def add_boundary(sub) -> None:
 def _plan_many(args):
     """The plan_many function of --via: a local worker pool or every live Zenoh instance."""
     if args.via == "zenoh":
-        from service import client
-
         with _zenoh_session(args) as session:
-            def plan_many(requests):
-                return client.plan_many(requests, session=session, prefix=args.prefix,
-                                        per_instance=args.per_instance, timeout=args.wait)
-            yield plan_many
+            yield _remote_plan_many(args, session)
     else:
         from service.batch import LocalPlanMany
         from service.pool import PoolError
@@ -1135,7 +1141,6 @@ def add_montecarlo(sub) -> None:
 
 def cmd_montecarlo(args) -> int:
     from planner.montecarlo import StudyError, format_report, load_study, run_study
-    from service import batch
 
     _check_via(args)
     _check_outputs(args)
@@ -1146,30 +1151,10 @@ def cmd_montecarlo(args) -> int:
     except StudyError as exc:
         raise CLIError(str(exc)) from None
     overrides = _study_overrides(args)
-    out = Path(args.output)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CLIError(f"-o {args.output!r}: cannot make the results folder ({exc.strerror or exc})") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise CLIError(f"-o {args.output!r}: the results folder is not writable")
+    out = _results_folder(args.output)
     options = dict(overrides, progress=False if args.no_progress else None, retry_errors=args.retry_errors)
     _err(f"montecarlo: {args.samples} samples of {study.source} -> {out}" + (" via zenoh" if args.via == "zenoh" else ""))
-    with contextlib.ExitStack() as stack:
-        if args.via == "zenoh":
-            from service import client
-
-            session = stack.enter_context(_zenoh_session(args))
-
-            def plan_many(requests):
-                return client.plan_many(requests, session=session, prefix=args.prefix,
-                                        per_instance=args.per_instance, timeout=args.wait)
-
-            def run(cases, folder):
-                return batch.run_remote_batch(cases, folder, plan_many, chunk=_REMOTE_CHUNK, **options)
-        else:
-            def run(cases, folder):
-                return batch.run_batch(cases, folder, jobs=args.jobs, kill_after=args.kill_after, **options)
+    with _batch_runner(args, options) as run:
         try:
             done = run_study(study, args.samples, out, run, seed=args.seed, sampler=args.sampler, overrides=overrides)
         except StudyError as exc:
