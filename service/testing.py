@@ -134,6 +134,33 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def start_all(configs: Sequence[Any], prefix: str, **options: Any) -> list[Any]:
+    """Start one :class:`service.serve.Service` per Zenoh config concurrently (each spawns its
+    workers; ``options`` as Service takes them, e.g. plan, workers, queue); raises the first
+    start error."""
+    import threading
+
+    from .serve import Service
+
+    svcs = [Service(c, prefix=prefix, **options) for c in configs]
+    errors: list[BaseException] = []
+
+    def go(s: Any) -> None:
+        try:
+            s.start()
+        except BaseException as exc:  # noqa: BLE001 - raised below
+            errors.append(exc)
+
+    ts = [threading.Thread(target=go, args=(s,)) for s in svcs]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    if errors:
+        raise errors[0]
+    return svcs
+
+
 @contextlib.contextmanager
 def serving(*, wait: float, info: bool = True, **options: Any) -> Iterator[dict[str, Any]]:
     """A planner service (:func:`service.serve.main` with ``options``, e.g. workers, queue,

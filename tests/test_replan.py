@@ -6,7 +6,6 @@ samples), evaluated independently with numpy on a fine grid.
 """
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -15,11 +14,10 @@ import zenoh
 
 from planner import contact_request
 from planner.api import plan_request
-from planner.request import parse
 from planner.store import JobStore, PlanStore, StoredPlan, instance_of
 from service import client, handler
-from service.serve import Service, make_config
-from service.testing import free_port, loopback_config
+from service.serve import make_config
+from service.testing import free_port, loopback_config, start_all
 
 CORNER = dict(lateral_offset=(0.0707, 0.0707), lateral_speed=(0.0283, 0.0283),
               misalignment=(0.0698, 0.0494, 0.0494), rates=(0.0035, 0.0025, 0.0025))
@@ -192,21 +190,7 @@ def two():
     """Two instances (1 worker each, the real planner) behind a loopback router."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(loopback_config("router", listen=[ep]))
-    svcs = [Service(make_config(connect=[ep]), prefix="test/replan", workers=1, queue=2) for _ in range(2)]
-    errors = []
-
-    def go(s):
-        try:
-            s.start()
-        except BaseException as exc:  # noqa: BLE001 - reported below
-            errors.append(exc)
-
-    ts = [threading.Thread(target=go, args=(s,)) for s in svcs]
-    for t in ts:
-        t.start()
-    for t in ts:
-        t.join()
-    assert not errors, errors
+    svcs = start_all([make_config(connect=[ep]) for _ in range(2)], "test/replan", workers=1, queue=2)
     session = zenoh.open(client.session_config(connect=ep))
     end = time.monotonic() + WAIT
     zids = sorted(s.zid for s in svcs)

@@ -15,7 +15,7 @@ import time
 import pytest
 import zenoh
 
-from service import client, protocol
+from service import client, protocol, testing
 from service.serve import Service, keys, make_config
 from service.testing import free_port, loopback_config, valid_request
 
@@ -51,23 +51,8 @@ def get_all(session, key, payload=None, *, target=zenoh.QueryTarget.BEST_MATCHIN
 
 
 def start_all(configs, prefix, **kw) -> list[Service]:
-    """Start one Service per config concurrently (each spawns its workers)."""
-    svcs = [Service(c, prefix=prefix, plan=FAKE, **kw) for c in configs]
-    errors = []
-
-    def go(s):
-        try:
-            s.start()
-        except BaseException as exc:  # noqa: BLE001 - reported below
-            errors.append(exc)
-
-    ts = [threading.Thread(target=go, args=(s,)) for s in svcs]
-    for t in ts:
-        t.start()
-    for t in ts:
-        t.join()
-    assert not errors, errors
-    return svcs
+    """Start one Service per config concurrently, with the stand-in plan."""
+    return testing.start_all(configs, prefix, plan=FAKE, **kw)
 
 
 def settled(svcs: list[Service]) -> bool:
