@@ -4,7 +4,7 @@
 Run ``python cli.py --help`` (or ``dockplan --help`` once installed) and ``... COMMAND --help``.
 Each command is a pair here: ``add_<command>(sub)``, its parser, right above
 ``cmd_<command>(args)``, its handler, a thin layer over a library function (planner.api,
-planner.cases / replyfiles / summary / envelope / boundary / montecarlo, planner.verify, models, service.batch,
+planner.analyses.cases / replyfiles / summary / envelope / boundary / montecarlo, planner.verify, models, service.batch,
 service.serve, service.client), imported only when the command runs, so ``--help`` and the
 ``model`` commands never build a solver.
 
@@ -274,12 +274,12 @@ def _err(text: str) -> None:
 
 
 def _draw(name: str, data: Any, path: str) -> None:
-    """Draw ``data`` with ``planner.plot.<name>`` into ``path`` (--plot); a figure that cannot be
+    """Draw ``data`` with ``planner.reports.plot.<name>`` into ``path`` (--plot); a figure that cannot be
     drawn or written is an error naming the file (exit 4)."""
-    import planner.plot
+    import planner.reports.plot
 
     try:
-        out = getattr(planner.plot, name)(data, path)
+        out = getattr(planner.reports.plot, name)(data, path)
     except (OSError, ValueError) as exc:
         raise CLIError(f"--plot {path!r}: {exc}", EXIT_ERROR) from None
     _err(f"plot written to {out}")
@@ -354,7 +354,7 @@ def _check_outputs(args, *, output_formats: tuple[str, ...] | None = None) -> No
     """Check every output file of the command before solving: format by suffix, folder
     writable; and that plotting is installed when --plot is given. ``output_formats``: the
     suffixes ``-o`` takes (None: ``-o`` is not a file, or not checked here)."""
-    from planner.replyfiles import check_output_path
+    from planner.reports.replyfiles import check_output_path
 
     checks = []
     if output_formats is not None and getattr(args, "output", None):
@@ -397,8 +397,8 @@ def _native_stdout_to_stderr():
 
 def _report_reply(reply: Mapping[str, Any], args) -> int:
     """Print, save and draw a reply; the exit code for its status (outputs checked before)."""
-    from planner.replyfiles import csv_meta_path, write_reply
-    from planner.summary import summarize_reply
+    from planner.reports.replyfiles import csv_meta_path, write_reply
+    from planner.reports.summary import summarize_reply
 
     if args.json:
         _out(json.dumps(reply, separators=(",", ":")))
@@ -484,8 +484,8 @@ def add_plan(sub) -> None:
 
 
 def cmd_plan(args) -> int:
-    from planner.cases import merge_overrides
-    from planner.replyfiles import REPLY_FORMATS
+    from planner.analyses.cases import merge_overrides
+    from planner.reports.replyfiles import REPLY_FORMATS
 
     _, model_base, sets = _params_and_overrides(args)
     request = merge_overrides(_read_request(args.request), model=sets, model_base=model_base,
@@ -530,8 +530,8 @@ def add_query(sub) -> None:
 
 
 def cmd_query(args) -> int:
-    from planner.cases import merge_overrides
-    from planner.replyfiles import REPLY_FORMATS
+    from planner.analyses.cases import merge_overrides
+    from planner.reports.replyfiles import REPLY_FORMATS
 
     _, model_base, sets = _params_and_overrides(args)
     request = merge_overrides(_read_request(args.request), model=sets, model_base=model_base,
@@ -563,7 +563,7 @@ def _noise_type(text: str) -> list[float]:
 
 
 def _mismatch_type(text: str):
-    from planner.plant import parse_mismatch
+    from planner.flight.plant import parse_mismatch
 
     try:
         return parse_mismatch(text)
@@ -582,11 +582,11 @@ def _nonnegative_float(text: str) -> float:
 
 
 def add_fly(sub) -> None:
-    from planner.flight import flight_settings
+    from planner.flight.mockup import flight_settings
 
     fs = flight_settings()
     p = _command(sub, "fly", "fly a capture plan in closed loop on a simulated, mismatched vehicle",
-                 "Fly a capture as the flight computer would (planner.flight.fly): sense the state "
+                 "Fly a capture as the flight computer would (planner.flight.mockup.fly): sense the state "
                  "with noise, command tau - gain . e at "
                  f"{fs.control_rate:g} Hz, replan from the sensed state every 1/RATE s with the "
                  "time left, 'continue' and 'start.hold', on a plant that is the model carrying the "
@@ -596,7 +596,7 @@ def add_fly(sub) -> None:
                  "(statuses, median and max time). Exit 0 when the flight ends within the targets "
                  f"(end speed < {fs.speed * 1e3:g} mm/s, rate < {math.degrees(fs.rate):g} deg/s, torque "
                  f"within {fs.torque:.0%} of tau_max, legs within {fs.stop * 1e3:g} mm of their stops: "
-                 "planner/flight.toml), 3 when not (naming the targets missed).")
+                 "planner/flight/flight.toml), 3 when not (naming the targets missed).")
     p.add_argument("request", nargs="?", metavar="REQUEST.json",
                    help="a capture request, '-' for stdin; omitted: the capture of planner.default_request()")
     p.add_argument("--mismatch", type=_mismatch_type, metavar="mass=F,inertia=F,com=D", default=None,
@@ -608,7 +608,7 @@ def add_fly(sub) -> None:
                         "rate [deg/s] (default none; e.g. 0.2e-3,0.01,0.2e-3,0.005)")
     p.add_argument("--seed", type=_int_at_least(0), default=0, metavar="N", help="seed of the sensor noise (default 0)")
     p.add_argument("--rate", type=_positive_float, metavar="HZ", default=None,
-                   help=f"replans per second (default {fs.replan_rate:g}, planner/flight.toml)")
+                   help=f"replans per second (default {fs.replan_rate:g}, planner/flight/flight.toml)")
     p.add_argument("--hold", type=_nonnegative_float, metavar="S", default=None,
                    help=f"start.hold: the time budgeted for a reply [s] (default {fs.hold:g})")
     p.add_argument("--open-loop", action="store_true", dest="open_loop",
@@ -628,7 +628,7 @@ def add_fly(sub) -> None:
 
 
 def _fly_request(args) -> dict:
-    from planner.cases import merge_overrides
+    from planner.analyses.cases import merge_overrides
 
     _, model_base, sets = _params_and_overrides(args)
     raw = _read_request(args.request)
@@ -643,7 +643,7 @@ def cmd_fly(args) -> int:
     import statistics
 
     import models
-    from planner import flight, plant
+    from planner.flight import mockup as flight, plant
 
     if args.via == "local" and (args.connect or args.mode or args.config or args.prefix or args.wait):
         raise CLIError("--connect, --mode, --config, --prefix and --wait need --via zenoh")
@@ -765,8 +765,8 @@ def _flag(name: str) -> str:
 
 
 def cmd_batch(args) -> int:
-    from planner.cases import load_cases
-    from planner.summary import format_table, status_counts
+    from planner.analyses.cases import load_cases
+    from planner.reports.summary import format_table, status_counts
 
     _check_via(args)
     _, model_base, sets = _params_and_overrides(args)
@@ -848,13 +848,13 @@ def add_envelope(sub) -> None:
 
 
 def cmd_envelope(args) -> int:
-    from planner.summary import read_summary, status_counts
+    from planner.reports.summary import read_summary, status_counts
 
     if args.plot:
         if args.output:
             raise CLIError("give either -o CASES.jsonl (build the sweep) or --plot SUMMARY.csv FILE.png")
         summary, png = args.plot
-        from planner.replyfiles import check_output_path
+        from planner.reports.replyfiles import check_output_path
         try:
             check_output_path(png, _PLOT_FORMATS)
         except ValueError as exc:
@@ -866,7 +866,7 @@ def cmd_envelope(args) -> int:
             raise CLIError(f"cannot read {summary!r}: {exc.strerror or exc}") from None
         except (UnicodeDecodeError, ValueError) as exc:
             raise CLIError(f"{summary!r} is not a summary.csv ({exc})") from None
-        from planner.plot import plot_envelope
+        from planner.reports.plot import plot_envelope
         try:
             p = plot_envelope(rows, png)
         except ValueError as exc:
@@ -877,7 +877,7 @@ def cmd_envelope(args) -> int:
         return EXIT_OK
     if not args.output:
         raise CLIError("-o CASES.jsonl is required (or --plot SUMMARY.csv FILE.png)")
-    from planner.envelope import EnvelopeSweep, envelope_cases
+    from planner.analyses.envelope import EnvelopeSweep, envelope_cases
 
     sweep = EnvelopeSweep(
         closing_speed=args.closing_speed, lateral_offset=args.lateral_offset,
@@ -887,7 +887,7 @@ def cmd_envelope(args) -> int:
     for name in ("closing_speed", "lateral_offset", "tilt", "payload_mass"):
         if any(v < 0 for v in getattr(sweep, name)):
             raise CLIError(f"{_flag(name)}: values must be >= 0 (a magnitude), got {list(getattr(sweep, name))}")
-    from planner.cases import write_cases
+    from planner.analyses.cases import write_cases
     from planner.contact import contact_request
     from planner.errors import InvalidRequest
 
@@ -1003,7 +1003,7 @@ def _study_overrides(args) -> dict[str, Any]:
 
 
 def add_boundary(sub) -> None:
-    from planner.studies import AXES, study_settings
+    from planner.analyses.studies import AXES, study_settings
 
     ax = study_settings().axes
     p = _command(sub, "boundary", "the largest closing speed (lateral speed, rate) captured, per case",
@@ -1026,7 +1026,7 @@ def add_boundary(sub) -> None:
     p.add_argument("--tol", type=_positive_float, metavar="X",
                    help="bracket width to reach, in the axis's unit (default: closing_speed "
                         f"{ax['closing_speed'].tol:g} m/s, lateral_speed {ax['lateral_speed'].tol:g} m/s, rate "
-                        f"{ax['rate'].tol:g} rad/s; planner/studies.toml)")
+                        f"{ax['rate'].tol:g} rad/s; planner/analyses/studies.toml)")
     p.add_argument("--max", type=_positive_float, metavar="X",
                    help="largest value probed (default: closing_speed "
                         f"{ax['closing_speed'].max:g} m/s, lateral_speed {ax['lateral_speed'].max:g} m/s, rate "
@@ -1060,10 +1060,10 @@ def _plan_many(args):
 
 
 def cmd_boundary(args) -> int:
-    from planner.boundary import find_boundaries, write_boundaries
-    from planner.cases import load_cases
-    from planner.replyfiles import check_output_path
-    from planner.studies import AXES, AxisSettings, study_settings
+    from planner.analyses.boundary import find_boundaries, write_boundaries
+    from planner.analyses.cases import load_cases
+    from planner.reports.replyfiles import check_output_path
+    from planner.analyses.studies import AXES, AxisSettings, study_settings
 
     _check_via(args)
     try:
@@ -1115,7 +1115,7 @@ def cmd_boundary(args) -> int:
 
 
 def add_montecarlo(sub) -> None:
-    from planner.studies import SAMPLERS
+    from planner.analyses.studies import SAMPLERS
 
     p = _command(sub, "montecarlo", "capture probability under dispersed contact states and vehicles",
                  "Draw N samples of the dispersions of DISPERSIONS (a JSON or TOML study: the nominal request "
@@ -1140,7 +1140,7 @@ def add_montecarlo(sub) -> None:
 
 
 def cmd_montecarlo(args) -> int:
-    from planner.montecarlo import StudyError, format_report, load_study, run_study
+    from planner.analyses.montecarlo import StudyError, format_report, load_study, run_study
 
     _check_via(args)
     _check_outputs(args)
@@ -1197,10 +1197,10 @@ def add_check(sub) -> None:
 
 
 def cmd_check(args) -> int:
-    from planner.cases import merge_overrides
+    from planner.analyses.cases import merge_overrides
     from planner.errors import InvalidRequest
-    from planner.replyfiles import read_reply
-    from planner.summary import verification_line
+    from planner.reports.replyfiles import read_reply
+    from planner.reports.summary import verification_line
 
     try:
         reply = read_reply(args.reply)

@@ -2,19 +2,19 @@
 
 Layers, kept apart:
 
-* what to plan: :mod:`planner.problem` (plain data), :mod:`planner.plain` and
+* what to plan: :mod:`planner.problem` (plain data), :mod:`planner.json_input` and
   :mod:`planner.request` (JSON checked, then validated into problems), :mod:`planner.config`
   (the settings, loaded once and passed in);
 * how: :mod:`planner.limits` (every limit one object), :mod:`planner.layout` (the NLP's
-  variables and rows, stage by stage), :mod:`planner.transcription` (the collocation NLP of a
+  variables and rows, stage by stage), :mod:`planner.collocation` (the collocation NLP of a
   problem shape, built once), :mod:`planner.backends` (the NLP solver behind four outcomes),
   :mod:`planner.solve` (guesses, mesh refinement, verdicts);
 * the result: :mod:`planner.results` (typed plans), :mod:`planner.verify` (re-simulation and
   limit checks), :mod:`planner.feedback` (gains for the closed loop), :mod:`planner.retime`
   (TOPP-RA);
 * at the edge: :mod:`planner.api` (request in, reply out), :mod:`planner.contact` (contact
-  conditions), :mod:`planner.cases`, :mod:`planner.replyfiles`, :mod:`planner.summary`,
-  :mod:`planner.envelope` and :mod:`planner.plot` (files, text and figures for the CLI).
+  conditions), :mod:`planner.analyses.cases`, :mod:`planner.reports.replyfiles`, :mod:`planner.reports.summary`,
+  :mod:`planner.analyses.envelope` and :mod:`planner.reports.plot` (files, text and figures for the CLI).
 
 Names are imported on first use (PEP 562): the errors, problems and request validation need
 numpy and jsonschema only; CasADi is loaded by the first use of the planner itself (``solve_request``,

@@ -32,7 +32,8 @@ from .config import Settings, default_settings
 from .problem import Problem, Transcription
 from .request import parse
 from .solve import Planner
-from .transcription import path_bounds, point_function
+from . import limits as lim_
+from .collocation import point_function
 
 __all__ = ["run", "realtime", "cases", "plain_opti", "shifted_request", "req_dict_near"]
 
@@ -86,7 +87,7 @@ def plain_opti(problem: Problem, intervals: int, settings: Settings | None = Non
     f = ca.Function("f", [x, u], [ca.vertcat(kin.pose_rate(x[0:6], x[6:12]), acc)])
     acc_f = ca.Function("acc", [x, u], [acc])
     path = point_function(p, settings)[1]
-    lb, ub = path_bounds(p, problem.constraints, 1, settings)
+    lb, ub = lim_.path_bounds(p, problem.constraints, settings["margins"])
     rate = p.tau_dot_max * (1 - ms["limit"] - ms["torque_rate"]) * h
     cost = 0
     for k in range(N):
@@ -214,7 +215,7 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
             once()  # builds the shape (and compiles or loads its blocks)
             return _median_call(once, n)
 
-        from .api import reply_from_plan
+        from .reply import reply_from_plan
 
         def row(what, target_ms, med, plan, opti_ms=None, note=""):
             ms = med * 1e3

@@ -1,6 +1,6 @@
 """Plan requests: JSON in, a validated :class:`Request` out, with errors that name the field.
 
-Validation has three layers: the plain data (:mod:`planner.plain`: every number a finite
+Validation has three layers: the plain data (:mod:`planner.json_input`: every number a finite
 float, nesting, string, array and object sizes within the schema's ``x-limits``), checked
 without recursion so that no input can exhaust the stack; the published
 JSON Schema (planner/request.schema.json) for structure and types; then the physics (a payload
@@ -24,12 +24,12 @@ from models import ParameterError, Params, default, payload_from_request
 
 from . import limits as registry
 from .errors import InvalidRequest
-from .plain import SCHEMA_FILE, check_plain, decode, join_path, limits
+from .json_input import SCHEMA_FILE, check_plain, join_path, strict_loads
 from .problem import (CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, push_horizon,
                       separation_phases, settings, start_torque)
 
-__all__ = ["ARRAY_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema", "limits",
-           "check_plain", "reply_floor"]  # limits and check_plain: of planner.plain, re-exported
+__all__ = ["ARRAY_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema",
+           "reply_floor"]
 
 ARRAY_FIELDS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase")
 # The feedback gains (N x 6 x 12): sent only when reply.fields asks for them.
@@ -94,7 +94,7 @@ def loads(data: bytes | bytearray | memoryview | str) -> dict[str, Any]:
             data = data.decode("utf-8")
         except UnicodeDecodeError as exc:
             raise InvalidRequest(f"request is not UTF-8 text: {exc}", None) from None
-    obj = decode(data)
+    obj = strict_loads(data)
     if not isinstance(obj, dict):
         raise InvalidRequest(f"request must be a JSON object, got {type(obj).__name__}", None)
     check_plain(obj)

@@ -97,7 +97,7 @@ class Verification:
 class SolverState:
     """The backend's last point of a solve, to warm-start a later solve of the same NLP.
 
-    shape : the NLP shape it belongs to (:class:`planner.transcription.Shape`, any hashable);
+    shape : the NLP shape it belongs to (:class:`planner.collocation.Shape`, any hashable);
     frac : (Ni,) the mesh's interval fractions; x : (nv,) the decision vector (scaled, the
     NLP's own order); lam_x : (nv,) bound multipliers; lam_g : (ng,) constraint multipliers.
     Multipliers transfer only to an NLP of the same shape and mesh.

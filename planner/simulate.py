@@ -37,7 +37,7 @@ from models import dynamics as dyn
 from models import kinematics as kin
 
 from .config import Settings, default_settings
-from .transcription import JIT_MODES, compiled, compiled_path, jit_mode
+from .jit import JIT_MODES, compiled, compiled_path, jit_mode
 
 __all__ = ["SimulationConfig", "Simulation", "RKSimulator", "simulator"]
 

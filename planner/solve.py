@@ -30,7 +30,7 @@ from .config import Settings, default_settings
 from .problem import Problem, Transcription, capture_horizon, stop_time, x_max_coaxial, x_min_coaxial
 from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
-from .transcription import CollocationNLP, Shape
+from .collocation import CollocationNLP, Shape
 
 __all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh", "warm_multipliers"]
 

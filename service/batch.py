@@ -1,6 +1,6 @@
 """Batches of plan requests: locally on the service's worker pool, or on running services.
 
-:func:`run_batch` plans every case of a CASES file (:func:`planner.cases.load_cases`) whose
+:func:`run_batch` plans every case of a CASES file (:func:`planner.analyses.cases.load_cases`) whose
 result ``DIR/<name>.json`` does not exist yet, on a :class:`~service.pool.WorkerPool` of
 ``jobs`` worker processes (the pool of the service: one pipe per worker, so a crash or a hang
 is charged to exactly the case that caused it), writing each reply atomically as it arrives;
@@ -8,7 +8,7 @@ is charged to exactly the case that caused it), writing each reply atomically as
 spreading the cases over running planner services). Both return a :class:`BatchResult`.
 :class:`LocalPlanMany` is the local pool as a ``plan_many`` function (a list of requests in,
 their replies out), for studies that decide their next requests from the last replies
-(:mod:`planner.boundary`).
+(:mod:`planner.analyses.boundary`).
 
 A case is validated before it is sent, as the service does (:func:`service.handler.prepare`):
 a refused one is recorded as its ``invalid_request`` reply without a solve. A failing case (an
@@ -35,10 +35,10 @@ import threading
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
-from planner.cases import Case, prepare_request
+from planner.analyses.cases import Case, prepare_request
 from planner.errors import PlannerError, error_reply
-from planner.replyfiles import write_reply
-from planner.summary import status_counts, summary_row, write_summary
+from planner.reports.replyfiles import write_reply
+from planner.reports.summary import status_counts, summary_row, write_summary
 
 from . import protocol
 from .handler import DEFAULT_PLAN, prepare
@@ -60,7 +60,7 @@ class BatchResult:
     ----------
     rows : list of dict
         One summary row per case that has a result (in CASES order), see
-        :func:`planner.summary.summary_row`.
+        :func:`planner.reports.summary.summary_row`.
     planned, skipped : list of str
         Names of the cases planned in this run / found done.
     missing : list of str
@@ -236,7 +236,7 @@ def run_batch(cases: Sequence[Case], out_dir: str | os.PathLike, *, jobs: int | 
         is killed and replaced and the case recorded as a ``timeout`` error (default: the
         case's budget plus the pool's ``kill_grace``, service/settings.toml).
     model, model_base, timeout, grid
-        Command-line overrides, see :func:`planner.cases.merge_overrides`; ``timeout`` [s] is
+        Command-line overrides, see :func:`planner.analyses.cases.merge_overrides`; ``timeout`` [s] is
         the solve budget (a case without one gets the service's ``pool.default_timeout``).
     progress : bool or None
         Progress on stderr (None: a bar on a terminal, lines otherwise; False: none).

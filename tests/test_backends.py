@@ -21,7 +21,7 @@ from planner import verify as ver
 from planner.config import Settings, default_settings
 from planner.request import parse
 from planner.solve import Planner, precheck, warm_multipliers
-from planner.transcription import compiled, compiled_path, jit_mode
+from planner.jit import compiled, compiled_path, jit_mode
 from problems import envelope_cases, outside_cases
 
 OBJ_RTOL = 1e-4
@@ -186,7 +186,7 @@ def test_background_compilation_lands_in_the_cache(tmp_path, monkeypatch):
 def test_an_nlp_built_while_its_blocks_compiled_is_rebuilt_once_they_land(monkeypatch):
     """A shape built on interpreted blocks (background compilation under way) is kept while the
     compilation runs and rebuilt, on the compiled blocks, once they are in the cache."""
-    from planner.transcription import CollocationNLP
+    from planner.collocation import CollocationNLP
 
     req = parse({"kind": "align", "start": {"pose": [0.45, 0.02, 0, 0, 0, 0]}, "grid": {"intervals": 4}})
     pl = Planner()

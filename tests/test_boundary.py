@@ -1,4 +1,4 @@
-"""Capture boundaries (planner.boundary, ``cli.py boundary``).
+"""Capture boundaries (planner.analyses.boundary, ``cli.py boundary``).
 
 The bracketing logic is exercised with a synthetic plan function whose boundary is known
 exactly (solved up to a threshold, infeasible above it, errors and refusals where asked). The
@@ -24,13 +24,13 @@ import models
 import plant as plant_mod
 import reference as ref
 from planner import check_reply, plan_request
-from planner.boundary import ROW_STATUSES, axis_value, binding_limit, case_family, find_boundaries, \
+from planner.analyses.boundary import ROW_STATUSES, axis_value, binding_limit, case_family, find_boundaries, \
     read_boundaries, with_axis_value, write_boundaries
-from planner.cases import Case, load_cases, write_cases
+from planner.analyses.cases import Case, load_cases, write_cases
 from planner.contact import contact_request
 from planner.limits import LIMITS
-from planner.replyfiles import read_reply
-from planner.studies import AxisSettings, load_study_settings, study_settings
+from planner.reports.replyfiles import read_reply
+from planner.analyses.studies import AxisSettings, load_study_settings, study_settings
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = models.default()
@@ -107,7 +107,7 @@ def test_settings_file_is_checked():
 
 
 def test_settings_file_refuses_unknown_keys(tmp_path):
-    text = (ROOT / "planner" / "studies.toml").read_text().replace("retries = 1", "retries = 1\nretires = 2")
+    text = (ROOT / "planner" / "analyses" / "studies.toml").read_text().replace("retries = 1", "retries = 1\nretires = 2")
     f = tmp_path / "s.toml"
     f.write_text(text)
     with pytest.raises(ValueError, match="unknown setting 'retires'"):
@@ -361,8 +361,8 @@ def test_study_commands_have_help_with_units_and_exit_codes(command, units):
 _INTERRUPTIBLE = """
 import json, signal, sys
 sys.path[:0] = [{root!r}]
-from planner.cases import load_cases
-from planner.boundary import find_boundaries
+from planner.analyses.cases import load_cases
+from planner.analyses.boundary import find_boundaries
 from service.batch import LocalPlanMany
 try:
     with LocalPlanMany(2, plan="service.testing:fake_plan") as pm:

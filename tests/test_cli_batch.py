@@ -1,5 +1,5 @@
-"""The offline machinery (planner.cases, planner.replyfiles, planner.summary,
-planner.envelope, service.batch) and planner.plot, with the service's fake plan function
+"""The offline machinery (planner.analyses.cases, planner.reports.replyfiles, planner.reports.summary,
+planner.analyses.envelope, service.batch) and planner.reports.plot, with the service's fake plan function
 (service.testing.fake_plan), so that every path (solved, infeasible, refused, raising,
 crashing, hanging, interrupted) is exercised deterministically and fast. The same machinery
 with the real planner is tested in tests/test_cli_plan.py.
@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import cases as cases_mod
-from planner import envelope, replyfiles, summary
-from planner.plot import plot_envelope, plot_reply
+from planner.analyses import cases as cases_mod
+from planner.analyses import envelope
+from planner.reports import replyfiles, summary
+from planner.reports.plot import plot_envelope, plot_reply
 from service import batch
 from service.testing import FAKE_LOG_ENV, fake_plan
 
@@ -315,7 +316,7 @@ def test_retry_errors_replans_failures_but_not_refusals(tmp_path, fake_log):
 _INTERRUPTIBLE = """
 import signal, sys
 sys.path[:0] = [{root!r}]
-from planner.cases import load_cases
+from planner.analyses.cases import load_cases
 from service.batch import run_batch
 cases = load_cases({cases!r})
 res = run_batch(cases, {out!r}, jobs=2, plan="service.testing:fake_plan", progress=False)
@@ -553,8 +554,8 @@ def test_plot_envelope_from_a_summary(tmp_path):
 
 
 def test_matplotlib_is_not_imported_by_the_offline_machinery():
-    code = ("import sys, planner.cases, planner.replyfiles, planner.summary, planner.envelope, service.batch, "
-            "planner.plot; print('matplotlib' in sys.modules)")
+    code = ("import sys, planner.analyses.cases, planner.reports.replyfiles, planner.reports.summary, planner.analyses.envelope, service.batch, "
+            "planner.reports.plot; print('matplotlib' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.stdout.strip() == "False", r.stderr
 

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import cli
-from planner import replyfiles, summary
+from planner.reports import replyfiles, summary
 from planner.contact import contact_request
 from planner.request import parse
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 import cli
-from planner import summary
+from planner.reports import summary
 
 import zenoh  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""The flight-software mockup flies a capture in closed loop (planner/flight.py, cli.py fly).
+"""The flight-software mockup flies a capture in closed loop (planner/flight/mockup.py, cli.py fly).
 
 The flights run on the independent plant of tests/plant.py (numpy, tests/reference.py's
 Newton-Euler dynamics, not the CasADi model) carrying a vehicle that is not the declared one
@@ -23,8 +23,9 @@ import cli
 import models
 import plant as plant_mod
 import reference as ref
-from planner import default_request, flight
-from planner import plant as model_plant
+from planner import default_request
+from planner.flight import mockup as flight
+from planner.flight import plant as model_plant
 from service.testing import serving
 
 WAIT = 120.0   # s: bound of every wait on the service (worker start-up on a loaded machine)

@@ -27,7 +27,8 @@ from hypothesis import HealthCheck, given, settings as hsettings, strategies as 
 import models
 from models import ParameterError
 from planner.errors import ERROR_CODES, InvalidRequest
-from planner.request import limits, parse, reply_floor
+from planner.json_input import size_limits
+from planner.request import parse, reply_floor
 from service import client, handler, protocol
 from service.serve import ServeError, main as serve_main
 from service.settings import settings as service_settings
@@ -274,7 +275,7 @@ def test_the_python_api_refuses_deep_and_cyclic_data():
 
 
 def test_sizes_beyond_the_limits_are_refused_naming_the_field():
-    lim = limits()
+    lim = size_limits()
     assert lim == {"max_depth": 16, "max_string": 256, "max_items": 64, "max_keys": 64}
     cases = [
         (valid_request(id="x" * (lim["max_string"] + 1)), "id", "a string of 257 characters"),

@@ -19,7 +19,7 @@ from planner import contact_request, parse, plan_request
 from planner import limits as L
 from planner.config import Settings, SettingsError, default_settings, load
 from planner.problem import CONSTRAINTS
-from planner.transcription import path_bounds, point_function
+from planner.collocation import point_function
 from planner.verify import limit_report
 
 
@@ -67,7 +67,7 @@ def test_disabled_limits_are_free_and_enabled_ones_tightened():
     ms = default_settings()["margins"]
     m, b = ms["limit"], ms["speed"]
     assert b > 0 and ms["stroke"] > 0
-    lb, ub = path_bounds(p, frozenset({"speed"}), 1, default_settings())
+    lb, ub = L.path_bounds(p, frozenset({"speed"}), default_settings()["margins"])
     sp = L.path_layout()["speed"]
     assert np.all(ub[sp] == pytest.approx(1 - m - b, rel=1e-15)) and np.all(lb[sp] == pytest.approx(-(1 - m - b)))
     st = L.path_layout()["stroke"]

@@ -1,4 +1,4 @@
-"""Dispersion studies (planner.montecarlo, ``cli.py montecarlo``).
+"""Dispersion studies (planner.analyses.montecarlo, ``cli.py montecarlo``).
 
 The design is checked against the distributions themselves (Kolmogorov-Smirnov distance of
 the drawn values from each target CDF), the intervals against closed forms and their defining
@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from planner import montecarlo as mc
+from planner.analyses import montecarlo as mc
 from planner.limits import LIMITS
-from planner.summary import read_summary
+from planner.reports.summary import read_summary
 from service import batch
 from service.testing import FAKE_LOG_ENV, fake_reply
 
@@ -233,7 +233,7 @@ def test_every_limit_check_is_a_margin_key():
 _INTERRUPTIBLE = """
 import functools, signal, sys
 sys.path[:0] = [{root!r}, {tests!r}]
-from planner import montecarlo as mc
+from planner.analyses import montecarlo as mc
 from service.batch import run_batch
 s = mc.study_from_dict({study!r})
 run = functools.partial(run_batch, jobs=2, plan="test_montecarlo:study_plan", progress=False)
@@ -332,8 +332,8 @@ def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
     are those of the same study run locally."""
     import zenoh
 
-    from planner.boundary import find_boundaries
-    from planner.cases import Case
+    from planner.analyses.boundary import find_boundaries
+    from planner.analyses.cases import Case
     from service import client
     from service.serve import Service, make_config
     from service.testing import free_port, loopback_config
@@ -376,7 +376,7 @@ def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
 
 
 def test_cli_studies_without_a_reachable_service_exit_4(tmp_path):
-    from planner.cases import write_cases
+    from planner.analyses.cases import write_cases
     from service.testing import free_port
 
     ep = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there

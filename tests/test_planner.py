@@ -10,10 +10,11 @@ import pytest
 
 import models
 from planner import InvalidRequest, Planner, Transcription, check_reply, contact_request, default_request, loads, parse, plan_request
-from planner.api import reply_from_plan, solve_request
+from planner.api import solve_request
+from planner.reply import reply_from_plan
 from planner.retime import retime
 from planner.config import Settings, default_settings
-from planner.transcription import CollocationNLP, Shape
+from planner.collocation import CollocationNLP, Shape
 
 DEG = math.pi / 180
 CAPTURE = contact_request(0.08, (0.05, 0.02), (0.02, -0.01), (2 * DEG, 1 * DEG, -1 * DEG), (0.1 * DEG, 0, 0),

@@ -23,7 +23,7 @@ from planner import verify as ver
 from planner.config import default_settings
 from planner.feedback import Weights
 from planner.problem import x_max_coaxial
-from planner.summary import summarize_reply
+from planner.reports.summary import summarize_reply
 
 P = models.default()
 MECH = ref.Mechanism.from_mapping(P.to_dict())

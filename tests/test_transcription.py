@@ -19,7 +19,7 @@ import pytest
 from planner import Planner, parse
 from planner.bench import cases, plain_opti
 from planner.config import Settings, default_settings
-from planner.transcription import CollocationNLP, Shape
+from planner.collocation import CollocationNLP, Shape
 
 GRIDS = [("hermite-simpson", 3, 3), ("legendre-gauss-radau", 3, 2), ("legendre-gauss-radau", 2, 3)]
 

@@ -1,6 +1,6 @@
-"""The settings of the envelope studies (:mod:`planner.boundary`, :mod:`planner.montecarlo`).
+"""The settings of the envelope studies (:mod:`planner.analyses.boundary`, :mod:`planner.analyses.montecarlo`).
 
-planner/studies.toml holds the defaults of ``cli.py boundary`` and ``cli.py montecarlo`` with
+planner/analyses/studies.toml holds the defaults of ``cli.py boundary`` and ``cli.py montecarlo`` with
 their reasoning; :func:`study_settings` reads it into a frozen :class:`StudySettings`, refusing
 an unknown or missing key (naming it), so that a typo is an error and not a silently ignored
 value. The object is passed to the study functions (configuration passed in).
@@ -52,7 +52,7 @@ class AxisSettings:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class StudySettings:
-    """The studies' settings (planner/studies.toml).
+    """The studies' settings (planner/analyses/studies.toml).
 
     retries : int
         Extra attempts of a probe answered with an error before its case is undetermined.
@@ -118,5 +118,5 @@ def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
 
 @functools.cache
 def study_settings() -> StudySettings:
-    """planner/studies.toml, loaded once per process."""
+    """planner/analyses/studies.toml, loaded once per process."""
     return load_study_settings(STUDIES_FILE)

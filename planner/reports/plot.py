@@ -15,7 +15,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .limits import LIMITS, Limit
+from ..limits import LIMITS, Limit
 
 __all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion"]
 
@@ -267,7 +267,7 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     Parameters
     ----------
     rows : sequence of dict
-        Summary rows (:func:`planner.summary.read_summary` of a batch's summary.csv).
+        Summary rows (:func:`planner.reports.summary.read_summary` of a batch's summary.csv).
     path : path
         Output file (.png, .svg, .pdf).
 
@@ -329,7 +329,7 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
 
 
 def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = None) -> Path:
-    """Draw a flight (:class:`planner.flight.Flight`): planned against flown.
+    """Draw a flight (:class:`planner.flight.mockup.Flight`): planned against flown.
 
     Panels: ring centre [mm] (x_c left, y_c and z_c on a twin axis); ring angles [deg]; linear
     velocity [mm/s]; angular velocity [deg/s]; commanded torques [N m] with +-tau_max; leg
@@ -339,7 +339,7 @@ def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = Non
 
     Parameters
     ----------
-    flight : planner.flight.Flight
+    flight : planner.flight.mockup.Flight
     path : path
         Output file; the format follows its extension (.png, .svg, .pdf).
     title : str, optional
@@ -426,7 +426,7 @@ def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = Non
     return _save(fig, path)
 
 
-# -- envelope studies (planner.boundary, planner.montecarlo) -----------------------------------
+# -- envelope studies (planner.analyses.boundary, planner.analyses.montecarlo) -----------------------------------
 _STUDY_SIZE_IN = (12.0, 6.0)
 # One marker per binding limit (cycled in this order over the names met in a figure).
 _BINDING_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "h")
@@ -467,7 +467,7 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     Parameters
     ----------
     rows : sequence of dict
-        The rows of a ``boundary -o`` file (:meth:`planner.boundary.BoundaryRow.to_dict`).
+        The rows of a ``boundary -o`` file (:meth:`planner.analyses.boundary.BoundaryRow.to_dict`).
     path : path
         Output file (.png, .svg, .pdf).
 
@@ -545,7 +545,7 @@ def plot_dispersion(report: Mapping[str, Any], path: str | os.PathLike, *, title
     Parameters
     ----------
     report : dict
-        :func:`planner.montecarlo.dispersion_report`'s (``report.json``).
+        :func:`planner.analyses.montecarlo.dispersion_report`'s (``report.json``).
     path : path
         Output file (.png, .svg, .pdf).
 

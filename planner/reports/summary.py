@@ -17,8 +17,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from . import limits
-from .cases import Case
+from .. import limits
+from ..analyses.cases import Case
 
 __all__ = ["reply_peaks", "summarize_reply", "verification_line", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "status_counts",

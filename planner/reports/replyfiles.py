@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .cases import strict_json
+from ..json_input import read_json
 
 __all__ = ["REPLY_FORMATS", "write_reply", "read_reply", "csv_meta_path", "reply_columns",
            "check_output_path"]
@@ -188,7 +188,7 @@ def write_reply(reply: Mapping[str, Any], path: str | os.PathLike) -> Path:
 def _read_csv(p: Path) -> dict[str, Any]:
     meta_path = csv_meta_path(p)
     try:
-        meta = strict_json(meta_path.read_text(encoding="utf-8"))
+        meta = read_json(meta_path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ValueError(f"{str(p)!r}: a .csv reply needs its {meta_path.name} beside it "
                          f"(written with it by plan -o)") from None
@@ -251,7 +251,7 @@ def read_reply(path: str | os.PathLike) -> dict[str, Any]:
         with z:
             if "reply_json" not in z.files:
                 raise ValueError(f"{str(p)!r}: not a dockplan reply (.npz without reply_json)")
-            reply = strict_json(str(z["reply_json"].item()))
+            reply = read_json(str(z["reply_json"].item()))
             for k in z.files:
                 if k != "reply_json":
                     reply[k] = z[k].tolist()
@@ -260,7 +260,7 @@ def read_reply(path: str | os.PathLike) -> dict[str, Any]:
     else:
         formats = "a reply is read from .json, .npz, or .csv with its .meta.json"
         try:
-            reply = strict_json(p.read_text(encoding="utf-8"))
+            reply = read_json(p.read_text(encoding="utf-8"))
         except UnicodeDecodeError:
             raise ValueError(f"{str(p)!r}: not a JSON text ({formats})") from None
         except (ValueError, RecursionError) as exc:

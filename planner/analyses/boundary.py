@@ -44,7 +44,7 @@ from typing import Any, Callable, Mapping, Sequence
 from models import default as default_params
 
 from .cases import Case, prepare_request
-from .limits import LIMITS
+from ..limits import LIMITS
 from .studies import AXES, AxisSettings, StudySettings, study_settings
 
 __all__ = ["BoundaryRow", "ROW_STATUSES", "axis_value", "with_axis_value", "binding_limit", "find_boundaries",
@@ -425,7 +425,7 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
     Parameters
     ----------
     cases : sequence of Case
-        Capture requests (:func:`planner.cases.load_cases`).
+        Capture requests (:func:`planner.analyses.cases.load_cases`).
     plan_many : callable
         ``plan_many(list of request dicts) -> list of reply dicts`` (same order), e.g. a local
         worker pool or :func:`service.client.plan_many`; called once per round with the probes
@@ -436,12 +436,12 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
         ``closing_speed``, ``lateral_speed`` (m/s) or ``rate`` (rad/s).
     lo, hi, tol : float, optional
         Smallest and largest value probed and the bracket width to reach, in the axis's unit
-        (default: planner/studies.toml ``[boundary.<axis>]``).
+        (default: planner/analyses/studies.toml ``[boundary.<axis>]``).
     settings : StudySettings, optional
-        Default: planner/studies.toml.
+        Default: planner/analyses/studies.toml.
     overrides : dict, optional
         Command-line overrides (``model``, ``model_base``, ``timeout``, ``grid``) applied to
-        every case first, see :func:`planner.cases.merge_overrides`.
+        every case first, see :func:`planner.analyses.cases.merge_overrides`.
     cache : path, optional
         Folder keeping every determined probe; a rerun reuses them (resume).
     progress : bool
@@ -509,7 +509,7 @@ def write_boundaries(rows: Sequence[BoundaryRow], path: str | os.PathLike, *,
     """Write ``{"axis", "unit", "settings", "rows": [...]}`` to ``path`` and each row's end
     replies to ``<path stem>.replies/<name>.lo.json`` / ``.hi.json`` (reply files ``check``
     reads; ``lo_reply_file``/``hi_reply_file`` are relative to the folder of ``path``)."""
-    from .replyfiles import write_reply
+    from ..reports.replyfiles import write_reply
 
     p = Path(path)
     folder = p.with_name(p.stem + ".replies")

@@ -15,7 +15,9 @@ import re
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-__all__ = ["Case", "load_cases", "merge_overrides", "prepare_request", "write_cases", "strict_json",
+from ..json_input import read_json
+
+__all__ = ["Case", "load_cases", "merge_overrides", "prepare_request", "write_cases",
            "RESERVED_NAMES"]
 
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -49,22 +51,9 @@ class Case:
     request: dict | None
 
 
-def strict_json(text: str | bytes) -> Any:
-    """``json.loads`` refusing NaN and Infinity (as JSON itself does).
-
-    Raises
-    ------
-    ValueError
-        Not JSON, or a NaN/Infinity token.
-    """
-    def refuse(token: str) -> Any:
-        raise ValueError(f"{token} is not a JSON number")
-    return json.loads(text, parse_constant=refuse)
-
-
 def _case_from_text(text: str, source: str, fallback: str, used: set[str]) -> Case:
     try:
-        obj = strict_json(text)
+        obj = read_json(text)
         request = obj if isinstance(obj, dict) else None
     except (ValueError, RecursionError):
         request = None

@@ -97,7 +97,7 @@ def _functions(params: Any, substeps: int):
 
 class ModelPlant:
     """The model's mechanism carrying ``payload`` (10-vector, the true vehicle), integrated by
-    ``substeps`` RK4 steps per control cycle (planner.flight.Plant)."""
+    ``substeps`` RK4 steps per control cycle (planner.flight.mockup.Plant)."""
 
     def __init__(self, params: Any, payload: np.ndarray, substeps: int = 2):
         if substeps < 1:

@@ -8,7 +8,7 @@ per quantity, a distribution: ``normal`` (mean, sigma), ``uniform`` (low, high) 
 :func:`draw` takes ``n`` points of a seeded quasi-random design in the unit cube
 (``scipy.stats.qmc``: scrambled Sobol or Latin hypercube) and maps each coordinate through
 its distribution's inverse CDF; :func:`sample_cases` makes one request per point (batch
-:class:`~planner.cases.Case` objects, so that the batch runner plans them: one reply per
+:class:`~planner.analyses.cases.Case` objects, so that the batch runner plans them: one reply per
 sample, resumable). :func:`dispersion_report` turns the replies into the report: the capture
 probability with its confidence interval, each limit's margin distribution and the worst
 samples with their requests. :func:`run_study` does it all in a results folder with a batch
@@ -41,7 +41,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .cases import Case
-from .limits import LIMITS
+from ..limits import LIMITS
 from .studies import SAMPLERS, StudySettings, study_settings
 
 __all__ = ["Dispersion", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "load_study", "study_from_dict",
@@ -198,8 +198,8 @@ def study_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Study:
     nominal = data.get("nominal")
     if not isinstance(nominal, Mapping):
         raise StudyError(f"{source}: 'nominal' (the nominal request, service/API.md) is missing or not an object")
-    from .errors import InvalidRequest
-    from .request import parse
+    from ..errors import InvalidRequest
+    from ..request import parse
 
     try:
         parse(dict(nominal))
@@ -516,7 +516,7 @@ def run_study(study: Study, n: int, out_dir: str | os.PathLike, run: Any, *, see
     _write_json({**meta, "source": study.source, "quantities": study.quantities, "values": values.tolist()},
                 meta_file)
     from .cases import write_cases
-    from .replyfiles import read_reply
+    from ..reports.replyfiles import read_reply
 
     write_cases([c.request for c in cases], out / SAMPLES_FILE)
     result = run(cases, out)

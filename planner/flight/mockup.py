@@ -54,7 +54,7 @@ class FlightError(ValueError):
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class FlightSettings:
-    """How the loop flies (planner/flight.toml).
+    """How the loop flies (planner/flight/flight.toml).
 
     control_rate [Hz], replan_rate [Hz] (0: open-loop flights use none), hold [s], min_left [s]
     (no replan with less time left), fields (reply.fields asked for: "gain" among them);
@@ -94,7 +94,7 @@ class FlightSettings:
 
 @functools.cache
 def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
-    """The flight settings of ``path`` (default planner/flight.toml); an unknown key is an error."""
+    """The flight settings of ``path`` (default planner/flight/flight.toml); an unknown key is an error."""
     raw = tomllib.loads(Path(path).read_text())
     known = {"loop": {"control_rate", "replan_rate", "hold", "min_left", "fields"},
              "targets": {"speed", "rate", "torque", "stop"}}

@@ -38,11 +38,11 @@ from . import limits as lim_
 from .backends import BackendResult, backend
 from .config import Settings
 from .layout import Layout, Scales
-from .limits import N_PATH, path_layout
+from .jit import compiled, compiled_path, jit_mode
+from .limits import N_PATH
 from .problem import Problem, Transcription
 
-__all__ = ["Shape", "CollocationNLP", "N_PATH", "path_layout", "point_function", "path_bounds", "recovery_ramp",
-           "relaxed", "compiled", "compiled_path", "jit_mode", "jit_enabled", "JIT_MODES"]
+__all__ = ["Shape", "CollocationNLP", "point_function", "recovery_ramp", "relaxed"]
 
 log = logging.getLogger(__name__)
 
@@ -81,14 +81,6 @@ def point_function(p: Params, settings: Settings) -> tuple[ca.Function, ca.Funct
     path = lim_.path_expression(p, Q)
     return (ca.Function("point", [x, a, tau, pl], [xdot, r], ["x", "a", "tau", "payload"], ["xdot", "residual"]),
             ca.Function("path", [x, a, pl], [path], ["x", "a", "payload"], ["path"]))
-
-
-def path_bounds(p: Params, enabled: frozenset[str], n_points: int, settings: Settings
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of the scaled point limits at ``n_points`` points, tightened by the margins
-    (settings ``margins``: interpolation and loop back-off), (N_PATH n,)."""
-    lb, ub = lim_.path_bounds(p, enabled, settings["margins"])
-    return np.tile(lb, n_points), np.tile(ub, n_points)
 
 
 def recovery_ramp(t: np.ndarray, recovery_time: float) -> np.ndarray:
@@ -428,109 +420,3 @@ def _lagrange_derivative(tc: np.ndarray) -> np.ndarray:
                 coef *= np.poly1d([1.0, -tc[m]]) / (tc[r] - tc[m])
         D[:, r] = np.polyder(coef)(tc)
     return D
-
-
-JIT_MODES = ("off", "wait", "background")
-
-
-def jit_mode(value: bool | str) -> str:
-    """How compiled code is used: "off", "wait" (compile now when not cached) or "background"
-    (use what is cached; otherwise evaluate interpreted now and compile for later), from a
-    settings value (true = "wait", false = "off", or a mode's name); DOCKPLAN_JIT=0|1|background
-    overrides it."""
-    import os
-
-    env = os.environ.get("DOCKPLAN_JIT")
-    if env is not None:
-        e = env.strip().lower()
-        value = e if e in JIT_MODES else e not in ("", "0", "false", "no")
-    if value is True:
-        return "wait"
-    if value is False:
-        return "off"
-    if value not in JIT_MODES:
-        raise ValueError(f"jit must be true, false or one of {', '.join(JIT_MODES)}, got {value!r}")
-    return str(value)
-
-
-def jit_enabled(settings: Settings) -> bool:
-    """Whether element functions are compiled at all: settings nlp.jit, or DOCKPLAN_JIT."""
-    return jit_mode(settings["nlp"]["jit"]) != "off"
-
-
-_BUILDING: set[str] = set()  # shared objects this process has started compiling in the background
-
-
-def compiled(f: ca.Function, settings: Settings, *, wait: bool = True) -> ca.Function | None:
-    """``f`` compiled to C (gcc, ``nlp.jit_flags``) and loaded, with the shared object cached
-    under ``nlp.cache_dir`` by a hash of the function. The element functions do not depend on
-    the mesh: one compilation per machine, parameter set and method serves every shape.
-
-    wait : when the shared object is not cached, compile it now (False: start its compilation
-    in a detached process, which outlives this one, and return None; the caller evaluates ``f``
-    interpreted meanwhile). Concurrent compilations of the same function (workers of a pool,
-    several processes) serialize on a lock file: the first compiles, the others load its result.
-    """
-    import fcntl
-    import os
-    import shlex
-    import subprocess
-
-    cfg = settings["nlp"]
-    so = compiled_path(f, settings)
-    cache, name = so.parent, so.stem
-    cache.mkdir(parents=True, exist_ok=True)
-    if so.exists():
-        return ca.external(f.name(), str(so))
-    src = cache / f"{name}_{os.getpid()}.c"  # CasADi takes the file name for an identifier
-    tmp = cache / f"{name}.{os.getpid()}.so.part"  # renamed once complete: a *.so is always whole
-    gcc = ["gcc", *cfg["jit_flags"], "-fPIC", "-shared", str(src), "-o", str(tmp)]
-    if not wait:
-        if name in _BUILDING:
-            return None
-        _BUILDING.add(name)
-        _generate(f, cache, src.name)
-        lock = shlex.quote(str(cache / f"{name}.lock"))
-        cmd = (f"exec 9>{lock}; flock -n 9 || exit 0; [ -e {shlex.quote(str(so))} ] || "
-               f"{{ {shlex.join(gcc)} && mv -f {shlex.quote(str(tmp))} {shlex.quote(str(so))}; }}; "
-               f"rm -f {shlex.quote(str(src))} {shlex.quote(str(tmp))}")
-        subprocess.Popen(["sh", "-c", cmd], start_new_session=True, stdin=subprocess.DEVNULL,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        log.info("compiling %s in the background (%s); interpreted until then", f.name(), so)
-        return None
-    with open(cache / f"{name}.lock", "w") as lk:
-        fcntl.flock(lk, fcntl.LOCK_EX)  # another process compiling it: wait for its result
-        if not so.exists():
-            try:
-                _generate(f, cache, src.name)
-                subprocess.run(gcc, check=True, capture_output=True)
-                os.replace(tmp, so)
-            finally:
-                for leftover in (src, tmp):
-                    leftover.unlink(missing_ok=True)
-    return ca.external(f.name(), str(so))
-
-
-def compiled_path(f: ca.Function, settings: Settings):
-    """Where the shared object of ``f`` is cached (a pathlib.Path; it need not exist): under
-    ``nlp.cache_dir`` (DOCKPLAN_CACHE overrides), named by f's name and a hash of f and the flags."""
-    import hashlib
-    import os
-    from pathlib import Path
-
-    cfg = settings["nlp"]
-    cache = Path(os.path.expanduser(os.environ.get("DOCKPLAN_CACHE", cfg["cache_dir"])))
-    key = hashlib.sha256((f.serialize() + " ".join(cfg["jit_flags"])).encode()).hexdigest()[:20]
-    return cache / f"{f.name()}_{key}.so"
-
-
-def _generate(f: ca.Function, directory, filename: str) -> None:
-    """Write f's C code to directory/filename (CasADi writes into the working directory)."""
-    import os
-
-    cwd = os.getcwd()
-    try:
-        os.chdir(directory)
-        f.generate(filename, {"with_header": False})
-    finally:
-        os.chdir(cwd)

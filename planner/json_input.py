@@ -1,13 +1,14 @@
-"""Plain data of a request: JSON text decoded without surprises, and checked before the schema.
+"""JSON input: text decoded strictly, and a request checked as plain data before the schema.
 
-:func:`decode` parses JSON text so that a number no float can hold (NaN, Infinity, 1e400, an
+:func:`strict_loads` parses JSON text so that a number no float can hold (NaN, Infinity, 1e400, an
 integer beyond the float range or past Python's 4300-digit conversion limit) becomes a
 placeholder whose field :func:`check_plain` names, and refuses nesting deeper than the limit by
 a scan before the (recursive) decoder runs. :func:`check_plain` refuses, without recursion, what
 the JSON Schema cannot check safely: numbers that are no finite float, keys that are not
-strings, nesting, strings, arrays and objects beyond :func:`limits` (the request schema's
+strings, nesting, strings, arrays and objects beyond :func:`size_limits` (the request schema's
 ``x-limits``, each with its reasoning). Both raise :class:`planner.errors.InvalidRequest` with
-the dotted path of the value.
+the dotted path of the value. :func:`read_json` reads a JSON file's text (cases, replies,
+studies) refusing NaN and Infinity, with ``ValueError``.
 """
 from __future__ import annotations
 
@@ -23,13 +24,13 @@ import numpy as np
 
 from .errors import InvalidRequest
 
-__all__ = ["SCHEMA_FILE", "limits", "decode", "check_plain", "join_path"]
+__all__ = ["SCHEMA_FILE", "size_limits", "strict_loads", "check_plain", "join_path", "read_json"]
 
 SCHEMA_FILE = Path(__file__).with_name("request.schema.json")
 
 
 @functools.cache
-def limits() -> dict[str, int]:
+def size_limits() -> dict[str, int]:
     """The size limits of a request (the schema's ``x-limits``, each with its reasoning there):
     ``max_depth`` (containers nested), ``max_string`` (characters of a string or key),
     ``max_items`` (of an array), ``max_keys`` (of an object)."""
@@ -103,7 +104,7 @@ def check_plain(value: Any) -> None:
     InvalidRequest
         ``field`` the dotted path of the offending value (None for the request itself).
     """
-    lim = limits()
+    lim = size_limits()
     stack: list[tuple[Any, str, int]] = [(value, "", 0)]
     while stack:
         v, path, depth = stack.pop()
@@ -152,7 +153,7 @@ def _check_depth(text: str) -> None:
     """Refuse JSON text nested deeper than ``max_depth``, naming the path of the first container
     too deep, before the decoder (which recurses, and fails at a depth that depends on the
     caller's stack) sees it. Invalid JSON is left to the decoder."""
-    most = limits()["max_depth"]
+    most = size_limits()["max_depth"]
     if text.count("[") + text.count("{") <= most or not text.lstrip().startswith("{"):
         return  # shallow, or no object (refused as such; a path has to start at a field)
     stack: list[list[Any]] = []  # per open container: [is_object, key or index, expecting a key]
@@ -188,7 +189,7 @@ def _check_depth(text: str) -> None:
 
 
 
-def decode(text: str) -> Any:
+def strict_loads(text: str) -> Any:
     """The JSON value of ``text``; numbers no float can hold become placeholders (named by
     :func:`check_plain`).
 
@@ -204,9 +205,22 @@ def decode(text: str) -> Any:
     except json.JSONDecodeError as exc:
         raise InvalidRequest(f"request is not valid JSON: {exc}", None) from None
     except RecursionError:
-        raise InvalidRequest(f"request is nested too deeply (at most {limits()['max_depth']} levels)", None) from None
+        raise InvalidRequest(f"request is nested too deeply (at most {size_limits()['max_depth']} levels)", None) from None
     except ValueError as exc:  # any other refusal of the decoder
         raise InvalidRequest(f"request is not valid JSON: {exc}", None) from None
     if isinstance(obj, _BadNumber):
         raise InvalidRequest(obj.why, None)
     return obj
+
+
+def read_json(text: str | bytes) -> Any:
+    """``json.loads`` refusing NaN and Infinity (as JSON itself does).
+
+    Raises
+    ------
+    ValueError
+        Not JSON, or a NaN/Infinity token.
+    """
+    def refuse(token: str) -> Any:
+        raise ValueError(f"{token} is not a JSON number")
+    return json.loads(text, parse_constant=refuse)

@@ -1,0 +1,15 @@
+"""planner.analyses: studies that plan many requests and read their replies (no NLP of their own).
+
+* :mod:`~planner.analyses.cases`       CASES files (JSON lines or a folder of ``*.json``) read,
+  validated and written; the command line's request overrides;
+* :mod:`~planner.analyses.envelope`    the contact-envelope sweep (a full factorial of capture
+  requests);
+* :mod:`~planner.analyses.boundary`    the largest closing speed (lateral speed, rate,
+  separation speed) captured per case, by bracketing, with the binding limit;
+* :mod:`~planner.analyses.montecarlo`  capture probability under dispersed contact states and
+  vehicles, with confidence intervals, margins and worst cases;
+* :mod:`~planner.analyses.studies`     the settings of the studies (``studies.toml``).
+
+They plan through a runner passed in (the service's local worker pool or running instances
+over Zenoh: :mod:`service.batch`), never through the solver directly.
+"""
