@@ -27,9 +27,34 @@ singularity            q                                          det_ratio
 forward_kinematics     alpha, guess                               q (Newton rootfinder, MX)
 =====================  =========================================  ==============================
 
+With a floating base (models/two_body.py, models/MODEL.md "A floating base"; no gravity), in
+``Model.two_body_functions``, built on first use (``model[name]`` finds either table):
+
+=========================  =============================================  ==========================
+name                       inputs                                         outputs
+=========================  =============================================  ==========================
+two_body_residual          q, w, wdot, nu, nu_dot, tau, payload, base     residual (12: ring, base)
+two_body_forward_dynamics  q, w, nu, tau, payload, base                   wdot, nu_dot
+base_acceleration          q, w, wdot, nu, tau, base                      nu_dot (base Newton-Euler)
+absolute_twist             q, w, nu                                       w_abs
+absolute_twist_rate        q, w, wdot, nu, nu_dot                         wdot_abs
+stack_centre_of_mass       q, payload, base                               com
+stack_momentum             q, w, nu, payload, base                        momentum (P, H about com)
+stack_kinetic_energy       q, w, nu, payload, base                        T
+base_twist_from_momentum   q, w, momentum, payload, base                  nu
+momentum_rate_in_base      momentum, nu                                   momentum_dot
+reduced_residual           q, w, wdot, momentum, tau, payload, base       residual (6: ring)
+reduced_forward_dynamics   q, w, momentum, tau, payload, base             wdot, nu, nu_dot
+interface_load_absolute    q, w, wdot, nu, nu_dot, payload                force_R, moment_R
+base_pose_rate             base_pose, nu                                  base_pose_dot
+=========================  =============================================  ==========================
+
 q is the pose, w = (v, omega) and wdot = (dv/dt, domega/dt) in B; wrench = (F, M_c) in B,
 applied by the target to the ring; payload the 10-vector of :mod:`models.dynamics`. Where a
 function's configuration is q, the alpha-side value is q = FK(alpha) (see :meth:`Model.fk`).
+With a base, q, w and wdot stay relative to B; nu = (V_B, Omega) is B's twist and nu_dot the
+rate of its B components; base the 10-vector of :meth:`models.base.Base.vector`; momentum the
+stack's (P [N s], H [N m s] about its centre of mass) and base_pose B's (position, angles) in I.
 """
 from __future__ import annotations
 
@@ -41,6 +66,8 @@ import numpy as np
 
 from . import dynamics as dyn
 from . import kinematics as kin
+from . import two_body as tb
+from .base import BASE_SIZE
 from .params import Params, default
 from .payload import payload_from_request  # re-exported: it moved to the CasADi-free models.payload
 
@@ -53,6 +80,15 @@ log = logging.getLogger(__name__)
 # quadratic convergence needs from any pose continuous with the guess.
 _FK_TOL_M = 1e-12
 _FK_MAX_ITER = 50
+
+
+# The floating base's Functions (Model.two_body_functions), by name.
+_TWO_BODY_NAMES = frozenset({
+    "two_body_residual", "two_body_forward_dynamics", "base_acceleration", "absolute_twist",
+    "absolute_twist_rate", "stack_centre_of_mass", "stack_momentum", "stack_kinetic_energy",
+    "base_twist_from_momentum", "momentum_rate_in_base", "reduced_residual", "reduced_forward_dynamics",
+    "interface_load_absolute", "base_pose_rate",
+})
 
 
 class KinematicsError(ValueError):
@@ -137,12 +173,62 @@ class Model:
                                                    "error_on_fail": True})
         return F
 
+    @functools.cached_property
+    def two_body_functions(self) -> dict[str, ca.Function]:
+        """The floating base's Functions (second table of the module docstring), built on first
+        use (about 0.2 s, which a model without a base does not pay)."""
+        F = {}
+
+        def fn(name, ins, outs, in_names, out_names):
+            F[name] = ca.Function(name, ins, outs, in_names, out_names)
+
+        p = self.params
+        q, w, wd = ca.SX.sym("q", 6), ca.SX.sym("w", 6), ca.SX.sym("wdot", 6)
+        tau, pl = ca.SX.sym("tau", 6), ca.SX.sym("payload", dyn.PAYLOAD_SIZE)
+        nu, nud = ca.SX.sym("nu", 6), ca.SX.sym("nu_dot", 6)
+        b, h, bp = ca.SX.sym("base", BASE_SIZE), ca.SX.sym("momentum", 6), ca.SX.sym("base_pose", 6)
+        fn("two_body_residual", [q, w, wd, nu, nud, tau, pl, b],
+           [tb.two_body_residual(p, q, w, wd, nu, nud, tau, pl, b)],
+           ["q", "w", "wdot", "nu", "nu_dot", "tau", "payload", "base"], ["residual"])
+        fn("two_body_forward_dynamics", [q, w, nu, tau, pl, b],
+           list(tb.two_body_forward_dynamics(p, q, w, nu, tau, pl, b)),
+           ["q", "w", "nu", "tau", "payload", "base"], ["wdot", "nu_dot"])
+        fn("base_acceleration", [q, w, wd, nu, tau, b], [tb.base_acceleration(p, q, w, wd, nu, tau, b)],
+           ["q", "w", "wdot", "nu", "tau", "base"], ["nu_dot"])
+        fn("absolute_twist", [q, w, nu], [tb.absolute_twist(q, w, nu)], ["q", "w", "nu"], ["w_abs"])
+        fn("absolute_twist_rate", [q, w, wd, nu, nud], [tb.absolute_twist_rate(q, w, wd, nu, nud)],
+           ["q", "w", "wdot", "nu", "nu_dot"], ["wdot_abs"])
+        fn("stack_centre_of_mass", [q, pl, b], [tb.stack_centre_of_mass(p, q, pl, b)],
+           ["q", "payload", "base"], ["com"])
+        fn("stack_momentum", [q, w, nu, pl, b], [tb.stack_momentum(p, q, w, nu, pl, b)],
+           ["q", "w", "nu", "payload", "base"], ["momentum"])
+        fn("stack_kinetic_energy", [q, w, nu, pl, b], [tb.stack_kinetic_energy(p, q, w, nu, pl, b)],
+           ["q", "w", "nu", "payload", "base"], ["T"])
+        fn("base_twist_from_momentum", [q, w, h, pl, b], [tb.base_twist_from_momentum(p, q, w, h, pl, b)],
+           ["q", "w", "momentum", "payload", "base"], ["nu"])
+        fn("momentum_rate_in_base", [h, nu], [tb.momentum_rate_in_base(h, nu)], ["momentum", "nu"],
+           ["momentum_dot"])
+        fn("reduced_residual", [q, w, wd, h, tau, pl, b], [tb.reduced_residual(p, q, w, wd, h, tau, pl, b)],
+           ["q", "w", "wdot", "momentum", "tau", "payload", "base"], ["residual"])
+        fn("reduced_forward_dynamics", [q, w, h, tau, pl, b], list(tb.reduced_forward_dynamics(p, q, w, h, tau, pl, b)),
+           ["q", "w", "momentum", "tau", "payload", "base"], ["wdot", "nu", "nu_dot"])
+        il = tb.interface_load_absolute(p, q, w, wd, nu, nud, pl)
+        fn("interface_load_absolute", [q, w, wd, nu, nud, pl], [il[0:3], il[3:6]],
+           ["q", "w", "wdot", "nu", "nu_dot", "payload"], ["force_R", "moment_R"])
+        fn("base_pose_rate", [bp, nu], [tb.base_pose_rate(bp, nu)], ["base_pose", "nu"], ["base_pose_dot"])
+        return F
+
     def __getitem__(self, name: str) -> ca.Function:
-        return self.functions[name]
+        """The named Function of either table (the floating base's built on first use)."""
+        if name in self.functions:
+            return self.functions[name]
+        if name in _TWO_BODY_NAMES:
+            return self.two_body_functions[name]
+        raise KeyError(f"no Function {name!r} (known: {', '.join(sorted([*self.functions, *_TWO_BODY_NAMES]))})")
 
     def in_alpha(self, name: str) -> ca.Function:
         """The Function ``name`` with its pose input q replaced by alpha through FK (MX)."""
-        f = self.functions[name]
+        f = self[name]
         alpha = ca.MX.sym("alpha", 6)
         q = self.functions["forward_kinematics_rootfinder"](ca.DM(self.params.q_home), alpha)
         ins = [ca.MX.sym(f.name_in(i), f.size_in(i)) for i in range(1, f.n_in())]
