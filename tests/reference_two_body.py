@@ -78,6 +78,17 @@ class Accel:
         return cls(x[0:3], x[3:6], x[6:9], x[9:12])
 
 
+def cross(a, b) -> np.ndarray:
+    """a x b for 3-vectors or rows of (n, 3) arrays (np.cross, without its overhead)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.ndim == 1 and b.ndim == 1:
+        a0, a1, a2 = a.tolist()
+        b0, b1, b2 = b.tolist()
+        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def vee(S: np.ndarray) -> np.ndarray:
     """The vector of the skew part of S: vee([a]x) = a."""
     A = 0.5 * (S - S.T)
@@ -161,7 +172,7 @@ def _ring_bodies(mech: Mechanism, payload: Payload) -> list[FreeBody]:
 
 
 def _point_acceleration(a_origin, ang_acc, ang_vel, r):
-    return a_origin + np.cross(ang_acc, r) + np.cross(ang_vel, np.cross(ang_vel, r))
+    return a_origin + cross(ang_acc, r) + cross(ang_vel, cross(ang_vel, r))
 
 
 def legs(mech: Mechanism, st: State, acc: Accel | None = None):
@@ -173,7 +184,7 @@ def legs(mech: Mechanism, st: State, acc: Accel | None = None):
     l = Q - P
     L = np.linalg.norm(l, axis=1)
     u = l / L[:, None]
-    ld = (st.v_c + np.cross(st.W, rQ)) - (st.v_O + np.cross(st.Om, rP))
+    ld = (st.v_c + cross(st.W, rQ)) - (st.v_O + cross(st.Om, rP))
     Ld = np.einsum("ij,ij->i", u, ld)
     Ldd = None
     if acc is not None:
@@ -190,19 +201,19 @@ def unbalance(mech: Mechanism, base: FreeBody, payload: Payload, st: State, acc:
     u, L, Ld, Ldd, P, Q = legs(mech, st, acc)
     f = (np.asarray(tau, float) - mech.J_in * Ldd / mech.lam) / mech.lam
     F_legs = f[:, None] * u                                   # on the ring; the base takes -F_legs
-    ring_F, ring_M = F_legs.sum(axis=0), np.cross(Q - st.r_c, F_legs).sum(axis=0)
+    ring_F, ring_M = F_legs.sum(axis=0), cross(Q - st.r_c, F_legs).sum(axis=0)
     for body in _ring_bodies(mech, payload):
         rho = st.R_IR @ body.c
         a_G = _point_acceleration(acc.a_c, acc.W_dot, st.W, rho)
         I_I = st.R_IR @ body.I @ st.R_IR.T
         ring_F = ring_F - body.mass * a_G
-        ring_M = ring_M - (I_I @ acc.W_dot + np.cross(st.W, I_I @ st.W) + np.cross(rho, body.mass * a_G))
+        ring_M = ring_M - (I_I @ acc.W_dot + cross(st.W, I_I @ st.W) + cross(rho, body.mass * a_G))
     rho_B = st.R_IB @ base.c
     a_GB = _point_acceleration(acc.a_O, acc.Om_dot, st.Om, rho_B)
     I_BI = st.R_IB @ base.I @ st.R_IB.T
     base_F = -F_legs.sum(axis=0) - base.mass * a_GB
-    base_M = (np.cross(P - (st.r_B + rho_B), -F_legs).sum(axis=0)
-              - (I_BI @ acc.Om_dot + np.cross(st.Om, I_BI @ st.Om)))
+    base_M = (cross(P - (st.r_B + rho_B), -F_legs).sum(axis=0)
+              - (I_BI @ acc.Om_dot + cross(st.Om, I_BI @ st.Om)))
     RT = st.R_IB.T
     return np.concatenate([RT @ ring_F, RT @ ring_M, RT @ base_F, RT @ base_M])
 
@@ -224,16 +235,26 @@ def forward_dynamics(mech: Mechanism, base: FreeBody, payload: Payload, st: Stat
     return Accel.of(np.linalg.solve(M, -r0))
 
 
+def payload_momentum_rate(payload: Payload, st: State, acc: Accel) -> tuple[np.ndarray, np.ndarray]:
+    """The payload's rate of change of momentum in I: (m_p a_p, and about the ring centre
+    I_p W_dot + W x I_p W + rho x m_p a_p), in R axes: the wrench the ring applies to it."""
+    rho = st.R_IR @ payload.c
+    F = payload.mass * _point_acceleration(acc.a_c, acc.W_dot, st.W, rho)
+    I_I = st.R_IR @ payload.I @ st.R_IR.T
+    M = I_I @ acc.W_dot + cross(st.W, I_I @ st.W) + cross(rho, F)
+    return st.R_IR.T @ F, st.R_IR.T @ M
+
+
 # -- invariants ------------------------------------------------------------------------------
 def _velocities(mech: Mechanism, base: FreeBody, payload: Payload, st: State):
     """(mass, position of com, velocity of com, inertia in I, angular velocity) of each body."""
     out = []
     rho_B = st.R_IB @ base.c
-    out.append((base.mass, st.r_B + rho_B, st.v_O + np.cross(st.Om, rho_B),
+    out.append((base.mass, st.r_B + rho_B, st.v_O + cross(st.Om, rho_B),
                 st.R_IB @ base.I @ st.R_IB.T, st.Om))
     for body in _ring_bodies(mech, payload):
         rho = st.R_IR @ body.c
-        out.append((body.mass, st.r_c + rho, st.v_c + np.cross(st.W, rho),
+        out.append((body.mass, st.r_c + rho, st.v_c + cross(st.W, rho),
                     st.R_IR @ body.I @ st.R_IR.T, st.W))
     return out
 
@@ -249,7 +270,7 @@ def momentum(mech: Mechanism, base: FreeBody, payload: Payload, st: State) -> tu
     bodies = _velocities(mech, base, payload, st)
     s = centre_of_mass(mech, base, payload, st)
     P = sum(m * v for m, _, v, _, _ in bodies)
-    H = sum(I @ om + np.cross(r - s, m * v) for m, r, v, I, om in bodies)
+    H = sum(I @ om + cross(r - s, m * v) for m, r, v, I, om in bodies)
     return P, H
 
 
