@@ -90,7 +90,8 @@ def base_from_request(base: Mapping[str, Any] | None, field: str = "base",
         raise ParameterError(f"{field}.{unknown[0]}", f"unknown field (known: {', '.join(_FIELDS)})")
     for name in _REQUIRED:
         if name not in base:
-            raise ParameterError(f"{field}.{name}", "missing (a free base needs its mass, inertia and centre of mass)")
+            raise ParameterError(f"{field}.{name}",
+                                 "missing (a free base needs its mass, inertia and centre of mass)")
     m, I, c, nu = _checked(field, base["mass"], base["inertia"], base["com"], base.get("velocity", [0.0] * 6))
     if params is not None and any(x != 0.0 for x in params.g):
         raise ParameterError(field, f"a floating base is a free body in orbit: the model's g must be zero, got "

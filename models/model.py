@@ -30,24 +30,24 @@ forward_kinematics     alpha, guess                               q (Newton root
 With a floating base (models/two_body.py, models/MODEL.md "A floating base"; no gravity), in
 ``Model.two_body_functions``, built on first use (``model[name]`` finds either table):
 
-=========================  =============================================  ==========================
-name                       inputs                                         outputs
-=========================  =============================================  ==========================
-two_body_residual          q, w, wdot, nu, nu_dot, tau, payload, base     residual (12: ring, base)
-two_body_forward_dynamics  q, w, nu, tau, payload, base                   wdot, nu_dot
-base_acceleration          q, w, wdot, nu, tau, base                      nu_dot (base Newton-Euler)
-absolute_twist             q, w, nu                                       w_abs
-absolute_twist_rate        q, w, wdot, nu, nu_dot                         wdot_abs
-stack_centre_of_mass       q, payload, base                               com
-stack_momentum             q, w, nu, payload, base                        momentum (P, H about com)
-stack_kinetic_energy       q, w, nu, payload, base                        T
-base_twist_from_momentum   q, w, momentum, payload, base                  nu
-momentum_rate_in_base      momentum, nu                                   momentum_dot
-reduced_residual           q, w, wdot, momentum, tau, payload, base       residual (6: ring)
-reduced_forward_dynamics   q, w, momentum, tau, payload, base             wdot, nu, nu_dot
-interface_load_absolute    q, w, wdot, nu, nu_dot, payload                force_R, moment_R
-base_pose_rate             base_pose, nu                                  base_pose_dot
-=========================  =============================================  ==========================
+==============================  ==========================================  ==============================
+name                            inputs                                      outputs
+==============================  ==========================================  ==============================
+two_body_residual               q, w, wdot, nu, nu_dot, tau, payload, base  residual (12: ring, base)
+two_body_forward_dynamics       q, w, nu, tau, payload, base                wdot, nu_dot
+base_acceleration               q, w, wdot, nu, tau, base                   nu_dot (base Newton-Euler)
+absolute_twist                  q, w, nu                                    w_abs
+absolute_twist_rate             q, w, wdot, nu, nu_dot                      wdot_abs
+stack_centre_of_mass            q, payload, base                            com
+stack_momentum                  q, w, nu, payload, base                     momentum (P, H about com)
+stack_kinetic_energy            q, w, nu, payload, base                     T
+base_twist_from_momentum        q, w, momentum, payload, base               nu
+momentum_rate_in_base           momentum, nu                                momentum_dot
+momentum_form                   q, w, wdot, momentum, tau, payload, base    residual (6: ring), nu, nu_dot
+momentum_form_forward_dynamics  q, w, momentum, tau, payload, base          wdot, nu, nu_dot
+interface_load_absolute         q, w, wdot, nu, nu_dot, payload             force_R, moment_R
+base_pose_rate                  base_pose, nu                               base_pose_dot
+==============================  ==========================================  ==============================
 
 q is the pose, w = (v, omega) and wdot = (dv/dt, domega/dt) in B; wrench = (F, M_c) in B,
 applied by the target to the ring; payload the 10-vector of :mod:`models.dynamics`. Where a
@@ -86,8 +86,8 @@ _FK_MAX_ITER = 50
 _TWO_BODY_NAMES = frozenset({
     "two_body_residual", "two_body_forward_dynamics", "base_acceleration", "absolute_twist",
     "absolute_twist_rate", "stack_centre_of_mass", "stack_momentum", "stack_kinetic_energy",
-    "base_twist_from_momentum", "momentum_rate_in_base", "reduced_residual", "reduced_forward_dynamics",
-    "interface_load_absolute", "base_pose_rate",
+    "base_twist_from_momentum", "momentum_rate_in_base", "momentum_form",
+    "momentum_form_forward_dynamics", "interface_load_absolute", "base_pose_rate",
 })
 
 
@@ -208,9 +208,10 @@ class Model:
            ["q", "w", "momentum", "payload", "base"], ["nu"])
         fn("momentum_rate_in_base", [h, nu], [tb.momentum_rate_in_base(h, nu)], ["momentum", "nu"],
            ["momentum_dot"])
-        fn("reduced_residual", [q, w, wd, h, tau, pl, b], [tb.reduced_residual(p, q, w, wd, h, tau, pl, b)],
-           ["q", "w", "wdot", "momentum", "tau", "payload", "base"], ["residual"])
-        fn("reduced_forward_dynamics", [q, w, h, tau, pl, b], list(tb.reduced_forward_dynamics(p, q, w, h, tau, pl, b)),
+        fn("momentum_form", [q, w, wd, h, tau, pl, b], list(tb.momentum_form(p, q, w, wd, h, tau, pl, b)),
+           ["q", "w", "wdot", "momentum", "tau", "payload", "base"], ["residual", "nu", "nu_dot"])
+        fn("momentum_form_forward_dynamics", [q, w, h, tau, pl, b],
+           list(tb.momentum_form_forward_dynamics(p, q, w, h, tau, pl, b)),
            ["q", "w", "momentum", "tau", "payload", "base"], ["wdot", "nu", "nu_dot"])
         il = tb.interface_load_absolute(p, q, w, wd, nu, nud, pl)
         fn("interface_load_absolute", [q, w, wd, nu, nud, pl], [il[0:3], il[3:6]],

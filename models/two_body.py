@@ -15,7 +15,7 @@ Two consistent forms, for two transcriptions (models/MODEL.md):
   matrix inverted: :func:`two_body_residual`;
 * the momentum form: nu eliminated by the conservation of the stack's momentum (given in B
   axes), nu_dot explicit from the base's Newton-Euler equations; six equations of the ring in
-  wdot: :func:`reduced_residual`. Its only inverses are closed-form 3x3 solves with inertia
+  wdot: :func:`momentum_form`. Its only inverses are closed-form 3x3 solves with inertia
   matrices (symmetric positive definite, never near singular), never with the leg matrix.
 """
 from __future__ import annotations
@@ -31,8 +31,8 @@ from .params import Params
 __all__ = [
     "base_body", "absolute_twist", "absolute_twist_rate", "leg_wrench", "two_body_residual",
     "base_acceleration", "two_body_forward_dynamics", "stack_centre_of_mass", "stack_momentum",
-    "stack_kinetic_energy", "base_twist_from_momentum", "momentum_rate_in_base", "reduced_residual",
-    "reduced_forward_dynamics", "interface_load_absolute", "base_pose_rate",
+    "stack_kinetic_energy", "base_twist_from_momentum", "momentum_rate_in_base", "momentum_form",
+    "momentum_form_forward_dynamics", "interface_load_absolute", "base_pose_rate",
 ]
 
 
@@ -233,24 +233,27 @@ def momentum_rate_in_base(momentum, nu):
     return ca.vertcat(ca.cross(momentum[0:3], Om), ca.cross(momentum[3:6], Om))
 
 
-def reduced_residual(p: Params, q, w, wdot, momentum, tau, payload, base):
-    """The composite body's Newton-Euler residual with nu eliminated by the momentum, (6,).
+def momentum_form(p: Params, q, w, wdot, momentum, tau, payload, base):
+    """The composite body's Newton-Euler residual with nu eliminated by the momentum, (6,) [N,
+    N m], and the nu (6,) and nu_dot (6,) it implies, built once for all three.
 
     nu = :func:`base_twist_from_momentum`, nu_dot = :func:`base_acceleration` (linear in wdot
-    and tau); on a motion this is zero exactly when :func:`two_body_residual` is, given the
-    momentum the motion keeps. Affine in (wdot, tau).
+    and tau); on a motion the residual is zero exactly when :func:`two_body_residual` is, given
+    the momentum the motion keeps (B components, turning as :func:`momentum_rate_in_base`).
+    Affine in (wdot, tau).
     """
     nu = base_twist_from_momentum(p, q, w, momentum, payload, base)
     W = leg_wrench(p, q, w, wdot, tau)
-    return _ring_residual(p, q, w, wdot, nu, _base_acceleration(q, nu, W, base), W, payload)
+    nu_dot = _base_acceleration(q, nu, W, base)
+    return _ring_residual(p, q, w, wdot, nu, nu_dot, W, payload), nu, nu_dot
 
 
-def reduced_forward_dynamics(p: Params, q, w, momentum, tau, payload, base):
+def momentum_form_forward_dynamics(p: Params, q, w, momentum, tau, payload, base):
     """(wdot (6,), nu (6,), nu_dot (6,)) of the momentum form under torques tau."""
     z = _symbol_like(q, 6)
-    wdot = _affine_solve(reduced_residual(p, q, w, z, momentum, tau, payload, base), z)
-    nu = base_twist_from_momentum(p, q, w, momentum, payload, base)
-    return wdot, nu, base_acceleration(p, q, w, wdot, nu, tau, base)
+    r, nu, nu_dot = momentum_form(p, q, w, z, momentum, tau, payload, base)
+    wdot = _affine_solve(r, z)
+    return wdot, nu, ca.substitute(nu_dot, z, wdot)
 
 
 def interface_load_absolute(p: Params, q, w, wdot, nu, nu_dot, payload):

@@ -166,15 +166,16 @@ def test_base_twist_from_momentum_inverts_the_momentum(model, cases):
 def test_momentum_form_at_a_state_equals_the_full_form(model, cases):
     """Given the momentum the state has, the reduced form's nu, nu_dot and wdot are the full
     form's, and the reduced residual vanishes at the full form's twist rate."""
-    fd, rfd = model["two_body_forward_dynamics"], model["reduced_forward_dynamics"]
+    fd, rfd = model["two_body_forward_dynamics"], model["momentum_form_forward_dynamics"]
     for c in cases:
         b = c["base"].vector()
         h = model["stack_momentum"](c["q"], c["w"], c["nu"], c["payload"], b)
         wd, nud = (v(x) for x in fd(c["q"], c["w"], c["nu"], c["tau"], c["payload"], b))
         wd_r, nu_r, nud_r = (v(x) for x in rfd(c["q"], c["w"], h, c["tau"], c["payload"], b))
         assert close(wd_r, wd) and close(nu_r, c["nu"]) and close(nud_r, nud)
-        r = v(model["reduced_residual"](c["q"], c["w"], wd, h, c["tau"], c["payload"], b))
+        r, nu_f, nud_f = (v(x) for x in model["momentum_form"](c["q"], c["w"], wd, h, c["tau"], c["payload"], b))
         assert close(r, np.zeros(6), scale=1e5), r
+        assert close(nu_f, c["nu"]) and close(nud_f, nud)
 
 
 def test_interface_load_absolute_matches_reference(model, cases):
@@ -359,7 +360,7 @@ def test_momentum_form_equals_the_full_form_along_the_motion(model, motion):
     the same motion; both integrations at rtol 1e-11, so 1e-8 of each quantity's range bounds
     their gap with a margin of 100 (measured 1e-11)."""
     sol, pl, b = motion["sol"], motion["payload"], motion["base"].vector()
-    fd, rfd = model["two_body_forward_dynamics"], model["reduced_forward_dynamics"]
+    fd, rfd = model["two_body_forward_dynamics"], model["momentum_form_forward_dynamics"]
     h0 = v(model["stack_momentum"](motion["q0"], motion["w0"], motion["base"].twist, pl, b))
     nu_gap, nud_gap, nud_range = 0.0, 0.0, 0.0
     for t, y in zip(sol.t, sol.y.T):
