@@ -20,6 +20,11 @@ For each, the element's constraints E, their Jacobian JE and the Hessian of the 
 (upper triangle), as SX Functions, with and without CasADi's common-subexpression elimination
 (``ca.cse``) of the constraint expressions: their instruction counts and the SX virtual machine's
 time per element, the median over repeats of a call mapped over many elements.
+
+:func:`capture_study` (not part of :func:`run`: about 20 s) solves one capture with these
+elements end to end (Ipopt, CasADi's own derivatives of the mapped elements, nothing compiled),
+so that the growth of Ipopt's own work per iteration (the KKT systems) shows beside that of the
+evaluations.
 """
 from __future__ import annotations
 
@@ -41,7 +46,7 @@ from .base import BASE_SIZE, Base
 from .params import Params, default
 from .payload import PAYLOAD_SIZE, payload_vector
 
-__all__ = ["run", "element", "VARIANTS"]
+__all__ = ["run", "element", "capture_study", "VARIANTS"]
 
 log = logging.getLogger(__name__)
 
@@ -176,7 +181,111 @@ def run(*, quick: bool = False) -> list[dict]:
     return tables
 
 
+# The capture of capture_study: an IDSS-corner start (0.1 m/s closing, 0.1 m lateral offset at
+# 45 deg, 4 deg of tilt and roll), brought to relative rest in 5 s, torques within 4 N m and the
+# interface load's components within 3000 N and 3000 N m (a stand-in for the planner's limits).
+_CAPTURE_START = (np.array([0.0, 0.07, 0.07, 0.07, 0.05, 0.05]),          # pose offset from home
+                  np.array([-0.1, -0.028, -0.028, 0.0035, 0.0025, 0.0025]))  # twist
+_CAPTURE_HORIZON = 5.0  # s
+_TORQUE_BOUND = 4.0  # N m
+_LOAD_BOUND = 3000.0  # N, N m
+# Row and variable scales: the planner's settings (planner/settings.toml [scaling]) and, for the
+# base, its reaction speeds (a few cm/s, mrad/s) and a stack angular momentum of 1e4 N m s.
+_X_SCALE = [0.1] * 9 + [0.01] * 3
+_NU_SCALE = [0.01] * 3 + [0.001] * 3
+_A_SCALE = [0.1] * 3 + [0.01] * 3
+_SCALES = {"fixed": (_X_SCALE, _A_SCALE), "(a) full": (_X_SCALE + _NU_SCALE, _A_SCALE + _NU_SCALE),
+           "(a') full, nu_dot explicit": (_X_SCALE + _NU_SCALE, _A_SCALE),
+           "(b) momentum": (_X_SCALE + [1e4] * 3, _A_SCALE)}
+_RESIDUAL_SCALE = 100.0  # N, N m
+_IPOPT = {"tol": 1e-6, "acceptable_tol": 1e-5, "mu_strategy": "adaptive", "print_level": 0, "sb": "yes",
+          "mumps_permuting_scaling": 0, "mumps_scaling": 0, "mumps_pivot_order": 0}  # the planner's
+
+
+def _capture_nlp(p: Params, variant: str, intervals: int, cse: bool, x0: np.ndarray):
+    """(solver, bounds) of the capture in ``variant``: a Hermite-Simpson NLP of mapped elements."""
+    nx, na = _SIZES[variant]
+    xsc, asc = (np.array(v, float) for v in _SCALES[variant])
+    E = element(p, variant, cse)["E"]
+    x, a, u = ca.SX.sym("x", nx), ca.SX.sym("a", na), ca.SX.sym("u", 6)
+    pl_s, b_s = ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("base", BASE_SIZE)
+    _, r0, il0 = _point(p, variant, x, a, u, pl_s, b_s)
+    start = ca.Function("start", [x, a, u, pl_s, b_s], [ca.vertcat(r0 / _RESIDUAL_SCALE, il0 / _LOAD_BOUND)])
+    n_pts, N = 2 * intervals + 1, intervals
+    Xs, As, U = ca.MX.sym("X", nx, n_pts), ca.MX.sym("A", na, n_pts), ca.MX.sym("U", 6, N + 1)
+    X, A = ca.diag(ca.DM(xsc)) @ Xs, ca.diag(ca.DM(asc)) @ As
+    Z = ca.vertcat(ca.DM.ones(1, N) * _CAPTURE_HORIZON,
+                   ca.horzcat(*[ca.vec(X[:, 2 * k:2 * k + 3]) for k in range(N)]),
+                   ca.horzcat(*[ca.vec(A[:, 2 * k:2 * k + 3]) for k in range(N)]),
+                   ca.horzcat(*[ca.vec(U[:, k:k + 2]) for k in range(N)]))
+    pl, b = payload_vector(*_PAYLOAD), _BASE.vector()
+    C = E.map(N)(Z, 1.0 / N, ca.repmat(ca.DM(pl), 1, N), ca.repmat(ca.DM(b), 1, N))
+    n_c = C.size1()
+    n_r = (n_c - 2 * nx - 12) // 2
+    row_scale = np.concatenate([1 / xsc, 1 / xsc, np.full(2 * n_r, 1 / _RESIDUAL_SCALE), np.full(12, 1 / _LOAD_BOUND)])
+    g = ca.vertcat(ca.vec(ca.diag(ca.DM(row_scale)) @ C), start(X[:, 0], A[:, 0], U[:, 0], pl, b))
+    ua, ub = U[:, :-1], U[:, 1:]
+    f = _CAPTURE_HORIZON / N / 3 * ca.sum1(ca.sum2(ua * ua + ua * ub + ub * ub))
+    V = ca.vertcat(ca.vec(Xs), ca.vec(As), ca.vec(U))
+    lbx, ubx = np.full(V.numel(), -np.inf), np.full(V.numel(), np.inf)
+    ix = lambda k: nx * k + np.arange(nx)  # noqa: E731 - the state at point k
+    ia = lambda k: nx * n_pts + na * k + np.arange(na)  # noqa: E731 - the algebraic variables at k
+    iu = nx * n_pts + na * n_pts + np.arange(6 * (N + 1))
+    lbx[ix(0)] = ubx[ix(0)] = x0 / xsc
+    lbx[ix(n_pts - 1)[6:12]] = ubx[ix(n_pts - 1)[6:12]] = 0.0  # relative rest at the end
+    lbx[ia(n_pts - 1)[:6]] = ubx[ia(n_pts - 1)[:6]] = 0.0
+    lbx[iu], ubx[iu] = -_TORQUE_BOUND, _TORQUE_BOUND
+    lbg, ubg = np.zeros(g.numel()), np.zeros(g.numel())
+    loads = np.concatenate([n_c * k + np.arange(n_c - 12, n_c) for k in range(N)] + [np.arange(n_c * N + n_r, g.numel())])
+    lbg[loads], ubg[loads] = -1.0, 1.0
+    guess = np.zeros(V.numel())
+    for k in range(n_pts):
+        guess[ix(k)] = x0 / xsc
+    solver = ca.nlpsol("capture", "ipopt", {"x": V, "f": f, "g": g}, {"ipopt": _IPOPT, "print_time": False})
+    return solver, {"x0": guess, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+
+
+def capture_study(*, intervals: int = 40, cse: bool = True, repeats: int = 3) -> dict:
+    """One capture (module docstring) solved in every variant; a table of the NLP's size, Ipopt's
+    iterations and objective, and the median solve time over ``repeats`` split into evaluations
+    and Ipopt's own work. The base starts at rest; (b) takes P = 0 (the stack's centre-of-mass
+    frame: the relative motion is the same) and the start's angular momentum."""
+    t0 = time.perf_counter()
+    p = default()
+    pl, b = payload_vector(*_PAYLOAD), _BASE.vector()
+    q0, w0 = p.q_home + _CAPTURE_START[0], _CAPTURE_START[1]
+    H0 = np.array(tb.stack_momentum(p, ca.DM(q0), ca.DM(w0), ca.DM.zeros(6), ca.DM(pl), ca.DM(b))).ravel()[3:]
+    starts = {"fixed": [], "(a) full": [0.0] * 6, "(a') full, nu_dot explicit": [0.0] * 6, "(b) momentum": H0}
+    rows = []
+    for variant in VARIANTS:
+        solver, args = _capture_nlp(p, variant, intervals, cse, np.concatenate([q0, w0, starts[variant]]))
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            sol = solver(**args)
+            times.append(time.perf_counter() - t)
+        st = solver.stats()
+        evals = sum(v for k, v in st.items() if k.startswith("t_wall_nlp_"))
+        own = (times[-1] - evals) / max(st["iter_count"], 1)
+        rows.append([variant, int(args["x0"].size), int(args["lbg"].size), st["return_status"], st["iter_count"],
+                     round(float(sol["f"]), 6), round(statistics.median(times) * 1e3, 1), round(evals * 1e3, 1),
+                     round(own * 1e3, 2)])
+    return {
+        "title": f"models: one capture, {intervals} Hermite-Simpson intervals, in every variant"
+                 f"{' (constraints through ca.cse)' if cse else ''}",
+        "columns": ["variant", "NLP variables", "NLP constraints", "Ipopt status", "iterations", "objective [N^2 m^2 s]",
+                    "solve median [ms]", "evaluations [ms]", "Ipopt's own per iteration [ms]"],
+        "rows": rows,
+        "notes": (f"{repeats} solves per variant from the same guess, one run ({time.perf_counter() - t0:.1f} s) on "
+                  f"{platform.machine()} with {os.cpu_count()} CPUs, CasADi {ca.__version__}; derivatives by CasADi "
+                  f"through the mapped SX elements, nothing compiled (the planner compiles its element blocks, "
+                  f"so there Ipopt's own work weighs more). 12 t payload 3 m ahead, 26 t base 4 m behind; the "
+                  f"floating-base objectives are equal (the same plan in three forms) and below the fixed "
+                  f"base's (the base gives way). Evaluations and Ipopt's own work from the last solve."),
+    }
+
+
 if __name__ == "__main__":  # pragma: no cover - manual use
     import json
 
-    print(json.dumps(run(quick=True), indent=2))
+    print(json.dumps([*run(quick=True), capture_study()], indent=2))
