@@ -358,7 +358,7 @@ def test_momentum_form_equals_the_full_form_along_the_motion(model, motion):
     form's nu and nu_dot are the integrated full form's at every sample, and the momentum form
     integrated on its own (q, w, and the momentum's B components, dH_B/dt = H_B x Omega) follows
     the same motion; both integrations at rtol 1e-11, so 1e-8 of each quantity's range bounds
-    their gap with a margin of 100 (measured 1e-11)."""
+    their gap with a margin of 100 (measured: nu 1e-13, nu_dot 2e-15)."""
     sol, pl, b = motion["sol"], motion["payload"], motion["base"].vector()
     fd, rfd = model["two_body_forward_dynamics"], model["momentum_form_forward_dynamics"]
     h0 = v(model["stack_momentum"](motion["q0"], motion["w0"], motion["base"].twist, pl, b))
