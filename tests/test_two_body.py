@@ -19,7 +19,7 @@ from scipy.integrate import solve_ivp
 import models
 import reference as ref
 import reference_two_body as rt
-from conftest import in_workspace, sample_payload, sample_twist
+from conftest import in_workspace, sample_twist
 from models import Base, ParameterError, base_from_request
 
 ROUND_OFF = 1e-11  # relative, of the largest value compared (module docstring)
