@@ -1,7 +1,7 @@
 """Benchmark of the floating base's transcription options (bench contract: ``run(*, quick=False)
 -> list[dict]``, tables with ``title``, ``columns``, ``rows``, ``notes``).
 
-One Hermite-Simpson element as planner/transcription.py builds it (the state at the interval's
+One Hermite-Simpson element as the planner's transcription builds it (the state at the interval's
 start, midpoint and end, the twist rate as an algebraic variable at each, the torque linear
 between the two knots; Simpson and Hermite defects, the dynamics residual at the midpoint and
 the end), with the interface load at those two points as the one path limit the base changes
