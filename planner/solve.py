@@ -32,7 +32,7 @@ from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
 from .transcription import CollocationNLP, Shape
 
-__all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh", "warm_multipliers"]
+__all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh", "resume_multipliers", "warm_multipliers"]
 
 log = logging.getLogger(__name__)
 
@@ -184,6 +184,66 @@ def hold_mesh(resume: Resume, intervals: int, horizon: float, settings: Settings
     rest = intervals - len(breaks)
     h = np.diff(np.concatenate([[0.0], breaks]))
     return np.concatenate([h, np.full(rest, (horizon - hold) / rest)]) / horizon
+
+
+def _remainder_spans(resume: Resume, n_phases: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where each new phase starts and ends in the earlier plan's time [s], (P,) each: the
+    earlier phase k from ``at`` (or from its start, when that is later) to its end."""
+    H = np.asarray(resume.stored.horizons, float)[:n_phases]
+    ends = np.cumsum(H)
+    return np.clip(resume.at, ends - H, ends), ends
+
+
+def resume_multipliers(nlp: CollocationNLP, resume: Resume, frac: np.ndarray, settings: Settings
+                       ) -> dict[str, np.ndarray]:
+    """The earlier plan's constraint multipliers on this NLP's mesh ({"lam_x", "lam_g"}), for a
+    start from its remainder (:meth:`Planner._guess_from_remainder`, whose time map this
+    follows); {} when the stored plan keeps none, is of another NLP shape, or settings
+    ``solver.warm_start_multipliers`` is off.
+
+    Each interval takes the multipliers of the earlier interval holding its middle (in the
+    earlier plan's time): the collocation defects' as they are (they carry the costate: the
+    Simpson rows of Hermite-Simpson, every Radau defect), the other rows (Hermite midpoint
+    defects, dynamics residuals, limits: each weighted by its interval's length) in proportion
+    to the length ratio; each link's (the
+    sum of the horizon derivatives of the intervals after it, each h / T times its derivative
+    in h) interpolated at its time and scaled by the earlier phase horizon over the new one;
+    the start point's and the bounds' zero. Without them a replan's start has the earlier
+    states but no duals: 3 iterations where these give 2 (IDSS corner, 40 intervals, sensed
+    with noise 0.25 s in).
+    """
+    old = resume.stored
+    L = nlp.layout
+    sh = nlp.shape
+    if (old.lam_g is None or not settings["solver"].get("warm_start_multipliers", True)
+            or tuple(old.intervals) != L.intervals or old.method != sh.method
+            or (sh.method != "hermite-simpson" and old.degree != sh.degree) or len(old.lam_g) != L.ng):
+        return {}
+    kt = old.mesh_knots()
+    s_old, ends = _remainder_spans(resume, L.n_phases)
+    if np.any(ends - s_old <= 0):
+        return {}
+    lo, hi = np.empty(L.n_int), np.empty(L.n_int)
+    i0 = 0
+    for k, n in enumerate(L.intervals):
+        b = s_old[k] + np.concatenate([[0.0], np.cumsum(frac[i0:i0 + n])]) * (ends[k] - s_old[k])
+        lo[i0:i0 + n], hi[i0:i0 + n] = b[:-1], b[1:]
+        i0 += n
+    j = np.clip(np.searchsorted(kt, 0.5 * (lo + hi)) - 1, 0, L.n_int - 1)
+    scale = np.repeat(((hi - lo) / (kt[j + 1] - kt[j]))[:, None], L.n_c, axis=1)
+    scale[:, :12 if sh.method == "hermite-simpson" else 12 * L.points_per_interval] = 1.0
+    rr, local = L.raw_rows, np.arange(L.n_c)
+    lam_g = np.zeros(L.ng)
+    lam_g[rr[L.n_c0 + np.arange(L.n_int)[:, None] * L.n_c + local]] = \
+        old.lam_g[rr[L.n_c0 + j[:, None] * L.n_c + local]] * scale
+    li, H = L.link_intervals, np.asarray(old.horizons, float)
+    for k in range(L.n_phases):
+        sel = L.phase_of_interval[li] == k
+        if sel.any():
+            lam_g[L.link_row[sel]] = np.interp(hi[li[sel]], kt[li[sel] + 1], old.lam_g[L.link_row[sel]]) \
+                * H[k] / (ends[k] - s_old[k])
+    lam_g[L.total_row] = old.lam_g[L.total_row]
+    return {"lam_x": np.zeros(L.nv), "lam_g": lam_g}
 
 
 class Planner:
@@ -348,17 +408,18 @@ class Planner:
             frac = np.concatenate(fracs)
             if out_of_time():
                 return _timeout(last, done())
+            mult = warm_multipliers(nlp, frac, guess_plan, S)
             if guess_plan is not None and guess_plan.t is not None:
                 v0 = self._guess_from_plan(nlp, problem, frac, guess_plan)
             elif resume is not None:
                 v0 = self._guess_from_remainder(nlp, problem, frac, resume)
+                mult = resume_multipliers(nlp, resume, frac, S)
             else:
                 v0 = self.guess(nlp, problem, frac)
             if out_of_time():
                 return _timeout(last, done())
             res, given = nlp.solve(problem, frac, v0, deadline=deadline,
-                                   fixed_knots=_held_torques(nlp, problem, frac, resume),
-                                   **warm_multipliers(nlp, frac, guess_plan, S))
+                                   fixed_knots=_held_torques(nlp, problem, frac, resume), **mult)
             stats = dataclasses.replace(stats, status=res.status, iterations=stats.iterations + res.iterations,
                                         solve_time=stats.solve_time + res.solve_time, intervals=tuple(intervals))
             L = nlp.layout
@@ -430,10 +491,8 @@ class Planner:
         and the earlier plan's state at ``at`` fading out linearly over the first phase."""
         old = resume.stored.as_plan()
         L = nlp.layout
-        ends = np.cumsum(old.horizons)
-        starts = ends - old.horizons
+        s_old, ends = _remainder_spans(resume, L.n_phases)  # where each new phase starts in the old time
         T = np.empty(L.n_phases)
-        s_old = np.clip(resume.at, starts, ends)  # where each new phase starts in the old time
         for k, ph in enumerate(problem.phases):
             T[k] = float(np.clip(ends[k] - s_old[k], max(ph.duration_min, 1e-3), ph.duration_max))
         t = L.times(T, frac)

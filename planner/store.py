@@ -40,8 +40,10 @@ class StoredPlan:
 
     plan_id : its name; digest : 16 hex digits of the parameters it was planned with;
     kinds : its phase kinds; its samples t (N,) [s], x (N, 12), a (N, 6), tau (N, 6) [N m],
-    horizons (P,) [s], phase (N,); method, intervals (per phase) and degree of its mesh. Plain
-    numpy data: a serving process keeps and pickles it without the planner's CasADi.
+    horizons (P,) [s], phase (N,); method, intervals (per phase) and degree of its mesh; lam_g
+    (ng,): the constraint multipliers of its NLP (None when not kept), which a ``continue`` maps
+    onto its own (:func:`planner.solve.resume_multipliers`). Plain numpy data: a serving
+    process keeps and pickles it without the planner's CasADi.
     """
 
     plan_id: str
@@ -56,14 +58,15 @@ class StoredPlan:
     method: str
     intervals: tuple[int, ...]
     degree: int | None
+    lam_g: np.ndarray | None = None
 
     @classmethod
     def of(cls, plan_id: str, digest: str, kinds: tuple[str, ...], plan: "Plan") -> "StoredPlan":
         """The stored form of a solved :class:`~planner.results.Plan`."""
-        s = plan.solver
+        s, st = plan.solver, plan.solver_state
         return cls(plan_id=plan_id, digest=digest, kinds=tuple(kinds), t=plan.t, x=plan.x, a=plan.a, tau=plan.tau,
                    horizons=plan.horizons, phase=plan.phase, method=s.method, intervals=tuple(s.intervals),
-                   degree=s.degree)
+                   degree=s.degree, lam_g=None if st is None else st.lam_g)
 
     def as_plan(self) -> "Plan":
         """The solved :class:`~planner.results.Plan` of these samples (for :meth:`Plan.sample`)."""
@@ -78,6 +81,11 @@ class StoredPlan:
         its last sample after the end (the holding torque), its first before the start."""
         t = np.clip(np.asarray(t, float), 0.0, float(self.t[-1]))
         return np.stack([np.interp(t, self.t, self.tau[:, j]) for j in range(self.tau.shape[1])], axis=-1)
+
+    def mesh_knots(self) -> np.ndarray:
+        """The ends of its mesh intervals [s], (sum(intervals) + 1,): every knot, phase joins included."""
+        d = (len(self.t) - 1) // max(sum(self.intervals), 1)
+        return self.t[::d]
 
     def knots(self) -> np.ndarray:
         """The times [s] where its torque may kink: the ends of its intervals (the samples at

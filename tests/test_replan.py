@@ -83,6 +83,40 @@ def test_a_continue_warm_starts_from_the_plan_and_needs_fewer_iterations(first):
     assert warm["plan_id"] not in (reply["plan_id"], cold["plan_id"])
 
 
+NOISE_SIGMA = np.repeat([0.2e-3, np.radians(0.01), 0.2e-3, np.radians(0.005)], 3)  # the flight's sensor
+
+
+@pytest.mark.parametrize("at, hold, draws", [(0.25, 0.1, 0), (1.0, 0.05, 0)])
+def test_a_continue_from_the_plans_own_state_is_warm(first, monkeypatch, at, hold, draws):
+    """A replan from the plan's state (exact, or sensed with the flight's noise: ``draws``
+    draws) starts from the plan's remainder and its multipliers (the store keeps them): 2 Ipopt
+    iterations (a draw may take a third), against 3 or more without the multipliers, and the
+    optimum of the same problem from the cheap guess within 0.5 %."""
+    import planner.solve as solve
+
+    req, reply = first
+    rng = np.random.default_rng(17)
+    errors = [NOISE_SIGMA * rng.standard_normal(12) for _ in range(draws)] or [np.zeros(12)]
+    conts = []
+    for err in errors:
+        cont = continuation(req, reply, at, hold)
+        x = sensed(reply, at, err)
+        conts.append({**cont, "start": {**cont["start"], "pose": list(x[:6]), "velocity": list(x[6:])}})
+    warm = [plan_request(c) for c in conts]
+    for w in warm:
+        assert w["status"] == "solved" and w["verification"]["passed"] and w["solver"]["warm_start"], w
+    its = [w["solver"]["iterations"] for w in warm]
+    assert sorted(its)[(len(its) - 1) // 2] <= 2 and max(its) <= 3, its
+    # the same problems (the hold applied) from the cheap guess, without the earlier multipliers
+    monkeypatch.setattr(solve, "resume_multipliers", lambda *a, **k: {})
+    monkeypatch.setattr(solve.Planner, "_guess_from_remainder",
+                        lambda self, nlp, problem, frac, resume: self.guess(nlp, problem, frac))
+    for c, w, n in zip(conts, warm, its):
+        cold = plan_request(c)
+        assert cold["status"] == "solved" and cold["solver"]["iterations"] > n, cold["solver"]
+        assert w["objective"] == pytest.approx(cold["objective"], rel=5e-3)
+
+
 @pytest.mark.parametrize("at, hold", [(0.25, 0.1), (0.1, 0.1), (1.0, 0.25)])
 def test_hold_keeps_the_continued_torque_exactly(first, at, hold):
     req, reply = first
