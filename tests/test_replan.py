@@ -86,7 +86,7 @@ def test_a_continue_warm_starts_from_the_plan_and_needs_fewer_iterations(first):
 NOISE_SIGMA = np.repeat([0.2e-3, np.radians(0.01), 0.2e-3, np.radians(0.005)], 3)  # the flight's sensor
 
 
-@pytest.mark.parametrize("at, hold, draws", [(0.25, 0.1, 0), (1.0, 0.05, 0)])
+@pytest.mark.parametrize("at, hold, draws", [(0.25, 0.1, 0), (0.25, 0.1, 4), (1.0, 0.05, 4)])
 def test_a_continue_from_the_plans_own_state_is_warm(first, monkeypatch, at, hold, draws):
     """A replan from the plan's state (exact, or sensed with the flight's noise: ``draws``
     draws) starts from the plan's remainder and its multipliers (the store keeps them): 2 Ipopt
