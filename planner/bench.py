@@ -189,7 +189,7 @@ def shifted_request(req: dict[str, Any], plan, at: float) -> dict[str, Any]:
 
 
 def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
-    """The real-time figures with the element blocks compiled (DOCKPLAN_JIT=1): end-to-end
+    """The real-time figures with the element blocks compiled (nlp.jit, simulation.jit true): end-to-end
     request to reply in a warm process (parse, precheck, guess, solve, verification, reply),
     cold (the cheap guess) and warm-started from a plan (same shape: its multipliers too), a
     re-plan from the state 0.25 s along a plan, the sequence, the infeasible verdicts and the
@@ -198,85 +198,80 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
     from .request import parse as parse_request
 
     reps = 3 if quick else 9
-    old = os.environ.get("DOCKPLAN_JIT")
-    os.environ["DOCKPLAN_JIT"] = "1"
-    try:
-        jp = Planner(default_settings())
-        cs = cases()
-        rows: list[list[Any]] = []
+    # Compiled blocks through this planner's own settings (the environment is left as it is).
+    compiled = default_settings().to_dict()
+    compiled["nlp"]["jit"] = compiled["simulation"]["jit"] = True
+    jp = Planner(Settings(compiled, "planner/settings.toml, blocks compiled"))
+    cs = cases()
+    rows: list[list[Any]] = []
 
-        def e2e(request: dict[str, Any], n: int = reps, warm=None):
-            """Median end-to-end [ms] of the request (parse to reply dict) and the plan of the last call."""
-            def once():
-                r = parse_request(request)
-                plan = jp.solve(r.problem, r.transcription, warm=warm)
-                reply_from_plan(r, plan, planner=jp)
-                return plan
-            once()  # builds the shape (and compiles or loads its blocks)
-            return _median_call(once, n)
+    def e2e(request: dict[str, Any], n: int = reps, warm=None):
+        """Median end-to-end [ms] of the request (parse to reply dict) and the plan of the last call."""
+        def once():
+            r = parse_request(request)
+            plan = jp.solve(r.problem, r.transcription, warm=warm)
+            reply_from_plan(r, plan, planner=jp)
+            return plan
+        once()  # builds the shape (and compiles or loads its blocks)
+        return _median_call(once, n)
 
-        from .reply import reply_from_plan
+    from .reply import reply_from_plan
 
-        def row(what, target_ms, med, plan, opti_ms=None, note=""):
-            ms = med * 1e3
-            met = None if target_ms is None else ("met" if ms < target_ms else "NOT met")
-            v = plan.verification
-            rows.append([what, round(ms, 1), plan.solver.iterations, plan.status,
-                         None if plan.objective is None else round(plan.objective, 6),
-                         None if v is None else bool(v.passed), target_ms, met,
-                         None if opti_ms is None else round(opti_ms, 1),
-                         None if opti_ms is None else round(opti_ms / ms, 1), note])
+    def row(what, target_ms, med, plan, opti_ms=None, note=""):
+        ms = med * 1e3
+        met = None if target_ms is None else ("met" if ms < target_ms else "NOT met")
+        v = plan.verification
+        rows.append([what, round(ms, 1), plan.solver.iterations, plan.status,
+                     None if plan.objective is None else round(plan.objective, 6),
+                     None if v is None else bool(v.passed), target_ms, met,
+                     None if opti_ms is None else round(opti_ms, 1),
+                     None if opti_ms is None else round(opti_ms / ms, 1), note])
 
-        cap = dict(cs["capture"], grid={"method": "hermite-simpson", "intervals": 40})
-        med, cold = e2e(cap)
-        rq = parse_request(cap)
-        opti = [plain_opti(rq.problem, 40) for _ in range(1 if quick else 3)]
-        t_opti = statistics.median(o[0] for o in opti)
-        gap = None if opti[-1][1] is None or cold.objective is None else abs(opti[-1][1] - cold.objective) / abs(opti[-1][1])
-        row("capture HS40 cold (cheap guess)", 30.0, med, cold, t_opti * 1e3,
-            "" if gap is None else f"objective {gap * 100:.4f} % from plain Opti's exact-Hessian optimum")
-        med, same = e2e(cap, warm=cold)
-        row("capture HS40 same problem, warm (multipliers)", None, med, same)
-        near = parse_request(req_dict_near(cap, 0.004))
-        med_n, near_plan = _median_call(lambda: jp.solve(near.problem, near.transcription, warm=cold), reps)
-        row("capture HS40 neighbour (+4 mm/s), warm", None, med_n, near_plan, note="solve only (no parse/reply)")
-        rep = shifted_request(cap, cold, 0.25)
-        med, replan = e2e(rep, warm=cold)
-        row("replan 0.25 s in, time left, warm", 10.0, med, replan)
-        med, replan_cold = e2e(rep)
-        row("replan 0.25 s in, time left, cold", None, med, replan_cold)
-        seq = dict(cs["sequence"], grid={"method": "hermite-simpson", "intervals": 40})
-        med, sp = e2e(seq, n=max(3, reps // 3))
-        row("sequence 3 x 40 cold", 100.0, med, sp)
-        for n in (20, 40, 80):
-            med, pn = e2e(dict(cap, grid={"method": "hermite-simpson", "intervals": n}), n=max(3, reps // 3))
-            row(f"capture HS{n} cold (scaling)", None, med, pn, note=f"{med * 1e3 / n:.2f} ms per interval")
-        out = [{
-            "title": "planner: real time, end to end in a warm process (parse to reply), element blocks compiled",
-            "columns": ["case", f"median of {reps} [ms]", "iterations", "status", "objective", "verified",
-                        "target [ms]", "target", "plain Opti [ms]", "vs plain", "note"],
-            "rows": rows,
-            "notes": ("medians measured in one run on a shared machine (compare side by side, not across runs). "
-                      "warm: Planner.solve(warm=plan) with the plan's states and, for the same NLP shape, its "
-                      "multipliers. plain Opti: rebuilt per solve, forward dynamics, start state as guess."),
-        }]
-        # Infeasible verdicts: the outside cases of the feasibility suite (the reason each names).
-        inf_rows = []
-        for rid, body in _outside_cases():
-            t0 = time.perf_counter()
-            reply = plan_request(body)
-            dt = (time.perf_counter() - t0) * 1e3
-            inf_rows.append([rid, round(dt, 1), reply["status"], (reply.get("reason") or "")[:60],
-                             100.0, "met" if dt < 100.0 and reply["status"] == "infeasible" else "NOT met"])
-        out.append({"title": "planner: infeasible verdicts (first 60 characters of the reason)",
-                    "columns": ["case", "end to end [ms]", "status", "reason", "target [ms]", "target"],
-                    "rows": inf_rows, "notes": "the shared process planner (plan_request); its NLPs built by then."})
-        return out
-    finally:
-        if old is None:
-            os.environ.pop("DOCKPLAN_JIT", None)
-        else:
-            os.environ["DOCKPLAN_JIT"] = old
+    cap = dict(cs["capture"], grid={"method": "hermite-simpson", "intervals": 40})
+    med, cold = e2e(cap)
+    rq = parse_request(cap)
+    opti = [plain_opti(rq.problem, 40) for _ in range(1 if quick else 3)]
+    t_opti = statistics.median(o[0] for o in opti)
+    gap = None if opti[-1][1] is None or cold.objective is None else abs(opti[-1][1] - cold.objective) / abs(opti[-1][1])
+    row("capture HS40 cold (cheap guess)", 30.0, med, cold, t_opti * 1e3,
+        "" if gap is None else f"objective {gap * 100:.4f} % from plain Opti's exact-Hessian optimum")
+    med, same = e2e(cap, warm=cold)
+    row("capture HS40 same problem, warm (multipliers)", None, med, same)
+    near = parse_request(req_dict_near(cap, 0.004))
+    med_n, near_plan = _median_call(lambda: jp.solve(near.problem, near.transcription, warm=cold), reps)
+    row("capture HS40 neighbour (+4 mm/s), warm", None, med_n, near_plan, note="solve only (no parse/reply)")
+    rep = shifted_request(cap, cold, 0.25)
+    med, replan = e2e(rep, warm=cold)
+    row("replan 0.25 s in, time left, warm", 10.0, med, replan)
+    med, replan_cold = e2e(rep)
+    row("replan 0.25 s in, time left, cold", None, med, replan_cold)
+    seq = dict(cs["sequence"], grid={"method": "hermite-simpson", "intervals": 40})
+    med, sp = e2e(seq, n=max(3, reps // 3))
+    row("sequence 3 x 40 cold", 100.0, med, sp)
+    for n in (20, 40, 80):
+        med, pn = e2e(dict(cap, grid={"method": "hermite-simpson", "intervals": n}), n=max(3, reps // 3))
+        row(f"capture HS{n} cold (scaling)", None, med, pn, note=f"{med * 1e3 / n:.2f} ms per interval")
+    out = [{
+        "title": "planner: real time, end to end in a warm process (parse to reply), element blocks compiled",
+        "columns": ["case", f"median of {reps} [ms]", "iterations", "status", "objective", "verified",
+                    "target [ms]", "target", "plain Opti [ms]", "vs plain", "note"],
+        "rows": rows,
+        "notes": ("medians measured in one run on a shared machine (compare side by side, not across runs). "
+                  "warm: Planner.solve(warm=plan) with the plan's states and, for the same NLP shape, its "
+                  "multipliers. plain Opti: rebuilt per solve, forward dynamics, start state as guess."),
+    }]
+    # Infeasible verdicts: the outside cases of the feasibility suite (the reason each names).
+    inf_rows = []
+    for rid, body in _outside_cases():
+        t0 = time.perf_counter()
+        reply = plan_request(body)
+        dt = (time.perf_counter() - t0) * 1e3
+        inf_rows.append([rid, round(dt, 1), reply["status"], (reply.get("reason") or "")[:60],
+                         100.0, "met" if dt < 100.0 and reply["status"] == "infeasible" else "NOT met"])
+    out.append({"title": "planner: infeasible verdicts (first 60 characters of the reason)",
+                "columns": ["case", "end to end [ms]", "status", "reason", "target [ms]", "target"],
+                "rows": inf_rows, "notes": "the shared process planner (plan_request); its NLPs built by then."})
+    return out
 
 
 def _outside_cases() -> list[tuple[str, dict[str, Any]]]:

@@ -115,12 +115,10 @@ def compiled_path(f: ca.Function, settings: Settings):
 
 
 def _generate(f: ca.Function, directory, filename: str) -> None:
-    """Write f's C code to directory/filename (CasADi writes into the working directory)."""
+    """Write f's C code to directory/filename (the code generator is given the folder, so the
+    process's working directory is never changed: other threads keep theirs)."""
     import os
 
-    cwd = os.getcwd()
-    try:
-        os.chdir(directory)
-        f.generate(filename, {"with_header": False})
-    finally:
-        os.chdir(cwd)
+    gen = ca.CodeGenerator(filename, {"with_header": False})
+    gen.add(f)
+    gen.generate(os.path.join(str(directory), ""))

@@ -42,7 +42,7 @@ from models import Params
 
 __all__ = ["Check", "Limit", "LIMITS", "POINT_LIMITS", "N_PATH", "path_layout", "path_expression",
            "path_bounds", "interval_limits", "interval_expression", "interval_bounds", "check", "table",
-           "reply_limits", "reply_peaks", "limit_message", "knot_bound"]
+           "reply_limits", "peaks_from_arrays", "limit_message", "knot_bound"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -322,8 +322,9 @@ def reply_limits(p: Params) -> dict[str, float]:
     return {name: float(getattr(p, name)) for lim in LIMITS for name in lim.parameters}
 
 
-def reply_peaks(arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
-    """The reply's ``peaks``: max |value| of each limit that has one, per leg or one number."""
+def peaks_from_arrays(arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The reply's ``peaks``, computed from the plan's arrays: max |value| of each limit that has one,
+    per leg (a list of 6) or one number."""
     out: dict[str, Any] = {}
     for lim in LIMITS:
         if lim.peak is None:

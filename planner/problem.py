@@ -16,13 +16,12 @@ import numpy as np
 
 from models import Params
 
-from .config import SETTINGS_FILE, Settings, default_settings
+from .config import Settings, default_settings
 from .errors import InvalidRequest
 
 __all__ = [
     "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "Transcription", "Phase", "Problem",
-    "settings", "x_min_coaxial", "x_max_coaxial", "separation_phases", "push_horizon", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
-    "SETTINGS_FILE",
+    "x_min_coaxial", "x_max_coaxial", "separation_phases", "push_horizon", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
 ]
 
 KINDS = ("capture", "align", "retract", "separate", "sequence")
@@ -31,13 +30,6 @@ PHASE_KINDS = ("capture", "align", "retract", "separate")
 METHODS = ("hermite-simpson", "legendre-gauss-radau")
 # The request's limit switches (each enables the limits of planner.limits with that switch).
 CONSTRAINTS = ("torque", "torque_rate", "speed", "stroke", "cone", "singularity", "interface")
-
-
-def settings() -> Settings:
-    """The default planner settings (planner/settings.toml, loaded once): the accessor for the
-    request layer, which validates against the defaults. Builders take their settings as an
-    argument instead."""
-    return default_settings()
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -58,7 +50,7 @@ class Transcription:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise InvalidRequest(f"unknown method {self.method!r} (known: {', '.join(METHODS)})", "grid.method")
-        cap = settings()["grid"]["max_intervals"]
+        cap = default_settings()["grid"]["max_intervals"]
         ints = self.intervals if isinstance(self.intervals, tuple) else (self.intervals,)
         for n in ints:
             if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= cap:
@@ -77,7 +69,7 @@ class Transcription:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "Transcription":
         """From the request's ``grid`` object; unknown keys are refused."""
-        g = settings()["grid"]
+        g = default_settings()["grid"]
         if data is None:
             return cls(method=g["method"], intervals=g["intervals"], degree=g["degree"])
         unknown = sorted(set(data) - {"method", "intervals", "degree"})

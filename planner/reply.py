@@ -106,7 +106,7 @@ def reply_from_plan(req: Request, result: Plan, *, planner: Planner, plan_id: st
     if rel is not None:
         out["release"] = rel
     out["limits"] = lim_.reply_limits(p)
-    out["peaks"] = lim_.reply_peaks(arrays)
+    out["peaks"] = lim_.peaks_from_arrays(arrays)
     for k in ARRAY_FIELDS:
         if k in fields:
             out[k] = arrays[k].tolist()

@@ -23,10 +23,11 @@ import numpy as np
 from models import ParameterError, Params, default, payload_from_request
 
 from . import limits as registry
+from .config import default_settings
 from .errors import InvalidRequest
 from .json_input import SCHEMA_FILE, check_plain, join_path, strict_loads
 from .problem import (CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, push_horizon,
-                      separation_phases, settings, start_torque)
+                      separation_phases, start_torque)
 
 __all__ = ["ARRAY_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema",
            "reply_floor"]
@@ -35,7 +36,7 @@ ARRAY_FIELDS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_lengt
 # The feedback gains (N x 6 x 12): sent only when reply.fields asks for them.
 GAIN_FIELD = "gain"
 REPLY_FIELDS = ARRAY_FIELDS + (GAIN_FIELD,)  # what reply.fields may name
-MAX_REQUEST_BYTES: int = settings()["request"]["max_bytes"]
+MAX_REQUEST_BYTES: int = default_settings()["request"]["max_bytes"]
 REPLY_SCHEMA_FILE = Path(__file__).with_name("reply.schema.json")
 
 _SEQUENCE = ("capture", "align", "retract")
@@ -139,8 +140,8 @@ def _duration(field: str, value: Any, default: Any, *, least: float | None = Non
             raise InvalidRequest(f"min {lo} s exceeds max {hi} s", field)
     else:
         lo = hi = float(v)
-    cap = settings()["duration"]["max"]
-    least = settings()["duration"]["min"] if least is None else least
+    cap = default_settings()["duration"]["max"]
+    least = default_settings()["duration"]["min"] if least is None else least
     if hi > cap:
         raise InvalidRequest(f"horizon {hi} s exceeds the planner's limit of {cap} s", field)
     if hi <= 0:
@@ -193,14 +194,14 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
     vel = np.asarray(start.get("velocity", [0.0] * 6), float)
     goal = request.get("goal", {}).get("pose")
     goal = None if goal is None else np.asarray(goal, float)
-    pb = settings()["nlp"]["pitch_bound"]
+    pb = default_settings()["nlp"]["pitch_bound"]
     for field, q in (("start.pose[4]", pose), ("goal.pose[4]", goal)):
         if q is not None and abs(q[4]) >= pb:
             raise InvalidRequest(f"pitch theta must stay within +-{pb} rad, away from +-pi/2 (the angle "
                                  f"convention's singularity)", field)
 
-    defaults = settings()["duration"]
-    sep_defaults = settings()["separation"]
+    defaults = default_settings()["duration"]
+    sep_defaults = default_settings()["separation"]
     dur = request.get("duration")
     total = None
     n = len(nlp_kinds)
@@ -260,7 +261,7 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
     elif obj == "min_time":
         # A pure time objective leaves the torques free along singular arcs (Ipopt wanders);
         # a small torque weight picks the least-effort one of the fastest motions.
-        wt, wT = settings()["objective"]["min_time_regularization"], 1.0
+        wt, wT = default_settings()["objective"]["min_time_regularization"], 1.0
     else:
         wt, wT = float(obj.get("min_torque", 0.0)), float(obj.get("min_time", 0.0))
         if wt == 0 and wT == 0:

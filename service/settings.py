@@ -1,24 +1,45 @@
-"""The service's settings file (service/settings.toml), read once."""
+"""The service's settings file (service/settings.toml), read once through the planner's strict reader.
+
+:data:`SERVICE_SCHEMA` says what each key must be; :func:`settings` refuses an unknown, missing
+or impossible key naming ``file: section.key`` (:class:`planner.config.SettingsError`). The
+client's defaults that must equal the service's own are :class:`~planner.config.Derived` from
+them, not written twice: ``client.timeout`` is ``pool.default_timeout`` and ``client.connect``
+is ``zenoh.default_listen``.
+"""
 from __future__ import annotations
 
 import functools
 import json
 import os
-import tomllib
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import zenoh
 
-__all__ = ["SETTINGS_FILE", "settings", "file_config"]
+from planner.config import (NON_NEGATIVE, POSITIVE, Derived, Number, Schema, Settings, Text,
+                            load_settings)
 
-SETTINGS_FILE = Path(__file__).with_name("settings.toml")
+__all__ = ["SERVICE_SETTINGS_FILE", "SERVICE_SCHEMA", "settings", "file_config"]
+
+SERVICE_SETTINGS_FILE = Path(__file__).with_name("settings.toml")
+
+SERVICE_SCHEMA: Schema = {
+    "zenoh": {"prefix": Text(), "default_listen": Text(), "handover_timeout": POSITIVE,
+              "handover_linger": NON_NEGATIVE, "discovery_timeout": POSITIVE,
+              "inbox_max": Number(low=1, integer=True)},
+    "pool": {"queue": Number(low=0, integer=True), "default_timeout": POSITIVE, "max_timeout": POSITIVE,
+             "kill_grace": NON_NEGATIVE, "start_timeout": POSITIVE, "shutdown_grace": NON_NEGATIVE},
+    "client": {"timeout": Derived("pool.default_timeout"), "connect": Derived("zenoh.default_listen"),
+               "info_timeout": POSITIVE, "busy_retries": Number(low=0, integer=True), "busy_backoff": POSITIVE,
+               "busy_backoff_max": POSITIVE},
+}
+"""service/settings.toml: its sections, keys and what each value must be."""
 
 
 @functools.cache
-def settings() -> dict[str, Any]:
-    """The sections of service/settings.toml: ``zenoh``, ``pool``, ``client``."""
-    return tomllib.loads(SETTINGS_FILE.read_text())
+def settings() -> Settings:
+    """The sections of service/settings.toml (``zenoh``, ``pool``, ``client``), checked, read-only."""
+    return load_settings(SERVICE_SETTINGS_FILE, SERVICE_SCHEMA)
 
 
 def file_config(path: str | os.PathLike, *, mode: str | None = None, listen: Sequence[str] = (),

@@ -100,7 +100,7 @@ def test_case_family_ignores_id_payload_and_the_axis_only():
 def test_settings_file_is_checked():
     st = study_settings()
     assert st.axes["closing_speed"] == AxisSettings(min=0.0, max=0.5, tol=0.001)
-    with pytest.raises(ValueError, match="tol must be positive"):
+    with pytest.raises(ValueError, match=r"tol: must be > 0, got 0.0"):
         AxisSettings(min=0.0, max=1.0, tol=0.0)
     with pytest.raises(ValueError, match="max must exceed min"):
         AxisSettings(min=0.5, max=0.5, tol=0.1)
@@ -110,7 +110,7 @@ def test_settings_file_refuses_unknown_keys(tmp_path):
     text = (ROOT / "planner" / "analyses" / "studies.toml").read_text().replace("retries = 1", "retries = 1\nretires = 2")
     f = tmp_path / "s.toml"
     f.write_text(text)
-    with pytest.raises(ValueError, match="unknown setting 'retires'"):
+    with pytest.raises(ValueError, match=r"s.toml: boundary.retires: unknown setting"):
         load_study_settings(f)
 
 

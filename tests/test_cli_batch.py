@@ -514,7 +514,7 @@ def test_summary_csv_headers_carry_units_and_old_files_read_back(tmp_path):
 def test_peaks_fall_back_to_the_arrays():
     r = fake_reply()
     del r["peaks"]
-    p = summary.reply_peaks(r)
+    p = summary.summary_peaks(r)
     np.testing.assert_allclose(p["tau"], np.max(np.abs(r["tau"]), axis=0))
     assert p["interface"]["axial"] == pytest.approx(1200.0)
 

@@ -1,4 +1,4 @@
-"""The limit registry (planner/limits.py) and the settings object (planner/config.py).
+"""The limit registry (planner/limits.py); the settings object is tested in tests/test_settings.py.
 
 The registry is checked against independent computations: its scaled NLP expressions against
 its own numeric checks on the same state (two separate formulations: CasADi SX expressions of
@@ -9,7 +9,6 @@ limits so large that their square overflows.
 from __future__ import annotations
 
 import math
-import pickle
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ import pytest
 import models
 from planner import contact_request, parse, plan_request
 from planner import limits as L
-from planner.config import Settings, SettingsError, default_settings, load
+from planner.config import default_settings
 from planner.problem import CONSTRAINTS
 from planner.collocation import point_function
 from planner.verify import limit_report
@@ -120,28 +119,6 @@ def test_reply_limits_and_peaks_come_from_the_registry():
             for k in row["peak"]:
                 node = node[k]
             assert np.max(node) > 0
-
-
-def test_settings_refuse_unknown_keys_naming_them(tmp_path):
-    d = default_settings().to_dict()
-    d["grid"]["intervalz"] = 3
-    with pytest.raises(SettingsError, match=r"grid\.intervalz"):
-        Settings(d)
-    f = tmp_path / "s.toml"
-    f.write_text(default_settings_text().replace("[margins]", "[margins]\nlimt = 1"))
-    with pytest.raises(SettingsError, match=r"margins\.limt"):
-        load(f)
-    s = default_settings()
-    with pytest.raises(TypeError):
-        s["grid"]["method"] = "x"  # read-only
-    assert load() == s and hash(load()) == hash(s)
-    assert pickle.loads(pickle.dumps(s)) == s  # crosses process boundaries
-
-
-def default_settings_text() -> str:
-    from planner.config import SETTINGS_FILE
-
-    return SETTINGS_FILE.read_text()
 
 
 def test_request_switch_off_frees_its_limits():

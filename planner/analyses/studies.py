@@ -1,21 +1,22 @@
 """The settings of the envelope studies (:mod:`planner.analyses.boundary`, :mod:`planner.analyses.montecarlo`).
 
 planner/analyses/studies.toml holds the defaults of ``cli.py boundary`` and ``cli.py montecarlo`` with
-their reasoning; :func:`study_settings` reads it into a frozen :class:`StudySettings`, refusing
-an unknown or missing key (naming it), so that a typo is an error and not a silently ignored
-value. The object is passed to the study functions (configuration passed in).
+their reasoning; :func:`study_settings` reads it through the strict reader of
+:mod:`planner.config` (:data:`STUDIES_SCHEMA`) into a frozen :class:`StudySettings`, refusing an
+unknown, missing or impossible key (``file: section.key: reason``), so that a typo is an error
+and not a silently ignored value. The object is passed to the study functions (configuration passed in).
 """
 from __future__ import annotations
 
 import dataclasses
 import functools
-import math
-import tomllib
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Mapping
 
-__all__ = ["AxisSettings", "StudySettings", "study_settings", "load_study_settings", "STUDIES_FILE", "AXES",
-           "SAMPLERS"]
+from ..config import NON_NEGATIVE, POSITIVE, Number, Schema, SettingsError, Table, Vector, read_settings
+
+__all__ = ["AxisSettings", "StudySettings", "study_settings", "load_study_settings", "STUDIES_FILE",
+           "STUDIES_SCHEMA", "AXES", "SAMPLERS"]
 
 STUDIES_FILE = Path(__file__).with_name("studies.toml")
 
@@ -26,11 +27,28 @@ AXES: dict[str, str] = {"closing_speed": "m/s", "lateral_speed": "m/s", "rate": 
 SAMPLERS = ("sobol", "lhs")
 
 
+_AXIS_KEYS: dict[str, Number] = {"min": NON_NEGATIVE, "max": POSITIVE, "tol": POSITIVE}
+
+STUDIES_SCHEMA: Schema = {
+    "boundary": {"retries": Number(low=0, integer=True), **{axis: Table(_AXIS_KEYS) for axis in AXES}},
+    "montecarlo": {"confidence": Number(low=0.0, high=1.0, low_open=True, high_open=True),
+                   "percentiles": Vector(Number(low=0.0, high=100.0)), "histogram_bins": Number(low=1, integer=True),
+                   "worst": Number(low=0, integer=True)},
+}
+"""planner/analyses/studies.toml: its sections, keys and what each value must be."""
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class AxisSettings:
     """Search range of one boundary axis, in the axis's unit (m/s or rad/s).
 
-    min : smallest value probed; max : largest value probed; tol : bracket width to stop at.
+    min : smallest value probed (>= 0, a magnitude); max : largest value probed (> min);
+    tol : bracket width to stop at (> 0).
+
+    Raises
+    ------
+    SettingsError
+        (a ValueError) naming the value that breaks its range, or ``max`` not above ``min``.
     """
 
     min: float
@@ -38,16 +56,10 @@ class AxisSettings:
     tol: float
 
     def __post_init__(self) -> None:
-        for k in ("min", "max", "tol"):
-            v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{k} must be a finite number, got {v!r}")
-        if self.min < 0:
-            raise ValueError(f"min must be >= 0 (a magnitude), got {self.min!r}")
+        for k, rule in _AXIS_KEYS.items():
+            rule.check(getattr(self, k), k)
         if not self.max > self.min:
-            raise ValueError(f"max must exceed min ({self.min!r}), got {self.max!r}")
-        if not self.tol > 0:
-            raise ValueError(f"tol must be positive, got {self.tol!r}")
+            raise SettingsError(f"max must exceed min ({self.min!r}), got {self.max!r}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -76,44 +88,25 @@ class StudySettings:
     worst: int
 
 
-def _take(section: Mapping[str, Any], keys: set[str], where: str) -> None:
-    unknown = set(section) - keys
-    if unknown:
-        raise ValueError(f"{where}: unknown setting {sorted(unknown)[0]!r} (known: {', '.join(sorted(keys))})")
-    missing = keys - set(section)
-    if missing:
-        raise ValueError(f"{where}: setting {sorted(missing)[0]!r} is missing")
-
-
 def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
-    """Read and check a studies settings file.
+    """Read and check a studies settings file (:data:`STUDIES_SCHEMA`).
 
     Raises
     ------
-    ValueError
-        An unknown, missing or impossible setting (named).
+    SettingsError
+        (a ValueError) an unknown, missing or impossible setting: ``path: section.key: reason``.
     """
-    path = Path(path)
-    data = tomllib.loads(path.read_text(encoding="utf-8"))
-    _take(data, {"boundary", "montecarlo"}, str(path))
+    data = read_settings(path, STUDIES_SCHEMA)
     b, m = data["boundary"], data["montecarlo"]
-    _take(b, {"retries", *AXES}, f"{path} [boundary]")
     axes = {}
     for name in AXES:
-        _take(b[name], {"min", "max", "tol"}, f"{path} [boundary.{name}]")
         try:
             axes[name] = AxisSettings(**b[name])
-        except ValueError as exc:
-            raise ValueError(f"{path} [boundary.{name}]: {exc}") from None
-    _take(m, {"confidence", "percentiles", "histogram_bins", "worst"}, f"{path} [montecarlo]")
-    out = StudySettings(retries=int(b["retries"]), axes=axes, confidence=float(m["confidence"]),
-                        percentiles=tuple(float(x) for x in m["percentiles"]),
-                        histogram_bins=int(m["histogram_bins"]), worst=int(m["worst"]))
-    if out.retries < 0 or not 0 < out.confidence < 1 or out.histogram_bins < 1 or out.worst < 0 \
-            or any(not 0 <= q <= 100 for q in out.percentiles):
-        raise ValueError(f"{path}: retries >= 0, 0 < confidence < 1, histogram_bins >= 1, worst >= 0 and "
-                         f"percentiles in [0, 100] are required")
-    return out
+        except SettingsError as exc:
+            raise SettingsError(f"{path}: boundary.{name}: {exc}") from None
+    return StudySettings(retries=b["retries"], axes=axes, confidence=float(m["confidence"]),
+                         percentiles=tuple(float(x) for x in m["percentiles"]),
+                         histogram_bins=m["histogram_bins"], worst=m["worst"])
 
 
 @functools.cache

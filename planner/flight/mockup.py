@@ -28,13 +28,14 @@ import dataclasses
 import functools
 import math
 import time
-import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-__all__ = ["FLIGHT_FILE", "FlightSettings", "flight_settings", "Plant", "Noise", "Sensor", "Reference",
+from ..config import NON_NEGATIVE, POSITIVE, Derived, Schema, SettingsError, Text, Vector, default_settings, read_settings
+
+__all__ = ["FLIGHT_FILE", "FLIGHT_SCHEMA", "FlightSettings", "flight_settings", "Plant", "Noise", "Sensor", "Reference",
            "Replan", "Margins", "Flight", "FlightError", "PlanFunction", "fly", "replan_request",
            "service_plan_function", "interface_components"]
 
@@ -92,23 +93,35 @@ class FlightSettings:
         return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
 
 
+FLIGHT_SCHEMA: Schema = {
+    "loop": {"control_rate": Derived("feedback.control_rate", default_settings), "replan_rate": NON_NEGATIVE,
+             "hold": NON_NEGATIVE, "min_left": NON_NEGATIVE, "fields": Vector(Text())},
+    "targets": {"speed": POSITIVE, "rate": POSITIVE, "torque": NON_NEGATIVE, "stop": NON_NEGATIVE},
+}
+"""planner/flight/flight.toml: its sections, keys and what each value must be; the loop's
+``control_rate`` is the rate the planner designs its gains for (planner/settings.toml
+``feedback.control_rate``), never a second number."""
+
+
 @functools.cache
 def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
-    """The flight settings of ``path`` (default planner/flight/flight.toml); an unknown key is an error."""
-    raw = tomllib.loads(Path(path).read_text())
-    known = {"loop": {"control_rate", "replan_rate", "hold", "min_left", "fields"},
-             "targets": {"speed", "rate", "torque", "stop"}}
-    for section, keys in raw.items():
-        if section not in known:
-            raise ValueError(f"{path}: unknown section [{section}] (known: {', '.join(known)})")
-        for k in keys:
-            if k not in known[section]:
-                raise ValueError(f"{path}: unknown setting {section}.{k}")
+    """The flight settings of ``path`` (default planner/flight/flight.toml), read through the strict
+    reader of :mod:`planner.config` (:data:`FLIGHT_SCHEMA`).
+
+    Raises
+    ------
+    SettingsError
+        (a ValueError) an unknown, missing or impossible setting: ``path: section.key: reason``.
+    """
+    raw = read_settings(path, FLIGHT_SCHEMA)
     lp, tg = raw["loop"], raw["targets"]
-    return FlightSettings(control_rate=float(lp["control_rate"]), replan_rate=float(lp["replan_rate"]),
-                          hold=float(lp["hold"]), min_left=float(lp["min_left"]), fields=tuple(lp["fields"]),
-                          speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
-                          stop=float(tg["stop"]))
+    try:
+        return FlightSettings(control_rate=float(lp["control_rate"]), replan_rate=float(lp["replan_rate"]),
+                              hold=float(lp["hold"]), min_left=float(lp["min_left"]), fields=tuple(lp["fields"]),
+                              speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
+                              stop=float(tg["stop"]))
+    except ValueError as exc:
+        raise SettingsError(f"{path}: loop: {exc}") from None
 
 
 class Plant(Protocol):

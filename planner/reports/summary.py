@@ -20,7 +20,7 @@ import numpy as np
 from .. import limits
 from ..analyses.cases import Case
 
-__all__ = ["reply_peaks", "summarize_reply", "verification_line", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
+__all__ = ["summary_peaks", "summarize_reply", "verification_line", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "status_counts",
            "LIMIT_UNITS"]
 
@@ -38,8 +38,9 @@ def _num(x: Any) -> float | None:
     return float(x)
 
 
-def reply_peaks(reply: Mapping[str, Any]) -> dict[str, Any]:
-    """Peaks of the reply, shaped as its ``peaks`` (:func:`planner.limits.reply_peaks`): per-leg
+def summary_peaks(reply: Mapping[str, Any]) -> dict[str, Any]:
+    """The peaks a summary prints (its peak lines and summary rows), shaped as the reply's ``peaks``
+    (:func:`planner.limits.peaks_from_arrays`): per-leg
     lists of 6 max |value| (``tau`` [N m], ``alpha_dot`` [rad/s]) and groups of single values
     (``interface`` {axial, lateral, bending, torsion} [N, N, N m, N m]), from ``peaks`` when
     the reply has them, else from the arrays; a group that can be read from neither is None."""
@@ -66,7 +67,7 @@ def reply_peaks(reply: Mapping[str, Any]) -> dict[str, Any]:
 def _peak_lines(reply: Mapping[str, Any]) -> list[str]:
     """The summary's peak lines, one per group of the registry's peaks, against the limits."""
     lims = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
-    peaks = reply_peaks(reply)
+    peaks = summary_peaks(reply)
     lines, parts_of = [], {}
     for row in _PEAK_ROWS:
         group = row["peak"][0]
@@ -270,7 +271,7 @@ def summary_row(case: Case, reply: Mapping[str, Any], file: str = "") -> dict[st
     row["horizon"] = _num(reply.get("horizon"))
     if row["horizon"] is None and isinstance(reply.get("t"), list) and reply["t"]:
         row["horizon"] = _num(reply["t"][-1])
-    peaks = reply_peaks(reply)
+    peaks = summary_peaks(reply)
     limits = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
     row["tau_peak"] = max(peaks["tau"]) if peaks["tau"] else None
     row["tau_max"] = _num(limits.get("tau_max"))
