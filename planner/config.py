@@ -37,12 +37,17 @@ class SettingsError(ValueError):
     message names ``file: section.key`` and the reason."""
 
 
+# Longest text of a refused value quoted in a message (a message names the value, it does not
+# echo a file back); longer ones are cut. assumed.
+_SHOWN_CHARS = 60
+
+
 def _shown(value: Any) -> str:
-    """A value as the settings file writes it (TOML's true/false, strings quoted)."""
+    """A value as the settings file writes it (TOML's true/false, strings quoted), cut short."""
     if isinstance(value, bool):
         return "true" if value else "false"
     text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+    return text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS - 3] + "..."
 
 
 # -- what a value must be ----------------------------------------------------------------------
@@ -167,7 +172,8 @@ class Table:
 class Derived:
     """A value the file does not set: that of ``source`` (``"section.key"``), in the same file, or
     in the settings that ``of`` returns (e.g. :func:`default_settings`). Setting it in the file is
-    refused, so that the two can never differ."""
+    refused, so that the two can never differ. It stands for a key of a section (not of a
+    nested :class:`Table`)."""
 
     source: str
     of: Callable[[], Mapping[str, Any]] | None = None
