@@ -27,7 +27,7 @@ import importlib
 from typing import Any
 
 __all__ = [
-    "plan_request", "solve_request", "info", "contact_request", "default_request", "vehicle_payload",
+    "plan_request", "solve_request", "planner_info", "contact_request", "default_request", "vehicle_payload",
     "PlannerError", "InvalidRequest", "SolverFailed", "Timeout", "Busy", "error_reply",
     "Phase", "Problem", "Transcription", "ARRAY_FIELDS", "Request", "loads", "parse",
     "Plan", "Planner", "check_reply",
@@ -35,7 +35,7 @@ __all__ = [
 
 # name -> the submodule that defines it
 _WHERE = {
-    "plan_request": "api", "solve_request": "api", "info": "api",
+    "plan_request": "api", "solve_request": "api", "planner_info": "api",
     "contact_request": "contact", "default_request": "contact", "vehicle_payload": "contact",
     "PlannerError": "errors", "InvalidRequest": "errors", "SolverFailed": "errors", "Timeout": "errors",
     "Busy": "errors", "error_reply": "errors",

@@ -1,16 +1,23 @@
-"""The one entry point: a request (dict or JSON) in, the service/API.md reply (dict) out.
+"""Requests planned into replies: the Python API and the one way a validated request is planned.
 
-:func:`plan_request` never raises for a user's error: bad input, infeasibility, solver failure
-and timeouts are all replies; its clock starts when it is called. The process keeps one
-:class:`~planner.solve.Planner` (:func:`shared_planner`), so problems of the same shape reuse their
-built NLP. The reply is built here, at the edge, from the typed :class:`~planner.results.Plan`
-(:func:`planner.reply.reply_from_plan`); :func:`solve_request` is the Python API (parsed request -> Plan).
+* :func:`plan_request` (the library user's call): a request (dict or JSON) in, the service/API.md
+  reply (dict) out; it never raises for a user's error: bad input, infeasibility, solver
+  failure and timeouts are all replies (its one catch-all, the boundary of the library); its
+  clock starts when it is called.
+* :func:`plan_validated`: a validated :class:`~planner.request.Request` (and the plan its
+  ``continue`` names, when held) to its reply and the solved plan to file. The service's
+  workers run it (:func:`service.handler.plan_with_planner`), :func:`plan_request` does too.
+* :func:`solve_request`: a parsed request to its typed :class:`~planner.results.Plan`, as solved.
 
-Every solved plan is filed in a plan store (:mod:`planner.store`; the process's own unless
-one is given) under the reply's ``plan_id``; a request's ``continue`` names one, and the solve
-starts from its remainder (:class:`~planner.solve.Resume`), or cold when the store does not
-hold it (``solver.warm_start`` says which). ``gain`` (:mod:`planner.feedback`) is computed
-only when ``reply.fields`` asks for it.
+The way of a request: :func:`resume_of` (the warm start of a ``continue``), then
+:meth:`Planner.solve <planner.solve.Planner.solve>` and :meth:`Planner.resampled
+<planner.solve.Planner.resampled>` (the plan as sent, verified), then
+:func:`planner.reply.reply_from_plan` (formatting only). The plan is named where it is filed:
+:func:`plan_request` files it in the process's store (:func:`planner.store.shared_store`, or the
+one given) and adds its ``plan_id``; the service's serving process does the same with the plans
+its workers return. The process keeps one :class:`~planner.solve.Planner`
+(:func:`shared_planner`), so problems of the same shape reuse their built NLP. ``gain``
+(:mod:`planner.feedback`) is computed only when ``reply.fields`` asks for it.
 """
 from __future__ import annotations
 
@@ -29,9 +36,10 @@ from .reply import reply_from_plan
 from .request import REPLY_FIELDS, Request, loads, parse
 from .results import Plan
 from .solve import Planner, Resume
-from .store import Store, StoredPlan, shared_store
+from .store import PlanStore, StoredPlan, shared_store
 
-__all__ = ["plan_request", "solve_request", "info", "shared_planner", "version", "resume_of", "store_plan"]
+__all__ = ["plan_request", "plan_validated", "solve_request", "planner_info", "shared_planner", "version",
+           "resume_of"]
 
 log = logging.getLogger(__name__)
 
@@ -61,49 +69,64 @@ def _deadline(start: float, *budgets: float | None) -> float:
 
 def solve_request(req: Request, *, timeout: float | None = None, start: float | None = None,
                   planner: Planner | None = None, resume: Resume | None = None) -> Plan:
-    """Solve a parsed request (Python API); returns the :class:`Plan` whatever its status.
+    """Solve a parsed request (Python API); the :class:`Plan` as solved, whatever its status.
 
     timeout [s] (and the request's own) count from ``start`` (time.monotonic(), default now);
-    resume : warm start from an earlier plan (:func:`resume_of`).
+    resume : warm start from an earlier plan (:func:`resume_of`). ``planner.resampled(plan,
+    req.problem, req.samples)`` gives the plan as a reply sends it.
     """
     t0 = time.monotonic() if start is None else start
     pl = planner if planner is not None else shared_planner()
     return pl.solve(req.problem, req.transcription, deadline=_deadline(t0, timeout, req.timeout), resume=resume)
 
 
-def resume_of(req: Request, store: Store) -> tuple[Resume | None, str | None]:
-    """The warm start of a request's ``continue`` from ``store``, and why there is none (None
-    when there is one or when the request does not continue)."""
+def resume_of(req: Request, continued: StoredPlan | None) -> tuple[Resume | None, str | None]:
+    """The warm start of a request's ``continue`` from ``continued`` (the plan it names, None when
+    not held here), and why there is none (None when there is one or when the request does not
+    continue)."""
     c = req.continuation
     if c is None:
         return None, None
-    stored = store.get(c.plan_id)
     pr = req.problem
-    if stored is None:
+    if continued is None:
         why = f"plan {c.plan_id!r} is not known here"
-    elif stored.digest != pr.params.digest() or stored.kinds != tuple(ph.kind for ph in pr.phases):
+    elif continued.digest != pr.params.digest() or continued.kinds != tuple(ph.kind for ph in pr.phases):
         why = f"plan {c.plan_id!r} has other parameters or phases than this request"
-    elif c.at > float(stored.t[-1]):
-        why = f"continue.at = {c.at:g} s is past the end of plan {c.plan_id!r} ({float(stored.t[-1]):g} s)"
+    elif c.at > float(continued.t[-1]):
+        why = f"continue.at = {c.at:g} s is past the end of plan {c.plan_id!r} ({float(continued.t[-1]):g} s)"
     else:
-        return Resume(stored=stored, at=c.at, hold=c.hold), None
+        return Resume(stored=continued, at=c.at, hold=c.hold), None
     held = f"; start.hold = {c.hold:g} s not applied (the torque on [0, hold] is this plan's own)" if c.hold else ""
     return None, f"planned cold: {why}{held}"
 
 
-def store_plan(req: Request, result: Plan, store: Store) -> str:
-    """File a solved plan in ``store``; its new plan_id."""
-    pid = store.new_id()
-    store.put(StoredPlan.of(pid, req.problem.params.digest(), tuple(ph.kind for ph in req.problem.phases), result))
-    return pid
+def plan_validated(req: Request, *, timeout: float | None = None, start: float | None = None,
+                   continued: StoredPlan | None = None, planner: Planner | None = None
+                   ) -> tuple[dict[str, Any], StoredPlan | None]:
+    """Plan a validated request: its service/API.md reply, without ``plan_id`` (whoever files the
+    plan names it), and the plan as sent to file (None unless solved).
+
+    timeout [s] (and the request's own) count from ``start`` (time.monotonic(), default now);
+    continued : the plan the request's ``continue`` names, when the caller holds it (a warm
+    start; else planned cold, and ``verification.note`` says why). A solve's failure (timeout,
+    solver failure) is a reply; an exception is a fault (:class:`PlannerError` or a bug) for the
+    caller's boundary to answer.
+    """
+    pl = planner if planner is not None else shared_planner()
+    resume, cold = resume_of(req, continued)
+    plan = solve_request(req, timeout=timeout, start=start, planner=pl, resume=resume)
+    sent = pl.resampled(plan, req.problem, req.samples)
+    reply = reply_from_plan(req, plan, sent=sent, model=pl.model(req.problem.params), settings=pl.settings,
+                            warm_start=resume is not None, note=cold)
+    return reply, (StoredPlan.of(req.problem, sent) if sent.status == "solved" else None)
 
 
 def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None,
-                 store: Store | None = None) -> dict[str, Any]:
+                 store: PlanStore | None = None) -> dict[str, Any]:
     """Plan one request; the reply dict of service/API.md (status solved, infeasible or error).
 
-    store : where ``continue`` finds earlier plans and the solved plan is filed (default: the
-    process's own, :func:`planner.store.shared_store`).
+    store : where ``continue`` finds earlier plans and the solved plan is filed under the
+    reply's ``plan_id`` (default: the process's own, :func:`planner.store.shared_store`).
     """
     start = time.monotonic()
     rid = None
@@ -112,28 +135,20 @@ def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | N
         data = loads(request) if isinstance(request, (bytes, bytearray, memoryview, str)) else request
         rid = data.get("id") if isinstance(data, Mapping) and isinstance(data.get("id"), str) else None
         req = parse(data)
-        resume, cold = resume_of(req, st)
-        result = solve_request(req, timeout=timeout, start=start, resume=resume)
-        pid = store_plan(req, result, st) if result.status == "solved" else None
-        return reply_from_plan(req, result, planner=shared_planner(), plan_id=pid, warm_start=resume is not None, note=cold)
-    except PlannerError as exc:
-        return _with_always_fields(error_reply(exc, rid))
-    except Exception as exc:  # an internal fault is still an answer
-        log.exception("internal error while planning")
-        return _with_always_fields(error_reply(exc, rid))
+        continued = st.get(req.continuation.plan_id) if req.continuation is not None else None
+        reply, solved = plan_validated(req, timeout=timeout, start=start, continued=continued)
+        if solved is not None:
+            reply["plan_id"] = st.add(solved)
+        return reply
+    except Exception as exc:  # noqa: BLE001 - the library's boundary: every failure is an answer
+        if not isinstance(exc, PlannerError):
+            log.exception("internal error while planning")
+        return error_reply(exc, rid)
 
 
-def _with_always_fields(reply: dict[str, Any]) -> dict[str, Any]:
-    reply.setdefault("reason", None)
-    reply.setdefault("error", None)
-    reply.setdefault("objective", None)
-    reply.setdefault("verification", {"max_state_error": None, "max_limit_violation": None})
-    reply.setdefault("solver", {"status": None, "iterations": 0, "solve_time": 0.0})
-    return reply
-
-
-def info(params: Params | None = None) -> dict[str, Any]:
-    """What this planner is and can plan: version, parameters and their digest, capabilities."""
+def planner_info(params: Params | None = None) -> dict[str, Any]:
+    """What this planner is and can plan: version, parameters and their digest, capabilities
+    (the planner's part of the service's ``<prefix>/info`` document)."""
     p = params if params is not None else default()
     s = default_settings().to_dict()
     return {

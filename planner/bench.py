@@ -205,12 +205,13 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
         cs = cases()
         rows: list[list[Any]] = []
 
-        def e2e(request: dict[str, Any], n: int = reps, warm=None):
+        def e2e(request: dict[str, Any], n: int = reps, start_from=None):
             """Median end-to-end [ms] of the request (parse to reply dict) and the plan of the last call."""
             def once():
                 r = parse_request(request)
-                plan = jp.solve(r.problem, r.transcription, warm=warm)
-                reply_from_plan(r, plan, planner=jp)
+                plan = jp.solve(r.problem, r.transcription, start_from=start_from)
+                reply_from_plan(r, plan, sent=jp.resampled(plan, r.problem, r.samples),
+                                model=jp.model(r.problem.params), settings=jp.settings)
                 return plan
             once()  # builds the shape (and compiles or loads its blocks)
             return _median_call(once, n)
@@ -235,13 +236,13 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
         gap = None if opti[-1][1] is None or cold.objective is None else abs(opti[-1][1] - cold.objective) / abs(opti[-1][1])
         row("capture HS40 cold (cheap guess)", 30.0, med, cold, t_opti * 1e3,
             "" if gap is None else f"objective {gap * 100:.4f} % from plain Opti's exact-Hessian optimum")
-        med, same = e2e(cap, warm=cold)
+        med, same = e2e(cap, start_from=cold)
         row("capture HS40 same problem, warm (multipliers)", None, med, same)
         near = parse_request(req_dict_near(cap, 0.004))
-        med_n, near_plan = _median_call(lambda: jp.solve(near.problem, near.transcription, warm=cold), reps)
+        med_n, near_plan = _median_call(lambda: jp.solve(near.problem, near.transcription, start_from=cold), reps)
         row("capture HS40 neighbour (+4 mm/s), warm", None, med_n, near_plan, note="solve only (no parse/reply)")
         rep = shifted_request(cap, cold, 0.25)
-        med, replan = e2e(rep, warm=cold)
+        med, replan = e2e(rep, start_from=cold)
         row("replan 0.25 s in, time left, warm", 10.0, med, replan)
         med, replan_cold = e2e(rep)
         row("replan 0.25 s in, time left, cold", None, med, replan_cold)
@@ -257,7 +258,7 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
                         "target [ms]", "target", "plain Opti [ms]", "vs plain", "note"],
             "rows": rows,
             "notes": ("medians measured in one run on a shared machine (compare side by side, not across runs). "
-                      "warm: Planner.solve(warm=plan) with the plan's states and, for the same NLP shape, its "
+                      "warm: Planner.solve(start_from=plan) with the plan's states and, for the same NLP shape, its "
                       "multipliers. plain Opti: rebuilt per solve, forward dynamics, start state as guess."),
         }]
         # Infeasible verdicts: the outside cases of the feasibility suite (the reason each names).

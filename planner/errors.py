@@ -1,4 +1,4 @@
-"""The planner's exceptions and the error object of a reply.
+"""The planner's exceptions and the one constructor of an error reply (:func:`error_reply`).
 
 Tree::
 
@@ -9,6 +9,10 @@ Tree::
     +-- Busy                          code "busy" (raised by the service, never by the planner)
 
 An infeasible problem is not an exception: it is a reply with status "infeasible".
+
+Every error reply built from an exception, wherever it is built (the planner's Python API, the
+service's handler, its worker pool and serving process, the Python client), comes from
+:func:`error_reply`: one shape, the fields every reply carries (service/API.md, "Reply").
 """
 from __future__ import annotations
 
@@ -59,12 +63,21 @@ class Busy(PlannerError):
 
 
 def error_reply(exc: BaseException, request_id: str | None = None) -> dict[str, Any]:
-    """A reply with status "error" for any exception (non-planner ones become "internal")."""
+    """The reply of status "error" for ``exc`` (an exception that is no :class:`PlannerError` is
+    "internal", its type and text the message).
+
+    ``{"status": "error", "error": {code, message, field}, "id"}`` (``id`` when known) with the
+    fields every reply carries at their "nothing was solved" values: ``reason`` and
+    ``objective`` null, ``verification`` {max_state_error, max_limit_violation: null},
+    ``solver`` {status: null, iterations: 0, solve_time: 0}.
+    """
     if isinstance(exc, PlannerError):
         err = exc.to_dict()
     else:
         err = {"code": "internal", "message": f"{type(exc).__name__}: {exc}", "field": None}
-    out: dict[str, Any] = {"status": "error", "error": err}
+    out: dict[str, Any] = {"status": "error", "reason": None, "error": err, "objective": None,
+                           "verification": {"max_state_error": None, "max_limit_violation": None},
+                           "solver": {"status": None, "iterations": 0, "solve_time": 0.0}}
     if request_id is not None:
         out["id"] = request_id
     return out

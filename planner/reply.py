@@ -1,8 +1,11 @@
-"""The reply of a plan: the service/API.md reply dict built from a typed :class:`~planner.results.Plan`.
+"""The reply of a plan: the service/API.md reply dict formatted from a typed :class:`~planner.results.Plan`.
 
-:func:`reply_from_plan` is the one builder (solved, infeasible, timeout, solver failure);
-:func:`reply_arrays` computes every array of a solved plan (on its own samples or resampled),
-:func:`payload_object` the reply's ``payload``.
+:func:`reply_from_plan` is the one builder (solved, infeasible, timeout, solver failure). It only
+formats: the plan comes as it will be sent (:meth:`planner.solve.Planner.resampled` has resampled
+and verified it for ``reply.samples``), and what the arrays and gains need is passed in (the
+model's functions, the settings' ``[feedback]``). :func:`reply_arrays` computes every array of a
+solved plan on its samples, :func:`payload_object` the reply's ``payload``. The ``plan_id`` is
+not the reply's to give: whoever files the plan adds it (:mod:`planner.store`).
 """
 from __future__ import annotations
 
@@ -11,21 +14,22 @@ from typing import Any
 
 import numpy as np
 
-from models import default
+from models import Model, default
 
 from . import feedback as fb
 from . import limits as lim_
 from . import verify as ver
+from .config import Settings
 from .errors import SolverFailed, Timeout
 from .problem import Problem
 from .request import ARRAY_FIELDS, GAIN_FIELD, Request
 from .results import Plan, Verification
-from .solve import Planner
 
 __all__ = ["CHECK_FIELDS", "reply_from_plan", "reply_arrays", "payload_object"]
 
 # The arrays a re-check of a reply (planner.verify.check_reply, cli.py check) needs.
 CHECK_FIELDS = ("t", "tau", "pose", "velocity")
+
 
 def _verification(v: Verification | None, note: str | None = None) -> dict[str, Any]:
     if v is None:
@@ -36,73 +40,57 @@ def _verification(v: Verification | None, note: str | None = None) -> dict[str, 
     return (dataclasses.replace(v, note=note) if note else v).to_dict()
 
 
-def reply_from_plan(req: Request, result: Plan, *, planner: Planner, plan_id: str | None = None,
+def reply_from_plan(req: Request, plan: Plan, *, model: Model, settings: Settings, sent: Plan | None = None,
                     warm_start: bool = False, note: str | None = None) -> dict[str, Any]:
-    """The service/API.md reply of a plan (arrays only for solved plans).
+    """The service/API.md reply of a plan (arrays only for solved plans), without ``plan_id``.
 
-    plan_id : the reply's ``plan_id`` (solved plans); warm_start : ``solver.warm_start``;
-    note : why a ``continue`` was planned cold (into ``verification.note``).
-
-    The arrays sent are the ones verified: with ``reply.samples`` the resampled arrays (torque
-    linear between them, as the reply declares) are re-simulated; when they no longer reproduce
-    the plan within the tolerances, the plan's own samples are sent instead and
-    ``verification.note`` says so. ``verification.note`` also says when ``reply.fields`` leaves
-    out an array a re-check needs (CHECK_FIELDS).
+    plan : the plan as solved (its status, figures, phases and a separation's release);
+    model : the :class:`~models.Model` of the request's parameters (the reply arrays);
+    settings : the planner settings (``[feedback]``: the gains of ``reply.fields``);
+    sent : the plan as sent (:meth:`planner.solve.Planner.resampled`; default ``plan``): the
+    arrays, gains, peaks and ``verification`` are its own; warm_start : ``solver.warm_start``;
+    note : why a ``continue`` was planned cold (into ``verification.note``, before the sent
+    plan's own note and the one saying that ``reply.fields`` leaves out an array a re-check
+    needs, CHECK_FIELDS).
     """
-    pl = planner
     pr = req.problem
     p = pr.params
-    out: dict[str, Any] = {"id": req.id, "status": None, "reason": result.reason, "error": None,
-                           "kind": pr.kind, "objective": result.objective, "model_digest": p.digest()}
-    out["solver"] = result.solver.to_dict()
+    out: dict[str, Any] = {"id": req.id, "status": None, "reason": plan.reason, "error": None,
+                           "kind": pr.kind, "objective": plan.objective, "model_digest": p.digest()}
+    out["solver"] = plan.solver.to_dict()
     out["solver"]["warm_start"] = bool(warm_start)
-    if result.status == "infeasible":
+    if plan.status == "infeasible":
         out["status"] = "infeasible"
-    elif result.status == "timeout":
+    elif plan.status == "timeout":
         out["status"] = "error"
-        out["error"] = Timeout(result.reason or "the wall-clock budget ran out").to_dict()
-    elif result.status == "solver_failed":
+        out["error"] = Timeout(plan.reason or "the wall-clock budget ran out").to_dict()
+    elif plan.status == "solver_failed":
         out["status"] = "error"
-        out["error"] = SolverFailed(result.reason or f"solver: {result.solver.status}").to_dict()
+        out["error"] = SolverFailed(plan.reason or f"solver: {plan.solver.status}").to_dict()
     else:
         out["status"] = "solved"
     if out["status"] != "solved":
-        out["verification"] = _verification(result.verification, note)
+        out["verification"] = _verification(plan.verification, note)
         if out["id"] is None:
             out.pop("id")
         return out
-    notes = [note] if note else []
-    verification = result.verification
-    sampled = None
-    if req.samples:
-        sampled = result.sample(np.linspace(0.0, float(result.t[-1]), req.samples))
-        pl_s, push_s = ver.problem_samples(pr, sampled["phase"])
-        check = ver.verify(p, sampled["t"], sampled["x"], sampled["tau"], pl_s, pr.constraints,
-                           pl.settings, push=push_s).verification
-        if check.passed:
-            verification = check
-        else:
-            notes.append(f"reply.samples = {req.samples}: the torque linear between {req.samples} samples does not "
-                         f"reproduce the plan (re-simulated pose error {check.max_pose_error * 1e3:.3f} mm, angle "
-                         f"error {np.degrees(check.max_angle_error):.4f} deg, limit violation "
-                         f"{check.max_limit_violation:.2e}); the plan's own {len(result.t)} samples are sent, as "
-                         f"verified")
-            sampled = None
+    sent = plan if sent is None else sent
+    notes = [n for n in (note, sent.verification.note) if n]
     fields = req.fields if req.fields is not None else ARRAY_FIELDS
     left_out = [k for k in CHECK_FIELDS if k not in fields]
     if left_out:
         notes.append(f"reply.fields leaves out {', '.join(left_out)}: a re-check of this reply (cli.py check) "
                      f"needs {', '.join(CHECK_FIELDS)}")
-    out["verification"] = _verification(verification, "; ".join(notes) or None)
+    out["verification"] = _verification(sent.verification, "; ".join(notes) or None)
     # What a re-check needs besides the arrays: the payload, the overrides and the limits on.
     out["payload"] = payload_object(pr.payload)
     base = default().to_dict()
     out["model_overrides"] = {k: v for k, v in p.to_dict().items() if v != base[k]}
     out["constraints"] = sorted(pr.constraints)
-    arrays = reply_arrays(pr, result, pl, sampled)
-    out["horizon"] = float(result.t[-1])
-    out["phases"] = _phases(pr, result)
-    rel = ver.release(pr, result.t, result.x, result.phase)
+    arrays = reply_arrays(pr, sent, model)
+    out["horizon"] = float(plan.t[-1])
+    out["phases"] = _phases(pr, plan)
+    rel = ver.release(pr, plan.t, plan.x, plan.phase)
     if rel is not None:
         out["release"] = rel
     out["limits"] = lim_.reply_limits(p)
@@ -111,23 +99,19 @@ def reply_from_plan(req: Request, result: Plan, *, planner: Planner, plan_id: st
         if k in fields:
             out[k] = arrays[k].tolist()
     if GAIN_FIELD in fields:
-        out[GAIN_FIELD] = _gains(req, result, pl, sampled).tolist()
-    if plan_id is not None:
-        out["plan_id"] = plan_id
+        out[GAIN_FIELD] = _gains(req, sent, settings).tolist()
     if out["id"] is None:
         out.pop("id")
     return out
 
 
-def _gains(req: Request, result: Plan, planner: Planner, sampled: dict[str, np.ndarray] | None) -> np.ndarray:
-    """The feedback gains (N, 6, 12) at the reply's samples (:func:`planner.feedback.gains`)."""
-    src = sampled if sampled is not None else {"t": result.t, "x": result.x, "a": result.a, "tau": result.tau,
-                                               "phase": result.phase}
-    w = fb.Weights.from_settings(planner.settings, req.feedback_q, req.feedback_r)
+def _gains(req: Request, plan: Plan, settings: Settings) -> np.ndarray:
+    """The feedback gains (N, 6, 12) at the plan's samples (:func:`planner.feedback.gains`)."""
+    w = fb.Weights.from_settings(settings, req.feedback_q, req.feedback_r)
     pr = req.problem
-    payload = ver.problem_samples(pr, src["phase"])[0]  # per sample: a separation drops it at release
-    f = planner.settings["feedback"]
-    return fb.gains(pr.params, payload, src["t"], src["x"], src["a"], src["tau"], w, f["substep"],
+    payload = ver.problem_samples(pr, plan.phase)[0]  # per sample: a separation drops it at release
+    f = settings["feedback"]
+    return fb.gains(pr.params, payload, plan.t, plan.x, plan.a, plan.tau, w, f["substep"],
                     max_pole=f["pole_per_cycle"] * f["control_rate"])
 
 
@@ -147,15 +131,11 @@ def _phases(pr: Problem, result: Plan) -> list[dict[str, Any]]:
     return out
 
 
-def reply_arrays(pr: Problem, result: Plan, planner: Planner, sampled: dict[str, np.ndarray] | None = None
-                 ) -> dict[str, np.ndarray]:
-    """Every reply array of a solved plan, on its own samples or on ``sampled`` (:meth:`Plan.sample`)."""
-    p = pr.params
-    if sampled is not None:
-        t, x, a, tau, phase = (sampled[k] for k in ("t", "x", "a", "tau", "phase"))
-    else:
-        t, x, a, tau, phase = result.t, result.x, result.a, result.tau, result.phase
-    model = planner.model(p)
+def reply_arrays(pr: Problem, plan: Plan, model: Model) -> dict[str, np.ndarray]:
+    """Every reply array of a solved plan of ``pr`` on its samples (N), with ``model``'s functions
+    (the model of ``pr.params``): t (N,) [s], pose, velocity, tau, alpha, alpha_dot, leg_length
+    (N, 6), interface_load (N, 4), phase (N,)."""
+    t, x, a, tau, phase = plan.t, plan.x, plan.a, plan.tau, plan.phase
     F = model.functions
     n = len(t)
     q, w = x[:, 0:6].T, x[:, 6:12].T

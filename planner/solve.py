@@ -1,8 +1,10 @@
 """The planner: cached NLPs per problem shape, initial guesses, mesh refinement, verdicts.
 
-:class:`Planner` is built once (per process, with its settings) and solves many problems;
-:meth:`Planner.solve` returns a :class:`~planner.results.Plan` whatever happens (solved,
-infeasible, timeout, solver_failed), with the last iterate when there is one. It sees the
+:class:`Planner` is built once (per process, with its settings and the mode of its compiled
+code) and solves many problems; :meth:`Planner.solve` returns a :class:`~planner.results.Plan`
+whatever happens (solved, infeasible, timeout, solver_failed), with the last iterate when there
+is one, and :meth:`Planner.resampled` makes a solved plan the plan as a reply sends it
+(``reply.samples``: resampled and verified again). It sees the
 solver only through the four outcomes of :mod:`planner.backends`, the NLP's variables only
 through its :class:`~planner.layout.Layout`, and the limits through :mod:`planner.limits`. The
 deadline (time.monotonic) is looked at before every expensive step: the a-priori checks, an NLP
@@ -27,6 +29,7 @@ from . import limits as lim_
 from . import verify as ver
 from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
+from .jit import JIT_MODES
 from .problem import Problem, Transcription, capture_horizon, stop_time, x_max_coaxial, x_min_coaxial
 from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
@@ -137,14 +140,14 @@ def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, settings: Setti
             f"{math.hypot(p.axial_max, p.lateral_max):.0f} N)")
 
 
-def warm_multipliers(nlp: CollocationNLP, frac: np.ndarray, warm: Plan | None, settings: Settings
+def warm_multipliers(nlp: CollocationNLP, frac: np.ndarray, start_from: Plan | None, settings: Settings
                      ) -> dict[str, np.ndarray]:
     """The bound and constraint multipliers of a previous solve for this NLP's backend
-    ({"lam_x": (nv,), "lam_g": (ng,)}), when ``warm`` holds the backend's state of the same
-    shape and mesh (and settings ``solver.warm_start_multipliers`` is on); else {} (a start
+    ({"lam_x": (nv,), "lam_g": (ng,)}), when ``start_from`` holds the backend's state of the
+    same shape and mesh (and settings ``solver.warm_start_multipliers`` is on); else {} (a start
     from the primal guess alone). With them a re-plan of the same or a neighbouring problem
     takes 1-4 iterations where a cold one takes 10-12."""
-    st = warm.solver_state if warm is not None else None
+    st = start_from.solver_state if start_from is not None else None
     if st is None or not settings["solver"].get("warm_start_multipliers", True) or not st.fits(nlp.shape, frac):
         return {}
     return {"lam_x": st.lam_x, "lam_g": st.lam_g}
@@ -193,14 +196,29 @@ class Planner:
     ----------
     settings : the planner settings (default: planner/settings.toml).
     cache_size : number of built NLPs kept (each a few MB).
+    jit : how the NLPs it builds and its re-simulations use compiled code, one of
+        :data:`planner.jit.JIT_MODES` (default: the settings' ``nlp.jit`` and
+        ``simulation.jit``); DOCKPLAN_JIT, when set, still overrides it (:func:`planner.jit.jit_mode`).
     """
 
-    def __init__(self, settings: Settings | None = None, cache_size: int = 16):
+    def __init__(self, settings: Settings | None = None, cache_size: int = 16, *, jit: str | None = None):
         self.settings = settings if settings is not None else default_settings()
+        if jit is not None:
+            self.use_jit(jit)
         self._nlps: collections.OrderedDict[Shape, CollocationNLP] = collections.OrderedDict()
         self._models: dict[str, Model] = {}
         self.cache_size = cache_size
         self._guess_fn = _guess_function()
+
+    def use_jit(self, mode: str) -> None:
+        """From now on build NLPs and re-simulate with compiled code in ``mode`` ("off", "wait":
+        compile what is not cached now, "background": interpreted until a background compilation
+        lands); the NLPs built so far are kept as they are."""
+        if mode not in JIT_MODES:
+            raise ValueError(f"jit must be one of {', '.join(JIT_MODES)}, got {mode!r}")
+        s = self.settings.to_dict()
+        s["nlp"]["jit"] = s["simulation"]["jit"] = mode
+        self.settings = Settings(s, self.settings.source)
 
     def model(self, params: Params) -> Model:
         """The model of a parameter set (built once)."""
@@ -306,11 +324,12 @@ class Planner:
 
     # -- solve --------------------------------------------------------------------------
     def solve(self, problem: Problem, tr: Transcription, *, deadline: float = math.inf,
-              warm: Plan | None = None, resume: Resume | None = None) -> Plan:
+              start_from: Plan | None = None, resume: Resume | None = None) -> Plan:
         """Solve, verify by re-simulation, refine the mesh where the error is, and decide.
 
         deadline : time.monotonic() past which the answer is a timeout (with the last verified
-        iterate when there is one). warm : a plan of the same phases to start from. resume :
+        iterate when there is one). start_from : a plan of the same phases whose states and
+        torques (and, of the same NLP shape, multipliers) start the solve. resume :
         start from an earlier plan's remainder (the guess), with its torque held on [0, hold]
         (the first intervals end at hold, :func:`hold_mesh`; their knot torques fixed to it).
         """
@@ -336,7 +355,7 @@ class Planner:
         fracs = [np.full(n, 1.0 / n) for n in intervals]
         if resume is not None and resume.hold > 0:
             fracs[0] = hold_mesh(resume, intervals[0], problem.phases[0].duration_max, S)
-        guess_plan = warm
+        guess_plan = start_from
         last: Plan | None = None
         for attempt in range(int(vs["max_refinements"]) + 1):
             tr_k = dataclasses.replace(tr, intervals=tuple(intervals))
@@ -410,6 +429,31 @@ class Planner:
                       f"limit violation {v.max_limit_violation:.2e}")
             return dataclasses.replace(last, reason=reason, solver=done())
         return dataclasses.replace(last, solver=done())
+
+    def resampled(self, plan: Plan, problem: Problem, samples: int | None) -> Plan:
+        """The plan as a reply sends it (``reply.samples``).
+
+        A solved plan resampled onto ``samples`` evenly spaced times from 0 to its end
+        (:meth:`Plan.sample`: states by cubic Hermite, torques linearly) and re-simulated with
+        the torque linear between the new samples, as the reply declares it: that plan with its
+        own verification when it passes; when it does not reproduce the plan within the
+        tolerances, ``plan`` itself with ``verification.note`` saying so. ``plan`` as it is
+        without ``samples`` or when it is not solved.
+        """
+        if not samples or plan.status != "solved":
+            return plan
+        s = plan.sample(np.linspace(0.0, float(plan.t[-1]), samples))
+        payload, push = ver.problem_samples(problem, s["phase"])
+        check = ver.verify(problem.params, s["t"], s["x"], s["tau"], payload, problem.constraints, self.settings,
+                           push=push).verification
+        if check.passed:
+            return dataclasses.replace(plan, t=s["t"], x=s["x"], a=s["a"], tau=s["tau"], phase=s["phase"],
+                                       verification=check)
+        note = (f"reply.samples = {samples}: the torque linear between {samples} samples does not reproduce the "
+                f"plan (re-simulated pose error {check.max_pose_error * 1e3:.3f} mm, angle error "
+                f"{np.degrees(check.max_angle_error):.4f} deg, limit violation {check.max_limit_violation:.2e}); "
+                f"the plan's own {len(plan.t)} samples are sent, as verified")
+        return dataclasses.replace(plan, verification=dataclasses.replace(plan.verification, note=note))
 
     def _guess_from_plan(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray, plan: Plan) -> np.ndarray:
         """A previous plan (same phases) on this NLP's points: states by cubic Hermite with the

@@ -1,17 +1,17 @@
-"""The plan store: recent plans by ``plan_id``, what a later request's ``continue`` warms up from.
+"""The plan store: recent solved plans by ``plan_id``, what a later request's ``continue`` warms up from.
 
-A solved plan gets a ``plan_id`` (``<tag>-<counter>``: the tag names the store's owner, e.g. the
-Zenoh id of the instance whose serving process keeps it, so that a client can route a
-``continue`` to that instance; a process-wide store in a process without Zenoh uses a random
-tag) and is kept as a :class:`StoredPlan`: its samples (t, x, a, tau), phase horizons and
-phase kinds, and the digest of its parameters. :class:`PlanStore` keeps the most recently used
-``[store] plans`` of them (planner/settings.toml), thread-safe. :func:`shared_store` is the
-process's own (``planner.api.plan_request`` and the command line use it).
+A solved plan is kept as a :class:`StoredPlan` (its samples t, x, a, tau, phase horizons and
+kinds, the digest of its parameters: plain numpy data, no CasADi) and named when it is filed:
+:meth:`PlanStore.add` gives it the next id of the store, ``<tag>-<n>`` (the format is the
+service's, :func:`service.protocol.plan_id`: the tag names the store's owner, the Zenoh id of
+the instance whose serving process keeps it, so that a client routes a ``continue`` there; a
+store of a process without Zenoh has a random tag). No id is drawn for anything but a solved
+plan. :class:`PlanStore` keeps the most recently used ``[store] plans`` of them
+(planner/settings.toml), thread-safe; :func:`shared_store` is the process's own
+(``planner.api.plan_request``, the command line, a local batch).
 
-A worker process of the service keeps no plans: the serving process hands it the stored plan
-of a ``continue`` with the job and the id the new plan gets, in a :class:`JobStore`, and files
-the new plan in its own store when the worker returns it (``JobStore.added``). Anything with
-``get``, ``put`` and ``new_id`` serves as a store.
+A worker process of the service keeps no plans: the serving process hands it the plan a
+``continue`` names (``service.handler.Job.continued``) and files what it returns.
 """
 from __future__ import annotations
 
@@ -20,31 +20,32 @@ import dataclasses
 import itertools
 import secrets
 import threading
-from typing import Protocol
-
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from service import protocol
+
 from .config import Settings, default_settings
 
 if TYPE_CHECKING:  # results imports CasADi, which the serving process holding a store does not need
+    from .problem import Problem
     from .results import Plan
 
-__all__ = ["StoredPlan", "Store", "PlanStore", "JobStore", "shared_store", "instance_of"]
+__all__ = ["StoredPlan", "PlanStore", "shared_store"]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class StoredPlan:
     """A solved plan as a warm start needs it.
 
-    plan_id : its name; digest : 16 hex digits of the parameters it was planned with;
-    kinds : its phase kinds; its samples t (N,) [s], x (N, 12), a (N, 6), tau (N, 6) [N m],
-    horizons (P,) [s], phase (N,); method, intervals (per phase) and degree of its mesh. Plain
-    numpy data: a serving process keeps and pickles it without the planner's CasADi.
+    digest : 16 hex digits of the parameters it was planned with; kinds : its phase kinds; its
+    samples t (N,) [s], x (N, 12), a (N, 6), tau (N, 6) [N m], horizons (P,) [s], phase (N,);
+    method, intervals (per phase) and degree of its mesh. Plain numpy data: a serving process
+    keeps and pickles it without the planner's CasADi. Its name is the store's
+    (:meth:`PlanStore.add`).
     """
 
-    plan_id: str
     digest: str
     kinds: tuple[str, ...]
     t: np.ndarray
@@ -58,12 +59,12 @@ class StoredPlan:
     degree: int | None
 
     @classmethod
-    def of(cls, plan_id: str, digest: str, kinds: tuple[str, ...], plan: "Plan") -> "StoredPlan":
-        """The stored form of a solved :class:`~planner.results.Plan`."""
+    def of(cls, problem: "Problem", plan: "Plan") -> "StoredPlan":
+        """The stored form of a solved :class:`~planner.results.Plan` of ``problem``."""
         s = plan.solver
-        return cls(plan_id=plan_id, digest=digest, kinds=tuple(kinds), t=plan.t, x=plan.x, a=plan.a, tau=plan.tau,
-                   horizons=plan.horizons, phase=plan.phase, method=s.method, intervals=tuple(s.intervals),
-                   degree=s.degree)
+        return cls(digest=problem.params.digest(), kinds=tuple(ph.kind for ph in problem.phases), t=plan.t,
+                   x=plan.x, a=plan.a, tau=plan.tau, horizons=plan.horizons, phase=plan.phase, method=s.method,
+                   intervals=tuple(s.intervals), degree=s.degree)
 
     def as_plan(self) -> "Plan":
         """The solved :class:`~planner.results.Plan` of these samples (for :meth:`Plan.sample`)."""
@@ -88,16 +89,6 @@ class StoredPlan:
         return p.t[1:-1][kink]
 
 
-class Store(Protocol):
-    """What :func:`planner.api.plan_request` needs of a store."""
-
-    def get(self, plan_id: str) -> StoredPlan | None: ...
-
-    def put(self, stored: StoredPlan) -> None: ...
-
-    def new_id(self) -> str: ...
-
-
 class PlanStore:
     """The ``size`` most recently used plans, by id; thread-safe.
 
@@ -105,7 +96,8 @@ class PlanStore:
     ----------
     tag : str, optional
         What plan ids of this store start with (default: 16 random hex digits, so that ids of
-        different processes never collide); no ``-`` in it.
+        different processes never collide): letters, digits or ``_``, at most
+        :data:`service.protocol.TAG_MAX` (a Zenoh id is one).
     size : int, optional
         Plans kept (default: settings ``[store] plans``).
     """
@@ -115,17 +107,20 @@ class PlanStore:
         self.size = int(s["store"]["plans"] if size is None else size)
         if self.size < 1:
             raise ValueError(f"a plan store keeps at least 1 plan, got {self.size}")
-        self.tag = secrets.token_hex(8) if tag is None else str(tag)
-        if not self.tag or "-" in self.tag:
-            raise ValueError(f"a store tag is non-empty and has no '-', got {tag!r}")
+        self.tag = protocol.check_tag(secrets.token_hex(8) if tag is None else tag)
         self._plans: collections.OrderedDict[str, StoredPlan] = collections.OrderedDict()
         self._lock = threading.Lock()
         self._count = itertools.count(1)
 
-    def new_id(self) -> str:
-        """A plan id no plan of this store has had: ``<tag>-<counter>``."""
+    def add(self, stored: StoredPlan) -> str:
+        """File a solved plan under the next id of this store (``<tag>-<n>``); that id. The
+        least recently used plan goes when more than ``size`` are kept."""
         with self._lock:
-            return f"{self.tag}-{next(self._count)}"
+            pid = protocol.plan_id(self.tag, next(self._count))
+            self._plans[pid] = stored
+            while len(self._plans) > self.size:
+                self._plans.popitem(last=False)
+            return pid
 
     def get(self, plan_id: str) -> StoredPlan | None:
         """The plan of that id (now the most recently used), or None."""
@@ -135,14 +130,6 @@ class PlanStore:
                 self._plans.move_to_end(plan_id)
             return sp
 
-    def put(self, stored: StoredPlan) -> None:
-        """Keep a plan; the least recently used goes when more than ``size`` are kept."""
-        with self._lock:
-            self._plans[stored.plan_id] = stored
-            self._plans.move_to_end(stored.plan_id)
-            while len(self._plans) > self.size:
-                self._plans.popitem(last=False)
-
     def __len__(self) -> int:
         with self._lock:
             return len(self._plans)
@@ -150,31 +137,6 @@ class PlanStore:
     def __contains__(self, plan_id: object) -> bool:
         with self._lock:
             return plan_id in self._plans
-
-
-class JobStore:
-    """The store of one job in a worker: the stored plan handed with it (or None), the id the
-    new plan gets, and the plan filed (``added``), for the serving process to keep."""
-
-    def __init__(self, plan_id: str, given: StoredPlan | None = None):
-        self.plan_id = plan_id
-        self.given = given
-        self.added: StoredPlan | None = None
-
-    def new_id(self) -> str:
-        return self.plan_id
-
-    def get(self, plan_id: str) -> StoredPlan | None:
-        return self.given if self.given is not None and self.given.plan_id == plan_id else None
-
-    def put(self, stored: StoredPlan) -> None:
-        self.added = stored
-
-
-def instance_of(plan_id: str) -> str | None:
-    """The tag (the instance's Zenoh id for plans of the service) a plan id starts with."""
-    tag, sep, n = str(plan_id).rpartition("-")
-    return tag if sep and tag and n.isdigit() else None
 
 
 _SHARED: PlanStore | None = None

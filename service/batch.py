@@ -41,8 +41,8 @@ from planner.reports.replyfiles import write_reply
 from planner.reports.summary import status_counts, summary_row, write_summary
 
 from . import protocol
-from .handler import DEFAULT_PLAN, prepare
-from .pool import Outcome, PoolError, WorkerPool
+from .handler import PlanFunction, finish, plan_with_planner, prepare
+from .pool import JobResult, PoolError, WorkerPool
 
 __all__ = ["BatchResult", "run_batch", "run_remote_batch", "LocalPlanMany", "SUMMARY_FILE", "REQUESTS_DIR"]
 
@@ -213,7 +213,7 @@ def _case_id(case: Case) -> str | None:
 
 
 def run_batch(cases: Sequence[Case], out_dir: str | os.PathLike, *, jobs: int | None = None,
-              plan: str | Callable[..., dict] = DEFAULT_PLAN, kill_after: float | None = None,
+              plan: PlanFunction = plan_with_planner, kill_after: float | None = None,
               model: Mapping[str, Any] | None = None, model_base: Mapping[str, Any] | None = None,
               timeout: float | None = None, grid: Mapping[str, Any] | None = None,
               retry_errors: bool = False, progress: bool | None = None) -> BatchResult:
@@ -228,9 +228,9 @@ def run_batch(cases: Sequence[Case], out_dir: str | os.PathLike, *, jobs: int | 
         ``retry_errors``: a reply other than an error; refusals as ``invalid_request`` stay done).
     jobs : int, optional
         Worker processes (default: the number of cores; never more than the cases to plan).
-    plan : "module:function" or callable
-        The plan function, ``plan(request_bytes, timeout=s) -> reply dict``, importable in a
-        fresh interpreter (spawn). Default :func:`planner.api.plan_request`.
+    plan : PlanFunction
+        The plan function, ``plan(job) -> Planned``, a module-level function (a spawned worker
+        gets it by reference). Default :func:`service.handler.plan_with_planner`.
     kill_after : float, optional
         Hard wall-clock limit per case [s] from when a ready worker takes it: past it the worker
         is killed and replaced and the case recorded as a ``timeout`` error (default: the
@@ -249,7 +249,7 @@ def run_batch(cases: Sequence[Case], out_dir: str | os.PathLike, *, jobs: int | 
     """
     run = _Run(cases, out_dir, dict(model=model, model_base=model_base, timeout=timeout, grid=grid),
                retry_errors, progress)
-    outcomes: queue.Queue[tuple[Case, Outcome]] = queue.Queue()
+    outcomes: queue.Queue[tuple[Case, JobResult]] = queue.Queue()
     started: list[WorkerPool] = []
 
     def body() -> None:
@@ -274,10 +274,10 @@ def run_batch(cases: Sequence[Case], out_dir: str | os.PathLike, *, jobs: int | 
     return run.execute(body, cleanup)
 
 
-def _reply(outcome: Outcome, case: Case) -> dict:
+def _reply(outcome: JobResult, case: Case) -> dict:
     """The reply dict of an outcome's bodies (one body: no ``reply.max_bytes`` in a batch)."""
     try:
-        return protocol.decode(outcome.bodies[0][1])
+        return protocol.decode(finish(outcome)[0][1])
     except (IndexError, ValueError) as exc:
         return error_reply(PlannerError(f"the worker's reply could not be read: {exc}"), _case_id(case))
 
@@ -357,13 +357,13 @@ class LocalPlanMany:
     ----------
     jobs : int, optional
         Worker processes (default: the number of cores).
-    plan : "module:function" or callable
+    plan : PlanFunction
         As :func:`run_batch`.
     kill_after : float, optional
         Hard wall-clock limit per request [s], as :func:`run_batch`.
     """
 
-    def __init__(self, jobs: int | None = None, *, plan: str | Callable[..., dict] = DEFAULT_PLAN,
+    def __init__(self, jobs: int | None = None, *, plan: PlanFunction = plan_with_planner,
                  kill_after: float | None = None):
         self.pool = WorkerPool(jobs or os.cpu_count() or 1, plan=plan, queue=0)
         self.kill_after = kill_after
@@ -387,7 +387,7 @@ class LocalPlanMany:
             if on_reply is not None:
                 on_reply(i, reply)
 
-        outcomes: queue.Queue[tuple[int, Outcome]] = queue.Queue()
+        outcomes: queue.Queue[tuple[int, JobResult]] = queue.Queue()
         pending = list(range(len(requests)))[::-1]
         in_flight = 0
         while pending or in_flight:
@@ -413,7 +413,7 @@ class LocalPlanMany:
                 i, o = outcomes.get()
                 in_flight -= 1
                 try:
-                    reply = protocol.decode(o.bodies[0][1])
+                    reply = protocol.decode(finish(o)[0][1])
                 except (IndexError, ValueError) as exc:
                     reply = error_reply(PlannerError(f"the worker's reply could not be read: {exc}"), None)
                 settle(i, reply)

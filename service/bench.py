@@ -12,7 +12,7 @@ returns its tables ({title, columns, rows, notes}, as every section of ``cli.py 
   the time the plan function took in the worker (reported by the service in the reply's
   attachment): what the service adds (Zenoh both ways, validation, the hand-off to the worker
   process, encoding). Measured with an instant stand-in plan function
-  (service.testing:fake_plan, a reply of real size) and with the real planner on a small
+  (service.testing.fake_plan, a reply of real size) and with the real planner on a small
   problem; one request at a time, after warm-up.
 * **throughput**: plans per second of a batch of real captures sent with
   :func:`service.client.plan_many` to one instance with 1 and with 2 workers.
@@ -31,8 +31,9 @@ import zenoh
 from planner.contact import contact_request, default_request
 
 from . import client, protocol
+from .handler import PlanFunction
 from .serve import Service, make_config
-from .testing import free_port
+from .testing import fake_plan, free_port
 
 __all__ = ["run", "startup"]
 
@@ -48,7 +49,7 @@ def _capture(i: int) -> dict[str, Any]:
     return req
 
 
-def _serve(endpoint: str, workers: int, plan: str | None, ready, stop) -> None:
+def _serve(endpoint: str, workers: int, plan: PlanFunction | None, ready, stop) -> None:
     """A planner instance in a process of its own (the client's GIL stays out of the figures)."""
     kw = {} if plan is None else {"plan": plan}
     svc = Service(make_config(listen=[endpoint]), prefix="bench", workers=workers, queue=workers, **kw).start()
@@ -60,7 +61,7 @@ def _serve(endpoint: str, workers: int, plan: str | None, ready, stop) -> None:
 
 
 @contextlib.contextmanager
-def _instance(workers: int, plan: str | None = None) -> Iterator[zenoh.Session]:
+def _instance(workers: int, plan: PlanFunction | None = None) -> Iterator[zenoh.Session]:
     """A client session to a fresh instance with ``workers`` workers, in its own process."""
     ctx = multiprocessing.get_context("spawn")
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -126,7 +127,7 @@ def _round_trips(session: zenoh.Session, request: dict[str, Any], n: int) -> dic
 def _overhead(quick: bool) -> dict[str, Any]:
     rows = []
     for label, plan, request, n in (
-            ("stand-in plan (instant), 81 samples", "service.testing:fake_plan", {"kind": "align", "id": "o",
+            ("stand-in plan (instant), 81 samples", fake_plan, {"kind": "align", "id": "o",
              "start": {"pose": [0.5, 0, 0, 0, 0, 0]}}, 50 if quick else 500),
             ("real planner: retract, 10 intervals", None, SMALL, 20 if quick else 200)):
         with _instance(1, plan) as s:

@@ -7,7 +7,7 @@
   tokens ``<prefix>/planners/<zid>``), as many requests in flight per instance as it has
   workers, re-sending a request answered ``busy``; it returns one reply dict per request (error
   replies included, as dicts).
-* :func:`info` and :func:`discover`: the service's info document, the live instances.
+* :func:`service_info` and :func:`discover`: the service's info document, the live instances.
 
 A request with ``continue`` goes to the instance that made the plan it continues (the Zenoh id
 its ``plan_id`` starts with, ``<prefix>/planner/<zid>/plan``) while that instance is alive (its
@@ -17,7 +17,9 @@ plans cold (``solver.warm_start: false``).
 Every function takes either an open ``session`` (kept open) or the options of one
 (``connect``, ``mode``, ``config``), opened and closed around the call.
 
-Errors (each says what was tried, the key and the endpoints, and what to do)::
+Keys and plan ids are :mod:`service.protocol`'s. Errors (each says what was tried, the key and
+the endpoints, and what to do; every error reply the client makes itself comes from
+:func:`planner.errors.error_reply`, the service's shape)::
 
     ServiceError                      .reply: a service/API.md error reply dict; .code, .message, .field
     +-- PlanError                     the service answered with an error reply (its body)
@@ -41,13 +43,13 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import zenoh
 
-from planner.store import instance_of
+from planner.errors import PlannerError, Timeout, error_reply
 
 from . import protocol
 from .settings import file_config, settings
 
-__all__ = ["ServiceError", "PlanError", "NoReply", "NoPlanner", "ConnectFailed", "plan", "plan_many", "info",
-           "discover", "open_session", "session_config"]
+__all__ = ["ServiceError", "PlanError", "NoReply", "NoPlanner", "ConnectFailed", "plan", "plan_many",
+           "service_info", "discover", "open_session", "session_config"]
 
 
 class ServiceError(Exception):
@@ -67,10 +69,6 @@ class ServiceError(Exception):
         return dict(self.reply)
 
 
-def _client_reply(code: str, message: str) -> dict[str, Any]:
-    return {"status": "error", "error": {"code": code, "field": None, "message": message}}
-
-
 class PlanError(ServiceError):
     """The service answered with an error reply (refused or failed); ``reply`` is its body."""
 
@@ -80,7 +78,7 @@ class NoReply(ServiceError, TimeoutError):
 
     def __init__(self, key: str, timeout: float, detail: str = "", via: str = ""):
         self.key, self.timeout = key, timeout
-        super().__init__(_client_reply("timeout", self._text(key, timeout, detail, via)))
+        super().__init__(error_reply(Timeout(self._text(key, timeout, detail, via))))
 
     @staticmethod
     def _text(key: str, timeout: float, detail: str, via: str) -> str:
@@ -155,7 +153,7 @@ def _connect_endpoints(cfg: zenoh.Config) -> list[str]:
     """The endpoints a session of ``cfg`` connects to (what an error message names)."""
     try:
         tried = json.loads(cfg.get_json("connect/endpoints"))
-    except Exception:  # noqa: BLE001 - zenoh raises its own error type for a missing entry
+    except zenoh.ZError:  # no such entry
         return []
     if isinstance(tried, dict):  # a per-mode map in a json5 file
         tried = [e for v in tried.values() for e in v]
@@ -168,7 +166,7 @@ def _via(session: zenoh.Session | None, **options: Any) -> str:
         return ""
     try:
         tried = _connect_endpoints(session_config(**options))
-    except Exception:  # noqa: BLE001 - a bad configuration file is reported by open_session
+    except zenoh.ZError:  # a bad configuration file: open_session reports it
         tried = []
     return f" via {', '.join(tried) or 'the configured endpoints'}"
 
@@ -184,7 +182,7 @@ def _payload(request: Mapping[str, Any] | bytes | str) -> bytes:
 def _replier(reply: zenoh.Reply) -> str | None:
     try:
         rid = reply.replier_id
-    except Exception:  # noqa: BLE001 - unstable API: absent in some builds
+    except AttributeError:  # unstable API: absent in some builds
         return None
     return None if rid is None else str(rid.zid)
 
@@ -193,8 +191,7 @@ def _decode(body: bytes) -> Any:
     try:
         return protocol.decode(body)
     except (ValueError, UnicodeDecodeError):
-        return {"status": "error", "error": {"code": "internal", "field": None,
-                                             "message": f"the service sent a body that is not JSON: {body[:80]!r}"}}
+        return error_reply(PlannerError(f"the service sent a body that is not JSON: {body[:80]!r}"))
 
 
 # The body of the error reply Zenoh itself sends when a query's timeout runs out.
@@ -229,8 +226,7 @@ def _get(session: zenoh.Session, key: str, payload: bytes | None, timeout: float
                 try:
                     return True, protocol.join(parts), att
                 except ValueError as exc:
-                    return False, {"status": "error", "error": {
-                        "code": "internal", "field": None, "message": f"bad parts from {who}: {exc}"}}, att
+                    return False, error_reply(PlannerError(f"bad parts from {who}: {exc}")), att
         else:
             raw = reply.err.payload.to_bytes()
             if raw == _ZENOH_TIMEOUT:  # Zenoh's own (the service's bodies are JSON): the wait ran out
@@ -238,8 +234,7 @@ def _get(session: zenoh.Session, key: str, payload: bytes | None, timeout: float
                 continue
             body = _decode(raw)
             if not isinstance(body, dict) or "error" not in body:
-                body = {"status": "error", "error": {"code": "internal", "field": None,
-                                                     "message": f"error reply: {body!r}"}}
+                body = error_reply(PlannerError(f"error reply: {body!r}"))
             return False, body, {}
     missing = "".join(f"; {len(p)} of {p[0]['parts']} parts from {w}" for w, p in groups.items() if p)
     if timed_out or missing:
@@ -257,20 +252,22 @@ def _continued_instance(request: Mapping[str, Any] | bytes | str) -> str | None:
             return None
     cont = data.get("continue") if isinstance(data, Mapping) else None
     pid = cont.get("id") if isinstance(cont, Mapping) else None
-    return instance_of(pid) if isinstance(pid, str) else None
+    return protocol.instance_of(pid) if isinstance(pid, str) else None
+
+
+def _prefix(prefix: str | None) -> str:
+    """The key prefix of the planners (default: settings ``zenoh.prefix``)."""
+    return (prefix or settings()["zenoh"]["prefix"]).strip("/")
 
 
 def _alive(session: zenoh.Session, prefix: str | None, zid: str, timeout: float) -> bool:
-    """Whether instance ``zid`` is up (its liveliness token answers)."""
-    if any(c in zid for c in "*$?#/"):
-        return False
-    key = f"{(prefix or settings()['zenoh']['prefix']).strip('/')}/planners/{zid}"
+    """Whether instance ``zid`` (a plan id's tag: no wildcard in it) is up (its liveliness token answers)."""
+    key = protocol.keys(_prefix(prefix), zid)["token"]
     return any(r.ok is not None for r in session.liveliness().get(key, timeout=timeout))
 
 
 def _key(prefix: str | None, what: str, instance: str | None) -> str:
-    prefix = (prefix or settings()["zenoh"]["prefix"]).strip("/")
-    return f"{prefix}/planner/{instance}/{what}" if instance else f"{prefix}/{what}"
+    return protocol.query_key(_prefix(prefix), what, instance)
 
 
 def plan(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None, prefix: str | None = None,
@@ -327,9 +324,9 @@ def plan(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = No
     return body
 
 
-def info(*, timeout: float | None = None, prefix: str | None = None, session: zenoh.Session | None = None,
-         instance: str | None = None, connect: str | Sequence[str] | None = None, mode: str | None = None,
-         config: str | os.PathLike | None = None) -> dict[str, Any]:
+def service_info(*, timeout: float | None = None, prefix: str | None = None, session: zenoh.Session | None = None,
+                 instance: str | None = None, connect: str | Sequence[str] | None = None, mode: str | None = None,
+                 config: str | os.PathLike | None = None) -> dict[str, Any]:
     """The service's info document (``GET <prefix>/info``, or of one instance).
 
     Returns
@@ -370,9 +367,9 @@ def discover(*, timeout: float | None = None, prefix: str | None = None, session
         No Zenoh session could be opened.
     """
     timeout = float(settings()["client"]["info_timeout"] if timeout is None else timeout)
-    key = f"{(prefix or settings()['zenoh']['prefix']).strip('/')}/planners/*"
+    key = protocol.keys(_prefix(prefix))["planners"]
     with open_session(session, connect=connect, mode=mode, config=config) as s:
-        got = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in s.liveliness().get(key, timeout=timeout)
+        got = {protocol.zid_of(str(r.ok.key_expr)) for r in s.liveliness().get(key, timeout=timeout)
                if r.ok is not None}
     return sorted(got)
 
@@ -421,7 +418,7 @@ def plan_many(requests: Sequence[Mapping[str, Any] | bytes | str], *, timeout: f
             k = per_instance
             if k is None:
                 try:
-                    k = int(info(session=s, prefix=prefix, instance=z)["instance"]["workers"])
+                    k = int(service_info(session=s, prefix=prefix, instance=z)["instance"]["workers"])
                 except (ServiceError, KeyError, TypeError, ValueError):
                     k = 1
             slots += [z] * max(1, k)
@@ -472,5 +469,5 @@ def plan_many(requests: Sequence[Mapping[str, Any] | bytes | str], *, timeout: f
             t.join()
     if served_by is not None:
         served_by[:] = who
-    return [r if r is not None else {"status": "error", "error": {
-        "code": "internal", "field": None, "message": "no instance could take this request"}} for r in results]
+    return [r if r is not None else error_reply(PlannerError("no instance could take this request"))
+            for r in results]

@@ -1,10 +1,13 @@
 """A pool of solver worker processes with a bounded queue, deadlines and crash recovery.
 
 Ipopt with MUMPS is not safe in parallel threads of one process, so parallel solves are
-processes: ``size`` workers (default the number of cores), each a spawned interpreter that
-imports the plan function once and keeps it (and so the planner's cache of built solvers)
-across requests. Each worker has its own pipe and its own runner thread in the serving
-process, so a crash or a hang is charged to exactly the request that caused it.
+processes: ``size`` workers (default the number of cores), each a spawned interpreter that gets
+the plan function by reference (a module-level function, :data:`~service.handler.PlanFunction`)
+and keeps it (and so the planner's cache of built solvers) across requests. A worker's loop
+(:func:`_worker_main`) is: take a :class:`~service.handler.Job`, send back
+:func:`service.handler.answer` of it (the worker's one catch-all). Each worker has its own pipe
+and its own runner thread in the serving process (whose catch-all is :meth:`WorkerPool._run_slot`),
+so a crash or a hang is charged to exactly the request that caused it.
 
 * :meth:`WorkerPool.submit` takes a :class:`~service.handler.Job` and a ``done`` callback, or
   returns False at once when ``size + queue`` requests are already in flight (the caller
@@ -22,8 +25,10 @@ process, so a crash or a hang is charged to exactly the request that caused it.
   period; then it kills the solves under way and refuses them, and whatever is still queued,
   with ``busy`` ("shutting down").
 
-``done`` is called exactly once per accepted request, on a runner thread, with an
-:class:`Outcome`.
+``done`` is called exactly once per accepted request, on a runner thread, with a
+:class:`JobResult`: the worker's :class:`~service.handler.Answer` (reply bodies, the solved plan
+unnamed: the caller files and names it, :func:`service.handler.finish`) or the pool's own error
+body, and the times.
 """
 from __future__ import annotations
 
@@ -35,6 +40,7 @@ import multiprocessing
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from multiprocessing.connection import wait as mp_wait
@@ -42,70 +48,69 @@ from typing import Any, Callable
 
 from planner.contact import default_request
 from planner.errors import Busy, PlannerError, Timeout
+from planner.request import parse
 
-from .handler import DEFAULT_PLAN, Body, Job, error_body, resolve_plan, timed_solve
+from .handler import Answer, Job, PlanFunction, answer, error_body, plan_with_planner
 from .settings import settings
 
-__all__ = ["WorkerPool", "Outcome", "PoolError", "warm_up", "WARM_UP_KINDS"]
+__all__ = ["WorkerPool", "JobResult", "PoolError", "warm_up", "WARM_UP_KINDS", "SHUTTING_DOWN"]
 
 log = logging.getLogger(__name__)
 
 
 class PoolError(RuntimeError):
-    """The pool could not start its workers (bad plan function, import failure, time-out)."""
+    """The pool could not start its workers (a plan function a worker cannot get, a failed start, a time-out)."""
 
 
-@dataclasses.dataclass(frozen=True)
-class Outcome:
-    """What became of one request.
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class JobResult(Answer):
+    """What became of one request: the worker's answer (``bodies``, ``solved``) or the pool's
+    own error body (busy, timeout, a crashed worker), and
 
-    bodies : the Zenoh reply bodies ``(ok, body)``, in order (one, or the parts)
-    plan_time : wall-clock time of the plan function in the worker [s] (None: not solved)
-    wait_time : time from arrival to the start of the solve [s]
-    pid : the worker's process id (None: not solved)
-    stored : the plan the worker filed under the job's ``plan_id`` (a solved plan), for the
-        serving process's plan store; None otherwise
+    plan_time : wall-clock time of the plan function and the encoding in the worker [s] (None:
+        not solved); wait_time : time from arrival to the start of the solve [s]; pid : the
+        worker's process id (None: not solved).
     """
 
-    bodies: list[Body]
-    plan_time: float | None
+    plan_time: float | None = None
     wait_time: float
-    pid: int | None
-    stored: Any = None
+    pid: int | None = None
 
 
 WARM_UP_KINDS = ("capture", "sequence")  # the default shapes a planner worker builds before it is ready
+# The busy message of a request refused because the instance stops (the pool's and the service's).
+SHUTTING_DOWN = "the service is shutting down; retry on another instance"
 
 
-def warm_up(plan: Callable[..., dict]) -> dict[str, Any]:
+def warm_up() -> dict[str, Any]:
     """Make a worker of the planner's own plan function ready to serve at full speed.
 
-    Builds the NLPs of the default shapes (a capture and the sequence of the embedded default
-    case, the default grid) with the element blocks compiled, loading them from the cache
-    (``~/.cache/dockplan``) or compiling them now (a minute of gcc once per machine, before the
-    service declares its liveliness token), and solves each once (the first solve of an NLP
-    pays for its solver's set-up). Afterwards, unless DOCKPLAN_JIT says otherwise, NLPs of
-    other parameter sets use compiled blocks when cached and are otherwise evaluated
-    interpreted while their blocks compile in the background: no request waits on gcc.
+    Plans the default shapes (a capture and the sequence of the embedded default case, the
+    default grid) twice on the worker's planner (:func:`planner.api.shared_planner`): first with
+    compiled element blocks and re-simulation waited for (``jit`` "wait": loaded from the cache,
+    ``~/.cache/dockplan``, or compiled now, a minute of gcc once per machine, before the service
+    declares its liveliness token), then as it will serve (``jit`` "background": NLPs of other
+    parameter sets use compiled blocks when cached and are otherwise evaluated interpreted while
+    their blocks compile in the background, so no request waits on gcc), which also pays each
+    NLP's solver set-up. The mode is the planner's own (:meth:`planner.solve.Planner.use_jit`);
+    DOCKPLAN_JIT, when set, overrides both. Nothing process-wide is changed.
 
     Returns {"kinds", "statuses", "seconds" [s]} (what the worker reports with ``ready``).
     """
+    from planner.api import plan_validated, shared_planner  # CasADi: in the worker only
 
     t0 = time.perf_counter()
-    user_jit = os.environ.get("DOCKPLAN_JIT")
-    if user_jit is None:
-        os.environ["DOCKPLAN_JIT"] = "1"  # compile (or load) the default shapes' blocks now
-    try:
-        statuses = [plan(dict(default_request(), kind=kind, id=f"warm-up-{kind}")).get("status")
-                    for kind in WARM_UP_KINDS]
-    finally:
-        if user_jit is None:
-            os.environ["DOCKPLAN_JIT"] = "background"
+    planner = shared_planner()
+    requests = [parse(dict(default_request(), kind=kind, id=f"warm-up-{kind}")) for kind in WARM_UP_KINDS]
+    statuses: list[Any] = []
+    for mode in ("wait", "background"):
+        planner.use_jit(mode)
+        statuses = [plan_validated(r, planner=planner)[0].get("status") for r in requests]
     return {"kinds": list(WARM_UP_KINDS), "statuses": statuses, "seconds": time.perf_counter() - t0}
 
 
-def _worker_main(conn, plan_spec, warm: bool = False) -> None:
-    """A worker process: solve jobs from ``conn`` until it closes or sends None."""
+def _worker_main(conn, plan: PlanFunction, warm: bool = False) -> None:
+    """A worker process: answer jobs from ``conn`` until it closes or sends None."""
     # Ctrl-C is the pool owner's to handle. The worker was started with SIGINT blocked (see
     # _blocked_sigint), so a Ctrl-C during the interpreter's start stayed pending: ignore it
     # from now on, then unblock (a pending SIGINT is dropped).
@@ -115,19 +120,19 @@ def _worker_main(conn, plan_spec, warm: bool = False) -> None:
         os.dup2(2, 1)  # native prints (Ipopt's banner) go to stderr: the service's stdout stays clean
     except OSError:
         pass
-    try:
-        plan = resolve_plan(plan_spec)
-        # What handler.solve imports on its first call (the planner package, and with it
-        # CasADi: seconds on a loaded machine) is imported now, before the worker reports
-        # ready, so that no request's budget or hard limit pays for it.
-        importlib.import_module("planner.errors")
-        info = None
-        if warm and plan_spec == DEFAULT_PLAN:
-            conn.send(("warming", os.getpid()))  # the pool waits for it beyond start_timeout
-            info = warm_up(plan)
-    except Exception as exc:  # noqa: BLE001 - reported to the pool, which fails to start
-        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
-        return
+    info = None
+    if plan is plan_with_planner:
+        try:
+            # What the planner's plan function imports on its first call (CasADi: seconds on a
+            # loaded machine) is imported now, before the worker reports ready, so that no
+            # request's budget or hard limit pays for it.
+            importlib.import_module("planner.api")
+            if warm:
+                conn.send(("warming", os.getpid()))  # the pool waits for it beyond start_timeout
+                info = warm_up()
+        except Exception as exc:  # noqa: BLE001 - the worker's start: reported to the pool, which fails to start
+            conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+            return
     conn.send(("ready", os.getpid(), info))
     while True:
         try:
@@ -136,8 +141,9 @@ def _worker_main(conn, plan_spec, warm: bool = False) -> None:
             return
         if job is None:
             return
-        bodies, dt, stored = timed_solve(job, plan)
-        conn.send(("done", bodies, dt, stored))
+        t0 = time.perf_counter()
+        done = answer(job, plan)
+        conn.send(("done", done, time.perf_counter() - t0))
 
 
 class _blocked_sigint:
@@ -152,9 +158,9 @@ class _blocked_sigint:
 
 
 class _Worker:
-    def __init__(self, ctx, plan_spec, warm: bool = False):
+    def __init__(self, ctx, plan: PlanFunction, warm: bool = False):
         self.conn, child = ctx.Pipe(duplex=True)
-        self.proc = ctx.Process(target=_worker_main, args=(child, plan_spec, warm), daemon=True,
+        self.proc = ctx.Process(target=_worker_main, args=(child, plan, warm), daemon=True,
                                 name="dockplan-worker")
         with _blocked_sigint():
             self.proc.start()
@@ -204,7 +210,7 @@ class _Worker:
 @dataclasses.dataclass
 class _Item:
     job: Job
-    done: Callable[[Outcome], None]
+    done: Callable[[JobResult], None]
     received: float
     from_start: bool = False
     kill_after: float | None = None
@@ -218,9 +224,10 @@ class WorkerPool:
     ----------
     size : int, optional
         Worker processes (default ``os.cpu_count()``).
-    plan : str or callable
-        The plan function, ``"module:function"`` (default ``planner.api:plan_request``);
-        it must be importable in a fresh interpreter (spawn).
+    plan : PlanFunction
+        The plan function, ``plan(job) -> Planned`` (default
+        :func:`service.handler.plan_with_planner`, the planner's own): a module-level function,
+        which a spawned worker gets by reference.
     queue : int, optional
         Requests that may wait beyond the ``size`` being solved (default: settings ``pool.queue``).
     start_method : str
@@ -231,9 +238,14 @@ class WorkerPool:
     warm_up : bool
         Each worker of the planner's own plan function runs :func:`warm_up` before it reports
         ready (the service: its token comes only after; a batch need not).
+
+    Raises
+    ------
+    ValueError
+        ``size`` below 1 or ``queue`` below 0.
     """
 
-    def __init__(self, size: int | None = None, *, plan: str | Callable[..., dict] = DEFAULT_PLAN,
+    def __init__(self, size: int | None = None, *, plan: PlanFunction = plan_with_planner,
                  queue: int | None = None, start_method: str = "spawn", kill_grace: float | None = None,
                  warm_up: bool = False):
         cfg = settings()["pool"]
@@ -262,7 +274,18 @@ class WorkerPool:
 
     # ---------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
-        """Spawn the workers and wait until each has imported the plan function."""
+        """Spawn the workers and wait until each is ready.
+
+        Raises
+        ------
+        PoolError
+            A plan function that is no module-level function (a spawned worker gets it by
+            reference), a worker that fails to start or is not ready within ``start_timeout``.
+        """
+        module = sys.modules.get(getattr(self._plan, "__module__", None) or "")
+        if getattr(module, getattr(self._plan, "__qualname__", ""), None) is not self._plan:
+            raise PoolError(f"the plan function must be a module-level function (a spawned worker gets it by "
+                            f"reference), got {self._plan!r}")
         spawned = [_Worker(self._ctx, self._plan, self._warm) for _ in range(self.size)]
         try:
             for w in spawned:
@@ -325,14 +348,14 @@ class WorkerPool:
         """Process ids of the current workers (None while one is being replaced)."""
         return [w.pid if w is not None else None for w in self._workers]
 
-    def submit(self, job: Job, done: Callable[[Outcome], None], *, from_start: bool = False,
+    def submit(self, job: Job, done: Callable[[JobResult], None], *, from_start: bool = False,
                kill_after: float | None = None) -> bool:
         """Queue ``job``; False (and no ``done`` call) when the pool is full or stopping.
 
         Parameters
         ----------
         from_start : bool
-            Start the job's budget (``job.timeout`` [s]) when a ready worker takes it rather
+            Start the job's budget (``job.budget`` [s]) when a ready worker takes it rather
             than at its arrival, and never time it out while it waits (a batch's case).
         kill_after : float, optional
             Hard limit [s] on the solve, counted from when a ready worker takes it: past it
@@ -356,17 +379,20 @@ class WorkerPool:
                 self._cond.wait()
             return self._pending.popleft() if self._pending else None
 
-    def _settle(self, item: _Item, outcome: Outcome) -> None:
+    def _settle(self, item: _Item, result: JobResult) -> None:
+        """Count the request out and call its ``done`` (a failure of ``done`` is the runner's to
+        log: :meth:`_run_slot`)."""
         if item.settled:
             return
         item.settled = True
         with self._lock:
             self._in_flight -= 1
             self.served += 1
-        try:
-            item.done(outcome)
-        except Exception:  # noqa: BLE001 - a failing reply must not kill the runner
-            log.exception("reply callback failed for request %r", item.job.id)
+        item.done(result)
+
+    def _refuse(self, item: _Item, exc: PlannerError, waited: float, pid: int | None = None) -> None:
+        """Settle ``item`` with the error reply of ``exc``, unsolved."""
+        self._settle(item, JobResult(bodies=(error_body(exc, item.job.id),), wait_time=waited, pid=pid))
 
     def _retire(self, slot: int) -> None:
         """Kill the slot's worker (if any); the slot is empty until :meth:`_replace`."""
@@ -391,6 +417,8 @@ class WorkerPool:
         return w
 
     def _run_slot(self, slot: int) -> None:
+        """A runner thread: serve the slot's requests, one at a time; the serving process's
+        catch-all of the pool (whatever goes wrong here, the request gets its error reply)."""
         # Workers this thread replaces inherit its signal mask: SIGINT blocked (see _Worker).
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         while True:
@@ -399,42 +427,37 @@ class WorkerPool:
                 return
             try:
                 self._serve(slot, item)
-            except Exception as exc:  # noqa: BLE001 - answer, whatever went wrong here
-                log.exception("runner %d failed", slot)
-                self._settle(item, Outcome([error_body(exc, item.job.id)], None,
-                                           time.monotonic() - item.received, None))
+            except Exception as exc:  # noqa: BLE001 - the runner's boundary: answer, whatever went wrong
+                log.exception("runner %d failed on request %r", slot, item.job.id)
+                self._settle(item, JobResult(bodies=(error_body(exc, item.job.id),),
+                                             wait_time=time.monotonic() - item.received))
 
     def _serve(self, slot: int, item: _Item) -> None:
-
         job = item.job
         start = time.monotonic()
         waited = start - item.received
-        deadline = item.received + job.timeout
+        deadline = item.received + job.budget
         if self._stop_at is not None and start >= self._stop_at:
-            self._settle(item, Outcome([_busy("the service is shutting down; retry on another instance",
-                                              job.id)], None, waited, None))
+            self._refuse(item, Busy(SHUTTING_DOWN), waited)
             return
         if start >= deadline and not item.from_start:
-            self._settle(item, Outcome([error_body(Timeout(
-                f"the request waited {waited:.3f} s for a worker, beyond its timeout of {job.timeout:g} s"),
-                job.id)], None, waited, None))
+            self._refuse(item, Timeout(f"the request waited {waited:.3f} s for a worker, beyond its timeout of "
+                                       f"{job.budget:g} s"), waited)
             return
         w = self._workers[slot]
         if (w is None or not w.alive()) and self._stopping:
-            self._settle(item, Outcome([_busy("the service is shutting down; retry on another instance",
-                                              job.id)], None, waited, None))
+            self._refuse(item, Busy(SHUTTING_DOWN), waited)
             return
         if w is None or not w.alive():
             w = self._replace(slot)
             if w is None:
-                self._settle(item, Outcome([error_body(PlannerError(
-                    "no worker process could be started for this request"), job.id)], None, waited, None))
+                self._refuse(item, PlannerError("no worker process could be started for this request"), waited)
                 return
         began = time.monotonic()  # a ready worker takes the job
         if item.from_start:
-            deadline = began + job.timeout
+            deadline = began + job.budget
         try:
-            w.conn.send(dataclasses.replace(job, timeout=deadline - began))
+            w.conn.send(dataclasses.replace(job, budget=deadline - began))
         except (OSError, ValueError):
             self._crashed(slot, w, item, waited)
             return
@@ -445,12 +468,12 @@ class WorkerPool:
             ready = mp_wait(watch, timeout=max(0.0, limit - time.monotonic()))
             if w.conn in ready:
                 try:
-                    msg = w.conn.recv()
+                    _, done, dt = w.conn.recv()
                 except (EOFError, OSError):
                     self._crashed(slot, w, item, waited)
                     return
-                _, bodies, dt, stored = msg
-                self._settle(item, Outcome(bodies, dt, waited, w.pid, stored))
+                self._settle(item, JobResult(bodies=done.bodies, solved=done.solved, plan_time=dt, wait_time=waited,
+                                             pid=w.pid))
                 return
             if w.proc.sentinel in ready:
                 self._crashed(slot, w, item, waited)
@@ -461,33 +484,26 @@ class WorkerPool:
             if self._stop_at is not None and time.monotonic() >= self._stop_at and time.monotonic() < hard:
                 log.warning("stopping: killing worker %d solving request %r", w.pid, job.id)
                 self._retire(slot)
-                self._settle(item, Outcome([_busy("the service is shutting down: the solve was stopped; "
-                                                  "retry on another instance", job.id)], None, waited, w.pid))
+                self._refuse(item, Busy("the service is shutting down: the solve was stopped; retry on another "
+                                        "instance"), waited, w.pid)
                 return
             if item.kill_after is not None:
                 why = f"the solve gave no reply within its hard limit of {item.kill_after:g} s"
             else:
-                why = f"the solve exceeded the request's timeout of {job.timeout:g} s"
+                why = f"the solve exceeded the request's timeout of {job.budget:g} s"
             log.warning("request %r: %s: killing worker %d", job.id, why, w.pid)
             self._retire(slot)  # answer first, then pay for the new worker's start
-            self._settle(item, Outcome([error_body(Timeout(
-                f"{why}; its worker was stopped and replaced"), job.id)], None, waited, w.pid))
+            self._refuse(item, Timeout(f"{why}; its worker was stopped and replaced"), waited, w.pid)
             self._replace(slot)
             return
 
     def _crashed(self, slot: int, w: _Worker, item: _Item, waited: float) -> None:
-
         w.proc.join(timeout=5.0)
         code = w.proc.exitcode
         how = f"was killed by signal {-code}" if code is not None and code < 0 else f"exited with code {code}"
         log.error("worker %s %s while solving request %r", w.pid, how, item.job.id)
         self._retire(slot)
-        self._settle(item, Outcome([error_body(PlannerError(
-            f"the worker process solving this request {how}; it was replaced"), item.job.id)],
-            None, waited, w.pid))
+        self._refuse(item, PlannerError(f"the worker process solving this request {how}; it was replaced"), waited,
+                     w.pid)
         self._replace(slot)
 
-
-def _busy(message: str, request_id: str | None) -> Body:
-
-    return error_body(Busy(message), request_id)

@@ -1,4 +1,19 @@
-"""The wire format of the service: JSON bodies, and replies split into parts (``reply.max_bytes``).
+"""The wire format of the service: its keys, plan ids, JSON bodies, and replies split into parts.
+
+Keys (``<prefix>`` defaults to ``dockplan``, one prefix per docking port; service/API.md, "Over
+Zenoh"), built by :func:`keys` and :func:`query_key` only::
+
+    <prefix>/plan                   GET: the request in the payload; answered by ONE instance
+    <prefix>/info                   GET: the info document
+    <prefix>/planner/<zid>/plan     the same, answered by the instance <zid> only
+    <prefix>/planner/<zid>/info
+    <prefix>/planners/<zid>         liveliness token: the instance <zid> is up and serving
+    <prefix>/leader/<zid>           liveliness token: <zid> answers <prefix>/plan and /info now
+
+Plan ids are ``<tag>-<n>`` (:func:`plan_id`, read back by :func:`instance_of`): the tag names
+whoever filed the plan (the Zenoh id of the instance, or a random tag of a process without
+Zenoh), ``n`` counts that store's plans from 1. A solved reply gets its ``plan_id`` after the
+worker has encoded it (:func:`with_plan_id`, exact and cheap: no second encoding).
 
 A client with a small receive buffer (zenoh-pico's default build takes messages of at most
 4096 bytes) asks for ``reply.max_bytes``; the service then sends the reply as several Zenoh
@@ -25,11 +40,14 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Any, Iterable, Mapping
 
 from planner.errors import InvalidRequest
 
-__all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "encode", "decode", "split", "join", "is_part", "least_max_bytes"]
+__all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "keys", "query_key", "zid_of", "TAG_MAX", "PLAN_ID_MAX", "PLAN_ID_ROOM",
+           "check_tag", "plan_id", "instance_of", "with_plan_id", "encode", "decode", "split", "join", "is_part",
+           "least_max_bytes"]
 
 # The per-sample arrays of a reply (service/API.md; the same names as planner.request.REPLY_FIELDS,
 # which a test checks). Only these are sliced, by their first axis (gain's samples are 6 x 12);
@@ -40,6 +58,79 @@ SAMPLE_ARRAYS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_leng
 ENVELOPE = ("part", "parts", "first")
 
 
+# ------------------------------------------------------------------------------------ keys
+def keys(prefix: str, zid: str | None = None) -> dict[str, str]:
+    """The key expressions of the service under ``prefix`` (no leading or trailing ``/``):
+    ``plan``, ``info`` (the shared keys), ``planners``, ``leaders`` (the liveliness tokens, a
+    wildcard each) and, of the instance ``zid`` when given, ``own_plan``, ``own_info``,
+    ``token`` and ``leader``."""
+    k = {"plan": f"{prefix}/plan", "info": f"{prefix}/info", "planners": f"{prefix}/planners/*",
+         "leaders": f"{prefix}/leader/*"}
+    if zid is not None:
+        k.update({"own_plan": f"{prefix}/planner/{zid}/plan", "own_info": f"{prefix}/planner/{zid}/info",
+                  "token": f"{prefix}/planners/{zid}", "leader": f"{prefix}/leader/{zid}"})
+    return k
+
+
+def query_key(prefix: str, what: str, instance: str | None = None) -> str:
+    """The key to query for ``what`` ("plan" or "info"): the shared one, or instance ``instance``'s own."""
+    if what not in ("plan", "info"):
+        raise ValueError(f"the service answers plan and info, not {what!r}")
+    return keys(prefix, instance)[f"own_{what}" if instance else what]
+
+
+def zid_of(token_key: str) -> str:
+    """The Zenoh id a liveliness token's key ends with (``<prefix>/planners/<zid>``, ``<prefix>/leader/<zid>``)."""
+    return str(token_key).rsplit("/", 1)[-1]
+
+
+# -------------------------------------------------------------------------------- plan ids
+# A tag is what a Zenoh id is (128 bits: at most 32 hex digits) or a random tag like it; letters,
+# digits and "_" only, so that it is a key chunk and JSON needs no escape for it.
+TAG_MAX = 32
+_TAG = re.compile(rf"[A-Za-z0-9_]{{1,{TAG_MAX}}}")
+# The counter of a store is at most 20 digits (a 64-bit count): the longest id, and the bytes
+# ',"plan_id":"<id>"' that part 0 of a split reply keeps free for it (see with_plan_id).
+PLAN_ID_MAX = TAG_MAX + 1 + 20
+PLAN_ID_ROOM = len(',"plan_id":""') + PLAN_ID_MAX
+
+
+def check_tag(tag: str) -> str:
+    """``tag`` when it can start plan ids; else ValueError naming it."""
+    if not isinstance(tag, str) or not _TAG.fullmatch(tag):
+        raise ValueError(f"a plan-id tag is 1 to {TAG_MAX} letters, digits or '_' (no '-'), got {tag!r}")
+    return tag
+
+
+def plan_id(tag: str, n: int) -> str:
+    """The ``n``-th (from 1) plan id of the store tagged ``tag``: ``<tag>-<n>``."""
+    out = f"{check_tag(tag)}-{int(n)}"
+    if n < 1 or len(out) > PLAN_ID_MAX:
+        raise ValueError(f"plan number {n} is outside 1 .. 10**20 - 1")
+    return out
+
+
+def instance_of(plan_id: str) -> str | None:
+    """The tag a plan id starts with (the Zenoh id of the instance that filed it, for plans of the
+    service); None when ``plan_id`` is no plan id."""
+    tag, sep, n = str(plan_id).rpartition("-")
+    return tag if sep and _TAG.fullmatch(tag) and n.isdigit() else None
+
+
+def with_plan_id(body: bytes, plan_id: str) -> bytes:
+    """An encoded reply (or part 0 of one) with ``"plan_id": plan_id`` added as its last field.
+
+    Exactly the body :func:`encode` gives for the reply with that field last (a solved reply's
+    order), without encoding the reply again (a plan's reply of tens of kB takes milliseconds
+    to encode; this is a copy of its bytes). Part 0 of a split reply has :data:`PLAN_ID_ROOM`
+    bytes kept free for it (:func:`split` ``room``).
+    """
+    if not body.endswith(b"}") or body == b"{}":
+        raise ValueError("a plan id goes into an encoded reply object with at least one field")
+    return body[:-1] + b',"plan_id":' + encode(plan_id) + b"}"
+
+
+# ------------------------------------------------------------------------------ JSON bodies
 def _plain(value: Any) -> Any:
     """``value`` with every non-finite float replaced by None (JSON has no NaN)."""
     if isinstance(value, float):
@@ -115,7 +206,7 @@ def least_max_bytes(reply: Mapping[str, Any]) -> tuple[int, int]:
     return lay.head(), lay.one_sample()
 
 
-def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
+def split(reply: Mapping[str, Any], max_bytes: int, *, room: int = 0) -> list[dict[str, Any]]:
     """Cut ``reply`` into parts whose compact JSON (:func:`encode`) is at most ``max_bytes``.
 
     Parameters
@@ -124,6 +215,9 @@ def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
         An service/API.md reply (any status); its arrays of :data:`SAMPLE_ARRAYS`, all of N samples.
     max_bytes : int
         The request's ``reply.max_bytes``.
+    room : int
+        Bytes part 0 keeps free for a field added after the split (:data:`PLAN_ID_ROOM`: the
+        ``plan_id`` the serving process gives a solved plan, :func:`with_plan_id`).
 
     Returns
     -------
@@ -146,7 +240,7 @@ def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
         i = 0
         while True:
             p = len(bounds)
-            size = lay.base(p, parts_guess, i, scalars if p == 0 else {})
+            size = lay.base(p, parts_guess, i, scalars if p == 0 else {}) + (room if p == 0 else 0)
             j = i
             while j < n and size + width[j] + (len(names) if j > i else 0) <= max_bytes:
                 size += width[j] + (len(names) if j > i else 0)
@@ -158,9 +252,9 @@ def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
                 return bounds
             i = j
 
-    if lay.head() > max_bytes:
+    if lay.head() + room > max_bytes:
         raise InvalidRequest(f"{max_bytes} bytes cannot carry the reply's scalar fields "
-                             f"({lay.head()} bytes needed in part 0)", "reply.max_bytes")
+                             f"({lay.head() + room} bytes needed in part 0)", "reply.max_bytes")
     # First with the parts count at its largest (samples + 1: its digits bound every index),
     # then at what that packing gave: the envelopes only shrink, so the second packing fits
     # too and is exact.
@@ -179,7 +273,7 @@ def split(reply: Mapping[str, Any], max_bytes: int) -> list[dict[str, Any]]:
             part[k] = list(reply[k][a:b])
         parts.append(part)
     for part in parts:  # the bound above is exact up to digits; check what is sent
-        size = len(encode(part))
+        size = len(encode(part)) + (room if part["part"] == 0 else 0)
         if size > max_bytes:
             raise RuntimeError(f"part {part['part']} is {size} bytes > {max_bytes} (packing bound broken)")
     return parts

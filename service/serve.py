@@ -1,15 +1,7 @@
 """The Zenoh shell of the planner service: queryables, liveliness, leader election, the pool.
 
-Keys (``<prefix>`` defaults to ``dockplan``, one prefix per docking port)::
-
-    <prefix>/plan                   GET: the request in the payload; answered by ONE instance
-    <prefix>/info                   GET: version, model parameters and digest, what it plans
-    <prefix>/planner/<zid>/plan     the same, answered by the instance <zid> only
-    <prefix>/planner/<zid>/info
-    <prefix>/planners/<zid>         liveliness token: the instance <zid> is up and serving
-    <prefix>/leader/<zid>           liveliness token: <zid> answers <prefix>/plan and /info now
-
-Exactly one instance answers ``<prefix>/plan``. Zenoh does not do that by itself: a query
+Its keys are :func:`service.protocol.keys` (service/API.md, "Over Zenoh"). Exactly one
+instance answers ``<prefix>/plan``. Zenoh does not do that by itself: a query
 reaches every matching queryable (all solve, and the default consolidation waits for all),
 and ``complete=True`` queryables, of which a BEST_MATCHING query reaches one, lose their
 route in clients when one of them is undeclared (seen with zenoh 1.10). Declaring and
@@ -32,23 +24,33 @@ answering until a successor's leader token appears (bounded by ``handover_timeou
 Batches spread over every instance through their own keys (see
 :func:`service.client.plan_many`).
 
-Queries are taken off Zenoh's callback threads at once: the callback puts the query in the
-inbox (or answers ``busy`` itself when the inbox is full); a dispatcher thread validates the
-request (:func:`service.handler.prepare`) and hands the payload bytes to the worker pool; the
-pool's runner thread sends the reply bodies (``reply`` / ``reply_err``, encoding
-application/json) and drops the query, always.
+A request's way through an instance (each step one function)::
+
+    Zenoh callback  Service._on_query         the query into the inbox (busy when it is full)
+    dispatcher      Service._dispatch         its catch-all; Service._plan:
+                    handler.prepare           parsed and validated once: a Job (the Request, its
+                                              budget, the plan its continue names, from the store)
+                    WorkerPool.submit         (busy when workers + queue are in flight)
+    worker          handler.answer            plan_with_planner -> planner.api.plan_validated:
+                                              Planner.solve (Ipopt), Planner.resampled,
+                                              reply_from_plan; the reply encoded (parts), the
+                                              solved plan with it, unnamed
+    runner          WorkerPool._serve         deadlines, crashes; JobResult to done:
+                    handler.finish            the solved plan filed in the store, its plan_id
+                                              written into the encoded reply
+                    Service._send             reply / reply_err (application/json), then drop
 
 Plans for ``continue`` live in the serving process, in a bounded :class:`planner.store.PlanStore`
-tagged with the instance's Zenoh id (plan ids ``<zid>-<n>``): a job goes to its worker with the
-id its plan gets and, for a ``continue`` of a plan held here, that plan; the worker returns the
-new plan, filed here when it is solved. A ``continue`` of a plan another instance made is
+tagged with the instance's Zenoh id (plan ids ``<zid>-<n>``, :func:`service.protocol.plan_id`):
+a job goes to its worker with the plan its ``continue`` names when it is held here, and a
+solved plan is named and filed here when the worker returns it (before the reply is sent, so
+that a ``continue`` that follows finds it). A ``continue`` of a plan another instance made is
 planned cold (``solver.warm_start: false``); :func:`service.client.plan` sends a ``continue``
 to the instance named in its plan id while that instance is alive.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import os
@@ -65,11 +67,11 @@ from planner.errors import Busy, PlannerError
 from planner.store import PlanStore
 
 from . import protocol
-from .handler import DEFAULT_PLAN, Body, error_body, prepare
-from .pool import Outcome, WorkerPool
+from .handler import Body, PlanFunction, error_body, finish, plan_with_planner, prepare
+from .pool import SHUTTING_DOWN, JobResult, WorkerPool
 from .settings import file_config, settings
 
-__all__ = ["Service", "ServeError", "make_config", "main", "build_parser", "keys"]
+__all__ = ["Service", "ServeError", "make_config", "main", "build_parser"]
 
 log = logging.getLogger(__name__)
 
@@ -80,16 +82,6 @@ class ServeError(RuntimeError):
     """The service cannot start: its Zenoh session does not open (an endpoint already in use, a
     router that does not answer, a bad configuration). The message names the endpoints and the
     flag to change."""
-
-
-def keys(prefix: str, zid: str | None = None) -> dict[str, str]:
-    """The key expressions of the service under ``prefix`` (of instance ``zid`` when given)."""
-    k = {"plan": f"{prefix}/plan", "info": f"{prefix}/info", "planners": f"{prefix}/planners/*",
-         "leaders": f"{prefix}/leader/*"}
-    if zid is not None:
-        k.update({"own_plan": f"{prefix}/planner/{zid}/plan", "own_info": f"{prefix}/planner/{zid}/info",
-                  "token": f"{prefix}/planners/{zid}", "leader": f"{prefix}/leader/{zid}"})
-    return k
 
 
 def make_config(*, mode: str | None = None, listen: Sequence[str] | None = None,
@@ -133,7 +125,7 @@ def _endpoints(config: zenoh.Config) -> dict[str, Any]:
     for name, path in (("mode", "mode"), ("listen", "listen/endpoints"), ("connect", "connect/endpoints")):
         try:
             out[name] = json.loads(config.get_json(path))
-        except Exception:  # noqa: BLE001 - zenoh raises its own error type for a missing entry
+        except zenoh.ZError:  # a missing entry
             out[name] = None
     for name in ("listen", "connect"):  # a per-mode map {"peer": [...], ...} in json5 files
         if isinstance(out[name], dict):
@@ -180,8 +172,9 @@ class Service:
         Worker processes (default ``os.cpu_count()``).
     queue : int, optional
         Requests that may wait beyond those being solved (default settings ``pool.queue``).
-    plan : str or callable
-        Plan function of the workers (default ``planner.api:plan_request``).
+    plan : PlanFunction
+        Plan function of the workers, a module-level function (default
+        :func:`service.handler.plan_with_planner`, the planner's own).
     kill_grace : float, optional
         Seconds past a request's budget before its worker is killed (default settings).
     inbox_max : int, optional
@@ -194,7 +187,7 @@ class Service:
     """
 
     def __init__(self, config: zenoh.Config, *, prefix: str | None = None, workers: int | None = None,
-                 queue: int | None = None, plan: str | Callable[..., dict] = DEFAULT_PLAN,
+                 queue: int | None = None, plan: PlanFunction = plan_with_planner,
                  kill_grace: float | None = None, inbox_max: int | None = None, warm_up: bool = True):
         zs = settings()["zenoh"]
         self.prefix = (prefix or zs["prefix"]).strip("/")
@@ -256,7 +249,7 @@ class Service:
             self.pool.start()
             self.zid = str(self.session.zid())
             self.store = PlanStore(tag=self.zid)
-            k = keys(self.prefix, self.zid)
+            k = protocol.keys(self.prefix, self.zid)
             s = self.session
             self._threads = [threading.Thread(target=self._dispatch, name="dockplan-dispatch", daemon=True),
                              threading.Thread(target=self._elect_loop, name="dockplan-elect", daemon=True)]
@@ -273,7 +266,7 @@ class Service:
             for rep in lv.get(k["planners"], timeout=self._discovery_timeout):
                 if rep.ok is not None:
                     with self._lock:
-                        self._planners.add(str(rep.ok.key_expr).rsplit("/", 1)[-1])
+                        self._planners.add(protocol.zid_of(str(rep.ok.key_expr)))
             self._token = lv.declare_token(k["token"])
             with self._lock:
                 self._planners.add(self.zid)
@@ -296,7 +289,7 @@ class Service:
     # ---------------------------------------------------------------------------- election
     def _on_token(self, into: set[str]) -> Callable[[zenoh.Sample], None]:
         def cb(sample: zenoh.Sample) -> None:
-            zid = str(sample.key_expr).rsplit("/", 1)[-1]
+            zid = protocol.zid_of(str(sample.key_expr))
             with self._lock:
                 if sample.kind == zenoh.SampleKind.PUT:
                     into.add(zid)
@@ -336,7 +329,7 @@ class Service:
             if lead and not leading:
                 with self._lock:
                     self._leading = True
-                token = self.session.liveliness().declare_token(keys(self.prefix, self.zid)["leader"])
+                token = self.session.liveliness().declare_token(protocol.keys(self.prefix, self.zid)["leader"])
                 with self._lock:
                     self._leader_token = token
                 log.info("planner %s leads %s (live: %s)", self.zid, self.prefix, sorted(live))
@@ -360,7 +353,7 @@ class Service:
                 query.drop()  # the leader answers; dropping at once lets the query finish
                 return
             if self._refusing:
-                self._refuse(query, key, "the service is shutting down; retry on another instance")
+                self._refuse(query, key, SHUTTING_DOWN)
                 return
             if self._inbox.qsize() >= self.inbox_max:
                 self._refuse(query, key, "the service's inbox is full; retry later or on another instance")
@@ -372,22 +365,21 @@ class Service:
         self._send(query, key, [error_body(Busy(message), request_id)])
 
     def _send(self, query: zenoh.Query, key: str, bodies: list[Body], attachment: bytes | None = None) -> None:
-        """Reply ``bodies`` to ``query`` and drop it, whatever happens."""
+        """Reply ``bodies`` to ``query`` and drop it."""
         try:
             for ok, body in bodies:
                 if ok:
                     query.reply(key, body, encoding=JSON, attachment=attachment)
                 else:
                     query.reply_err(body, encoding=JSON)
-        except Exception:  # noqa: BLE001 - the client may be gone; the query must still be dropped
+        except zenoh.ZError:  # the client may be gone; the query must still be dropped
             log.exception("could not reply on %s", key)
         finally:
-            try:
-                query.drop()
-            except Exception:  # noqa: BLE001
-                log.exception("could not drop a query on %s", key)
+            query.drop()
 
     def _dispatch(self) -> None:
+        """The dispatcher thread: each query of the inbox answered or handed to the pool; the
+        serving process's catch-all of a query (whatever goes wrong, an error reply)."""
         while True:
             item = self._inbox.get()
             if item is None:
@@ -395,48 +387,44 @@ class Service:
             kind, key, query, arrived = item
             try:
                 if kind == "info":
-                    self._send(query, key, [(True, self.info_body())])
+                    self._send(query, key, [(True, protocol.encode(self.service_info()))])
                 else:
                     self._plan(query, key, arrived)
-            except Exception as exc:  # noqa: BLE001 - answer, whatever went wrong
+            except Exception as exc:  # noqa: BLE001 - the dispatcher's boundary: answer, whatever went wrong
                 log.exception("dispatch failed on %s", key)
                 self._send(query, key, [error_body(exc)])
 
     def _plan(self, query: zenoh.Query, key: str, arrived: float) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
+        store = self.store
         try:
-            job = prepare(payload)
+            job = prepare(payload, store=store)
         except PlannerError as exc:
             self._send(query, key, [error_body(exc)])
             return
         zid = self.zid
-        store = self.store
-        if store is not None:
-            warm = store.get(job.continues) if job.continues is not None else None
-            job = dataclasses.replace(job, plan_id=store.new_id(), warm=warm)
 
-        def done(outcome: Outcome) -> None:
-            if outcome.stored is not None and store is not None:
-                store.put(outcome.stored)  # before the reply: a continue that follows finds it
-            att = protocol.encode({"instance": zid, "plan_time": outcome.plan_time, "wait_time": outcome.wait_time,
+        def done(result: JobResult) -> None:
+            bodies = finish(result, store)  # filed before the reply: a continue that follows finds it
+            att = protocol.encode({"instance": zid, "plan_time": result.plan_time, "wait_time": result.wait_time,
                                    "service_time": time.perf_counter() - arrived})
-            self._send(query, key, outcome.bodies, att)
+            self._send(query, key, bodies, att)
 
         if not self.pool.submit(job, done):
             if self._closing:
-                self._refuse(query, key, "the service is shutting down; retry on another instance", job.id)
+                self._refuse(query, key, SHUTTING_DOWN, job.id)
             else:
                 self._refuse(query, key, f"all {self.pool.size} workers are busy and the queue of "
                                          f"{self.pool.queue} is full; retry later or on another instance", job.id)
 
-    def info(self) -> dict[str, Any]:
-        """The ``<prefix>/info`` document: the planner's info() plus ``instance``: this instance's
-        Zenoh id, prefix, workers, queue, whether it leads, the live planners it knows, the process
-        ids of the service and of its workers."""
+    def service_info(self) -> dict[str, Any]:
+        """The ``<prefix>/info`` document: :func:`planner.api.planner_info` plus ``instance``: this
+        instance's Zenoh id, prefix, workers, queue, whether it leads, the live planners it knows,
+        the process ids of the service and of its workers."""
         if self._planner_info is None:
             # Imported at the first info query, not with this module: planner.api loads CasADi,
             # which the serving process (validation only; the workers solve) does not need.
-            from planner.api import info as planner_info
+            from planner.api import planner_info
 
             self._planner_info = dict(planner_info())
         doc = dict(self._planner_info)
@@ -445,9 +433,6 @@ class Service:
                           "planners": sorted(self.planners()), "pid": os.getpid(),
                           "worker_pids": self.pool.pids()}
         return doc
-
-    def info_body(self) -> bytes:
-        return protocol.encode(self.info())
 
     # ---------------------------------------------------------------------------- shutdown
     def close(self, grace: float | None = None) -> None:
@@ -492,7 +477,7 @@ class Service:
             except queue_mod.Empty:
                 break
             if item is not None:
-                self._refuse(item[2], item[1], "the service is shutting down; retry on another instance")
+                self._refuse(item[2], item[1], SHUTTING_DOWN)
         if self.session is not None:
             self.session.close()
         self._declared = []
@@ -509,14 +494,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--queue", type=int, default=None)
     p.add_argument("--config", default=None, metavar="FILE")
-    p.add_argument("--plan", default=None, help=argparse.SUPPRESS)
     return p
 
 
 def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: Sequence[str] | None = None,
          connect: Sequence[str] | None = None, prefix: str | None = None, workers: int | None = None,
          config: str | os.PathLike | None = None, queue: int | None = None,
-         plan: str | Callable[..., dict] | None = None, ready: threading.Event | None = None,
+         plan: PlanFunction = plan_with_planner, ready: threading.Event | None = None,
          stop: threading.Event | None = None, grace: float | None = None) -> int:
     """Run one planner instance until ``stop`` is set (or SIGINT/SIGTERM); blocking.
 
@@ -541,8 +525,7 @@ def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: 
     if argv is not None:
         a = build_parser().parse_args(list(argv))
         mode, listen, connect, prefix = a.mode or mode, a.listen or listen, a.connect or connect, a.prefix or prefix
-        workers, queue, config, plan = a.workers or workers, a.queue if a.queue is not None else queue, \
-            a.config or config, a.plan or plan
+        workers, queue, config = a.workers or workers, a.queue if a.queue is not None else queue, a.config or config
     cfg = make_config(mode=mode, listen=listen, connect=connect, config=config)
     stop = stop or threading.Event()
     restore = {}
@@ -550,7 +533,7 @@ def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: 
         for sig in (signal.SIGINT, signal.SIGTERM):
             restore[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
-        svc = Service(cfg, prefix=prefix, workers=workers, queue=queue, plan=plan or DEFAULT_PLAN)
+        svc = Service(cfg, prefix=prefix, workers=workers, queue=queue, plan=plan)
         svc.start()
         try:
             ep = _endpoints(cfg)

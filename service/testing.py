@@ -1,10 +1,13 @@
 """Helpers for testing the service without the solver and without a network beyond loopback.
 
-* :func:`fake_plan`, a stand-in plan function (``"service.testing:fake_plan"``) whose behaviour
-  the request's ``id`` selects, so that a test can make a worker slow, hang, crash or fail
-  with a request that still passes the real validation (the service's tests and the batch's);
-  with ``$DOCKPLAN_FAKE_LOG`` set it appends ``<id> <pid>`` per call to that file, so that a
-  test counts the solves the workers really ran;
+* :func:`fake_plan`, a stand-in plan function of the workers' contract
+  (:data:`service.handler.PlanFunction`: a :class:`~service.handler.Job` in, a
+  :class:`~service.handler.Planned` out, passed by reference like the planner's own) whose
+  behaviour the request's ``id`` selects (:func:`fake_plan_reply`), so that a test can make a
+  worker slow, hang, crash or fail with a request that still passes the real validation (the
+  service's tests and the batch's); a solved reply comes with a plan to file
+  (:func:`fake_stored`); with ``$DOCKPLAN_FAKE_LOG`` set it appends ``<id> <pid>`` per call to
+  that file, so that a test counts the solves the workers really ran;
 * :func:`free_port`, :func:`loopback_config`: Zenoh configurations on ``tcp/127.0.0.1`` with
   multicast scouting off;
 * :func:`make_pki`: a throw-away certificate authority, server and client certificates for
@@ -22,10 +25,16 @@ import os
 import socket
 import time
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Iterator, Mapping, Sequence
 
-__all__ = ["fake_plan", "fake_reply", "valid_request", "free_port", "loopback_config", "Pki", "make_pki",
-           "FAKE_LOG_ENV"]
+if TYPE_CHECKING:  # the helpers below that need them import them when called
+    from planner.request import Request
+    from planner.store import StoredPlan
+
+    from .handler import Job, Planned
+
+__all__ = ["fake_plan", "fake_plan_reply", "fake_reply", "fake_stored", "request_view", "valid_request",
+           "free_port", "loopback_config", "start_all", "serving", "Pki", "make_pki", "FAKE_LOG_ENV"]
 
 # Samples of a fake reply when the request gives no reply.samples: about the size of a real
 # 40-interval Hermite-Simpson plan (81 nodes).
@@ -83,21 +92,63 @@ def fake_reply(request: dict[str, Any], samples: int | None = None) -> dict[str,
     return reply
 
 
-def fake_plan(request: bytes | str | dict, *, timeout: float | None = None) -> dict[str, Any]:
-    """A plan function for tests; the request's ``id`` picks the behaviour.
+def fake_stored(reply: Mapping[str, Any]) -> "StoredPlan":
+    """The plan to file of a solved fake reply (its t, pose, velocity and tau; twist rates zero)."""
+    import numpy as np
+
+    from planner.store import StoredPlan
+
+    t = np.asarray(reply["t"], float)
+    n = len(t)
+    x = np.hstack([np.asarray(reply.get("pose", np.zeros((n, 6))), float),
+                   np.asarray(reply.get("velocity", np.zeros((n, 6))), float)])
+    return StoredPlan(digest=str(reply.get("model_digest", "fake")), kinds=(str(reply.get("kind", "align")),), t=t,
+                      x=x, a=np.zeros((n, 6)), tau=np.asarray(reply.get("tau", np.zeros((n, 6))), float),
+                      horizons=np.array([float(t[-1])]), phase=np.zeros(n, int), method="hermite-simpson",
+                      intervals=(n - 1,), degree=None)
+
+
+def request_view(req: "Request") -> dict[str, Any]:
+    """A validated request as plain data, what the fake plan echoes: ``id``, ``kind``, ``timeout``,
+    ``model`` (the parameters that differ from the defaults), ``grid`` (the transcription),
+    ``reply`` (``fields``, ``samples``, ``max_bytes`` given) and ``continue`` ({id, at, hold})."""
+    from models import default
+
+    base = default().to_dict()
+    tr = req.transcription
+    reply = {k: v for k, v in (("fields", None if req.fields is None else list(req.fields)),
+                               ("samples", req.samples), ("max_bytes", req.max_bytes)) if v is not None}
+    c = req.continuation
+    out: dict[str, Any] = {
+        "kind": req.problem.kind, "timeout": req.timeout,
+        "model": {k: v for k, v in req.problem.params.to_dict().items() if v != base[k]},
+        "grid": {"method": tr.method, "intervals": tr.intervals if isinstance(tr.intervals, int) else list(tr.intervals),
+                 "degree": tr.degree},
+        "reply": reply,
+    }
+    if req.id is not None:
+        out["id"] = req.id
+    if c is not None:
+        out["continue"] = {"id": c.plan_id, "at": c.at, "hold": c.hold}
+    return out
+
+
+def fake_plan_reply(request: Mapping[str, Any], budget: float | None = None) -> dict[str, Any]:
+    """The reply of the fake plan to a request (plain data: a request dict, or :func:`request_view`
+    of a parsed one); its ``id`` picks the behaviour.
 
     ``"sleep:S"``  sleep S seconds, then answer (a ``timeout`` error reply when S exceeds the
-                   budget, as the real planner stops itself at its budget);
+                   budget [s], as the real planner stops itself at its budget);
     ``"hang"``     sleep without end, ignoring the budget (the pool must kill the worker);
-    ``"crash"``    the worker process exits at once (``os._exit``);
-    ``"raise"``    the plan function raises RuntimeError;
-    ``"infeasible"`` an infeasible reply; ``"echo"`` a solved reply whose ``echo`` field is
-    the request as received (the parsed JSON) and ``budget`` the ``timeout`` passed [s];
-    anything else: a solved :func:`fake_reply`.
+    ``"crash"``    the process exits at once (``os._exit``);
+    ``"raise"``    raises RuntimeError;
+    ``"infeasible"`` an infeasible reply; ``"echo"`` a solved reply whose ``echo`` field is the
+    request as given and ``budget`` the budget [s]; anything else: a solved :func:`fake_reply`.
     A suffix ``"#..."`` is ignored (``"sleep:1#3"`` sleeps 1 s).
     """
-    req = request if isinstance(request, dict) else json.loads(request)
-    rid = str(req.get("id", ""))
+    from planner.errors import Timeout, error_reply
+
+    rid = str(request.get("id", ""))
     log = os.environ.get(FAKE_LOG_ENV)
     if log:
         with open(log, "a", encoding="utf-8") as fh:
@@ -105,10 +156,9 @@ def fake_plan(request: bytes | str | dict, *, timeout: float | None = None) -> d
     how = rid.split("#", 1)[0]  # "#..." tells requests of the same behaviour apart
     if how.startswith("sleep:"):
         s = float(how.split(":", 1)[1])
-        if timeout is not None and s > timeout:
-            time.sleep(timeout)
-            return {"status": "error", "id": rid, "error": {
-                "code": "timeout", "message": f"fake solve of {s} s exceeds the budget of {timeout} s", "field": None}}
+        if budget is not None and s > budget:
+            time.sleep(budget)
+            return error_reply(Timeout(f"fake solve of {s} s exceeds the budget of {budget} s"), rid)
         time.sleep(s)
     elif how == "hang":
         while True:
@@ -122,8 +172,22 @@ def fake_plan(request: bytes | str | dict, *, timeout: float | None = None) -> d
                 "verification": {"max_state_error": 0.0, "max_limit_violation": 0.0},
                 "solver": {"status": "Infeasible_Problem_Detected", "iterations": 30, "solve_time": 0.1}}
     elif how == "echo":
-        return {**fake_reply(req), "echo": req, "budget": timeout}
-    return fake_reply(req)
+        return {**fake_reply(dict(request)), "echo": dict(request), "budget": budget}
+    return fake_reply(dict(request))
+
+
+def fake_plan(job: "Job") -> "Planned":
+    """A plan function for tests, of the workers' contract: :func:`fake_plan_reply` of the job's
+    request (:func:`request_view`) and budget; a solved reply comes with its plan to file
+    (:func:`fake_stored`). Raises TypeError when the job holds no validated Request."""
+    from planner.request import Request
+
+    from .handler import Planned
+
+    if not isinstance(job.request, Request):
+        raise TypeError(f"the fake plan got {type(job.request).__name__}, not a validated Request")
+    reply = fake_plan_reply(request_view(job.request), job.budget)
+    return Planned(reply=reply, solved=fake_stored(reply) if reply.get("status") == "solved" else None)
 
 
 # ------------------------------------------------------------------------------------ Zenoh
@@ -195,7 +259,7 @@ def serving(*, wait: float, info: bool = True, **options: Any) -> Iterator[dict[
             end = time.monotonic() + wait
             while info:  # the client's session may open before the queryables reach it
                 try:
-                    out["info"] = client.info(session=s, timeout=2.0)
+                    out["info"] = client.service_info(session=s, timeout=2.0)
                     break
                 except client.NoReply:  # NoPlanner (at once) until the routes reach the client
                     if time.monotonic() > end:

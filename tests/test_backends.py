@@ -101,14 +101,14 @@ def test_multipliers_of_the_same_shape_cut_the_iterations(planners):
     fast, _ = planners
     r = _req(CASES[1])
     cold = fast.solve(r.problem, r.transcription)
-    same = fast.solve(r.problem, r.transcription, warm=cold)
+    same = fast.solve(r.problem, r.transcription, start_from=cold)
     assert same.status == "solved" and same.solver.iterations <= 2 < cold.solver.iterations
     assert same.objective == pytest.approx(cold.objective, rel=1e-6)
     v = list(CASES[1]["start"]["velocity"])
     v[0] -= 0.004  # a neighbouring contact: 4 mm/s faster
     near = _req(dict(CASES[1], start={"pose": CASES[1]["start"]["pose"], "velocity": v}))
     near_cold = fast.solve(near.problem, near.transcription)
-    near_warm = fast.solve(near.problem, near.transcription, warm=cold)
+    near_warm = fast.solve(near.problem, near.transcription, start_from=cold)
     assert near_warm.status == near_cold.status == "solved"
     assert near_warm.solver.iterations < near_cold.solver.iterations
     assert near_warm.objective == pytest.approx(near_cold.objective, rel=OBJ_RTOL)
@@ -133,7 +133,7 @@ def test_multipliers_only_for_the_same_shape_and_mesh(planners):
     assert warm_multipliers(nlp, frac, plan, plain.settings) == {}  # switched off
     assert warm_multipliers(nlp, frac, None, fast.settings) == {}
     # Another shape still warm-starts from the plan's states: it solves to the same optimum.
-    p10 = fast.solve(other.problem, other.transcription, warm=plan)
+    p10 = fast.solve(other.problem, other.transcription, start_from=plan)
     c10 = fast.solve(other.problem, other.transcription)
     assert p10.status == c10.status == "solved" and p10.objective == pytest.approx(c10.objective, rel=OBJ_RTOL)
 

@@ -364,8 +364,9 @@ sys.path[:0] = [{root!r}]
 from planner.analyses.cases import load_cases
 from planner.analyses.boundary import find_boundaries
 from service.batch import LocalPlanMany
+from service.testing import fake_plan
 try:
-    with LocalPlanMany(2, plan="service.testing:fake_plan") as pm:
+    with LocalPlanMany(2, plan=fake_plan) as pm:
         rows = find_boundaries(load_cases({cases!r}), pm, tol=0.01, cache={cache!r}, progress=False)
 except KeyboardInterrupt:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -384,7 +385,7 @@ def test_ctrl_c_stops_the_workers_and_a_rerun_reuses_the_probes_done(tmp_path, m
     import time
 
     from service.batch import LocalPlanMany
-    from service.testing import FAKE_LOG_ENV
+    from service.testing import FAKE_LOG_ENV, fake_plan
 
     log = tmp_path / "calls.log"
     monkeypatch.setenv(FAKE_LOG_ENV, str(log))
@@ -420,7 +421,7 @@ def test_ctrl_c_stops_the_workers_and_a_rerun_reuses_the_probes_done(tmp_path, m
     # Rerun: the ok case is served from the kept probes; the hung one times out twice per end
     # (kill_after) and is reported undetermined, not guessed.
     log.unlink()
-    with LocalPlanMany(2, plan="service.testing:fake_plan", kill_after=1.0) as pm:
+    with LocalPlanMany(2, plan=fake_plan, kill_after=1.0) as pm:
         rows = find_boundaries(load_cases(f), pm, tol=0.01, cache=cache, progress=False)
     assert [r.status for r in rows] == ["solved_at_max", "undetermined"]
     assert rows[0].probes == 0 and all(x[0].startswith("hang") for x in logged())

@@ -29,11 +29,12 @@ from planner.analyses import cases as cases_mod
 from planner.analyses import envelope
 from planner.reports import replyfiles, summary
 from planner.reports.plot import plot_envelope, plot_reply
+from planner.request import parse
 from service import batch
-from service.testing import FAKE_LOG_ENV, fake_plan
+from service.testing import FAKE_LOG_ENV, fake_plan, fake_plan_reply, request_view
 
 ROOT = Path(__file__).resolve().parents[1]
-FAKE = "service.testing:fake_plan"
+FAKE = fake_plan
 N_SAMPLES = 21
 LIMITS = {"tau_max": 4.0, "alpha_dot_max": 100.0, "L_min": 0.4, "L_max": 0.86, "cone": 1.22,
           "axial_max": 3000.0, "lateral_max": 1500.0, "bending_max": 2800.0, "torsion_max": 1000.0}
@@ -184,7 +185,7 @@ def test_batch_of_mixed_cases_records_every_status(tmp_path, fake_log):
     with (out / "summary.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["case"] for r in rows] == [c.name for c in cases]
-    solved = fake_plan(req("ok#1"))
+    solved = fake_plan_reply(req("ok#1"))
     fake_log.write_text("".join(line + "\n" for line in fake_log.read_text().splitlines()[:-1]))  # not a worker's
     assert float(rows[0]["horizon [s]"]) == solved["horizon"]
     assert float(rows[0]["tau_peak [N m]"]) == max(solved["peaks"]["tau"])
@@ -238,13 +239,14 @@ def test_overrides_reach_the_plan_function(tmp_path, fake_log):
     res = batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE, model={"tau_max": 5.0},
                           timeout=3.0, grid={"intervals": 20}, progress=False)
     reply = json.loads((tmp_path / "out" / "echo.json").read_text())
-    echo = reply["echo"]
+    echo = reply["echo"]  # the validated request the worker got (service.testing.request_view)
     assert echo["model"] == {"m_r": 50.0, "tau_max": 5.0}
-    assert echo["timeout"] == 3.0 and echo["grid"] == {"intervals": 20}
+    assert echo["timeout"] == 3.0 and echo["grid"]["intervals"] == 20
     assert 0 < reply["budget"] <= 3.0  # the solve's budget is the request's timeout
     assert res.rows[0]["status"] == "solved"
     kept = json.loads((tmp_path / "out" / "requests" / "echo.json").read_text())
-    assert kept == echo  # the request as planned is kept beside its result
+    # the request as planned is kept beside its result: it is the one the worker got
+    assert request_view(parse(kept)) == echo
 
 
 def test_progress_lines_off_a_terminal(tmp_path, fake_log, capsys):
@@ -276,7 +278,7 @@ def test_remote_batch_goes_through_plan_many(tmp_path):
 
     def plan_many(requests):
         seen.append(len(requests))
-        return [fake_plan(r) if not str(r.get("id")).startswith(("raise", "crash"))
+        return [fake_plan_reply(r) if not str(r.get("id")).startswith(("raise", "crash"))
                 else {"status": "error", "error": {"code": "busy", "message": "full", "field": None}}
                 for r in requests]
 
@@ -293,7 +295,7 @@ def test_remote_batch_goes_through_plan_many(tmp_path):
         calls_seen.append(len(requests))
         if len(calls_seen) == 2:
             raise ConnectionError("no router")
-        return [fake_plan(r) for r in requests]
+        return [fake_plan_reply(r) for r in requests]
 
     more = cases_mod.load_cases(write_jsonl(tmp_path / "d.jsonl", [req(f"ok#{i}") for i in range(5)]))
     res = batch.run_remote_batch(more, tmp_path / "out2", broken, chunk=2, progress=False)
@@ -318,8 +320,9 @@ import signal, sys
 sys.path[:0] = [{root!r}]
 from planner.analyses.cases import load_cases
 from service.batch import run_batch
+from service.testing import fake_plan
 cases = load_cases({cases!r})
-res = run_batch(cases, {out!r}, jobs=2, plan="service.testing:fake_plan", progress=False)
+res = run_batch(cases, {out!r}, jobs=2, plan=fake_plan, progress=False)
 signal.signal(signal.SIGINT, signal.SIG_IGN)  # a press after the batch returned is not the batch's
 print("INTERRUPTED" if res.interrupted else "DONE", len(res.rows), len(res.missing), flush=True)
 sys.exit(130 if res.interrupted else 0)
@@ -460,7 +463,7 @@ def test_summary_lines_of_each_status():
     assert "axial 1200.0/3000 N (40 %)" in text and "torsion 20.0/1000 N m (2 %)" in text
     assert "solve time    0.042 s, build 0.800 s, 17 iterations, hermite-simpson, 20 intervals" in text
     assert "verification  state error 1.00e-07 (rad, rad/s)" in text and text.endswith("passed")
-    inf = summary.summarize_reply(fake_plan({"id": "infeasible"}))
+    inf = summary.summarize_reply(fake_plan_reply({"id": "infeasible"}))
     assert inf[0].startswith("status        infeasible") and "reason        fake: the torque limit" in inf[1]
     # A refused request: what the planner's reply carries (no solve ran, nothing verified),
     # and only the lines that apply.

@@ -1,7 +1,7 @@
 """cli.py serve / query / batch --via zenoh / bench through the runner.
 
 query and batch --via zenoh talk to a real service instance (service.serve.main in a thread,
-with the service's own stand-in planner service.testing:fake_plan in its worker process) on
+with the service's own stand-in planner service.testing.fake_plan in its worker process) on
 loopback with multicast scouting off: the Zenoh path is real, only the solve is not. One slow
 test runs ``cli.py serve`` as a subprocess with the real planner and stops it with SIGINT.
 bench is tested with stand-in sections (sys.modules), so that it neither depends on which
@@ -28,7 +28,7 @@ from planner.reports import summary
 import zenoh  # noqa: E402
 
 from service import client  # noqa: E402
-from service.testing import free_port, valid_request  # noqa: E402
+from service.testing import fake_plan, free_port, valid_request  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,7 +51,7 @@ def service():
 
     def target():
         try:
-            serve.main(listen=[endpoint], workers=1, plan="service.testing:fake_plan", ready=ready, stop=stop)
+            serve.main(listen=[endpoint], workers=1, plan=fake_plan, ready=ready, stop=stop)
         except BaseException as exc:  # noqa: BLE001 - reported by the fixture
             errors.append(exc)
             ready.set()
@@ -271,7 +271,7 @@ def test_cli_serve_subprocess_with_the_real_planner(tmp_path):
         deadline = time.monotonic() + 120
         while True:
             try:
-                client.info(connect=endpoint, timeout=1.0)
+                client.service_info(connect=endpoint, timeout=1.0)
                 break
             except (client.ServiceError, zenoh.ZError):  # not answering yet / not listening yet
                 assert proc.poll() is None, proc.communicate()[1]

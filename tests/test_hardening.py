@@ -28,14 +28,14 @@ import models
 from models import ParameterError
 from planner.errors import ERROR_CODES, InvalidRequest
 from planner.json_input import size_limits
-from planner.request import parse, reply_floor
+from planner.request import Request, parse, reply_floor
 from service import client, handler, protocol
 from service.serve import ServeError, main as serve_main
 from service.settings import settings as service_settings
-from service.testing import fake_reply, free_port, loopback_config, valid_request
+from service.testing import fake_plan, fake_reply, free_port, loopback_config, request_view, valid_request
 
 ROOT = Path(__file__).resolve().parents[1]
-FAKE = "service.testing:fake_plan"
+FAKE = fake_plan
 HUGE = "1" + "0" * 400    # an integer literal beyond the float range (about 1e400)
 LONG = "7" * 4301         # one digit past Python's int-from-text limit (4300)
 MARK = "__raw_json__"
@@ -138,14 +138,15 @@ def assert_contract_reply(payload: bytes, ok: bool, body: bytes) -> dict:
 
 
 class Recorder:
-    """A plan function that records what it was given and answers a small valid reply."""
+    """A plan function of the workers' contract that records what it was given (the validated
+    request and the budget) and answers a small valid reply."""
 
     def __init__(self):
-        self.calls: list[tuple[bytes, float]] = []
+        self.calls: list[tuple[Request, float]] = []
 
-    def __call__(self, payload: bytes, *, timeout: float | None = None) -> dict:
-        self.calls.append((payload, timeout))
-        return fake_reply(json.loads(payload), samples=5)
+    def __call__(self, job: handler.Job) -> handler.Planned:
+        self.calls.append((job.request, job.budget))
+        return handler.Planned(reply=fake_reply(request_view(job.request), samples=5))
 
 
 def refused(payload: bytes) -> dict:
@@ -561,7 +562,7 @@ def test_prepare_answers_every_mutated_request_with_a_job_or_invalid_request(pay
         assert_field_in_request(payload, exc.to_dict())
         return
     cap = service_settings()["pool"]["max_timeout"]
-    assert job.payload == payload and 0 < job.timeout <= cap
+    assert isinstance(job.request, Request) and 0 < job.budget <= cap
 
 
 @PROPERTY
@@ -571,7 +572,9 @@ def test_the_handler_answers_every_mutated_request_within_the_contract(payload):
     bodies = handler.handle_parts(payload, plan=rec)
     assert len(rec.calls) <= 1
     if rec.calls:
-        assert rec.calls[0][0] == payload and 0 < rec.calls[0][1] <= service_settings()["pool"]["max_timeout"]
+        req, budget = rec.calls[0]
+        assert isinstance(req, Request) and req.id == json.loads(payload).get("id")
+        assert 0 < budget <= service_settings()["pool"]["max_timeout"]
     if len(bodies) > 1:
         parts = [json.loads(b) for ok, b in bodies]
         assert all(ok for ok, _ in bodies) and protocol.join(parts)["status"] == "solved"

@@ -121,7 +121,7 @@ def test_warm_start_from_a_neighbouring_plan(planner):
     near = parse(dict(CAPTURE, start={"pose": CAPTURE["start"]["pose"],
                                       "velocity": [-0.082, *CAPTURE["start"]["velocity"][1:]]}))
     cold = planner.solve(near.problem, near.transcription)
-    warm = planner.solve(near.problem, near.transcription, warm=base)
+    warm = planner.solve(near.problem, near.transcription, start_from=base)
     assert cold.status == warm.status == "solved"
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
     assert warm.solver.iterations <= cold.solver.iterations
@@ -157,7 +157,7 @@ def test_a_tiny_timeout_builds_nothing(timeout):
     plan = solve_request(req, timeout=timeout, start=time.monotonic() - 2 * timeout, planner=fresh)
     assert plan.status == "timeout" and plan.reason == "the wall-clock budget ran out"
     assert fresh.cached_shapes() == () and plan.solver.iterations == 0 and plan.solver.build_time == 0.0
-    reply = reply_from_plan(req, plan, planner=fresh)
+    reply = reply_from_plan(req, plan, model=fresh.model(req.problem.params), settings=fresh.settings)
     assert reply["status"] == "error" and reply["error"]["code"] == "timeout"
 
 

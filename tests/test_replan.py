@@ -1,5 +1,6 @@
 """Replanning: ``plan_id``, ``continue`` (warm starts from a stored plan), ``start.hold``, the plan
-store, and a ``continue`` over Zenoh reaching the instance that made the plan.
+store, the serving process's part (the job carries the continued plan, the answer the solved one,
+named when filed), and a ``continue`` over Zenoh reaching the instance that made the plan.
 
 The torque on [0, hold] is checked against the continued plan's own reply (linear between its
 samples), evaluated independently with numpy on a fine grid.
@@ -14,8 +15,9 @@ import zenoh
 
 from planner import contact_request
 from planner.api import plan_request
-from planner.store import JobStore, PlanStore, StoredPlan, instance_of
+from planner.store import PlanStore, StoredPlan, shared_store
 from service import client, handler
+from service.protocol import instance_of
 from service.serve import make_config
 from service.testing import free_port, loopback_config, start_all
 
@@ -136,22 +138,38 @@ def test_a_continue_past_the_plan_or_of_another_model_is_planned_cold(first):
     assert "other parameters" in other["verification"]["note"]
 
 
-def _stored(pid: str) -> StoredPlan:
+def test_a_resampled_reply_is_the_plan_continued(first):
+    """With reply.samples the plan filed is the plan sent (what the client flies: the torque linear
+    between the reply's samples), so a hold keeps exactly that torque."""
+    req, _ = first
+    sampled = plan_request({**req, "reply": {"samples": 200}})
+    assert sampled["status"] == "solved" and len(sampled["t"]) == 200 and "note" not in sampled["verification"]
+    stored = shared_store().get(sampled["plan_id"])
+    assert np.array_equal(stored.t, sampled["t"]) and np.array_equal(stored.tau, sampled["tau"])
+    at, hold = 0.25, 0.1
+    new = plan_request(continuation(req, sampled, at, hold))
+    assert new["status"] == "solved" and new["solver"]["warm_start"] is True, new
+    fine = np.linspace(0.0, hold, 401)
+    old = _lin(at + fine, np.array(sampled["t"]), np.array(sampled["tau"]))
+    got = _lin(fine, np.array(new["t"]), np.array(new["tau"]))
+    assert np.abs(got - old).max() <= 1e-9 * max(1.0, np.abs(old).max())
+
+
+def _stored() -> StoredPlan:
     t = np.linspace(0.0, 1.0, 5)
-    return StoredPlan(plan_id=pid, digest="0" * 16, kinds=("capture",), t=t, x=np.zeros((5, 12)), a=np.zeros((5, 6)),
+    return StoredPlan(digest="0" * 16, kinds=("capture",), t=t, x=np.zeros((5, 12)), a=np.zeros((5, 6)),
                       tau=np.outer(t, np.ones(6)), horizons=np.array([1.0]), phase=np.zeros(5, int),
                       method="hermite-simpson", intervals=(2,), degree=None)
 
 
-def test_the_store_keeps_the_most_recently_used_plans():
+def test_the_store_names_what_it_files_and_keeps_the_most_recently_used_plans():
     st = PlanStore(tag="abc", size=2)
-    ids = [st.new_id() for _ in range(3)]
-    assert ids == ["abc-1", "abc-2", "abc-3"] and all(instance_of(i) == "abc" for i in ids)
-    st.put(_stored(ids[0]))
-    st.put(_stored(ids[1]))
-    assert st.get(ids[0]) is not None  # now the most recently used
-    st.put(_stored(ids[2]))
-    assert len(st) == 2 and ids[1] not in st and ids[0] in st and ids[2] in st
+    plans = [_stored() for _ in range(3)]
+    ids = [st.add(plans[0]), st.add(plans[1])]
+    assert ids == ["abc-1", "abc-2"] and all(instance_of(i) == "abc" for i in ids)
+    assert st.get(ids[0]) is plans[0]  # now the most recently used
+    ids.append(st.add(plans[2]))
+    assert ids[2] == "abc-3" and len(st) == 2 and ids[1] not in st and ids[0] in st and ids[2] in st
     assert st.get("abc-99") is None
     with pytest.raises(ValueError, match="at least 1"):
         PlanStore(size=0)
@@ -160,28 +178,26 @@ def test_the_store_keeps_the_most_recently_used_plans():
     assert instance_of("no-number-x") is None and instance_of("plain") is None
 
 
-def test_the_handler_gives_a_worker_the_job_store(first):
+def test_the_serving_process_hands_the_continued_plan_and_names_the_new_one(first):
+    """prepare takes the plan a continue names from the store; the worker's answer carries the
+    new plan unnamed; finish files it and writes its id into the reply."""
+    import json
+
     req, reply = first
-    from planner.store import shared_store
-
-    stored = shared_store().get(reply["plan_id"])
-    payload = __import__("json").dumps(continuation(req, reply, 0.25)).encode()
-    job = handler.prepare(payload)
-    assert job.continues == reply["plan_id"]
-    import dataclasses
-
-    job = dataclasses.replace(job, plan_id="zid0-5", warm=stored)
-    bodies, added = handler.solve_keeping(job, plan_request)
-    body = __import__("json").loads(bodies[0][1])
-    assert body["plan_id"] == "zid0-5" and body["solver"]["warm_start"] is True
-    assert added is not None and added.plan_id == "zid0-5" and added.t[-1] == pytest.approx(body["horizon"])
-    # a plan function without a store keyword still plans (the service's test double)
-    from service.testing import fake_plan
-
-    bodies, added = handler.solve_keeping(job, fake_plan)
-    assert bodies[0][0] and added is None
-    js = JobStore("z-1", stored)
-    assert js.get(reply["plan_id"]) is stored and js.get("other-1") is None and js.new_id() == "z-1"
+    store = PlanStore(tag="zid0")
+    held = shared_store().get(reply["plan_id"])
+    payload = json.dumps({**continuation(req, reply, 0.25), "continue": {"id": "zid0-1", "at": 0.25}}).encode()
+    assert handler.prepare(payload, store=store).continued is None  # not filed there yet
+    assert store.add(held) == "zid0-1"
+    job = handler.prepare(payload, store=store)
+    assert job.continued is held
+    done = handler.answer(job, handler.plan_with_planner)
+    body = json.loads(done.bodies[0][1])
+    assert body["solver"]["warm_start"] is True and "plan_id" not in body and done.solved is not None
+    (ok, named), = handler.finish(done, store)
+    body = json.loads(named)
+    assert ok and body["plan_id"] == "zid0-2" and store.get("zid0-2") is done.solved
+    assert done.solved.t[-1] == pytest.approx(body["horizon"])
 
 
 # ------------------------------------------------------------------------------- over Zenoh

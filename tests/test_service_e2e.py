@@ -149,11 +149,11 @@ def test_a_worker_killed_mid_solve_fails_its_request_and_the_next_is_served(live
     th = threading.Thread(target=send)
     th.start()
     time.sleep(0.5)  # the request is in the worker by now (validation takes milliseconds)
-    pid = client.info(session=live["session"], instance=zid)["instance"]["worker_pids"][0]
+    pid = client.service_info(session=live["session"], instance=zid)["instance"]["worker_pids"][0]
     os.kill(pid, signal.SIGKILL)
     th.join(WAIT)
     assert "error" in box, box
     assert box["error"].code == "internal" and "signal 9" in box["error"].message
     after = ask(live, {"kind": "align", "id": "next", "start": {"pose": [0.5, 0.01, 0, 0, 0, 0.01]}, "grid": GRID})
     assert after["status"] == "solved" and after["id"] == "next"
-    assert client.info(session=live["session"])["instance"]["worker_pids"][0] != pid
+    assert client.service_info(session=live["session"])["instance"]["worker_pids"][0] != pid

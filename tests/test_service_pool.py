@@ -14,10 +14,10 @@ import time
 import pytest
 
 from service import handler
-from service.pool import Outcome, PoolError, WorkerPool
-from service.testing import valid_request
+from service.pool import JobResult, PoolError, WorkerPool
+from service.testing import fake_plan, valid_request
 
-FAKE = "service.testing:fake_plan"
+FAKE = fake_plan
 WAIT = 60.0  # s: upper bound of every wait below (worker start-up on a loaded machine included)
 
 
@@ -26,17 +26,17 @@ class Recorder:
 
     def __init__(self):
         self.lock = threading.Lock()
-        self.calls: dict[str, list[Outcome]] = {}
+        self.calls: dict[str, list[JobResult]] = {}
         self.cond = threading.Condition(self.lock)
 
     def done(self, rid: str):
-        def cb(outcome: Outcome) -> None:
+        def cb(outcome: JobResult) -> None:
             with self.cond:
                 self.calls.setdefault(rid, []).append(outcome)
                 self.cond.notify_all()
         return cb
 
-    def wait(self, *rids: str) -> dict[str, Outcome]:
+    def wait(self, *rids: str) -> dict[str, JobResult]:
         end = time.monotonic() + WAIT
         with self.cond:
             while not all(r in self.calls for r in rids):
@@ -48,7 +48,7 @@ def job(rid: str, **fields) -> handler.Job:
     return handler.prepare(json.dumps(valid_request(id=rid, **fields)).encode())
 
 
-def reply_of(outcome: Outcome) -> tuple[bool, dict]:
+def reply_of(outcome: JobResult) -> tuple[bool, dict]:
     assert len(outcome.bodies) == 1
     ok, body = outcome.bodies[0]
     return ok, json.loads(body)
@@ -159,10 +159,30 @@ def test_shutdown_lets_a_solve_under_way_finish_within_the_grace():
     assert ok and body["status"] == "solved"
 
 
-def test_a_plan_function_that_cannot_be_imported_fails_the_start():
-    p = WorkerPool(1, plan="service.testing:no_such_plan")
-    with pytest.raises(PoolError, match="no function"):
-        p.start()
+def test_a_plan_function_that_a_worker_cannot_get_by_reference_is_refused():
+    def local(job):
+        return fake_plan(job)
+
+    for plan in (local, lambda job: fake_plan(job), "service.testing:fake_plan"):
+        with pytest.raises(PoolError, match="module-level function"):
+            WorkerPool(1, plan=plan).start()
+
+
+def test_a_solved_result_carries_its_plan_unnamed_and_a_failure_none(pool):
+    """The worker sends the plan back with the reply; naming it is the caller's (handler.finish)."""
+    from planner.store import PlanStore
+
+    rec = Recorder()
+    got = {}
+    for rid in ("solved", "raise", "infeasible"):  # one at a time: the pool holds two
+        assert submit(pool, rec, rid)
+        got.update(rec.wait(rid))
+    assert got["solved"].solved is not None and "plan_id" not in reply_of(got["solved"])[1]
+    assert got["raise"].solved is None and got["infeasible"].solved is None
+    store = PlanStore(tag="pool")
+    (ok, body), = handler.finish(got["solved"], store)
+    assert ok and json.loads(body)["plan_id"] == "pool-1" and store.get("pool-1") is got["solved"].solved
+    assert handler.finish(got["raise"], store) == list(got["raise"].bodies) and len(store) == 1
 
 
 def test_a_batch_job_is_clocked_from_when_a_ready_worker_takes_it(pool):

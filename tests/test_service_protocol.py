@@ -5,10 +5,12 @@ import json
 
 import pytest
 
+from planner.request import Request
+from planner.store import PlanStore
 from service import handler, protocol
 from service.testing import fake_plan, fake_reply, valid_request
 
-FAKE = "service.testing:fake_plan"
+FAKE = fake_plan
 
 
 def test_sample_arrays_match_the_planner():
@@ -152,9 +154,9 @@ def test_prepare_caps_the_timeout_and_keeps_reply_options():
 
     cap = settings()["pool"]["max_timeout"]
     job = handler.prepare(json.dumps(valid_request(id="j", timeout=cap * 10, reply={"max_bytes": 4096})).encode())
-    assert job.timeout == cap and job.id == "j" and job.max_bytes == 4096
+    assert job.budget == cap and job.id == "j" and job.max_bytes == 4096
     job = handler.prepare(json.dumps(valid_request()).encode())
-    assert job.timeout == settings()["pool"]["default_timeout"] and job.id is None
+    assert job.budget == settings()["pool"]["default_timeout"] and job.id is None
 
 
 def test_handle_answers_a_good_request_and_echoes_the_id():
@@ -173,8 +175,112 @@ def test_handle_parts_splits_and_failures_become_error_bodies():
     assert ok and json.loads(body)["status"] == "infeasible"
 
 
-def test_resolve_plan_refuses_bad_names():
-    with pytest.raises(ValueError, match="module:function"):
-        handler.resolve_plan("planner.api.plan_request")
-    with pytest.raises(ValueError, match="no function"):
-        handler.resolve_plan("service.testing:no_such_function")
+# ------------------------------------------------------------------ the worker's contract
+class Seen:
+    """A plan function of the workers' contract that keeps the jobs it was given."""
+
+    def __init__(self):
+        self.jobs: list[handler.Job] = []
+
+    def __call__(self, job: handler.Job) -> handler.Planned:
+        self.jobs.append(job)
+        return fake_plan(job)
+
+
+def test_the_plan_function_gets_the_validated_request_not_bytes():
+    seen = Seen()
+    payload = json.dumps(valid_request(id="typed", timeout=5.0, reply={"samples": 7}, model={"tau_max": 5.0})).encode()
+    ok, body = handler.handle(payload, plan=seen)
+    (job,) = seen.jobs
+    assert ok and isinstance(job, handler.Job) and isinstance(job.request, Request)
+    assert job.request.id == "typed" and job.request.samples == 7 and job.request.problem.params.tau_max == 5.0
+    assert job.budget == 5.0 and job.continued is None
+    # the job and its request pickle (a spawned worker gets them through a pipe)
+    import pickle
+
+    again = pickle.loads(pickle.dumps(job))
+    assert again.request.problem.params.digest() == job.request.problem.params.digest()
+    assert again.request.transcription == job.request.transcription
+
+
+def test_a_failed_request_uses_no_plan_id_and_a_solved_one_is_filed_under_its_reply_id():
+    store = PlanStore(tag="t0")
+    for rid in ("raise", "infeasible", "sleep:1"):  # an internal fault, infeasible, a timeout (budget 0.01 s)
+        ok, body = handler.handle(json.dumps(valid_request(id=rid, timeout=0.01)).encode(), plan=FAKE, store=store)
+        assert "plan_id" not in json.loads(body)
+    ok, body = handler.handle(b"not json", plan=FAKE, store=store)
+    assert not ok and len(store) == 0
+    ok, body = handler.handle(json.dumps(valid_request(id="ok")).encode(), plan=FAKE, store=store)
+    reply = json.loads(body)
+    assert ok and reply["plan_id"] == "t0-1" and len(store) == 1  # the first id: none was drawn before
+    assert store.get(reply["plan_id"]).t.tolist() == reply["t"]
+    # a continue of it finds it there: the job carries the plan the serving process holds
+    cont = valid_request(id="next", duration=4.0, **{"continue": {"id": reply["plan_id"], "at": 1.0}})
+    job = handler.prepare(json.dumps(cont).encode(), store=store)
+    assert job.continued is store.get(reply["plan_id"])
+    assert handler.prepare(json.dumps({**cont, "continue": {"id": "t0-9", "at": 1.0}}).encode(),
+                           store=store).continued is None
+
+
+def test_the_plan_id_goes_into_part_0_of_a_split_reply_within_max_bytes():
+    store = PlanStore(tag="f" * protocol.TAG_MAX)
+    bodies = handler.handle_parts(json.dumps(valid_request(id="p", reply={"max_bytes": 1500})).encode(), plan=FAKE,
+                                  store=store)
+    assert len(bodies) > 2 and all(ok and len(b) <= 1500 for ok, b in bodies)
+    parts = [json.loads(b) for _, b in bodies]
+    assert parts[0]["plan_id"] == "f" * protocol.TAG_MAX + "-1" and all("plan_id" not in p for p in parts[1:])
+    assert protocol.join(parts)["plan_id"] in store
+
+
+def test_answer_never_raises_and_keeps_no_plan_of_a_failure():
+    job = handler.prepare(json.dumps(valid_request(id="raise")).encode())
+    done = handler.answer(job, FAKE)
+    assert done.solved is None and len(done.bodies) == 1 and not done.bodies[0][0]
+    assert _error(done.bodies[0][1])["code"] == "internal"
+    done = handler.answer(job, lambda j: {"status": "solved"})  # not a Planned: a fault of the plan function
+    assert done.solved is None and "not a Planned" in _error(done.bodies[0][1])["message"]
+    done = handler.answer(handler.prepare(json.dumps(valid_request(id="ok")).encode()), FAKE)
+    assert done.solved is not None and "plan_id" not in json.loads(done.bodies[0][1])
+
+
+# ------------------------------------------------------------------------ keys and plan ids
+def test_keys_are_built_in_one_place():
+    k = protocol.keys("dockplan/port1", "abc")
+    assert k == {"plan": "dockplan/port1/plan", "info": "dockplan/port1/info",
+                 "planners": "dockplan/port1/planners/*", "leaders": "dockplan/port1/leader/*",
+                 "own_plan": "dockplan/port1/planner/abc/plan", "own_info": "dockplan/port1/planner/abc/info",
+                 "token": "dockplan/port1/planners/abc", "leader": "dockplan/port1/leader/abc"}
+    assert protocol.query_key("p", "plan") == "p/plan" and protocol.query_key("p", "info", "z") == "p/planner/z/info"
+    assert protocol.zid_of(k["token"]) == protocol.zid_of(k["leader"]) == "abc"
+    with pytest.raises(ValueError, match="plan and info"):
+        protocol.query_key("p", "other")
+
+
+def test_plan_ids_are_built_and_read_back_by_the_protocol():
+    pid = protocol.plan_id("abc", 12)
+    assert pid == "abc-12" and protocol.instance_of(pid) == "abc"
+    longest = protocol.plan_id("a" * protocol.TAG_MAX, 10 ** 20 - 1)
+    assert len(longest) == protocol.PLAN_ID_MAX and protocol.instance_of(longest) == "a" * protocol.TAG_MAX
+    for bad in ("a-b", "", "a" * (protocol.TAG_MAX + 1), "x/y", "x*"):
+        with pytest.raises(ValueError, match="no '-'"):
+            protocol.plan_id(bad, 1)
+    for not_an_id in ("plain", "no-number-x", "a*b-3", "a/b-1", "-1", "abc-"):
+        assert protocol.instance_of(not_an_id) is None
+
+
+def test_with_plan_id_is_the_encoding_with_the_field_last():
+    reply = fake_reply(valid_request(id="w"), samples=30)
+    pid = protocol.plan_id("f" * protocol.TAG_MAX, 10 ** 20 - 1)
+    assert protocol.with_plan_id(protocol.encode(reply), pid) == protocol.encode({**reply, "plan_id": pid})
+    # part 0 of a split keeps the room: with the longest id it is still within max_bytes; without
+    # the room, a part 0 packed full would not be (for some sizes)
+    overflow = 0
+    for max_bytes in range(1000, 4000, 37):
+        parts = protocol.split(reply, max_bytes, room=protocol.PLAN_ID_ROOM)
+        first = protocol.with_plan_id(protocol.encode(parts[0]), pid)
+        assert len(first) <= max_bytes and protocol.join([json.loads(first)] + parts[1:])["plan_id"] == pid
+        naive = protocol.with_plan_id(protocol.encode(protocol.split(reply, max_bytes)[0]), pid)
+        overflow += len(naive) > max_bytes
+    assert overflow > 0
+    with pytest.raises(ValueError):
+        protocol.with_plan_id(b"{}", pid)

@@ -17,11 +17,12 @@ import pytest
 import zenoh
 
 from service import client, protocol
-from service.serve import Service, keys
-from service.testing import free_port, make_pki, valid_request
+from service.protocol import keys
+from service.serve import Service
+from service.testing import fake_plan, free_port, make_pki, valid_request
 
 SERVICE = Path(__file__).resolve().parents[1] / "service"
-FAKE = "service.testing:fake_plan"
+FAKE = fake_plan
 PREFIX = "dockplan"
 PASSWORDS = {"operator": "operator-pw"}
 WAIT = 60.0

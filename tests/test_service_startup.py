@@ -19,12 +19,12 @@ import pytest
 from planner.contact import default_request
 from service import client, handler
 from service.pool import WARM_UP_KINDS, WorkerPool
-from service.testing import serving
+from service.testing import fake_plan, serving
 
 pytestmark = pytest.mark.slow
 
 WAIT = 600.0  # s: bound of every wait (an empty compile cache costs a minute of gcc, more under load)
-FAKE = "service.testing:fake_plan"
+FAKE = fake_plan
 
 
 def _wait_outcome(pool: WorkerPool, request: dict) -> dict:

@@ -16,10 +16,11 @@ import pytest
 import zenoh
 
 from service import client, protocol, testing
-from service.serve import Service, keys, make_config
-from service.testing import free_port, loopback_config, valid_request
+from service.protocol import keys
+from service.serve import Service, make_config
+from service.testing import fake_plan, free_port, loopback_config, valid_request
 
-FAKE = "service.testing:fake_plan"
+FAKE = fake_plan
 WAIT = 60.0  # s: bound of every wait for Zenoh to propagate a declaration or a token
 NONE = zenoh.ConsolidationMode.NONE
 
@@ -123,7 +124,7 @@ def test_each_instance_answers_its_own_key_and_is_discovered(pair, session):
     for s in pair:
         got = get_all(session, keys("test/pair", s.zid)["own_plan"], json.dumps(valid_request(id="own")).encode())
         assert [(ok, who) for ok, _, _, who in got] == [(True, s.zid)]
-        assert client.info(session=session, prefix="test/pair", instance=s.zid)["instance"]["workers"] == 1
+        assert client.service_info(session=session, prefix="test/pair", instance=s.zid)["instance"]["workers"] == 1
 
 
 def test_plan_many_spreads_a_batch_over_both_instances(pair, session):
