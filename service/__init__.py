@@ -2,17 +2,17 @@
 
 Modules (import what you use; nothing heavy is imported here):
 
-* :mod:`service.protocol`  JSON bodies; :func:`~service.protocol.split` / :func:`~service.protocol.join`
-  of the parts of ``reply.max_bytes``;
+* :mod:`service.protocol`  the keys, plan ids, JSON bodies; :func:`~service.protocol.split` /
+  :func:`~service.protocol.join` of the parts of ``reply.max_bytes``;
 * :mod:`service.handler`   the pure handler: :func:`~service.handler.handle` (bytes in, bytes
-  out), :func:`~service.handler.prepare` (validate, in the serving process) and
-  :func:`~service.handler.solve` (in a worker);
+  out), :func:`~service.handler.prepare` (validate, in the serving process),
+  :func:`~service.handler.answer` (in a worker) and :func:`~service.handler.finish` (name the plan);
 * :mod:`service.pool`      worker processes, bounded queue, deadlines, crash recovery;
 * :mod:`service.batch`     batches of cases on the worker pool, or over Zenoh on every live
   instance (resumable, Ctrl-C safe);
 * :mod:`service.serve`     the Zenoh shell: queryables, liveliness, leader election, ``main``;
 * :mod:`service.client`    :func:`~service.client.plan`, :func:`~service.client.plan_many`,
-  :func:`~service.client.info`, :func:`~service.client.discover`;
+  :func:`~service.client.service_info`, :func:`~service.client.discover`;
 * :mod:`service.bench`     overhead and throughput (``cli.py bench --only service``);
 * :mod:`service.testing`   fake plan functions, loopback configurations, a throw-away PKI.
 

@@ -212,3 +212,31 @@ def test_kill_after_is_a_hard_limit_from_the_start_of_the_solve(pool):
     assert ok and body["status"] == "solved"
     with pytest.raises(ValueError, match="kill_after must be positive"):
         pool.submit(job("x"), rec.done("x"), kill_after=0.0)
+
+
+def test_the_error_shape_is_the_same_from_planner_handler_pool_and_client(pool):
+    """Every error reply made from an exception, wherever (the planner's Python API, the pure
+    handler, the pool, the client), has the same fields: those of planner.errors.error_reply
+    (``id`` when known: a request the handler refuses, or a reply the client never got, has none)."""
+    from planner.api import plan_request
+    from planner.errors import error_reply
+    from service import client
+
+    shape = set(error_reply(RuntimeError("x"), "id"))
+    assert shape == {"status", "id", "reason", "error", "objective", "verification", "solver"}
+    got = {"planner": plan_request(b'{"kind": "align", "id": "p"}')}  # refused: start missing
+    ok, body = handler.handle(json.dumps(valid_request(id="h", colour=1)).encode(), plan=FAKE)
+    got["handler refusal"] = json.loads(body)
+    got["handler fault"] = json.loads(handler.handle(json.dumps(valid_request(id="raise")).encode(), plan=FAKE)[1])
+    rec = Recorder()
+    assert submit(pool, rec, "sleep:1.0", timeout=10)
+    assert submit(pool, rec, "late", timeout=0.2)  # the pool's own: timed out in the queue
+    got["pool"] = reply_of(rec.wait("sleep:1.0", "late")["late"])[1]
+    got["client"] = client.NoReply("dockplan/plan", 1.0).reply
+    for where, reply in got.items():
+        assert set(reply) | {"id"} == shape and reply["status"] == "error", (where, reply)
+        assert set(reply["error"]) == {"code", "message", "field"} and reply["error"]["message"], (where, reply)
+        assert reply["solver"] == {"status": None, "iterations": 0, "solve_time": 0.0}, where
+    assert [got[w]["error"]["code"] for w in got] == ["invalid_request", "invalid_request", "internal", "timeout",
+                                                      "timeout"]
+    assert [w for w in got if "id" in got[w]] == ["planner", "handler fault", "pool"]
