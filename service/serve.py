@@ -35,7 +35,8 @@ A request's way through an instance (each step one function)::
                                               Planner.solve (Ipopt), Planner.resampled,
                                               reply_from_plan; the reply encoded (parts), the
                                               solved plan with it, unnamed
-    runner          WorkerPool._serve         deadlines, crashes; JobResult to done:
+    runner          WorkerPool._run_slot      its catch-all; WorkerPool._serve: deadlines,
+                                              crashes, the worker's Answer as a JobResult to done:
                     handler.finish            the solved plan filed in the store, its plan_id
                                               written into the encoded reply
                     Service._send             reply / reply_err (application/json), then drop

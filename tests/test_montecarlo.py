@@ -26,11 +26,11 @@ from planner.analyses import montecarlo as mc
 from planner.limits import LIMITS
 from planner.reports.summary import read_summary
 from service import batch
-from service.testing import FAKE_LOG_ENV, fake_reply
+from service.handler import Job, Planned
+from service.testing import FAKE_LOG_ENV, fake_reply, fake_stored, request_view
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "planner" / "examples" / "dispersion.toml"
-PLAN = "test_montecarlo:study_plan"
 LIMIT_VALUES = {"tau_max": 4.0, "alpha_dot_max": 100.0, "axial_max": 3000.0}
 
 NOMINAL = {"kind": "capture", "id": "mc",
@@ -44,13 +44,12 @@ def study(**dispersions) -> mc.Study:
         "payload_mass": {"distribution": "truncnormal", "sigma": 2000.0, "low": 8000.0, "high": 16000.0}}})
 
 
-def study_plan(request, *, timeout=None):
-    """The test plan function: an id ending in a sample number listed in $HANG hangs;
-    otherwise infeasible above 0.16 m/s of closing speed; else solved, with the torque, speed and
-    axial load at fixed fractions of their limits set by the closing speed v [m/s]:
-    torque 20 v, speed 5 v, axial 4 v (fractions of 4 N m, 100 rad/s, 3000 N)."""
-    req = request if isinstance(request, dict) else json.loads(request)
-    rid = str(req.get("id", ""))
+def study_plan(job: Job) -> Planned:
+    """The test plan function (the workers' contract): an id ending in a sample number listed in
+    $HANG hangs; otherwise infeasible above 0.16 m/s of closing speed; else solved, with the
+    torque, speed and axial load at fixed fractions of their limits set by the closing speed v
+    [m/s]: torque 20 v, speed 5 v, axial 4 v (fractions of 4 N m, 100 rad/s, 3000 N)."""
+    rid = str(job.request.id or "")
     log = os.environ.get(FAKE_LOG_ENV)
     if log:
         with open(log, "a", encoding="utf-8") as fh:
@@ -59,17 +58,20 @@ def study_plan(request, *, timeout=None):
     if tail.isdigit() and str(int(tail)) in os.environ.get("HANG", "").split(","):
         while True:
             time.sleep(3600)
-    v = -req["start"]["velocity"][0]
+    v = -job.request.problem.start_velocity[0]
     if v > 0.16:
-        return {"status": "infeasible", "id": rid, "reason": "Ipopt: Infeasible_Problem_Detected; binding: "
-                f"interface axial load: 3001.0 N (axial_max = 3000 N) at t = 1.0 s"}
-    r = fake_reply(req)
+        return Planned(reply={"status": "infeasible", "id": rid, "reason": "Ipopt: Infeasible_Problem_Detected; "
+                              "binding: interface axial load: 3001.0 N (axial_max = 3000 N) at t = 1.0 s"})
+    r = fake_reply(request_view(job.request))
     r["verification"]["worst"] = {
         "torque": {"value": 4.0 * 20 * v, "limit": 4.0, "leg": 1, "t": 0.0},
         "speed": {"value": 100.0 * 5 * v, "limit": 100.0, "leg": 2, "t": 0.0},
         "axial": {"value": 3000.0 * 4 * v, "limit": 3000.0, "leg": None, "t": 0.1},
         "stroke_min": {"value": 0.44, "limit": 0.4, "leg": 3, "t": 1.0}}
-    return r
+    return Planned(reply=r, solved=fake_stored(r))
+
+
+PLAN = study_plan
 
 
 @pytest.fixture
@@ -235,8 +237,9 @@ import functools, signal, sys
 sys.path[:0] = [{root!r}, {tests!r}]
 from planner.analyses import montecarlo as mc
 from service.batch import run_batch
+from test_montecarlo import study_plan
 s = mc.study_from_dict({study!r})
-run = functools.partial(run_batch, jobs=2, plan="test_montecarlo:study_plan", progress=False)
+run = functools.partial(run_batch, jobs=2, plan=study_plan, progress=False)
 done = mc.run_study(s, 5, {out!r}, run, seed=1)
 signal.signal(signal.SIGINT, signal.SIG_IGN)
 r = done.result
