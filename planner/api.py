@@ -104,7 +104,8 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
                    continued: StoredPlan | None = None, planner: Planner | None = None
                    ) -> tuple[dict[str, Any], StoredPlan | None]:
     """Plan a validated request: its service/API.md reply, without ``plan_id`` (whoever files the
-    plan names it), and the plan as sent to file (None unless solved).
+    plan names it), and the solved plan to file (on its own mesh, as a ``continue`` maps it; None
+    unless solved).
 
     timeout [s] (and the request's own) count from ``start`` (time.monotonic(), default now);
     continued : the plan the request's ``continue`` names, when the caller holds it (a warm
@@ -118,7 +119,7 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     sent = pl.resampled(plan, req.problem, req.samples)
     reply = reply_from_plan(req, plan, sent=sent, model=pl.model(req.problem.params), settings=pl.settings,
                             warm_start=resume is not None, note=cold)
-    return reply, (StoredPlan.of(req.problem, sent) if sent.status == "solved" else None)
+    return reply, (StoredPlan.of(req.problem, plan) if plan.status == "solved" else None)
 
 
 def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None,

@@ -217,7 +217,8 @@ class Planner:
         if mode not in JIT_MODES:
             raise ValueError(f"jit must be one of {', '.join(JIT_MODES)}, got {mode!r}")
         s = self.settings.to_dict()
-        s["nlp"]["jit"] = s["simulation"]["jit"] = mode
+        # as the settings files write it (planner.jit.jit_mode reads it back): true waits, false is off
+        s["nlp"]["jit"] = s["simulation"]["jit"] = {"off": False, "wait": True}.get(mode, mode)
         self.settings = Settings(s, self.settings.source)
 
     def model(self, params: Params) -> Model:

@@ -2,11 +2,11 @@
 
 A solved plan is kept as a :class:`StoredPlan` (its samples t, x, a, tau, phase horizons and
 kinds, the digest of its parameters: plain numpy data, no CasADi) and named when it is filed:
-:meth:`PlanStore.add` gives it the next id of the store, ``<tag>-<n>`` (the format is the
-service's, :func:`service.protocol.plan_id`: the tag names the store's owner, the Zenoh id of
-the instance whose serving process keeps it, so that a client routes a ``continue`` there; a
-store of a process without Zenoh has a random tag). No id is drawn for anything but a solved
-plan. :class:`PlanStore` keeps the most recently used ``[store] plans`` of them
+:meth:`PlanStore.add` gives it the next id of the store, ``<tag>-<n>`` (:func:`plan_id`, read
+back by :func:`instance_of`: the one place of the format; the tag names the store's owner, the
+Zenoh id of the instance whose serving process keeps it, so that a client routes a ``continue``
+there; a store of a process without Zenoh has a random tag; ``n`` counts its plans from 1). No
+id is drawn for anything but a solved plan. :class:`PlanStore` keeps the most recently used ``[store] plans`` of them
 (planner/settings.toml), thread-safe; :func:`shared_store` is the process's own
 (``planner.api.plan_request``, the command line, a local batch).
 
@@ -18,13 +18,12 @@ from __future__ import annotations
 import collections
 import dataclasses
 import itertools
+import re
 import secrets
 import threading
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from service import protocol
 
 from .config import Settings, default_settings
 
@@ -32,7 +31,36 @@ if TYPE_CHECKING:  # results imports CasADi, which the serving process holding a
     from .problem import Problem
     from .results import Plan
 
-__all__ = ["StoredPlan", "PlanStore", "shared_store"]
+__all__ = ["StoredPlan", "PlanStore", "shared_store", "TAG_MAX", "PLAN_ID_MAX", "check_tag", "plan_id", "instance_of"]
+
+# A tag is what a Zenoh id is (128 bits: at most 32 hex digits) or a random tag like it; letters,
+# digits and "_" only, so that it is a key chunk and JSON needs no escape for it.
+TAG_MAX = 32
+_TAG = re.compile(rf"[A-Za-z0-9_]{{1,{TAG_MAX}}}")
+# The counter of a store is at most 20 digits (a 64-bit count): the longest id.
+PLAN_ID_MAX = TAG_MAX + 1 + 20
+
+
+def check_tag(tag: str) -> str:
+    """``tag`` when it can start plan ids; else ValueError naming it."""
+    if not isinstance(tag, str) or not _TAG.fullmatch(tag):
+        raise ValueError(f"a plan-id tag is 1 to {TAG_MAX} letters, digits or '_' (no '-'), got {tag!r}")
+    return tag
+
+
+def plan_id(tag: str, n: int) -> str:
+    """The ``n``-th (from 1) plan id of the store tagged ``tag``: ``<tag>-<n>``."""
+    out = f"{check_tag(tag)}-{int(n)}"
+    if n < 1 or len(out) > PLAN_ID_MAX:
+        raise ValueError(f"plan number {n} is outside 1 .. 10**20 - 1")
+    return out
+
+
+def instance_of(pid: str) -> str | None:
+    """The tag a plan id starts with (the Zenoh id of the instance that filed it, for plans of the
+    service); None when ``pid`` is no plan id."""
+    tag, sep, n = str(pid).rpartition("-")
+    return tag if sep and _TAG.fullmatch(tag) and n.isdigit() else None
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -96,8 +124,8 @@ class PlanStore:
     ----------
     tag : str, optional
         What plan ids of this store start with (default: 16 random hex digits, so that ids of
-        different processes never collide): letters, digits or ``_``, at most
-        :data:`service.protocol.TAG_MAX` (a Zenoh id is one).
+        different processes never collide): letters, digits or ``_``, at most :data:`TAG_MAX`
+        (a Zenoh id is one).
     size : int, optional
         Plans kept (default: settings ``[store] plans``).
     """
@@ -107,7 +135,7 @@ class PlanStore:
         self.size = int(s["store"]["plans"] if size is None else size)
         if self.size < 1:
             raise ValueError(f"a plan store keeps at least 1 plan, got {self.size}")
-        self.tag = protocol.check_tag(secrets.token_hex(8) if tag is None else tag)
+        self.tag = check_tag(secrets.token_hex(8) if tag is None else tag)
         self._plans: collections.OrderedDict[str, StoredPlan] = collections.OrderedDict()
         self._lock = threading.Lock()
         self._count = itertools.count(1)
@@ -116,27 +144,27 @@ class PlanStore:
         """File a solved plan under the next id of this store (``<tag>-<n>``); that id. The
         least recently used plan goes when more than ``size`` are kept."""
         with self._lock:
-            pid = protocol.plan_id(self.tag, next(self._count))
+            pid = plan_id(self.tag, next(self._count))
             self._plans[pid] = stored
             while len(self._plans) > self.size:
                 self._plans.popitem(last=False)
             return pid
 
-    def get(self, plan_id: str) -> StoredPlan | None:
-        """The plan of that id (now the most recently used), or None."""
+    def get(self, pid: str) -> StoredPlan | None:
+        """The plan of id ``pid`` (now the most recently used), or None."""
         with self._lock:
-            sp = self._plans.get(plan_id)
+            sp = self._plans.get(pid)
             if sp is not None:
-                self._plans.move_to_end(plan_id)
+                self._plans.move_to_end(pid)
             return sp
 
     def __len__(self) -> int:
         with self._lock:
             return len(self._plans)
 
-    def __contains__(self, plan_id: object) -> bool:
+    def __contains__(self, pid: object) -> bool:
         with self._lock:
-            return plan_id in self._plans
+            return pid in self._plans
 
 
 _SHARED: PlanStore | None = None

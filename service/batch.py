@@ -41,7 +41,7 @@ from planner.reports.replyfiles import write_reply
 from planner.reports.summary import status_counts, summary_row, write_summary
 
 from . import protocol
-from .handler import PlanFunction, finish, plan_with_planner, prepare
+from .handler import WorkerPlan, finish, plan_with_planner, prepare
 from .pool import JobResult, PoolError, WorkerPool
 
 __all__ = ["BatchResult", "run_batch", "run_remote_batch", "LocalPlanMany", "SUMMARY_FILE", "REQUESTS_DIR"]
@@ -213,7 +213,7 @@ def _case_id(case: Case) -> str | None:
 
 
 def run_batch(cases: Sequence[Case], out_dir: str | os.PathLike, *, jobs: int | None = None,
-              plan: PlanFunction = plan_with_planner, kill_after: float | None = None,
+              plan: WorkerPlan = plan_with_planner, kill_after: float | None = None,
               model: Mapping[str, Any] | None = None, model_base: Mapping[str, Any] | None = None,
               timeout: float | None = None, grid: Mapping[str, Any] | None = None,
               retry_errors: bool = False, progress: bool | None = None) -> BatchResult:
@@ -228,7 +228,7 @@ def run_batch(cases: Sequence[Case], out_dir: str | os.PathLike, *, jobs: int | 
         ``retry_errors``: a reply other than an error; refusals as ``invalid_request`` stay done).
     jobs : int, optional
         Worker processes (default: the number of cores; never more than the cases to plan).
-    plan : PlanFunction
+    plan : WorkerPlan
         The plan function, ``plan(job) -> Planned``, a module-level function (a spawned worker
         gets it by reference). Default :func:`service.handler.plan_with_planner`.
     kill_after : float, optional
@@ -357,13 +357,13 @@ class LocalPlanMany:
     ----------
     jobs : int, optional
         Worker processes (default: the number of cores).
-    plan : PlanFunction
+    plan : WorkerPlan
         As :func:`run_batch`.
     kill_after : float, optional
         Hard wall-clock limit per request [s], as :func:`run_batch`.
     """
 
-    def __init__(self, jobs: int | None = None, *, plan: PlanFunction = plan_with_planner,
+    def __init__(self, jobs: int | None = None, *, plan: WorkerPlan = plan_with_planner,
                  kill_after: float | None = None):
         self.pool = WorkerPool(jobs or os.cpu_count() or 1, plan=plan, queue=0)
         self.kill_after = kill_after

@@ -31,7 +31,7 @@ import zenoh
 from planner.contact import contact_request, default_request
 
 from . import client, protocol
-from .handler import PlanFunction
+from .handler import WorkerPlan
 from .serve import Service, make_config
 from .testing import fake_plan, free_port
 
@@ -49,7 +49,7 @@ def _capture(i: int) -> dict[str, Any]:
     return req
 
 
-def _serve(endpoint: str, workers: int, plan: PlanFunction | None, ready, stop) -> None:
+def _serve(endpoint: str, workers: int, plan: WorkerPlan | None, ready, stop) -> None:
     """A planner instance in a process of its own (the client's GIL stays out of the figures)."""
     kw = {} if plan is None else {"plan": plan}
     svc = Service(make_config(listen=[endpoint]), prefix="bench", workers=workers, queue=workers, **kw).start()
@@ -61,7 +61,7 @@ def _serve(endpoint: str, workers: int, plan: PlanFunction | None, ready, stop) 
 
 
 @contextlib.contextmanager
-def _instance(workers: int, plan: PlanFunction | None = None) -> Iterator[zenoh.Session]:
+def _instance(workers: int, plan: WorkerPlan | None = None) -> Iterator[zenoh.Session]:
     """A client session to a fresh instance with ``workers`` workers, in its own process."""
     ctx = multiprocessing.get_context("spawn")
     ep = f"tcp/127.0.0.1:{free_port()}"

@@ -17,7 +17,7 @@ plans cold (``solver.warm_start: false``).
 Every function takes either an open ``session`` (kept open) or the options of one
 (``connect``, ``mode``, ``config``), opened and closed around the call.
 
-Keys and plan ids are :mod:`service.protocol`'s. Errors (each says what was tried, the key and
+Keys are :mod:`service.protocol`'s, plan ids :mod:`planner.store`'s. Errors (each says what was tried, the key and
 the endpoints, and what to do; every error reply the client makes itself comes from
 :func:`planner.errors.error_reply`, the service's shape)::
 
@@ -44,6 +44,7 @@ from typing import Any, Iterator, Mapping, Sequence
 import zenoh
 
 from planner.errors import PlannerError, Timeout, error_reply
+from planner.store import instance_of
 
 from . import protocol
 from .settings import file_config, settings
@@ -252,7 +253,7 @@ def _continued_instance(request: Mapping[str, Any] | bytes | str) -> str | None:
             return None
     cont = data.get("continue") if isinstance(data, Mapping) else None
     pid = cont.get("id") if isinstance(cont, Mapping) else None
-    return protocol.instance_of(pid) if isinstance(pid, str) else None
+    return instance_of(pid) if isinstance(pid, str) else None
 
 
 def _prefix(prefix: str | None) -> str:

@@ -31,7 +31,7 @@ from planner.store import PlanStore, StoredPlan, shared_store
 from . import protocol
 from .settings import settings
 
-__all__ = ["Job", "Planned", "Answer", "Body", "PlanFunction", "plan_with_planner", "prepare", "answer", "finish",
+__all__ = ["Job", "Planned", "Answer", "Body", "WorkerPlan", "plan_with_planner", "prepare", "answer", "finish",
            "error_body", "handle", "handle_parts"]
 
 log = logging.getLogger(__name__)
@@ -72,7 +72,7 @@ class Job:
 class Planned:
     """What a plan function returns.
 
-    reply : the service/API.md reply dict, without ``plan_id``; solved : the plan as sent, to be
+    reply : the service/API.md reply dict, without ``plan_id``; solved : the solved plan, to be
     filed under the ``plan_id`` :func:`finish` gives it (None unless the reply is solved).
     """
 
@@ -93,7 +93,7 @@ class Answer:
     solved: StoredPlan | None = None
 
 
-PlanFunction = Callable[[Job], Planned]
+WorkerPlan = Callable[[Job], Planned]
 
 
 def plan_with_planner(job: Job) -> Planned:
@@ -153,7 +153,7 @@ def _check_max_bytes(req: Request) -> None:
                              f"solve's figures add more), or fewer arrays with reply.fields", "reply.max_bytes")
 
 
-def answer(job: Job, plan: PlanFunction) -> Answer:
+def answer(job: Job, plan: WorkerPlan) -> Answer:
     """Plan ``job`` with ``plan`` and encode its reply; never raises (the worker's boundary).
 
     A solved reply is encoded without its ``plan_id`` and comes back with its plan (part 0 of a
@@ -193,7 +193,7 @@ def finish(done: Answer, store: PlanStore | None = None) -> list[Body]:
     return bodies
 
 
-def handle_parts(payload: bytes, *, plan: PlanFunction = plan_with_planner, store: PlanStore | None = None
+def handle_parts(payload: bytes, *, plan: WorkerPlan = plan_with_planner, store: PlanStore | None = None
                  ) -> list[Body]:
     """Validate, plan and name one request in this process: the Zenoh reply bodies, in order.
 
@@ -207,7 +207,7 @@ def handle_parts(payload: bytes, *, plan: PlanFunction = plan_with_planner, stor
     return finish(answer(job, plan), store)
 
 
-def handle(payload: bytes, *, plan: PlanFunction = plan_with_planner, store: PlanStore | None = None) -> Body:
+def handle(payload: bytes, *, plan: WorkerPlan = plan_with_planner, store: PlanStore | None = None) -> Body:
     """Validate, plan and name one request in this process: ``(ok, body)`` of the whole reply.
 
     ``reply.max_bytes`` is not applied here (there is one body); see :func:`handle_parts`.

@@ -2,7 +2,7 @@
 
 Ipopt with MUMPS is not safe in parallel threads of one process, so parallel solves are
 processes: ``size`` workers (default the number of cores), each a spawned interpreter that gets
-the plan function by reference (a module-level function, :data:`~service.handler.PlanFunction`)
+the plan function by reference (a module-level function, :data:`~service.handler.WorkerPlan`)
 and keeps it (and so the planner's cache of built solvers) across requests. A worker's loop
 (:func:`_worker_main`) is: take a :class:`~service.handler.Job`, send back
 :func:`service.handler.answer` of it (the worker's one catch-all). Each worker has its own pipe
@@ -50,7 +50,7 @@ from planner.contact import default_request
 from planner.errors import Busy, PlannerError, Timeout
 from planner.request import parse
 
-from .handler import Answer, Job, PlanFunction, answer, error_body, plan_with_planner
+from .handler import Answer, Job, WorkerPlan, answer, error_body, plan_with_planner
 from .settings import settings
 
 __all__ = ["WorkerPool", "JobResult", "PoolError", "warm_up", "WARM_UP_KINDS", "SHUTTING_DOWN"]
@@ -109,7 +109,7 @@ def warm_up() -> dict[str, Any]:
     return {"kinds": list(WARM_UP_KINDS), "statuses": statuses, "seconds": time.perf_counter() - t0}
 
 
-def _worker_main(conn, plan: PlanFunction, warm: bool = False) -> None:
+def _worker_main(conn, plan: WorkerPlan, warm: bool = False) -> None:
     """A worker process: answer jobs from ``conn`` until it closes or sends None."""
     # Ctrl-C is the pool owner's to handle. The worker was started with SIGINT blocked (see
     # _blocked_sigint), so a Ctrl-C during the interpreter's start stayed pending: ignore it
@@ -158,7 +158,7 @@ class _blocked_sigint:
 
 
 class _Worker:
-    def __init__(self, ctx, plan: PlanFunction, warm: bool = False):
+    def __init__(self, ctx, plan: WorkerPlan, warm: bool = False):
         self.conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=_worker_main, args=(child, plan, warm), daemon=True,
                                 name="dockplan-worker")
@@ -224,7 +224,7 @@ class WorkerPool:
     ----------
     size : int, optional
         Worker processes (default ``os.cpu_count()``).
-    plan : PlanFunction
+    plan : WorkerPlan
         The plan function, ``plan(job) -> Planned`` (default
         :func:`service.handler.plan_with_planner`, the planner's own): a module-level function,
         which a spawned worker gets by reference.
@@ -245,7 +245,7 @@ class WorkerPool:
         ``size`` below 1 or ``queue`` below 0.
     """
 
-    def __init__(self, size: int | None = None, *, plan: PlanFunction = plan_with_planner,
+    def __init__(self, size: int | None = None, *, plan: WorkerPlan = plan_with_planner,
                  queue: int | None = None, start_method: str = "spawn", kill_grace: float | None = None,
                  warm_up: bool = False):
         cfg = settings()["pool"]

@@ -10,10 +10,9 @@ Zenoh"), built by :func:`keys` and :func:`query_key` only::
     <prefix>/planners/<zid>         liveliness token: the instance <zid> is up and serving
     <prefix>/leader/<zid>           liveliness token: <zid> answers <prefix>/plan and /info now
 
-Plan ids are ``<tag>-<n>`` (:func:`plan_id`, read back by :func:`instance_of`): the tag names
-whoever filed the plan (the Zenoh id of the instance, or a random tag of a process without
-Zenoh), ``n`` counts that store's plans from 1. A solved reply gets its ``plan_id`` after the
-worker has encoded it (:func:`with_plan_id`, exact and cheap: no second encoding).
+A solved reply gets its ``plan_id`` (``<tag>-<n>``, the format of :mod:`planner.store`, which
+names the plans it files) after the worker has encoded it: :func:`with_plan_id`, exact and
+cheap (no second encoding).
 
 A client with a small receive buffer (zenoh-pico's default build takes messages of at most
 4096 bytes) asks for ``reply.max_bytes``; the service then sends the reply as several Zenoh
@@ -40,14 +39,13 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from typing import Any, Iterable, Mapping
 
 from planner.errors import InvalidRequest
+from planner.store import PLAN_ID_MAX
 
-__all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "keys", "query_key", "zid_of", "TAG_MAX", "PLAN_ID_MAX", "PLAN_ID_ROOM",
-           "check_tag", "plan_id", "instance_of", "with_plan_id", "encode", "decode", "split", "join", "is_part",
-           "least_max_bytes"]
+__all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "keys", "query_key", "zid_of", "PLAN_ID_ROOM", "with_plan_id", "encode",
+           "decode", "split", "join", "is_part", "least_max_bytes"]
 
 # The per-sample arrays of a reply (service/API.md; the same names as planner.request.REPLY_FIELDS,
 # which a test checks). Only these are sliced, by their first axis (gain's samples are 6 x 12);
@@ -85,36 +83,9 @@ def zid_of(token_key: str) -> str:
 
 
 # -------------------------------------------------------------------------------- plan ids
-# A tag is what a Zenoh id is (128 bits: at most 32 hex digits) or a random tag like it; letters,
-# digits and "_" only, so that it is a key chunk and JSON needs no escape for it.
-TAG_MAX = 32
-_TAG = re.compile(rf"[A-Za-z0-9_]{{1,{TAG_MAX}}}")
-# The counter of a store is at most 20 digits (a 64-bit count): the longest id, and the bytes
-# ',"plan_id":"<id>"' that part 0 of a split reply keeps free for it (see with_plan_id).
-PLAN_ID_MAX = TAG_MAX + 1 + 20
+# The bytes ',"plan_id":"<id>"' that part 0 of a split reply keeps free for the plan id the
+# serving process writes into it (with_plan_id); the id's format is planner.store's.
 PLAN_ID_ROOM = len(',"plan_id":""') + PLAN_ID_MAX
-
-
-def check_tag(tag: str) -> str:
-    """``tag`` when it can start plan ids; else ValueError naming it."""
-    if not isinstance(tag, str) or not _TAG.fullmatch(tag):
-        raise ValueError(f"a plan-id tag is 1 to {TAG_MAX} letters, digits or '_' (no '-'), got {tag!r}")
-    return tag
-
-
-def plan_id(tag: str, n: int) -> str:
-    """The ``n``-th (from 1) plan id of the store tagged ``tag``: ``<tag>-<n>``."""
-    out = f"{check_tag(tag)}-{int(n)}"
-    if n < 1 or len(out) > PLAN_ID_MAX:
-        raise ValueError(f"plan number {n} is outside 1 .. 10**20 - 1")
-    return out
-
-
-def instance_of(plan_id: str) -> str | None:
-    """The tag a plan id starts with (the Zenoh id of the instance that filed it, for plans of the
-    service); None when ``plan_id`` is no plan id."""
-    tag, sep, n = str(plan_id).rpartition("-")
-    return tag if sep and _TAG.fullmatch(tag) and n.isdigit() else None
 
 
 def with_plan_id(body: bytes, plan_id: str) -> bytes:

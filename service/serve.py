@@ -42,7 +42,7 @@ A request's way through an instance (each step one function)::
                     Service._send             reply / reply_err (application/json), then drop
 
 Plans for ``continue`` live in the serving process, in a bounded :class:`planner.store.PlanStore`
-tagged with the instance's Zenoh id (plan ids ``<zid>-<n>``, :func:`service.protocol.plan_id`):
+tagged with the instance's Zenoh id (plan ids ``<zid>-<n>``, :func:`planner.store.plan_id`):
 a job goes to its worker with the plan its ``continue`` names when it is held here, and a
 solved plan is named and filed here when the worker returns it (before the reply is sent, so
 that a ``continue`` that follows finds it). A ``continue`` of a plan another instance made is
@@ -68,7 +68,7 @@ from planner.errors import Busy, PlannerError
 from planner.store import PlanStore
 
 from . import protocol
-from .handler import Body, PlanFunction, error_body, finish, plan_with_planner, prepare
+from .handler import Body, WorkerPlan, error_body, finish, plan_with_planner, prepare
 from .pool import SHUTTING_DOWN, JobResult, WorkerPool
 from .settings import file_config, settings
 
@@ -173,7 +173,7 @@ class Service:
         Worker processes (default ``os.cpu_count()``).
     queue : int, optional
         Requests that may wait beyond those being solved (default settings ``pool.queue``).
-    plan : PlanFunction
+    plan : WorkerPlan
         Plan function of the workers, a module-level function (default
         :func:`service.handler.plan_with_planner`, the planner's own).
     kill_grace : float, optional
@@ -188,7 +188,7 @@ class Service:
     """
 
     def __init__(self, config: zenoh.Config, *, prefix: str | None = None, workers: int | None = None,
-                 queue: int | None = None, plan: PlanFunction = plan_with_planner,
+                 queue: int | None = None, plan: WorkerPlan = plan_with_planner,
                  kill_grace: float | None = None, inbox_max: int | None = None, warm_up: bool = True):
         zs = settings()["zenoh"]
         self.prefix = (prefix or zs["prefix"]).strip("/")
@@ -501,7 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: Sequence[str] | None = None,
          connect: Sequence[str] | None = None, prefix: str | None = None, workers: int | None = None,
          config: str | os.PathLike | None = None, queue: int | None = None,
-         plan: PlanFunction = plan_with_planner, ready: threading.Event | None = None,
+         plan: WorkerPlan = plan_with_planner, ready: threading.Event | None = None,
          stop: threading.Event | None = None, grace: float | None = None) -> int:
     """Run one planner instance until ``stop`` is set (or SIGINT/SIGTERM); blocking.
 

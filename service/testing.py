@@ -1,7 +1,7 @@
 """Helpers for testing the service without the solver and without a network beyond loopback.
 
 * :func:`fake_plan`, a stand-in plan function of the workers' contract
-  (:data:`service.handler.PlanFunction`: a :class:`~service.handler.Job` in, a
+  (:data:`service.handler.WorkerPlan`: a :class:`~service.handler.Job` in, a
   :class:`~service.handler.Planned` out, passed by reference like the planner's own) whose
   behaviour the request's ``id`` selects (:func:`fake_plan_reply`), so that a test can make a
   worker slow, hang, crash or fail with a request that still passes the real validation (the

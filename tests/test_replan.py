@@ -15,9 +15,8 @@ import zenoh
 
 from planner import contact_request
 from planner.api import plan_request
-from planner.store import PlanStore, StoredPlan, shared_store
+from planner.store import PlanStore, StoredPlan, instance_of, shared_store
 from service import client, handler
-from service.protocol import instance_of
 from service.serve import make_config
 from service.testing import free_port, loopback_config, start_all
 
@@ -136,23 +135,6 @@ def test_a_continue_past_the_plan_or_of_another_model_is_planned_cold(first):
     other = plan_request({**continuation(req, reply, 0.25), "model": {"tau_max": 5.0}})
     assert other["status"] == "solved" and other["solver"]["warm_start"] is False
     assert "other parameters" in other["verification"]["note"]
-
-
-def test_a_resampled_reply_is_the_plan_continued(first):
-    """With reply.samples the plan filed is the plan sent (what the client flies: the torque linear
-    between the reply's samples), so a hold keeps exactly that torque."""
-    req, _ = first
-    sampled = plan_request({**req, "reply": {"samples": 200}})
-    assert sampled["status"] == "solved" and len(sampled["t"]) == 200 and "note" not in sampled["verification"]
-    stored = shared_store().get(sampled["plan_id"])
-    assert np.array_equal(stored.t, sampled["t"]) and np.array_equal(stored.tau, sampled["tau"])
-    at, hold = 0.25, 0.1
-    new = plan_request(continuation(req, sampled, at, hold))
-    assert new["status"] == "solved" and new["solver"]["warm_start"] is True, new
-    fine = np.linspace(0.0, hold, 401)
-    old = _lin(at + fine, np.array(sampled["t"]), np.array(sampled["tau"]))
-    got = _lin(fine, np.array(new["t"]), np.array(new["tau"]))
-    assert np.abs(got - old).max() <= 1e-9 * max(1.0, np.abs(old).max())
 
 
 def _stored() -> StoredPlan:

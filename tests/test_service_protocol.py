@@ -6,6 +6,7 @@ import json
 import pytest
 
 from planner.request import Request
+from planner import store as plan_ids
 from planner.store import PlanStore
 from service import handler, protocol
 from service.testing import fake_plan, fake_reply, valid_request
@@ -223,12 +224,12 @@ def test_a_failed_request_uses_no_plan_id_and_a_solved_one_is_filed_under_its_re
 
 
 def test_the_plan_id_goes_into_part_0_of_a_split_reply_within_max_bytes():
-    store = PlanStore(tag="f" * protocol.TAG_MAX)
+    store = PlanStore(tag="f" * plan_ids.TAG_MAX)
     bodies = handler.handle_parts(json.dumps(valid_request(id="p", reply={"max_bytes": 1500})).encode(), plan=FAKE,
                                   store=store)
     assert len(bodies) > 2 and all(ok and len(b) <= 1500 for ok, b in bodies)
     parts = [json.loads(b) for _, b in bodies]
-    assert parts[0]["plan_id"] == "f" * protocol.TAG_MAX + "-1" and all("plan_id" not in p for p in parts[1:])
+    assert parts[0]["plan_id"] == "f" * plan_ids.TAG_MAX + "-1" and all("plan_id" not in p for p in parts[1:])
     assert protocol.join(parts)["plan_id"] in store
 
 
@@ -256,21 +257,21 @@ def test_keys_are_built_in_one_place():
         protocol.query_key("p", "other")
 
 
-def test_plan_ids_are_built_and_read_back_by_the_protocol():
-    pid = protocol.plan_id("abc", 12)
-    assert pid == "abc-12" and protocol.instance_of(pid) == "abc"
-    longest = protocol.plan_id("a" * protocol.TAG_MAX, 10 ** 20 - 1)
-    assert len(longest) == protocol.PLAN_ID_MAX and protocol.instance_of(longest) == "a" * protocol.TAG_MAX
-    for bad in ("a-b", "", "a" * (protocol.TAG_MAX + 1), "x/y", "x*"):
+def test_plan_ids_are_built_and_read_back_in_one_place():
+    pid = plan_ids.plan_id("abc", 12)
+    assert pid == "abc-12" and plan_ids.instance_of(pid) == "abc"
+    longest = plan_ids.plan_id("a" * plan_ids.TAG_MAX, 10 ** 20 - 1)
+    assert len(longest) == plan_ids.PLAN_ID_MAX and plan_ids.instance_of(longest) == "a" * plan_ids.TAG_MAX
+    for bad in ("a-b", "", "a" * (plan_ids.TAG_MAX + 1), "x/y", "x*"):
         with pytest.raises(ValueError, match="no '-'"):
-            protocol.plan_id(bad, 1)
+            plan_ids.plan_id(bad, 1)
     for not_an_id in ("plain", "no-number-x", "a*b-3", "a/b-1", "-1", "abc-"):
-        assert protocol.instance_of(not_an_id) is None
+        assert plan_ids.instance_of(not_an_id) is None
 
 
 def test_with_plan_id_is_the_encoding_with_the_field_last():
     reply = fake_reply(valid_request(id="w"), samples=30)
-    pid = protocol.plan_id("f" * protocol.TAG_MAX, 10 ** 20 - 1)
+    pid = plan_ids.plan_id("f" * plan_ids.TAG_MAX, 10 ** 20 - 1)
     assert protocol.with_plan_id(protocol.encode(reply), pid) == protocol.encode({**reply, "plan_id": pid})
     # part 0 of a split keeps the room: with the longest id it is still within max_bytes; without
     # the room, a part 0 packed full would not be (for some sizes)
