@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["Params", "ParameterError", "DEFAULT_FILE", "load", "default", "describe"]
+__all__ = ["Params", "ParameterError", "DEFAULT_FILE", "load", "default", "describe", "parameter_table"]
 
 log = logging.getLogger(__name__)
 
@@ -324,6 +324,37 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
         data[name] = entry["value"]
     p = from_dict(data)
     return p.replace(overrides)
+
+
+# What a parameter file says of each parameter besides its value.
+_NOTES = ("unit", "description", "source")
+
+
+def parameter_table(path: str | Path | None = None) -> dict[str, dict[str, str]]:
+    """What the parameter file says of each parameter besides its value: ``{name: {"unit",
+    "description", "source"}}`` for every parameter, in the order of :class:`Params`' fields; what
+    the file leaves out is taken from models/default.toml, which has them all.
+
+    Raises
+    ------
+    ParameterError
+        The file is not valid TOML (named by its path).
+    OSError
+        The file cannot be read.
+    """
+    def notes(file: Path) -> dict[str, dict[str, str]]:
+        try:
+            raw = tomllib.loads(file.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ParameterError(str(file), f"not a valid TOML parameter file: {exc}") from None
+        return {k: {n: str(v[n]) for n in _NOTES if n in v} for k, v in raw.items() if isinstance(v, dict)}
+
+    table = notes(DEFAULT_FILE)
+    if path is not None and Path(path) != DEFAULT_FILE:
+        for name, own in notes(Path(path)).items():
+            table[name] = {**table.get(name, {}), **own}
+    names = [f.name for f in dataclasses.fields(Params)]
+    return {name: {n: table.get(name, {}).get(n, "") for n in _NOTES} for name in names}
 
 
 _DEFAULT: Params | None = None

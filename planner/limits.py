@@ -9,7 +9,8 @@ bounds for the NLP (tightened by the margins), its numeric checks for the verifi
 reply's ``limit_violations`` / ``worst`` keys, against the parameter values themselves), its
 infeasibility message, the parameters the reply's ``limits`` carries, and how to read the
 reply's peak and plot it. The transcription, the verification, the reasons, the reply's
-``limits`` and ``peaks`` and the plots all iterate over :data:`LIMITS`.
+``limits`` and ``peaks``, the plots and the flags of the model commands (:func:`within_limits`)
+all iterate over :data:`LIMITS`.
 
 Margins. The NLP keeps every limit tightened by two amounts (settings ``[margins]``): ``limit``,
 a fraction of the limit that covers the interpolation error between the points where the
@@ -41,8 +42,8 @@ import numpy as np
 from models import Params
 
 __all__ = ["Check", "Limit", "LIMITS", "POINT_LIMITS", "N_PATH", "path_layout", "path_expression",
-           "path_bounds", "interval_limits", "interval_expression", "interval_bounds", "check", "table",
-           "reply_limits", "reply_peaks", "limit_message", "knot_bound"]
+           "path_bounds", "interval_limits", "interval_expression", "interval_bounds", "check", "within_limits",
+           "table", "reply_limits", "reply_peaks", "limit_message", "knot_bound"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +51,8 @@ class Check:
     """One verified quantity of a limit (a key of the verification's ``limit_violations``).
 
     evaluate(S, p) -> (values (M,) or (M, 6) in ``unit``, limit value, relative excess of the
-    same shape: > 0 where violated). ``below`` : the limit is a lower bound.
+    same shape: > 0 where violated). ``below`` : the limit is a lower bound. ``symbol`` : the
+    checked value as a violation's line names it (e.g. ``|tau|``; empty where its flag says it).
     """
 
     key: str
@@ -59,6 +61,7 @@ class Check:
     unit: str
     evaluate: Callable[[Any, Params], tuple[np.ndarray, float, np.ndarray]]
     below: bool = False
+    symbol: str = ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,13 +105,14 @@ def _ratio(values: np.ndarray, limit: float) -> np.ndarray:
     return values / limit - 1
 
 
-def _abs_check(key: str, label: str, param: str, unit: str, quantity: str, column: int | None = None) -> Check:
+def _abs_check(key: str, label: str, param: str, unit: str, quantity: str, column: int | None = None,
+               symbol: str = "") -> Check:
     def ev(S, p):
         v = np.abs(S[quantity] if column is None else S[quantity][:, column])
         lim = getattr(p, param)
         return v, lim, _ratio(v, lim)
 
-    return Check(key, label, param, unit, ev)
+    return Check(key, label, param, unit, ev, symbol=symbol)
 
 
 def _interface(name: str, col: int, unit: str, label: str, squared: bool, force: bool) -> Limit:
@@ -155,7 +159,8 @@ def _cone(where: str) -> Limit:
         v = S[key]
         return v, p.cone, _ratio(v, p.cone)
 
-    return Limit(key, "cone", "point", 6, (Check(key, f"Hooke joint cone at the {where}", "cone", "rad", ev),),
+    return Limit(key, "cone", "point", 6, (Check(key, f"Hooke joint cone at the {where}", "cone", "rad", ev,
+                                                 symbol=f"joint angle at the {where}"),),
                  ("cone",), _cone_message(where), lambda p, Q: Q[f"cos_{where}"],
                  lambda p, m, b: (math.cos(max(p.cone * (1 - m) - b, 0.0)), math.inf), backoff="cone")
 
@@ -173,32 +178,36 @@ def _singularity(S, p):
 
 
 LIMITS: tuple[Limit, ...] = (
-    Limit("torque", "torque", "knot", 6, (_abs_check("torque", "torque limit", "tau_max", "N m", "tau"),),
+    Limit("torque", "torque", "knot", 6, (_abs_check("torque", "torque limit", "tau_max", "N m", "tau",
+                                                     symbol="|tau|"),),
           ("tau_max",),
           lambda p, val, j, t: f"torque limit:{_leg(j)} at {val:+.3f} N m (tau_max = {p.tau_max} N m) {_t(t)}",
           knot_bounds=lambda p, m, b: p.tau_max * (1 - m - b), reply_array="tau", peak=("tau",), backoff="torque"),
     Limit("torque_rate", "torque_rate", "interval", 6,
-          (_abs_check("torque_rate", "torque rate limit", "tau_dot_max", "N m/s", "tau_rate"),), ("tau_dot_max",),
+          (_abs_check("torque_rate", "torque rate limit", "tau_dot_max", "N m/s", "tau_rate", symbol="|d tau/dt|"),),
+          ("tau_dot_max",),
           lambda p, val, j, t: (f"torque rate limit:{_leg(j)} {val * p.tau_dot_max:+.2f} N m/s "
                                 f"(tau_dot_max = {p.tau_dot_max} N m/s) {_t(t)}"),
           lambda p, Q: (Q["u1"] - Q["u0"]) / Q["h"] / p.tau_dot_max, lambda p, m, b: (-(1 - m - b), 1 - m - b),
           backoff="torque_rate"),
     Limit("speed", "speed", "point", 6,
-          (_abs_check("speed", "input-link speed limit", "alpha_dot_max", "rad/s", "alpha_dot"),), ("alpha_dot_max",),
+          (_abs_check("speed", "input-link speed limit", "alpha_dot_max", "rad/s", "alpha_dot", symbol="|alpha_dot|"),),
+          ("alpha_dot_max",),
           lambda p, val, j, t: (f"input-link speed limit:{_leg(j)} {val * p.alpha_dot_max:.2f} rad/s "
                                 f"(alpha_dot_max = {p.alpha_dot_max}) {_t(t)}"),
           lambda p, Q: Q["alpha_dot"] / p.alpha_dot_max, lambda p, m, b: (-(1 - m - b), 1 - m - b),
           reply_array="alpha_dot", peak=("alpha_dot",), backoff="speed"),
     Limit("stroke", "stroke", "point", 6,
-          (Check("stroke_min", "leg length stroke", "L_min", "m", _stroke_min, below=True),
-           Check("stroke_max", "leg length stroke", "L_max", "m", _stroke_max)),
+          (Check("stroke_min", "leg length stroke", "L_min", "m", _stroke_min, below=True, symbol="length"),
+           Check("stroke_max", "leg length stroke", "L_max", "m", _stroke_max, symbol="length")),
           ("L_min", "L_max"), _stroke_message, lambda p, Q: Q["L"],
           lambda p, m, b: (p.L_min + m * (p.L_max - p.L_min) + b, p.L_max - m * (p.L_max - p.L_min) - b),
           reply_array="leg_length", backoff="stroke"),
     _cone("base"),
     _cone("ring"),
     Limit("singularity", "singularity", "point", 1,
-          (Check("singularity", "singularity keep-out (det ratio)", "singularity_margin", "", _singularity, below=True),),
+          (Check("singularity", "singularity keep-out (det ratio)", "singularity_margin", "", _singularity, below=True,
+                 symbol="det(A)/det(A at home)"),),
           ("singularity_margin",),
           lambda p, val, j, t: (f"singularity keep-out: det ratio {val:.3f} "
                                 f"(singularity_margin = {p.singularity_margin}) {_t(t)}"),
@@ -296,6 +305,64 @@ def check(S: Mapping[str, np.ndarray], p: Params, enabled: frozenset[str], t: np
                             "leg": int(idx[1]) + 1 if rel.ndim == 2 else None,
                             "t": None if t is None else float(t[idx[0]])}
     return viol, worst
+
+
+def _flag(lim: Limit) -> str:
+    """The flag of a limit in :func:`within_limits`: its switch, or its own name where the switch
+    covers limits of different parameters (the interface: axial, lateral, bending, torsion)."""
+    same_switch = {other.parameters for other in LIMITS if other.switch == lim.switch}
+    return lim.switch if len(same_switch) == 1 else lim.name
+
+
+def _violation_line(flag: str, c: Check, value: float, limit: float, leg: int | None) -> str:
+    side = "below" if c.below else "above"
+    unit = f" {c.unit}" if c.unit else ""
+    what = f" {c.symbol}" if c.symbol else ""
+    if leg is not None:
+        return f"{flag}: leg {leg}{what} {value:.4g}{unit} {side} {limit:g}{unit}"
+    return f"{flag}:{what} {value:.4g}{unit} {side} {c.parameter} {limit:g}{unit}"
+
+
+def within_limits(S: Mapping[str, np.ndarray], p: Params, enabled: frozenset[str]
+                  ) -> tuple[dict[str, bool], list[str]]:
+    """Whether every enabled limit holds at every sample of ``S`` (the registry's checks against
+    the parameter values themselves, as :func:`check`), and a line per violation.
+
+    Parameters
+    ----------
+    S : mapping
+        The sampled quantities the enabled checks read (:func:`check`'s), e.g. for one pose
+        ``L``, ``cone_base``, ``cone_ring`` (1, 6) and ``det`` (1,).
+    p : Params
+    enabled : frozenset of str
+        The switches to check (``constraints`` names).
+
+    Returns
+    -------
+    dict
+        ``{flag: holds}`` in registry order; the flag is the limit's switch (``stroke``,
+        ``cone``, ``singularity``, ``speed``, ``torque``), or its name where one switch covers
+        several loads (``axial``, ``lateral``, ``bending``, ``torsion``).
+    list of str
+        One line per violated check, leg and sample: the flag, the leg, the value and the bound
+        with their unit (e.g. ``stroke: leg 1 length 0.9 m above 0.86 m``).
+    """
+    flags: dict[str, bool] = {}
+    lines: list[str] = []
+    for lim in LIMITS:
+        if lim.switch not in enabled:
+            continue
+        flag = _flag(lim)
+        holds = flags.get(flag, True)
+        for c in lim.checks:
+            values, limit, rel = c.evaluate(S, p)
+            bad = np.asarray(rel) > 0
+            holds = holds and not bool(np.any(bad))
+            for idx in zip(*np.nonzero(bad)):
+                leg = int(idx[1]) + 1 if bad.ndim == 2 else None
+                lines.append(_violation_line(flag, c, float(np.asarray(values)[idx]), float(limit), leg))
+        flags[flag] = holds
+    return flags, lines
 
 
 def limit_message(key: str, worst: Mapping[str, Any], where: str) -> str:

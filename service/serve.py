@@ -47,13 +47,14 @@ to the instance named in its plan id while that instance is alive.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
+import errno
 import json
 import logging
 import os
 import queue as queue_mod
 import signal
+import socket
 import sys
 import threading
 import time
@@ -69,7 +70,7 @@ from .handler import DEFAULT_PLAN, Body, error_body, prepare
 from .pool import Outcome, WorkerPool
 from .settings import file_config, settings
 
-__all__ = ["Service", "ServeError", "make_config", "main", "build_parser", "keys"]
+__all__ = ["Service", "ServeError", "make_config", "check_listen", "main", "keys"]
 
 log = logging.getLogger(__name__)
 
@@ -500,31 +501,60 @@ class Service:
 
 
 # ---------------------------------------------------------------------------------- main
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dockplan serve", description="Serve plans over Zenoh.")
-    p.add_argument("--mode", choices=("peer", "client", "router"), default=None)
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT")
-    p.add_argument("--prefix", default=None)
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--queue", type=int, default=None)
-    p.add_argument("--config", default=None, metavar="FILE")
-    p.add_argument("--plan", default=None, help=argparse.SUPPRESS)
-    return p
+_PORT_MAX = 65535  # the largest TCP port
 
 
-def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: Sequence[str] | None = None,
+def check_listen(*, mode: str | None = None, listen: Sequence[str] | None = None,
+                 connect: Sequence[str] | None = None, config: str | os.PathLike | None = None) -> None:
+    """Refuse, before anything starts, a TCP or TLS endpoint the service would listen on (the
+    flags' ``listen``, or the embedded default; a ``config`` file's own endpoints are left to
+    Zenoh) that is malformed or whose address is taken.
+
+    Raises
+    ------
+    ValueError
+        An endpoint without a valid ``HOST:PORT``, or flags that make no session.
+    ServeError
+        The address is in use, or cannot be resolved or bound; the message names the endpoint
+        and the flag to change.
+    """
+    if config is None:
+        listen = _endpoints(make_config(mode=mode, listen=listen, connect=connect))["listen"]
+    for e in listen or []:
+        proto, _, rest = e.partition("/")
+        if proto not in ("tcp", "tls"):
+            continue
+        host, sep, port = rest.split("#", 1)[0].split("?", 1)[0].rpartition(":")
+        if not sep or not host or not port.isdigit() or int(port) > _PORT_MAX:
+            raise ValueError(f"--listen {e}: not an endpoint {proto}/HOST:PORT (PORT 0-{_PORT_MAX})")
+        if int(port) == 0:  # any free port
+            continue
+        try:
+            family, kind, number, _, address = socket.getaddrinfo(
+                host.strip("[]"), int(port), type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
+        except socket.gaierror as exc:
+            raise ServeError(f"--listen {e}: cannot resolve {host!r} ({exc.strerror})") from None
+        with socket.socket(family, kind, number) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Zenoh: TIME_WAIT is no conflict
+            try:
+                s.bind(address)
+            except OSError as exc:
+                why = ("the address is already in use (another planner or Zenoh router?)"
+                       if exc.errno == errno.EADDRINUSE else exc.strerror or str(exc))
+                raise ServeError(f"cannot listen on {e}: {why}; choose another with --listen tcp/HOST:PORT") from None
+
+
+def main(*, mode: str | None = None, listen: Sequence[str] | None = None,
          connect: Sequence[str] | None = None, prefix: str | None = None, workers: int | None = None,
          config: str | os.PathLike | None = None, queue: int | None = None,
          plan: str | Callable[..., dict] | None = None, ready: threading.Event | None = None,
          stop: threading.Event | None = None, grace: float | None = None) -> int:
     """Run one planner instance until ``stop`` is set (or SIGINT/SIGTERM); blocking.
 
-    The keyword arguments (see :func:`make_config` and :class:`Service`), or ``argv`` (the
-    command-line flags ``--mode --listen --connect --prefix --workers --queue --config`` of
-    :func:`build_parser`, which fill what the keywords leave unset). ``ready`` is set once the
-    instance serves. One line on stderr says when it is ready (endpoints, mode, prefix,
-    workers, queue) and one when it has stopped; stdout stays clean.
+    The keyword arguments: see :func:`make_config` and :class:`Service` (``cli.py serve`` maps
+    its flags onto them). ``ready`` is set once the instance serves. One line on stderr says
+    when it is ready (endpoints, mode, prefix, workers, queue) and one when it has stopped;
+    stdout stays clean.
 
     Returns
     -------
@@ -538,11 +568,6 @@ def main(argv: Sequence[str] | None = None, *, mode: str | None = None, listen: 
     ValueError
         Inconsistent flags (e.g. ``mode="client"`` with ``listen``).
     """
-    if argv is not None:
-        a = build_parser().parse_args(list(argv))
-        mode, listen, connect, prefix = a.mode or mode, a.listen or listen, a.connect or connect, a.prefix or prefix
-        workers, queue, config, plan = a.workers or workers, a.queue if a.queue is not None else queue, \
-            a.config or config, a.plan or plan
     cfg = make_config(mode=mode, listen=listen, connect=connect, config=config)
     stop = stop or threading.Event()
     restore = {}

@@ -1,7 +1,10 @@
 """planner.analyses: studies that plan many requests and read their replies (no NLP of their own).
 
 * :mod:`~planner.analyses.cases`       CASES files (JSON lines or a folder of ``*.json``) read,
-  validated and written; the command line's request overrides;
+  validated and written; a request file read; the command line's request overrides;
+* :mod:`~planner.analyses.runner`      the one runner protocol :class:`~planner.analyses.runner.PlanMany`
+  (requests in, replies out as they come, a way to stop) and the resumable batch of a CASES
+  file on any runner (:func:`~planner.analyses.runner.run_batch`);
 * :mod:`~planner.analyses.envelope`    the contact-envelope sweep (a full factorial of capture
   requests);
 * :mod:`~planner.analyses.boundary`    the largest closing speed (lateral speed, rate,
@@ -10,6 +13,7 @@
   vehicles, with confidence intervals, margins and worst cases;
 * :mod:`~planner.analyses.studies`     the settings of the studies (``studies.toml``).
 
-They plan through a runner passed in (the service's local worker pool or running instances
-over Zenoh: :mod:`service.batch`), never through the solver directly.
+They plan through a runner passed in, of the :class:`~planner.analyses.runner.PlanMany`
+protocol only (the service's local worker pool or running instances over Zenoh: both in
+``service.batch``), never through the solver directly and never importing the service.
 """

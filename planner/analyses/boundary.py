@@ -17,38 +17,38 @@ makes the case ``invalid``. The ``binding`` limit is the one the planner names f
 infeasible reply at the upper end (the limit with the largest multiplier or violation), as
 the name of its :data:`planner.limits.LIMITS` entry.
 
-Probes of all cases still open are sent together, round by round, to a ``plan_many(list of
-requests) -> list of replies`` function (a local worker pool or the Zenoh client across
-every live instance): the cases run in parallel, the bisection of one case is sequential.
-With a ``cache`` folder every determined probe is kept (request and reply) as it is answered
-(at the end of its round through a ``plan_many`` that does not stream its replies, such as
-the Zenoh client's), and a rerun reuses it: an interrupted study resumes.
+Probes of all cases still open are sent together, round by round, to a runner
+(:class:`planner.analyses.runner.PlanMany`: a local worker pool, or every live instance over
+Zenoh): the cases run in parallel, the bisection of one case is sequential. With a ``cache``
+folder every determined probe is kept (request and reply) as its reply comes, and a rerun
+reuses it: an interrupted study resumes.
 
 Plain data in, plain data out: :func:`find_boundaries` returns :class:`BoundaryRow` objects,
-:meth:`BoundaryRow.to_dict` the JSON rows of ``boundary -o OUT.json``.
+:meth:`BoundaryRow.to_dict` the JSON rows of ``boundary -o OUT.json``, :func:`format_boundaries`
+the printed lines.
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
 import hashlib
-import inspect
 import json
 import logging
 import math
 import os
 import sys
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 from models import default as default_params
 
-from .cases import Case, prepare_request
 from ..limits import LIMITS
+from .cases import Case, prepare_request
+from .runner import PlanMany
 from .studies import AXES, AxisSettings, StudySettings, study_settings
 
 __all__ = ["BoundaryRow", "ROW_STATUSES", "axis_value", "with_axis_value", "binding_limit", "find_boundaries",
-           "write_boundaries", "read_boundaries", "case_family"]
+           "write_boundaries", "read_boundaries", "case_family", "format_boundaries"]
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,6 @@ ROW_STATUSES = (
     "invalid",            # the request is refused (invalid_request) or has no such axis
 )
 
-PlanMany = Callable[[list], list]
 # Characters of a case id kept in its probes' ids (the probe's value is appended; the request
 # schema allows 256).
 _ID_KEEP = 200
@@ -408,14 +407,6 @@ class _Search:
             self.queue = [0.5 * (lo[0] + hi[0])]
 
 
-def _streams(plan_many: PlanMany) -> bool:
-    """Whether ``plan_many`` takes ``on_reply`` (service.batch.LocalPlanMany does)."""
-    try:
-        return "on_reply" in inspect.signature(plan_many).parameters
-    except (TypeError, ValueError):
-        return False
-
-
 def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "closing_speed",
                     lo: float | None = None, hi: float | None = None, tol: float | None = None,
                     settings: StudySettings | None = None, overrides: Mapping[str, Any] | None = None,
@@ -426,12 +417,10 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
     ----------
     cases : sequence of Case
         Capture requests (:func:`planner.analyses.cases.load_cases`).
-    plan_many : callable
-        ``plan_many(list of request dicts) -> list of reply dicts`` (same order), e.g. a local
-        worker pool or :func:`service.client.plan_many`; called once per round with the probes
-        of every open case. One that takes a keyword ``on_reply(index, reply)`` (the local
-        pool, :class:`service.batch.LocalPlanMany`) gets it, so that each probe is kept as it
-        is answered; otherwise a round's probes are kept when the round ends.
+    plan_many : PlanMany
+        The runner (:class:`planner.analyses.runner.PlanMany`: ``service.batch.LocalPlanMany``
+        or ``ZenohPlanMany``), called once per round with the probes of every open case; each
+        determined probe is kept in ``cache`` as its reply comes.
     axis : str
         ``closing_speed``, ``lateral_speed`` (m/s) or ``rate`` (rad/s).
     lo, hi, tol : float, optional
@@ -451,6 +440,12 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
     -------
     list of BoundaryRow
         In CASES order.
+
+    Raises
+    ------
+    planner.analyses.runner.RunnerFailed
+        The runner cannot go on (no worker starts, no service answers); the probes answered
+        before are kept in ``cache``.
     """
     st = settings if settings is not None else study_settings()
     if axis not in AXES:
@@ -472,25 +467,21 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
             s.queue = []
         cached = [store.get(r) for _, _, r in batch]
         todo = [i for i, c in enumerate(cached) if c is None]
-        kept: set[int] = set()
-
-        def keep(j: int, r: Any) -> None:  # as each reply arrives (when plan_many streams them)
-            if isinstance(r, dict) and _determined(r) and j not in kept:
-                kept.add(j)
-                store.put(batch[todo[j]][2], r)
-
-        reqs = [batch[i][2] for i in todo]
-        got = list((plan_many(reqs, on_reply=keep) if _streams(plan_many) else plan_many(reqs)) if todo else [])
-        if len(got) != len(todo):
-            raise RuntimeError(f"plan_many returned {len(got)} replies for {len(todo)} requests")
         replies = list(cached)
-        for j, (i, r) in enumerate(zip(todo, got)):
+        answered = 0
+        for j, r in (plan_many([batch[i][2] for i in todo]) if todo else ()):
+            i = todo[j]
             if not isinstance(r, dict):
                 r = {"status": "error", "error": {"code": "internal", "field": None,
                                                   "message": f"not a reply: {type(r).__name__}"}}
+            if replies[i] is None:
+                answered += 1
+                batch[i][0].probes += 1
             replies[i] = r
-            batch[i][0].probes += 1
-            keep(j, r)
+            if _determined(r):
+                store.put(batch[i][2], r)  # as each reply comes: an interrupted round keeps it
+        if answered != len(todo):
+            raise RuntimeError(f"the runner answered {answered} of {len(todo)} requests")
         rounds: dict[int, list[tuple[float, dict, dict]]] = {}
         for (s, v, r), reply in zip(batch, replies):
             rounds.setdefault(id(s), []).append((v, r, reply))
@@ -542,3 +533,15 @@ def read_boundaries(path: str | os.PathLike) -> dict[str, Any]:
     if not isinstance(obj, dict) or not isinstance(obj.get("rows"), list):
         raise ValueError(f"{path}: not a boundary file (no 'rows' list)")
     return obj
+
+
+def format_boundaries(rows: Sequence[BoundaryRow]) -> str:
+    """The printed table: one line per row, its name, status, bracket [lo, hi] in the axis's
+    unit, and the binding limit (bracketed, infeasible at min) or the reason (otherwise)."""
+    lines = []
+    for r in rows:
+        lo, hi = r.bracket
+        span = f"[{'-' if lo is None else f'{lo:.4f}'}, {'-' if hi is None else f'{hi:.4f}'}] {AXES.get(r.axis, '')}"
+        note = (r.binding or "") if r.status in ("bracketed", "infeasible_at_min") else (r.reason or "")
+        lines.append(f"{r.name:<32} {r.status:<18} {span:<26} {note}".rstrip())
+    return "\n".join(lines)

@@ -1,8 +1,10 @@
-"""Cases of a batch: reading a CASES file, the command line's request overrides, writing one.
+"""Cases of a batch: reading a CASES file or one request, the command line's request overrides,
+writing CASES.
 
 A CASES file is a JSON-lines file (one request per line) or a folder of ``*.json`` request
 files. :func:`load_cases` reads it into :class:`Case` objects with unique, file-safe names
-(the result of a case is ``<name>.json``); :func:`merge_overrides` applies the command line's
+(the result of a case is ``<name>.json``); :func:`read_request` reads one request (a file,
+stdin, or the embedded default); :func:`merge_overrides` applies the command line's
 ``--set``/``--model-file``/``--timeout``/``--intervals``/``--method`` to a request, and
 :func:`write_cases` writes requests as a CASES file (the envelope sweep's output).
 """
@@ -12,13 +14,17 @@ import dataclasses
 import json
 import os
 import re
+import sys
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, BinaryIO, Iterable, Mapping
 
 from ..json_input import read_json
 
-__all__ = ["Case", "load_cases", "merge_overrides", "prepare_request", "write_cases",
-           "RESERVED_NAMES"]
+__all__ = ["Case", "load_cases", "read_request", "merge_overrides", "prepare_request", "write_cases",
+           "RESERVED_NAMES", "STDIN"]
+
+STDIN = "-"
+"""The request source that means standard input."""
 
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 # Longest case name used as a file name (the rest of a long id is cut; uniqueness is kept by
@@ -100,6 +106,40 @@ def load_cases(path: str | os.PathLike) -> list[Case]:
     if not cases:
         raise ValueError(f"CASES {str(p)!r} holds no request (a JSON-lines file or a folder of *.json)")
     return cases
+
+
+def read_request(source: str | os.PathLike | None, stdin: BinaryIO | None = None) -> dict[str, Any]:
+    """The request object of a file, of standard input (``source`` ``"-"``: ``stdin``, default
+    ``sys.stdin``'s bytes) or the embedded default (``source`` None: :func:`planner.default_request`).
+
+    The request is checked as JSON of the request's sizes (:func:`planner.request.loads`), not
+    validated: the planner names a bad field in its reply.
+
+    Raises
+    ------
+    ValueError
+        One line naming the input: it cannot be read, it is refused (its field named), or it is
+        no JSON request at all (whatever the bytes hold: never another exception).
+    """
+    from ..contact import default_request
+    from ..errors import InvalidRequest
+    from ..request import loads
+
+    if source is None:
+        return default_request()
+    where = "(stdin)" if source == STDIN else repr(str(source))
+    try:
+        data = (stdin or sys.stdin.buffer).read() if source == STDIN else Path(source).read_bytes()
+    except OSError as exc:
+        raise ValueError(f"cannot read the request {where}: {exc.strerror or exc}") from None
+    try:
+        return loads(data)
+    except InvalidRequest as exc:
+        field = f" [field {exc.field}]" if exc.field else ""
+        raise ValueError(f"the request {where} is refused{field}: {exc.message}") from None
+    except (ValueError, TypeError, RecursionError, MemoryError) as exc:  # whatever a file holds: not a traceback
+        raise ValueError(f"the request {where} is not a readable JSON request ({type(exc).__name__}: "
+                         f"{exc})") from None
 
 
 def merge_overrides(request: Mapping[str, Any], *, model: Mapping[str, Any] | None = None,

@@ -11,8 +11,8 @@ its distribution's inverse CDF; :func:`sample_cases` makes one request per point
 :class:`~planner.analyses.cases.Case` objects, so that the batch runner plans them: one reply per
 sample, resumable). :func:`dispersion_report` turns the replies into the report: the capture
 probability with its confidence interval, each limit's margin distribution and the worst
-samples with their requests. :func:`run_study` does it all in a results folder with a batch
-runner passed in (local worker pool or Zenoh).
+samples with their requests. :func:`run_study` does it all in a results folder through a
+runner passed in (:class:`planner.analyses.runner.PlanMany`: a local worker pool, or Zenoh).
 
 Quantities (:data:`QUANTITIES`, SI units and radians): ``closing_speed`` (-v_x), the start
 pose's ``x_c``, ``lateral_offset_y``/``_z``, ``roll``, ``pitch``, ``yaw``; the start twist's
@@ -40,8 +40,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .cases import Case
 from ..limits import LIMITS
+from .cases import Case
+from .runner import BatchResult, PlanMany, run_batch
 from .studies import SAMPLERS, StudySettings, study_settings
 
 __all__ = ["Dispersion", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "load_study", "study_from_dict",
@@ -456,13 +457,13 @@ class StudyRun:
     """What :func:`run_study` did.
 
     report : dict (:func:`dispersion_report`); report_path : Path of report.json;
-    result : the batch runner's result (``planned``, ``skipped``, ``missing``, ``interrupted``,
-    ``failure``, ``rows``: see :class:`service.batch.BatchResult`).
+    result : the batch's result (``planned``, ``skipped``, ``missing``, ``interrupted``,
+    ``failure``, ``rows``: see :class:`planner.analyses.runner.BatchResult`).
     """
 
     report: dict[str, Any]
     report_path: Path
-    result: Any
+    result: BatchResult
 
 
 def _write_json(obj: Any, path: Path) -> None:
@@ -471,10 +472,10 @@ def _write_json(obj: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def run_study(study: Study, n: int, out_dir: str | os.PathLike, run: Any, *, seed: int = 0,
-              sampler: str = "sobol", overrides: Mapping[str, Any] | None = None,
-              settings: StudySettings | None = None) -> StudyRun:
-    """Draw the samples, plan them with ``run`` and write the report.
+def run_study(study: Study, n: int, out_dir: str | os.PathLike, plan_many: PlanMany, *, seed: int = 0,
+              sampler: str = "sobol", overrides: Mapping[str, Any] | None = None, retry_errors: bool = False,
+              progress: bool | None = None, settings: StudySettings | None = None) -> StudyRun:
+    """Draw the samples, plan them through ``plan_many`` and write the report.
 
     Parameters
     ----------
@@ -485,13 +486,14 @@ def run_study(study: Study, n: int, out_dir: str | os.PathLike, run: Any, *, see
         The results folder: ``study.json`` (the study's digest, n, seed, sampler, overrides and
         the drawn values), ``samples.jsonl`` (the requests), what ``run`` writes (one
         ``sample-<k>.json`` per sample, ``requests/``, ``summary.csv``) and ``report.json``.
-    run : callable
-        ``run(cases, out_dir) -> BatchResult``: the batch runner with its options bound
-        (:func:`service.batch.run_batch` or :func:`service.batch.run_remote_batch`); it skips
-        the samples done, so a rerun resumes.
+    plan_many : PlanMany
+        The runner (``service.batch.LocalPlanMany`` or ``ZenohPlanMany``); the samples go through
+        :func:`planner.analyses.runner.run_batch`, which skips those done, so a rerun resumes.
     seed, sampler : the design (see :func:`draw`).
     overrides : dict, optional
-        The command-line overrides the runner applies (recorded: a folder belongs to one set).
+        Command-line overrides (``model``, ``model_base``, ``timeout``, ``grid``) applied to every
+        sample (recorded: a folder belongs to one set).
+    retry_errors, progress : as :func:`planner.analyses.runner.run_batch`.
 
     Raises
     ------
@@ -519,7 +521,7 @@ def run_study(study: Study, n: int, out_dir: str | os.PathLike, run: Any, *, see
     from ..reports.replyfiles import read_reply
 
     write_cases([c.request for c in cases], out / SAMPLES_FILE)
-    result = run(cases, out)
+    result = run_batch(cases, out, plan_many, **dict(overrides or {}), retry_errors=retry_errors, progress=progress)
     replies = {}
     for c in cases:
         f = out / f"{c.name}.json"

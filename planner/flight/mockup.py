@@ -3,9 +3,10 @@
 The flight computer senses the state (:class:`Sensor`: white noise on the true state), commands
 ``tau_cmd = tau(s) - gain(s) . e`` at ``control_rate`` (held constant over each cycle), with
 ``e = (pose_meas - pose(s), velocity_meas - velocity(s))`` (12,), every array linear between
-samples, and every ``1 / replan_rate`` seconds sends a replan request through a plan function
-(:func:`planner.api.plan_request`, or :func:`service.client.plan` over Zenoh; see
-:func:`service_plan_function`): a capture from the sensed state with the time left as
+samples, and every ``1 / replan_rate`` seconds sends a replan request through the plan function
+its caller gives (:data:`PlanFunction`: :func:`planner.api.plan_request` in this process, or a
+planner service's over Zenoh, ``service.batch.zenoh_plan_function``): a capture from the sensed
+state with the time left as
 ``duration``, ``continue`` = the plan it flies and the time into it, ``start.hold`` = the time it
 budgets for the reply. It flies the old plan on until ``hold``, then the new plan (at its own
 time ``hold``). A reply that is not solved leaves the old plan in charge (and is recorded).
@@ -17,6 +18,8 @@ still used at ``hold`` (it is flagged ``late``), so a flight is reproducible on 
 The gains are the reply's (``"gain"`` in ``reply.fields``), designed by the planner for this
 control rate (service/API.md, "Closed loop"); a reply without them cannot be flown in closed
 loop and is not used.
+
+:func:`format_flight` is the printed account of a flight (end state, margins, replans).
 
 Shapes: state x = (q (6), w (6)), pose q = (x, y, z, psi, theta, phi) [m, rad], twist
 w = (v, omega) in B [m/s, rad/s]; torques (6,) [N m]; gains (6, 12).
@@ -36,7 +39,7 @@ import numpy as np
 
 __all__ = ["FLIGHT_FILE", "FlightSettings", "flight_settings", "Plant", "Noise", "Sensor", "Reference",
            "Replan", "Margins", "Flight", "FlightError", "PlanFunction", "fly", "replan_request",
-           "service_plan_function", "interface_components"]
+           "interface_components", "format_flight"]
 
 FLIGHT_FILE = Path(__file__).with_name("flight.toml")
 
@@ -295,20 +298,6 @@ def replan_request(request: Mapping[str, Any], sensed: np.ndarray, left: float, 
     return req
 
 
-def service_plan_function(**client_options: Any) -> PlanFunction:
-    """A plan function over Zenoh: :func:`service.client.plan` with ``client_options`` (session,
-    connect, prefix, timeout, ...); an error reply or no answer comes back as an error reply."""
-    from service import client
-
-    def plan(request: Mapping[str, Any]) -> dict:
-        try:
-            return client.plan(request, **client_options)
-        except client.ServiceError as exc:
-            return exc.to_dict()
-
-    return plan
-
-
 def _detail(reply: Mapping[str, Any]) -> str | None:
     if reply.get("status") == "error":
         err = reply.get("error") or {}
@@ -346,7 +335,8 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
     request : dict
         A service/API.md capture request (what the vehicle is declared to be: ``payload``).
     plan : PlanFunction
-        Request in, reply out (:func:`planner.api.plan_request`, :func:`service_plan_function`).
+        Request in, reply out, never raising for a refusal (:func:`planner.api.plan_request`,
+        or a service's over Zenoh: ``service.batch.zenoh_plan_function``).
     plant, sensor
         The true vehicle and what the flight computer sees of it.
     settings : FlightSettings, optional
@@ -446,3 +436,38 @@ def _margins(X: np.ndarray, U: np.ndarray, legs: np.ndarray, iface: np.ndarray, 
     return Margins(end_speed=end_speed, end_rate=end_rate, peak_torque=peak, tau_max=tau_max,
                    closest_stop=closest, closest_leg=int(j) + 1, interface=peaks, interface_limits=ilim,
                    failures=tuple(failures))
+
+
+_LOAD_UNITS = {"axial": "N", "lateral": "N", "bending": "N m", "torsion": "N m"}
+
+
+def format_flight(f: Flight, settings: FlightSettings, vehicle: str = "as declared") -> str:
+    """The printed account of a flight: how it flew (``vehicle``: the true vehicle in words), the
+    end speed [mm/s] and rate [deg/s] against the targets of ``settings``, the peak torque against
+    tau_max, the leg closest to a stop [mm], the interface peaks against their limits, the
+    replans (statuses, median and max time [s], warm starts, replies later than hold, each one
+    not used), and the verdict: ``within the targets`` or ``missed: ...``."""
+    import statistics
+
+    m = f.margins
+    lines = [f"flight: {'closed loop' if f.closed_loop else 'open loop (first plan only)'}, {f.t[-1]:.2f} s, "
+             f"true vehicle {vehicle}",
+             f"end: speed {m.end_speed * 1e3:.3f} mm/s (target < {settings.speed * 1e3:g}), "
+             f"rate {math.degrees(m.end_rate):.4f} deg/s (target < {math.degrees(settings.rate):g})",
+             f"peak torque: {m.peak_torque:.3f} N m (tau_max {m.tau_max:g}, {m.peak_torque / m.tau_max:.0%})",
+             f"closest stop: leg {m.closest_leg}, {m.closest_stop * 1e3:.2f} mm",
+             "interface peaks: " + ", ".join(
+                 f"{k} {m.interface[k]:.0f}" + (f"/{m.interface_limits[k]:.0f}" if k in m.interface_limits else "")
+                 + f" {u}" for k, u in _LOAD_UNITS.items())]
+    if f.replans:
+        times = [r.wall_time for r in f.replans]
+        counts: dict[str, int] = {}
+        for r in f.replans:
+            counts[r.status] = counts.get(r.status, 0) + 1
+        lines.append(f"replans: {len(f.replans)} (" + ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
+                     + f"), time median {statistics.median(times):.3f} s, max {max(times):.3f} s; "
+                     + f"{sum(bool(r.warm_start) for r in f.replans)} warm-started; "
+                     + f"{sum(r.late for r in f.replans)} over hold")
+        lines += [f"  at {r.t:.2f} s: {r.status}: {r.detail} (the old plan flew on)" for r in f.replans if not r.used]
+    lines.append("within the targets" if m.met else "missed: " + "; ".join(m.failures))
+    return "\n".join(lines)

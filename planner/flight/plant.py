@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["ModelPlant", "Mismatch", "parse_mismatch", "true_payload"]
+__all__ = ["ModelPlant", "Mismatch", "parse_mismatch", "true_payload", "mismatched_plant", "mismatch_text"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +51,13 @@ def parse_mismatch(text: str) -> Mismatch:
         except ValueError:
             raise ValueError(f"{k}: {v.strip()!r} is not a number") from None
     return Mismatch(**out)
+
+
+def mismatch_text(mismatch: Mismatch | None) -> str:
+    """The true vehicle in words: ``as declared``, or its factors and centre-of-mass shift [mm]."""
+    if mismatch is None:
+        return "as declared"
+    return f"mass x{mismatch.mass:g}, inertia x{mismatch.inertia:g}, centre of mass {mismatch.com * 1e3:+g} mm"
 
 
 def true_payload(declared: Mapping[str, Any] | None, mismatch: Mismatch) -> np.ndarray:
@@ -114,3 +121,18 @@ class ModelPlant:
 
     def interface_wrench(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         return np.array(self._iface(x, tau, self.payload), float).ravel()
+
+
+def mismatched_plant(request: Mapping[str, Any], mismatch: Mismatch | None = None) -> ModelPlant:
+    """The plant a capture ``request`` is flown on: the model of its parameters (``model``
+    overrides on the default) carrying the true vehicle, its ``payload`` with ``mismatch``.
+
+    Raises
+    ------
+    ValueError
+        The request's ``model`` or ``payload`` is refused (``models.ParameterError``, naming it).
+    """
+    from models import default
+
+    params = default().replace(request.get("model") or None)
+    return ModelPlant(params, true_payload(request.get("payload"), mismatch or Mismatch()))

@@ -17,9 +17,25 @@ import numpy as np
 
 from ..limits import LIMITS, Limit
 
-__all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion"]
+__all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion", "PLOT_FORMATS",
+           "plotting_missing"]
 
 log = logging.getLogger(__name__)
+
+PLOT_FORMATS = (".png", ".svg", ".pdf")
+"""The figure formats, by the file's suffix (matplotlib's savefig)."""
+
+
+def plotting_missing() -> str | None:
+    """Why no figure can be drawn here (matplotlib, the ``plot`` extra, is not installed), with
+    what to do; None when it can."""
+    try:
+        import matplotlib  # noqa: F401
+    except ModuleNotFoundError as exc:
+        if exc.name != "matplotlib":
+            raise
+        return "install dockplan[plot] (pip install 'dockplan[plot]') for plots"
+    return None
 
 # Figure geometry: 6 panels in 3 rows of 2 at 150 dpi gives 1800 x 1650 px, legible on a
 # README page and in a report.

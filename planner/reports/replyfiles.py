@@ -4,6 +4,8 @@
 ``reply_json``, the JSON text of every other field; ``.csv`` is a table (a header line
 ``name [unit]`` and one row per sample) with every other field in ``<stem>.meta.json``
 beside it. :func:`read_reply` reads all three back (a ``.csv`` with its ``.meta.json``).
+:func:`check_output_path` and :func:`make_output_folder` refuse, before any work, an output
+that cannot be written.
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ import numpy as np
 from ..json_input import read_json
 
 __all__ = ["REPLY_FORMATS", "write_reply", "read_reply", "csv_meta_path", "reply_columns",
-           "check_output_path"]
+           "check_output_path", "make_output_folder"]
 
 REPLY_FORMATS = (".json", ".npz", ".csv")
 """The file formats of a reply, by suffix (what ``plan -o`` writes and ``check`` reads)."""
@@ -128,6 +130,24 @@ def check_output_path(path: str | os.PathLike, formats: tuple[str, ...] = REPLY_
         raise ValueError(f"the folder {str(parent)!r} is not writable")
     if p.exists() and not os.access(p, os.W_OK):
         raise ValueError("the file exists and is not writable")
+    return p
+
+
+def make_output_folder(path: str | os.PathLike) -> Path:
+    """The results folder of a batch or a study, made if needed.
+
+    Raises
+    ------
+    ValueError
+        It cannot be made (a file is in the way, no permission), or it is not writable.
+    """
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot make the results folder ({exc.strerror or exc})") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ValueError("the results folder is not writable")
     return p
 
 

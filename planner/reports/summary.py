@@ -4,7 +4,8 @@
 flattens a case and its reply into one row (status, horizon, peaks, solve time, and the
 contact conditions read back from the request), :func:`write_summary` writes
 ``summary.csv`` (every header carries its unit, ``horizon [s]``), :func:`read_summary`
-reads it back (older files without the units too), :func:`format_table` the printed table.
+reads it back (older files without the units too), :func:`format_table` the printed table and
+:func:`format_counts` its last line.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from .. import limits
 from ..analyses.cases import Case
 
 __all__ = ["reply_peaks", "summarize_reply", "verification_line", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
-           "summary_row", "write_summary", "read_summary", "format_table", "status_counts",
+           "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
            "LIMIT_UNITS"]
 
 LIMIT_UNITS = {row["key"]: row["unit"] or "det ratio" for row in limits.table()}
@@ -367,6 +368,10 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
                              for i, (s, w) in enumerate(zip(c, widths))).rstrip())
         if j == 0:
             out.append("  ".join("-" * w for w in widths))
-    counts = status_counts(rows)
-    out.append(f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    out.append(format_counts(rows))
     return "\n".join(out)
+
+
+def format_counts(rows: Sequence[Mapping[str, Any]]) -> str:
+    """``<n> cases: <k> solved, <k> infeasible, <k> error``: the statuses of summary rows."""
+    return f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in status_counts(rows).items())
