@@ -156,7 +156,8 @@ class LocalPlanMany:
                     in_flight -= 1
                     yield i, _reply(o)
         finally:
-            if in_flight:  # left before its end (break, Ctrl-C): stop, keeping what finished
+            # Left before its end (break, Ctrl-C): stop, keeping what finished, unless a later call took over.
+            if in_flight and self._outcomes is outcomes:
                 self._halt()
 
     def _halt(self) -> None:

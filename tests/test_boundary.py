@@ -23,6 +23,7 @@ import pytest
 import models
 import plant as plant_mod
 import reference as ref
+from runners import ListRunner
 from planner import check_reply, plan_request
 from planner.analyses.boundary import ROW_STATUSES, axis_value, binding_limit, case_family, find_boundaries, \
     read_boundaries, with_axis_value, write_boundaries
@@ -115,21 +116,22 @@ def test_settings_file_refuses_unknown_keys(tmp_path):
 
 
 # -- the bracketing, on a plan function with a known boundary ------------------------------------
-class Synthetic:
-    """Solved up to ``edge`` [m/s] of closing speed, infeasible (axial load binding) above; the
-    values listed in ``errors`` answer a timeout that many times; ``refuse`` answers
-    invalid_request. Counts the plans."""
+class Synthetic(ListRunner):
+    """A runner solving up to ``edge`` [m/s] of closing speed, infeasible (axial load binding)
+    above; the values listed in ``errors`` answer a timeout that many times; ``refuse`` answers
+    invalid_request. ``probed`` lists the values planned."""
 
     def __init__(self, edge: float, errors: dict[float, int] | None = None, refuse: bool = False,
                  below: float = -1.0):
+        super().__init__(self.answer)
         self.edge, self.errors, self.refuse, self.below = edge, dict(errors or {}), refuse, below
-        self.calls: list[float] = []
+        self.probed: list[float] = []
 
-    def __call__(self, requests):
+    def answer(self, requests):
         out = []
         for r in requests:
             v = axis_value(r, "closing_speed")
-            self.calls.append(v)
+            self.probed.append(v)
             key = round(v, 9)
             if self.refuse:
                 out.append({"status": "error", "id": r.get("id"),
@@ -155,20 +157,15 @@ def test_bracket_holds_the_known_boundary_to_tol_in_the_fewest_probes():
     assert row.max_value == lo and row.binding == "axial"
     assert axis_value(row.lo_request, "closing_speed") == lo and axis_value(row.hi_request, "closing_speed") == hi
     # Both ends, then halvings of 0.5 down to <= 0.001: ceil(log2(500)) = 9.
-    assert len(fake.calls) == 2 + 9 == row.probes
+    assert len(fake.probed) == 2 + 9 == row.probes
     assert row.lo_request["id"].startswith("a@closing_speed=")
 
 
 def test_cases_run_in_parallel_rounds_one_probe_each():
     fake = Synthetic(edge=0.3)
-    rounds = []
-
-    def plan_many(reqs):
-        rounds.append(len(reqs))
-        return fake(reqs)
-
-    rows = find_boundaries([case(f"c{k}") for k in range(4)], plan_many, lo=0.0, hi=0.5, tol=0.01, progress=False)
+    rows = find_boundaries([case(f"c{k}") for k in range(4)], fake, lo=0.0, hi=0.5, tol=0.01, progress=False)
     assert all(r.status == "bracketed" for r in rows)
+    rounds = fake.calls  # requests per call of the runner
     assert rounds[0] == 8 and set(rounds[1:]) == {4}  # both ends of each case first, then one probe per case
 
 
@@ -177,13 +174,13 @@ def test_an_error_is_retried_once_then_the_case_is_undetermined():
     fake = Synthetic(edge=0.2371, errors={0.25: 1})
     [row] = find_boundaries([case()], fake, lo=0.0, hi=0.5, tol=0.001, progress=False)
     assert row.status == "bracketed" and row.bracket[0] <= 0.2371 < row.bracket[1]
-    assert fake.calls.count(0.25) == 2
+    assert fake.probed.count(0.25) == 2
     # Failing twice: undetermined with the reason, no maximum claimed, never guessed.
     fake = Synthetic(edge=0.2371, errors={0.25: 2})
     [row] = find_boundaries([case()], fake, lo=0.0, hi=0.5, tol=0.001, progress=False)
     assert row.status == "undetermined" and row.max_value is None
     assert "closing_speed = 0.25 failed 2 times" in row.reason and "timeout" in row.reason
-    assert fake.calls.count(0.25) == 2 and len(fake.calls) == 4
+    assert fake.probed.count(0.25) == 2 and len(fake.probed) == 4
 
 
 def test_ends_of_the_range_say_so():
@@ -204,7 +201,7 @@ def test_refused_and_unreadable_cases_are_invalid_rows():
     nostart = Case(name="ns", source="x", text="{}", request={"kind": "capture"})
     fake = Synthetic(edge=0.2)
     rows = find_boundaries([bad, nostart], fake, tol=0.01, progress=False)
-    assert [r.status for r in rows] == ["invalid", "invalid"] and fake.calls == []
+    assert [r.status for r in rows] == ["invalid", "invalid"] and fake.probed == []
     assert "start" in rows[1].reason
     assert set(r.status for r in rows) <= set(ROW_STATUSES)
 
@@ -212,20 +209,37 @@ def test_refused_and_unreadable_cases_are_invalid_rows():
 def test_a_rerun_reuses_the_probes_kept(tmp_path):
     fake = Synthetic(edge=0.2371)
     first = find_boundaries([case()], fake, tol=0.001, cache=tmp_path / "probes", progress=False)
-    n = len(fake.calls)
+    n = len(fake.probed)
     again = find_boundaries([case()], fake, tol=0.001, cache=tmp_path / "probes", progress=False)
-    assert len(fake.calls) == n and again[0].bracket == first[0].bracket and again[0].probes == 0
+    assert len(fake.probed) == n and again[0].bracket == first[0].bracket and again[0].probes == 0
     # The case's own closing speed is the axis: the same probes, all reused.
     find_boundaries([case(closing_speed=0.3)], fake, tol=0.001, cache=tmp_path / "probes", progress=False)
-    assert len(fake.calls) == n
+    assert len(fake.probed) == n
     # A case that differs otherwise is not served from the cache.
     other = find_boundaries([case(payload_mass=5000)], fake, tol=0.001, cache=tmp_path / "probes", progress=False)
     assert other[0].probes == 11
 
 
+def test_each_probe_is_kept_as_its_reply_comes(tmp_path):
+    """A round interrupted after its first reply keeps that probe; the rerun plans only the other."""
+    class Interrupted(Synthetic):
+        def __call__(self, requests):
+            yield 0, self.answer(requests)[0]
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        find_boundaries([case()], Interrupted(edge=0.2371), tol=0.001, cache=tmp_path / "probes", progress=False)
+    assert len(list((tmp_path / "probes").glob("*.json"))) == 1
+    again = Synthetic(edge=0.2371)
+    [row] = find_boundaries([case()], again, tol=0.001, cache=tmp_path / "probes", progress=False)
+    assert again.calls[0] == 1 and again.probed[0] == 0.5  # the lower end (0.0) was kept
+    assert row.status == "bracketed" and row.probes == 2 + 9 - 1
+
+
 # -- the real planner, checked independently ------------------------------------------------------
-def plan_many_inline(requests):
-    return [plan_request(r) for r in requests]
+def plan_many_inline() -> ListRunner:
+    """The real planner in this process, one request after the other."""
+    return ListRunner(lambda requests: [plan_request(r) for r in requests])
 
 
 def start_input_speed(request: dict) -> float:
@@ -251,7 +265,7 @@ def test_speed_bound_boundary_of_a_25t_vehicle_4deg_misaligned_checked_independe
     at latching binds: the ring must follow the vehicle at first.)"""
     tol = 0.002
     c = case("v25", misalignment=(0.0, TILT, TILT), payload_mass=25000, grid={"intervals": 12})
-    [row] = find_boundaries([c], plan_many_inline, lo=0.1, hi=0.3, tol=tol, progress=False)
+    [row] = find_boundaries([c], plan_many_inline(), lo=0.1, hi=0.3, tol=tol, progress=False)
     lo, hi = row.bracket
     assert row.status == "bracketed" and 0 < hi - lo <= tol * (1 + 1e-9)
     assert row.binding == "speed"
@@ -277,7 +291,7 @@ def test_nlp_bound_boundary_checked_with_lgr_and_a_finer_mesh():
     tol = 0.03  # coarse: probes near the boundary are the slowest solves
     c = case("ax", misalignment=(0.0, TILT, TILT), payload_mass=25000, grid={"intervals": 12},
              model={"axial_max": 1500.0})
-    [row] = find_boundaries([c], plan_many_inline, lo=0.1, hi=0.3, tol=tol, progress=False)
+    [row] = find_boundaries([c], plan_many_inline(), lo=0.1, hi=0.3, tol=tol, progress=False)
     lo, hi = row.bracket
     assert row.status == "bracketed" and hi - lo <= tol, row.reason
     assert "Infeasible_Problem_Detected" in row.hi_reply["reason"]
@@ -440,7 +454,7 @@ def test_largest_separation_speed_of_a_12t_push_off_checked_independently():
     example["grid"] = {"intervals": 12}
     c = Case(name="sep", source="test", text=json.dumps(example), request=example)
     tol = 0.01
-    [row] = find_boundaries([c], plan_many_inline, axis="separation_speed", lo=0.05, hi=1.0, tol=tol, progress=False)
+    [row] = find_boundaries([c], plan_many_inline(), axis="separation_speed", lo=0.05, hi=1.0, tol=tol, progress=False)
     lo, hi = row.bracket
     assert row.status == "bracketed" and 0 < hi - lo <= tol * (1 + 1e-9), row.reason
     assert axis_value(row.lo_request, "separation_speed") == pytest.approx(lo)

@@ -9,6 +9,7 @@ an axial force at home, and by round trips (ik then fk). Tolerances: round-off, 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import subprocess
 import sys
@@ -90,9 +91,30 @@ def test_model_without_subcommand_is_a_usage_error(capsys):
     assert "info, ik, fk or dynamics" in err
 
 
-def test_unknown_option_is_a_usage_error(capsys):
-    code, _, err = run(capsys, "model", "info", "--bogus")
-    assert code == 2 and "unrecognized arguments: --bogus" in err
+@pytest.mark.parametrize("command", [["model", "info"], ["plan"], ["batch", "c.jsonl", "-o", "out"], ["serve"]],
+                         ids=" ".join)
+def test_unknown_option_prints_the_usage_of_its_command(capsys, command):
+    code, out, err = run(capsys, *command, "--bogus")
+    assert code == 2 and out == ""
+    assert err.startswith(f"usage: dockplan {' '.join(command[:2] if command[0] == 'model' else command[:1])}")
+    assert f"dockplan {' '.join(command[:2] if command[0] == 'model' else command[:1])}: error: unrecognized " \
+           "arguments: --bogus" in err
+    code, _, err = run(capsys, "--bogus")
+    assert code == 2 and err.startswith("usage: dockplan [-h]") and "unrecognized arguments: --bogus" in err
+
+
+@pytest.mark.parametrize("argv, level", [
+    ([], logging.WARNING), (["-v"], logging.INFO), (["-vv"], logging.DEBUG),
+    (["-v", "model", "-v", "info"], logging.DEBUG), (["model", "info", "-v"], logging.INFO),
+    (["model", "-v", "info"], logging.INFO), (["model", "info", "--verbose", "--verbose"], logging.DEBUG),
+], ids=lambda x: " ".join(x) if isinstance(x, list) else str(x))
+def test_verbose_works_anywhere_on_the_line(capsys, monkeypatch, argv, level):
+    seen = []
+    monkeypatch.setattr(logging, "basicConfig", lambda **kw: seen.append(kw["level"]))
+    if "info" not in argv:
+        argv = [*argv, "model", "info"]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    assert seen == [level]
 
 
 def test_exit_code_of_replies():

@@ -1,5 +1,6 @@
-"""The offline machinery (planner.analyses.cases, planner.reports.replyfiles, planner.reports.summary,
-planner.analyses.envelope, service.batch) and planner.reports.plot, with the service's fake plan function
+"""The offline machinery (planner.analyses.cases, planner.analyses.runner, planner.reports.replyfiles,
+planner.reports.summary, planner.analyses.envelope, the runners of service.batch) and planner.reports.plot,
+with the service's fake plan function
 (service.testing.fake_plan), so that every path (solved, infeasible, refused, raising,
 crashing, hanging, interrupted) is exercised deterministically and fast. The same machinery
 with the real planner is tested in tests/test_cli_plan.py.
@@ -27,6 +28,7 @@ import pytest
 
 from planner.analyses import cases as cases_mod
 from planner.analyses import envelope
+from planner.analyses.runner import run_batch
 from planner.reports import replyfiles, summary
 from planner.reports.plot import plot_envelope, plot_reply
 from service import batch
@@ -102,6 +104,12 @@ def write_jsonl(path: Path, lines: list) -> Path:
     return path
 
 
+def run_local(cases, out, *, jobs: int = 1, plan: str = FAKE, kill_after: float | None = None, **options):
+    """The batch of ``cases`` into ``out`` on a local worker pool of ``jobs`` workers."""
+    with batch.LocalPlanMany(jobs, plan=plan, kill_after=kill_after) as runner:
+        return run_batch(cases, out, runner, **options)
+
+
 def req(rid: str, **extra) -> dict:
     r = {"kind": "capture", "id": rid, "start": {"pose": [0.5, 0.05, 0.0, 0.0, 0.0, 0.0],
                                                  "velocity": [-0.08, 0.03, 0.0, 0.0, 0.0, 0.0]},
@@ -166,7 +174,7 @@ def test_batch_of_mixed_cases_records_every_status(tmp_path, fake_log):
     cases = cases_mod.load_cases(f)
     assert [c.name for c in cases] == ["ok_1", "infeasible_1", "line-0003", "raise_1", "crash_1", "ok_2"]
     out = tmp_path / "out"
-    res = batch.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
+    res = run_local(cases, out, jobs=2, plan=FAKE, progress=False)
     assert not res.interrupted and res.missing == [] and res.skipped == [] and res.failure is None
     assert sorted(res.planned) == sorted(c.name for c in cases)
     by = {r["case"]: r for r in res.rows}
@@ -203,17 +211,17 @@ def test_batch_resumes_recomputing_only_what_is_missing(tmp_path, fake_log):
     f = write_jsonl(tmp_path / "cases.jsonl", [req(f"ok#{i}") for i in range(5)])
     cases = cases_mod.load_cases(f)
     out = tmp_path / "out"
-    batch.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
+    run_local(cases, out, jobs=2, plan=FAKE, progress=False)
     assert len(calls(fake_log)) == 5
     (out / "ok_3.json").unlink()
     (out / "ok_1.json").write_text('{"status": "solv')  # a torn file counts as not done
     fake_log.unlink()
-    res = batch.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
+    res = run_local(cases, out, jobs=2, plan=FAKE, progress=False)
     assert sorted(calls(fake_log)) == ["ok#1", "ok#3"]
     assert sorted(res.planned) == ["ok_1", "ok_3"] and sorted(res.skipped) == ["ok_0", "ok_2", "ok_4"]
     assert [r["status"] for r in res.rows] == ["solved"] * 5
     fake_log.unlink()
-    res = batch.run_batch(cases, out, jobs=2, plan=FAKE, progress=False)
+    res = run_local(cases, out, jobs=2, plan=FAKE, progress=False)
     assert calls(fake_log) == [] and res.planned == []
 
 
@@ -223,7 +231,7 @@ def test_kill_after_replaces_a_hung_worker(tmp_path, fake_log):
     1 s limit): their clock starts when the worker is ready."""
     lines = [req("hang#1"), req("ok#1"), req("hang#2"), req("ok#2"), req("ok#3")]
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", lines))
-    res = batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE, kill_after=1.0, progress=False)
+    res = run_local(cases, tmp_path / "out", jobs=1, plan=FAKE, kill_after=1.0, progress=False)
     by = {r["case"]: r for r in res.rows}
     for name in ("hang_1", "hang_2"):
         assert by[name]["status"] == "error" and by[name]["code"] == "timeout"
@@ -235,7 +243,7 @@ def test_kill_after_replaces_a_hung_worker(tmp_path, fake_log):
 
 def test_overrides_reach_the_plan_function(tmp_path, fake_log):
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("echo", model={"m_r": 50.0})]))
-    res = batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE, model={"tau_max": 5.0},
+    res = run_local(cases, tmp_path / "out", jobs=1, plan=FAKE, model={"tau_max": 5.0},
                           timeout=3.0, grid={"intervals": 20}, progress=False)
     reply = json.loads((tmp_path / "out" / "echo.json").read_text())
     echo = reply["echo"]
@@ -249,67 +257,93 @@ def test_overrides_reach_the_plan_function(tmp_path, fake_log):
 
 def test_progress_lines_off_a_terminal(tmp_path, fake_log, capsys):
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1"), req("infeasible#1")]))
-    batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE)  # stderr is not a terminal here
+    run_local(cases, tmp_path / "out", jobs=1, plan=FAKE)  # stderr is not a terminal here
     err = capsys.readouterr().err.splitlines()
     assert err == ["batch: 1/2 ok_1: solved (1 solved, 0 infeasible, 0 error)",
                    "batch: 2/2 infeasible_1: infeasible (1 solved, 1 infeasible, 0 error)"]
-    batch.run_batch(cases, tmp_path / "out2", jobs=1, plan=FAKE, progress=False)
+    run_local(cases, tmp_path / "out2", jobs=1, plan=FAKE, progress=False)
     assert capsys.readouterr().err == ""
 
 
 def test_progress_without_tqdm_prints_lines_even_when_asked_for_a_bar(tmp_path, fake_log, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "tqdm", None)  # import tqdm -> ModuleNotFoundError
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1")]))
-    batch.run_batch(cases, tmp_path / "out", jobs=1, plan=FAKE, progress=True)
+    run_local(cases, tmp_path / "out", jobs=1, plan=FAKE, progress=True)
     assert capsys.readouterr().err.splitlines() == ["batch: 1/1 ok_1: solved (1 solved, 0 infeasible, 0 error)"]
 
 
 def test_a_plan_function_that_cannot_start_fails_the_run_without_recording(tmp_path):
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1")]))
-    res = batch.run_batch(cases, tmp_path / "out", jobs=1, plan="service.testing:no_such_plan", progress=False)
+    res = run_local(cases, tmp_path / "out", jobs=1, plan="service.testing:no_such_plan", progress=False)
     assert res.failure and "no_such_plan" in res.failure and res.missing == ["ok_1"] and res.rows == []
     assert not (tmp_path / "out" / "ok_1.json").exists()
 
 
-def test_remote_batch_goes_through_plan_many(tmp_path):
+def test_remote_batch_goes_through_plan_many_in_chunks(tmp_path, monkeypatch):
+    """ZenohPlanMany hands service.client.plan_many (here a stand-in) chunks of requests and yields their replies
+    as each chunk is answered; the batch records them."""
+    from service import client
+
     seen = []
 
-    def plan_many(requests):
+    def plan_many(requests, **options):
         seen.append(len(requests))
+        options["served_by"][:] = ["zid-a"] * len(requests)
         return [fake_plan(r) if not str(r.get("id")).startswith(("raise", "crash"))
                 else {"status": "error", "error": {"code": "busy", "message": "full", "field": None}}
                 for r in requests]
 
+    monkeypatch.setattr(client, "plan_many", plan_many)
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req(f"ok#{i}") for i in range(5)] + [req("raise")]))
-    res = batch.run_remote_batch(cases, tmp_path / "out", plan_many, chunk=2, progress=False)
-    assert seen == [2, 2, 2]
+    runner = batch.ZenohPlanMany(session=None, chunk=2)
+    res = run_batch(cases, tmp_path / "out", runner, progress=False)
+    assert seen == [2, 2, 2] and runner.served == ["zid-a"] * 6
     assert [r["status"] for r in res.rows] == ["solved"] * 5 + ["error"]
     assert res.rows[-1]["code"] == "busy"
 
-    # A transport that fails stops the run without recording anything: a rerun sends again.
+    # A transport that fails stops the run without recording anything more: a rerun sends again.
     calls_seen = []
 
-    def broken(requests):
+    def broken(requests, **options):
         calls_seen.append(len(requests))
         if len(calls_seen) == 2:
             raise ConnectionError("no router")
         return [fake_plan(r) for r in requests]
 
+    monkeypatch.setattr(client, "plan_many", broken)
     more = cases_mod.load_cases(write_jsonl(tmp_path / "d.jsonl", [req(f"ok#{i}") for i in range(5)]))
-    res = batch.run_remote_batch(more, tmp_path / "out2", broken, chunk=2, progress=False)
+    res = run_batch(more, tmp_path / "out2", batch.ZenohPlanMany(session=None, chunk=2), progress=False)
     assert res.failure == "ConnectionError: no router" and not res.interrupted
     assert [r["case"] for r in res.rows] == ["ok_0", "ok_1"] and res.missing == ["ok_2", "ok_3", "ok_4"]
     assert sorted(p.name for p in (tmp_path / "out2").glob("ok_*.json")) == ["ok_0.json", "ok_1.json"]
 
 
+def test_the_local_runner_yields_replies_as_they_come_and_stops(fake_log):
+    """A reply that is ready comes before one still being solved; stop() kills the worker of the hung one, and
+    the next call starts new workers."""
+    with batch.LocalPlanMany(2, plan=FAKE) as runner:
+        replies = runner([req("hang#1"), req("ok#1"), "{broken"])
+        first = [next(replies), next(replies)]
+        assert sorted(i for i, _ in first) == [1, 2]  # the refusal comes without a worker, ok#1 while hang#1 hangs
+        assert {i: r["status"] for i, r in first} == {1: "solved", 2: "error"}
+        deadline = time.monotonic() + 60
+        while len(worker_pids(fake_log)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        pids = worker_pids(fake_log)
+        assert len(pids) == 2 and runner.stop() == []  # nothing had finished unyielded
+        assert not any(alive(p) for p in pids)
+        assert [r["status"] for _, r in runner([req("ok#2")])] == ["solved"]
+    assert sorted(calls(fake_log)) == ["hang#1", "ok#1", "ok#2"]
+
+
 def test_retry_errors_replans_failures_but_not_refusals(tmp_path, fake_log):
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1"), req("raise#1"), "{bad"]))
     out = tmp_path / "out"
-    batch.run_batch(cases, out, jobs=1, plan=FAKE, progress=False)
+    run_local(cases, out, jobs=1, plan=FAKE, progress=False)
     fake_log.unlink()
-    batch.run_batch(cases, out, jobs=1, plan=FAKE, progress=False)
+    run_local(cases, out, jobs=1, plan=FAKE, progress=False)
     assert calls(fake_log) == []
-    res = batch.run_batch(cases, out, jobs=1, plan=FAKE, progress=False, retry_errors=True)
+    res = run_local(cases, out, jobs=1, plan=FAKE, progress=False, retry_errors=True)
     assert calls(fake_log) == ["raise#1"] and res.planned == ["raise_1"]
 
 
@@ -317,9 +351,11 @@ _INTERRUPTIBLE = """
 import signal, sys
 sys.path[:0] = [{root!r}]
 from planner.analyses.cases import load_cases
-from service.batch import run_batch
+from planner.analyses.runner import run_batch
+from service.batch import LocalPlanMany
 cases = load_cases({cases!r})
-res = run_batch(cases, {out!r}, jobs=2, plan="service.testing:fake_plan", progress=False)
+with LocalPlanMany(2, plan="service.testing:fake_plan") as runner:
+    res = run_batch(cases, {out!r}, runner, progress=False)
 signal.signal(signal.SIGINT, signal.SIG_IGN)  # a press after the batch returned is not the batch's
 print("INTERRUPTED" if res.interrupted else "DONE", len(res.rows), len(res.missing), flush=True)
 sys.exit(130 if res.interrupted else 0)
@@ -362,7 +398,7 @@ def test_ctrl_c_stops_cleanly_keeping_what_is_done_and_rerun_resumes(tmp_path, f
     assert len(pids) == 2 and not any(alive(p) for p in pids)
     # Rerun: only the three missing cases are planned (the hung ones stopped by --kill-after).
     fake_log.unlink()
-    res = batch.run_batch(cases_mod.load_cases(f), out, jobs=2, plan=FAKE, kill_after=1.0, progress=False)
+    res = run_local(cases_mod.load_cases(f), out, jobs=2, plan=FAKE, kill_after=1.0, progress=False)
     assert sorted(calls(fake_log)) == ["hang#1", "hang#2", "ok#3"]
     assert [r["case"] for r in res.rows] == ["ok_1", "ok_2", "hang_1", "hang_2", "ok_3"]
     assert [r["status"] for r in res.rows] == ["solved", "solved", "error", "error", "solved"]

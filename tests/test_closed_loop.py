@@ -26,6 +26,7 @@ import reference as ref
 from planner import default_request
 from planner.flight import mockup as flight
 from planner.flight import plant as model_plant
+from service.batch import zenoh_plan_function
 from service.testing import serving
 
 WAIT = 120.0   # s: bound of every wait on the service (worker start-up on a loaded machine)
@@ -237,7 +238,7 @@ def flights(live):
     req = capture_request()
     P = true_plant(req)
     sent = []
-    service = flight.service_plan_function(session=live["session"], timeout=WAIT)
+    service = zenoh_plan_function(live["session"], wait=WAIT)
 
     def plan(request):
         sent.append(request)

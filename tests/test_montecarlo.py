@@ -9,7 +9,6 @@ is chosen by the sample, so that every path is deterministic and fast.
 """
 from __future__ import annotations
 
-import functools
 import json
 import os
 import signal
@@ -62,7 +61,7 @@ def study_plan(request, *, timeout=None):
     v = -req["start"]["velocity"][0]
     if v > 0.16:
         return {"status": "infeasible", "id": rid, "reason": "Ipopt: Infeasible_Problem_Detected; binding: "
-                f"interface axial load: 3001.0 N (axial_max = 3000 N) at t = 1.0 s"}
+                "interface axial load: 3001.0 N (axial_max = 3000 N) at t = 1.0 s"}
     r = fake_reply(req)
     r["verification"]["worst"] = {
         "torque": {"value": 4.0 * 20 * v, "limit": 4.0, "leg": 1, "t": 0.0},
@@ -178,14 +177,16 @@ def test_wilson_endpoints_solve_the_score_equation(k, n):
 
 
 # -- a run: the report equals the per-sample results ----------------------------------------------
-def run_with(out, plan=PLAN, **kw):
-    return functools.partial(batch.run_batch, jobs=kw.pop("jobs", 2), plan=plan, progress=False, **kw)
+def run_local(study, n, out, *, jobs=2, kill_after=None, **options):
+    """The study on a local worker pool of ``jobs`` workers planning with :func:`study_plan`."""
+    with batch.LocalPlanMany(jobs, plan=PLAN, kill_after=kill_after) as runner:
+        return mc.run_study(study, n, out, runner, progress=False, **options)
 
 
 def test_the_report_equals_the_per_sample_results_and_a_rerun_skips_them(tmp_path, log):
     s = study()
     out = tmp_path / "mc"
-    done = mc.run_study(s, 16, out, run_with(out), seed=3)
+    done = run_local(s, 16, out, seed=3)
     rep = done.report
     values = mc.draw(s, 16, seed=3)
     # Read back independently: the reply files and the batch's summary.csv.
@@ -216,10 +217,10 @@ def test_the_report_equals_the_per_sample_results_and_a_rerun_skips_them(tmp_pat
         assert worst[n_inf]["values"]["closing_speed"] == pytest.approx(v_ok[-1])
     # A rerun plans nothing; another design in the same folder is refused.
     log.unlink()
-    again = mc.run_study(s, 16, out, run_with(out), seed=3)
+    again = run_local(s, 16, out, seed=3)
     assert calls(log) == [] and again.result.planned == [] and again.report["capture"] == rep["capture"]
     with pytest.raises(mc.StudyError, match="holds another study or design"):
-        mc.run_study(s, 16, out, run_with(out), seed=4)
+        run_local(s, 16, out, seed=4)
 
 
 def test_every_limit_check_is_a_margin_key():
@@ -231,13 +232,13 @@ def test_every_limit_check_is_a_margin_key():
 
 
 _INTERRUPTIBLE = """
-import functools, signal, sys
+import signal, sys
 sys.path[:0] = [{root!r}, {tests!r}]
 from planner.analyses import montecarlo as mc
-from service.batch import run_batch
+from service.batch import LocalPlanMany
 s = mc.study_from_dict({study!r})
-run = functools.partial(run_batch, jobs=2, plan="test_montecarlo:study_plan", progress=False)
-done = mc.run_study(s, 5, {out!r}, run, seed=1)
+with LocalPlanMany(2, plan="test_montecarlo:study_plan") as runner:
+    done = mc.run_study(s, 5, {out!r}, runner, seed=1, progress=False)
 signal.signal(signal.SIGINT, signal.SIG_IGN)
 r = done.result
 print("INTERRUPTED" if r.interrupted else "DONE", len(r.rows), len(r.missing), done.report["counts"]["missing"], flush=True)
@@ -277,7 +278,7 @@ def test_ctrl_c_keeps_the_samples_done_and_a_rerun_resumes(tmp_path, log, monkey
     # Rerun: only the three missing samples; the hung ones are stopped by kill_after and charged to
     # their samples as errors, excluded from the probability and said so.
     log.unlink()
-    done = mc.run_study(s, 5, out, run_with(out, kill_after=1.0), seed=1)
+    done = run_local(s, 5, out, kill_after=1.0, seed=1)
     assert sorted(calls(log)) == ["mc-00003", "mc-00004", "mc-00005"]
     c = done.report["capture"]
     assert done.report["counts"]["error"] == 2 and c["errors"] == 2 and c["determined"] == 3
@@ -328,7 +329,8 @@ def test_cli_montecarlo_refuses_bad_input(tmp_path):
 def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
     """A zenoh-python router-mode session as the router (no zenohd), two planner instances of
     one worker each planning with :func:`study_plan`; the dispersion study through the batch's
-    remote runner and the boundary through ``plan_many``: both instances serve, and the results
+    Zenoh runner (service.batch.ZenohPlanMany) and the boundary through the same runner: both instances serve,
+    and the results
     are those of the same study run locally."""
     import zenoh
 
@@ -349,26 +351,18 @@ def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
             while len(client.discover(session=session, prefix="test/studies")) < 2:
                 assert time.monotonic() < end, "both instances to be discovered"
                 time.sleep(0.05)
-            served: list = []
-
-            def plan_many(requests):
-                who: list = []
-                out = client.plan_many(requests, session=session, prefix="test/studies", timeout=30, served_by=who)
-                served.extend(who)
-                return out
-
+            runner = batch.ZenohPlanMany(session, prefix="test/studies", wait=30)
             s = study()
-            run = functools.partial(batch.run_remote_batch, plan_many=plan_many, chunk=16, progress=False)
-            done = mc.run_study(s, 16, tmp_path / "remote", run, seed=3)
-            assert set(served) == {x.zid for x in svcs}
-            local = mc.run_study(s, 16, tmp_path / "local", run_with(tmp_path / "local", jobs=1), seed=3)
+            done = mc.run_study(s, 16, tmp_path / "remote", runner, seed=3, progress=False)
+            assert len(runner.served) == 16 and set(runner.served) == {x.zid for x in svcs}
+            local = run_local(s, 16, tmp_path / "local", jobs=1, seed=3)
             assert done.report["capture"] == local.report["capture"] and done.report["margins"] == local.report["margins"]
-            served.clear()
+            runner.served.clear()
             cases = [Case(name=f"b{k}", source="t", text="", request=dict(NOMINAL, id=f"b{k}")) for k in range(2)]
-            rows = find_boundaries(cases, plan_many, tol=0.001, progress=False)
+            rows = find_boundaries(cases, runner, tol=0.001, progress=False)
             for r in rows:  # study_plan: infeasible above 0.16 m/s
                 assert r.status == "bracketed" and r.bracket[0] <= 0.16 < r.bracket[1] and r.binding == "axial"
-            assert set(served) == {x.zid for x in svcs}
+            assert set(runner.served) == {x.zid for x in svcs}
     finally:
         for x in svcs:
             x.close(grace=0.0)

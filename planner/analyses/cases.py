@@ -4,8 +4,9 @@ writing CASES.
 A CASES file is a JSON-lines file (one request per line) or a folder of ``*.json`` request
 files. :func:`load_cases` reads it into :class:`Case` objects with unique, file-safe names
 (the result of a case is ``<name>.json``); :func:`read_request` reads one request (a file,
-stdin, or the embedded default); :func:`merge_overrides` applies the command line's
-``--set``/``--model-file``/``--timeout``/``--intervals``/``--method`` to a request, and
+stdin, or the embedded default); :func:`load_overrides` makes the command line's
+``--set``/``--model-file``/``--timeout``/``--intervals``/``--method`` into request overrides and
+:func:`merge_overrides` applies them to a request, and
 :func:`write_cases` writes requests as a CASES file (the envelope sweep's output).
 """
 from __future__ import annotations
@@ -16,11 +17,14 @@ import os
 import re
 import sys
 from pathlib import Path
-from typing import Any, BinaryIO, Iterable, Mapping
+from typing import TYPE_CHECKING, Any, BinaryIO, Iterable, Mapping
 
 from ..json_input import read_json
 
-__all__ = ["Case", "load_cases", "read_request", "merge_overrides", "prepare_request", "write_cases",
+if TYPE_CHECKING:  # numpy and the parameters are loaded by the functions that need them
+    from models import Params
+
+__all__ = ["Case", "load_cases", "read_request", "load_overrides", "merge_overrides", "prepare_request", "write_cases",
            "RESERVED_NAMES", "STDIN"]
 
 STDIN = "-"
@@ -140,6 +144,41 @@ def read_request(source: str | os.PathLike | None, stdin: BinaryIO | None = None
     except (ValueError, TypeError, RecursionError, MemoryError) as exc:  # whatever a file holds: not a traceback
         raise ValueError(f"the request {where} is not a readable JSON request ({type(exc).__name__}: "
                          f"{exc})") from None
+
+
+def load_overrides(model_file: str | os.PathLike | None = None, sets: Mapping[str, Any] | None = None, *,
+                   timeout: float | None = None, grid: Mapping[str, Any] | None = None) -> tuple[Params, dict[str, Any]]:
+    """The parameters a command plans with, and its request overrides (the keywords of :func:`merge_overrides`).
+
+    ``model_file`` (a parameter file, default models/default.toml) is read and ``sets`` (overrides by name)
+    applied on it; ``model_base`` is what the file changes from the default, ``model`` the ``sets``.
+
+    Returns
+    -------
+    (models.Params, dict)
+        The parameters; ``{"model", "model_base", "timeout", "grid"}``.
+
+    Raises
+    ------
+    ValueError
+        The file does not exist or is refused (named, with the parameter at fault), or an override is refused.
+    """
+    import models
+
+    if model_file is not None and not Path(model_file).exists():
+        raise ValueError(f"the parameter file {str(model_file)!r}: no such file")
+    try:
+        base = models.load(model_file) if model_file is not None else models.default()
+    except (OSError, models.ParameterError) as exc:
+        raise ValueError(f"the parameter file {str(model_file)!r}: {exc}") from None
+    sets = dict(sets or {})
+    try:
+        params = base.replace(sets)
+    except models.ParameterError as exc:
+        raise ValueError(f"the override {exc}") from None
+    default = models.default().to_dict()
+    return params, {"model": sets, "model_base": {k: v for k, v in base.to_dict().items() if default.get(k) != v},
+                    "timeout": timeout, "grid": dict(grid or {})}
 
 
 def merge_overrides(request: Mapping[str, Any], *, model: Mapping[str, Any] | None = None,

@@ -11,7 +11,21 @@ import itertools
 import math
 from typing import Any, Callable, Mapping
 
-__all__ = ["EnvelopeSweep", "envelope_cases"]
+__all__ = ["EnvelopeSweep", "envelope_cases", "CONDITIONS"]
+
+CONDITIONS: dict[str, tuple[str, bool, str]] = {
+    "closing_speed": ("m/s", True, "closing speed at latching"),
+    "lateral_offset": ("m", True, "lateral misalignment |(y_c, z_c)|"),
+    "lateral_speed": ("m/s", False, "lateral speed along the offset, + further out"),
+    "azimuth": ("deg", False, "direction of the offset and the lateral speed in y-z, from +y to +z"),
+    "tilt": ("deg", True, "combined pitch/yaw misalignment"),
+    "tilt_azimuth": ("deg", False, "split of the tilt: pitch = tilt cos(a), yaw = tilt sin(a)"),
+    "roll": ("deg", False, "roll misalignment"),
+    "rate": ("deg/s", False, "roll rate, and pitch/yaw rate split as the tilt, signed (|omega| = sqrt(2) |rate|)"),
+    "payload_mass": ("kg", True, "captured vehicle mass"),
+}
+"""The swept conditions, in the order of :meth:`EnvelopeSweep.axes`: unit, whether the values are magnitudes
+(>= 0), what they are."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -39,10 +53,14 @@ class EnvelopeSweep:
     payload_mass: tuple[float, ...] = (5000.0, 12000.0, 25000.0)
     kind: str = "capture"
 
+    def __post_init__(self) -> None:
+        for name, (unit, magnitude, _) in CONDITIONS.items():
+            if magnitude and min(getattr(self, name)) < 0:
+                raise ValueError(f"{name}: values must be >= 0 {unit} (a magnitude), got {list(getattr(self, name))}")
+
     def axes(self) -> tuple[tuple[float, ...], ...]:
         """The value tuples in the order of :func:`envelope_cases`' product."""
-        return (self.closing_speed, self.lateral_offset, self.lateral_speed, self.azimuth, self.tilt,
-                self.tilt_azimuth, self.roll, self.rate, self.payload_mass)
+        return tuple(getattr(self, name) for name in CONDITIONS)
 
     def size(self) -> int:
         """Number of combinations (cases)."""

@@ -16,7 +16,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from models import DEFAULT_FILE, Model, Params, payload_from_request
+from models import DEFAULT_FILE, Params, payload_from_request
 from models.params import parameter_table
 
 from ..limits import within_limits
@@ -51,7 +51,7 @@ def info_report(params: Params, *, model_file: str | os.PathLike | None = None,
     }
 
 
-def _at_pose(model: Model, q: np.ndarray) -> dict[str, np.ndarray]:
+def _at_pose(model: Any, q: np.ndarray) -> dict[str, np.ndarray]:
     """The registry's sampled quantities of a pose (one sample): L, cone_base, cone_ring (1, 6), det (1,)."""
     ik = model.ik(q)
     return {"L": ik["leg_length"][None, :], "cone_base": ik["base_angle"][None, :],
@@ -62,6 +62,8 @@ def ik_report(params: Params, pose: Sequence[float]) -> tuple[dict[str, Any], li
     """Inverse kinematics at ``pose`` (6,): alpha [rad], leg lengths [m], leg unit directions
     (6, 3) in B, Hooke joint angles from the x axes at base and ring [rad], ``within_limits``
     and the conditioning of the leg matrix; and the violations, one line each."""
+    from models import Model  # CasADi, which info_report does not need
+
     m = Model(params)
     q = np.asarray(pose, float)
     ik = m.ik(q)
@@ -81,6 +83,8 @@ def fk_report(params: Params, alpha: Sequence[float], guess: Sequence[float] | N
     models.KinematicsError
         Newton does not converge (angles out of reach).
     """
+    from models import Model
+
     m = Model(params)
     q = m.fk(alpha, guess)
     flags, bad = within_limits(_at_pose(m, q), params, POSE_LIMITS)
@@ -105,6 +109,8 @@ def dynamics_report(params: Params, pose: Sequence[float], velocity: Sequence[fl
     models.ParameterError
         A bad payload (``name`` its dotted path).
     """
+    from models import Model
+
     m = Model(params, payload_from_request(payload, payload_field))
     q, w, wd, W = (np.asarray(v, float) for v in (pose, velocity, acceleration, wrench))
     alpha, alpha_dot, alpha_ddot = m.alpha_state(q, w, wd)
