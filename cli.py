@@ -17,13 +17,14 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from planner.analyses import cases, envelope, runner, studies
 from planner.flight import mockup, plant
 from planner.reports import plot, replyfiles, summary, text
 from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code
-from planner.reports.exits import exit_codes_help
+from planner.reports.exits import exit_codes_help, run_exit_code
+from service.settings import settings  # the service's defaults, which the help texts state
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INVALID", "EXIT_INFEASIBLE", "EXIT_ERROR", "EXIT_INTERRUPTED",
            "exit_code", "CLIError"]
@@ -32,10 +33,6 @@ EPILOG = exit_codes_help() + """
 units: SI (m, s, kg, N, N m), angles in radians unless an option says deg; vectors in the base frame B (x the
 docking axis towards the target); velocity is (v, omega), acceleration (dv/dt, domega/dt)."""
 _POSE = "x_c, y_c, z_c [m], psi, theta, phi [rad]"
-_VECTORS = {"--pose": _POSE, "--guess": _POSE, "--alpha": "alpha_1..alpha_6 [rad]",  # 6 numbers each
-            "--velocity": "v_x, v_y, v_z [m/s], omega_x, omega_y, omega_z [rad/s], in B",
-            "--acceleration": "dv/dt [m/s^2], domega/dt [rad/s^2], in B",
-            "--wrench": "F_x, F_y, F_z [N], M_x, M_y, M_z [N m] about the ring centre, in B, by the target"}
 _SWEEP = {"--" + name.replace("_", "-"): name for name in envelope.CONDITIONS}
 _VIA_ONLY = {"zenoh": ("jobs", "kill_after"), "local": ("per_instance", "wait", "connect", "mode", "config", "prefix")}
 _BENCH = {"models": "models.bench", "planner": "planner.bench", "service": "service.bench"}
@@ -64,10 +61,6 @@ def _numbers(text: str, what: str, n: int | None = None, low: float = -math.inf)
     if min(out) < low:
         raise argparse.ArgumentTypeError(f"values must be >= {low:g} (a magnitude), got {out}")
     return out
-
-
-def _vector(option: str) -> Callable[[str], list[float]]:
-    return lambda t: _numbers(t, f"6 comma-separated numbers: {_VECTORS[option]}", 6)
 
 
 def _sweep_list(name: str) -> Callable[[str], tuple[float, ...]]:
@@ -129,20 +122,13 @@ def _join_negative_values(argv: list[str]) -> list[str]:
     out, i = [], 0
     while i < len(argv):
         a, nxt = argv[i], argv[i + 1] if i + 1 < len(argv) else ""
-        joined = a in (*_VECTORS, *_SWEEP) and len(nxt) > 1 and nxt[0] == "-" and (nxt[1].isdigit() or nxt[1] == ".")
+        joined = a.startswith("--") and "=" not in a and len(nxt) > 1 and nxt[0] == "-" and nxt[1] in "0123456789."
         out.append(f"{a}={nxt}" if joined else a)
         i += 2 if joined else 1
     return out
 
 
 # -- option groups -------------------------------------------------------------------------------------------------
-@functools.cache
-def _settings() -> dict[str, Any]:
-    """service/settings.toml (the defaults the help texts state)."""
-    from service.settings import settings
-    return settings()
-
-
 def _model_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model parameters")
     g.add_argument("--model-file", metavar="FILE", help="parameter file (TOML, the format of models/default.toml)")
@@ -156,12 +142,12 @@ def _transcription_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--intervals", type=_positive_int, metavar="N", help="collocation intervals per phase")
     g.add_argument("--method", metavar="NAME", help="transcription: hermite-simpson or legendre-gauss-radau")
     g.add_argument("--timeout", type=_positive, metavar="S", help="wall-clock budget of each solve [s] (without it "
-                   f"or the request's: {_settings()['pool']['default_timeout']:g} s on a service and in a batch)")
+                   f"or the request's: {settings()['pool']['default_timeout']:g} s on a service and in a batch)")
 
 
 def _zenoh_options(p: argparse.ArgumentParser, *, serve: bool = False, title: str = "Zenoh", wait: str = "") -> Any:
     """--mode, --connect, --listen (serve), --config, --prefix, --wait (``wait``: of what): onto the Zenoh config."""
-    z, cs, g = _settings()["zenoh"], _settings()["client"], p.add_argument_group(title)
+    z, cs, g = settings()["zenoh"], settings()["client"], p.add_argument_group(title)
     g.add_argument("--mode", choices=("peer", "client", "router")[:3 if serve else 2], help="Zenoh session mode "
                    "(default: " + ("peer, or client when only --connect is given)" if serve else "client)"))
     g.add_argument("--connect", metavar="ENDPOINT", action="append", default=[], help="endpoint of a planner or "
@@ -185,7 +171,7 @@ def _runner_options(p: argparse.ArgumentParser, unit: str) -> None:
     g = p.add_argument_group("--via local")
     g.add_argument("-j", "--jobs", type=_positive_int, metavar="N", help="worker processes (default: the cores)")
     g.add_argument("--kill-after", type=_positive, metavar="S", help=f"hard limit per {unit} [s] from when a worker "
-                   f"takes it (default: its budget + {_settings()['pool']['kill_grace']:g} s), then a timeout")
+                   f"takes it (default: its budget + {settings()['pool']['kill_grace']:g} s), then a timeout")
     _transcription_options(p)
     _model_options(p)
     _zenoh_options(p, title="--via zenoh", wait="each reply").add_argument(
@@ -261,25 +247,6 @@ def _draw(name: str, data: Any, path: str) -> None:
     _err(f"plot written to {_call(f'--plot {path!r}: ', getattr(plot, name), data, path, code=EXIT_ERROR)}")
 
 
-@contextlib.contextmanager
-def _native_stdout_to_stderr() -> Iterator[None]:
-    """What native code (Ipopt, CasADi) writes to file descriptor 1 goes to stderr: stdout is this program's."""
-    try:
-        sys.stdout.flush()
-        saved = os.dup(1)
-    except (OSError, ValueError, AttributeError):  # no real fd 1 (embedded use): leave it
-        yield
-        return
-    try:
-        os.dup2(2, 1)
-        yield
-    finally:
-        with contextlib.suppress(OSError, ValueError):
-            sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
 def _report_reply(reply: Mapping[str, Any], args) -> int:
     """Print, save and draw a reply; the exit code of its status."""
     _out(json.dumps(reply, separators=(",", ":")) if args.json else "\n".join(summary.summarize_reply(reply)))
@@ -306,42 +273,47 @@ def _check_via(args) -> None:
                           "for the wait of each reply)" if args.via == "zenoh" else "zenoh"))
 
 
-@contextlib.contextmanager
-def _runner(args) -> Iterator[runner.PlanMany]:
-    """The runner of the --via flags (service.batch.open_runner), open for the block; no Zenoh session: exit 4."""
+def _runner(args) -> contextlib.AbstractContextManager[runner.PlanMany]:
+    """The runner of the --via flags (service.batch.open_runner); no Zenoh session is a RunnerFailed (exit 4)."""
     from service.batch import open_runner
-
-    with contextlib.ExitStack() as stack:
-        try:
-            yield stack.enter_context(open_runner(args.via, jobs=args.jobs, kill_after=args.kill_after, wait=args.wait,
-                                                  prefix=args.prefix, per_instance=args.per_instance, **_session(args)))
-        except runner.RunnerFailed as exc:
-            raise CLIError(str(exc), EXIT_ERROR) from None
+    return open_runner(args.via, jobs=args.jobs, kill_after=args.kill_after, wait=args.wait, prefix=args.prefix,
+                       per_instance=args.per_instance, **_session(args))
 
 
 def _ended(command: str, result: runner.BatchResult, head: str, noun: str, failed: str) -> int:
-    """Print how a batch ended (``head``, its tally); the exit code: 130 interrupted, 4 stopped by its runner."""
-    _out(f"{head}  ({len(result.planned)} planned now, {len(result.skipped)} already done"
-         + (f", {len(result.missing)} not done" if result.missing else "") + ")")
+    """Print how a batch ended (``head``, its tally); its exit code (planner.reports.exits.run_exit_code)."""
+    _out(f"{head}  {result.tally}")
     if result.interrupted:
         _err(f"{command}: interrupted; {len(result.missing)} {noun} not done; rerun the same command to resume")
     elif result.failure:
         _err(f"dockplan {command}: error: {failed} ({result.failure}); {len(result.missing)} {noun} not done; "
              "rerun to resume")
-    return EXIT_INTERRUPTED if result.interrupted else EXIT_ERROR if result.failure else EXIT_OK
+    return run_exit_code(result.interrupted, result.failure)
 
 
-# -- plan, query, fly ----------------------------------------------------------------------------------------------
-def add_plan(sub) -> None:
-    p = _command(sub, "plan", "plan one request (default: the embedded IDSS-corner capture, align, retract)",
-                 "Plan one request and print its summary: status, horizon [s], peak torques [N m], interface loads "
-                 "[N, N m] against their limits, solve time [s], verification. Outputs are checked before the solve.")
-    _reply_options(p)
-    p.add_argument("--save-request", metavar="FILE.json", help="also write the request as planned (for check)")
-    p.add_argument("--request-only", action="store_true", help="print the request as planned (JSON) and stop")
-    _model_options(p)
+# -- the commands: each handler registered with its parser's options ----------------------------------------------
+_COMMANDS: dict[str, tuple[str, str, tuple, Callable[[Any], int]]] = {}
 
 
+def _command(name: str, help: str, *options: Any, description: str = "") -> Callable:
+    """Register the decorated handler as command ``name`` (``"model ik"``: a subcommand of ``model``) with the
+    options of its parser: ``_arg(flags, keywords)`` of :meth:`~argparse.ArgumentParser.add_argument`, or a
+    function adding a group of them; its --help says ``description`` (default ``help``)."""
+    def register(handler: Callable[[Any], int]) -> Callable[[Any], int]:
+        _COMMANDS[name] = (help, description or help[0].upper() + help[1:] + ".", options, handler)
+        return handler
+    return register
+
+
+def _arg(*flags: str, **keywords: Any) -> tuple[tuple[str, ...], dict[str, Any]]:
+    return flags, keywords
+
+
+@_command("plan", "plan one request (default: the embedded IDSS-corner capture, align, retract)",
+          _reply_options, _arg("--save-request", metavar="FILE.json", help="also write the request as planned"),
+          _arg("--request-only", action="store_true", help="print the request as planned (JSON) and stop"),
+          _model_options, description="Plan one request and print its summary: status, horizon [s], peak torques "
+          "[N m], interface loads [N, N m] against their limits, solve time [s], verification.")
 def cmd_plan(args) -> int:
     request = _request(args)
     if args.request_only:
@@ -353,20 +325,14 @@ def cmd_plan(args) -> int:
               text.pretty_json(request) + "\n")
         _err(f"request written to {args.save_request}")
     from planner.api import plan_request
-    with _native_stdout_to_stderr():
+    with text.native_stdout_to_stderr():
         reply = plan_request(request)
     return _report_reply(reply, args)
 
 
-def add_query(sub) -> None:
-    p = _command(sub, "query", "send one request to a running planner service and print the reply",
-                 "Send a request to <prefix>/plan over Zenoh (service.client.plan) and print the reply as 'plan' "
-                 "does. Outputs are checked before the request is sent.")
-    _reply_options(p)
-    _zenoh_options(p, wait="the reply (the solve's budget is --timeout)")
-    _model_options(p)
-
-
+@_command("query", "send one request to a running planner service (service.client.plan) and print the reply",
+          _reply_options, lambda p: _zenoh_options(p, wait="the reply (the solve's budget is --timeout)"),
+          _model_options)
 def cmd_query(args) -> int:
     request = _request(args)
     _check_outputs(args, reply_formats=True)
@@ -382,31 +348,27 @@ def cmd_query(args) -> int:
     return _report_reply(reply, args)
 
 
-def add_fly(sub) -> None:
-    fs = mockup.flight_settings()
-    p = _command(sub, "fly", "fly a capture plan in closed loop on a simulated, mismatched vehicle",
-                 f"Fly a capture as the flight computer would (planner.flight.mockup.fly: tau - gain . e at "
-                 f"{fs.control_rate:g} Hz, replans with 'continue' and 'start.hold') on the model carrying the true "
-                 "vehicle; print the end speed [mm/s] and rate [deg/s], the margins and the replans. Exit 0 within "
-                 f"the targets (< {fs.speed * 1e3:g} mm/s, < {math.degrees(fs.rate):g} deg/s, torque within "
-                 f"{fs.torque:.0%} of tau_max, legs within {fs.stop * 1e3:g} mm of a stop), 3 naming the misses.")
-    p.add_argument("request", nargs="?", metavar="REQUEST.json", help="a capture request, '-' for stdin "
-                   "(default: the capture of planner.default_request())")
-    p.add_argument("--mismatch", type=_mismatch, metavar="mass=F,inertia=F,com=D",
-                   help="the true vehicle: mass and inertia factors, centre of mass D [m] further out (default none)")
-    p.add_argument("--noise", type=_noise, metavar="P,A,V,W", default=mockup.Noise(), help="sensor noise, standard "
-                   "deviations: position [m], angle [deg], speed [m/s], rate [deg/s] (default none)")
-    p.add_argument("--seed", type=_count, default=0, metavar="N", help="seed of the sensor noise (default 0)")
-    p.add_argument("--rate", type=_positive, metavar="HZ", help=f"replans per s (default {fs.replan_rate:g})")
-    p.add_argument("--hold", type=_nonnegative, metavar="S", help=f"start.hold [s] (default {fs.hold:g})")
-    p.add_argument("--open-loop", action="store_true", help="fly the first plan's torques alone, to compare")
-    p.add_argument("--via", choices=("local", "zenoh"), default="local", help="plans from this process or over Zenoh")
-    p.add_argument("--plot", metavar="FILE.png", help="draw planned against flown (needs dockplan[plot])")
-    _transcription_options(p)
-    _zenoh_options(p, title="--via zenoh", wait="each reply")
-    _model_options(p)
+_FLIGHT = mockup.flight_settings()
 
 
+@_command("fly", "fly a capture plan in closed loop on a simulated, mismatched vehicle",
+          _arg("request", nargs="?", metavar="REQUEST.json", help="a capture request, '-' for stdin (default: the "
+               "capture of planner.default_request())"),
+          _arg("--mismatch", type=_mismatch, metavar="mass=F,inertia=F,com=D", help="the true vehicle: mass and "
+               "inertia factors, centre of mass D [m] further out (default none)"),
+          _arg("--noise", type=_noise, metavar="P,A,V,W", default=mockup.Noise(), help="sensor noise, standard "
+               "deviations: position [m], angle [deg], speed [m/s], rate [deg/s] (default none)"),
+          _arg("--seed", type=_count, default=0, metavar="N", help="seed of the sensor noise (default 0)"),
+          _arg("--rate", type=_positive, metavar="HZ", help=f"replans per s (default {_FLIGHT.replan_rate:g})"),
+          _arg("--hold", type=_nonnegative, metavar="S", help=f"start.hold [s] (default {_FLIGHT.hold:g})"),
+          _arg("--open-loop", action="store_true", help="fly the first plan's torques alone, to compare"),
+          _arg("--via", choices=("local", "zenoh"), default="local", help="plans from this process or over Zenoh"),
+          _arg("--plot", metavar="FILE.png", help="draw planned against flown (needs dockplan[plot])"),
+          _transcription_options, lambda p: _zenoh_options(p, title="--via zenoh", wait="each reply"), _model_options,
+          description=f"Fly a capture as a flight computer would (tau - gain . e at {_FLIGHT.control_rate:g} Hz, "
+          "replans with 'continue' and 'start.hold') on the model carrying the true vehicle. Exit 0 within the "
+          f"targets (< {_FLIGHT.speed * 1e3:g} mm/s, < {math.degrees(_FLIGHT.rate):g} deg/s, torque within "
+          f"{_FLIGHT.torque:.0%} of tau_max, legs within {_FLIGHT.stop * 1e3:g} mm of a stop), 3 naming the misses.")
 def cmd_fly(args) -> int:
     if args.via == "local" and (args.connect or args.mode or args.config or args.prefix or args.wait):
         raise CLIError("--connect, --mode, --config, --prefix and --wait need --via zenoh")
@@ -414,19 +376,14 @@ def cmd_fly(args) -> int:
     if request.get("kind") != "capture":
         raise CLIError(f"the request's kind is {request.get('kind')!r}: fly flies a capture")
     _check_outputs(args)
-    settings = _call("--rate/--hold: ", mockup.flight_settings().replace, replan_rate=args.rate, hold=args.hold)
+    settings = _call("--rate/--hold: ", _FLIGHT.replace, replan_rate=args.rate, hold=args.hold)
     truth = _call("the request is refused: ", plant.mismatched_plant, request, args.mismatch)
-    try:
-        with contextlib.ExitStack() as stack:
-            if args.via == "zenoh":  # one session for the whole flight
-                from service import batch, client
-                plan = batch.zenoh_plan_function(stack.enter_context(client.open_session(**_session(args))),
-                                                 prefix=args.prefix, wait=args.wait)
-            else:
-                from planner.api import plan_request as plan
-            with _native_stdout_to_stderr():
-                f = mockup.fly(request, plan, truth, mockup.Sensor(args.noise, seed=args.seed), settings=settings,
-                               closed_loop=not args.open_loop)
+    from service.batch import open_plan_function
+    try:  # over Zenoh: one session for the whole flight
+        with open_plan_function(args.via, prefix=args.prefix, wait=args.wait, **_session(args)) as plan, \
+                text.native_stdout_to_stderr():
+            f = mockup.fly(request, plan, truth, mockup.Sensor(args.noise, seed=args.seed), settings=settings,
+                           closed_loop=not args.open_loop)
     except mockup.FlightError as exc:
         raise CLIError(str(exc), exit_code(exc.reply) if exc.reply else EXIT_INVALID) from None
     except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types (no route, bad endpoint)
@@ -437,20 +394,17 @@ def cmd_fly(args) -> int:
     return EXIT_OK if f.margins.met else EXIT_INFEASIBLE
 
 
-# -- batch, envelope, boundary, montecarlo -------------------------------------------------------------------------
-def add_batch(sub) -> None:
-    p = _command(sub, "batch", "plan many requests in worker processes, resumable",
-                 "Plan every case of CASES locally or on running services; write DIR/<case>.json, DIR/requests/ and "
-                 "DIR/summary.csv (status, horizon [s], peaks [N m, N], solve time [s], contact; units in the headers)"
-                 ". A rerun skips the cases done; Ctrl-C keeps them (exit 130). Exit 0 when every case has a result.")
-    p.add_argument("cases", metavar="CASES", help="a JSON-lines file (a request per line) or a folder of *.json")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="folder for the results (created)")
-    p.add_argument("--retry-errors", action="store_true", help="plan the cases answered with an error again "
-                   "(timeout, busy, solver_failed, internal; not invalid_request)")
-    p.add_argument("--no-table", action="store_true", help="do not print the per-case table (counts only)")
-    _runner_options(p, "case")
+_CASES = _arg("cases", metavar="CASES", help="a JSON-lines file (a request per line) or a folder of *.json")
 
 
+@_command("batch", "plan many requests in worker processes, resumable", _CASES,
+          _arg("-o", "--output", metavar="DIR", required=True, help="folder for the results (created)"),
+          _arg("--retry-errors", action="store_true", help="plan the cases answered with an error again (timeout, "
+               "busy, solver_failed, internal; not invalid_request)"),
+          _arg("--no-table", action="store_true", help="do not print the per-case table (counts only)"),
+          lambda p: _runner_options(p, "case"), description="Plan every case of CASES; write DIR/<case>.json, "
+          "DIR/requests/ (each request as planned) and DIR/summary.csv (units in its headers). A rerun skips the "
+          "cases done.")
 def cmd_batch(args) -> int:
     _check_via(args)
     overrides, todo = _overrides(args), _call("", cases.load_cases, args.cases)
@@ -464,23 +418,19 @@ def cmd_batch(args) -> int:
                   "the service did not take the batch" if args.via == "zenoh" else "the batch stopped")
 
 
-def add_envelope(sub) -> None:
-    p = _command(sub, "envelope", "build the contact-envelope sweep as a CASES file, or plot its results",
-                 "Build the full-factorial sweep of contact conditions (default: the IDSS envelope, 192 cases) as a "
-                 "JSON-lines CASES file for 'batch'; or, with --plot, draw which cases of a summary.csv were solved.")
-    p.add_argument("-o", "--output", metavar="CASES.jsonl", help="write the cases here")
-    p.add_argument("--plot", nargs=2, metavar=("SUMMARY.csv", "FILE.png"), help="plot a batch summary instead")
+def _sweep_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("sweep (comma-separated values; the sweep is every combination)")
     for flag, name in _SWEEP.items():
-        unit, _, what = envelope.CONDITIONS[name]
-        default = getattr(envelope.EnvelopeSweep(), name)
+        (unit, _, what), default = envelope.CONDITIONS[name], getattr(envelope.EnvelopeSweep(), name)
         g.add_argument(flag, type=_sweep_list(name), default=default, metavar="LIST",
                        help=f"{what} [{unit}] (default {','.join(f'{v:g}' for v in default)})")
     g.add_argument("--kind", choices=("capture", "sequence"), default="capture", help="capture, or the sequence")
-    _transcription_options(p)
-    _model_options(p)
 
 
+@_command("envelope", "build the contact-envelope sweep (default: the IDSS envelope) as CASES, or plot its results",
+          _arg("-o", "--output", metavar="CASES.jsonl", help="write the cases here"),
+          _arg("--plot", nargs=2, metavar=("SUMMARY.csv", "FILE.png"), help="plot a batch summary instead"),
+          _sweep_options, _transcription_options, _model_options)
 def cmd_envelope(args) -> int:
     if bool(args.plot) == bool(args.output):
         raise CLIError("give either -o CASES.jsonl (build the sweep) or --plot SUMMARY.csv FILE.png" if args.plot
@@ -501,68 +451,51 @@ def cmd_envelope(args) -> int:
     return EXIT_OK
 
 
-def add_boundary(sub) -> None:
-    ax, units = studies.study_settings().axes, studies.AXES
-    p = _command(sub, "boundary", "the largest closing speed (lateral speed, rate) captured, per case",
-                 "Per case of CASES, bracket the largest value of one scalar of the start (--axis) that is captured: "
-                 "a lower end solved, an upper end infeasible, --tol apart, with the binding limit. Writes OUT.json, "
-                 "the end replies in OUT.replies/ (for check) and the probes, reused by a rerun. Exit 0 when done.")
-    p.add_argument("cases", metavar="CASES", help="a JSON-lines file (a request per line) or a folder of *.json")
-    p.add_argument("-o", "--output", metavar="OUT.json", required=True, help="the boundary file (JSON)")
-    p.add_argument("--axis", choices=tuple(units), default="closing_speed", help="closing_speed (-v_x) [m/s], "
-                   "lateral_speed [m/s], rate |omega| [rad/s], separation_speed [m/s] (default closing_speed)")
-    for key, what in (("tol", "bracket width to reach"), ("max", "largest value probed")):
-        p.add_argument(f"--{key}", type=_positive, metavar="X", help=f"{what} (default: "
-                       + ", ".join(f"{a} {getattr(ax[a], key):g} {u}" for a, u in units.items()) + ")")
-    p.add_argument("--min", type=float, metavar="X", help="smallest value probed (default 0)")
-    p.add_argument("--plot", metavar="FILE.png", help="draw the boundary against vehicle mass, by binding limit")
-    _runner_options(p, "plan")
+_AXES = studies.study_settings().axes
 
 
+@_command("boundary", "the largest closing speed (lateral speed, rate) captured, per case, and what binds", _CASES,
+          _arg("-o", "--output", metavar="OUT.json", required=True, help="the boundary file (JSON; the end replies "
+               "in OUT.replies/, the probes kept for a rerun in OUT.replies/probes/)"),
+          _arg("--axis", choices=tuple(studies.AXES), default="closing_speed", help="closing_speed (-v_x) [m/s], "
+               "lateral_speed [m/s], rate |omega| [rad/s], separation_speed [m/s] (default closing_speed)"),
+          *(_arg(f"--{key}", type=_positive, metavar="X", help=f"{what} (default: " + ", ".join(
+              f"{a} {getattr(_AXES[a], key):g} {u}" for a, u in studies.AXES.items()) + ")")
+            for key, what in (("tol", "bracket width to reach"), ("max", "largest value probed"))),
+          _arg("--min", type=float, metavar="X", help="smallest value probed (default 0)"),
+          _arg("--plot", metavar="FILE.png", help="draw the boundary against vehicle mass, by binding limit"),
+          lambda p: _runner_options(p, "plan"))
 def cmd_boundary(args) -> int:
-    from planner.analyses.boundary import find_boundaries, format_boundaries, write_boundaries
+    from planner.analyses import boundary
     _check_via(args)
     _call(f"-o {args.output!r}: ", replyfiles.check_output_path, args.output, (".json",))
     _check_outputs(args)
-    d, out = studies.study_settings().axes[args.axis], Path(args.output)
-    rng = _call("--min/--max/--tol: ", studies.AxisSettings, **{k: getattr(d, k) if getattr(args, k) is None
-                                                                else getattr(args, k) for k in ("min", "max", "tol")})
-    overrides, todo = _overrides(args), _call("", cases.load_cases, args.cases)
+    rng = _call("--min/--max/--tol: ", boundary.axis_range, args.axis, args.min, args.max, args.tol)
+    overrides, todo, out = _overrides(args), _call("", cases.load_cases, args.cases), Path(args.output)
     _err(f"boundary: {len(todo)} cases from {args.cases}, {args.axis} in [{rng.min:g}, {rng.max:g}] to {rng.tol:g}"
          + " via zenoh" * (args.via == "zenoh"))
-    with _runner(args) as plan_many:
-        try:
-            rows = find_boundaries(todo, plan_many, axis=args.axis, lo=rng.min, hi=rng.max, tol=rng.tol,
-                                   overrides=overrides, cache=out.with_name(out.stem + ".replies") / "probes",
-                                   progress=not args.no_progress)
-        except KeyboardInterrupt:
-            _err("boundary: interrupted; the probes done are kept: rerun the same command to resume")
-            return EXIT_INTERRUPTED
-        except runner.RunnerFailed as exc:
-            what = "the service did not take the probes" if args.via == "zenoh" else "the probes stopped"
-            raise CLIError(f"{what} ({exc}); rerun to resume", EXIT_ERROR) from None
-    p = _call(f"-o {args.output!r}: ", write_boundaries, rows, out, settings={"axis": args.axis, **vars(rng)})
-    _out(format_boundaries(rows) + f"\nboundaries: {p}  ({len(rows)} cases)")
+    with _runner(args) as plan_many:  # Ctrl-C or a runner that fails: the probes done are kept for a rerun
+        rows = boundary.find_boundaries(todo, plan_many, axis=args.axis, lo=rng.min, hi=rng.max, tol=rng.tol,
+                                        overrides=overrides, cache=out.with_name(out.stem + ".replies") / "probes",
+                                        progress=not args.no_progress)
+    p = _call(f"-o {args.output!r}: ", boundary.write_boundaries, rows, out, settings={"axis": args.axis, **vars(rng)})
+    _out(boundary.format_boundaries(rows) + f"\nboundaries: {p}  ({len(rows)} cases)")
     if args.plot:
         _draw("plot_boundary", [r.to_dict() for r in rows], args.plot)
     return EXIT_OK
 
 
-def add_montecarlo(sub) -> None:
-    p = _command(sub, "montecarlo", "capture probability under dispersed contact states and vehicles",
-                 "Draw N samples of DISPERSIONS (a nominal request and a distribution per quantity: planner/examples/"
-                 "dispersion.toml), plan them as a resumable batch and write DIR/report.json: the capture probability"
-                 " with its 95 % intervals, each limit's margins, the worst samples. Exit 0 when every sample is done.")
-    p.add_argument("dispersions", metavar="DISPERSIONS", help="the study file (.toml, or JSON)")
-    p.add_argument("-n", "--samples", type=_positive_int, required=True, metavar="N", help="number of samples")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="folder for the results (created)")
-    p.add_argument("--seed", type=_count, default=0, metavar="S", help="seed of the design (default 0)")
-    p.add_argument("--sampler", choices=studies.SAMPLERS, default="sobol", help="the design (default sobol)")
-    p.add_argument("--plot", metavar="FILE.png", help="draw the margins and the samples (needs dockplan[plot])")
-    p.add_argument("--retry-errors", action="store_true", help="plan the samples answered with an error again")
-    _runner_options(p, "sample")
-
-
+@_command("montecarlo", "capture probability under dispersed contact states and vehicles",
+          _arg("dispersions", metavar="DISPERSIONS", help="the study (.toml or JSON: planner/examples/dispersion.toml)"),
+          _arg("-n", "--samples", type=_positive_int, required=True, metavar="N", help="number of samples"),
+          _arg("-o", "--output", metavar="DIR", required=True, help="folder for the results (created)"),
+          _arg("--seed", type=_count, default=0, metavar="S", help="seed of the design (default 0)"),
+          _arg("--sampler", choices=studies.SAMPLERS, default="sobol", help="the design (default sobol)"),
+          _arg("--plot", metavar="FILE.png", help="draw the margins and the samples (needs dockplan[plot])"),
+          _arg("--retry-errors", action="store_true", help="plan the samples answered with an error again"),
+          lambda p: _runner_options(p, "sample"), description="Plan N samples of the study's dispersions as a "
+          "resumable batch; write DIR/report.json: the capture probability with its 95 % intervals, each limit's "
+          "margins, the worst samples.")
 def cmd_montecarlo(args) -> int:
     from planner.analyses.montecarlo import format_report, load_study, run_study
     _check_via(args)
@@ -585,18 +518,12 @@ def cmd_montecarlo(args) -> int:
     return _ended("montecarlo", done.result, f"report: {done.report_path}", "samples", "the run stopped")
 
 
-# -- check, model --------------------------------------------------------------------------------------------------
-def add_check(sub) -> None:
-    p = _command(sub, "check", "re-verify a saved plan independently (re-simulation and limits)",
-                 "Re-simulate a reply's plan under its torques and re-check every limit (planner.verify.check_reply): "
-                 "state error (alpha [rad], alpha_dot [rad/s]), pose error [m, rad], each violation with its bound in "
-                 "units. Exit 0 when it passes, 3 when not.")
-    p.add_argument("reply", metavar="REPLY", help="a reply as plan -o writes it: .json, .npz, or .csv and .meta.json")
-    p.add_argument("--request", metavar="REQUEST.json", help="the request it answers, when the reply does not say")
-    p.add_argument("--json", action="store_true", help="print the verification as JSON")
-    _model_options(p)
-
-
+@_command("check", "re-verify a saved plan independently (re-simulation and limits)",
+          _arg("reply", metavar="REPLY", help="a reply as plan -o writes it: .json, .npz, or .csv and .meta.json"),
+          _arg("--request", metavar="REQUEST.json", help="the request it answers, when the reply does not say"),
+          _arg("--json", action="store_true", help="print the verification as JSON"), _model_options,
+          description="Re-simulate a reply's plan under its torques and re-check every limit (planner.verify): state "
+          "error (alpha [rad], alpha_dot [rad/s]), pose error [m, rad], each violation with its bound in units.")
 def cmd_check(args) -> int:
     reply = _call(f"cannot read {args.reply!r}: ", replyfiles.read_reply, args.reply)
     request, o = _call("", cases.read_request, args.request) if args.request else None, _overrides(args)
@@ -607,7 +534,7 @@ def cmd_check(args) -> int:
     if request is None and "payload" not in reply:
         _err("check: no --request given and the reply carries no payload: assuming no payload and the default model")
     from planner.verify import check_reply
-    with _native_stdout_to_stderr():  # a refused request is a ValueError
+    with text.native_stdout_to_stderr():  # a refused request is a ValueError
         ver = _call(f"{args.request or args.reply}: cannot check: ", check_reply, reply, request)
     said = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
     _out(json.dumps(ver, separators=(",", ":"), default=text.jsonable) if args.json else summary.verification_line(ver)
@@ -615,52 +542,42 @@ def cmd_check(args) -> int:
     return EXIT_OK if ver.get("passed") else EXIT_INFEASIBLE
 
 
-def add_model(sub) -> None:
-    p = _command(sub, "model", "the mechanism model: parameters, kinematics, dynamics (JSON output)",
-                 "Evaluate the model of models/MODEL.md as JSON (poses with R_BR = Rz(phi) Ry(theta) Rx(psi), "
-                 "twists in B). ik, fk and dynamics flag every limit that applies in 'within_limits' and name each "
-                 "violation on stderr.")
-    msub = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND")
-    cmds = {name: _command(msub, name, what, what + ".", verbose_dest="verbose_sub", func=cmd_model_report)
-            for name, what in (("info", "the parameters with units [SI, rad], descriptions and digest"),
-                               ("ik", "inverse kinematics: alpha [rad], leg lengths [m], joint angles [rad]"),
-                               ("fk", "forward kinematics by Newton: the pose of alpha [rad] (exit 2 out of reach)"),
-                               ("dynamics", "inverse dynamics: alpha_dot [rad/s], alpha_ddot [rad/s^2], tau [N m], "
-                                            "M [kg m^2], interface load [N, N m]"))}
-    for q in cmds.values():
-        _model_options(q)
-    for name, flag, required, metavar, what in (
-            ("ik", "--pose", True, "x,y,z,psi,theta,phi", f"ring pose: {_POSE}"),
-            ("fk", "--alpha", True, "a1,...,a6", "input-link angles [rad] (0 at home)"),
-            ("fk", "--guess", False, "x,y,z,psi,theta,phi", f"starting pose for Newton: {_POSE} (default home)"),
-            ("dynamics", "--pose", True, "x,y,z,psi,theta,phi", f"ring pose: {_POSE}"),
-            ("dynamics", "--velocity", False, "v,omega", "(v [m/s], omega [rad/s]) in B (default zero)"),
-            ("dynamics", "--acceleration", False, "dv,domega", "(dv/dt [m/s^2], domega/dt [rad/s^2]) (default zero)"),
-            ("dynamics", "--wrench", False, "F,M", "(F [N], M [N m] about the ring centre) in B by the target")):
-        cmds[name].add_argument(flag, type=_vector(flag), required=required, metavar=metavar, help=what,
-                                default=None if flag == "--guess" or required else [0.0] * 6)
-    cmds["dynamics"].add_argument("--payload", type=lambda t: _json(t, "file"), metavar="JSON|FILE", help="the "
-                                  'captured body, a request\'s payload {"mass" [kg], "inertia" [kg m^2], "com" [m]}: '
-                                  "inline JSON or a file")
-
-
+@_command("model", "the mechanism model: parameters, kinematics, dynamics (JSON output)", description="The model "
+          "of models/MODEL.md as JSON; ik, fk and dynamics flag each limit in 'within_limits', violations on stderr.")
 def cmd_model(args) -> int:
     raise CLIError("model: give a subcommand: info, ik, fk or dynamics (see dockplan model --help)")
 
 
+def _state(flag: str, metavar: str, units: str, what: str = "", required: bool = False) -> tuple:
+    """A vector option of 6 numbers in ``units`` (named in its help and its errors); zeros unless ``required``."""
+    return _arg(flag, type=lambda t: _numbers(t, f"6 comma-separated numbers: {units}", 6), required=required,
+                metavar=metavar, help=what + units, default=None if required or flag == "--guess" else [0.0] * 6)
+
+
+_POSE_ARG = _state("--pose", "x,y,z,psi,theta,phi", _POSE, "ring pose: ", True)
+
+
+@_command("model info", "the parameters with units [SI, rad], descriptions, digest and derived values", _model_options)
+@_command("model ik", "inverse kinematics: alpha [rad], leg lengths [m], joint angles [rad], limits, conditioning",
+          _POSE_ARG, _model_options)
+@_command("model fk", "forward kinematics by Newton: the pose of alpha [rad] (exit 2 out of reach)",
+          _state("--alpha", "a1,...,a6", "alpha_1..alpha_6 [rad] (0 at home)", "input-link angles: ", True),
+          _state("--guess", "x,y,z,psi,theta,phi", _POSE, "starting pose for Newton (default home): "), _model_options)
+@_command("model dynamics", "inverse dynamics: tau [N m], M [kg m^2], rates [rad/s, rad/s^2], interface load [N, N m]",
+          _POSE_ARG, _state("--velocity", "v,omega", "v_x, v_y, v_z [m/s], omega_x, omega_y, omega_z [rad/s], in B"),
+          _state("--acceleration", "dv,domega", "dv/dt [m/s^2], domega/dt [rad/s^2], in B"),
+          _state("--wrench", "F,M", "F [N], M [N m] about the ring centre, in B, applied by the target"),
+          _arg("--payload", type=lambda t: _json(t, "file"), metavar="JSON|FILE", help="the captured body, a request's "
+               'payload {"mass" [kg], "inertia" [kg m^2], "com" [m]}: inline JSON or a file'), _model_options)
 def cmd_model_report(args) -> int:
-    """The report of planner.reports.mechanism as JSON on stdout; each limit violated on stderr."""
     import models
     from planner.reports import mechanism
-    sets, p, bad, name = _overrides(args)["model"], args.params, [], args.model_command
+    sets, p, name = _overrides(args)["model"], args.params, args.model_command
     try:
-        if name == "info":
-            doc = mechanism.info_report(p, model_file=args.model_file, overrides=sets)
-        elif name in ("ik", "fk"):
-            doc, bad = mechanism.ik_report(p, args.pose) if name == "ik" else mechanism.fk_report(p, args.alpha, args.guess)
-        else:
-            doc, bad = mechanism.dynamics_report(p, args.pose, args.velocity, args.acceleration, args.wrench,
-                                                 args.payload, payload_field="--payload")
+        doc, bad = (mechanism.info_report(p, model_file=args.model_file, overrides=sets), []) if name == "info" else \
+            mechanism.ik_report(p, args.pose) if name == "ik" else mechanism.fk_report(p, args.alpha, args.guess) \
+            if name == "fk" else mechanism.dynamics_report(p, args.pose, args.velocity, args.acceleration, args.wrench,
+                                                           args.payload, payload_field="--payload")
     except models.KinematicsError as exc:
         raise CLIError(f"--alpha: {exc}") from None
     except models.ParameterError as exc:
@@ -671,19 +588,17 @@ def cmd_model_report(args) -> int:
     return EXIT_OK
 
 
-# -- serve, bench --------------------------------------------------------------------------------------------------
-def add_serve(sub) -> None:
-    st = _settings()
-    p = _command(sub, "serve", "run a planner service on Zenoh (GET <prefix>/plan, <prefix>/info)",
-                 f"Serve plans over Zenoh (service.serve.main). The embedded default needs no router and no file: a "
-                 f"peer listening on {st['zenoh']['default_listen']}, prefix {st['zenoh']['prefix']}, one worker per "
-                 f"core, a queue of {st['pool']['queue']}. An address in use is refused before it starts (exit 2).")
-    _zenoh_options(p, serve=True)
-    p.add_argument("--workers", type=_positive_int, metavar="N", help=f"worker processes (default: {os.cpu_count()})")
-    p.add_argument("--queue", type=_count, metavar="N", help="requests that may wait for a worker, one more is "
-                   f"answered busy (default {st['pool']['queue']}, service/settings.toml pool.queue)")
+_ST = settings()
 
 
+@_command("serve", "run a planner service on Zenoh (GET <prefix>/plan, <prefix>/info)",
+          lambda p: _zenoh_options(p, serve=True),
+          _arg("--workers", type=_positive_int, metavar="N", help=f"worker processes (default: {os.cpu_count()})"),
+          _arg("--queue", type=_count, metavar="N", help="requests that may wait for a worker, one more is answered "
+               f"busy (default {_ST['pool']['queue']}, service/settings.toml pool.queue)"),
+          description=f"Serve plans over Zenoh (service.serve.main); the embedded default needs no router and no "
+          f"file: a peer listening on {_ST['zenoh']['default_listen']}, prefix {_ST['zenoh']['prefix']}, one worker "
+          f"per core, a queue of {_ST['pool']['queue']}. An address in use is refused before it starts (exit 2).")
 def cmd_serve(args) -> int:
     import zenoh
     from service import serve
@@ -699,15 +614,10 @@ def cmd_serve(args) -> int:
         raise CLIError(str(exc)) from None
 
 
-def add_bench(sub) -> None:
-    p = _command(sub, "bench", "benchmarks of the model, the planner and the service",
-                 "Run models/bench.py, planner/bench.py and service/bench.py and print their tables (each column "
-                 "says its unit). A section that is not available is named, never estimated (exit 4).")
-    p.add_argument("--quick", action="store_true", help="fewer repetitions and sizes (a smoke run)")
-    p.add_argument("--only", choices=tuple(_BENCH), action="append", help="run only this section (repeatable)")
-    p.add_argument("--json", metavar="FILE", dest="json_file", help="also save the tables as JSON")
-
-
+@_command("bench", "benchmarks of the model, the planner and the service (a section not available: exit 4)",
+          _arg("--quick", action="store_true", help="fewer repetitions and sizes (a smoke run)"),
+          _arg("--only", choices=tuple(_BENCH), action="append", help="run only this section (repeatable)"),
+          _arg("--json", metavar="FILE", dest="json_file", help="also save the tables as JSON"))
 def cmd_bench(args) -> int:
     import importlib
     tables, unavailable = [], []
@@ -736,19 +646,7 @@ def cmd_bench(args) -> int:
 
 # -- parser and entry point ----------------------------------------------------------------------------------------
 _VERBOSE = ("verbose", "verbose_cmd", "verbose_sub")  # -v before the command, after it, after model's subcommand
-_COMMANDS = (add_plan, add_batch, add_envelope, add_boundary, add_montecarlo, add_check, add_model, add_serve,
-             add_query, add_fly, add_bench)
-
-
-def _command(sub, name: str, help: str, description: str, verbose_dest: str = "verbose_cmd",
-             func: Callable[[Any], int] | None = None) -> argparse.ArgumentParser:
-    """A command's parser, handled by ``func`` (default ``cmd_<name>``), with -v and the exit codes."""
-    p = sub.add_parser(name, help=help, description=description, epilog=EPILOG, formatter_class=lambda prog:
-                       argparse.RawDescriptionHelpFormatter(prog, max_help_position=34))
-    p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS, dest=verbose_dest,
-                   help="more log output on stderr (-vv: debug), anywhere on the line")
-    p.set_defaults(func=func or globals()[f"cmd_{name}"], command_parser=p)
-    return p
+_RESUMABLE, _RESUME = ("batch", "boundary", "montecarlo"), "; what is done is kept: rerun the same command to resume"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -761,9 +659,18 @@ def build_parser() -> argparse.ArgumentParser:
                      "that uses the model (also after the command)")
     top.add_argument("--set", metavar="NAME=VALUE", dest="g_set", action="append", type=_setting, default=[],
                      help="parameter override, SI / rad, JSON value (also after the command, where it wins)")
-    sub = top.add_subparsers(dest="command", metavar="COMMAND")
-    for add in _COMMANDS:
-        add(sub)
+    subs = {"": top.add_subparsers(dest="command", metavar="COMMAND")}
+    for name, (help, description, options, handler) in _COMMANDS.items():
+        parent, _, leaf = name.rpartition(" ")
+        p = subs[parent].add_parser(leaf, help=help, description=description, epilog=EPILOG, formatter_class=lambda
+                                    prog: argparse.RawDescriptionHelpFormatter(prog, max_help_position=34))
+        p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS, dest=_VERBOSE[1 + bool(parent)],
+                       help="more log output on stderr (-vv: debug), anywhere on the line")
+        p.set_defaults(func=handler, command_parser=p)
+        for option in options:
+            option(p) if callable(option) else p.add_argument(*option[0], **option[1])
+        if name == "model":
+            subs[name] = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND")
     return top
 
 
@@ -792,8 +699,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CLIError as exc:
         _err(f"dockplan {name}: error: {exc}")
         return exc.code
+    except runner.RunnerFailed as exc:  # no worker starts, no service answers
+        _err(f"dockplan {name}: error: {exc}" + _RESUME * (args.command in _RESUMABLE))
+        return EXIT_ERROR
     except KeyboardInterrupt:
-        _err(f"dockplan {name}: interrupted")
+        _err(f"dockplan {name}: interrupted" + _RESUME * (args.command in _RESUMABLE))
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # e.g. piped into head
         with contextlib.suppress(OSError):

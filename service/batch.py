@@ -11,8 +11,9 @@
   ``busy`` answers re-sent), in chunks so that replies come, and are kept, as they are answered.
 * :func:`open_runner`: the one or the other by name (``--via local`` / ``--via zenoh``), opened
   and closed around a ``with`` block.
-* :func:`zenoh_plan_function`: one plan at a time over Zenoh, errors as replies (the plan
-  function of :func:`planner.flight.mockup.fly`).
+* :func:`zenoh_plan_function`: one plan at a time over Zenoh, errors as replies, and
+  :func:`open_plan_function`, it or the planner in this process by name (the plan function of
+  :func:`planner.flight.mockup.fly`).
 
 The batch of a CASES file, the boundary search and the dispersion study take either runner
 (:func:`planner.analyses.runner.run_batch`, :func:`planner.analyses.boundary.find_boundaries`,
@@ -35,7 +36,7 @@ from . import protocol
 from .handler import DEFAULT_PLAN, Job, prepare
 from .pool import Outcome, PoolError, WorkerPool
 
-__all__ = ["LocalPlanMany", "ZenohPlanMany", "open_runner", "zenoh_plan_function", "VIA"]
+__all__ = ["LocalPlanMany", "ZenohPlanMany", "open_runner", "open_plan_function", "zenoh_plan_function", "VIA"]
 
 log = logging.getLogger(__name__)
 
@@ -272,6 +273,31 @@ def open_runner(via: str = "local", *, jobs: int | None = None, kill_after: floa
         except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types
             raise RunnerFailed(f"cannot open a Zenoh session ({type(exc).__name__}: {_one_line(exc)})") from None
         yield ZenohPlanMany(session, prefix=prefix, per_instance=per_instance, wait=wait)
+
+
+@contextlib.contextmanager
+def open_plan_function(via: str = "local", *, connect: Sequence[str] | None = None, mode: str | None = None,
+                       config: str | os.PathLike | None = None, prefix: str | None = None,
+                       wait: float | None = None) -> Iterator[Callable[[Mapping[str, Any]], dict[str, Any]]]:
+    """One plan at a time, errors as replies, for a ``with`` block: ``"local"``, :func:`planner.api.plan_request`
+    in this process; ``"zenoh"``, :func:`zenoh_plan_function` on a session of ``connect``, ``mode``, ``config``
+    opened for the block.
+
+    Raises
+    ------
+    service.client.ConnectFailed
+        The Zenoh session cannot be opened.
+    """
+    if via == "local":
+        from planner.api import plan_request
+        yield plan_request
+        return
+    if via != "zenoh":
+        raise ValueError(f"via must be one of {', '.join(VIA)}, got {via!r}")
+    from . import client
+
+    with client.open_session(connect=connect, mode=mode, config=config) as session:
+        yield zenoh_plan_function(session, prefix=prefix, wait=wait)
 
 
 def zenoh_plan_function(session: Any, *, prefix: str | None = None,

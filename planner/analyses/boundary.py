@@ -48,7 +48,7 @@ from .runner import PlanMany
 from .studies import AXES, AxisSettings, StudySettings, study_settings
 
 __all__ = ["BoundaryRow", "ROW_STATUSES", "axis_value", "with_axis_value", "binding_limit", "find_boundaries",
-           "write_boundaries", "read_boundaries", "case_family", "format_boundaries"]
+           "write_boundaries", "read_boundaries", "case_family", "format_boundaries", "axis_range"]
 
 log = logging.getLogger(__name__)
 
@@ -407,6 +407,23 @@ class _Search:
             self.queue = [0.5 * (lo[0] + hi[0])]
 
 
+def axis_range(axis: str, lo: float | None = None, hi: float | None = None, tol: float | None = None,
+               settings: StudySettings | None = None) -> AxisSettings:
+    """The search range of ``axis``: ``lo``, ``hi`` and ``tol`` in the axis's unit, each defaulting to
+    planner/analyses/studies.toml ``[boundary.<axis>]`` (or ``settings``).
+
+    Raises
+    ------
+    ValueError
+        An unknown axis, or a range that is none (min below 0, max not above min, tol not positive).
+    """
+    if axis not in AXES:
+        raise ValueError(f"axis {axis!r} is not one of {', '.join(AXES)}")
+    d = (settings if settings is not None else study_settings()).axes[axis]
+    return AxisSettings(min=d.min if lo is None else lo, max=d.max if hi is None else hi,
+                        tol=d.tol if tol is None else tol)
+
+
 def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "closing_speed",
                     lo: float | None = None, hi: float | None = None, tol: float | None = None,
                     settings: StudySettings | None = None, overrides: Mapping[str, Any] | None = None,
@@ -448,11 +465,7 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
         before are kept in ``cache``.
     """
     st = settings if settings is not None else study_settings()
-    if axis not in AXES:
-        raise ValueError(f"axis {axis!r} is not one of {', '.join(AXES)}")
-    d = st.axes[axis]
-    rng = AxisSettings(min=d.min if lo is None else lo, max=d.max if hi is None else hi,
-                       tol=d.tol if tol is None else tol)
+    rng = axis_range(axis, lo, hi, tol, st)
     store = _Cache(Path(cache) if cache is not None else None)
     searches = [_Search(c, prepare_request(c, **(overrides or {})), axis, rng, st.retries) for c in cases]
     rnd = 0

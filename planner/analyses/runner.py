@@ -114,6 +114,12 @@ class BatchResult:
     summary: Path
     failure: str | None = None
 
+    @property
+    def tally(self) -> str:
+        """``(<n> planned now, <n> already done[, <n> not done])``."""
+        return (f"({len(self.planned)} planned now, {len(self.skipped)} already done"
+                + (f", {len(self.missing)} not done" if self.missing else "") + ")")
+
 
 class _Progress:
     """Progress on stderr: a tqdm bar on a terminal, else (or without tqdm) one line per case."""

@@ -1,7 +1,8 @@
 """The exit codes of the command line, in one table: what scripts can rely on.
 
 :data:`EXIT_CODES` is the table (code, name, meaning); :func:`exit_code` maps a plan reply to
-its code; :func:`exit_codes_help` is the table as the help texts print it. The command line,
+its code and :func:`run_exit_code` a batch or study run; :func:`exit_codes_help` is the table as
+the help texts print it. The command line,
 its tests and the README take the codes from here.
 """
 from __future__ import annotations
@@ -10,7 +11,7 @@ import textwrap
 from typing import Any, Mapping, NamedTuple
 
 __all__ = ["ExitCode", "EXIT_CODES", "EXIT_OK", "EXIT_INVALID", "EXIT_INFEASIBLE", "EXIT_ERROR", "EXIT_INTERRUPTED",
-           "exit_code", "exit_codes_help"]
+           "exit_code", "run_exit_code", "exit_codes_help"]
 
 
 class ExitCode(NamedTuple):
@@ -52,6 +53,12 @@ def exit_code(reply: Mapping[str, Any]) -> int:
         return EXIT_INFEASIBLE
     err = reply.get("error") if isinstance(reply.get("error"), Mapping) else {}
     return EXIT_INVALID if err.get("code") == "invalid_request" else EXIT_ERROR
+
+
+def run_exit_code(interrupted: bool, failure: str | None) -> int:
+    """The exit code of a batch or study run: 130 interrupted, 4 stopped by its runner (``failure``), else 0
+    (every case has a result, whatever its status)."""
+    return EXIT_INTERRUPTED if interrupted else EXIT_ERROR if failure else EXIT_OK
 
 
 def exit_codes_help() -> str:

@@ -1,19 +1,24 @@
-"""Plain data as text for people: readable JSON, and the benchmarks' tables.
+"""Plain data as text for people: readable JSON, the benchmarks' tables, and a clean stdout.
 
 :func:`pretty_json` writes JSON with one object member per line and number vectors on one line
 (matrices one row per line): readable, and still plain JSON for ``jq`` or ``json.loads``.
 :func:`format_bench_table` aligns a benchmark table ``{title, columns, rows, notes}`` (what
-``models.bench``, ``planner.bench`` and ``service.bench`` return).
+``models.bench``, ``planner.bench`` and ``service.bench`` return). :func:`native_stdout_to_stderr`
+keeps what native code (Ipopt, CasADi, a compiler) prints off standard output, so that a
+program's stdout carries its own text only (a summary, or JSON for a pipe).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-from typing import Any, Mapping
+import os
+import sys
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-__all__ = ["pretty_json", "format_bench_table", "jsonable"]
+__all__ = ["pretty_json", "format_bench_table", "jsonable", "native_stdout_to_stderr"]
 
 # Magnitudes printed as whole numbers in a bench table (times in us and the like): below the
 # upper one a float has no exponent and at least four significant digits.
@@ -73,3 +78,23 @@ def format_bench_table(table: Mapping[str, Any]) -> str:
     if table.get("notes"):
         lines.append(str(table["notes"]))
     return "\n".join(lines)
+
+
+@contextlib.contextmanager
+def native_stdout_to_stderr() -> Iterator[None]:
+    """Within the block, what is written to file descriptor 1 (native code's prints) goes to stderr; Python's
+    ``sys.stdout`` is flushed before and after. Without a real descriptor 1 (embedded use) nothing changes."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
