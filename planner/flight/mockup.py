@@ -37,7 +37,7 @@ from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-__all__ = ["FLIGHT_FILE", "FlightSettings", "flight_settings", "Plant", "Noise", "Sensor", "Reference",
+__all__ = ["FLIGHT_FILE", "FlightSettings", "flight_settings", "Plant", "Noise", "parse_noise", "Sensor", "Reference",
            "Replan", "Margins", "Flight", "FlightError", "PlanFunction", "fly", "replan_request",
            "interface_components", "format_flight"]
 
@@ -146,6 +146,17 @@ class Noise:
     def sigma(self) -> np.ndarray:
         """(12,): per state coordinate."""
         return np.repeat([self.position, self.angle, self.speed, self.rate], 3).astype(float)
+
+
+def parse_noise(text: str) -> Noise:
+    """``"P,A,V,W"``: the standard deviations of position [m], angle [deg], speed [m/s] and rate [deg/s] (the
+    command line's degrees) -> Noise (radians); a wrong text raises ValueError saying what is expected."""
+    what = "4 comma-separated numbers >= 0: position [m], angle [deg], speed [m/s], rate [deg/s]"
+    try:
+        p, a, v, w = (float(x) for x in text.split(","))
+        return Noise(p, math.radians(a), v, math.radians(w))
+    except ValueError:
+        raise ValueError(f"expected {what}, got {text!r}") from None
 
 
 class Sensor:

@@ -7,6 +7,7 @@ no global backend switch): plotting from a script with an interactive backend is
 """
 from __future__ import annotations
 
+import importlib
 import logging
 import math
 import os
@@ -30,7 +31,7 @@ def plotting_missing() -> str | None:
     """Why no figure can be drawn here (matplotlib, the ``plot`` extra, is not installed), with
     what to do; None when it can."""
     try:
-        import matplotlib  # noqa: F401
+        importlib.import_module("matplotlib")
     except ModuleNotFoundError as exc:
         if exc.name != "matplotlib":
             raise

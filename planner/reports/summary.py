@@ -21,7 +21,7 @@ import numpy as np
 from .. import limits
 from ..analyses.cases import Case
 
-__all__ = ["reply_peaks", "summarize_reply", "verification_line", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
+__all__ = ["reply_peaks", "summarize_reply", "verification_line", "format_check", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
            "LIMIT_UNITS"]
 
@@ -186,6 +186,14 @@ def verification_line(ver: Mapping[str, Any]) -> str:
     if "passed" in ver:
         bits.append("passed" if ver["passed"] else "FAILED")
     return "verification  " + ", ".join(bits)
+
+
+def format_check(ver: Mapping[str, Any], reply: Mapping[str, Any]) -> str:
+    """A re-verification of ``reply`` (:func:`planner.verify.check_reply`'s ``ver``) as text: its
+    :func:`verification_line`, and what the reply itself said when it carries a verdict."""
+    said = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
+    own = f"\n(the reply itself says: {'passed' if said['passed'] else 'FAILED'})" if "passed" in said else ""
+    return verification_line(ver) + own
 
 
 # --------------------------------------------------------------------------------------------
