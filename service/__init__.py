@@ -8,8 +8,8 @@ Modules (import what you use; nothing heavy is imported here):
   out), :func:`~service.handler.prepare` (validate, in the serving process) and
   :func:`~service.handler.solve` (in a worker);
 * :mod:`service.pool`      worker processes, bounded queue, deadlines, crash recovery;
-* :mod:`service.batch`     batches of cases on the worker pool, or over Zenoh on every live
-  instance (resumable, Ctrl-C safe);
+* :mod:`service.batch`     the runners of many plans (planner.analyses.runner.PlanMany): the
+  worker pool, or every live instance over Zenoh; one plan at a time over Zenoh;
 * :mod:`service.serve`     the Zenoh shell: queryables, liveliness, leader election, ``main``;
 * :mod:`service.client`    :func:`~service.client.plan`, :func:`~service.client.plan_many`,
   :func:`~service.client.info`, :func:`~service.client.discover`;

@@ -126,6 +126,33 @@ def test_exit_code_of_replies():
     assert cli.exit_code({"status": "nonsense"}) == 4
 
 
+def test_exit_codes_are_one_table_that_the_help_prints():
+    from planner.reports import exits
+
+    table = exits.exit_codes_help()
+    assert cli.EPILOG.startswith(table)
+    for c in exits.EXIT_CODES:
+        assert getattr(cli, c.name) == getattr(exits, c.name) == c.code
+        assert [line.split()[0] for line in table.splitlines()[1:] if not line.startswith("       ")].count(str(c.code)) == 1
+    assert (exits.run_exit_code(True, "x"), exits.run_exit_code(False, "no router"), exits.run_exit_code(False, None)) \
+        == (cli.EXIT_INTERRUPTED, cli.EXIT_ERROR, cli.EXIT_OK)
+
+
+def test_the_model_commands_load_no_solver_and_the_planner_no_service():
+    """`model info` (and the help) never import CasADi, jsonschema or matplotlib; the analyses, reports and the
+    flight loop depend on no module of service/ (the runners and the plan function come from the caller)."""
+    probe = ("import contextlib, io, sys, cli\nwith contextlib.redirect_stdout(io.StringIO()): cli.main(['model', 'info'])"
+             "\nprint(sorted(m for m in ('casadi', 'jsonschema', 'matplotlib') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+    probe = ("import sys, planner.analyses.boundary, planner.analyses.montecarlo, planner.analyses.runner, "
+             "planner.analyses.envelope, planner.flight.mockup, planner.flight.plant, planner.reports.bench, "
+             "planner.reports.mechanism, planner.reports.summary, planner.reports.replyfiles\n"
+             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'service'))")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
 def test_console_script_and_python_cli_py_agree():
     """`python cli.py` runs the same main() as the installed `dockplan` console script."""
     from importlib.metadata import entry_points

@@ -13,6 +13,7 @@ behaviour is chosen by the request id ("hang", "crash", "raise", "infeasible", "
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -628,3 +629,22 @@ def test_write_cases_is_json_lines(tmp_path):
     assert [c.name for c in cases_mod.load_cases(p)] == ["a", "line-0002"]
     with pytest.raises(ValueError):
         cases_mod.write_cases([{"x": float("nan")}], tmp_path / "d.jsonl")
+
+
+def test_a_sweep_of_negative_magnitudes_is_refused_naming_the_condition():
+    assert set(envelope.CONDITIONS) == {f.name for f in dataclasses.fields(envelope.EnvelopeSweep)} - {"kind"}
+    for name, (unit, magnitude, _) in envelope.CONDITIONS.items():
+        if magnitude:
+            with pytest.raises(ValueError, match=f"{name}: values must be >= 0 {unit}"):
+                envelope.EnvelopeSweep(**{name: (0.1, -0.1)})
+        else:
+            assert getattr(envelope.EnvelopeSweep(**{name: (-1.0,)}), name) == (-1.0,)  # signed: allowed
+
+
+def test_pretty_json_is_plain_json_with_vectors_on_one_line():
+    from planner.reports.text import pretty_json
+
+    obj = {"pose": np.array([0.5, 0.0, -0.02]), "M": np.eye(2), "n": np.int64(3), "empty": {}, "s": "x"}
+    text = pretty_json(obj)
+    assert json.loads(text) == {"pose": [0.5, 0.0, -0.02], "M": [[1.0, 0.0], [0.0, 1.0]], "n": 3, "empty": {}, "s": "x"}
+    assert '  "pose": [0.5, 0.0, -0.02],' in text.splitlines() and "    [1.0, 0.0]," in text.splitlines()

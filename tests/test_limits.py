@@ -151,3 +151,30 @@ def test_request_switch_off_frees_its_limits():
     reply = plan_request(dict(contact_request(0.08, payload_mass=12000.0), constraints={"interface": False}))
     assert reply["status"] == "solved"
     assert not {"axial", "lateral", "bending", "torsion"} & set(reply["verification"]["limit_violations"])
+
+
+def test_within_limits_flags_each_limit_and_names_every_violation_with_its_unit():
+    """One sample of hand-made quantities against the default parameters: which limits hold follows
+    from the numbers alone (each value is a parameter plus or minus a margin), and each violation
+    is one line, leg by leg, the value and the bound in the check's unit."""
+    p = models.default()
+    S = {"L": np.array([[p.L_min - 0.01, 0.6, 0.6, 0.6, 0.6, p.L_max + 0.02]]),
+         "cone_base": np.full((1, 6), 0.1), "cone_ring": np.array([[0.1, 0.1, p.cone + 0.05, 0.1, 0.1, 0.1]]),
+         "det": np.array([p.singularity_margin / 2]), "alpha_dot": np.full((1, 6), p.alpha_dot_max / 2),
+         "tau": np.array([[0.0, 0.0, 0.0, 0.0, -1.5 * p.tau_max, 0.0]]),
+         "interface": np.array([[2 * p.axial_max, 0.0, 0.0, -1.1 * p.torsion_max]])}
+    flags, lines = L.within_limits(S, p, frozenset({"stroke", "cone", "singularity", "speed", "torque", "interface"}))
+    assert flags == {"torque": False, "speed": True, "stroke": False, "cone": False, "singularity": False,
+                     "axial": False, "lateral": True, "bending": True, "torsion": False}
+    assert lines == [
+        f"torque: leg 5 |tau| {1.5 * p.tau_max:.4g} N m above {p.tau_max:g} N m",
+        f"stroke: leg 1 length {p.L_min - 0.01:.4g} m below {p.L_min:g} m",
+        f"stroke: leg 6 length {p.L_max + 0.02:.4g} m above {p.L_max:g} m",
+        f"cone: leg 3 joint angle at the ring {p.cone + 0.05:.4g} rad above {p.cone:g} rad",
+        f"singularity: det(A)/det(A at home) {p.singularity_margin / 2:.4g} below singularity_margin "
+        f"{p.singularity_margin:g}",
+        f"axial: {2 * p.axial_max:.4g} N above axial_max {p.axial_max:g} N",
+        f"torsion: {1.1 * p.torsion_max:.4g} N m above torsion_max {p.torsion_max:g} N m"]
+    # A pose alone: the limits of the rates are not checked, nor flagged.
+    flags, _ = L.within_limits(S, p, frozenset({"stroke", "cone", "singularity"}))
+    assert flags == {"stroke": False, "cone": False, "singularity": False}

@@ -259,3 +259,34 @@ def test_point_mass_payload_is_accepted():
     """A payload given by its mass alone is a point mass: zero inertia about its own centre."""
     v = models.payload_from_request({"mass": 12000.0, "com": [3.0, 0.0, 0.0]})
     assert v[0] == 12000.0 and np.all(v[4:] == 0.0)
+
+
+# -- what a file says besides the values ----------------------------------------------------
+def test_parameter_table_has_a_unit_and_a_description_for_every_parameter(entries):
+    import dataclasses
+
+    from models.params import parameter_table
+
+    table = parameter_table()
+    assert list(table) == [f.name for f in dataclasses.fields(models.Params)]
+    for name, notes in table.items():
+        assert notes == {"unit": entries[name]["unit"], "description": entries[name]["description"],
+                         "source": entries[name]["source"]}, name
+        assert len(notes["description"]) > 10 and notes["unit"], name
+
+
+def test_parameter_table_of_a_file_falls_back_on_the_default_entry_by_entry(tmp_path, entries):
+    from models.params import parameter_table
+
+    entries["m_r"]["description"] = "The ring, weighed on the stand."
+    del entries["tau_max"]["description"]
+    del entries["cone"]["unit"]
+    table = parameter_table(_write(tmp_path / "unit.toml", entries))
+    default = parameter_table()
+    assert table["m_r"]["description"] == "The ring, weighed on the stand."
+    assert table["tau_max"]["description"] == default["tau_max"]["description"] == "Input-link torque limit [N m]."
+    assert table["cone"]["unit"] == default["cone"]["unit"] == "rad"
+    assert models.load(tmp_path / "unit.toml") == models.default()  # descriptions are no values
+    (tmp_path / "bad.toml").write_text("[m_r\nvalue = 1")
+    with pytest.raises(ParameterError, match="not a valid TOML"):
+        parameter_table(tmp_path / "bad.toml")

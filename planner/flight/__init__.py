@@ -1,8 +1,11 @@
 """planner.flight: the flight-software mockup, a capture flown in closed loop on a simulated vehicle.
 
 * :mod:`~planner.flight.mockup`  the loop of a flight computer: sense, command ``tau - K e`` at
-  the control rate, replan with ``continue`` and ``start.hold``; the flight's judgement
-  (settings with their reasoning in ``flight.toml``);
+  the control rate, replan with ``continue`` and ``start.hold`` through the plan function its
+  caller gives (this process's planner, or a service's over Zenoh: ``service.batch``); the
+  flight's judgement and its printed account (settings with their reasoning in ``flight.toml``);
 * :mod:`~planner.flight.plant`   the plant: the planner's model carrying the true (mismatched)
-  vehicle.
+  vehicle, built from a request and a mismatch.
+
+Nothing here imports the service: the plan function is passed in.
 """
