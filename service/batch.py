@@ -29,7 +29,7 @@ import os
 import queue
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
-from planner.analyses.runner import PlanMany, Request, RunnerFailed, sigint_ignored
+from planner.analyses.runner import PlanMany, RequestData, RunnerFailed, sigint_ignored
 from planner.errors import PlannerError, error_reply
 
 from . import protocol
@@ -49,12 +49,12 @@ VIA = ("local", "zenoh")
 _ZENOH_CHUNK = 16
 
 
-def _request_id(request: Request) -> str | None:
+def _request_id(request: RequestData) -> str | None:
     rid = request.get("id") if isinstance(request, Mapping) else None
     return rid if isinstance(rid, str) else None
 
 
-def _job(request: Request) -> Job | dict[str, Any]:
+def _job(request: RequestData) -> Job | dict[str, Any]:
     """The request validated into a job (one reply body: no ``reply.max_bytes`` here), or its
     error reply when it is refused."""
     text = request if isinstance(request, str) else json.dumps(request)
@@ -131,10 +131,10 @@ class LocalPlanMany:
             self._pool = pool
         return self._pool
 
-    def __call__(self, requests: Sequence[Request]) -> Iterator[tuple[int, dict[str, Any]]]:
+    def __call__(self, requests: Sequence[RequestData]) -> Iterator[tuple[int, dict[str, Any]]]:
         return self._replies(list(requests))
 
-    def _replies(self, requests: list[Request]) -> Iterator[tuple[int, dict[str, Any]]]:
+    def _replies(self, requests: list[RequestData]) -> Iterator[tuple[int, dict[str, Any]]]:
         outcomes: queue.Queue[tuple[int, Outcome]] = queue.Queue()
         self._outcomes, self._late = outcomes, []
         pending = list(range(len(requests)))[::-1]
@@ -214,10 +214,10 @@ class ZenohPlanMany:
         self.session, self.prefix, self.per_instance, self.wait = session, prefix, per_instance, wait
         self.served: list[str | None] = []
 
-    def __call__(self, requests: Sequence[Request]) -> Iterator[tuple[int, dict[str, Any]]]:
+    def __call__(self, requests: Sequence[RequestData]) -> Iterator[tuple[int, dict[str, Any]]]:
         return self._replies(list(requests))
 
-    def _replies(self, requests: list[Request]) -> Iterator[tuple[int, dict[str, Any]]]:
+    def _replies(self, requests: list[RequestData]) -> Iterator[tuple[int, dict[str, Any]]]:
         from . import client
 
         for start in range(0, len(requests), self.chunk):

@@ -36,13 +36,13 @@ from ..reports.replyfiles import write_reply
 from ..reports.summary import status_counts, summary_row, write_summary
 from .cases import Case, prepare_request
 
-__all__ = ["PlanMany", "Request", "RunnerFailed", "BatchResult", "run_batch", "sigint_ignored", "SUMMARY_FILE",
+__all__ = ["PlanMany", "RequestData", "RunnerFailed", "BatchResult", "run_batch", "sigint_ignored", "SUMMARY_FILE",
            "REQUESTS_DIR"]
 
 SUMMARY_FILE = "summary.csv"
 REQUESTS_DIR = "requests"  # DIR/requests/<case>.json: each request as planned
 
-Request = Mapping[str, Any] | str
+RequestData = Mapping[str, Any] | str
 """A service/API.md request: an object, or raw JSON text (which the planner's parser judges)."""
 
 
@@ -57,7 +57,7 @@ class PlanMany(Protocol):
     before its end (``break``, an exception) stops the runner as :meth:`stop` does.
     """
 
-    def __call__(self, requests: Sequence[Request]) -> Iterator[tuple[int, dict[str, Any]]]:
+    def __call__(self, requests: Sequence[RequestData]) -> Iterator[tuple[int, dict[str, Any]]]:
         """Plan ``requests``; ``(index, reply)`` as each reply arrives."""
 
     def stop(self) -> list[tuple[int, dict[str, Any]]]:
