@@ -386,7 +386,8 @@ def cmd_envelope(args) -> int:
 
 @_command("boundary", "the largest closing speed (lateral speed, rate) captured, per case, and what binds", _CASES,
           _arg("-o", "--output", metavar="OUT.json", required=True, help="the file (replies in OUT.replies/)"),
-          _arg("--axis", choices=tuple(studies.AXES), default="closing_speed", help="the scalar [m/s, rad/s]"),
+          _arg("--axis", choices=tuple(studies.AXES), default="closing_speed", help="the scalar searched: a speed "
+               "[m/s], or the rate |omega| [rad/s]"),
           *(_arg(f"--{key}", type=_positive, metavar="X", help=f"{what} (default: " + ", ".join(
               f"{a} {getattr(_AXES[a], key):g} {u}" for a, u in studies.AXES.items()) + ")")
             for key, what in (("tol", "bracket width to reach"), ("max", "largest value probed"))),
