@@ -9,6 +9,7 @@ an axial force at home, and by round trips (ik then fk). Tolerances: round-off, 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import subprocess
 import sys
@@ -90,9 +91,30 @@ def test_model_without_subcommand_is_a_usage_error(capsys):
     assert "info, ik, fk or dynamics" in err
 
 
-def test_unknown_option_is_a_usage_error(capsys):
-    code, _, err = run(capsys, "model", "info", "--bogus")
-    assert code == 2 and "unrecognized arguments: --bogus" in err
+@pytest.mark.parametrize("command", [["model", "info"], ["plan"], ["batch", "c.jsonl", "-o", "out"], ["serve"]],
+                         ids=" ".join)
+def test_unknown_option_prints_the_usage_of_its_command(capsys, command):
+    code, out, err = run(capsys, *command, "--bogus")
+    assert code == 2 and out == ""
+    assert err.startswith(f"usage: dockplan {' '.join(command[:2] if command[0] == 'model' else command[:1])}")
+    assert f"dockplan {' '.join(command[:2] if command[0] == 'model' else command[:1])}: error: unrecognized " \
+           "arguments: --bogus" in err
+    code, _, err = run(capsys, "--bogus")
+    assert code == 2 and err.startswith("usage: dockplan [-h]") and "unrecognized arguments: --bogus" in err
+
+
+@pytest.mark.parametrize("argv, level", [
+    ([], logging.WARNING), (["-v"], logging.INFO), (["-vv"], logging.DEBUG),
+    (["-v", "model", "-v", "info"], logging.DEBUG), (["model", "info", "-v"], logging.INFO),
+    (["model", "-v", "info"], logging.INFO), (["model", "info", "--verbose", "--verbose"], logging.DEBUG),
+], ids=lambda x: " ".join(x) if isinstance(x, list) else str(x))
+def test_verbose_works_anywhere_on_the_line(capsys, monkeypatch, argv, level):
+    seen = []
+    monkeypatch.setattr(logging, "basicConfig", lambda **kw: seen.append(kw["level"]))
+    if "info" not in argv:
+        argv = [*argv, "model", "info"]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    assert seen == [level]
 
 
 def test_exit_code_of_replies():
@@ -102,6 +124,33 @@ def test_exit_code_of_replies():
     for code in ("timeout", "busy", "solver_failed", "internal"):
         assert cli.exit_code({"status": "error", "error": {"code": code}}) == 4
     assert cli.exit_code({"status": "nonsense"}) == 4
+
+
+def test_exit_codes_are_one_table_that_the_help_prints():
+    from planner.reports import exits
+
+    table = exits.exit_codes_help()
+    assert cli.EPILOG.startswith(table)
+    for c in exits.EXIT_CODES:
+        assert getattr(cli, c.name) == getattr(exits, c.name) == c.code
+        assert [line.split()[0] for line in table.splitlines()[1:] if not line.startswith("       ")].count(str(c.code)) == 1
+    assert (exits.run_exit_code(True, "x"), exits.run_exit_code(False, "no router"), exits.run_exit_code(False, None)) \
+        == (cli.EXIT_INTERRUPTED, cli.EXIT_ERROR, cli.EXIT_OK)
+
+
+def test_the_model_commands_load_no_solver_and_the_planner_no_service():
+    """`model info` (and the help) never import CasADi, jsonschema or matplotlib; the analyses, reports and the
+    flight loop depend on no module of service/ (the runners and the plan function come from the caller)."""
+    probe = ("import contextlib, io, sys, cli\nwith contextlib.redirect_stdout(io.StringIO()): cli.main(['model', 'info'])"
+             "\nprint(sorted(m for m in ('casadi', 'jsonschema', 'matplotlib') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+    probe = ("import sys, planner.analyses.boundary, planner.analyses.montecarlo, planner.analyses.runner, "
+             "planner.analyses.envelope, planner.flight.mockup, planner.flight.plant, planner.reports.bench, "
+             "planner.reports.mechanism, planner.reports.summary, planner.reports.replyfiles\n"
+             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'service'))")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
 
 
 def test_console_script_and_python_cli_py_agree():

@@ -20,11 +20,6 @@ PRODUCT = ("planner", "service", "models")
 # Names every module may define for itself: entry points and loggers.
 MAY_REPEAT = frozenset({"main", "run", "log"})
 
-# Expected for now, each being renamed on another branch: the lead empties these lists.
-EXPECTED_FOR_NOW_DUPLICATE_NAMES = frozenset({"Outcome", "info", "build_parser"})
-EXPECTED_FOR_NOW_PLANNER_IMPORTS_SERVICE = frozenset({"planner/flight/mockup.py"})
-EXPECTED_FOR_NOW_PROCESS_WIDE = frozenset({"service/pool.py"})  # warm_up sets DOCKPLAN_JIT
-
 
 def _modules(packages=PRODUCT, extra=("cli.py",)) -> list[Path]:
     files = sorted(p for d in packages for p in (ROOT / d).rglob("*.py"))
@@ -87,8 +82,7 @@ def test_the_check_sees_definitions_and_not_imports(tmp_path):
 
 
 def test_no_public_name_is_defined_in_two_product_modules():
-    found = duplicate_names()
-    unexpected = {n: ms for n, ms in found.items() if n not in EXPECTED_FOR_NOW_DUPLICATE_NAMES}
+    unexpected = duplicate_names()
     assert not unexpected, "public names defined in two product modules:\n" + "\n".join(
         f"  {n}: {', '.join(ms)}" for n, ms in unexpected.items())
 
@@ -109,8 +103,7 @@ def _imports_service(path: Path) -> list[str]:
 
 
 def test_the_planner_does_not_import_the_service():
-    found = {_rel(p): lines for p in _modules(("planner",), ()) if (lines := _imports_service(p))}
-    unexpected = {m: ls for m, ls in found.items() if m not in EXPECTED_FOR_NOW_PLANNER_IMPORTS_SERVICE}
+    unexpected = {_rel(p): lines for p in _modules(("planner",), ()) if (lines := _imports_service(p))}
     assert not unexpected, "planner modules importing service/:\n" + "\n".join(
         f"  {m} {line}" for m, ls in unexpected.items() for line in ls)
 
@@ -147,7 +140,6 @@ def test_the_process_wide_check_sees_writes(tmp_path):
 
 
 def test_library_code_changes_nothing_process_wide():
-    found = {_rel(p): lines for p in _modules(extra=()) if (lines := _process_wide_writes(p))}
-    unexpected = {m: ls for m, ls in found.items() if m not in EXPECTED_FOR_NOW_PROCESS_WIDE}
+    unexpected = {_rel(p): lines for p in _modules(extra=()) if (lines := _process_wide_writes(p))}
     assert not unexpected, "library code writing the environment or the working directory:\n" + "\n".join(
         f"  {m} {line}" for m, ls in unexpected.items() for line in ls)

@@ -196,19 +196,10 @@ def _markdown_table_after(text: str, heading_text: str) -> list[list[str]]:
 
 
 def cli_exit_codes() -> dict[int, str]:
-    """The CLI's own exit-code table (cli.EXIT_CODES_HELP), code -> meaning on one line."""
-    codes: dict[int, str] = {}
-    last = None
-    for line in cli.EXIT_CODES_HELP.splitlines()[1:]:
-        m = re.match(r"^  (\d+)\s+(.*)$", line)
-        if m:
-            last = int(m.group(1))
-            codes[last] = m.group(2).strip()
-        elif line.startswith("       ") and last is not None:
-            codes[last] += " " + line.strip()
-        else:
-            break
-    return codes
+    """The CLI's own exit-code table (planner.reports.exits.EXIT_CODES), code -> meaning."""
+    from planner.reports.exits import EXIT_CODES
+
+    return {c.code: c.meaning for c in EXIT_CODES}
 
 
 def test_the_exit_code_table_is_the_cli_s():

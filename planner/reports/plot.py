@@ -7,6 +7,7 @@ no global backend switch): plotting from a script with an interactive backend is
 """
 from __future__ import annotations
 
+import importlib
 import logging
 import math
 import os
@@ -17,9 +18,25 @@ import numpy as np
 
 from ..limits import LIMITS, Limit
 
-__all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion"]
+__all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion", "PLOT_FORMATS",
+           "plotting_missing"]
 
 log = logging.getLogger(__name__)
+
+PLOT_FORMATS = (".png", ".svg", ".pdf")
+"""The figure formats, by the file's suffix (matplotlib's savefig)."""
+
+
+def plotting_missing() -> str | None:
+    """Why no figure can be drawn here (matplotlib, the ``plot`` extra, is not installed), with
+    what to do; None when it can."""
+    try:
+        importlib.import_module("matplotlib")
+    except ModuleNotFoundError as exc:
+        if exc.name != "matplotlib":
+            raise
+        return "install dockplan[plot] (pip install 'dockplan[plot]') for plots"
+    return None
 
 # Figure geometry: 6 panels in 3 rows of 2 at 150 dpi gives 1800 x 1650 px, legible on a
 # README page and in a report.

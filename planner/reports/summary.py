@@ -4,7 +4,8 @@
 flattens a case and its reply into one row (status, horizon, peaks, solve time, and the
 contact conditions read back from the request), :func:`write_summary` writes
 ``summary.csv`` (every header carries its unit, ``horizon [s]``), :func:`read_summary`
-reads it back (older files without the units too), :func:`format_table` the printed table.
+reads it back (older files without the units too), :func:`format_table` the printed table and
+:func:`format_counts` its last line.
 """
 from __future__ import annotations
 
@@ -20,8 +21,8 @@ import numpy as np
 from .. import limits
 from ..analyses.cases import Case
 
-__all__ = ["summary_peaks", "summarize_reply", "verification_line", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
-           "summary_row", "write_summary", "read_summary", "format_table", "status_counts",
+__all__ = ["summary_peaks", "summarize_reply", "verification_line", "format_check", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
+           "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
            "LIMIT_UNITS"]
 
 LIMIT_UNITS = {row["key"]: row["unit"] or "det ratio" for row in limits.table()}
@@ -186,6 +187,14 @@ def verification_line(ver: Mapping[str, Any]) -> str:
     if "passed" in ver:
         bits.append("passed" if ver["passed"] else "FAILED")
     return "verification  " + ", ".join(bits)
+
+
+def format_check(ver: Mapping[str, Any], reply: Mapping[str, Any]) -> str:
+    """A re-verification of ``reply`` (:func:`planner.verify.check_reply`'s ``ver``) as text: its
+    :func:`verification_line`, and what the reply itself said when it carries a verdict."""
+    said = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
+    own = f"\n(the reply itself says: {'passed' if said['passed'] else 'FAILED'})" if "passed" in said else ""
+    return verification_line(ver) + own
 
 
 # --------------------------------------------------------------------------------------------
@@ -368,6 +377,10 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
                              for i, (s, w) in enumerate(zip(c, widths))).rstrip())
         if j == 0:
             out.append("  ".join("-" * w for w in widths))
-    counts = status_counts(rows)
-    out.append(f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    out.append(format_counts(rows))
     return "\n".join(out)
+
+
+def format_counts(rows: Sequence[Mapping[str, Any]]) -> str:
+    """``<n> cases: <k> solved, <k> infeasible, <k> error``: the statuses of summary rows."""
+    return f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in status_counts(rows).items())
