@@ -1,9 +1,10 @@
 """The floating base: the active vehicle that carries the mechanism, as a free rigid body.
 
 Plain numpy (no CasADi), like :mod:`models.payload`, so that request validation stays light.
-A request's ``base`` object (``{"mass", "inertia", "com", "velocity"}``, models/MODEL.md "A
-floating base") becomes a frozen, validated :class:`Base`; the dynamics take its mass
-properties as the 10-vector :meth:`Base.vector`,
+A request's ``base`` object (``{"mass", "inertia", "com", "velocity"}``, and optionally what its
+attitude control absorbs, ``"rate_max"`` and ``"angle_max"``; models/MODEL.md "A floating base")
+becomes a frozen, validated :class:`Base`; the dynamics take its mass properties as the
+10-vector :meth:`Base.vector`,
 ``(m_B [kg], c_B (3,) [m, in B], I_B (xx, yy, zz, xy, xz, yz) [kg m^2] about c_B, B axes)``,
 packed as the payload's. No base (``None``) means an inertial B: the fixed-base model.
 """
@@ -23,7 +24,7 @@ __all__ = ["BASE_SIZE", "Base", "base_from_request"]
 BASE_SIZE = 10
 """Length of the base's mass-property vector (:meth:`Base.vector`)."""
 
-_FIELDS = ("mass", "inertia", "com", "velocity")
+_FIELDS = ("mass", "inertia", "com", "velocity", "rate_max", "angle_max")
 _REQUIRED = ("mass", "inertia", "com")
 
 
@@ -45,6 +46,12 @@ class Base:
     velocity: tuple[float, ...] = (0.0,) * 6
     """nu(0) = (V_B, Omega) at t = 0: velocity of B's origin [m/s] and angular velocity of B
     [rad/s], both in B axes (= I axes at t = 0), shape (6,)."""
+    rate_max: float | None = None
+    """The largest angular rate |Omega| of B its attitude control absorbs [rad/s], > 0; None: not
+    limited."""
+    angle_max: float | None = None
+    """The largest attitude change of B over a plan (the angle of the rotation R_IB from its
+    attitude at t = 0) its attitude control absorbs [rad], in (0, pi); None: not limited."""
 
     def __post_init__(self) -> None:
         m, I, c, nu = _checked("base", self.mass, self.inertia, self.com, self.velocity)
@@ -52,6 +59,9 @@ class Base:
         object.__setattr__(self, "inertia", tuple(tuple(float(x) for x in row) for row in I))
         object.__setattr__(self, "com", tuple(float(x) for x in c))
         object.__setattr__(self, "velocity", tuple(float(x) for x in nu))
+        rate, angle = _checked_limits("base", self.rate_max, self.angle_max)
+        object.__setattr__(self, "rate_max", rate)
+        object.__setattr__(self, "angle_max", angle)
 
     @property
     def inertia_matrix(self) -> np.ndarray:
@@ -93,11 +103,12 @@ def base_from_request(base: Mapping[str, Any] | None, field: str = "base",
             raise ParameterError(f"{field}.{name}",
                                  "missing (a free base needs its mass, inertia and centre of mass)")
     m, I, c, nu = _checked(field, base["mass"], base["inertia"], base["com"], base.get("velocity", [0.0] * 6))
+    rate, angle = _checked_limits(field, base.get("rate_max"), base.get("angle_max"))
     if params is not None and any(x != 0.0 for x in params.g):
         raise ParameterError(field, f"a floating base is a free body in orbit: the model's g must be zero, got "
                                     f"{list(params.g)} m/s^2 (g describes a ground stand, whose base is held)",
                              (field, "g"))
-    return Base(mass=m, inertia=I, com=c, velocity=nu)
+    return Base(mass=m, inertia=I, com=c, velocity=nu, rate_max=rate, angle_max=angle)
 
 
 def _checked(field: str, mass: Any, inertia: Any, com: Any, velocity: Any
@@ -125,3 +136,18 @@ def _checked(field: str, mass: Any, inertia: Any, com: Any, velocity: Any
                                              f"{describe(c.tolist())} m) overflows: no finite inertia about B")
     nu = _finite_array(f"{field}.velocity", velocity, (6,))
     return m, I, c, nu
+
+
+def _checked_limits(field: str, rate_max: Any, angle_max: Any) -> tuple[float | None, float | None]:
+    """(rate_max [rad/s], angle_max [rad]) checked (None: not limited), errors named ``<field>.<name>``."""
+    out = []
+    for name, value, upper in (("rate_max", rate_max, math.inf), ("angle_max", angle_max, math.pi)):
+        if value is None:
+            out.append(None)
+            continue
+        x = _finite_number(value)
+        if x is None or not 0 < x < upper:
+            bound = "a finite number > 0 rad/s" if upper == math.inf else "a number in (0, pi) rad"
+            raise ParameterError(f"{field}.{name}", f"must be {bound}, got {describe(value)}")
+        out.append(x)
+    return out[0], out[1]

@@ -29,6 +29,19 @@ length: its ``expression`` reads ``Q["u0"]``, ``Q["u1"]`` (N m, (6,)) and ``Q["h
 the torque rate (u1 - u0) / h / tau_dot_max within +-(1 - m - b) (the torque is linear on an
 interval, so this is its exact rate); its check reads the sampled torques (``tau_rate``: the
 rate of the torque linear between consecutive samples).
+
+The active vehicle's limits. With a floating base (a request's ``base``) the vehicle carrying the
+mechanism turns in reaction to the legs; what its attitude control can absorb is two more
+limits, :data:`BASE_LIMITS` (``where`` ``"base"``): its angular rate \|Omega\| and its attitude
+change over the plan (the angle of R_IB). Their values are fields of the request's ``base``
+(``rate_max``, ``angle_max``: :class:`models.Base`), not model parameters, and a limit is on
+exactly when its field is given: an off limit has no row in the NLP. They are kept out of
+:data:`LIMITS` (whose limits are the model's, switched by ``constraints``), and take the
+:class:`~models.Base` where the mechanism's limits take the :class:`~models.Params`: their
+``bounds(base, m, b)``, ``checks[..].evaluate(S, base)`` and ``message(base, ...)``. Their NLP
+expressions read the point quantities ``Q["Omega"]`` (B's angular velocity, (3,) in B axes
+[rad/s]), ``Q["R_IB"]`` (B's attitude in I, (3, 3)) and the limit values as NLP parameters
+``Q["rate_max"]``, ``Q["angle_max"]`` (so that a new value is a new bound, not a new NLP).
 """
 from __future__ import annotations
 
@@ -42,7 +55,8 @@ from models import Params
 
 __all__ = ["Check", "Limit", "LIMITS", "POINT_LIMITS", "N_PATH", "path_layout", "path_expression",
            "path_bounds", "interval_limits", "interval_expression", "interval_bounds", "check", "table",
-           "reply_limits", "reply_peaks", "limit_message", "knot_bound"]
+           "reply_limits", "reply_peaks", "limit_message", "knot_bound",
+           "BASE_LIMITS", "base_limits_on", "base_path_expression", "base_path_bounds", "base_check"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +81,7 @@ class Limit:
 
     name: str
     switch: str
-    where: str  # "point" | "knot" | "interval"
+    where: str  # "point" | "knot" | "interval" | "base" (the active vehicle's: BASE_LIMITS)
     size: int
     checks: tuple[Check, ...]
     parameters: tuple[str, ...]
@@ -213,6 +227,96 @@ LIMITS: tuple[Limit, ...] = (
 POINT_LIMITS = tuple(lim for lim in LIMITS if lim.where == "point")
 N_PATH = sum(lim.size for lim in POINT_LIMITS)
 _CHECKS = {c.key: (lim, c) for lim in LIMITS for c in lim.checks}
+
+
+# -- the active vehicle's limits (a floating base) ------------------------------------------------
+def _base_rate(S, base):
+    v = S["base_rate"]
+    return v, base.rate_max, _ratio(v, base.rate_max)
+
+
+def _base_angle(S, base):
+    v = S["base_angle"]
+    return v, base.angle_max, _ratio(v, base.angle_max)
+
+
+def _base_rate_expression(b, Q):
+    """(|Omega| / rate_max)^2, the rate limit's value as a parameter (scaled before squaring)."""
+    import casadi as ca
+
+    r = Q["Omega"] / Q["rate_max"]
+    return ca.dot(r, r)
+
+
+def _base_angle_expression(b, Q):
+    """sin^2(angle / 2) / sin^2(angle_max / 2) with the attitude change's angle from the trace:
+    3 - tr R_IB = 4 sin^2(angle / 2) (a smooth function of the attitude, no arccos)."""
+    import casadi as ca
+
+    return (3.0 - ca.trace(Q["R_IB"])) / (4.0 * ca.sin(0.5 * Q["angle_max"]) ** 2)
+
+
+def _base_angle_bounds(b, m, bo):
+    k = max(1.0 - m - bo, 0.0)
+    return -math.inf, (math.sin(0.5 * k * b.angle_max) / math.sin(0.5 * b.angle_max)) ** 2
+
+
+BASE_LIMITS: tuple[Limit, ...] = (
+    Limit("base_rate", "base", "base", 1,
+          (Check("base_rate", "active vehicle's angular rate", "base.rate_max", "rad/s", _base_rate),), ("rate_max",),
+          lambda b, val, j, t: (f"active vehicle's angular rate: {math.sqrt(max(val, 0.0)) * b.rate_max:.4g} rad/s "
+                                f"(base.rate_max = {b.rate_max:.4g} rad/s) {_t(t)}"),
+          _base_rate_expression, lambda b, m, bo: (-math.inf, max(1.0 - m - bo, 0.0) ** 2), backoff="base"),
+    Limit("base_angle", "base", "base", 1,
+          (Check("base_angle", "active vehicle's attitude change", "base.angle_max", "rad", _base_angle),),
+          ("angle_max",),
+          lambda b, val, j, t: (f"active vehicle's attitude change: "
+                                f"{2 * math.asin(min(1.0, math.sqrt(max(val, 0.0)) * math.sin(0.5 * b.angle_max))):.4g} "
+                                f"rad (base.angle_max = {b.angle_max:.4g} rad) {_t(t)}"),
+          _base_angle_expression, _base_angle_bounds, backoff="base"),
+)
+_CHECKS.update({c.key: (lim, c) for lim in BASE_LIMITS for c in lim.checks})
+
+
+def base_limits_on(base) -> tuple[Limit, ...]:
+    """The active vehicle's limits a :class:`models.Base` gives values for (none for None)."""
+    if base is None:
+        return ()
+    return tuple(lim for lim in BASE_LIMITS if getattr(base, lim.parameters[0]) is not None)
+
+
+def base_path_expression(names, Q: Mapping[str, Any]):
+    """The scaled base limits ``names`` (of :data:`BASE_LIMITS`, in that order) at one point, stacked."""
+    import casadi as ca
+
+    lims = [lim for lim in BASE_LIMITS if lim.name in names]
+    return ca.vertcat(*[lim.expression(None, Q) for lim in lims]) if lims else ca.SX(0, 1)
+
+
+def base_path_bounds(base, names, margins: Mapping[str, float] | None) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the scaled base limits ``names`` at one point for the :class:`models.Base`,
+    tightened by the settings' ``margins`` (None: the hard limits)."""
+    lims = [lim for lim in BASE_LIMITS if lim.name in names]
+    lb, ub = np.full(len(lims), -math.inf), np.full(len(lims), math.inf)
+    for i, lim in enumerate(lims):
+        lb[i], ub[i] = lim.bounds(base, *(lim.margin(margins) if margins is not None else (0.0, 0.0)))
+    return lb, ub
+
+
+def base_check(S: Mapping[str, np.ndarray], base, t: np.ndarray | None = None
+               ) -> tuple[dict[str, float], dict[str, dict[str, Any]]]:
+    """:func:`check` of the active vehicle's limits that ``base`` gives values for, on sampled
+    ``S["base_rate"]`` (|Omega| [rad/s]) and ``S["base_angle"]`` (attitude change [rad])."""
+    viol: dict[str, float] = {}
+    worst: dict[str, dict[str, Any]] = {}
+    for lim in base_limits_on(base):
+        for c in lim.checks:
+            values, limit, rel = c.evaluate(S, base)
+            k = int(np.argmax(rel))
+            viol[c.key] = float(max(0.0, rel[k]))
+            worst[c.key] = {"value": float(values[k]), "limit": float(limit), "leg": None,
+                            "t": None if t is None else float(t[k])}
+    return viol, worst
 
 
 def path_layout() -> dict[str, slice]:

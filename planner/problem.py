@@ -1,6 +1,7 @@
 """Problems and transcriptions: plain, frozen data (no CasADi here).
 
-A :class:`Problem` says what to plan (phases, start state, goal, payload, limits, objective);
+A :class:`Problem` says what to plan (phases, start state, goal, payload, limits, objective,
+and optionally a floating base: the active vehicle as a free body, :class:`models.Base`);
 a :class:`Transcription` says how to discretize it (method, intervals per phase, degree). The
 two are kept apart, as rockit and python-control do: the same problem can be solved on any
 grid, and a problem *shape* (:meth:`Problem.shape` plus the transcription) is built once.
@@ -14,7 +15,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from models import Params
+from models import Base, Params
 
 from .config import SETTINGS_FILE, Settings, default_settings
 from .errors import InvalidRequest
@@ -22,7 +23,7 @@ from .errors import InvalidRequest
 __all__ = [
     "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "Transcription", "Phase", "Problem",
     "settings", "x_min_coaxial", "x_max_coaxial", "separation_phases", "push_horizon", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
-    "SETTINGS_FILE",
+    "SETTINGS_FILE", "release_phases",
 ]
 
 KINDS = ("capture", "align", "retract", "separate", "sequence")
@@ -123,7 +124,9 @@ class Problem:
     ``total_duration`` an optional (min, max) on the sum of the phase horizons [s];
     ``start_torque`` (6,) [N m] the torque the drives hold at t = 0 (the first knot's torque is
     fixed to it, so that the plan continues it without a step), or None: free (see
-    :func:`start_torque` for the rule a request follows).
+    :func:`start_torque` for the rule a request follows). ``base`` : the active vehicle as a
+    free rigid body (models/MODEL.md "A floating base"), or None: B is inertial. With a base the
+    start state, the goal and every rest stay relative to B (what the encoders measure).
     """
 
     kind: str
@@ -137,6 +140,7 @@ class Problem:
     constraints: frozenset[str] = frozenset(CONSTRAINTS)
     total_duration: tuple[float, float] | None = None
     start_torque: tuple[float, ...] | None = None
+    base: Base | None = None
 
     @property
     def x0(self) -> np.ndarray:
@@ -291,3 +295,10 @@ def push_horizon(p: Params, pose, speed: float, settings: Settings | None = None
     d = min(sep["push_stroke"], max(x_max_coaxial(p) - float(pose[0]), 0.0) * s["guess"]["stroke_use"])
     T = 2 * d / speed if speed > 0 and d > 0 else sep["push"]["max"]
     return float(np.clip(T, sep["push"]["min"], sep["push"]["max"]))
+
+
+def release_phases(phases: tuple[Phase, ...]) -> tuple[int, ...]:
+    """Indices k of the phases that start where the payload is let go (carried in phase k - 1,
+    not in phase k: a separation's stop). With a floating base the momentum of what stays
+    changes there: the payload leaves with its own, which depends on the motion at release."""
+    return tuple(k for k in range(1, len(phases)) if phases[k - 1].payload and not phases[k].payload)

@@ -20,7 +20,7 @@ from typing import Any, Mapping
 import jsonschema
 import numpy as np
 
-from models import ParameterError, Params, default, payload_from_request
+from models import ParameterError, Params, base_from_request, default, payload_from_request
 
 from . import limits as registry
 from .errors import InvalidRequest
@@ -169,6 +169,10 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         payload = payload_from_request(request.get("payload"))
     except ParameterError as exc:
         raise InvalidRequest(exc.reason, exc.name) from None
+    try:  # a floating base (None: B inertial); refused with gravity, which means a held base
+        floating = base_from_request(request.get("base"), params=p)
+    except ParameterError as exc:
+        raise InvalidRequest(exc.reason, exc.name) from None
 
     kind = request["kind"]
     if "phases" in request and kind != "sequence":
@@ -283,7 +287,7 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
     problem = Problem(kind=kind, phases=tuple(phases), start_pose=tuple(pose), start_velocity=tuple(vel),
                       payload=tuple(payload), params=p, weight_torque=wt, weight_time=wT,
                       constraints=enabled, total_duration=total,
-                      start_torque=None if tau0 is None else tuple(float(x) for x in tau0))
+                      start_torque=None if tau0 is None else tuple(float(x) for x in tau0), base=floating)
     reply = request.get("reply", {})
     fields = reply.get("fields")
     fb = request.get("feedback", {})
