@@ -19,10 +19,26 @@ transcriptions the torque is linear on each interval (decision values at the kno
 interpolation between samples is exactly the control the NLP used. (Torques free at every Radau
 point would make the control kink inside intervals, where the Radau quadrature is not exact: the
 optimizer then exploits that error with torques that ring between points.)
+
+A floating base (a problem's ``base``: the active vehicle as a free body, models/MODEL.md "A
+floating base") is its own shape (:class:`FloatingShape` in :attr:`Shape.base`), built by the
+same assembly from other blocks. The planned state stays the relative pose and twist (q, w)
+(what the encoders measure) with B's attitude in I (psi_B, theta_B, phi_B), R_IB = Rz Ry Rx, zero
+at t = 0, as three more states; B's twist is eliminated by the stack's momentum, exactly: planned
+in the frame of the stack's centre of mass the linear momentum is zero (the relative motion does
+not see a uniform velocity), and the angular momentum about that centre is a constant H_I of the
+motion, in B axes R_IB^T H_I; with the state it gives B's twist (:func:`models.two_body.momentum_form`,
+the twist rate a relative, the interface loads from the payload's absolute acceleration). H_I is a
+per-interval copy (:mod:`planner.layout`): fixed by its bounds to the start's momentum, or, in a
+phase after a release (the payload leaves with its own momentum), a decision value linked at the
+release knot to the momentum of what stays, evaluated on the release state (:func:`release_function`).
+The active vehicle's limits (:data:`planner.limits.BASE_LIMITS`) are rows only when the base gives
+their values, which are NLP parameters like its mass properties (appended after the others).
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -30,9 +46,10 @@ import time
 import casadi as ca
 import numpy as np
 
-from models import PAYLOAD_SIZE, Params
+from models import BASE_SIZE, PAYLOAD_SIZE, Params
 from models import dynamics as dyn
 from models import kinematics as kin
+from models import two_body as tb
 
 from . import limits as lim_
 from .backends import BackendResult, backend
@@ -40,28 +57,50 @@ from .config import Settings
 from .layout import Layout, Scales
 from .jit import compiled, compiled_path, jit_mode
 from .limits import N_PATH
-from .problem import Problem, Transcription
+from .problem import Problem, Transcription, release_phases
 
-__all__ = ["Shape", "CollocationNLP", "point_function", "recovery_ramp", "relaxed"]
+__all__ = ["Shape", "FloatingShape", "CollocationNLP", "point_function", "floating_point_function", "release_function",
+           "BASE_PARAMETERS", "base_parameters", "recovery_ramp", "relaxed"]
+
+BASE_PARAMETERS = BASE_SIZE + 2  # a floating base's NLP parameters: its mass properties, its two limits' values
 
 log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
+class FloatingShape:
+    """What a floating base adds to a shape: the active vehicle's limits imposed (names of
+    :data:`planner.limits.BASE_LIMITS`, in its order) and the phases that start at a release
+    (their momentum a decision value, :func:`planner.problem.release_phases`)."""
+
+    limits: tuple[str, ...]
+    released: tuple[int, ...]
+
+    @classmethod
+    def of(cls, problem: Problem) -> "FloatingShape | None":
+        """The floating part of a problem's shape (None without a base)."""
+        if problem.base is None:
+            return None
+        return cls(tuple(lim.name for lim in lim_.base_limits_on(problem.base)), release_phases(problem.phases))
+
+
+@dataclasses.dataclass(frozen=True)
 class Shape:
-    """What fixes the NLP: parameter digest, phase count, method, degree, intervals per phase."""
+    """What fixes the NLP: parameter digest, phase count, method, degree, intervals per phase,
+    and a floating base's part (None: B inertial)."""
 
     digest: str
     n_phases: int
     method: str
     degree: int
     intervals: tuple[int, ...]
+    base: FloatingShape | None = None
 
     @classmethod
     def of(cls, problem: Problem, tr: Transcription) -> "Shape":
         ints = tr.per_phase(len(problem.phases))
         deg = tr.degree if tr.method == "legendre-gauss-radau" else 3
-        return cls(problem.params.digest(), len(problem.phases), tr.method, deg, ints)
+        return cls(problem.params.digest(), len(problem.phases), tr.method, deg, ints, FloatingShape.of(problem))
 
 
 def point_function(p: Params, settings: Settings) -> tuple[ca.Function, ca.Function]:
@@ -74,13 +113,79 @@ def point_function(p: Params, settings: Settings) -> tuple[ca.Function, ca.Funct
     xdot = ca.vertcat(kin.pose_rate(q, w), a)
     r = dyn.dynamics_residual(p, q, w, a, tau, ca.DM.zeros(6), pl)
     r = ca.vertcat(r[0:3] / s["force"], r[3:6] / s["moment"])
-    cb, cr = kin.cone_cosines(p, q)
     il = dyn.interface_load(p, q, w, a, pl)
-    Q = {"L": kin.leg_lengths(p, q), "alpha_dot": kin.input_rates(p, q, w), "cos_base": cb, "cos_ring": cr,
-         "det": dyn.singularity_measure(p, q), "force": il[0:3], "moment": il[3:6]}
-    path = lim_.path_expression(p, Q)
+    path = lim_.path_expression(p, _point_quantities(p, q, w, il))
     return (ca.Function("point", [x, a, tau, pl], [xdot, r], ["x", "a", "tau", "payload"], ["xdot", "residual"]),
             ca.Function("path", [x, a, pl], [path], ["x", "a", "payload"], ["path"]))
+
+
+def _point_quantities(p: Params, q, w, il) -> dict:
+    """What the mechanism's point limits read at pose q and twist w, with the interface load il (6,)."""
+    cb, cr = kin.cone_cosines(p, q)
+    return {"L": kin.leg_lengths(p, q), "alpha_dot": kin.input_rates(p, q, w), "cos_base": cb, "cos_ring": cr,
+            "det": dyn.singularity_measure(p, q), "force": il[0:3], "moment": il[3:6]}
+
+
+def base_parameters(problem: Problem) -> np.ndarray:
+    """A floating base's NLP parameters (BASE_PARAMETERS,): its mass-property 10-vector, then the
+    values of its rate and attitude-change limits [rad/s, rad] (1 where off: no row reads them)."""
+    b = problem.base
+    return np.concatenate([b.vector(), [b.rate_max or 1.0, b.angle_max or 1.0]])
+
+
+def _base_motion(p: Params, x, a, tau, pl, momentum, bp):
+    """The momentum elimination at one point: (residual (6,) [N, N m], nu (6,), nu_dot (6,),
+    R_IB (3, 3)) from x = (q, w, B's attitude), the twist rate a, the torques, the payload, the
+    stack's angular momentum in I (3,) and the base parameters (BASE_PARAMETERS,)."""
+    q, w, att = x[0:6], x[6:12], x[12:15]
+    R = kin.rotation(att)
+    h = ca.vertcat(ca.DM.zeros(3), ca.mtimes(R.T, momentum))  # (P, H) in B axes, centre-of-mass frame
+    r, nu, nu_dot = tb.momentum_form(p, q, w, a, h, tau, pl, bp[0:BASE_SIZE])
+    return r, nu, nu_dot, R
+
+
+def floating_point_function(p: Params, settings: Settings, base_limits: tuple[str, ...]) -> ca.Function:
+    """A floating base's point (module docstring), SX, built once for every output:
+    (x (15) = (q, w, B's attitude in I), a (6), tau (6), payload (10), momentum (3): the stack's
+    angular momentum in I [N m s], base (BASE_PARAMETERS,)) -> (xdot (15), scaled residual (6),
+    scaled path (N_PATH + len(base_limits),): the mechanism's point limits, the interface loads
+    from the payload's absolute acceleration, then the active vehicle's ``base_limits``; nu (6):
+    B's twist in the stack's centre-of-mass frame, B axes)."""
+    s = settings["scaling"]
+    x, a, tau = ca.SX.sym("x", 15), ca.SX.sym("a", 6), ca.SX.sym("tau", 6)
+    pl, hm, bp = ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("momentum", 3), ca.SX.sym("base", BASE_PARAMETERS)
+    q, w = x[0:6], x[6:12]
+    r, nu, nu_dot, R = _base_motion(p, x, a, tau, pl, hm, bp)
+    xdot = ca.vertcat(kin.pose_rate(q, w), a, tb.base_pose_rate(ca.vertcat(ca.DM.zeros(3), x[12:15]), nu)[3:6])
+    r = ca.vertcat(r[0:3] / s["force"], r[3:6] / s["moment"])
+    Q = _point_quantities(p, q, w, tb.interface_load_absolute(p, q, w, a, nu, nu_dot, pl))
+    Q.update(Omega=nu[3:6], R_IB=R, rate_max=bp[BASE_SIZE], angle_max=bp[BASE_SIZE + 1])
+    path = ca.vertcat(lim_.path_expression(p, Q), lim_.base_path_expression(base_limits, Q))
+    outs = ca.cse([xdot, r, path, nu])
+    return ca.Function("floating_point", [x, a, tau, pl, hm, bp], outs,
+                       ["x", "a", "tau", "payload", "momentum", "base"], ["xdot", "residual", "path", "nu"])
+
+
+def release_function(p: Params) -> ca.Function:
+    """The momentum of what stays at a release (a floating base), SX: (x (15) at the release,
+    momentum (3): the stack's angular momentum in I before it, payload (10) carried before,
+    payload (10) carried after (zero: the ring alone), base (BASE_PARAMETERS,)) -> the angular
+    momentum in I of what stays (3) [N m s], about its own centre of mass.
+
+    The motion is continuous through the release (no impulse: the push has faded out), so B's
+    twist there is the one the momentum before implies, and what stays keeps its own momentum
+    from then on (the payload leaves with the rest). About its centre of mass that momentum does
+    not depend on the frame's uniform velocity, so a centre-of-mass frame of what stays needs no
+    other figure."""
+    x, hm = ca.SX.sym("x", 15), ca.SX.sym("momentum", 3)
+    pl0, pl1, bp = ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("payload_after", PAYLOAD_SIZE), ca.SX.sym(
+        "base", BASE_PARAMETERS)
+    q, w = x[0:6], x[6:12]
+    R = kin.rotation(x[12:15])
+    nu = tb.base_twist_from_momentum(p, q, w, ca.vertcat(ca.DM.zeros(3), ca.mtimes(R.T, hm)), pl0, bp[0:BASE_SIZE])
+    h_after = tb.stack_momentum(p, q, w, nu, pl1, bp[0:BASE_SIZE])[3:6]
+    return ca.Function("release", [x, hm, pl0, pl1, bp], [ca.mtimes(R, h_after)],
+                       ["x", "momentum", "payload", "payload_after", "base"], ["momentum_after"])
 
 
 def recovery_ramp(t: np.ndarray, recovery_time: float) -> np.ndarray:
@@ -102,6 +207,29 @@ def relaxed(tight: np.ndarray, hard: np.ndarray, violated: np.ndarray, ramp: np.
     return out
 
 
+def _point_blocks(name: str, z, c, ins: list, names: list[str]) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """(c, its Jacobian, the upper triangle of the Hessian of lam . c) in z, as Functions of
+    (z, *ins) (and lam): the blocks of rows that sit at one point (the start, a release)."""
+    lam = ca.SX.sym("lam", c.numel())
+    return (ca.Function(name, [z, *ins], [c], ["z", *names], ["c"]),
+            ca.Function(f"{name}_jac", [z, *ins], [ca.jacobian(c, z)], ["z", *names], ["jac"]),
+            ca.Function(f"{name}_hess", [z, *ins, lam], [ca.triu(ca.hessian(ca.dot(lam, c), z)[0])],
+                        ["z", *names, "lam"], ["hess"]))
+
+
+def _floating_start_path(p: Params, settings: Settings, fs: FloatingShape) -> ca.Function:
+    """A floating base's point limits at a start state under a torque, (x (15), tau, payload,
+    momentum (3), base (BASE_PARAMETERS,)) -> path: the twist rate from the momentum form's
+    forward dynamics (which limits a start lies inside the back-off of)."""
+    x, tau, pl = ca.SX.sym("x", 15), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+    hm, bp = ca.SX.sym("momentum", 3), ca.SX.sym("base", BASE_PARAMETERS)
+    R = kin.rotation(x[12:15])
+    h = ca.vertcat(ca.DM.zeros(3), ca.mtimes(R.T, hm))
+    a = tb.momentum_form_forward_dynamics(p, x[0:6], x[6:12], h, tau, pl, bp[0:BASE_SIZE])[0]
+    path = floating_point_function(p, settings, fs.limits)(x, a, tau, pl, hm, bp)[2]
+    return ca.Function("start_path", [x, tau, pl, hm, bp], [path])
+
+
 class CollocationNLP:
     """The NLP of one :class:`Shape`, with its solver, built once and solved many times.
 
@@ -121,19 +249,31 @@ class CollocationNLP:
         # Limits at the nodes: HS knots (midpoints are checked by the verification), every LGR
         # collocation point.
         own_path = [1, 2] if hs and nlp_s["path_at_midpoints"] else ([2] if hs else list(range(1, d + 1)))
-        n_def = 24 if hs else 12 * d
+        fs = shape.base  # a floating base's part of the shape (None: B inertial)
+        nx = 12 if fs is None else 15  # the state: (q, w), and a floating base's attitude
+        n_def = 2 * nx if hs else nx * d
         n_iv = sum(lim.size for lim in lim_.interval_limits())
-        self.layout = L = Layout(shape.intervals, taus, n_def, N_PATH, own_path,
-                                 Scales.from_settings(settings["scaling"]), n_iv)
+        n_path = N_PATH if fs is None else N_PATH + len(fs.limits)
+        self.layout = L = Layout(shape.intervals, taus, n_def, n_path, own_path,
+                                 Scales.from_settings(settings["scaling"], floating=fs is not None), n_iv,
+                                 released=None if fs is None else fs.released)
         Ni = L.n_int
-        self.np_ = PAYLOAD_SIZE * P + Ni + 2  # the payload of each phase, the mesh, the weights
+        # The payload of each phase, the mesh, the weights (and a floating base's parameters).
+        self.np_ = PAYLOAD_SIZE * P + Ni + 2 + (0 if fs is None else BASE_PARAMETERS)
 
-        E, JE, HE, E0, JE0, HE0, GE = self._element_functions(params, hs, d, own_path)
-        # The point limits at a start state under a torque (the twist rate from the forward
-        # dynamics): which limits a start lies inside the back-off of (bounds relaxed there).
-        xs, us, ps = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
-        a_s = dyn.forward_dynamics_pose(params, xs[0:6], xs[6:12], us, ca.DM.zeros(6), ps)
-        self._start_path = ca.Function("start_path", [xs, us, ps], [point_function(params, settings)[1](xs, a_s, ps)])
+        if fs is None:
+            E, JE, HE, E0, JE0, HE0, GE = self._element_functions(params, hs, d, own_path)
+            releases: tuple = ()
+            # The point limits at a start state under a torque (the twist rate from the forward
+            # dynamics): which limits a start lies inside the back-off of (bounds relaxed there).
+            xs, us, ps = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+            a_s = dyn.forward_dynamics_pose(params, xs[0:6], xs[6:12], us, ca.DM.zeros(6), ps)
+            self._start_path = ca.Function("start_path", [xs, us, ps],
+                                           [point_function(params, settings)[1](xs, a_s, ps)])
+        else:
+            E, JE, HE, E0, JE0, HE0, GE, *releases = self._floating_element_functions(params, hs, d, own_path, fs)
+            self._start_path = _floating_start_path(params, settings, fs)
+            self._momentum_after = release_function(params)
         assert E.size1_out(0) == L.n_c and E0.size1_out(0) == L.n_c0
         idx, idx0 = L.element_index, L.start_index
         mapping = nlp_s["map"]
@@ -141,20 +281,35 @@ class CollocationNLP:
         V = ca.MX.sym("V", L.nv)
         Pv = ca.MX.sym("p", self.np_)
         npl = PAYLOAD_SIZE * P
-        PLP, frac, wts = ca.reshape(Pv[0:npl], PAYLOAD_SIZE, P), Pv[npl:npl + Ni], Pv[npl + Ni:]
+        PLP, frac, wts = ca.reshape(Pv[0:npl], PAYLOAD_SIZE, P), Pv[npl:npl + Ni], Pv[npl + Ni:npl + Ni + 2]
+        bp = [] if fs is None else [Pv[npl + Ni + 2:]]  # a floating base's parameters, every element's
         pl = PLP[:, 0]  # the start point's: its phase's
         nz = idx.shape[0]
         Z = ca.reshape(V[idx.ravel(order="F").tolist()], nz, Ni)
         z0 = V[idx0.tolist()]
         PL = PLP[:, L.phase_of_interval.tolist()]  # each element's: its phase's
         W = ca.repmat(wts, 1, Ni)
-        C, Fo, Jt = E.map(Ni, mapping)(Z, frac.T, PL, W)
-        c0 = E0(z0, pl)
+        def ein() -> list:  # the mapped elements' inputs (fresh nodes per call, as each call had them)
+            return [Z, frac.T, PL, W, *[ca.repmat(b, 1, Ni) for b in bp]]
+
+        C, Fo, Jt = E.map(Ni, mapping)(*ein())
+        c0 = E0(z0, pl, *bp)
         VT = V[L.T_index.tolist()]
         Ttot = ca.sum1(VT) * L.scales.horizon
         li = L.link_intervals
         links = V[L.interval_T_index[li + 1].tolist()] - V[L.interval_T_index[li].tolist()]
-        g_raw = ca.vertcat(c0, ca.vec(C), links, Ttot)
+        # A floating base: the momentum links (+-1, as the horizons') and the release rows.
+        hl, ir = L.momentum_link_intervals, L.release_intervals
+        hlinks = V[L.h_index[hl + 1].ravel().tolist()] - V[L.h_index[hl].ravel().tolist()]
+        if len(ir):
+            RL, JRL, HRL = releases
+            ZR = ca.reshape(V[L.release_index.T.ravel(order="F").tolist()], L.release_index.shape[1], len(ir))
+            rin = [ZR, PLP[:, L.phase_of_interval[ir].tolist()], PLP[:, L.phase_of_interval[ir + 1].tolist()],
+                   *[ca.repmat(b, 1, len(ir)) for b in bp]]
+            CR = ca.vec(RL.map(len(ir))(*rin))
+        else:
+            CR = ca.MX(0, 1)
+        g_raw = ca.vertcat(c0, ca.vec(C), links, hlinks, CR, Ttot)
         g = g_raw[np.argsort(L.raw_rows).tolist()]  # raw row of each stagewise row
         f = ca.sum2(Fo) + wts[1] * ca.sum1(VT)
         assert g.numel() == L.ng
@@ -169,11 +324,21 @@ class CollocationNLP:
         rows = [L.raw_rows[r] for r in raw]
         cols = [idx0[cJ0], *[idx[cJ, i] for i in range(Ni)], L.interval_T_index[li + 1], L.interval_T_index[li],
                 L.T_index]
+        JEm = JE.map(Ni, mapping)(*ein())
+        vals = [JE0(z0, pl, *bp).nz[:], JEm.nz[:], ca.DM.ones(len(li)), -ca.DM.ones(len(li)),
+                ca.DM.ones(P) * L.scales.horizon]
+        if L.floating:  # the momentum links, then the release blocks
+            rows += [L.raw_rows[L.raw_hlink.ravel()]] * 2
+            cols += [L.h_index[hl + 1].ravel(), L.h_index[hl].ravel()]
+            vals += [ca.DM.ones(hl.size * L.nh), -ca.DM.ones(hl.size * L.nh)]
+        if len(ir):
+            rR, cR = (np.array(v) for v in JRL.sparsity_out(0).get_triplet())
+            rows += [L.raw_rows[L.raw_release[k][rR]] for k in range(len(ir))]
+            cols += [L.release_index[k][cR] for k in range(len(ir))]
+            vals.append(JRL.map(len(ir))(*rin).nz[:])
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         spJ, mapJ = ca.Sparsity.triplet(L.ng, L.nv, rows.tolist(), cols.tolist(), True)
-        JEm = JE.map(Ni, mapping)(Z, frac.T, PL, W)
-        vals = ca.vertcat(JE0(z0, pl).nz[:], JEm.nz[:], ca.DM.ones(len(li)), -ca.DM.ones(len(li)),
-                          ca.DM.ones(P) * L.scales.horizon)
+        vals = ca.vertcat(*vals)
         inv = np.empty(len(mapJ), dtype=int)
         inv[np.array(mapJ)] = np.arange(len(mapJ))
         jac = ca.MX(spJ, vals[inv.tolist()])
@@ -185,8 +350,13 @@ class CollocationNLP:
         sH, sH0 = HE.sparsity_out(0), HE0.sparsity_out(0)
         rH, cH = (np.array(v) for v in sH.get_triplet())
         rH0, cH0 = (np.array(v) for v in sH0.get_triplet())
-        gr = np.concatenate([idx0[rH0], *[idx[rH, i] for i in range(Ni)]])
-        gc = np.concatenate([idx0[cH0], *[idx[cH, i] for i in range(Ni)]])
+        gr = [idx0[rH0], *[idx[rH, i] for i in range(Ni)]]
+        gc = [idx0[cH0], *[idx[cH, i] for i in range(Ni)]]
+        if len(ir):  # a floating base's release blocks
+            rHR, cHR = (np.array(v) for v in HRL.sparsity_out(0).get_triplet())
+            gr += [L.release_index[k][rHR] for k in range(len(ir))]
+            gc += [L.release_index[k][cHR] for k in range(len(ir))]
+        gr, gc = np.concatenate(gr), np.concatenate(gc)
         rows, cols = np.minimum(gr, gc), np.maximum(gr, gc)
         spH, mapH = ca.Sparsity.triplet(L.nv, L.nv, rows.tolist(), cols.tolist(), True)
         S = ca.DM.triplet(np.array(mapH).tolist(), list(range(len(mapH))), ca.DM.ones(len(mapH)),
@@ -194,8 +364,12 @@ class CollocationNLP:
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", L.ng)
         lam0 = lam_g[0:L.n_c0]
         lamC = ca.reshape(lam_g[L.raw_rows[L.n_c0:L.n_c0 + L.n_c * Ni].tolist()], L.n_c, Ni)
-        HEm = HE.map(Ni, mapping)(Z, frac.T, PL, W, lamC, ca.repmat(lam_f, 1, Ni))
-        hvals = ca.mtimes(S, ca.vertcat(HE0(z0, pl, lam0).nz[:], HEm.nz[:]))
+        HEm = HE.map(Ni, mapping)(*ein(), lamC, ca.repmat(lam_f, 1, Ni))
+        hblocks = [HE0(z0, pl, *bp, lam0).nz[:], HEm.nz[:]]
+        if len(ir):
+            lamR = ca.reshape(lam_g[L.raw_rows[L.raw_release.ravel()].tolist()], L.nh, len(ir))
+            hblocks.append(HRL.map(len(ir))(*rin, lamR).nz[:])
+        hvals = ca.mtimes(S, ca.vertcat(*hblocks))
         hess = ca.MX(spH, hvals)
         hess_lag = ca.Function("nlp_hess_l", [V, Pv, lam_f, lam_g], [hess],
                                ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
@@ -205,7 +379,7 @@ class CollocationNLP:
         rG = np.array(sG.get_triplet()[0])
         grows = np.concatenate([idx[rG, i] for i in range(Ni)])
         SG = ca.DM.triplet(grows.tolist(), list(range(len(grows))), ca.DM.ones(len(grows)), L.nv, len(grows))
-        GEm = GE.map(Ni, mapping)(Z, frac.T, PL, W)
+        GEm = GE.map(Ni, mapping)(*ein())
         tsel = ca.DM.triplet(L.T_index.tolist(), [0] * P, ca.DM.ones(P), L.nv, 1)
         grad = ca.mtimes(SG, GEm.nz[:]) + tsel * wts[1]
         grad_f = ca.Function("nlp_grad_f", [V, Pv], [f, grad], ["x", "p"], ["f", "grad_f_x"])
@@ -228,7 +402,6 @@ class CollocationNLP:
         (collocation defects, dynamics residuals at points 1..d, path at ``own_path``, the
         interval limits of :mod:`planner.limits`), the objective term and the torque integral.
         """
-        sc = self.settings["scaling"]
         L = self.layout
         n_ctrl = 2
         zT = ca.SX.sym("T")
@@ -244,29 +417,12 @@ class CollocationNLP:
         h = zT * L.scales.horizon * frac
         pt, pth = point_function(p, self.settings)
         F = ca.horzcat(*[pt(X[:, j], A[:, j], U[:, j], pl)[0] for j in range(d + 1)])
-        xsd = ca.diag(ca.DM(1.0 / L.scales.x))
-        if hs:
-            simpson = X[:, 2] - X[:, 0] - h / 6 * (F[:, 0] + 4 * F[:, 1] + F[:, 2])
-            hermite = X[:, 1] - 0.5 * (X[:, 0] + X[:, 2]) - h / 8 * (F[:, 0] - F[:, 2])
-            defects = ca.vertcat(xsd @ simpson, xsd @ hermite)
-        else:
-            D = _lagrange_derivative(L.taus)
-            defects = ca.vec(xsd @ (X @ ca.DM(D[1:, :].T) - h * F[:, 1:]))
+        defects = self._defects(X, F, h, hs)
         resid = [pt(X[:, j], A[:, j], U[:, j], pl)[1] for j in range(1, d + 1)]
         path = [pth(X[:, j], A[:, j], pl) for j in own_path]
         ivl = lim_.interval_expression(p, {"u0": Uc[:, 0], "u1": Uc[:, 1], "h": h})
         c = ca.vertcat(defects, *resid, *path, ivl)
-        seg = ca.DM(np.diff(L.taus))
-        ua, ub = U[:, :-1], U[:, 1:]
-        Jt = h / 3 * ca.dot(seg, ca.sum1(ua * ua + ua * ub + ub * ub).T)
-        fo = wts[0] * Jt / sc["objective"]
-        lam, sig = ca.SX.sym("lam", c.numel()), ca.SX.sym("sigma")
-        ins, names = [z, frac, pl, wts], ["z", "frac", "payload", "weights"]
-        E = ca.Function("element", ins, [c, fo, Jt], names, ["c", "f", "J"])
-        GE = ca.Function("element_grad", ins, [ca.gradient(fo, z)], names, ["grad"])
-        JE = ca.Function("element_jac", ins, [ca.jacobian(c, z)], names, ["jac"])
-        H = ca.triu(ca.hessian(sig * fo + ca.dot(lam, c), z)[0])
-        HE = ca.Function("element_hess", ins + [lam, sig], [H], names + ["lam", "sigma"], ["hess"])
+        E, JE, HE, GE = self._element_blocks(z, c, U, h, [z, frac, pl, wts], ["z", "frac", "payload", "weights"])
         # The start point: dynamics residual and path constraints at t = 0.
         x0, a0, u0 = ca.SX.sym("x", 12), ca.SX.sym("a", 6), ca.SX.sym("u", 6)
         z0 = ca.vertcat(x0, a0, u0)
@@ -274,12 +430,40 @@ class CollocationNLP:
         A0 = ca.DM(L.scales.a) * a0
         U0 = ca.DM(L.scales.u) * u0
         c0 = ca.vertcat(pt(X0, A0, U0, pl)[1], pth(X0, A0, pl))
-        lam0 = ca.SX.sym("lam", c0.numel())
-        E0 = ca.Function("start", [z0, pl], [c0], ["z", "payload"], ["c"])
-        JE0 = ca.Function("start_jac", [z0, pl], [ca.jacobian(c0, z0)], ["z", "payload"], ["jac"])
-        HE0 = ca.Function("start_hess", [z0, pl, lam0], [ca.triu(ca.hessian(ca.dot(lam0, c0), z0)[0])],
-                          ["z", "payload", "lam"], ["hess"])
-        fns = (E, JE, HE, E0, JE0, HE0, GE)
+        E0, JE0, HE0 = _point_blocks("start", z0, c0, [pl], ["payload"])
+        return self._compiled((E, JE, HE, E0, JE0, HE0, GE))
+
+    def _defects(self, X, F, h, hs: bool):
+        """The collocation defects of one interval, scaled: states X (nx, d + 1), their rates F
+        (nx, d + 1), its length h [s]; Hermite-Simpson (Simpson, Hermite) or Radau."""
+        xsd = ca.diag(ca.DM(1.0 / self.layout.scales.x))
+        if hs:
+            simpson = X[:, 2] - X[:, 0] - h / 6 * (F[:, 0] + 4 * F[:, 1] + F[:, 2])
+            hermite = X[:, 1] - 0.5 * (X[:, 0] + X[:, 2]) - h / 8 * (F[:, 0] - F[:, 2])
+            return ca.vertcat(xsd @ simpson, xsd @ hermite)
+        D = _lagrange_derivative(self.layout.taus)
+        return ca.vec(xsd @ (X @ ca.DM(D[1:, :].T) - h * F[:, 1:]))
+
+    def _element_blocks(self, z, c, U, h, ins: list, names: list[str]):
+        """The element Functions of constraints c (and the torque objective of the torques U
+        (6, d + 1) linear on an interval of length h) in the element variables z: E (c, f, J),
+        its Jacobian JE, the Hessian of the Lagrangian HE (upper triangle) and the gradient GE."""
+        L = self.layout
+        wts = ins[names.index("weights")]
+        seg = ca.DM(np.diff(L.taus))
+        ua, ub = U[:, :-1], U[:, 1:]
+        Jt = h / 3 * ca.dot(seg, ca.sum1(ua * ua + ua * ub + ub * ub).T)
+        fo = wts[0] * Jt / self.settings["scaling"]["objective"]
+        lam, sig = ca.SX.sym("lam", c.numel()), ca.SX.sym("sigma")
+        E = ca.Function("element", ins, [c, fo, Jt], names, ["c", "f", "J"])
+        GE = ca.Function("element_grad", ins, [ca.gradient(fo, z)], names, ["grad"])
+        JE = ca.Function("element_jac", ins, [ca.jacobian(c, z)], names, ["jac"])
+        H = ca.triu(ca.hessian(sig * fo + ca.dot(lam, c), z)[0])
+        HE = ca.Function("element_hess", ins + [lam, sig], [H], names + ["lam", "sigma"], ["hess"])
+        return E, JE, HE, GE
+
+    def _compiled(self, fns: tuple) -> tuple:
+        """The blocks ``fns`` compiled as settings ``nlp.jit`` says (see below), in their order."""
         mode = jit_mode(self.settings["nlp"]["jit"])
         self.compiled_blocks = 0
         self._compiling: list = []  # shared objects of the blocks still interpreted ("background")
@@ -294,6 +478,44 @@ class CollocationNLP:
                 self._compiling = [compiled_path(f, self.settings) for o, f in zip(out, fns) if o is None]
             fns = tuple(o if o is not None else f for o, f in zip(out, fns))
         return fns
+
+    def _floating_element_functions(self, p: Params, hs: bool, d: int, own_path: list[int], fs: FloatingShape):
+        """:meth:`_element_functions` of a floating base (module docstring), and the release
+        blocks: element variables z (scaled) = (T, the momentum copy H (3), x (15) and a at its
+        d + 1 points, its knot torques), one more input, the base's parameters (BASE_PARAMETERS,);
+        the start's z0 = (x, a, tau, H); a release's zr = (x at the release knot, H before, H
+        after), its rows (H after - the momentum of what stays, :func:`release_function`) / scale."""
+        L = self.layout
+        s = L.scales
+        nx = L.nx
+        zT, zH = ca.SX.sym("T"), ca.SX.sym("H", L.nh)
+        zX, zA, zU = ca.SX.sym("X", nx, d + 1), ca.SX.sym("A", 6, d + 1), ca.SX.sym("U", 6, 2)
+        z = ca.vertcat(zT, zH, ca.vec(zX), ca.vec(zA), ca.vec(zU))
+        frac, pl, wts = ca.SX.sym("frac"), ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("weights", 2)
+        bp = ca.SX.sym("base", BASE_PARAMETERS)
+        X = ca.diag(ca.DM(s.x)) @ zX
+        A = ca.diag(ca.DM(s.a)) @ zA
+        Uc = ca.diag(ca.DM(s.u)) @ zU
+        Hm = ca.DM(s.h) * zH
+        U = ca.horzcat(*[Uc[:, 0] + float(tj) * (Uc[:, 1] - Uc[:, 0]) for tj in L.taus])
+        h = zT * s.horizon * frac
+        fpt = floating_point_function(p, self.settings, fs.limits)
+        pts = [fpt(X[:, j], A[:, j], U[:, j], pl, Hm, bp) for j in range(d + 1)]  # each point's outputs once
+        defects = self._defects(X, ca.horzcat(*[pt[0] for pt in pts]), h, hs)
+        ivl = lim_.interval_expression(p, {"u0": Uc[:, 0], "u1": Uc[:, 1], "h": h})
+        c = ca.vertcat(defects, *[pts[j][1] for j in range(1, d + 1)], *[pts[j][2] for j in own_path], ivl)
+        E, JE, HE, GE = self._element_blocks(z, c, U, h, [z, frac, pl, wts, bp],
+                                             ["z", "frac", "payload", "weights", "base"])
+        x0, a0, u0, h0 = ca.SX.sym("x", nx), ca.SX.sym("a", 6), ca.SX.sym("u", 6), ca.SX.sym("H", L.nh)
+        z0 = ca.vertcat(x0, a0, u0, h0)
+        pt0 = fpt(ca.DM(s.x) * x0, ca.DM(s.a) * a0, ca.DM(s.u) * u0, pl, ca.DM(s.h) * h0, bp)
+        E0, JE0, HE0 = _point_blocks("start", z0, ca.vertcat(pt0[1], pt0[2]), [pl, bp], ["payload", "base"])
+        xr, hb, ha = ca.SX.sym("x", nx), ca.SX.sym("H", L.nh), ca.SX.sym("H_after", L.nh)
+        pl1 = ca.SX.sym("payload_after", PAYLOAD_SIZE)
+        after = release_function(p)(ca.DM(s.x) * xr, ca.DM(s.h) * hb, pl, pl1, bp)
+        RL, JRL, HRL = _point_blocks("release", ca.vertcat(xr, hb, ha), (ca.DM(s.h) * ha - after) / ca.DM(s.h),
+                                     [pl, pl1, bp], ["payload", "payload_after", "base"])
+        return self._compiled((E, JE, HE, E0, JE0, HE0, GE, RL, JRL, HRL))
 
     def compiled_since(self) -> bool:
         """Whether blocks this NLP evaluates interpreted ("background" mode) are all compiled
@@ -326,16 +548,16 @@ class CollocationNLP:
         lbx, ubx = np.full(L.nv, -inf), np.full(L.nv, inf)
         for k, ph in enumerate(problem.phases):  # on each phase's first copy; the links carry them
             lbx[L.T_index[k]], ubx[L.T_index[k]] = ph.duration_min / s.horizon, ph.duration_max / s.horizon
-        Xl = np.full((Np, 12), -inf)
-        Xu = np.full((Np, 12), inf)
-        Xl[0] = Xu[0] = problem.x0
+        Xl = np.full((Np, L.nx), -inf)
+        Xu = np.full((Np, L.nx), inf)
+        Xl[0, :12] = Xu[0, :12] = problem.x0
         Al = np.full((Np, 6), -inf)
         Au = np.full((Np, 6), inf)
         for k, e in enumerate(L.phase_end_points()):
             ph = problem.phases[k]
             Xl[e, :6], Xu[e, :6] = ph.end_lb, ph.end_ub
-            Xl[e, 6:] = 0.0 if ph.end_velocity_lb is None else ph.end_velocity_lb
-            Xu[e, 6:] = 0.0 if ph.end_velocity_ub is None else ph.end_velocity_ub
+            Xl[e, 6:12] = 0.0 if ph.end_velocity_lb is None else ph.end_velocity_lb
+            Xu[e, 6:12] = 0.0 if ph.end_velocity_ub is None else ph.end_velocity_ub
             # At rest an equilibrium; at a release the push has faded out (one twist rate there
             # serves the phases on either side: the payload's dynamics are then the same).
             Al[e], Au[e] = 0.0, 0.0
@@ -343,6 +565,7 @@ class CollocationNLP:
         pb = self.settings["nlp"]["pitch_bound"]
         Xl[:, 4] = np.maximum(Xl[:, 4], -pb)
         Xu[:, 4] = np.minimum(Xu[:, 4], pb)
+        fl = self._floating_bounds(problem, frac, Xl, Xu, lbx, ubx) if L.floating else None
         lbx[L.x_index], ubx[L.x_index] = Xl / s.x, Xu / s.x
         lbx[L.a_index], ubx[L.a_index] = Al / s.a, Au / s.a
         t_low = L.times(np.array([ph.duration_min for ph in problem.phases]), frac)
@@ -360,7 +583,14 @@ class CollocationNLP:
         lt, ut = lim_.path_bounds(p, problem.constraints, ms)
         lh, uh = lim_.path_bounds(p, problem.constraints, None)
         pl0 = self.parameters(problem, frac)[0:PAYLOAD_SIZE]  # the payload of the first phase
-        g0 = np.array(self._start_path(problem.x0, np.zeros(6) if tau0 is None else tau0, pl0)).ravel()
+        u0 = np.zeros(6) if tau0 is None else tau0
+        if fl is None:
+            g0 = np.array(self._start_path(problem.x0, u0, pl0)).ravel()
+        else:  # the active vehicle's limits follow the mechanism's
+            (btl, btu), (bhl, bhu) = fl["path"]
+            lt, ut, lh, uh = (np.concatenate(ab) for ab in ((lt, btl), (ut, btu), (lh, bhl), (uh, bhu)))
+            g0 = np.array(self._start_path(np.concatenate([problem.x0, np.zeros(3)]), u0, pl0,
+                                           fl["momentum"], fl["parameters"])).ravel()
         rp = ramp[L.path_points]
         lbg[L.g_path_index] = relaxed(lt, lh, g0 < lt, rp)
         ubg[L.g_path_index] = relaxed(ut, uh, g0 > ut, rp)
@@ -381,10 +611,52 @@ class CollocationNLP:
 
     def parameters(self, problem: Problem, frac: np.ndarray) -> np.ndarray:
         """The NLP parameter vector: the payload of each phase (zero where it is not carried),
-        mesh fractions, objective weights."""
+        mesh fractions, objective weights (and a floating base's :func:`base_parameters`)."""
         pl = np.asarray(problem.payload, float)
         per_phase = [pl if ph.payload else np.zeros_like(pl) for ph in problem.phases]
-        return np.concatenate([*per_phase, frac, [problem.weight_torque, problem.weight_time]])
+        extra = [base_parameters(problem)] if self.layout.floating else []
+        return np.concatenate([*per_phase, frac, [problem.weight_torque, problem.weight_time], *extra])
+
+    def start_momentum(self, problem: Problem) -> np.ndarray:
+        """A floating base: the stack's momentum at t = 0, (P, H) in I = B [N s, N m s], (6,): of
+        the base (its twist ``base.velocity``) with the ring and the first phase's payload at the
+        start state. H, about the stack's centre of mass, is the copies' value until a release."""
+        pl = np.asarray(problem.payload, float) if problem.phases[0].payload else np.zeros(PAYLOAD_SIZE)
+        return np.array(self._stack_momentum(problem.start_pose, problem.start_velocity, problem.base.twist, pl,
+                                             problem.base.vector())).ravel()
+
+    @functools.cached_property
+    def _stack_momentum(self) -> ca.Function:
+        q, w, nu = ca.SX.sym("q", 6), ca.SX.sym("w", 6), ca.SX.sym("nu", 6)
+        pl, b = ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("base", BASE_SIZE)
+        return ca.Function("stack_momentum", [q, w, nu, pl, b], [tb.stack_momentum(self.params, q, w, nu, pl, b)])
+
+    def momentum_after(self, problem: Problem, x: np.ndarray, momentum: np.ndarray, k: int) -> np.ndarray:
+        """A floating base: the angular momentum in I [N m s] (3,) of what stays after the
+        release that starts phase k, at the release state x (15,) with the momentum before it."""
+        pv = self.parameters(problem, np.zeros(self.layout.n_int))
+        pl = pv[:PAYLOAD_SIZE * len(problem.phases)].reshape(len(problem.phases), PAYLOAD_SIZE)
+        return np.array(self._momentum_after(x, momentum, pl[k - 1], pl[k], base_parameters(problem))).ravel()
+
+    def _floating_bounds(self, problem: Problem, frac: np.ndarray, Xl: np.ndarray, Xu: np.ndarray,
+                         lbx: np.ndarray, ubx: np.ndarray) -> dict:
+        """A floating base's part of :meth:`bounds`: B's attitude zero at t = 0 (I is B then), its
+        pitch within the chart, the momentum copies fixed to the start's momentum outside the
+        phases after a release (set in Xl, Xu, lbx, ubx); returns what the path bounds need:
+        {"path": ((tight lb, ub), (hard lb, ub)) of the base limits, "momentum": H (3,) [N m s],
+        "parameters": the base's NLP parameters}."""
+        L = self.layout
+        pb = self.settings["nlp"]["pitch_bound"]
+        Xl[0, 12:], Xu[0, 12:] = 0.0, 0.0
+        Xl[:, 13] = np.maximum(Xl[:, 13], -pb)
+        Xu[:, 13] = np.minimum(Xu[:, 13], pb)
+        H0 = self.start_momentum(problem)[3:6]
+        known = ~np.isin(L.phase_of_interval, L.released)
+        lbx[L.h_index[known]] = ubx[L.h_index[known]] = H0 / L.scales.h
+        names = self.shape.base.limits
+        ms = self.settings["margins"]
+        return {"path": (lim_.base_path_bounds(problem.base, names, ms), lim_.base_path_bounds(problem.base, names, None)),
+                "momentum": H0, "parameters": base_parameters(problem)}
 
     # -- solve --------------------------------------------------------------------------
     def solve(self, problem: Problem, frac: np.ndarray, guess: np.ndarray, *, deadline: float = math.inf,

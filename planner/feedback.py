@@ -13,6 +13,12 @@ dw_dot = -H^-1 (r_x dx + r_tau dtau). The terminal cost is the stationary soluti
 plan's end (the algebraic Riccati equation of the end linearization, by scipy), so the last
 gain is the one that holds the vehicle at rest after the plan ends.
 
+With a floating base the gains stay on the relative state e (12,) (what the encoders measure)
+and are designed on the two-body linearization: the residual is the momentum form's
+(:func:`models.two_body.momentum_form`), B's twist implied by the stack's angular momentum, which
+the drives' corrections (internal forces) cannot change; so a state error is taken at the plan's
+momentum, with B's attitude (which only turns that momentum into B axes) at the plan's.
+
 Weights (Bryson's rule: 1 / (acceptable excursion)^2 per coordinate) come from the settings'
 ``[feedback]`` table (:meth:`Weights.from_settings`) and per request (``feedback``: ``Q`` 12
 numbers, ``R`` 6 numbers). :func:`gains` gives the reply's ``gain`` (N, 6, 12) at a plan's
@@ -28,9 +34,10 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from models import PAYLOAD_SIZE, Params
+from models import BASE_SIZE, PAYLOAD_SIZE, Params
 from models import dynamics as dyn
 from models import kinematics as kin
+from models import two_body as tb
 
 from .config import Settings
 
@@ -76,15 +83,43 @@ def _linear_parts(params: Params) -> ca.Function:
                        ["x", "a", "tau", "payload"], ["dqd_dx", "H", "r_x", "r_tau", "r"])
 
 
+@functools.lru_cache(maxsize=8)
+def _two_body_linear_parts(params: Params) -> ca.Function:
+    """:func:`_linear_parts` of the momentum form (a floating base), at B's attitude and the
+    stack's angular momentum in I, both held."""
+    x, a, tau = ca.SX.sym("x", 12), ca.SX.sym("a", 6), ca.SX.sym("tau", 6)
+    pl, att, hm, b = (ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("attitude", 3), ca.SX.sym("momentum", 3),
+                      ca.SX.sym("base", BASE_SIZE))
+    q, w = x[0:6], x[6:12]
+    h = ca.vertcat(ca.DM.zeros(3), ca.mtimes(kin.rotation(att).T, hm))
+    r = tb.momentum_form(params, q, w, a, h, tau, pl, b)[0]
+    qd = kin.pose_rate(q, w)
+    return ca.Function("two_body_linear_parts", [x, a, tau, pl, att, hm, b],
+                       [ca.jacobian(qd, x), ca.jacobian(r, a), ca.jacobian(r, x), ca.jacobian(r, tau), r],
+                       ["x", "a", "tau", "payload", "attitude", "momentum", "base"],
+                       ["dqd_dx", "H", "r_x", "r_tau", "r"])
+
+
 def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray,
-                  tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  tau: np.ndarray, base: np.ndarray | None = None, attitude: np.ndarray | None = None,
+                  momentum: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A (N, 12, 12) and B (N, 12, 6) of x_dot = f(x, tau) at the samples x (N, 12), twist
     rates a (N, 6) and torques tau (N, 6), for a payload (10,) or one per sample (N, 10) (a
-    separation carries it in its push phase only)."""
+    separation carries it in its push phase only).
+
+    A floating base (module docstring): ``base`` its 10-vector (:meth:`models.Base.vector`),
+    ``attitude`` (N, 3) B's angles in I and ``momentum`` (N, 3) the stack's angular momentum in I
+    [N m s] at the samples (a plan's ``base_pose[:, 3:6]`` and :meth:`Plan.base_momentum`)."""
     n = len(x)
-    F = _linear_parts(params).map(n)
     pl = np.asarray(payload, float)
-    out = F(x.T, a.T, tau.T, pl.T if pl.ndim == 2 else np.tile(pl[:, None], (1, n)))
+    args = [x.T, a.T, tau.T, pl.T if pl.ndim == 2 else np.tile(pl[:, None], (1, n))]
+    if base is None:
+        F = _linear_parts(params).map(n)
+    else:
+        F = _two_body_linear_parts(params).map(n)
+        args += [np.asarray(attitude, float).T, np.asarray(momentum, float).T,
+                 np.tile(np.asarray(base, float)[:, None], (1, n))]
+    out = F(*args)
     Jq, H, Rx, Rt = (np.array(o) for o in out[:4])
     A = np.empty((n, 12, 12))
     B = np.zeros((n, 12, 6))
@@ -97,7 +132,9 @@ def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndar
 
 
 def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
-          tau: np.ndarray, weights: Weights, step: float = 4.0, max_pole: float = math.inf) -> np.ndarray:
+          tau: np.ndarray, weights: Weights, step: float = 4.0, max_pole: float = math.inf,
+          base: np.ndarray | None = None, attitude: np.ndarray | None = None,
+          momentum: np.ndarray | None = None) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
     (N, 6), torques tau (N, 6); payload (10,) or (N, 10)) [N m per unit of state error];
     ``step``: the time constants a substep of the Riccati integration spans at most (settings
@@ -108,8 +145,9 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     plan's first, middle and last samples are checked against it, and where one is faster the
     torque weight R is raised by (fastest / max_pole)^2 (a pole of the LQR goes about as
     R^-1/2), then checked again; so a light vehicle does not get a bandwidth its loop rate
-    cannot hold, whatever the weights."""
-    A, B = linearization(params, payload, x, a, tau)
+    cannot hold, whatever the weights. ``base``, ``attitude``, ``momentum``: a floating base, as
+    for :func:`linearization` (the gains still act on the relative state)."""
+    A, B = linearization(params, payload, x, a, tau, base, attitude, momentum)
     Q = np.diag(np.asarray(weights.Q, float))
     R = np.diag(np.asarray(weights.R, float))
     probes = sorted({0, len(t) // 2, len(t) - 1})

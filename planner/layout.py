@@ -23,6 +23,17 @@ would make the constraint Jacobian rank deficient); :attr:`Layout.T_index` names
 The point layout: Hermite-Simpson knot, midpoint, knot, ... (d = 2 points per interval after its
 start); Legendre-Gauss-Radau start, then the d Radau points of each interval. Torques are decision
 values at the knots, linear on each interval.
+
+A floating base (``released`` given) adds B's attitude in I to the state (``nx`` = 15 per point)
+and, per stage after its horizon copy, a copy H_i (3) of the stack's angular momentum in I (about
+its centre of mass; the momentum elimination of models/MODEL.md needs it at every point). Where
+the momentum is known (from the start) its copies are fixed by their bounds (the solver drops
+them). In a phase that starts at a release (``released``: the payload leaves with its own
+momentum, so what stays keeps another, which depends on the motion at the release) the copies are
+decision values linked as the horizons are, H_{i+1} - H_i = 0 inside the phase, and at the
+release knot by the equality H_{i+1} = (momentum of what stays at the end state of interval i),
+a row with the knot's state and both copies (:attr:`Layout.release_index`), placed with the
+links of its stage.
 """
 from __future__ import annotations
 
@@ -34,24 +45,29 @@ import numpy as np
 __all__ = ["Layout", "Scales"]
 
 NX, NA, NU = 12, 6, 6  # state (q, w), twist rate a, torque tau per point / knot
+NB = 3  # a floating base: its attitude (3 more states per point), the stack's angular momentum (3 per stage)
 
 
 @dataclasses.dataclass(frozen=True)
 class Scales:
-    """Nominal magnitudes of the decision variables: x (12,), a (6,), tau (6,) and horizon [SI]."""
+    """Nominal magnitudes of the decision variables: x (12,) (15 with a floating base: its
+    attitude), a (6,), tau (6,), horizon and (floating base) h (3,), the angular momentum [SI]."""
 
     x: np.ndarray
     a: np.ndarray
     u: np.ndarray
     horizon: float
+    h: np.ndarray | None = None
 
     @classmethod
-    def from_settings(cls, scaling) -> "Scales":
-        """From the settings' ``scaling`` section."""
+    def from_settings(cls, scaling, floating: bool = False) -> "Scales":
+        """From the settings' ``scaling`` section; ``floating``: with a floating base's states."""
         s = scaling
-        return cls(np.array([s["position"]] * 3 + [s["angle"]] * 3 + [s["velocity"]] * 3 + [s["angular_velocity"]] * 3),
+        x = [s["position"]] * 3 + [s["angle"]] * 3 + [s["velocity"]] * 3 + [s["angular_velocity"]] * 3
+        return cls(np.array(x + [s["base_angle"]] * NB if floating else x),
                    np.array([s["acceleration"]] * 3 + [s["angular_acceleration"]] * 3),
-                   np.full(NU, s["torque"]), float(s["horizon"]))
+                   np.full(NU, s["torque"]), float(s["horizon"]),
+                   np.full(NB, s["angular_momentum"]) if floating else None)
 
 
 class Layout:
@@ -66,10 +82,13 @@ class Layout:
     own_path : local indices (1..d) of an interval's points that carry the limits.
     scales : variable scales (pack/unpack are to and from scaled vectors).
     n_interval : rows of the interval limits (on an interval's knot torques) per interval.
+    released : a floating base (None: B inertial): the phases that start at a release, whose
+        momentum copies are decision values (module docstring); the state then has NX + NB entries.
     """
 
     def __init__(self, intervals: Sequence[int], taus: np.ndarray, n_def: int, n_path: int,
-                 own_path: Sequence[int], scales: Scales, n_interval: int = 0):
+                 own_path: Sequence[int], scales: Scales, n_interval: int = 0,
+                 released: Sequence[int] | None = None):
         self.intervals = tuple(int(n) for n in intervals)
         self.n_phases = P = len(self.intervals)
         self.n_int = Ni = sum(self.intervals)
@@ -79,28 +98,34 @@ class Layout:
         self.phase_of_interval = np.repeat(np.arange(P), self.intervals)
         self.u_points = np.arange(0, Np, d)  # the knots: where the torque is a decision value
         self.scales = scales
-        # -- variables, stage by stage: [T_i, x at its points, a at its points, its knot torque] --
-        stage_size = np.array([1 + (NX + NA) * d + NU] * Ni + [NX + NA + NU])
+        self.floating = released is not None
+        self.released = tuple(int(k) for k in released) if self.floating else ()
+        self.nx = nx = NX + NB if self.floating else NX
+        self.nh = nh = NB if self.floating else 0
+        # -- variables, stage by stage: [T_i, (H_i,) x at its points, a at its points, its knot torque] --
+        stage_size = np.array([1 + nh + (nx + NA) * d + NU] * Ni + [nx + NA + NU])
         self.stage_start = np.concatenate([[0], np.cumsum(stage_size)])  # (Ni + 2,)
         self.nv = int(self.stage_start[-1])
         k = np.arange(Np)
         stage, j = np.minimum(k // d, Ni), np.where(k // d < Ni, k % d, 0)
-        lead = np.where(stage < Ni, 1, 0)  # the stage's horizon copy comes first
+        lead = np.where(stage < Ni, 1 + nh, 0)  # the stage's horizon (and momentum) copy comes first
         n_here = np.where(stage < Ni, d, 1)  # points in the point's stage
         base = self.stage_start[stage] + lead
-        self.x_index = (base + NX * j)[:, None] + np.arange(NX)
-        self.a_index = (base + NX * n_here + NA * j)[:, None] + np.arange(NA)
+        self.x_index = (base + nx * j)[:, None] + np.arange(nx)
+        self.a_index = (base + nx * n_here + NA * j)[:, None] + np.arange(NA)
         ks = np.arange(Ni + 1)
-        self.u_index = (self.stage_start[ks] + np.where(ks < Ni, 1 + (NX + NA) * d, NX + NA))[:, None] + np.arange(NU)
+        self.u_index = (self.stage_start[ks] + np.where(ks < Ni, 1 + nh + (nx + NA) * d, nx + NA))[:, None] + np.arange(NU)
         self.interval_T_index = self.stage_start[:Ni].copy()  # (Ni,): each element's horizon copy
+        self.h_index = (self.stage_start[:Ni] + 1)[:, None] + np.arange(nh)  # (Ni, nh): its momentum copy
         first = np.concatenate([[0], np.cumsum(self.intervals)[:-1]])
         self.T_index = self.interval_T_index[first]  # (P,): the copy carrying each phase's bounds
-        # Element variables: its horizon copy, x and a at its d + 1 points, its two knot torques.
+        # Element variables: its horizon copy, (its momentum copy,) x and a at its d + 1 points,
+        # its two knot torques.
         self.element_index = np.stack([
-            np.concatenate([[self.interval_T_index[i]],
+            np.concatenate([[self.interval_T_index[i]], self.h_index[i],
                             self.x_index[i * d:i * d + d + 1].ravel(), self.a_index[i * d:i * d + d + 1].ravel(),
                             self.u_index[[i, i + 1]].ravel()]) for i in range(Ni)], axis=1)
-        self.start_index = np.concatenate([self.x_index[0], self.a_index[0], self.u_index[0]])
+        self.start_index = np.concatenate([self.x_index[0], self.a_index[0], self.u_index[0], self.h_index[0]])
         # -- constraint rows, stage by stage --
         # The NLP is assembled in "raw" order: the start point's rows, each element's block
         # (defects, residuals at its points 1..d, limits at its own path points, interval limits), the links
@@ -108,14 +133,19 @@ class Layout:
         # maps each raw row to its stagewise row: per stage s, the rows at its knot (the start
         # point's, or element s - 1's at its end point), then element s's other rows (at its
         # inner points, then its defects), then its link; the total last.
-        self.link_intervals = np.array([i for i in range(Ni - 1) if self.phase_of_interval[i + 1] ==
-                                        self.phase_of_interval[i]], dtype=int)
+        ph = self.phase_of_interval
+        self.link_intervals = np.array([i for i in range(Ni - 1) if ph[i + 1] == ph[i]], dtype=int)
+        # A floating base: the momentum links inside the phases after a release, and the releases.
+        self.momentum_link_intervals = np.array([i for i in self.link_intervals if ph[i] in self.released], dtype=int)
+        self.release_intervals = np.array([i for i in range(Ni - 1) if ph[i + 1] != ph[i] and ph[i + 1] in self.released],
+                                          dtype=int)
         own_path = list(own_path)
         self.path_points = np.array([0] + [i * d + jj for i in range(Ni) for jj in own_path])
         self.n_c0 = NA + n_path
         self.n_c = n_def + NA * d + n_path * len(own_path) + n_interval
         n_link = len(self.link_intervals)
-        self.ng = self.n_c0 + Ni * self.n_c + n_link + 1
+        n_hl, n_rel = len(self.momentum_link_intervals), len(self.release_intervals)
+        self.ng = self.n_c0 + Ni * self.n_c + n_link + nh * (n_hl + n_rel) + 1
         # Element-local rows: which belong to its end point (the next stage's knot).
         local_point = np.concatenate([np.full(n_def, -1), np.repeat(np.arange(1, d + 1), NA),
                                       np.repeat(own_path, n_path), np.full(n_interval, -1)])
@@ -124,12 +154,18 @@ class Layout:
         end = np.flatnonzero(at_end)
         raw_link = self.n_c0 + Ni * self.n_c + np.arange(n_link)
         link_of = dict(zip(self.link_intervals.tolist(), raw_link.tolist()))
+        # A floating base's momentum links and releases, nh rows each, after the horizon links.
+        raw_hlink = (self.n_c0 + Ni * self.n_c + n_link + nh * np.arange(n_hl))[:, None] + np.arange(nh)
+        raw_release = (self.n_c0 + Ni * self.n_c + n_link + nh * (n_hl + np.arange(n_rel)))[:, None] + np.arange(nh)
+        hlink_of = {**dict(zip(self.momentum_link_intervals.tolist(), raw_hlink.tolist())),
+                    **dict(zip(self.release_intervals.tolist(), raw_release.tolist()))}
         order = list(range(self.n_c0))  # stage 0's knot: the start point
         for i in range(Ni):
             b = self.n_c0 + i * self.n_c
             order.extend((b + inner).tolist())
             if i in link_of:
                 order.append(link_of[i])
+            order.extend(hlink_of.get(i, []))
             order.extend((b + end).tolist())  # the next stage's knot
         order.append(self.ng - 1)
         self.raw_rows = np.empty(self.ng, dtype=int)
@@ -148,23 +184,38 @@ class Layout:
         self.g_interval_index = self.raw_rows[(self.n_c0 + np.arange(Ni) * self.n_c + self.n_c - n_interval)[:, None]
                                               + np.arange(n_interval)]  # (Ni, n_interval)
         self.g_dynamics_index = self.raw_rows[np.concatenate(dyn_raw)]
+        self.raw_hlink, self.raw_release = raw_hlink, raw_release
+        self.hlink_row = self.raw_rows[raw_hlink] if n_hl else np.zeros((0, nh), dtype=int)
+        self.release_row = self.raw_rows[raw_release] if n_rel else np.zeros((0, nh), dtype=int)
+        # The release rows' variables: the state at the release knot, the momentum copies either side.
+        self.release_index = np.array([np.concatenate([self.x_index[(i + 1) * d], self.h_index[i], self.h_index[i + 1]])
+                                       for i in self.release_intervals], dtype=int).reshape(n_rel, nx + 2 * nh)
         self.equality = np.zeros(self.ng, dtype=bool)  # defects, residuals, links; limits are inequalities
         self.equality[self.g_dynamics_index] = True
         self.equality[self.link_row] = True
+        self.equality[self.hlink_row.ravel()] = True
+        self.equality[self.release_row.ravel()] = True
 
     # -- packing ------------------------------------------------------------------------
-    def pack(self, T, X, A, U) -> np.ndarray:
-        """Scaled decision vector (nv,) from physical T (P,), X (Np, 12), A (Np, 6), knot torques U (Nu, 6)."""
+    def pack(self, T, X, A, U, H=None) -> np.ndarray:
+        """Scaled decision vector (nv,) from physical T (P,), X (Np, nx), A (Np, 6), knot torques U
+        (Nu, 6) and, with a floating base, the momentum copies H (Ni, 3) [N m s]."""
         s = self.scales
         v = np.empty(self.nv)
         v[self.interval_T_index] = np.asarray(T, float)[self.phase_of_interval] / s.horizon
         v[self.x_index] = np.asarray(X, float) / s.x
         v[self.a_index] = np.asarray(A, float) / s.a
         v[self.u_index] = np.asarray(U, float) / s.u
+        if self.nh:
+            v[self.h_index] = np.asarray(H, float) / s.h
         return v
 
+    def momentum(self, v) -> np.ndarray:
+        """A floating base's momentum copies (Ni, 3) [N m s] from the decision vector."""
+        return np.asarray(v, float).ravel()[self.h_index] * self.scales.h
+
     def unpack(self, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Physical (T (P,), X (Np, 12), A (Np, 6), torques at every point (Np, 6)) from the vector."""
+        """Physical (T (P,), X (Np, nx), A (Np, 6), torques at every point (Np, 6)) from the vector."""
         v = np.asarray(v, float).ravel()
         s = self.scales
         Uk = v[self.u_index] * s.u

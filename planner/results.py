@@ -23,7 +23,7 @@ import numpy as np
 
 from models import kinematics as kin
 
-__all__ = ["PLAN_STATUSES", "SolverStats", "Verification", "SolverState", "Plan"]
+__all__ = ["PLAN_STATUSES", "SolverStats", "Verification", "Stack", "SolverState", "Plan"]
 
 PLAN_STATUSES = ("solved", "infeasible", "timeout", "solver_failed")
 
@@ -67,6 +67,8 @@ class Verification:
     integration error {position [m], angle [rad], velocity [m/s], angular_velocity [rad/s]}
     (None with CVODES); the pose and angle errors pass only with it added.
     note : what the reply's arrays are, when not the plan itself (reply.samples, reply.fields).
+    base_error : a floating base: B's pose in I, plan against re-simulation, {position [m],
+    angle [rad]} (with RK4 also its bound, bound_position, bound_angle); None without a base.
     """
 
     max_state_error: float
@@ -84,13 +86,41 @@ class Verification:
     integrator: str = "cvodes"
     error_bound: dict[str, float] | None = None
     note: str | None = None
+    base_error: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The reply's ``verification`` object (plain data; ``note`` only when there is one)."""
+        """The reply's ``verification`` object (plain data; ``note`` and ``base_error`` only when
+        there is one)."""
         d = dataclasses.asdict(self)
-        if d["note"] is None:
-            d.pop("note")
+        for k in ("note", "base_error"):
+            if d[k] is None:
+                d.pop(k)
         return d
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Stack:
+    """A floating base: what the stack keeps and what the active vehicle feels (service/API.md
+    "Two free bodies"), plain data.
+
+    linear_momentum (3,) [N s] and angular_momentum (3,) [N m s, about the centre of mass of what
+    moves], both in I: the constants of the motion at the plan's end (after a release, those of
+    what stays); phase_momentum (P, 6): (P, H) in I of each phase (a release changes them);
+    base_peak_rate [rad/s]: the largest |Omega| of B; base_peak_angle [rad]: its largest attitude
+    change (the angle of R_IB).
+    """
+
+    linear_momentum: tuple[float, float, float]
+    angular_momentum: tuple[float, float, float]
+    phase_momentum: tuple[tuple[float, ...], ...]
+    base_peak_rate: float
+    base_peak_angle: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain (JSON-able) data: lists of floats."""
+        d = dataclasses.asdict(self)
+        return {k: (list(map(list, v)) if k == "phase_momentum" else list(v) if isinstance(v, tuple) else v)
+                for k, v in d.items()}
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
@@ -132,6 +162,11 @@ class Plan:
     tau^T tau, horizon); torque_integral [N^2 m^2 s]; verification : the re-simulation check
     (None when not verified); solver : how it was solved; solver_state : the backend's last
     point and multipliers (None without a solve), which a warm start of the same shape reuses.
+
+    A floating base (None without one): base_pose (N, 6), B in I (the position of its origin [m],
+    its attitude (psi, theta, phi) [rad], R_IB = Rz Ry Rx); base_velocity (N, 6), B's (v of its
+    origin [m/s], omega [rad/s]) in I; stack, the momenta and the active vehicle's peaks
+    (:class:`Stack`). x, a and the other arrays stay relative to B.
     """
 
     status: str
@@ -147,15 +182,27 @@ class Plan:
     torque_integral: float | None = None
     verification: Verification | None = None
     solver_state: SolverState | None = dataclasses.field(default=None, repr=False)
+    base_pose: np.ndarray | None = None
+    base_velocity: np.ndarray | None = None
+    stack: Stack | None = None
 
     def __post_init__(self) -> None:
         if self.status not in PLAN_STATUSES:
             raise ValueError(f"plan status {self.status!r} is not one of {PLAN_STATUSES}")
 
+    def base_momentum(self) -> np.ndarray:
+        """A floating base: the stack's angular momentum in I at each sample (N, 3) [N m s] (its
+        phase's: a release changes it), as the plan's dynamics took it."""
+        if self.stack is None or self.phase is None:
+            raise ValueError("a plan without a floating base (or without an iterate) has no stack momentum")
+        return np.asarray(self.stack.phase_momentum, float)[np.asarray(self.phase, int), 3:6]
+
     def sample(self, t: np.ndarray) -> dict[str, np.ndarray]:
         """The plan at times t (M,) [s] within [0, t[-1]]: states x (M, 12) by piecewise cubic
         Hermite interpolation with the plan's own derivatives (dq/dt from the twist, dw/dt = a),
-        twist rates a (M, 6) and torques tau (M, 6) linearly (the declared control), phase (M,)."""
+        twist rates a (M, 6) and torques tau (M, 6) linearly (the declared control), phase (M,);
+        with a floating base also base_pose (M, 6) by cubic Hermite with its rates (B's velocity
+        and the angle rates of its angular velocity) and base_velocity (M, 6) linearly."""
         if self.t is None:
             raise ValueError(f"a {self.status} plan without an iterate has nothing to sample")
         t = np.asarray(t, float)
@@ -173,4 +220,18 @@ class Plan:
             return Y[k] + s * (Y[k + 1] - Y[k])
 
         phase = self.phase[np.clip(np.searchsorted(T, t, side="left"), 0, M - 1)]
-        return {"t": t, "x": x, "a": lin(self.a), "tau": lin(self.tau), "phase": phase}
+        out = {"t": t, "x": x, "a": lin(self.a), "tau": lin(self.tau), "phase": phase}
+        if self.base_pose is not None:
+            V = self.base_velocity
+            bd = np.hstack([V[:, 0:3], np.array(_angle_rate().map(M)(self.base_pose[:, 3:6].T, V[:, 3:6].T)).T])
+            B = self.base_pose
+            out["base_pose"] = h00 * B[k] + h10 * h * bd[k] + h01 * B[k + 1] + h11 * h * bd[k + 1]
+            out["base_velocity"] = lin(V)
+        return out
+
+
+@functools.cache
+def _angle_rate() -> ca.Function:
+    """(angles (3,), angular velocity (3,) in the outer frame) -> the angle rates E^-1 omega."""
+    a, om = ca.SX.sym("angles", 3), ca.SX.sym("omega", 3)
+    return ca.Function("angle_rate", [a, om], [ca.mtimes(kin.euler_rate_matrix_inv(a), om)])

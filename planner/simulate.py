@@ -8,6 +8,12 @@ CVODES. The whole plan is one CasADi Function (a ``mapaccum`` over the segments 
 ``mapaccum`` inside each), optionally compiled with gcc and cached like the planner's element
 functions, so a re-simulation is one call instead of one integrator call per segment.
 
+With a floating base (``two_body``) both bodies are re-simulated: the state is (q, w, nu, B's pose
+in I) (24), integrated under the full two-body forward dynamics
+(:func:`models.two_body.two_body_forward_dynamics`: the twelve Newton-Euler equations of both
+bodies, not the momentum elimination the planner's NLP uses) and ``base_pose_rate``, with the
+base's mass properties appended to each segment's parameters.
+
 The certificate is the integration error itself. Every plan is integrated twice in the same
 call, with ``n`` and ``n / 2`` steps per check interval. For RK4 the global error of the
 coarse solution is about 16 times that of the fine one, so
@@ -32,9 +38,10 @@ from typing import Any, Mapping
 import casadi as ca
 import numpy as np
 
-from models import PAYLOAD_SIZE, Params
+from models import BASE_SIZE, PAYLOAD_SIZE, Params
 from models import dynamics as dyn
 from models import kinematics as kin
+from models import two_body as tb
 
 from .config import Settings, default_settings
 from .jit import JIT_MODES, compiled, compiled_path, jit_mode
@@ -45,6 +52,8 @@ log = logging.getLogger(__name__)
 
 N_STATE = 12
 N_PARAM = 6 + 6 + 1 + PAYLOAD_SIZE  # u0, u1, h, payload of one segment
+N_STATE_TWO_BODY = N_STATE + 12  # a floating base: (q, w), then nu and B's pose in I
+N_PARAM_TWO_BODY = N_PARAM + BASE_SIZE  # and the base's mass properties
 PLAN_FUNCTIONS_KEPT = 64  # per-mesh-size wrappers (a few kB each) kept per simulator
 
 
@@ -142,6 +151,11 @@ class Simulation:
         return {"position": float(b[:, 0:3].max()), "angle": float(b[:, 3:6].max()),
                 "velocity": float(b[:, 6:9].max()), "angular_velocity": float(b[:, 9:12].max())}
 
+    def max_base_error_bound(self) -> dict[str, float]:
+        """A floating base (24 states): the largest bound on B's pose in I, position [m] and angle [rad]."""
+        b = np.vstack([self.error_bound, self.sub_error_bound])
+        return {"position": float(b[:, 18:21].max()), "angle": float(b[:, 21:24].max())}
+
 
 def _rk4_step(params: Params) -> ca.Function:
     """One RK4 step in normalized segment time: (x (12), s, ds, p (23)) -> x after ds.
@@ -157,6 +171,11 @@ def _rk4_step(params: Params) -> ca.Function:
     q, w = xq[0:6], xq[6:12]
     acc = dyn.forward_dynamics_pose(params, q, w, tau, ca.DM.zeros(6), pl)
     f = ca.Function("rhs", [xq, tq, p], [h * ca.vertcat(kin.pose_rate(q, w), acc)])
+    return _rk4(f, x, s, ds, p)
+
+
+def _rk4(f: ca.Function, x, s, ds, p) -> ca.Function:
+    """The classical RK4 step of dx/ds = f(x, s, p) from x over ds, as the Function rk4_step."""
     k1 = f(x, s, p)
     k2 = f(x + 0.5 * ds * k1, s + 0.5 * ds, p)
     k3 = f(x + 0.5 * ds * k2, s + 0.5 * ds, p)
@@ -165,27 +184,45 @@ def _rk4_step(params: Params) -> ca.Function:
     return ca.Function("rk4_step", [x, s, ds, p], [xn], ["x", "s", "ds", "p"], ["x_next"])
 
 
-def _segment_function(params: Params, check_points: int, substeps: int) -> ca.Function:
-    """One segment, fine and coarse: (xf (12), xc (12), p (23)) -> (x_end (24), checks (24, c)).
+def _rk4_step_two_body(params: Params) -> ca.Function:
+    """:func:`_rk4_step` of both bodies (a floating base): (x (24) = (q, w, nu, B's pose in I),
+    s, ds, p (33) = (u0, u1, h, payload, base)), the full two-body forward dynamics."""
+    x, s, ds = ca.SX.sym("x", N_STATE_TWO_BODY), ca.SX.sym("s"), ca.SX.sym("ds")
+    p = ca.SX.sym("p", N_PARAM_TWO_BODY)
+    u0, u1, h, pl, b = p[0:6], p[6:12], p[12], p[13:N_PARAM], p[N_PARAM:]
 
-    ``checks`` holds the fine states (rows 0..11) and coarse states (rows 12..23) at the c
+    xq, tq = ca.SX.sym("xq", N_STATE_TWO_BODY), ca.SX.sym("tq")
+    tau = u0 + tq * (u1 - u0)
+    q, w, nu, pose = xq[0:6], xq[6:12], xq[12:18], xq[18:24]
+    wdot, nu_dot = tb.two_body_forward_dynamics(params, q, w, nu, tau, pl, b)
+    rate = ca.vertcat(kin.pose_rate(q, w), wdot, nu_dot, tb.base_pose_rate(pose, nu))
+    f = ca.Function("rhs", [xq, tq, p], [h * rate])
+    return _rk4(f, x, s, ds, p)
+
+
+def _segment_function(params: Params, check_points: int, substeps: int, two_body: bool = False) -> ca.Function:
+    """One segment, fine and coarse: (xf (n), xc (n), p) -> (x_end (2 n), checks (2 n, c)), n = 12
+    (24 for ``two_body``: a floating base, both bodies), p (23) (33: the base's appended).
+
+    ``checks`` holds the fine states (rows 0..n-1) and coarse states (rows n..2n-1) at the c
     check points s = 1/c, ..., 1; the fine solution takes ``substeps`` steps per check
     interval, the coarse one half as many.
     """
-    step = _rk4_step(params)
-    x = ca.MX.sym("x", 2 * N_STATE)
-    p = ca.MX.sym("p", N_PARAM)
+    step = _rk4_step_two_body(params) if two_body else _rk4_step(params)
+    ns = N_STATE_TWO_BODY if two_body else N_STATE
+    x = ca.MX.sym("x", 2 * ns)
+    p = ca.MX.sym("p", N_PARAM_TWO_BODY if two_body else N_PARAM)
     outs = []
     for j, n in enumerate((substeps, substeps // 2)):
         k = check_points * n
         ds = 1.0 / k
         s = ca.DM(np.arange(k) * ds).T
-        traj = step.mapaccum("steps", k)(x[j * N_STATE:(j + 1) * N_STATE], s, ca.DM.ones(1, k) * ds,
+        traj = step.mapaccum("steps", k)(x[j * ns:(j + 1) * ns], s, ca.DM.ones(1, k) * ds,
                                           ca.repmat(p, 1, k))
-        outs.append(traj[:, n - 1::n])  # (12, c) at the check points
+        outs.append(traj[:, n - 1::n])  # (n, c) at the check points
     checks = ca.vertcat(*outs)
-    return ca.Function(f"segment_c{check_points}_n{substeps}", [x, p], [checks[:, -1], checks],
-                       ["x", "p"], ["x_end", "checks"])
+    name = f"segment_c{check_points}_n{substeps}" + ("_two_body" if two_body else "")
+    return ca.Function(name, [x, p], [checks[:, -1], checks], ["x", "p"], ["x_end", "checks"])
 
 
 class RKSimulator:
@@ -196,10 +233,14 @@ class RKSimulator:
     params : the mechanism's parameters.
     config : the simulation settings (default: :meth:`SimulationConfig.from_settings` of ``settings``).
     settings : the planner settings (default: planner/settings.toml): where compiled code is cached.
+    two_body : a floating base: both bodies (24 states, the base's 10-vector given to :meth:`run`).
     """
 
-    def __init__(self, params: Params, config: SimulationConfig | None = None, settings: Settings | None = None):
+    def __init__(self, params: Params, config: SimulationConfig | None = None, settings: Settings | None = None,
+                 two_body: bool = False):
         self.params = params
+        self.two_body = two_body
+        self.n_state = N_STATE_TWO_BODY if two_body else N_STATE
         self.settings = settings if settings is not None else default_settings()
         self.config = config if config is not None else SimulationConfig.from_settings(self.settings)
         self._segments: dict[int, ca.Function] = {}
@@ -211,7 +252,7 @@ class RKSimulator:
         interval; in "background" mode interpreted until its compiled code is in the cache."""
         landed = substeps in self._pending and self._pending[substeps].exists()
         if substeps not in self._segments or landed:
-            f = _segment_function(self.params, self.config.check_points, substeps)
+            f = _segment_function(self.params, self.config.check_points, substeps, self.two_body)
             out = None
             if self.config.jit != "off":
                 try:
@@ -238,7 +279,7 @@ class RKSimulator:
         return self._plans[key]
 
     def run(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
-            restart: np.ndarray | None = None, refine: bool = True) -> Simulation:
+            restart: np.ndarray | None = None, refine: bool = True, base: np.ndarray | None = None) -> Simulation:
         """Integrate from x0 (12,) under tau (N, 6) [N m] linear between times t (N,) [s], with a
         payload (10,), or (N, 10) per sample: the segment from t[k] to t[k + 1] carries
         payload[k + 1] (that of the phase it belongs to: a release drops the payload after its
@@ -246,7 +287,9 @@ class RKSimulator:
 
         With ``restart`` (N, 12) every segment starts from restart[k] (segment-wise
         re-simulation). Returns a :class:`Simulation` with the error bound. ``refine`` False:
-        the first step count's answer, resolved or not (no doubling).
+        the first step count's answer, resolved or not (no doubling). ``base`` (10,): the base's
+        mass properties, for a two-body simulator (x0 then (24,): (q, w, nu, B's pose in I));
+        its twist and pose are bounded like the ring's (nu as w, the pose as q).
         """
         t = np.asarray(t, float)
         tau = np.asarray(tau, float)
@@ -266,6 +309,9 @@ class RKSimulator:
             seg_payload = np.tile(payload.reshape(PAYLOAD_SIZE)[:, None], (1, n_seg))
         P = np.vstack([tau[:-1].T, tau[1:].T, h[None, :], seg_payload])
         scale = self.config.error_scale()
+        if self.two_body:
+            P = np.vstack([P, np.tile(np.asarray(base, float).reshape(BASE_SIZE, 1), (1, n_seg))])
+            scale = np.concatenate([scale, scale[6:12], scale[0:6]])
         n = self.config.substeps
         while True:
             if restart is None:
@@ -274,8 +320,8 @@ class RKSimulator:
                 r = np.asarray(restart, float)[:-1].T
                 x_in = np.vstack([r, r])
             _, checks = self._plan_function(n_seg, n, restart is not None)(x_in, P)
-            checks = np.array(checks)  # (24, n_seg c)
-            fine, coarse = checks[:N_STATE].T, checks[N_STATE:].T
+            checks = np.array(checks)  # (2 n_state, n_seg c)
+            fine, coarse = checks[:self.n_state].T, checks[self.n_state:].T
             bound = np.abs(fine - coarse)
             resolved = bool(np.all(bound <= scale[None, :]))
             if resolved or not refine or 2 * n > self.config.max_substeps:
@@ -284,10 +330,10 @@ class RKSimulator:
         if not resolved and refine:
             log.warning("re-simulation unresolved at %d steps per check interval: error bound %s", n,
                         np.max(bound / scale[None, :]))
-        X = np.empty((N, N_STATE))
+        X = np.empty((N, self.n_state))
         X[0] = x0 if restart is None else np.asarray(restart, float)[0]
         X[1:] = fine[c - 1::c]
-        B = np.zeros((N, N_STATE))
+        B = np.zeros((N, self.n_state))
         B[1:] = bound[c - 1::c]
         fr = np.arange(1, c + 1) / c
         sub_t = (t[:-1, None] + fr[None, :] * h[:, None]).ravel()
@@ -309,6 +355,7 @@ class RKSimulator:
 
 
 @functools.lru_cache(maxsize=8)
-def simulator(params: Params, settings: Settings | None = None) -> RKSimulator:
-    """The process's RK simulator of a parameter set (settings default: planner/settings.toml)."""
-    return RKSimulator(params, settings=settings)
+def simulator(params: Params, settings: Settings | None = None, two_body: bool = False) -> RKSimulator:
+    """The process's RK simulator of a parameter set (settings default: planner/settings.toml);
+    ``two_body``: of both bodies, a floating base."""
+    return RKSimulator(params, settings=settings, two_body=two_body)

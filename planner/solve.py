@@ -7,11 +7,17 @@ solver only through the four outcomes of :mod:`planner.backends`, the NLP's vari
 through its :class:`~planner.layout.Layout`, and the limits through :mod:`planner.limits`. The
 deadline (time.monotonic) is looked at before every expensive step: the a-priori checks, an NLP
 build, the guess, the solve (which the backend also stops) and the verification.
+
+A floating base (a problem's ``base``) changes what the a-priori checks decelerate (the relative
+motion, through the reduced mass of payload and base), completes the guesses with B's attitude,
+the momentum copies and the momentum form's torques, and gives the plan B's motion in I
+(:func:`planner.verify.base_motion`) and a re-simulation of both bodies.
 """
 from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -30,7 +36,7 @@ from .config import Settings, default_settings
 from .problem import Problem, Transcription, capture_horizon, stop_time, x_max_coaxial, x_min_coaxial
 from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
-from .collocation import CollocationNLP, Shape
+from .collocation import BASE_PARAMETERS, CollocationNLP, Shape, base_parameters, floating_point_function
 
 __all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh", "warm_multipliers"]
 
@@ -69,6 +75,10 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             if v > 0:
                 return lim_.limit_message(name, lim["worst"][name], "at the goal pose")
     m_p = float(payload[0])
+    if problem.base is not None:
+        reason = _base_start_check(problem)
+        if reason is not None:
+            return reason
     weight = m_p * float(np.linalg.norm(p.g))
     if "interface" in cons and weight > 0:
         # At rest the interface carries the payload's whole weight, in whatever orientation.
@@ -88,11 +98,12 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
         if not math.isfinite(x_start):
             x_start = problem.start_pose[0]
         room = max(x_max_coaxial(p) - x_start, 0.0)
-        e_need = 0.5 * m_p * speed ** 2
+        mu, of = _relative_mass(problem, m_p, axial=True)
+        e_need = 0.5 * mu * speed ** 2
         e_avail = p.axial_max * (room + settings["precheck"]["axial_room_slack"])
         if e_need > e_avail:
-            v_max = math.sqrt(2 * e_avail / m_p)
-            return (f"interface axial load: pushing the payload to {speed:.4f} m/s takes a kinetic energy of "
+            v_max = math.sqrt(2 * e_avail / mu)
+            return (f"interface axial load: pushing the payload to {speed:.4f} m/s{of} takes a kinetic energy of "
                     f"{e_need:.1f} J, more than axial_max = {p.axial_max:.0f} N over the stroke left "
                     f"({room:.3f} m) gives (at most {e_avail:.1f} J); the largest separation speed reachable "
                     f"is below {v_max:.4f} m/s")
@@ -107,23 +118,26 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             # retracted end or towards full extension accordingly.
             closing = vp[0] <= 0
             room = (problem.start_pose[0] - x_min_coaxial(p)) if closing else (x_max_coaxial(p) - problem.start_pose[0])
-            e_axial = 0.5 * m_p * vp[0] ** 2
+            mu, of = _relative_mass(problem, m_p, axial=True)
+            e_axial = 0.5 * mu * vp[0] ** 2
             e_avail = p.axial_max * (max(room, 0.0) + settings["precheck"]["axial_room_slack"])
             if e_axial > e_avail:
                 toward = "" if closing else " towards full extension (the payload moves away from the base)"
-                return (f"interface axial load: stopping the payload's axial kinetic energy {e_axial:.1f} J within "
-                        f"the stroke left{toward} ({room:.3f} m) needs more than axial_max = {p.axial_max:.0f} N "
-                        f"(at most {e_avail:.1f} J)")
+                return (f"interface axial load: stopping the payload's axial kinetic energy {e_axial:.1f} J{of} "
+                        f"within the stroke left{toward} ({room:.3f} m) needs more than axial_max = "
+                        f"{p.axial_max:.0f} N (at most {e_avail:.1f} J)")
             # Then the time: the momentum within the horizon (a too-short capture).
-            return _impulse_check(problem, vp, m_p, settings)
+            return _impulse_check(problem, vp, *_relative_mass(problem, m_p, axial=False), settings)
     return None
 
 
-def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, settings: Settings) -> str | None:
+def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, of: str, settings: Settings) -> str | None:
     """The capture must bring the payload's momentum m_p vp [N s] to rest within the phase's
     longest horizon T: only the interface force acts on the vehicle (and its weight), so
     m_p |vp| <= T (|F|max + m_p |g|), with |F| at most hypot(axial_max, lateral_max) (times the
-    verification's limit tolerance). A necessary condition: the reason when it fails."""
+    verification's limit tolerance). A necessary condition: the reason when it fails. With a
+    floating base m_p is the reduced mass of :func:`_relative_mass` (``of`` names it in the
+    reason) and vp the payload's velocity relative to B (g is zero there)."""
     p = problem.params
     T = float(problem.phases[0].duration_max)
     impulse = m_p * float(np.linalg.norm(vp))
@@ -131,10 +145,49 @@ def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, settings: Setti
     avail = T * (cap + m_p * float(np.linalg.norm(p.g)))
     if impulse <= avail:
         return None
-    return (f"interface axial load: stopping the payload's momentum {impulse:.0f} N s within the capture's "
+    return (f"interface axial load: stopping the payload's momentum {impulse:.0f} N s{of} within the capture's "
             f"{T:.3f} s needs an average interface force of {impulse / T:.0f} N, more than the interface "
             f"carries (axial_max {p.axial_max:.0f} N with lateral_max {p.lateral_max:.0f} N: at most "
             f"{math.hypot(p.axial_max, p.lateral_max):.0f} N)")
+
+
+def _relative_mass(problem: Problem, m_p: float, axial: bool) -> tuple[float, str]:
+    """The mass through which the interface force decelerates the payload's motion relative to
+    B, and the words a reason names it with ("" with an inertial base: the payload's m_p).
+
+    With a floating base the relative acceleration is F (1/m_p + (m/m_p)/m_B') for the
+    interface force F on the payload (a_p = F / m_p), the legs' force on ring and payload together
+    F m/m_p (m = m_r + m_p: the ring moves with the payload) and its reaction on the base, whose
+    point at the ring centre gives way as a mass m_B' (its translation and its rotation about its
+    centre of mass: 1/m_B' = 1/m_B + (r x d)' I_B^-1 (r x d) along a unit direction d, r = p - c_B
+    the ring centre from B's centre of mass): so the reduced mass mu = m_p m_B' / (m_p + m_r + m_B'). The ring's mass
+    belongs to the sum (it rides with the payload and loads the base), not to the product (the
+    interface does not carry it). ``axial``: m_B' along the docking axis (the energy bound; exact,
+    m_B' = m_B, when the base's centre of mass is on the axis); else its smallest over directions
+    (the impulse bound, which takes the speed's whole magnitude). Rotations of ring and payload are
+    neglected, as the bounds neglect them with an inertial base."""
+    b = problem.base
+    if b is None:
+        return m_p, ""
+    r = np.asarray(problem.start_pose[0:3], float) - np.asarray(b.com, float)
+    S = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    mobility = np.eye(3) / b.mass + S.T @ np.linalg.solve(b.inertia_matrix, S)  # B's point at the ring centre
+    inv = mobility[0, 0] if axial else float(np.max(np.linalg.eigvalsh(mobility)))
+    m_b = 1.0 / inv
+    mu = m_p * m_b / (m_p + problem.params.m_r + m_b)
+    return mu, (f" relative to the floating base (reduced mass {mu:.0f} kg: payload {m_p:.0f} kg, ring "
+                f"{problem.params.m_r:.0f} kg, base {b.mass:.0f} kg giving way as {m_b:.0f} kg at the ring)")
+
+
+def _base_start_check(problem: Problem) -> str | None:
+    """A floating base's rate beyond its limit at the start (the attitude change is zero there)."""
+    b = problem.base
+    if b.rate_max is None:
+        return None
+    rate = float(np.linalg.norm(b.twist[3:6]))
+    if rate <= b.rate_max:
+        return None
+    return lim_.limit_message("base_rate", {"value": rate, "limit": b.rate_max, "leg": None}, "at the start state")
 
 
 def warm_multipliers(nlp: CollocationNLP, frac: np.ndarray, warm: Plan | None, settings: Settings
@@ -282,6 +335,8 @@ class Planner:
             q0, w0 = qg, w_end
         X = np.vstack(X_all)
         A = np.vstack(A_all)
+        if problem.base is not None:
+            return self._floating_guess(nlp, problem, frac, T, X, A)
         model = self.model(p)
         n = len(X)
         pl_phase = nlp.parameters(problem, frac)[0:PAYLOAD_SIZE * P].reshape(P, PAYLOAD_SIZE)
@@ -369,6 +424,8 @@ class Planner:
             iterate = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=L.point_phase(), objective=obj, torque_integral=J,
                            solver_state=SolverState(shape=nlp.shape, frac=frac, x=res.x, lam_x=res.lam_x,
                                                     lam_g=res.lam_g))
+            if problem.base is not None:  # the relative states, and B's motion in I
+                iterate.update(_base_fields(nlp, problem, res.x, t, X))
             if res.outcome is Outcome.TIMEOUT:
                 return _timeout(Plan(status="timeout", solver=stats, **iterate), done())
             if res.outcome is Outcome.INFEASIBLE:
@@ -381,7 +438,8 @@ class Planner:
                 return _timeout(last, done())
             pl_s, push_s = ver.phase_samples(np.asarray(problem.payload), [ph.payload for ph in problem.phases],
                                              [ph.push_only for ph in problem.phases], L.point_phase())
-            checked = ver.verify(problem.params, t, X, U, pl_s, problem.constraints, S, push=push_s)
+            both = {} if problem.base is None else {"base": problem.base, "base_pose": iterate["base_pose"]}
+            checked = ver.verify(problem.params, t, iterate["x"], U, pl_s, problem.constraints, S, push=push_s, **both)
             v = checked.verification
             last = Plan(status="solved" if v.passed else "solver_failed", verification=v, solver=stats, **iterate)
             if v.passed:
@@ -421,6 +479,9 @@ class Planner:
         s = plan.sample(np.clip(L.times(T, frac), 0.0, plan.t[-1]))
         X = s["x"]
         X[0] = problem.x0
+        if problem.base is not None:
+            att = s["base_pose"][:, 3:6] if "base_pose" in s else None
+            return self._floating_guess(nlp, problem, frac, T, X, s["a"], s["tau"], att)
         return L.pack(T, X, s["a"], L.knot_controls(s["tau"]))
 
     def _guess_from_remainder(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray,
@@ -445,7 +506,45 @@ class Planner:
         X = smp["x"]
         fade = np.where(ph == 0, np.clip(1.0 - local / T[0], 0.0, 1.0), 0.0)[:, None]
         X = X + fade * (problem.x0 - X[0])
+        if problem.base is not None:
+            return self._floating_guess(nlp, problem, frac, T, X, smp["a"], smp["tau"])
         return L.pack(T, X, smp["a"], L.knot_controls(smp["tau"]))
+
+    def _floating_guess(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray, T: np.ndarray,
+                        X: np.ndarray, A: np.ndarray, tau: np.ndarray | None = None,
+                        attitude: np.ndarray | None = None) -> np.ndarray:
+        """A floating base's guess from the relative states X (Np, 12) and twist rates A (Np, 6)
+        at the NLP's points: B's attitude (Np, 3) integrated along them phase by phase (unless
+        given), the momentum copies (the start's; after a release what stays keeps at the
+        guess's release state), and the torques of the momentum form's inverse dynamics (unless
+        given, (Np, 6))."""
+        L = nlp.layout
+        d, P, Np = L.points_per_interval, len(problem.phases), L.n_points
+        t = L.times(T, frac)
+        pl = nlp.parameters(problem, frac)[0:PAYLOAD_SIZE * P].reshape(P, PAYLOAD_SIZE)[L.point_phase()]
+        bp = base_parameters(problem)
+        F = _floating_guess_function(problem.params, self.settings)
+        att = np.zeros((Np, 3)) if attitude is None else np.array(attitude, float)
+        att[0] = 0.0
+        H = np.empty((Np, 3))
+        Hk = nlp.start_momentum(problem)[3:6]
+        ends = L.phase_end_points()
+        for k, (i0, i1) in enumerate(zip(np.concatenate([[0], ends[:-1]]), ends)):
+            if k in L.released:
+                Hk = nlp.momentum_after(problem, np.concatenate([X[i0], att[i0]]), Hk, k)
+            H[(i0 + 1 if k else 0):i1 + 1] = Hk  # a boundary point is the phase's it ends
+            if attitude is None:  # dq_B/dt from B's twist, trapezoids, twice (the rate depends on q_B a little)
+                seg = slice(i0, i1 + 1)
+                n = i1 + 1 - i0
+                for _ in range(2):
+                    rate = np.array(F.map(n)(np.hstack([X[seg], att[seg]]).T, A[seg].T, pl[seg].T, H[seg].T,
+                                             np.tile(bp[:, None], (1, n)))[0]).T
+                    steps = 0.5 * (rate[1:] + rate[:-1]) * np.diff(t[seg])[:, None]
+                    att[i0 + 1:i1 + 1] = att[i0] + np.cumsum(steps, axis=0)
+        Xf = np.hstack([X, att])
+        if tau is None:
+            tau = np.array(F.map(Np)(Xf.T, A.T, pl.T, H.T, np.tile(bp[:, None], (1, Np)))[1]).T
+        return L.pack(T, Xf, A, L.knot_controls(tau), H[1::d])
 
     def _infeasibility_reason(self, nlp: CollocationNLP, problem: Problem, res: BackendResult,
                               given: dict[str, np.ndarray], t: np.ndarray) -> str:
@@ -570,3 +669,27 @@ def _guess_function() -> dict[str, ca.Function]:
     w = ca.SX.sym("w", 6)
     qq = ca.SX.sym("q", 6)
     return {"path": f, "pose_rate": ca.Function("pose_rate", [qq, w], [kin.pose_rate(qq, w)])}
+
+
+def _base_fields(nlp: CollocationNLP, problem: Problem, v: np.ndarray, t: np.ndarray, X: np.ndarray
+                 ) -> dict[str, Any]:
+    """A floating base's part of a plan from the decision vector v: the relative states x (Np,
+    12), B's pose and twist in I and the stack's figures (:func:`planner.verify.base_motion`)."""
+    L = nlp.layout
+    d = L.points_per_interval
+    H = L.momentum(v)[np.maximum(np.arange(L.n_points) - 1, 0) // d]  # each point's interval's copy
+    payload = ver.problem_samples(problem, L.point_phase())[0]
+    out = ver.base_motion(problem.params, problem.base, t, X[:, :12], X[:, 12:15], H, payload, L.point_phase())
+    return {"x": X[:, :12], **out}
+
+
+@functools.lru_cache(maxsize=8)
+def _floating_guess_function(params: Params, settings: Settings) -> ca.Function:
+    """A floating base's guess at a point: (x (15), a, payload, momentum (3), base parameters)
+    -> (the rate of B's attitude (3,), the torques (6,) of the momentum form's inverse dynamics:
+    its residual is affine in them)."""
+    x, a, tau = ca.SX.sym("x", 15), ca.SX.sym("a", 6), ca.SX.sym("tau", 6)
+    pl, hm, bp = ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("momentum", 3), ca.SX.sym("base", BASE_PARAMETERS)
+    xdot, r, _, _ = floating_point_function(params, settings, ())(x, a, tau, pl, hm, bp)
+    torque = ca.solve(ca.jacobian(r, tau), -ca.substitute(r, tau, ca.DM.zeros(6)))
+    return ca.Function("floating_guess", [x, a, pl, hm, bp], [xdot[12:15], ca.substitute(torque, tau, ca.DM.zeros(6))])

@@ -10,6 +10,14 @@ enough, CVODES takes over), or ``"cvodes"`` at tight tolerances (:class:`Simulat
 the samples and between them) against the parameter values themselves, not the tightened ones
 the NLP used. The same code checks a reply received from anywhere (:func:`check_reply`).
 
+With a floating base (``base``, a :class:`models.Base`) both bodies are re-simulated with the full
+two-body forward dynamics (the twelve Newton-Euler equations, not the momentum elimination the
+NLP used): the state (q, w, nu, B's pose in I) from (q0, w0, base.velocity, 0). The ring's
+relative pose is held to the tolerances as without a base; the interface loads come from the
+payload's absolute acceleration, the active vehicle's limits from B's simulated twist and attitude,
+and B's pose is compared with the plan's (:func:`base_motion`, which also reconstructs it for the
+reply: B's pose and twist in I with the stack's drift P_I / M added back).
+
 :func:`verify` returns a :class:`Verified`: the typed :class:`~planner.results.Verification`
 (the reply's ``verification``) and the diagnostics mesh refinement needs. The limits checked are
 those of the registry :mod:`planner.limits`.
@@ -23,37 +31,45 @@ from typing import Any, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from models import PAYLOAD_SIZE, Model, Params, default, payload_from_request
+from models import BASE_SIZE, PAYLOAD_SIZE, Base, Model, Params, default, payload_from_request
 from models import dynamics as dyn
 from models import kinematics as kin
+from models import two_body as tb
 
 from . import simulate as rk
 from .config import Settings, default_settings
-from .limits import LIMITS
+from .limits import LIMITS, base_check
 from .limits import check as check_limits
-from .results import Verification
+from .results import Stack, Verification
 
 __all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
-           "torque_rates", "phase_samples", "problem_samples", "release"]
+           "torque_rates", "phase_samples", "problem_samples", "release", "base_motion"]
 
 
 class Simulator:
-    """Forward simulation of the mechanism under piecewise-linear torques, for one parameter set."""
+    """Forward simulation of the mechanism under piecewise-linear torques, for one parameter set
+    (``two_body``: of both bodies, a floating base: state (q, w, nu, B's pose in I), the base's
+    10-vector appended to the payload in :meth:`simulate`)."""
 
-    def __init__(self, params: Params, settings: Settings | None = None):
+    def __init__(self, params: Params, settings: Settings | None = None, two_body: bool = False):
         self.params = params
         self.model = Model(params)
         v = (settings if settings is not None else default_settings())["verification"]
         n = int(v["check_points_per_interval"])
-        x = ca.SX.sym("x", 12)
+        x = ca.SX.sym("x", 24 if two_body else 12)
         u0, u1 = ca.SX.sym("u0", 6), ca.SX.sym("u1", 6)
         h = ca.SX.sym("h")
-        pl = ca.SX.sym("payload", PAYLOAD_SIZE)
+        pl = ca.SX.sym("payload", PAYLOAD_SIZE + (BASE_SIZE if two_body else 0))
         s = ca.SX.sym("s")
         q, w = x[0:6], x[6:12]
         tau = u0 + s * (u1 - u0)
-        a = dyn.forward_dynamics_pose(params, q, w, tau, ca.DM.zeros(6), pl)
-        ode = h * ca.vertcat(kin.pose_rate(q, w), a)
+        if two_body:
+            wdot, nu_dot = tb.two_body_forward_dynamics(params, q, w, x[12:18], tau, pl[0:PAYLOAD_SIZE],
+                                                        pl[PAYLOAD_SIZE:])
+            ode = h * ca.vertcat(kin.pose_rate(q, w), wdot, nu_dot, tb.base_pose_rate(x[18:24], x[12:18]))
+        else:
+            a = dyn.forward_dynamics_pose(params, q, w, tau, ca.DM.zeros(6), pl)
+            ode = h * ca.vertcat(kin.pose_rate(q, w), a)
         dae = {"x": x, "t": s, "p": ca.vertcat(u0, u1, h, pl), "ode": ode}
         grid = list(np.linspace(0.0, 1.0, n + 1)[1:])
         opts = {"reltol": v["integrator_reltol"], "abstol": v["integrator_abstol"], "max_num_steps": 100000}
@@ -73,7 +89,7 @@ class Simulator:
         the phase it belongs to: a release drops the payload after its sample).
         """
         per = _per_sample(payload, N := len(t))
-        X = np.empty((N, 12))
+        X = np.empty((N, len(x0)))
         X[0] = x0
         sub_x, sub_u, sub_t = [], [], []
         x = np.asarray(x0, float)
@@ -85,7 +101,7 @@ class Simulator:
             if h <= 0:
                 raise ValueError(f"sample times must increase (t[{k}] = {t[k]}, t[{k + 1}] = {t[k + 1]})")
             pvec = np.concatenate([tau[k], tau[k + 1], [h], per[k + 1]])
-            out = np.array(self.integrator(x0=x, p=pvec)["xf"])  # (12, n_sub)
+            out = np.array(self.integrator(x0=x, p=pvec)["xf"])  # (12 or 24, n_sub)
             sub_x.append(out.T)
             sub_u.append(tau[k][None, :] + fr[:, None] * (tau[k + 1] - tau[k])[None, :])
             sub_t.append(t[k] + fr * h)
@@ -101,8 +117,8 @@ def _per_sample(payload: np.ndarray, n: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=8)
-def _simulator(params: Params, settings: Settings) -> Simulator:
-    return Simulator(params, settings)
+def _simulator(params: Params, settings: Settings, two_body: bool = False) -> Simulator:
+    return Simulator(params, settings, two_body)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,6 +192,52 @@ class _Samples(Mapping[str, np.ndarray]):
 
     def __len__(self) -> int:
         return 8
+
+
+@functools.lru_cache(maxsize=8)
+def _two_body_loads(params: Params) -> ca.Function:
+    """A floating base: (x (24) = (q, w, nu, B's pose), tau, payload, base (10)) -> the interface
+    load (force_R, moment_R) from the payload's absolute acceleration under the two-body forward
+    dynamics, and B's attitude change [rad] (the angle of R_IB)."""
+    x, u = ca.SX.sym("x", 24), ca.SX.sym("tau", 6)
+    pl, b = ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("base", BASE_SIZE)
+    q, w, nu = x[0:6], x[6:12], x[12:18]
+    wdot, nu_dot = tb.two_body_forward_dynamics(params, q, w, nu, u, pl, b)
+    il = tb.interface_load_absolute(params, q, w, wdot, nu, nu_dot, pl)
+    R = kin.rotation(x[21:24])
+    sin_angle = 0.5 * ca.norm_2(ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]))
+    angle = ca.atan2(sin_angle, 0.5 * (ca.trace(R) - 1.0))  # accurate at small and large angles alike
+    return ca.Function("two_body_loads", [x, u, pl, b], [il[0:3], il[3:6], angle])
+
+
+class _TwoBodySamples(_Samples):
+    """:class:`_Samples` of both bodies (a floating base): states X (M, 24) = (q, w, nu, B's pose
+    in I); the interface loads from the payload's absolute acceleration; base_rate (M,) |Omega|
+    [rad/s] and base_angle (M,) B's attitude change [rad] for the active vehicle's limits."""
+
+    def __init__(self, sim: "_LimitModel", X: np.ndarray, U: np.ndarray, payload: np.ndarray,
+                 t: np.ndarray | None, base: Base):
+        super().__init__(sim, X, U, payload, t)
+        self.base = base
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self._cache and key in ("interface", "base_angle"):
+            M = len(self.X)
+            f, m, ang = _two_body_loads(self.sim.model.params).map(M)(
+                self.X.T, self.U.T, _per_sample(self.payload, M).T, np.tile(self.base.vector()[:, None], (1, M)))
+            f, m = np.array(f).T, np.array(m).T
+            self._cache["interface"] = np.stack([f[:, 0], np.hypot(f[:, 1], f[:, 2]), np.hypot(m[:, 1], m[:, 2]),
+                                                 m[:, 0]], axis=1)
+            self._cache["base_angle"] = np.array(ang).ravel()
+        elif key == "base_rate" and key not in self._cache:
+            self._cache[key] = np.linalg.norm(self.X[:, 15:18], axis=1)
+        return super().__getitem__(key)
+
+    def __iter__(self):
+        return iter((*super().__iter__(), "base_rate", "base_angle"))
+
+    def __len__(self) -> int:
+        return super().__len__() + 2
 
 
 def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
@@ -257,7 +319,8 @@ def _resimulate(params: Params, settings: Settings, t: np.ndarray, X: np.ndarray
 
 def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
            enabled: frozenset[str] | None = None, settings: Settings | None = None,
-           push: np.ndarray | None = None) -> Verified:
+           push: np.ndarray | None = None, base: Base | None = None,
+           base_pose: np.ndarray | None = None) -> Verified:
     """Re-simulate a plan (times t (N,), states X (N, 12), torques U (N, 6) linear between the
     samples) and check every enabled limit on the re-simulated motion.
 
@@ -268,12 +331,18 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
 
     With RK4 (settings ``verification.integrator``) the pose and angle errors must stay within
     the tolerances with the integration error bound added (reported as ``error_bound``).
+
+    base : a floating base (module docstring): both bodies re-simulated from its twist
+    ``base.velocity``; base_pose (N, 6): the plan's pose of B in I (:func:`base_motion`),
+    compared with the re-simulated one (``Verification.base_error``).
     """
     settings = settings if settings is not None else default_settings()
     vs = settings["verification"]
     model = _limit_model(params).model
     gravity = any(params.g)
     payload = _per_sample(payload, len(t))
+    if base is not None:
+        return _verify_two_body(params, t, X, U, payload, enabled, settings, push, base, base_pose)
     # Under gravity the open-loop run is a diagnostic only (see below): RK4's first answer.
     (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not gravity)
     err = open_loop = state_errors(model, X, Xs)
@@ -294,10 +363,23 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
     if push is not None and np.any(push):  # open latches: physics, checked whatever the switches
         mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
         Xr, Ur, tr = np.vstack([Xs, sub_x])[mask], np.vstack([U, sub_u])[mask], np.concatenate([t, sub_t])[mask]
-        axial = _interface_loads(_limit_model(params), Xr, Ur, rows_pl[mask])[:, 0]
-        k = int(np.argmin(axial))
-        lim["violations"]["push"] = float(max(0.0, -axial[k] / params.axial_max))
-        lim["worst"]["push"] = {"value": float(axial[k]), "limit": 0.0, "leg": None, "t": float(tr[k])}
+        _push_check(lim, _interface_loads(_limit_model(params), Xr, Ur, rows_pl[mask])[:, 0], tr, params)
+    return _verdict(vs, t, X, Xs, err, open_loop, mode, lim, bound)
+
+
+def _push_check(lim: dict[str, Any], axial: np.ndarray, t: np.ndarray, params: Params) -> None:
+    """The ``push`` check into the limit report ``lim``: the axial loads (M,) [N] at times t (M,)
+    where the latches are open may not pull (excess below zero relative to axial_max)."""
+    k = int(np.argmin(axial))
+    lim["violations"]["push"] = float(max(0.0, -axial[k] / params.axial_max))
+    lim["worst"]["push"] = {"value": float(axial[k]), "limit": 0.0, "leg": None, "t": float(t[k])}
+
+
+def _verdict(vs, t: np.ndarray, X: np.ndarray, Xs: np.ndarray, err: dict[str, float], open_loop: dict[str, float],
+             mode: str, lim: dict[str, Any], bound: dict[str, float] | None,
+             base_error: dict[str, float] | None = None) -> Verified:
+    """The :class:`Verified` of a re-simulation: the ring's planned and simulated states X, Xs
+    (N, >= 12), their errors, the limit report, RK4's error bound (None: CVODES)."""
     maxviol = max(lim["violations"].values(), default=0.0)
     b_pos, b_ang = (bound["position"], bound["angle"]) if bound is not None else (0.0, 0.0)
     passed = (err["max_pose_error"] + b_pos <= vs["pose_tolerance"]
@@ -309,8 +391,48 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
                      open_loop=dict(open_loop), max_limit_violation=maxviol, limit_violations=lim["violations"],
                      worst=lim["worst"], tolerances={"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"],
                                                      "limit": vs["limit_tolerance"]}, passed=bool(passed),
-                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound)
+                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound, base_error=base_error)
     return Verified(v, np.maximum(pose_err, ang_err), Xs)
+
+
+def _verify_two_body(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
+                     enabled: frozenset[str] | None, settings: Settings, push: np.ndarray | None, base: Base,
+                     base_pose: np.ndarray | None) -> Verified:
+    """:func:`verify` of a floating base: both bodies re-simulated from (X[0], base.velocity, B at
+    the origin of I), the limits on that motion, B's pose against the plan's ``base_pose`` (N, 6)."""
+    vs = settings["verification"]
+    x0 = np.concatenate([X[0, :12], base.twist, np.zeros(6)])
+    bvec = base.vector()
+    base_bound = None
+    if settings["verification"].get("integrator", "rk4") == "rk4":
+        r = rk.simulator(params, settings, two_body=True).run(t, U, x0, payload, base=bvec)
+        if r.resolved:
+            Xs, sub_x, sub_u, sub_t, bound, base_bound = r.x, r.sub_x, r.sub_u, r.sub_t, r.max_error_bound(), \
+                r.max_base_error_bound()
+    if base_bound is None:
+        pb = np.hstack([payload, np.tile(bvec, (len(t), 1))])
+        Xs, sub_x, sub_u, sub_t = _simulator(params, settings, True).simulate(t, U, x0, pb)
+        bound = None
+    Xs[0] = x0
+    err = state_errors(_limit_model(params).model, X[:, :12], Xs[:, :12])
+    n_sub = len(sub_t) // max(len(t) - 1, 1)
+    rows_pl = np.vstack([payload, np.repeat(payload[1:], n_sub, axis=0)])
+    times = np.concatenate([t, sub_t])
+    S = _TwoBodySamples(_limit_model(params), np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), rows_pl, times, base)
+    enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
+    viol, worst = check_limits(S, params, enabled, times)
+    bviol, bworst = base_check(S, base, times)
+    lim = {"violations": {**viol, **bviol}, "worst": {**worst, **bworst}}
+    if push is not None and np.any(push):
+        mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
+        _push_check(lim, S["interface"][mask, 0], times[mask], params)
+    base_error = None
+    if base_pose is not None:
+        d = np.abs(np.asarray(base_pose, float) - Xs[:, 18:24])
+        base_error = {"position": float(d[:, 0:3].max()), "angle": float(d[:, 3:6].max())}
+        if base_bound is not None:
+            base_error["bound_position"], base_error["bound_angle"] = base_bound["position"], base_bound["angle"]
+    return _verdict(vs, t, X, Xs, err, dict(err), "open-loop", lim, bound, base_error)
 
 
 def phase_samples(payload: np.ndarray, carried: Sequence[bool], push_only: Sequence[bool], phase: np.ndarray
@@ -340,6 +462,74 @@ def release(problem, t: np.ndarray, x: np.ndarray, phase: np.ndarray) -> dict[st
         return None
     k = int(np.flatnonzero(np.asarray(phase) == push[0])[-1])
     return {"t": float(t[k]), "velocity": [float(v) for v in np.asarray(x)[k, 6:12]]}
+
+
+def _rotations(angles: np.ndarray) -> np.ndarray:
+    """R = Rz(phi) Ry(theta) Rx(psi) of angles (N, 3) (models/MODEL.md), (N, 3, 3)."""
+    a = np.asarray(angles, float)
+    cx, sx, cy, sy, cz, sz = (f(a[:, i]) for i in range(3) for f in (np.cos, np.sin))
+    R = np.empty((len(a), 3, 3))
+    R[:, 0] = np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], axis=1)
+    R[:, 1] = np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], axis=1)
+    R[:, 2] = np.stack([-sy, cy * sx, cy * cx], axis=1)
+    return R
+
+
+def base_motion(params: Params, base: Base, t: np.ndarray, x: np.ndarray, attitude: np.ndarray,
+                momentum: np.ndarray, payload: np.ndarray, phase: np.ndarray) -> dict[str, Any]:
+    """B's motion in I from a floating-base plan, exactly (models/MODEL.md "A floating base").
+
+    t (N,) [s]; x (N, 12) the relative states; attitude (N, 3) B's angles in I (the plan's
+    states); momentum (N, 3) the stack's angular momentum in I at each sample [N m s] (the plan's
+    copy there); payload (N, 10) carried at each sample; phase (N,) (a boundary sample belongs to
+    the phase it ends). B's twist follows from the momentum (in the centre-of-mass frame of what
+    moves); what moves keeps its linear momentum P_I, so its centre of mass moves uniformly and
+    B's position is that centre less R_IB times where it sits in B; the drift P_I / M is added to
+    B's velocity. At t = 0 P_I is the base's, ring's and payload's momentum with B's twist
+    ``base.velocity``; a release (the payload dropped between two phases) leaves what stays with
+    its own momentum at the release sample.
+
+    Returns {"base_pose" (N, 6): (r_B [m], angles [rad]) in I; "base_velocity" (N, 6): (v of B's
+    origin [m/s], omega [rad/s]) in I; "stack": :class:`~planner.results.Stack`}.
+    """
+    F = _limit_model(params).model
+    N = len(t)
+    q, w, pl = np.asarray(x, float)[:, 0:6], np.asarray(x, float)[:, 6:12], np.asarray(payload, float)
+    bv = np.tile(base.vector()[:, None], (1, N))
+    R = _rotations(attitude)
+    H_B = np.einsum("nji,nj->ni", R, np.asarray(momentum, float))  # R_IB^T H_I
+    nu = np.array(F["base_twist_from_momentum"].map(N)(q.T, w.T, np.hstack([np.zeros((N, 3)), H_B]).T, pl.T, bv)).T
+    com = np.array(F["stack_centre_of_mass"].map(N)(q.T, pl.T, bv)).T  # what moves, in B
+    mass = base.mass + params.m_r + pl[:, 0]
+    P0 = np.array(F["stack_momentum"](q[0], w[0], base.twist, pl[0], base.vector())).ravel()
+    r_B, V, ph = np.empty((N, 3)), np.empty((N, 3)), np.asarray(phase, int)
+    P, H, s0, t0, j0 = P0[0:3], P0[3:6], com[0], 0.0, 0
+    phase_momentum = []
+    for k in range(int(ph.max()) + 1):
+        idx = np.flatnonzero(ph == k)
+        if k > 0 and idx.size:
+            j = idx[0] - 1  # the boundary sample, the previous phase's last
+            s_prev = s0 + (t[j] - t0) * P / mass[j0]
+            if pl[idx[0], 0] != pl[j, 0]:  # a release: what stays keeps its own momentum from here
+                m_after = mass[idx[0]]
+                p_after = np.array(F["stack_momentum"](q[j], w[j], nu[j], pl[idx[0]], base.vector())).ravel()[0:3]
+                P = R[j] @ p_after + m_after * P / mass[j]
+                s_prev = r_B[j] + R[j] @ np.array(F["stack_centre_of_mass"](q[j], pl[idx[0]], base.vector())).ravel()
+            s0, t0, j0 = s_prev, t[j], idx[0]
+        H = np.asarray(momentum, float)[idx[-1]]
+        s_t = s0[None, :] + (t[idx] - t0)[:, None] * (P / mass[idx][:, None])
+        r_B[idx] = s_t - np.einsum("nij,nj->ni", R[idx], com[idx])
+        V[idx] = np.einsum("nij,nj->ni", R[idx], nu[idx, 0:3]) + P / mass[idx][:, None]
+        phase_momentum.append(tuple(float(v) for v in np.concatenate([P, H])))
+    Om = np.einsum("nij,nj->ni", R, nu[:, 3:6])
+    angle = np.arctan2(0.5 * np.linalg.norm(np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0],
+                                                      R[:, 1, 0] - R[:, 0, 1]], axis=1), axis=1),
+                       0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0))
+    last = phase_momentum[-1]
+    stack = Stack(linear_momentum=last[0:3], angular_momentum=last[3:6], phase_momentum=tuple(phase_momentum),
+                  base_peak_rate=float(np.max(np.linalg.norm(Om, axis=1))), base_peak_angle=float(np.max(angle)))
+    return {"base_pose": np.hstack([r_B, np.asarray(attitude, float)]), "base_velocity": np.hstack([V, Om]),
+            "stack": stack}
 
 
 # The phases of a reply that change what the ring carries: (carries the payload, can only push).
