@@ -566,12 +566,16 @@ class Planner:
         path_v, path_a, path_g = L.path_values(viol), L.path_values(active), L.path_values(g)
         tp = t[L.path_points]
         found = []
-        for lim, sl in zip(lim_.POINT_LIMITS, lim_.path_layout().values()):
+        columns = [(lim, sl, p) for lim, sl in zip(lim_.POINT_LIMITS, lim_.path_layout().values())]
+        if problem.base is not None:  # the active vehicle's limits follow the mechanism's, with its values
+            columns += [(lim, slice(lim_.N_PATH + i, lim_.N_PATH + i + 1), problem.base)
+                        for i, lim in enumerate(lim_.base_limits_on(problem.base))]
+        for lim, sl, owner in columns:
             score_v, score_a = path_v[:, sl], path_a[:, sl]
             score = np.where(score_v > 1e-6, 1e6 + score_v, score_a)
             if score.size and score.max() > 1e-9:
                 k, j = np.unravel_index(int(np.argmax(score)), score.shape)
-                found.append((float(score[k, j]), lim.message(p, float(path_g[k, sl][j]), int(j), float(tp[k]))))
+                found.append((float(score[k, j]), lim.message(owner, float(path_g[k, sl][j]), int(j), float(tp[k]))))
         T, X, A, U = L.unpack(res.x)
         Uk = L.knot_controls(U)
         for lim in lim_.LIMITS:

@@ -290,7 +290,8 @@ def state_errors(model: Model, X_plan: np.ndarray, X_sim: np.ndarray) -> dict[st
 @dataclasses.dataclass(frozen=True)
 class Verified:
     """A verification and its diagnostics: the per-sample error (N,) as a fraction of the
-    pose/angle tolerance (for mesh refinement) and the re-simulated states (N, 12)."""
+    pose/angle tolerance (for mesh refinement) and the re-simulated states (N, 12); with a
+    floating base (N, 24): (q, w, nu, B's pose in I)."""
 
     verification: Verification
     sample_error: np.ndarray
