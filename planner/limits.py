@@ -32,7 +32,7 @@ rate of the torque linear between consecutive samples).
 
 The active vehicle's limits. With a floating base (a request's ``base``) the vehicle carrying the
 mechanism turns in reaction to the legs; what its attitude control can absorb is two more
-limits, :data:`BASE_LIMITS` (``where`` ``"base"``): its angular rate \|Omega\| and its attitude
+limits, :data:`BASE_LIMITS` (``where`` ``"base"``): its angular rate |Omega| and its attitude
 change over the plan (the angle of R_IB). Their values are fields of the request's ``base``
 (``rate_max``, ``angle_max``: :class:`models.Base`), not model parameters, and a limit is on
 exactly when its field is given: an off limit has no row in the NLP. They are kept out of

@@ -127,7 +127,7 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
                         f"within the stroke left{toward} ({room:.3f} m) needs more than axial_max = "
                         f"{p.axial_max:.0f} N (at most {e_avail:.1f} J)")
             # Then the time: the momentum within the horizon (a too-short capture).
-            return _impulse_check(problem, vp, *_relative_mass(problem, m_p, axial=False), settings)
+            return _impulse_check(problem, vp, *_relative_mass(problem, m_p, axial=False, vp=vp), settings)
     return None
 
 
@@ -151,32 +151,39 @@ def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, of: str, settin
             f"{math.hypot(p.axial_max, p.lateral_max):.0f} N)")
 
 
-def _relative_mass(problem: Problem, m_p: float, axial: bool) -> tuple[float, str]:
+def _relative_mass(problem: Problem, m_p: float, axial: bool, vp: np.ndarray | None = None) -> tuple[float, str]:
     """The mass through which the interface force decelerates the payload's motion relative to
     B, and the words a reason names it with ("" with an inertial base: the payload's m_p).
 
-    With a floating base the relative acceleration is F (1/m_p + (m/m_p)/m_B') for the
-    interface force F on the payload (a_p = F / m_p), the legs' force on ring and payload together
-    F m/m_p (m = m_r + m_p: the ring moves with the payload) and its reaction on the base, whose
-    point at the ring centre gives way as a mass m_B' (its translation and its rotation about its
-    centre of mass: 1/m_B' = 1/m_B + (r x d)' I_B^-1 (r x d) along a unit direction d, r = p - c_B
-    the ring centre from B's centre of mass): so the reduced mass mu = m_p m_B' / (m_p + m_r + m_B'). The ring's mass
-    belongs to the sum (it rides with the payload and loads the base), not to the product (the
-    interface does not carry it). ``axial``: m_B' along the docking axis (the energy bound; exact,
-    m_B' = m_B, when the base's centre of mass is on the axis); else its smallest over directions
-    (the impulse bound, which takes the speed's whole magnitude). Rotations of ring and payload are
-    neglected, as the bounds neglect them with an inertial base."""
+    With a floating base the relative acceleration of the payload's centre of mass is
+    (1/m_p + (m/m_p) M_B^-1) F for the interface force F on the payload: a_p = F / m_p, the legs
+    push ring and payload together (m = m_r + m_p) with F m/m_p, and the base's point at the ring
+    centre gives way under the reaction with the mobility M_B^-1 = 1/m_B + [r]x' I_B^-1 [r]x
+    (3 x 3, B axes; r = p - c_B, the ring centre from B's centre of mass: its translation and its
+    rotation). Along the docking axis (``axial``, the energy bound) the mass is mu = 1 / (that
+    matrix)_xx, which with the base's centre of mass on the axis is the reduced mass
+    m_p m_B / (m_p + m_r + m_B): the ring belongs to the sum (it rides with the payload and loads
+    the base), not to the product (the interface does not carry it). Else (the impulse bound)
+    the mass along the payload's relative velocity ``vp`` (3,): |M_rel vp| / |vp|, M_rel the
+    inverse of the matrix, the momentum the interface must take out. Rotations of ring and
+    payload are neglected, as the bounds neglect them with an inertial base."""
     b = problem.base
     if b is None:
         return m_p, ""
     r = np.asarray(problem.start_pose[0:3], float) - np.asarray(b.com, float)
     S = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
     mobility = np.eye(3) / b.mass + S.T @ np.linalg.solve(b.inertia_matrix, S)  # B's point at the ring centre
-    inv = mobility[0, 0] if axial else float(np.max(np.linalg.eigvalsh(mobility)))
-    m_b = 1.0 / inv
-    mu = m_p * m_b / (m_p + problem.params.m_r + m_b)
-    return mu, (f" relative to the floating base (reduced mass {mu:.0f} kg: payload {m_p:.0f} kg, ring "
-                f"{problem.params.m_r:.0f} kg, base {b.mass:.0f} kg giving way as {m_b:.0f} kg at the ring)")
+    m = problem.params.m_r + m_p
+    relative = np.eye(3) / m_p + (m / m_p) * mobility
+    if axial:
+        mu = 1.0 / relative[0, 0]
+    else:
+        v = np.asarray(vp, float)
+        speed = float(np.linalg.norm(v))
+        mu = float(np.linalg.norm(np.linalg.solve(relative, v))) / speed if speed > 0 else 1.0 / relative[0, 0]
+    along = "along the axis" if axial else "along its relative velocity"
+    return mu, (f" relative to the floating base (reduced mass {mu:.0f} kg {along}: payload {m_p:.0f} kg, ring "
+                f"{problem.params.m_r:.0f} kg, base {b.mass:.0f} kg)")
 
 
 def _base_start_check(problem: Problem) -> str | None:
