@@ -43,7 +43,7 @@ from .limits import check as check_limits
 from .results import Stack, Verification
 
 __all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
-           "torque_rates", "phase_samples", "problem_samples", "release", "base_motion"]
+           "torque_rates", "phase_samples", "problem_samples", "release", "base_motion", "two_body_interface"]
 
 
 class Simulator:
@@ -226,8 +226,7 @@ class _TwoBodySamples(_Samples):
             f, m, ang = _two_body_loads(self.sim.model.params).map(M)(
                 self.X.T, self.U.T, _per_sample(self.payload, M).T, np.tile(self.base.vector()[:, None], (1, M)))
             f, m = np.array(f).T, np.array(m).T
-            self._cache["interface"] = np.stack([f[:, 0], np.hypot(f[:, 1], f[:, 2]), np.hypot(m[:, 1], m[:, 2]),
-                                                 m[:, 0]], axis=1)
+            self._cache["interface"] = _four_loads(f, m)
             self._cache["base_angle"] = np.array(ang).ravel()
         elif key == "base_rate" and key not in self._cache:
             self._cache[key] = np.linalg.norm(self.X[:, 15:18], axis=1)
@@ -267,6 +266,11 @@ def interface_from_accel(model: Model, X: np.ndarray, A: np.ndarray, payload: np
     M = len(X)
     f, m = F.map(M)(X[:, 0:6].T, X[:, 6:12].T, A.T, _per_sample(payload, M).T)
     f, m = np.array(f).T, np.array(m).T
+    return _four_loads(f, m)
+
+
+def _four_loads(f: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(axial, lateral, bending, torsion) (M, 4) of forces f and moments m (M, 3) in R axes."""
     return np.stack([f[:, 0], np.hypot(f[:, 1], f[:, 2]), np.hypot(m[:, 1], m[:, 2]), m[:, 0]], axis=1)
 
 
@@ -531,6 +535,26 @@ def base_motion(params: Params, base: Base, t: np.ndarray, x: np.ndarray, attitu
                   base_peak_rate=float(np.max(np.linalg.norm(Om, axis=1))), base_peak_angle=float(np.max(angle)))
     return {"base_pose": np.hstack([r_B, np.asarray(attitude, float)]), "base_velocity": np.hstack([V, Om]),
             "stack": stack}
+
+
+def two_body_interface(params: Params, base: Base, x: np.ndarray, a: np.ndarray, tau: np.ndarray,
+                       attitude: np.ndarray, momentum: np.ndarray, payload: np.ndarray) -> np.ndarray:
+    """A floating plan's interface loads (axial, lateral, bending, torsion) [N, N, N m, N m],
+    (N, 4), from the payload's absolute acceleration as the plan's dynamics give it: B's twist
+    from the momentum (in the centre-of-mass frame), its rate from its Newton-Euler equations
+    under the legs' forces (tau (N, 6) and the relative twist rate a (N, 6)). x (N, 12) relative
+    states, attitude (N, 3) B's angles in I, momentum (N, 3) the stack's angular momentum in I,
+    payload (N, 10) (:meth:`~planner.results.Plan.base_momentum` gives a plan's momentum)."""
+    F = _limit_model(params).model
+    N = len(x)
+    q, w = np.asarray(x, float)[:, 0:6].T, np.asarray(x, float)[:, 6:12].T
+    bv = np.tile(base.vector()[:, None], (1, N))
+    H_B = np.einsum("nji,nj->ni", _rotations(attitude), np.asarray(momentum, float))
+    nu = F["base_twist_from_momentum"].map(N)(q, w, np.hstack([np.zeros((N, 3)), H_B]).T, np.asarray(payload).T, bv)
+    nu_dot = F["base_acceleration"].map(N)(q, w, np.asarray(a, float).T, nu, np.asarray(tau, float).T, bv)
+    f, m = F["interface_load_absolute"].map(N)(q, w, np.asarray(a, float).T, nu, nu_dot, np.asarray(payload).T)
+    f, m = np.array(f).T, np.array(m).T
+    return _four_loads(f, m)
 
 
 # The phases of a reply that change what the ring carries: (carries the payload, can only push).

@@ -511,3 +511,24 @@ def test_the_floating_nlp_is_its_own_shape(capture12):
     nlp = CollocationNLP(r.problem.params, shape, default_settings())
     L = nlp.layout
     assert L.nx == 15 and L.nh == 3 and len(L.momentum_link_intervals) == 0 and len(L.release_intervals) == 0
+
+
+def test_the_plans_interface_loads_are_the_payloads_absolute_momentum_rate(capture40, mech):
+    """The loads the plan's dynamics give (planner.verify.two_body_interface, for the reply)
+    against the reference: at each sample the three bodies in I under the plan's torque, their
+    accelerations from the reference's own equations, the payload's rate of momentum in R axes.
+    The plan satisfies the dynamics at its points to Ipopt's tolerance (1e-6 of the 100 N force
+    scale): 1e-3 N and N m of loads of a kN (measured 1e-5)."""
+    from planner.verify import problem_samples, two_body_interface
+
+    (r, plan), _ = capture40
+    b, pl = r.problem.base, ref.payload_from_vector(r.problem.payload)
+    payload = problem_samples(r.problem, plan.phase)[0]
+    loads = two_body_interface(r.problem.params, b, plan.x, plan.a, plan.tau, plan.base_pose[:, 3:6],
+                               plan.base_momentum(), payload)
+    for k in range(0, len(plan.t), 7):
+        st = states(plan, k)
+        F, M = rt.payload_momentum_rate(pl, st, rt.forward_dynamics(mech, body(b), pl, st, plan.tau[k]))
+        expect = [F[0], math.hypot(F[1], F[2]), math.hypot(M[1], M[2]), M[0]]
+        assert loads[k] == pytest.approx(expect, abs=1e-3), k
+    assert np.abs(loads[:, 0]).max() > 100.0  # N: the capture does load the interface
