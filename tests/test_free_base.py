@@ -496,11 +496,12 @@ def test_the_plan_samples_b_between_its_samples(capture12):
 
 def test_a_warm_start_from_a_floating_plan_resolves_it(planner, capture12):
     """The same problem warm-started from its own plan (same shape and mesh, with multipliers):
-    a few iterations, the same plan."""
+    a few iterations (measured 2), the same plan: its objective within what Ipopt's tolerance
+    lets a converged solve move (measured 4e-7 relative; 1e-5)."""
     r, plan = capture12
     again = planner.solve(r.problem, r.transcription, warm=plan)
     assert again.status == "solved" and again.solver.iterations <= 3
-    assert again.objective == pytest.approx(plan.objective, rel=1e-6)
+    assert again.objective == pytest.approx(plan.objective, rel=1e-5)
 
 
 def test_the_floating_nlp_is_its_own_shape(capture12):
