@@ -311,7 +311,7 @@ PLANNER_SCHEMA: Schema = {
                  "min": POSITIVE, "min_phase": POSITIVE},
     "scaling": {k: POSITIVE for k in ("position", "angle", "velocity", "angular_velocity", "acceleration",
                                       "angular_acceleration", "torque", "force", "moment", "horizon",
-                                      "objective")},
+                                      "objective", "base_angle", "angular_momentum")},
     "solver": {"backend": Text(), "warm_start_multipliers": Flag()},
     # Ipopt's own options, passed through; one left out takes Ipopt's default.
     "ipopt": {"tol": _IPOPT_PUSH, "acceptable_tol": _IPOPT_PUSH,
@@ -331,7 +331,7 @@ PLANNER_SCHEMA: Schema = {
                      "max_refinements": Number(low=0, integer=True), "refine_factor": Number(low=2, integer=True)},
     "margins": {"limit": FRACTION, "torque": FRACTION, "torque_rate": FRACTION, "speed": FRACTION,
                 "stroke": NON_NEGATIVE, "cone": NON_NEGATIVE, "singularity": FRACTION, "interface": FRACTION,
-                "recovery_time": NON_NEGATIVE},
+                "recovery_time": NON_NEGATIVE, "base": FRACTION},
     "request": {"max_bytes": _COUNT},
     "precheck": {"axial_room_slack": NON_NEGATIVE},
     "guess": {"stroke_use": Number(low=0.0, high=1.0, low_open=True), "toppra_waypoints": Number(low=2, integer=True),
