@@ -29,13 +29,15 @@ from .json_input import SCHEMA_FILE, check_plain, join_path, strict_loads
 from .problem import (CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, push_horizon,
                       separation_phases, start_torque)
 
-__all__ = ["ARRAY_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema",
+__all__ = ["ARRAY_FIELDS", "BASE_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "sent_fields", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema",
            "reply_floor"]
 
 ARRAY_FIELDS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase")
+# A floating base's arrays (B's pose and twist in I, N x 6): sent by default when the request has a base.
+BASE_FIELDS = ("base_pose", "base_velocity")
 # The feedback gains (N x 6 x 12): sent only when reply.fields asks for them.
 GAIN_FIELD = "gain"
-REPLY_FIELDS = ARRAY_FIELDS + (GAIN_FIELD,)  # what reply.fields may name
+REPLY_FIELDS = ARRAY_FIELDS + BASE_FIELDS + (GAIN_FIELD,)  # what reply.fields may name
 MAX_REQUEST_BYTES: int = default_settings()["request"]["max_bytes"]
 REPLY_SCHEMA_FILE = Path(__file__).with_name("reply.schema.json")
 
@@ -291,6 +293,9 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
                       start_torque=None if tau0 is None else tuple(float(x) for x in tau0), base=floating)
     reply = request.get("reply", {})
     fields = reply.get("fields")
+    if floating is None and set(fields or ()) & set(BASE_FIELDS):  # B's motion exists only with a base
+        raise InvalidRequest(f"reply.fields: {', '.join(k for k in BASE_FIELDS if k in fields)} needs a base "
+                             "(the active vehicle as a free body); without one B is inertial", "reply.fields")
     fb = request.get("feedback", {})
     return Request(problem=problem, transcription=grid, id=request.get("id"), timeout=request.get("timeout"),
                    fields=None if fields is None else tuple(fields), samples=reply.get("samples"),
@@ -318,6 +323,14 @@ def _continuation(request: Mapping[str, Any], phases: list[Phase]) -> Continuati
             raise InvalidRequest(f"start.hold = {hold:g} s must be shorter than the first phase's "
                                  f"{first.duration_min:g} s", "start.hold")
     return Continuation(plan_id=cont["id"], at=float(cont["at"]), hold=hold)
+
+
+def sent_fields(req: Request) -> tuple[str, ...]:
+    """The arrays a solved reply to ``req`` carries: its ``reply.fields``, else ARRAY_FIELDS and,
+    with a floating base, BASE_FIELDS (gain only when listed)."""
+    if req.fields is not None:
+        return tuple(req.fields)
+    return ARRAY_FIELDS + (BASE_FIELDS if req.problem.base is not None else ())
 
 
 @functools.cache
@@ -388,7 +401,9 @@ def reply_floor(req: Request) -> dict[str, Any]:
                phases=[{"kind": ph.kind, "t_start": 0, "t_end": 0} for ph in pr.phases], horizon=0)
     if req.id is not None:
         out["id"] = req.id
-    for k in req.fields if req.fields is not None else ARRAY_FIELDS:
+    if pr.base is not None:  # a floating base's echo and stack, at their shortest
+        out.update(base=_least(props["base"]), stack=_least(props["stack"]))
+    for k in sent_fields(req):
         item = props.get(k, {}).get("items", {})
         out[k] = [_least(item)]
     out["plan_id"] = _least(props.get("plan_id", {}))  # every solved reply names its plan

@@ -571,11 +571,12 @@ class Planner:
             return plan
         s = plan.sample(np.linspace(0.0, float(plan.t[-1]), samples))
         payload, push = ver.problem_samples(problem, s["phase"])
+        both = {} if problem.base is None else {"base": problem.base, "base_pose": s["base_pose"]}
         check = ver.verify(problem.params, s["t"], s["x"], s["tau"], payload, problem.constraints, self.settings,
-                           push=push).verification
-        if check.passed:
+                           push=push, **both).verification
+        if check.passed:  # a floating base's pose and twist resampled with the rest (its stack is the plan's)
             return dataclasses.replace(plan, t=s["t"], x=s["x"], a=s["a"], tau=s["tau"], phase=s["phase"],
-                                       verification=check)
+                                       verification=check, **{k: s[k] for k in ("base_pose", "base_velocity") if k in s})
         note = (f"reply.samples = {samples}: the torque linear between {samples} samples does not reproduce the "
                 f"plan (re-simulated pose error {check.max_pose_error * 1e3:.3f} mm, angle error "
                 f"{np.degrees(check.max_angle_error):.4f} deg, limit violation {check.max_limit_violation:.2e}); "

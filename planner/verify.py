@@ -31,7 +31,7 @@ from typing import Any, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from models import BASE_SIZE, PAYLOAD_SIZE, Base, Model, Params, default, payload_from_request
+from models import BASE_SIZE, PAYLOAD_SIZE, Base, Model, Params, base_from_request, default, payload_from_request
 from models import dynamics as dyn
 from models import kinematics as kin
 from models import two_body as tb
@@ -390,6 +390,9 @@ def _verdict(vs, t: np.ndarray, X: np.ndarray, Xs: np.ndarray, err: dict[str, fl
     passed = (err["max_pose_error"] + b_pos <= vs["pose_tolerance"]
               and err["max_angle_error"] + b_ang <= vs["angle_tolerance"]
               and maxviol <= vs["limit_tolerance"])
+    if base_error is not None:  # B's pose is held to the ring's tolerances (with RK4's bound on it)
+        passed = passed and (base_error["position"] + base_error.get("bound_position", 0.0) <= vs["pose_tolerance"]
+                             and base_error["angle"] + base_error.get("bound_angle", 0.0) <= vs["angle_tolerance"])
     pose_err = np.max(np.abs(X[:, 0:3] - Xs[:, 0:3]), axis=1) / vs["pose_tolerance"]
     ang_err = np.max(np.abs(X[:, 3:6] - Xs[:, 3:6]), axis=1) / vs["angle_tolerance"]
     v = Verification(max_state_error=max(err["max_alpha_error"], err["max_alpha_dot_error"]), **err, mode=mode,
@@ -568,24 +571,30 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
     The reply must carry ``t``, ``tau``, ``pose`` and ``velocity``. Payload, model overrides and
     enabled limits come from ``request`` when given, else from the reply's ``payload``,
     ``model_overrides`` and ``constraints`` (which this planner's replies carry), else none.
+    A floating base (the request's ``base``, else the reply's echo of it): both bodies
+    re-simulated from B's twist ``base.velocity``, and B's pose compared with the reply's
+    ``base_pose`` when it carries one (``base_error``).
     """
     for k in ("t", "tau", "pose", "velocity"):
         if k not in reply:
             raise ValueError(f"reply has no {k!r}: checking needs t, tau, pose and velocity")
     p = params if params is not None else default()
     payload = np.zeros(PAYLOAD_SIZE)
-    enabled = None
+    enabled = base = None
     if request is None and "payload" in reply:
         # A reply of this planner carries what the check needs besides its arrays.
         p = p.replace(reply.get("model_overrides") or None)
         payload = payload_from_request(reply["payload"])
         enabled = frozenset(reply.get("constraints", ())) or None
+    if request is None and reply.get("base") is not None:  # a floating base, as planned
+        base = base_from_request(reply["base"], params=p)
     if request is not None:
         from .request import parse  # local: request imports this module's package
         r = parse(request, p)
         p = r.problem.params
         payload = np.asarray(r.problem.payload)
         enabled = r.problem.constraints
+        base = r.problem.base
     t = np.asarray(reply["t"], float)
     U = np.asarray(reply["tau"], float)
     X = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
@@ -602,4 +611,9 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
             phase = np.minimum(np.searchsorted(ends, t, side="left"), len(ends) - 1)
         flags = [_REPLY_PHASES.get(k, (True, False)) for k in kinds]
         payload, push = phase_samples(payload, [f[0] for f in flags], [f[1] for f in flags], phase)
-    return verify(p, t, X, U, payload, enabled, push=push).verification.to_dict()
+    base_pose = None
+    if base is not None and reply.get("base_pose") is not None:
+        base_pose = np.asarray(reply["base_pose"], float)
+        if base_pose.shape != (len(t), 6):
+            raise ValueError(f"reply arrays disagree in shape: t {t.shape}, base_pose {base_pose.shape}")
+    return verify(p, t, X, U, payload, enabled, push=push, base=base, base_pose=base_pose).verification.to_dict()

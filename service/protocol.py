@@ -51,7 +51,7 @@ __all__ = ["SAMPLE_ARRAYS", "ENVELOPE", "keys", "query_key", "zid_of", "PLAN_ID_
 # which a test checks). Only these are sliced, by their first axis (gain's samples are 6 x 12);
 # every other field is scalar and goes in part 0.
 SAMPLE_ARRAYS = ("t", "alpha", "alpha_dot", "tau", "pose", "velocity", "leg_length", "interface_load", "phase",
-                 "gain")
+                 "base_pose", "base_velocity", "gain")
 # The fields each part adds to the reply's own.
 ENVELOPE = ("part", "parts", "first")
 
