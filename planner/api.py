@@ -83,7 +83,16 @@ def solve_request(req: Request, *, timeout: float | None = None, start: float | 
 def resume_of(req: Request, continued: StoredPlan | None) -> tuple[Resume | None, str | None]:
     """The warm start of a request's ``continue`` from ``continued`` (the plan it names, None when
     not held here), and why there is none (None when there is one or when the request does not
-    continue)."""
+    continue).
+
+    A floating base: the problem is the request's alone, so that a ``continue`` planned cold (the
+    plan not held where it lands) plans the same problem. Its frame I is B at the sensing instant
+    and the stack's momentum is that of its ``start`` (relative) with B's twist ``base.velocity``
+    (the active vehicle's navigation gives it; omitted, zero as in any request); the stored plan
+    gives the guess only: its remainder's relative states, torques and multipliers, with B's
+    attitude integrated along them from that momentum. A plan of the other kind of base (floating
+    or inertial) is no guess for it: planned cold, saying so.
+    """
     c = req.continuation
     if c is None:
         return None, None
@@ -92,6 +101,9 @@ def resume_of(req: Request, continued: StoredPlan | None) -> tuple[Resume | None
         why = f"plan {c.plan_id!r} is not known here"
     elif continued.digest != pr.params.digest() or continued.kinds != tuple(ph.kind for ph in pr.phases):
         why = f"plan {c.plan_id!r} has other parameters or phases than this request"
+    elif continued.floating != (pr.base is not None):
+        why = (f"plan {c.plan_id!r} was planned {'with' if continued.floating else 'without'} a floating base, this "
+               f"request has {'none' if continued.floating else 'one'}")
     elif c.at > float(continued.t[-1]):
         why = f"continue.at = {c.at:g} s is past the end of plan {c.plan_id!r} ({float(continued.t[-1]):g} s)"
     else:

@@ -71,8 +71,10 @@ class StoredPlan:
     samples t (N,) [s], x (N, 12), a (N, 6), tau (N, 6) [N m], horizons (P,) [s], phase (N,);
     method, intervals (per phase) and degree of its mesh; lam_g (ng,): the constraint
     multipliers of its NLP (None when not kept), which a ``continue`` maps onto its own
-    (:func:`planner.solve.resume_multipliers`). Plain numpy data: a serving process keeps and
-    pickles it without the planner's CasADi. Its name is the store's (:meth:`PlanStore.add`).
+    (:func:`planner.solve.resume_multipliers`); floating : whether it was planned with a floating
+    base (a continue's remainder is a guess only for a problem of the same kind of base). Plain
+    numpy data: a serving process keeps and pickles it without the planner's CasADi. Its name is
+    the store's (:meth:`PlanStore.add`).
     """
 
     digest: str
@@ -87,6 +89,7 @@ class StoredPlan:
     intervals: tuple[int, ...]
     degree: int | None
     lam_g: np.ndarray | None = None
+    floating: bool = False
 
     @classmethod
     def of(cls, problem: "Problem", plan: "Plan") -> "StoredPlan":
@@ -94,7 +97,8 @@ class StoredPlan:
         s, st = plan.solver, plan.solver_state
         return cls(digest=problem.params.digest(), kinds=tuple(ph.kind for ph in problem.phases), t=plan.t,
                    x=plan.x, a=plan.a, tau=plan.tau, horizons=plan.horizons, phase=plan.phase, method=s.method,
-                   intervals=tuple(s.intervals), degree=s.degree, lam_g=None if st is None else st.lam_g)
+                   intervals=tuple(s.intervals), degree=s.degree, lam_g=None if st is None else st.lam_g,
+                   floating=problem.base is not None)
 
     def as_plan(self) -> "Plan":
         """The solved :class:`~planner.results.Plan` of these samples (for :meth:`Plan.sample`)."""

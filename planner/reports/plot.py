@@ -38,9 +38,11 @@ def plotting_missing() -> str | None:
         return "install dockplan[plot] (pip install 'dockplan[plot]') for plots"
     return None
 
-# Figure geometry: 6 panels in 3 rows of 2 at 150 dpi gives 1800 x 1650 px, legible on a
-# README page and in a report.
+# Figure geometry: a plan's 8 panels in 4 rows of 2 at 150 dpi gives 1800 x 2175 px, legible on a
+# README page and in a report; each row an optional part of the request adds (a floating base)
+# makes it _EXTRA_ROW_IN taller (1800 x 2700 px with a base).
 _REPLY_SIZE_IN = (12.0, 14.5)
+_EXTRA_ROW_IN = 3.5
 _ENVELOPE_SIZE_IN = (12.0, 9.0)
 _DPI = 150
 _LIMIT_STYLE = {"color": "0.25", "linestyle": "--", "linewidth": 1.0}
@@ -100,7 +102,8 @@ def _save(fig, path: str | os.PathLike) -> Path:
 
 def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str | None = None) -> Path:
     """Draw a plan reply: ring pose, leg lengths, input speeds and torques with their limits,
-    interface loads with theirs.
+    interface loads with theirs; with a floating base (the reply's ``base``) a fifth row: B's
+    attitude and angular rate in I against base.angle_max and base.rate_max.
 
     Panels: ring centre [mm] against time; ring angles psi, theta, phi [deg]; leg lengths [m]
     with the stops L_min, L_max; input-link speeds [rad/s] with +-alpha_dot_max; torques [N m]
@@ -131,8 +134,9 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
                          f"{'no t' if not isinstance(t, list) else f'{len(t)} samples'})")
     t = np.asarray(t, dtype=float)
     limits = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
-    fig = Figure(figsize=_REPLY_SIZE_IN, layout="constrained")
-    axes = fig.subplots(4, 2, sharex=True)
+    extra = [draw for present, draw in _EXTRA_ROWS if present(reply)]
+    fig = Figure(figsize=(_REPLY_SIZE_IN[0], _REPLY_SIZE_IN[1] + _EXTRA_ROW_IN * len(extra)), layout="constrained")
+    axes = fig.subplots(4 + len(extra), 2, sharex=True)
     legs = [f"leg {i}" for i in range(1, 7)]
 
     def missing(ax, what):
@@ -212,11 +216,13 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     ax.set_title("interface loads on the target (R axes)")
 
     _joint_panels(axes[3, 0], axes[3, 1], reply, t, pose, limits, legs, missing)
+    for row, draw in enumerate(extra, start=4):
+        draw(axes[row, 0], axes[row, 1], reply, t, missing)
 
     for k, ax in enumerate(axes.flat):
         _phases(ax, reply, label=k == 0)
         ax.grid(True, alpha=0.3)
-    for ax in axes[3]:
+    for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     if title is None:
         bits = [str(reply.get("kind", "plan")), str(reply.get("status", ""))]
@@ -263,6 +269,52 @@ def _joint_panels(ax_cone, ax_det, reply: Mapping[str, Any], t: np.ndarray, pose
     ax_cone.set_title("leg angle to the axis (larger of base and ring joint) and cone")
     ax_det.set_ylabel("det ratio [-]")
     ax_det.set_title("singularity measure and keep-out")
+
+
+def _attitude_change(angles: np.ndarray) -> np.ndarray:
+    """The angle [rad] (N,) of the rotation Rz(phi) Ry(theta) Rx(psi) of angles (N, 3): 2 acos |w|
+    with w the scalar part of its quaternion."""
+    h = 0.5 * np.asarray(angles, float)
+    c, s = np.cos(h), np.sin(h)
+    w = c[:, 0] * c[:, 1] * c[:, 2] + s[:, 0] * s[:, 1] * s[:, 2]
+    return 2.0 * np.arccos(np.clip(np.abs(w), 0.0, 1.0))
+
+
+def _base_row(ax_angle, ax_rate, reply: Mapping[str, Any], t: np.ndarray, missing) -> None:
+    """A floating base's row: B's attitude in I [deg] (its three angles and the attitude change,
+    the angle of R_IB, against ``base.angle_max``) and B's angular velocity [deg/s] (components
+    in I and |omega| against ``base.rate_max``)."""
+    base = reply.get("base") if isinstance(reply.get("base"), Mapping) else {}
+    pose, vel = _arr(reply, "base_pose", 6), _arr(reply, "base_velocity", 6)
+    if pose is None:
+        missing(ax_angle, "base_pose")
+    else:
+        for k, lab in zip(range(3, 6), ("psi_B (roll)", "theta_B (pitch)", "phi_B (yaw)")):
+            ax_angle.plot(t, np.degrees(pose[:, k]), label=lab)
+        ax_angle.plot(t, np.degrees(_attitude_change(pose[:, 3:6])), color="k", label="attitude change")
+        v = _limit(base, "angle_max")
+        if v is not None:
+            ax_angle.axhline(np.degrees(v), **_LIMIT_STYLE, label=f"angle_max {np.degrees(v):.3g} deg")
+        ax_angle.legend(loc="best", fontsize="x-small")
+    ax_angle.set_ylabel("B attitude in I [deg]")
+    ax_angle.set_title("the active vehicle's attitude (I = B at t = 0)")
+    if vel is None:
+        missing(ax_rate, "base_velocity")
+    else:
+        for k, lab in zip(range(3, 6), ("omega_x", "omega_y", "omega_z")):
+            ax_rate.plot(t, np.degrees(vel[:, k]), label=lab)
+        ax_rate.plot(t, np.degrees(np.linalg.norm(vel[:, 3:6], axis=1)), color="k", label="|omega|")
+        v = _limit(base, "rate_max")
+        if v is not None:
+            ax_rate.axhline(np.degrees(v), **_LIMIT_STYLE, label=f"rate_max {np.degrees(v):.3g} deg/s")
+        ax_rate.legend(loc="best", fontsize="x-small")
+    ax_rate.set_ylabel("B angular velocity in I [deg/s]")
+    ax_rate.set_title("the active vehicle's rate")
+
+
+# The rows an optional part of a request adds to a plan's figure, below the mechanism's four (a floating base;
+# failed drives the same way): (whether the reply has the part, draw(left axes, right axes, reply, t, missing)).
+_EXTRA_ROWS = ((lambda reply: isinstance(reply.get("base"), Mapping), _base_row),)
 
 
 # Envelope panels: pairs of summary columns (x, y) whose cells show the fraction solved.

@@ -90,6 +90,39 @@ def _peak_lines(reply: Mapping[str, Any]) -> list[str]:
     return [ln if isinstance(ln, str) else f"{ln[0]} " + ";  ".join(ln[1]) for ln in lines]
 
 
+def _vector(v: Any, n: int) -> list[float] | None:
+    """``v`` as n floats, or None when it is not n numbers."""
+    return [float(x) for x in v] if isinstance(v, list) and len(v) == n and all(_num(x) is not None for x in v) \
+        else None
+
+
+def _base_lines(reply: Mapping[str, Any]) -> list[str]:
+    """A floating base's line: its mass, B's peak rate [rad/s] and attitude change [rad] against
+    ``base.rate_max`` and ``base.angle_max`` when set, and what the stack keeps after the plan: the
+    speed of its centre of mass [m/s] and its rate of turn [rad/s]; none without a base."""
+    base, stack = reply.get("base"), reply.get("stack")
+    if not isinstance(base, Mapping) or not isinstance(stack, Mapping):
+        return []
+    bits = [f"{_g(_num(base.get('mass')), '.0f')} kg"]
+    for key, name, unit, lim in (("base_peak_rate", "peak rate", "rad/s", "rate_max"),
+                                 ("base_peak_angle", "attitude change", "rad", "angle_max")):
+        v, limit = _num(stack.get(key)), _num(base.get(lim))
+        share = f", {100 * v / limit:.0f} %" if limit and v is not None else ""
+        bits.append(f"{name} {_g(v, '.3e')} {unit}" + (f" (limit {limit:.3e}{share})" if limit else ""))
+    drift, turn = _vector(stack.get("drift_velocity"), 3), _vector(stack.get("end_rate"), 3)
+    after = []
+    if drift is not None:
+        after.append(f"drifts {math.hypot(*drift):.4f} m/s")
+    if turn is not None:
+        after.append(f"turns {math.hypot(*turn):.3e} rad/s")
+    return ["base          " + ", ".join(bits) + ("; the stack then " + " and ".join(after) if after else "")]
+
+
+# What an optional part of a request adds to the summary, one function per part (a floating base; failed drives
+# the same way): reply -> its lines, none when the reply lacks the part.
+_ADDITION_LINES = (_base_lines,)
+
+
 def _pct(value: float | None, limit: float | None) -> str:
     if value is None or limit is None or limit <= 0:
         return ""
@@ -131,6 +164,8 @@ def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
         lines.append(f"release       t {rel['t']:.3f} s: v ({v[0]:.4f}, {v[1]:.2e}, {v[2]:.2e}) m/s, "
                      f"omega ({v[3]:.2e}, {v[4]:.2e}, {v[5]:.2e}) rad/s")
     lines.extend(_peak_lines(reply))
+    for addition_lines in _ADDITION_LINES:
+        lines.extend(addition_lines(reply))
     solver = reply.get("solver") if isinstance(reply.get("solver"), Mapping) else {}
     if solver.get("status") is not None or solver.get("iterations"):  # a solve ran
         bits = [f"{_num(solver.get('solve_time')):.3f} s" if _num(solver.get("solve_time")) is not None else "-"]
