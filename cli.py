@@ -296,7 +296,8 @@ def cmd_plan(args) -> int:
 
 @_command("fly", "fly a capture plan in closed loop on a simulated, mismatched vehicle",
           _arg("request", nargs="?", metavar="REQUEST.json", help="a capture, '-' stdin (default: the default's)"),
-          _arg("--mismatch", type=_typed(plant.parse_mismatch), metavar="mass=F,inertia=F,com=D", help="true vehicle"),
+          _arg("--mismatch", type=_typed(plant.parse_mismatch), metavar="NAME=X,...", help="true vehicle: mass=F,"
+               "inertia=F,com=D [m]; a floating base's too: base_mass=F,base_inertia=F"),
           _arg("--noise", type=_typed(mockup.parse_noise), metavar="P,A,V,W", default=mockup.Noise(),
                help="sensor noise: position [m], angle [deg], speed [m/s], rate [deg/s]"),
           _arg("--seed", type=_count, default=0, metavar="N", help="seed of the sensor noise (default 0)"),
@@ -354,7 +355,7 @@ def cmd_batch(args) -> int:
 
 def _sweep_arg(flag: str) -> tuple:  # a swept condition's option (planner.analyses.envelope.CONDITIONS)
     (unit, magnitude, what), default = envelope.CONDITIONS[n := _SWEEP[flag]], getattr(envelope.EnvelopeSweep(), n)
-    return _arg(flag, metavar="LIST", default=default, help=f"{what} [{unit}] (default {','.join(map(str, default))})",
+    return _arg(flag, metavar="LIST", default=default, help=f"{what} [{unit}] (default {envelope.default_text(n)})",
                 type=_typed(lambda t: tuple(_numbers(t, f"numbers [{unit}]", low=0.0 if magnitude else -math.inf))))
 
 
@@ -376,7 +377,7 @@ def cmd_envelope(args) -> int:
         return EXIT_OK
     from planner.contact import contact_request
     o = _overrides(args)  # the start pose: at the home extension of the parameters in use
-    sweep = envelope.EnvelopeSweep(kind=args.kind, **{name: getattr(args, name) for name in _SWEEP.values()})
+    sweep = _call("", envelope.EnvelopeSweep, kind=args.kind, **{name: getattr(args, name) for name in _SWEEP.values()})
     reqs = _call("the sweep gives an invalid request: ", envelope.envelope_cases, sweep,
                  functools.partial(contact_request, params=args.params), model={**o["model_base"], **o["model"]},
                  request_grid=o["grid"], timeout=args.timeout)

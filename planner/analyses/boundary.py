@@ -40,9 +40,10 @@ import sys
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from models import Base
 from models import default as default_params
 
-from ..limits import LIMITS
+from ..limits import BASE_LIMITS, LIMITS
 from .cases import Case, prepare_request
 from .runner import PlanMany
 from .studies import AXES, AxisSettings, StudySettings, study_settings
@@ -153,11 +154,13 @@ def with_axis_value(request: Mapping[str, Any], axis: str, value: float) -> dict
 
 # -- the binding limit -------------------------------------------------------------------------
 def _limit_prefixes() -> list[tuple[str, str]]:
-    """(message prefix, limit name) of every limit: the text its infeasibility message starts with."""
+    """(message prefix, limit name) of every limit, the active vehicle's too (a floating base's):
+    the text its infeasibility message starts with."""
     p = default_params()
+    b = Base(mass=1.0, inertia=(1.0, 1.0, 1.0), com=(0.0, 0.0, 0.0), rate_max=1.0, angle_max=1.0)  # any: the words
     out = []
-    for lim in LIMITS:
-        text = lim.message(p, 0.5, 0, 0.0)
+    for lim, owner in [*((lim, p) for lim in LIMITS), *((lim, b) for lim in BASE_LIMITS)]:
+        text = lim.message(owner, 0.5, 0, 0.0)
         out.append((text.split(":")[0].strip(), lim.name))
     # Longest first: "interface axial load" before any shorter prefix of it.
     return sorted(out, key=lambda x: -len(x[0]))
@@ -172,7 +175,8 @@ def binding_limit(reason: str | None) -> tuple[str | None, str | None]:
     """(name, text) of the limit that binds according to an infeasible reply's ``reason``.
 
     The reason lists the binding items, strongest first ("...; binding: A; B; C"). The name
-    is that of the first item that is a limit of :data:`planner.limits.LIMITS` (a fixed
+    is that of the first item that is a limit of :data:`planner.limits.LIMITS` or, with a floating
+    base, of :data:`planner.limits.BASE_LIMITS` (``base_rate``, ``base_angle``) (a fixed
     horizon is a condition of the problem, not a limit of the mechanism: it is named only when
     nothing else is), else ``"horizon"`` or ``"separating"``; the text is the whole binding
     list. (None, reason) when nothing is recognised.

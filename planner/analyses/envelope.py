@@ -3,6 +3,11 @@
 :class:`EnvelopeSweep` holds the values of each condition (the sweep is every combination;
 "grid" is kept for a request's transcription), :func:`envelope_cases` builds one request per
 combination with :func:`planner.contact.contact_request`, each with an ``id`` naming its point.
+
+Optional parts of a request are swept the same way, as conditions whose empty value list means
+"none" (:data:`ADDITIONS`): a floating base by ``base_mass`` (the reference base of
+planner/analyses/studies.toml ``[base]`` scaled to that mass, its shape kept) and
+``base_inertia`` (a factor on that base's inertia); without ``base_mass`` B is inertial.
 """
 from __future__ import annotations
 
@@ -11,7 +16,7 @@ import itertools
 import math
 from typing import Any, Callable, Mapping
 
-__all__ = ["EnvelopeSweep", "envelope_cases", "CONDITIONS"]
+__all__ = ["EnvelopeSweep", "envelope_cases", "CONDITIONS", "ADDITIONS", "base_of_mass", "default_text"]
 
 CONDITIONS: dict[str, tuple[str, bool, str]] = {
     "closing_speed": ("m/s", True, "closing speed at latching"),
@@ -23,9 +28,16 @@ CONDITIONS: dict[str, tuple[str, bool, str]] = {
     "roll": ("deg", False, "roll misalignment"),
     "rate": ("deg/s", False, "roll rate, and pitch/yaw rate split as the tilt, signed (|omega| = sqrt(2) |rate|)"),
     "payload_mass": ("kg", True, "captured vehicle mass"),
+    "base_mass": ("kg", True, "a floating base: the active vehicle's mass, the reference base (studies.toml [base]) "
+                              "scaled to it; none: an inertial base"),
+    "base_inertia": ("1", True, "a floating base's inertia as a factor on its reference shape's (with base_mass)"),
 }
 """The swept conditions, in the order of :meth:`EnvelopeSweep.axes`: unit, whether the values are magnitudes
 (>= 0), what they are."""
+
+ADDITIONS: dict[str, tuple[str, ...]] = {"base": ("base_mass", "base_inertia")}
+"""The optional parts of a request the sweep can add, by request field: the conditions that set it,
+the first of which, left empty, leaves the part out (failed drives slot in the same way)."""
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -51,31 +63,64 @@ class EnvelopeSweep:
     roll: tuple[float, ...] = (0.0, 4.0)
     rate: tuple[float, ...] = (0.0, 0.2)
     payload_mass: tuple[float, ...] = (5000.0, 12000.0, 25000.0)
+    base_mass: tuple[float, ...] = ()
+    base_inertia: tuple[float, ...] = (1.0,)
     kind: str = "capture"
 
     def __post_init__(self) -> None:
         for name, (unit, magnitude, _) in CONDITIONS.items():
-            if magnitude and min(getattr(self, name)) < 0:
+            if magnitude and min(getattr(self, name), default=0.0) < 0:
                 raise ValueError(f"{name}: values must be >= 0 {unit} (a magnitude), got {list(getattr(self, name))}")
+        for first, *rest in ADDITIONS.values():
+            if getattr(self, first) and min(getattr(self, first)) <= 0:
+                raise ValueError(f"{first}: values must be > 0, got {list(getattr(self, first))}")
+            for name in rest:
+                values = getattr(self, name)
+                if not getattr(self, first) and values != getattr(EnvelopeSweep, name):
+                    raise ValueError(f"{name} needs {first} (without it the request has no such part)")
+                if min(values, default=1.0) <= 0:
+                    raise ValueError(f"{name}: values must be > 0, got {list(values)}")
 
-    def axes(self) -> tuple[tuple[float, ...], ...]:
-        """The value tuples in the order of :func:`envelope_cases`' product."""
-        return tuple(getattr(self, name) for name in CONDITIONS)
+    def axes(self) -> tuple[tuple[float | None, ...], ...]:
+        """The value tuples in the order of :func:`envelope_cases`' product (an addition left out:
+        (None,) on each of its conditions)."""
+        off = {name for first, *rest in ADDITIONS.values() if not getattr(self, first) for name in (first, *rest)}
+        return tuple((None,) if name in off else getattr(self, name) for name in CONDITIONS)
 
     def size(self) -> int:
         """Number of combinations (cases)."""
         return math.prod(len(v) for v in self.axes())
 
 
+def default_text(name: str) -> str:
+    """A condition's default values as text (``0.05,0.1``; ``none``: an addition left out)."""
+    return ",".join(map(str, getattr(EnvelopeSweep(), name))) or "none"
+
+
+def base_of_mass(mass: float, inertia_factor: float = 1.0, reference: Mapping[str, Any] | None = None
+                 ) -> dict[str, Any]:
+    """A request's ``base`` of ``mass`` [kg]: the reference base (``reference``, default
+    planner/analyses/studies.toml ``[base]``: {reference_mass [kg], reference_inertia (3,) [kg m^2],
+    com (3,) [m, in B]}) with its inertia scaled by mass / reference_mass (the same shape) and
+    ``inertia_factor``, its centre of mass kept."""
+    if reference is None:
+        from .studies import study_settings
+        reference = study_settings().base
+    k = float(mass) / float(reference["reference_mass"]) * float(inertia_factor)
+    return {"mass": float(mass), "inertia": [float(i) * k for i in reference["reference_inertia"]],
+            "com": [float(c) for c in reference["com"]]}
+
+
 def envelope_cases(sweep: EnvelopeSweep, contact_request: Callable[..., dict], *,
                    model: Mapping[str, Any] | None = None,
                    request_grid: Mapping[str, Any] | None = None,
-                   timeout: float | None = None) -> list[dict]:
+                   timeout: float | None = None, base_reference: Mapping[str, Any] | None = None) -> list[dict]:
     """The sweep's requests, built with ``contact_request`` (planner.contact.contact_request),
     each with an ``id`` naming its point; ``model`` overrides, ``request_grid`` (the
-    transcription) and ``timeout`` [s] added to each."""
+    transcription) and ``timeout`` [s] added to each; a floating base of each ``base_mass``
+    (:func:`base_of_mass` of ``base_reference``) when the sweep has one."""
     out = []
-    for n, (s, d, u, az, tl, taz, rl, rt, m) in enumerate(itertools.product(*sweep.axes()), start=1):
+    for n, (s, d, u, az, tl, taz, rl, rt, m, mb, ib) in enumerate(itertools.product(*sweep.axes()), start=1):
         a, ta = math.radians(az), math.radians(taz)
         offset = (d * math.cos(a), d * math.sin(a))
         lat_v = (u * math.cos(a), u * math.sin(a))
@@ -85,6 +130,9 @@ def envelope_cases(sweep: EnvelopeSweep, contact_request: Callable[..., dict], *
                                    rates=rates, payload_mass=m, kind=sweep.kind))
         req["id"] = (f"env{n:04d}_v{s:g}_d{d:g}_u{u:g}_az{az:g}_tilt{tl:g}_taz{taz:g}_roll{rl:g}"
                      f"_rate{rt:g}_m{m:g}")
+        if mb is not None:
+            req["base"] = base_of_mass(mb, ib, base_reference)
+            req["id"] += f"_mb{mb:g}" + (f"_ib{ib:g}" if ib != 1.0 else "")
         if model:
             req["model"] = {**(req.get("model") or {}), **model}
         if request_grid:

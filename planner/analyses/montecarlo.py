@@ -17,8 +17,11 @@ runner passed in (:class:`planner.analyses.runner.PlanMany`: a local worker pool
 Quantities (:data:`QUANTITIES`, SI units and radians): ``closing_speed`` (-v_x), the start
 pose's ``x_c``, ``lateral_offset_y``/``_z``, ``roll``, ``pitch``, ``yaw``; the start twist's
 ``lateral_speed_y``/``_z``, ``omega_x``/``_y``/``_z``; the vehicle's ``payload_mass`` (its
-inertia scaled with it: the same shape) and ``com_x``/``_y``/``_z``; and any model parameter
-as ``model.<name>`` (e.g. ``model.tau_max``).
+inertia scaled with it: the same shape) and ``com_x``/``_y``/``_z``; a floating base's (the
+nominal request's ``base``) ``base_mass`` (its inertia scaled with it), ``base_inertia`` (a
+factor on its inertia, nominal 1) and ``base_com_x``/``_y``/``_z``; and any model parameter as
+``model.<name>`` (e.g. ``model.tau_max``). A quantity of an optional part of the request (the
+base; failed drives the same way) needs the nominal to have that part.
 
 A limit's margin in a solved sample is how far the re-simulated motion stays from it, as a
 fraction of the limit: 1 - peak/limit for an upper limit, (lowest - limit)/limit for a lower
@@ -70,7 +73,15 @@ QUANTITIES: dict[str, tuple[str, int, float, str]] = {
     "com_x": ("payload.com", 0, 1.0, "m"),
     "com_y": ("payload.com", 1, 1.0, "m"),
     "com_z": ("payload.com", 2, 1.0, "m"),
+    "base_mass": ("base.mass", 0, 1.0, "kg"),
+    "base_inertia": ("base.inertia", 0, 1.0, "1"),
+    "base_com_x": ("base.com", 0, 1.0, "m"),
+    "base_com_y": ("base.com", 1, 1.0, "m"),
+    "base_com_z": ("base.com", 2, 1.0, "m"),
 }
+# The request's objects whose quantities above need the nominal to have them (the vehicle; the
+# optional floating base).
+_OBJECTS = ("payload", "base")
 
 # The checks of the limit registry by key (the verification's ``worst`` keys).
 _CHECKS = {c.key: c for lim in LIMITS for c in lim.checks}
@@ -149,6 +160,8 @@ def _get(request: Mapping[str, Any], quantity: str) -> float | None:
         v = (request.get("model") or {}).get(quantity[6:])
         return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
     field, i, sign, _ = QUANTITIES[quantity]
+    if quantity == "base_inertia":  # a factor on the nominal's own
+        return 1.0 if isinstance(request.get("base"), Mapping) else None
     node: Any = request
     for k in field.split("."):
         node = node.get(k) if isinstance(node, Mapping) else None
@@ -164,6 +177,14 @@ def _set(request: dict[str, Any], quantity: str, value: float, nominal: Mapping[
         request["model"] = {**(request.get("model") or {}), quantity[6:]: float(value)}
         return
     field, i, sign, _ = QUANTITIES[quantity]
+    if quantity in ("base_mass", "base_inertia"):  # the current inertia scaled: commutes with the other
+        b = dict(request["base"])
+        k = float(value) / float(b["mass"]) if quantity == "base_mass" else float(value)
+        b["inertia"] = (np.asarray(b["inertia"], dtype=float) * k).tolist()
+        if quantity == "base_mass":
+            b["mass"] = float(value)
+        request["base"] = b
+        return
     if quantity == "payload_mass":
         pl = dict(request.get("payload") or {})
         m0 = float((nominal.get("payload") or {}).get("mass") or 0.0)
@@ -227,6 +248,9 @@ def study_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Study:
                              f"(it takes {', '.join(sorted(allowed - {'distribution'}))})")
         for k in sorted(need - set(spec)):
             raise StudyError(f"{where}.{k}: missing (a {kind} distribution needs {', '.join(sorted(need))})")
+        head = "" if q.startswith("model.") else QUANTITIES[q][0].split(".")[0]
+        if head in _OBJECTS and not isinstance(nominal.get(head), Mapping):
+            raise StudyError(f"{where}: the nominal request has no {head} to disperse")
         vals = {k: _number(spec[k], f"{where}.{k}") for k in need | ({"mean"} & set(spec))}
         if kind != "uniform" and "mean" not in vals:
             m = _get(nominal, q)
@@ -239,9 +263,6 @@ def study_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Study:
             raise StudyError(f"{where}: high ({vals['high']!r}) must exceed low ({vals['low']!r})")
         if kind == "truncnormal" and not vals["low"] <= vals["mean"] <= vals["high"]:
             raise StudyError(f"{where}.mean: {vals['mean']!r} is outside [low, high]")
-        if q.startswith("model.") or QUANTITIES[q][0].startswith("payload"):
-            if q in ("com_x", "com_y", "com_z", "payload_mass") and not isinstance(nominal.get("payload"), Mapping):
-                raise StudyError(f"{where}: the nominal request has no payload to disperse")
         out.append(Dispersion(quantity=q, distribution=kind, **vals))
     return Study(nominal=copy.deepcopy(dict(nominal)), dispersions=tuple(out), source=source)
 

@@ -1,4 +1,5 @@
-"""The settings of the envelope studies (:mod:`planner.analyses.boundary`, :mod:`planner.analyses.montecarlo`).
+"""The settings of the envelope studies (:mod:`planner.analyses.boundary`, :mod:`planner.analyses.montecarlo`,
+the reference floating base of :mod:`planner.analyses.envelope` and the dispersions).
 
 planner/analyses/studies.toml holds the defaults of ``cli.py boundary`` and ``cli.py montecarlo`` with
 their reasoning; :func:`study_settings` reads it through the strict reader of
@@ -34,6 +35,7 @@ STUDIES_SCHEMA: Schema = {
     "montecarlo": {"confidence": Number(low=0.0, high=1.0, low_open=True, high_open=True),
                    "percentiles": Vector(Number(low=0.0, high=100.0)), "histogram_bins": Number(low=1, integer=True),
                    "worst": Number(low=0, integer=True)},
+    "base": {"reference_mass": POSITIVE, "reference_inertia": Vector(POSITIVE), "com": Vector(Number())},
 }
 """planner/analyses/studies.toml: its sections, keys and what each value must be."""
 
@@ -78,6 +80,9 @@ class StudySettings:
         Bins of a margin histogram over [0, 1].
     worst : int
         Samples listed as the worst cases.
+    base : dict
+        The reference floating base a study scales to a given mass: reference_mass [kg],
+        reference_inertia (3,) [kg m^2, about its centre of mass, B axes], com (3,) [m, in B].
     """
 
     retries: int
@@ -86,6 +91,7 @@ class StudySettings:
     percentiles: tuple[float, ...]
     histogram_bins: int
     worst: int
+    base: Mapping[str, object]
 
 
 def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
@@ -97,7 +103,10 @@ def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
         (a ValueError) an unknown, missing or impossible setting: ``path: section.key: reason``.
     """
     data = read_settings(path, STUDIES_SCHEMA)
-    b, m = data["boundary"], data["montecarlo"]
+    b, m, fb = data["boundary"], data["montecarlo"], data["base"]
+    for key, n in (("reference_inertia", 3), ("com", 3)):
+        if len(fb[key]) != n:
+            raise SettingsError(f"{path}: base.{key}: {n} numbers expected, got {fb[key]!r}")
     axes = {}
     for name in AXES:
         try:
@@ -106,7 +115,10 @@ def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
             raise SettingsError(f"{path}: boundary.{name}: {exc}") from None
     return StudySettings(retries=b["retries"], axes=axes, confidence=float(m["confidence"]),
                          percentiles=tuple(float(x) for x in m["percentiles"]),
-                         histogram_bins=m["histogram_bins"], worst=m["worst"])
+                         histogram_bins=m["histogram_bins"], worst=m["worst"],
+                         base={"reference_mass": float(fb["reference_mass"]),
+                               "reference_inertia": tuple(float(x) for x in fb["reference_inertia"]),
+                               "com": tuple(float(x) for x in fb["com"])})
 
 
 @functools.cache

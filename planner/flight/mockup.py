@@ -21,8 +21,17 @@ loop and is not used.
 
 :func:`format_flight` is the printed account of a flight (end state, margins, replans).
 
+With a floating base (the request's ``base``) the plant carries two free bodies and its state is
+(24,): the relative state, B's twist nu = (V_B, Omega) in B axes and B's pose in I (the frame B
+occupied at the flight's start). The flight computer senses all of it (the encoders the relative
+state, the active vehicle's navigation B's twist and attitude), commands on the relative state
+alone (the gains act on it), and replans with the base as it knows it: the declared mass
+properties, with B's sensed twist as ``base.velocity`` (each replan's frame I is B at its
+sensing). The flight is judged as without a base, plus B's peak rate and attitude change against
+the request's ``base.rate_max`` and ``base.angle_max`` when it sets them.
+
 Shapes: state x = (q (6), w (6)), pose q = (x, y, z, psi, theta, phi) [m, rad], twist
-w = (v, omega) in B [m/s, rad/s]; torques (6,) [N m]; gains (6, 12).
+w = (v, omega) in B [m/s, rad/s] (a floating base: (24,), above); torques (6,) [N m]; gains (6, 12).
 """
 from __future__ import annotations
 
@@ -40,7 +49,10 @@ from ..config import NON_NEGATIVE, POSITIVE, Derived, Schema, SettingsError, Tex
 
 __all__ = ["FLIGHT_FILE", "FLIGHT_SCHEMA", "FlightSettings", "flight_settings", "Plant", "Noise", "parse_noise", "Sensor", "Reference",
            "Replan", "Margins", "Flight", "FlightError", "PlanFunction", "fly", "replan_request",
-           "interface_components", "format_flight"]
+           "interface_components", "format_flight", "attitude_change", "BASE_STATE"]
+
+BASE_STATE = 24
+"""The plant's state length with a floating base: (q, w, nu, B's pose in I) (module docstring)."""
 
 FLIGHT_FILE = Path(__file__).with_name("flight.toml")
 
@@ -63,7 +75,8 @@ class FlightSettings:
     control_rate [Hz], replan_rate [Hz] (0: open-loop flights use none), hold [s], min_left [s]
     (no replan with less time left), fields (reply.fields asked for: "gain" among them);
     targets: speed [m/s], rate [rad/s], torque
-    (fraction over tau_max), stop [m] (allowed excursion past a leg stop).
+    (fraction over tau_max), stop [m] (allowed excursion past a leg stop), base (fraction over a
+    floating base's rate_max and angle_max).
     """
 
     control_rate: float
@@ -75,6 +88,7 @@ class FlightSettings:
     rate: float
     torque: float
     stop: float
+    base: float
 
     def __post_init__(self) -> None:
         if not self.control_rate > 0:
@@ -99,7 +113,8 @@ class FlightSettings:
 FLIGHT_SCHEMA: Schema = {
     "loop": {"control_rate": Derived("feedback.control_rate", default_settings), "replan_rate": NON_NEGATIVE,
              "hold": NON_NEGATIVE, "min_left": NON_NEGATIVE, "fields": Vector(Text())},
-    "targets": {"speed": POSITIVE, "rate": POSITIVE, "torque": NON_NEGATIVE, "stop": NON_NEGATIVE},
+    "targets": {"speed": POSITIVE, "rate": POSITIVE, "torque": NON_NEGATIVE, "stop": NON_NEGATIVE,
+                "base": NON_NEGATIVE},
 }
 """planner/flight/flight.toml: its sections, keys and what each value must be; the loop's
 ``control_rate`` is the rate the planner designs its gains for (planner/settings.toml
@@ -122,16 +137,17 @@ def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
         return FlightSettings(control_rate=float(lp["control_rate"]), replan_rate=float(lp["replan_rate"]),
                               hold=float(lp["hold"]), min_left=float(lp["min_left"]), fields=tuple(lp["fields"]),
                               speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
-                              stop=float(tg["stop"]))
+                              stop=float(tg["stop"]), base=float(tg["base"]))
     except ValueError as exc:
         raise SettingsError(f"{path}: loop: {exc}") from None
 
 
 class Plant(Protocol):
-    """What the loop flies: the true vehicle on the mechanism (not the planner's model)."""
+    """What the loop flies: the true vehicle on the mechanism (not the planner's model); with a
+    floating base both bodies, state (24,) (module docstring)."""
 
     def step(self, x: np.ndarray, tau: np.ndarray, h: float) -> np.ndarray:
-        """The state (12,) after h [s] from x (12,) under the constant torques tau (6,) [N m]."""
+        """The state (12,) (or (24,)) after h [s] from x under the constant torques tau (6,) [N m]."""
 
     def leg_lengths(self, x: np.ndarray) -> np.ndarray:
         """Leg lengths (6,) [m] at x."""
@@ -173,7 +189,9 @@ def parse_noise(text: str) -> Noise:
 
 
 class Sensor:
-    """The sensed state: the true state plus white Gaussian noise of :class:`Noise`, seeded."""
+    """The sensed state: the true state plus white Gaussian noise of :class:`Noise`, seeded. A
+    floating base's state (24,) is sensed the same way: B's twist with the speed and rate
+    deviations, B's pose with the position and angle ones."""
 
     def __init__(self, noise: Noise, seed: int = 0):
         self.noise = noise
@@ -181,7 +199,9 @@ class Sensor:
         self._rng = np.random.default_rng(seed)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(x, float) + self._sigma * self._rng.standard_normal(12)
+        x = np.asarray(x, float)
+        sigma = self._sigma if len(x) == 12 else np.concatenate([self._sigma, self._sigma[6:12], self._sigma[0:6]])
+        return x + sigma * self._rng.standard_normal(len(x))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -251,7 +271,10 @@ class Margins:
     peak_torque [N m] (largest commanded |tau_i|) against tau_max [N m]; closest_stop [m]: the
     smallest distance of a leg to a stop over the flight (negative: past it) and its leg (1-6);
     interface: peak magnitudes {axial, lateral [N], bending, torsion [N m]} and their limits;
-    failures: the targets missed, as sentences (empty: met).
+    failures: the targets missed, as sentences (empty: met). A floating base: base_peak_rate
+    [rad/s] (B's largest |Omega|) and base_peak_angle [rad] (its largest attitude change, from B
+    at the flight's start), and base_limits {rate_max [rad/s], angle_max [rad]} (those the
+    request sets); None and {} without a base.
     """
 
     end_speed: float
@@ -263,6 +286,9 @@ class Margins:
     interface: dict[str, float]
     interface_limits: dict[str, float]
     failures: tuple[str, ...]
+    base_peak_rate: float | None = None
+    base_peak_angle: float | None = None
+    base_limits: dict[str, float] = dataclasses.field(default_factory=dict)
 
     @property
     def met(self) -> bool:
@@ -274,7 +300,7 @@ class Flight:
     """What happened in a flight.
 
     t (M+1,) [s] control instants and the end; x (M+1, 12) true states; y (M, 12) sensed
-    states; tau (M, 6) commanded torques [N m] (each held over [t_k, t_k+1]); tau_plan (M, 6)
+    states (a floating base: (M+1, 24) and (M, 24)); tau (M, 6) commanded torques [N m] (each held over [t_k, t_k+1]); tau_plan (M, 6)
     the planned torque flown then; reference (M, 12) the planned state flown then; legs (M+1, 6)
     [m]; interface (M+1, 4) axial, lateral [N], bending, torsion [N m] (under the torque that
     follows, the last under the last torque); plans: the first reply and each used replan's;
@@ -302,17 +328,33 @@ def interface_components(wrench: np.ndarray) -> np.ndarray:
     return np.array([F[0], math.hypot(F[1], F[2]), math.hypot(M[1], M[2]), M[0]])
 
 
+def attitude_change(angles: np.ndarray) -> np.ndarray:
+    """The angle [rad] (N,) of the rotations Rz(phi) Ry(theta) Rx(psi) of angles (N, 3) [rad]:
+    2 acos |w|, w the scalar part of each one's quaternion (accurate at small angles too)."""
+    h = 0.5 * np.asarray(angles, float)
+    c, s = np.cos(h), np.sin(h)
+    w = c[:, 0] * c[:, 1] * c[:, 2] + s[:, 0] * s[:, 1] * s[:, 2]
+    v = np.stack([s[:, 0] * c[:, 1] * c[:, 2] - c[:, 0] * s[:, 1] * s[:, 2],
+                  c[:, 0] * s[:, 1] * c[:, 2] + s[:, 0] * c[:, 1] * s[:, 2],
+                  c[:, 0] * c[:, 1] * s[:, 2] - s[:, 0] * s[:, 1] * c[:, 2]], axis=1)
+    return 2.0 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w))
+
+
 def replan_request(request: Mapping[str, Any], sensed: np.ndarray, left: float, plan_id: str | None,
                    at: float, hold: float, fields: Sequence[str], number: int) -> dict[str, Any]:
     """The replan request: ``request`` (a capture) from the sensed state ``sensed`` (12,) with
     ``duration`` = left [s], ``continue`` = {plan_id, at [s]} (when the plan has an id),
-    ``start.hold`` = hold [s], ``reply.fields`` = fields, and ``id`` suffixed ``-r<number>``."""
+    ``start.hold`` = hold [s], ``reply.fields`` = fields, and ``id`` suffixed ``-r<number>``.
+    A floating base (``sensed`` (24,)): ``base.velocity`` = B's sensed twist (B axes), its mass
+    properties as the request declares them."""
     req = copy.deepcopy(dict(request))
     start = dict(req.get("start", {}))
     start["pose"] = [float(v) for v in sensed[0:6]]
     start["velocity"] = [float(v) for v in sensed[6:12]]
     start["hold"] = float(hold)
     req["start"] = start
+    if len(sensed) == BASE_STATE and isinstance(req.get("base"), Mapping):
+        req["base"] = {**req["base"], "velocity": [float(v) for v in sensed[12:18]]}
     req["duration"] = float(left)
     if plan_id is not None:
         req["continue"] = {"id": plan_id, "at": float(at)}
@@ -344,9 +386,14 @@ def _ask(plan: PlanFunction, request: dict[str, Any], t0: float) -> tuple[dict, 
 
 
 def _state0(request: Mapping[str, Any]) -> np.ndarray:
+    """The true state at t = 0 of the request (12,); a floating base (24,): B with its twist
+    ``base.velocity`` at the origin of I."""
     start = request.get("start") or {}
-    return np.concatenate([np.asarray(start.get("pose"), float),
-                           np.asarray(start.get("velocity", [0.0] * 6), float)])
+    x = np.concatenate([np.asarray(start.get("pose"), float), np.asarray(start.get("velocity", [0.0] * 6), float)])
+    base = request.get("base")
+    if not isinstance(base, Mapping):
+        return x
+    return np.concatenate([x, np.asarray(base.get("velocity", [0.0] * 6), float), np.zeros(6)])
 
 
 def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Sensor, *,
@@ -410,8 +457,8 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
             if new is not None:
                 pending = (t + s.hold, new)
                 plans.append(reply)
-        if closed_loop:
-            tau, r = ref.command(t - ref.t0, y)
+        if closed_loop:  # on the relative state (a floating base's twist and pose are the replans')
+            tau, r = ref.command(t - ref.t0, y[:12])
         else:
             tau_p, q, w, _ = ref.sample(t - ref.t0)
             tau, r = tau_p, np.concatenate([q, w])
@@ -429,14 +476,14 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
     legs = np.array([plant.leg_lengths(xi) for xi in X])
     iface.append(interface_components(plant.interface_wrench(X[-1], U[-1])))
     iface = np.array(iface)
-    margins = _margins(X, U, legs, iface, reply0, s)
+    margins = _margins(X, U, legs, iface, reply0, s, request.get("base"))
     return Flight(t=times, x=X, y=np.array(ys), tau=U, tau_plan=np.array(tplan), reference=np.array(refs),
                   legs=legs, interface=iface, plans=tuple(plans), replans=tuple(replans), margins=margins,
                   closed_loop=closed_loop)
 
 
 def _margins(X: np.ndarray, U: np.ndarray, legs: np.ndarray, iface: np.ndarray, reply: Mapping[str, Any],
-             s: FlightSettings) -> Margins:
+             s: FlightSettings, base: Mapping[str, Any] | None = None) -> Margins:
     lim = reply["limits"]
     tau_max, L_min, L_max = float(lim["tau_max"]), float(lim["L_min"]), float(lim["L_max"])
     end_speed = float(np.linalg.norm(X[-1, 6:9]))
@@ -457,9 +504,20 @@ def _margins(X: np.ndarray, U: np.ndarray, legs: np.ndarray, iface: np.ndarray, 
         failures.append(f"peak torque {peak:.3f} N m above tau_max {tau_max:g} N m + {s.torque:.0%}")
     if closest < -s.stop:
         failures.append(f"leg {j + 1} {-closest * 1e3:.3f} mm past its stop (allowed {s.stop * 1e3:g} mm)")
+    floating = {}
+    if X.shape[1] == BASE_STATE:
+        floating = {"base_peak_rate": float(np.max(np.linalg.norm(X[:, 15:18], axis=1))),
+                    "base_peak_angle": float(np.max(attitude_change(X[:, 21:24]))),
+                    "base_limits": {k: float(base[k]) for k in ("rate_max", "angle_max")
+                                    if isinstance(base, Mapping) and base.get(k) is not None}}
+        for key, name, unit, most in (("rate_max", "base rate", "rad/s", floating["base_peak_rate"]),
+                                      ("angle_max", "base attitude change", "rad", floating["base_peak_angle"])):
+            limit = floating["base_limits"].get(key)
+            if limit is not None and most > limit * (1 + s.base):
+                failures.append(f"{name} {most:.4g} {unit} above base.{key} {limit:g} {unit} + {s.base:.0%}")
     return Margins(end_speed=end_speed, end_rate=end_rate, peak_torque=peak, tau_max=tau_max,
                    closest_stop=closest, closest_leg=int(j) + 1, interface=peaks, interface_limits=ilim,
-                   failures=tuple(failures))
+                   failures=tuple(failures), **floating)
 
 
 _LOAD_UNITS = {"axial": "N", "lateral": "N", "bending": "N m", "torsion": "N m"}
@@ -483,6 +541,12 @@ def format_flight(f: Flight, settings: FlightSettings, vehicle: str = "as declar
              "interface peaks: " + ", ".join(
                  f"{k} {m.interface[k]:.0f}" + (f"/{m.interface_limits[k]:.0f}" if k in m.interface_limits else "")
                  + f" {u}" for k, u in _LOAD_UNITS.items())]
+    if m.base_peak_rate is not None:
+        lim = m.base_limits
+        lines.append(f"base: peak rate {m.base_peak_rate:.4g} rad/s"
+                     + (f" (rate_max {lim['rate_max']:g})" if "rate_max" in lim else "")
+                     + f", attitude change {m.base_peak_angle:.4g} rad"
+                     + (f" (angle_max {lim['angle_max']:g})" if "angle_max" in lim else ""))
     if f.replans:
         times = [r.wall_time for r in f.replans]
         counts: dict[str, int] = {}

@@ -16,6 +16,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ..flight.mockup import attitude_change
 from ..limits import LIMITS, Limit
 
 __all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion", "PLOT_FORMATS",
@@ -271,15 +272,6 @@ def _joint_panels(ax_cone, ax_det, reply: Mapping[str, Any], t: np.ndarray, pose
     ax_det.set_title("singularity measure and keep-out")
 
 
-def _attitude_change(angles: np.ndarray) -> np.ndarray:
-    """The angle [rad] (N,) of the rotation Rz(phi) Ry(theta) Rx(psi) of angles (N, 3): 2 acos |w|
-    with w the scalar part of its quaternion."""
-    h = 0.5 * np.asarray(angles, float)
-    c, s = np.cos(h), np.sin(h)
-    w = c[:, 0] * c[:, 1] * c[:, 2] + s[:, 0] * s[:, 1] * s[:, 2]
-    return 2.0 * np.arccos(np.clip(np.abs(w), 0.0, 1.0))
-
-
 def _base_row(ax_angle, ax_rate, reply: Mapping[str, Any], t: np.ndarray, missing) -> None:
     """A floating base's row: B's attitude in I [deg] (its three angles and the attitude change,
     the angle of R_IB, against ``base.angle_max``) and B's angular velocity [deg/s] (components
@@ -291,7 +283,7 @@ def _base_row(ax_angle, ax_rate, reply: Mapping[str, Any], t: np.ndarray, missin
     else:
         for k, lab in zip(range(3, 6), ("psi_B (roll)", "theta_B (pitch)", "phi_B (yaw)")):
             ax_angle.plot(t, np.degrees(pose[:, k]), label=lab)
-        ax_angle.plot(t, np.degrees(_attitude_change(pose[:, 3:6])), color="k", label="attitude change")
+        ax_angle.plot(t, np.degrees(attitude_change(pose[:, 3:6])), color="k", label="attitude change")
         v = _limit(base, "angle_max")
         if v is not None:
             ax_angle.axhline(np.degrees(v), **_LIMIT_STYLE, label=f"angle_max {np.degrees(v):.3g} deg")
@@ -521,6 +513,9 @@ def _family_label(request: Mapping[str, Any] | None, axis: str) -> str:
         parts.append(f"lat {math.hypot(w[1], w[2]):.3f} m/s")
     if axis != "rate":
         parts.append(f"rate {math.degrees(np.linalg.norm(w[3:])):.2f} deg/s")
+    base = (request or {}).get("base")
+    if isinstance(base, Mapping) and isinstance(base.get("mass"), (int, float)):
+        parts.append(f"base {base['mass'] / 1000:g} t")
     if isinstance((request or {}).get("model"), Mapping) and request["model"]:
         parts.append(", ".join(f"{k}={v}" for k, v in request["model"].items()))
     return ", ".join(parts)

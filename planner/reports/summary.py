@@ -240,7 +240,8 @@ SUMMARY_UNITS: dict[str, str] = {
     "closing_speed": "m/s", "lateral_offset": "m", "lateral_speed": "m/s", "tilt_deg": "deg",
     "roll_deg": "deg", "roll_rate_deg_s": "deg/s", "tilt_rate_deg_s": "deg/s", "rate_deg_s": "deg/s",
     "horizon": "s", "tau_peak": "N m", "tau_max": "N m", "alpha_dot_peak": "rad/s", "axial": "N",
-    "lateral": "N", "bending": "N m", "torsion": "N m", "solve_time": "s", "iterations": "",
+    "lateral": "N", "bending": "N m", "torsion": "N m", "base_mass": "kg", "base_peak_rate": "rad/s",
+    "base_peak_angle": "rad", "solve_time": "s", "iterations": "",
     "max_state_error": "rad or rad/s", "max_limit_violation": "relative", "passed": "", "file": "",
 }
 SUMMARY_COLUMNS = list(SUMMARY_UNITS)
@@ -251,7 +252,9 @@ closing_speed (= -v_x at the start), lateral_speed (|(v_y, v_z)|) m/s; lateral_o
 (|(y_c, z_c)|) m; tilt_deg (|(theta, phi)|), roll_deg (|psi|) deg; roll_rate_deg_s (|omega_x|),
 tilt_rate_deg_s (|(omega_y, omega_z)|) and rate_deg_s (|omega|, both together) deg/s; horizon,
 solve_time s; tau_peak, tau_max N m; alpha_dot_peak rad/s; axial, lateral N; bending, torsion
-N m. The contact columns are read back from the request's start state."""
+N m; a floating base's base_mass kg (from the request), base_peak_rate rad/s and
+base_peak_angle rad (the reply's ``stack``), empty without one. The contact columns are read
+back from the request's start state."""
 
 # A header that names its column better than the row key: rate_deg_s is |omega|, the norm of
 # the roll and pitch/yaw rates together (an envelope --rate r gives sqrt(2) r there).
@@ -323,6 +326,10 @@ def summary_row(case: Case, reply: Mapping[str, Any], file: str = "") -> dict[st
     if peaks["interface"]:
         for k in ("axial", "lateral", "bending", "torsion"):
             row[k] = peaks["interface"].get(k)
+    base = (case.request or {}).get("base")
+    row["base_mass"] = _num(base.get("mass")) if isinstance(base, Mapping) else None
+    stack = reply.get("stack") if isinstance(reply.get("stack"), Mapping) else {}
+    row["base_peak_rate"], row["base_peak_angle"] = _num(stack.get("base_peak_rate")), _num(stack.get("base_peak_angle"))
     solver = reply.get("solver") if isinstance(reply.get("solver"), Mapping) else {}
     row["solve_time"] = _num(solver.get("solve_time"))
     row["iterations"] = solver.get("iterations") if isinstance(solver.get("iterations"), int) else None
