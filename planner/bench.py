@@ -11,7 +11,8 @@ agree with ours; the ratio of the medians is the speed-up of the design.
 with compiled element blocks, each beside its target: a capture end to end in a warm process
 (cold, warm-started from its plan, from a neighbour), a re-plan from the state 0.25 s along a
 plan (:func:`shifted_request`), the sequence, the scaling with the mesh and the infeasible
-verdicts of the feasibility suite's outside cases.
+verdicts of the feasibility suite's outside cases; :func:`two_bodies` the capture of a 40 t
+vehicle by a 26 t one on a floating base beside the same capture on an inertial base.
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ from .solve import Planner
 from . import limits as lim_
 from .collocation import point_function
 
-__all__ = ["run", "realtime", "cases", "plain_opti", "shifted_request", "req_dict_near"]
+__all__ = ["run", "realtime", "two_bodies", "cases", "plain_opti", "shifted_request", "req_dict_near"]
 
 DEG = math.pi / 180
 
@@ -261,6 +262,7 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
                   "warm: Planner.solve(start_from=plan) with the plan's states and, for the same NLP shape, its "
                   "multipliers. plain Opti: rebuilt per solve, forward dynamics, start state as guess."),
     }]
+    out.append(two_bodies(e2e, reps))
     # Infeasible verdicts: the outside cases of the feasibility suite (the reason each names).
     inf_rows = []
     for rid, body in _outside_cases():
@@ -273,6 +275,38 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
                 "columns": ["case", "end to end [ms]", "status", "reason", "target [ms]", "target"],
                 "rows": inf_rows, "notes": "the shared process planner (plan_request); its NLPs built by then."})
     return out
+
+
+# The two-body case: a Gateway-class 40 t vehicle captured by an Orion-class 26 t one (the
+# reference base of planner/analyses/studies.toml [base]) at the IDSS corner, 40 HS intervals.
+_TWO_BODY_PAYLOAD, _TWO_BODY_BASE = 40000.0, 26000.0
+
+
+def two_bodies(e2e, reps: int) -> dict[str, Any]:
+    """The two-body table: the 26 t / 40 t capture (40 HS intervals, cold) end to end on a
+    floating base and on an inertial one, in the same run, and the ratio of the medians (target
+    at most 1.5x). ``e2e(request, n)``: median [s] of n end-to-end calls and the last plan."""
+    from .analyses.envelope import base_of_mass
+    from .contact import contact_request
+
+    c = default_settings()["default_case"]
+    req = contact_request(c["closing_speed"], c["lateral_offset"], c["lateral_speed"], c["misalignment"], c["rates"],
+                          payload_mass=_TWO_BODY_PAYLOAD, grid={"method": "hermite-simpson", "intervals": 40})
+    fixed_t, fixed = e2e(dict(req, id="bench-26t-40t-inertial"), reps)
+    free_t, free = e2e(dict(req, id="bench-26t-40t-floating", base=base_of_mass(_TWO_BODY_BASE)), reps)
+    ratio = free_t / fixed_t
+    rows = [[name, round(t * 1e3, 1), p.solver.iterations, round(p.solver.solve_time * 1e3, 1), p.status,
+             round(p.objective, 6) if p.objective is not None else None, None if p.verification is None else
+             bool(p.verification.passed)] for name, t, p in (("inertial base", fixed_t, fixed),
+                                                               ("floating base (26 t)", free_t, free))]
+    rows[1] += [round(ratio, 2), "met" if ratio <= 1.5 else "NOT met"]
+    rows[0] += [None, None]
+    return {"title": "planner: two free bodies, a 40 t vehicle captured by a 26 t one (IDSS corner, HS40, cold), "
+                     "end to end, element blocks compiled",
+            "columns": ["base", f"median of {reps} [ms]", "iterations", "Ipopt [ms]", "status", "objective", "verified",
+                        "floating / inertial", "target (<= 1.5x)"],
+            "rows": rows,
+            "notes": "the same request on both bases, the same run and process; Ipopt: the last call's solve time."}
 
 
 def _outside_cases() -> list[tuple[str, dict[str, Any]]]:

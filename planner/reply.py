@@ -74,11 +74,15 @@ def stack_object(pr: Problem, plan: Plan) -> dict[str, Any]:
     the end and per phase, B's peak rate and attitude change) and how the stack drifts after the
     plan: ``drift_velocity`` (3,) [m/s, in I], the velocity of the centre of mass of what stays
     (P / M), and ``end_rate`` (3,) [rad/s, in I], B's angular velocity at the end (at relative rest,
-    the rate the locked stack turns at: a torque-free rigid body from there)."""
+    the rate the locked stack turns at: a torque-free rigid body from there). ``phase_momentum``
+    only when a release changes the momenta (else every phase's is the end's, and the reply stays
+    shorter for a client's small buffer)."""
     st = plan.stack
     carried = pr.phases[-1].payload  # a separation's stop carries no payload
     mass = pr.base.mass + pr.params.m_r + (float(pr.payload[0]) if carried else 0.0)
     out = st.to_dict()
+    if all(tuple(m) == st.phase_momentum[-1] for m in st.phase_momentum):
+        out.pop("phase_momentum")
     out["drift_velocity"] = [float(v) / mass for v in st.linear_momentum]
     out["end_rate"] = [float(v) for v in plan.base_velocity[-1, 3:6]]
     return out
