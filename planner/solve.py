@@ -79,7 +79,7 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
                 return lim_.limit_message(name, lim["worst"][name], "at the goal pose")
     m_p = float(payload[0])
     if problem.base is not None:
-        reason = _base_start_check(problem)
+        reason = _base_start_check(problem) or _locked_rate_check(problem, model)
         if reason is not None:
             return reason
     weight = m_p * float(np.linalg.norm(p.g))
@@ -198,6 +198,41 @@ def _base_start_check(problem: Problem) -> str | None:
     if rate <= b.rate_max:
         return None
     return lim_.limit_message("base_rate", {"value": rate, "limit": b.rate_max, "leg": None}, "at the start state")
+
+
+def _locked_rate_check(problem: Problem, model: Model) -> str | None:
+    """A floating base's ``rate_max`` below the rate the locked stack keeps. At relative rest (every
+    phase's end) the stack turns as one rigid body with the start's angular momentum H (no release
+    before: a release changes it), so |Omega| = |I_lock^-1 H| >= |H| / lambda_max(I_lock), and over
+    any pose of the ring lambda_max(I_lock) <= lambda_max(I_B) + lambda_max(I_c) + mu d^2, with
+    I_c the ring and payload about their centre of mass, mu = m_B m / (m_B + m) and d the largest
+    distance between the two centres of mass (|c_B| + r_b + L_max + r_r + |c|: a leg's reach): a
+    bound from the start alone, before any solve (Ipopt proves such a case only after hundreds of
+    iterations)."""
+    b, p = problem.base, problem.params
+    if b.rate_max is None or "stroke" not in problem.constraints or any(ph.kind in ("push", "stop")
+                                                                        for ph in problem.phases):
+        return None  # the reach needs the stroke limit; a release changes the momentum
+    pl = np.asarray(problem.payload, float)
+    H = np.array(model.two_body_functions["stack_momentum"](problem.start_pose, problem.start_velocity, b.twist, pl,
+                                                   b.vector())).ravel()[3:6]
+    m_p, c_p = float(pl[0]), pl[1:4]
+    I_p = np.array([[pl[4], pl[7], pl[8]], [pl[7], pl[5], pl[9]], [pl[8], pl[9], pl[6]]])
+    m = p.m_r + m_p
+    c = m_p * c_p / m  # the composite's centre of mass in R (the ring's at the ring centre)
+
+    def shifted(mass: float, r: np.ndarray) -> np.ndarray:  # a point mass's inertia about a point r away
+        return mass * (float(r @ r) * np.eye(3) - np.outer(r, r))
+
+    I_c = np.diag(p.I_r) + shifted(p.m_r, c) + I_p + shifted(m_p, c_p - c)
+    d = float(np.linalg.norm(b.com)) + p.r_b + p.L_max + p.r_r + float(np.linalg.norm(c))
+    lam = np.linalg.eigvalsh(b.inertia_matrix)[-1] + np.linalg.eigvalsh(I_c)[-1] + b.mass * m / (b.mass + m) * d * d
+    rate = float(np.linalg.norm(H)) / lam
+    if rate <= b.rate_max:
+        return None
+    return lim_.limit_message("base_rate", {"value": rate, "limit": b.rate_max, "leg": None},
+                              "at least, at every relative rest: the locked stack turns with the start's angular "
+                              f"momentum {np.linalg.norm(H):.4g} N m s whatever the plan")
 
 
 def warm_multipliers(nlp: CollocationNLP, frac: np.ndarray, start_from: Plan | None, settings: Settings

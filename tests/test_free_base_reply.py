@@ -52,7 +52,7 @@ def corner(mass: float, **extra) -> dict:
 
 
 def free_request(**extra) -> dict:
-    return dict(corner(40000.0), id="free", base={**BASE, **LIMITS}, **extra)
+    return {**corner(40000.0), "id": "free", "base": {**BASE, **LIMITS}, **extra}
 
 
 @pytest.fixture(scope="module")
@@ -354,3 +354,19 @@ def test_boundaries_of_cases_with_a_base(free):
                                       lo=0.0, hi=0.2, tol=0.005, progress=False)
     assert row.status == "bracketed" and row.binding == "base_rate"
     assert row.bracket[0] <= 0.06 < row.bracket[1] and row.bracket[1] - row.bracket[0] <= 0.005
+
+
+def test_a_rate_limit_below_the_locked_stacks_rate_is_refused_before_any_solve(free):
+    """At relative rest the stack turns with the start's angular momentum whatever the plan: a
+    rate_max below the bound the precheck takes from the start state (|H| over the largest locked
+    inertia any pose within the stroke allows) is infeasible at once, naming the limit; the bound
+    is below the rate the planned stack does keep at its end (here 0.7 of it), so a rate_max above
+    that rate is planned."""
+    end_rate = float(np.linalg.norm(free["stack"]["end_rate"]))
+    refused = plan_request(free_request(base={**BASE, "rate_max": 0.6 * end_rate}))
+    assert refused["status"] == "infeasible" and refused["solver"]["status"] == "not_run"
+    assert "active vehicle's angular rate" in refused["reason"] and "base.rate_max" in refused["reason"]
+    bound = float(refused["reason"].split("angular rate: ")[1].split(" rad/s")[0])
+    assert 0.6 * end_rate < bound < end_rate
+    assert plan_request(free_request(base={**BASE, "rate_max": 1.2 * free["stack"]["base_peak_rate"] / 0.9}))[
+        "status"] == "solved"
