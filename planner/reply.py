@@ -8,7 +8,7 @@ solved plan on its samples, :func:`payload_object` the reply's ``payload``. The 
 not the reply's to give: whoever files the plan adds it (:mod:`planner.store`).
 
 An optional part of a request that changes what a solved reply carries is an :class:`Addition`
-(:data:`ADDITIONS`): a floating base (``base``) adds B's arrays and overrides the interface loads
+(:data:`REPLY_ADDITIONS`): a floating base (``base``) adds B's arrays and overrides the interface loads
 with the payload's absolute ones, echoes ``base`` (what a re-check needs) and adds ``stack``; its
 gains are designed on the two-body linearization. A reply without any addition is what it was
 before additions existed, byte for byte. A second kind (failed drives) slots in as one more entry.
@@ -31,7 +31,7 @@ from .problem import Problem
 from .request import GAIN_FIELD, REPLY_FIELDS, Request, sent_fields
 from .results import Plan, Verification
 
-__all__ = ["CHECK_FIELDS", "Addition", "ADDITIONS", "reply_from_plan", "reply_arrays", "payload_object",
+__all__ = ["CHECK_FIELDS", "Addition", "REPLY_ADDITIONS", "reply_from_plan", "reply_arrays", "payload_object",
            "base_object", "stack_object"]
 
 # The arrays a re-check of a reply (planner.verify.check_reply, cli.py check) needs.
@@ -96,7 +96,7 @@ def _base_arrays(pr: Problem, plan: Plan, model: Model, arrays: Mapping[str, np.
     return {"base_pose": plan.base_pose, "base_velocity": plan.base_velocity, "interface_load": loads}
 
 
-ADDITIONS: tuple[Addition, ...] = (
+REPLY_ADDITIONS: tuple[Addition, ...] = (
     Addition(name="base", present=lambda pr: pr.base is not None, check_fields=("base_pose",),
              echo=lambda pr: base_object(pr.base), objects=lambda pr, plan: {"stack": stack_object(pr, plan)},
              arrays=_base_arrays,
@@ -107,7 +107,7 @@ ADDITIONS: tuple[Addition, ...] = (
 
 
 def _additions(pr: Problem) -> tuple[Addition, ...]:
-    return tuple(a for a in ADDITIONS if a.present(pr))
+    return tuple(a for a in REPLY_ADDITIONS if a.present(pr))
 
 
 def _verification(v: Verification | None, note: str | None = None) -> dict[str, Any]:

@@ -5,7 +5,7 @@
 combination with :func:`planner.contact.contact_request`, each with an ``id`` naming its point.
 
 Optional parts of a request are swept the same way, as conditions whose empty value list means
-"none" (:data:`ADDITIONS`): a floating base by ``base_mass`` (the reference base of
+"none" (:data:`SWEPT_ADDITIONS`): a floating base by ``base_mass`` (the reference base of
 planner/analyses/studies.toml ``[base]`` scaled to that mass, its shape kept) and
 ``base_inertia`` (a factor on that base's inertia); without ``base_mass`` B is inertial.
 """
@@ -16,7 +16,7 @@ import itertools
 import math
 from typing import Any, Callable, Mapping
 
-__all__ = ["EnvelopeSweep", "envelope_cases", "CONDITIONS", "ADDITIONS", "base_of_mass", "default_text"]
+__all__ = ["EnvelopeSweep", "envelope_cases", "CONDITIONS", "SWEPT_ADDITIONS", "base_of_mass", "default_text"]
 
 CONDITIONS: dict[str, tuple[str, bool, str]] = {
     "closing_speed": ("m/s", True, "closing speed at latching"),
@@ -35,7 +35,7 @@ CONDITIONS: dict[str, tuple[str, bool, str]] = {
 """The swept conditions, in the order of :meth:`EnvelopeSweep.axes`: unit, whether the values are magnitudes
 (>= 0), what they are."""
 
-ADDITIONS: dict[str, tuple[str, ...]] = {"base": ("base_mass", "base_inertia")}
+SWEPT_ADDITIONS: dict[str, tuple[str, ...]] = {"base": ("base_mass", "base_inertia")}
 """The optional parts of a request the sweep can add, by request field: the conditions that set it,
 the first of which, left empty, leaves the part out (failed drives slot in the same way)."""
 
@@ -71,7 +71,7 @@ class EnvelopeSweep:
         for name, (unit, magnitude, _) in CONDITIONS.items():
             if magnitude and min(getattr(self, name), default=0.0) < 0:
                 raise ValueError(f"{name}: values must be >= 0 {unit} (a magnitude), got {list(getattr(self, name))}")
-        for first, *rest in ADDITIONS.values():
+        for first, *rest in SWEPT_ADDITIONS.values():
             if getattr(self, first) and min(getattr(self, first)) <= 0:
                 raise ValueError(f"{first}: values must be > 0, got {list(getattr(self, first))}")
             for name in rest:
@@ -84,7 +84,7 @@ class EnvelopeSweep:
     def axes(self) -> tuple[tuple[float | None, ...], ...]:
         """The value tuples in the order of :func:`envelope_cases`' product (an addition left out:
         (None,) on each of its conditions)."""
-        off = {name for first, *rest in ADDITIONS.values() if not getattr(self, first) for name in (first, *rest)}
+        off = {name for first, *rest in SWEPT_ADDITIONS.values() if not getattr(self, first) for name in (first, *rest)}
         return tuple((None,) if name in off else getattr(self, name) for name in CONDITIONS)
 
     def size(self) -> int:
