@@ -272,34 +272,35 @@ def _joint_panels(ax_cone, ax_det, reply: Mapping[str, Any], t: np.ndarray, pose
     ax_det.set_title("singularity measure and keep-out")
 
 
+def _base_panel(ax, t: np.ndarray, series: np.ndarray | None, labels: tuple[str, ...], total: tuple[str, np.ndarray],
+                limit: tuple[str, float | None], unit: str, missing, what: str) -> None:
+    """One panel of the base's row: three components [deg or deg/s] of ``series`` (N, 3, in rad
+    or rad/s), their ``total`` (label, (N,)) in black and ``limit`` (name, value) dashed."""
+    if series is None:
+        missing(ax, what)
+        return
+    for k, lab in enumerate(labels):
+        ax.plot(t, np.degrees(series[:, k]), label=lab)
+    ax.plot(t, np.degrees(total[1]), color="k", label=total[0])
+    if limit[1] is not None:
+        ax.axhline(np.degrees(limit[1]), **_LIMIT_STYLE, label=f"{limit[0]} {np.degrees(limit[1]):.3g} {unit}")
+    ax.legend(loc="best", fontsize="x-small")
+
+
 def _base_row(ax_angle, ax_rate, reply: Mapping[str, Any], t: np.ndarray, missing) -> None:
     """A floating base's row: B's attitude in I [deg] (its three angles and the attitude change,
     the angle of R_IB, against ``base.angle_max``) and B's angular velocity [deg/s] (components
     in I and |omega| against ``base.rate_max``)."""
     base = reply.get("base") if isinstance(reply.get("base"), Mapping) else {}
     pose, vel = _arr(reply, "base_pose", 6), _arr(reply, "base_velocity", 6)
-    if pose is None:
-        missing(ax_angle, "base_pose")
-    else:
-        for k, lab in zip(range(3, 6), ("psi_B (roll)", "theta_B (pitch)", "phi_B (yaw)")):
-            ax_angle.plot(t, np.degrees(pose[:, k]), label=lab)
-        ax_angle.plot(t, np.degrees(attitude_change(pose[:, 3:6])), color="k", label="attitude change")
-        v = _limit(base, "angle_max")
-        if v is not None:
-            ax_angle.axhline(np.degrees(v), **_LIMIT_STYLE, label=f"angle_max {np.degrees(v):.3g} deg")
-        ax_angle.legend(loc="best", fontsize="x-small")
+    _base_panel(ax_angle, t, None if pose is None else pose[:, 3:6], ("psi_B (roll)", "theta_B (pitch)", "phi_B (yaw)"),
+                ("attitude change", attitude_change(pose[:, 3:6]) if pose is not None else None),
+                ("angle_max", _limit(base, "angle_max")), "deg", missing, "base_pose")
     ax_angle.set_ylabel("B attitude in I [deg]")
     ax_angle.set_title("the active vehicle's attitude (I = B at t = 0)")
-    if vel is None:
-        missing(ax_rate, "base_velocity")
-    else:
-        for k, lab in zip(range(3, 6), ("omega_x", "omega_y", "omega_z")):
-            ax_rate.plot(t, np.degrees(vel[:, k]), label=lab)
-        ax_rate.plot(t, np.degrees(np.linalg.norm(vel[:, 3:6], axis=1)), color="k", label="|omega|")
-        v = _limit(base, "rate_max")
-        if v is not None:
-            ax_rate.axhline(np.degrees(v), **_LIMIT_STYLE, label=f"rate_max {np.degrees(v):.3g} deg/s")
-        ax_rate.legend(loc="best", fontsize="x-small")
+    _base_panel(ax_rate, t, None if vel is None else vel[:, 3:6], ("omega_x", "omega_y", "omega_z"),
+                ("|omega|", np.linalg.norm(vel[:, 3:6], axis=1) if vel is not None else None),
+                ("rate_max", _limit(base, "rate_max")), "deg/s", missing, "base_velocity")
     ax_rate.set_ylabel("B angular velocity in I [deg/s]")
     ax_rate.set_title("the active vehicle's rate")
 
