@@ -242,6 +242,8 @@ def test_the_summary_has_a_base_line(free):
     assert f"drifts {np.linalg.norm(st['drift_velocity']):.4f} m/s" in line
     assert not [ln for ln in summary.summarize_reply({k: v for k, v in free.items() if k != "base"})
                 if ln.startswith("base ")]
+    assert f"B pose error {free['verification']['base_error']['position']:.2e} m" in \
+        summary.verification_line(free["verification"])
     row = summary.summary_row(cli.cases.Case("free", "-", "", free_request()), free)
     assert row["base_mass"] == BASE["mass"] and row["base_peak_rate"] == st["base_peak_rate"]
 
@@ -312,9 +314,15 @@ def test_the_envelope_command_refuses_a_base_inertia_alone(tmp_path, capsys):
     assert all(json.loads(ln)["base"]["mass"] == 26000.0 for ln in lines)
 
 
-def test_dispersions_of_the_base_reach_the_samples():
+def test_dispersions_of_the_base_reach_the_samples(free):
     """base_mass scales the inertia (the same shape), base_inertia multiplies it, whichever comes
-    first; base_com_x moves the centre of mass; a nominal without a base is refused."""
+    first; base_com_x moves the centre of mass; a nominal without a base is refused; the active
+    vehicle's limits get margins like the mechanism's (from the re-simulation's worst value: the
+    plan's peak rate to 1e-3, the two motions agreeing to the verification's accuracy)."""
+    margins = montecarlo.limit_margins(free)
+    assert margins["base_rate"] == pytest.approx(1 - free["stack"]["base_peak_rate"] / LIMITS["rate_max"], rel=1e-3)
+    assert margins["base_angle"] == pytest.approx(1 - free["stack"]["base_peak_angle"] / LIMITS["angle_max"],
+                                                  rel=1e-3)
     nominal = free_request()
     for order in (("base_mass", "base_inertia"), ("base_inertia", "base_mass")):
         spec = {"base_mass": {"distribution": "uniform", "low": 20000.0, "high": 30000.0},

@@ -43,7 +43,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..limits import LIMITS
+from ..limits import BASE_LIMITS, LIMITS
 from .cases import Case
 from .runner import BatchResult, PlanMany, run_batch
 from .studies import SAMPLERS, StudySettings, study_settings
@@ -83,8 +83,8 @@ QUANTITIES: dict[str, tuple[str, int, float, str]] = {
 # optional floating base).
 _OBJECTS = ("payload", "base")
 
-# The checks of the limit registry by key (the verification's ``worst`` keys).
-_CHECKS = {c.key: c for lim in LIMITS for c in lim.checks}
+# The checks of the limit registry by key (the verification's ``worst`` keys), a floating base's too.
+_CHECKS = {c.key: c for lim in (*LIMITS, *BASE_LIMITS) for c in lim.checks}
 
 
 class StudyError(ValueError):

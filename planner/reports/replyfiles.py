@@ -39,6 +39,9 @@ _ARRAY_LABELS = {
     "velocity": ["v_x", "v_y", "v_z", "omega_x", "omega_y", "omega_z"],
     "leg_length": [f"leg_length_{i}" for i in range(1, 7)],
     "interface_load": ["axial", "lateral", "bending", "torsion"],
+    # a floating base: B in I, and its twist in I
+    "base_pose": ["x_B", "y_B", "z_B", "psi_B", "theta_B", "phi_B"],
+    "base_velocity": ["v_x_B", "v_y_B", "v_z_B", "omega_x_B", "omega_y_B", "omega_z_B"],
     # gain (N x 6 x 12): drive i's gain on state error coordinate j, row by row
     "gain": [f"gain_{i}_{j}" for i in range(1, 7) for j in range(1, 13)],
 }
@@ -47,6 +50,7 @@ _ARRAY_UNITS = {
     "t": ["s"], "phase": ["-"], "alpha": ["rad"] * 6, "alpha_dot": ["rad/s"] * 6,
     "tau": ["N m"] * 6, "pose": ["m"] * 3 + ["rad"] * 3, "velocity": ["m/s"] * 3 + ["rad/s"] * 3,
     "leg_length": ["m"] * 6, "interface_load": ["N", "N", "N m", "N m"],
+    "base_pose": ["m"] * 3 + ["rad"] * 3, "base_velocity": ["m/s"] * 3 + ["rad/s"] * 3,
     "gain": ["N m/m"] * 3 + ["N m/rad"] * 3 + ["N m/(m/s)"] * 3 + ["N m/(rad/s)"] * 3,
 }
 _ARRAY_UNITS["gain"] = _ARRAY_UNITS["gain"] * 6

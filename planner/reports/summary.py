@@ -25,8 +25,10 @@ __all__ = ["summary_peaks", "summarize_reply", "verification_line", "format_chec
            "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
            "LIMIT_UNITS"]
 
-LIMIT_UNITS = {row["key"]: row["unit"] or "det ratio" for row in limits.table()}
-"""Units of the limits a verification names (``verification.worst``): value and bound."""
+LIMIT_UNITS = {**{row["key"]: row["unit"] or "det ratio" for row in limits.table()},
+               **{c.key: c.unit for lim in limits.BASE_LIMITS for c in lim.checks}}
+"""Units of the limits a verification names (``verification.worst``): value and bound (a floating
+base's active-vehicle limits too)."""
 
 _LOWER_BOUNDS = tuple(row["key"] for row in limits.table() if row["below"])  # floors, not ceilings
 _PEAK_ROWS = [row for row in limits.table() if row["peak"] is not None]
@@ -204,14 +206,17 @@ def _violation(name: str, rel: float, worst: Mapping[str, Any] | None) -> str:
 
 
 def verification_line(ver: Mapping[str, Any]) -> str:
-    """The verification as one line: state, pose and angle errors [rad, rad/s, m, rad], the
-    largest relative limit violation, each violated limit with its value and bound in units,
-    passed or FAILED."""
+    """The verification as one line: state, pose and angle errors [rad, rad/s, m, rad] (a
+    floating base's pose error too), the largest relative limit violation, each violated limit
+    with its value and bound in units, passed or FAILED."""
     bits = [f"state error {_g(_num(ver.get('max_state_error')), '.2e')} (rad, rad/s)"]
     if _num(ver.get("max_pose_error")) is not None:
         bits.append(f"pose error {ver['max_pose_error']:.2e} m")
     if _num(ver.get("max_angle_error")) is not None:
         bits.append(f"angle error {ver['max_angle_error']:.2e} rad")
+    be = ver.get("base_error") if isinstance(ver.get("base_error"), Mapping) else {}
+    if _num(be.get("position")) is not None and _num(be.get("angle")) is not None:  # a floating base's pose
+        bits.append(f"B pose error {be['position']:.2e} m, {be['angle']:.2e} rad")
     bits.append(f"limit violation {_g(_num(ver.get('max_limit_violation')), '.2e')} (relative)")
     viol = ver.get("limit_violations")
     worst = ver.get("worst") if isinstance(ver.get("worst"), Mapping) else {}
