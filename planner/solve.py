@@ -214,8 +214,8 @@ def _locked_rate_check(problem: Problem, model: Model) -> str | None:
                                                                         for ph in problem.phases):
         return None  # the reach needs the stroke limit; a release changes the momentum
     pl = np.asarray(problem.payload, float)
-    H = np.array(model.two_body_functions["stack_momentum"](problem.start_pose, problem.start_velocity, b.twist, pl,
-                                                   b.vector())).ravel()[3:6]
+    momentum = model.two_body_functions["stack_momentum"]
+    H = np.array(momentum(problem.start_pose, problem.start_velocity, b.twist, pl, b.vector())).ravel()[3:6]
     m_p, c_p = float(pl[0]), pl[1:4]
     I_p = np.array([[pl[4], pl[7], pl[8]], [pl[7], pl[5], pl[9]], [pl[8], pl[9], pl[6]]])
     m = p.m_r + m_p

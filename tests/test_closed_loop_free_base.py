@@ -86,6 +86,44 @@ def test_the_sensor_and_the_replan_request_carry_b():
     assert np.array_equal(flight._state0(req)[12:], np.zeros(12))
 
 
+class Spinning:
+    """A stand-in two-body plant: the relative state at rest, B turning about z at a constant
+    OMEGA [rad/s] (its angle phi = OMEGA t), integrated exactly."""
+
+    OMEGA = 0.02
+
+    def step(self, x, tau, h):
+        y = np.asarray(x, float).copy()
+        y[17], y[23] = self.OMEGA, y[23] + self.OMEGA * h
+        return y
+
+    def leg_lengths(self, x):
+        return np.full(6, 0.6)
+
+    def interface_wrench(self, x, tau):
+        return np.zeros(6)
+
+
+def test_the_active_vehicles_limits_judge_a_flight():
+    """B's peak rate and attitude change come from the flown states and fail the flight only past
+    the request's base.rate_max (angle_max) by more than flight.toml targets.base."""
+    T = 2.0
+    n = 11
+    reply = {"status": "solved", "t": list(np.linspace(0.0, T, n)), "tau": [[0.0] * 6] * n,
+             "pose": [[0.5, 0, 0, 0, 0, 0]] * n, "velocity": [[0.0] * 6] * n, "gain": np.zeros((n, 6, 12)).tolist(),
+             "limits": {"tau_max": 4.0, "L_min": 0.4, "L_max": 0.86}}
+    s = flight.flight_settings().replace(replan_rate=0.0)
+    for rate_max, angle_max, failed in ((0.01, 1.0, ["base rate"]), (1.0, 0.01, ["base attitude change"]),
+                                        (0.02, 0.04, [])):
+        req = {"kind": "capture", "start": {"pose": [0.5, 0, 0, 0, 0, 0]},
+               "base": {**base_of_mass(26000.0), "rate_max": rate_max, "angle_max": angle_max}}
+        f = flight.fly(req, lambda r: reply, Spinning(), flight.Sensor(flight.Noise()), settings=s)
+        m = f.margins
+        assert m.base_peak_rate == pytest.approx(Spinning.OMEGA) and m.base_peak_angle == pytest.approx(Spinning.OMEGA * T)
+        assert [x.split(" above")[0].rsplit(" ", 2)[0] for x in m.failures] == failed, m.failures
+        assert "base: peak rate 0.02 rad/s" in flight.format_flight(f, s)
+
+
 @pytest.fixture(scope="module")
 def flights():
     req = capture_request()
