@@ -285,15 +285,24 @@ _TWO_BODY_PAYLOAD, _TWO_BODY_BASE = 40000.0, 26000.0
 def two_bodies(e2e, reps: int) -> dict[str, Any]:
     """The two-body table: the 26 t / 40 t capture (40 HS intervals, cold) end to end on a
     floating base and on an inertial one, in the same run, and the ratio of the medians (target
-    at most 1.5x). ``e2e(request, n)``: median [s] of n end-to-end calls and the last plan."""
+    at most 1.5x). ``e2e(request, n)``: median [s] of n end-to-end calls and the last plan. The
+    two are timed in turn, one call each per round over ``reps`` rounds, so that a shared
+    machine's load falls on both alike."""
     from .analyses.envelope import base_of_mass
     from .contact import contact_request
 
     c = default_settings()["default_case"]
     req = contact_request(c["closing_speed"], c["lateral_offset"], c["lateral_speed"], c["misalignment"], c["rates"],
                           payload_mass=_TWO_BODY_PAYLOAD, grid={"method": "hermite-simpson", "intervals": 40})
-    fixed_t, fixed = e2e(dict(req, id="bench-26t-40t-inertial"), reps)
-    free_t, free = e2e(dict(req, id="bench-26t-40t-floating", base=base_of_mass(_TWO_BODY_BASE)), reps)
+    both = (dict(req, id="bench-26t-40t-inertial"),
+            dict(req, id="bench-26t-40t-floating", base=base_of_mass(_TWO_BODY_BASE)))
+    times: tuple[list[float], list[float]] = ([], [])
+    plans = [None, None]
+    for _ in range(reps):
+        for k, r in enumerate(both):
+            t, plans[k] = e2e(r, 1)
+            times[k].append(t)
+    (fixed_t, free_t), (fixed, free) = (statistics.median(ts) for ts in times), plans
     ratio = free_t / fixed_t
     rows = [[name, round(t * 1e3, 1), p.solver.iterations, round(p.solver.solve_time * 1e3, 1), p.status,
              round(p.objective, 6) if p.objective is not None else None, None if p.verification is None else
