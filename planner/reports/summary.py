@@ -25,8 +25,10 @@ __all__ = ["summary_peaks", "summarize_reply", "verification_line", "format_chec
            "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
            "LIMIT_UNITS"]
 
-LIMIT_UNITS = {row["key"]: row["unit"] or "det ratio" for row in limits.table()}
-"""Units of the limits a verification names (``verification.worst``): value and bound."""
+LIMIT_UNITS = {**{row["key"]: row["unit"] or "det ratio" for row in limits.table()},
+               **{c.key: c.unit for lim in limits.BASE_LIMITS for c in lim.checks}}
+"""Units of the limits a verification names (``verification.worst``): value and bound (a floating
+base's active-vehicle limits too)."""
 
 _LOWER_BOUNDS = tuple(row["key"] for row in limits.table() if row["below"])  # floors, not ceilings
 _PEAK_ROWS = [row for row in limits.table() if row["peak"] is not None]
@@ -90,6 +92,39 @@ def _peak_lines(reply: Mapping[str, Any]) -> list[str]:
     return [ln if isinstance(ln, str) else f"{ln[0]} " + ";  ".join(ln[1]) for ln in lines]
 
 
+def _vector(v: Any, n: int) -> list[float] | None:
+    """``v`` as n floats, or None when it is not n numbers."""
+    return [float(x) for x in v] if isinstance(v, list) and len(v) == n and all(_num(x) is not None for x in v) \
+        else None
+
+
+def _base_lines(reply: Mapping[str, Any]) -> list[str]:
+    """A floating base's line: its mass, B's peak rate [rad/s] and attitude change [rad] against
+    ``base.rate_max`` and ``base.angle_max`` when set, and what the stack keeps after the plan: the
+    speed of its centre of mass [m/s] and its rate of turn [rad/s]; none without a base."""
+    base, stack = reply.get("base"), reply.get("stack")
+    if not isinstance(base, Mapping) or not isinstance(stack, Mapping):
+        return []
+    bits = [f"{_g(_num(base.get('mass')), '.0f')} kg"]
+    for key, name, unit, lim in (("base_peak_rate", "peak rate", "rad/s", "rate_max"),
+                                 ("base_peak_angle", "attitude change", "rad", "angle_max")):
+        v, limit = _num(stack.get(key)), _num(base.get(lim))
+        share = f", {100 * v / limit:.0f} %" if limit and v is not None else ""
+        bits.append(f"{name} {_g(v, '.3e')} {unit}" + (f" (limit {limit:.3e}{share})" if limit else ""))
+    drift, turn = _vector(stack.get("drift_velocity"), 3), _vector(stack.get("end_rate"), 3)
+    after = []
+    if drift is not None:
+        after.append(f"drifts {math.hypot(*drift):.4f} m/s")
+    if turn is not None:
+        after.append(f"turns {math.hypot(*turn):.3e} rad/s")
+    return ["base          " + ", ".join(bits) + ("; the stack then " + " and ".join(after) if after else "")]
+
+
+# What an optional part of a request adds to the summary, one function per part (a floating base; failed drives
+# the same way): reply -> its lines, none when the reply lacks the part.
+_ADDITION_LINES = (_base_lines,)
+
+
 def _pct(value: float | None, limit: float | None) -> str:
     if value is None or limit is None or limit <= 0:
         return ""
@@ -131,6 +166,8 @@ def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
         lines.append(f"release       t {rel['t']:.3f} s: v ({v[0]:.4f}, {v[1]:.2e}, {v[2]:.2e}) m/s, "
                      f"omega ({v[3]:.2e}, {v[4]:.2e}, {v[5]:.2e}) rad/s")
     lines.extend(_peak_lines(reply))
+    for addition_lines in _ADDITION_LINES:
+        lines.extend(addition_lines(reply))
     solver = reply.get("solver") if isinstance(reply.get("solver"), Mapping) else {}
     if solver.get("status") is not None or solver.get("iterations"):  # a solve ran
         bits = [f"{_num(solver.get('solve_time')):.3f} s" if _num(solver.get("solve_time")) is not None else "-"]
@@ -169,14 +206,17 @@ def _violation(name: str, rel: float, worst: Mapping[str, Any] | None) -> str:
 
 
 def verification_line(ver: Mapping[str, Any]) -> str:
-    """The verification as one line: state, pose and angle errors [rad, rad/s, m, rad], the
-    largest relative limit violation, each violated limit with its value and bound in units,
-    passed or FAILED."""
+    """The verification as one line: state, pose and angle errors [rad, rad/s, m, rad] (a
+    floating base's pose error too), the largest relative limit violation, each violated limit
+    with its value and bound in units, passed or FAILED."""
     bits = [f"state error {_g(_num(ver.get('max_state_error')), '.2e')} (rad, rad/s)"]
     if _num(ver.get("max_pose_error")) is not None:
         bits.append(f"pose error {ver['max_pose_error']:.2e} m")
     if _num(ver.get("max_angle_error")) is not None:
         bits.append(f"angle error {ver['max_angle_error']:.2e} rad")
+    be = ver.get("base_error") if isinstance(ver.get("base_error"), Mapping) else {}
+    if _num(be.get("position")) is not None and _num(be.get("angle")) is not None:  # a floating base's pose
+        bits.append(f"B pose error {be['position']:.2e} m, {be['angle']:.2e} rad")
     bits.append(f"limit violation {_g(_num(ver.get('max_limit_violation')), '.2e')} (relative)")
     viol = ver.get("limit_violations")
     worst = ver.get("worst") if isinstance(ver.get("worst"), Mapping) else {}
@@ -205,7 +245,8 @@ SUMMARY_UNITS: dict[str, str] = {
     "closing_speed": "m/s", "lateral_offset": "m", "lateral_speed": "m/s", "tilt_deg": "deg",
     "roll_deg": "deg", "roll_rate_deg_s": "deg/s", "tilt_rate_deg_s": "deg/s", "rate_deg_s": "deg/s",
     "horizon": "s", "tau_peak": "N m", "tau_max": "N m", "alpha_dot_peak": "rad/s", "axial": "N",
-    "lateral": "N", "bending": "N m", "torsion": "N m", "solve_time": "s", "iterations": "",
+    "lateral": "N", "bending": "N m", "torsion": "N m", "base_mass": "kg", "base_peak_rate": "rad/s",
+    "base_peak_angle": "rad", "solve_time": "s", "iterations": "",
     "max_state_error": "rad or rad/s", "max_limit_violation": "relative", "passed": "", "file": "",
 }
 SUMMARY_COLUMNS = list(SUMMARY_UNITS)
@@ -216,7 +257,9 @@ closing_speed (= -v_x at the start), lateral_speed (|(v_y, v_z)|) m/s; lateral_o
 (|(y_c, z_c)|) m; tilt_deg (|(theta, phi)|), roll_deg (|psi|) deg; roll_rate_deg_s (|omega_x|),
 tilt_rate_deg_s (|(omega_y, omega_z)|) and rate_deg_s (|omega|, both together) deg/s; horizon,
 solve_time s; tau_peak, tau_max N m; alpha_dot_peak rad/s; axial, lateral N; bending, torsion
-N m. The contact columns are read back from the request's start state."""
+N m; a floating base's base_mass kg (from the request), base_peak_rate rad/s and
+base_peak_angle rad (the reply's ``stack``), empty without one. The contact columns are read
+back from the request's start state."""
 
 # A header that names its column better than the row key: rate_deg_s is |omega|, the norm of
 # the roll and pitch/yaw rates together (an envelope --rate r gives sqrt(2) r there).
@@ -288,6 +331,10 @@ def summary_row(case: Case, reply: Mapping[str, Any], file: str = "") -> dict[st
     if peaks["interface"]:
         for k in ("axial", "lateral", "bending", "torsion"):
             row[k] = peaks["interface"].get(k)
+    base = (case.request or {}).get("base")
+    row["base_mass"] = _num(base.get("mass")) if isinstance(base, Mapping) else None
+    stack = reply.get("stack") if isinstance(reply.get("stack"), Mapping) else {}
+    row["base_peak_rate"], row["base_peak_angle"] = _num(stack.get("base_peak_rate")), _num(stack.get("base_peak_angle"))
     solver = reply.get("solver") if isinstance(reply.get("solver"), Mapping) else {}
     row["solve_time"] = _num(solver.get("solve_time"))
     row["iterations"] = solver.get("iterations") if isinstance(solver.get("iterations"), int) else None
