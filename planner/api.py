@@ -21,6 +21,7 @@ its workers return. The process keeps one :class:`~planner.solve.Planner`
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import logging
 import math
@@ -30,7 +31,7 @@ from typing import Any, Mapping
 from models import Params, default
 
 from .config import default_settings
-from .errors import PlannerError, error_reply
+from .errors import PlannerError, Timeout, error_reply
 from .problem import CONSTRAINTS, KINDS, METHODS
 from .reply import reply_from_plan
 from .request import REPLY_FIELDS, Request, loads, parse
@@ -107,7 +108,9 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     plan names it), and the solved plan to file (on its own mesh, as a ``continue`` maps it; None
     unless solved).
 
-    timeout [s] (and the request's own) count from ``start`` (time.monotonic(), default now);
+    timeout [s] (and the request's own) count from ``start`` (time.monotonic(), default now), and
+    bound the whole answer: the solve, its refinements and verifications, the resampling of
+    ``reply.samples`` and the gains (past the budget: a ``timeout`` reply, nothing to file);
     continued : the plan the request's ``continue`` names, when the caller holds it (a warm
     start; else planned cold, and ``verification.note`` says why). A solve's failure (timeout,
     solver failure) is a reply; an exception is a fault (:class:`PlannerError` or a bug) for the
@@ -115,10 +118,18 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     """
     pl = planner if planner is not None else shared_planner()
     resume, cold = resume_of(req, continued)
-    plan = solve_request(req, timeout=timeout, start=start, planner=pl, resume=resume)
-    sent = pl.resampled(plan, req.problem, req.samples)
-    reply = reply_from_plan(req, plan, sent=sent, model=pl.model(req.problem.params), settings=pl.settings,
-                            warm_start=resume is not None, note=cold)
+    t0 = time.monotonic() if start is None else start
+    deadline = _deadline(t0, timeout, req.timeout)
+    plan = pl.solve(req.problem, req.transcription, deadline=deadline, resume=resume)
+    model = pl.model(req.problem.params)
+    try:  # the reply's samples and gains are inside the budget too
+        sent = pl.resampled(plan, req.problem, req.samples, deadline=deadline)
+        reply = reply_from_plan(req, plan, sent=sent, model=model, settings=pl.settings,
+                                warm_start=resume is not None, note=cold, deadline=deadline)
+    except Timeout as exc:
+        late = dataclasses.replace(plan, status="timeout", reason=exc.message)
+        return reply_from_plan(req, late, model=model, settings=pl.settings, warm_start=resume is not None,
+                               note=cold), None
     return reply, (StoredPlan.of(req.problem, plan) if plan.status == "solved" else None)
 
 

@@ -352,7 +352,7 @@ PLANNER_SCHEMA: Schema = {
     "feedback": {"position": POSITIVE, "angle": POSITIVE, "velocity": POSITIVE, "angular_velocity": POSITIVE,
                  "torque": POSITIVE, "substep": POSITIVE, "control_rate": POSITIVE, "pole_per_cycle": POSITIVE},
     "store": {"plans": _COUNT},
-    "replan": {"min_interval": FRACTION},
+    "replan": {"min_interval": FRACTION, "min_hold": POSITIVE},
 }
 """planner/settings.toml: every section and key the planner reads, and what each value must be."""
 

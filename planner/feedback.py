@@ -21,14 +21,20 @@ momentum, with B's attitude (which only turns that momentum into B axes) at the 
 
 Weights (Bryson's rule: 1 / (acceptable excursion)^2 per coordinate) come from the settings'
 ``[feedback]`` table (:meth:`Weights.from_settings`) and per request (``feedback``: ``Q`` 12
-numbers, ``R`` 6 numbers). :func:`gains` gives the reply's ``gain`` (N, 6, 12) at a plan's
-samples.
+numbers, ``R`` 6 numbers, within the request schema's physical ranges). :func:`gains` gives the
+reply's ``gain`` (N, 6, 12) at a plan's samples. The design depends on the ratio of Q to R
+only, so both are scaled by one factor to order one before any Riccati solve; a stationary
+design that does not exist or does not stabilize (scipy's solver failing, a closed loop with
+a pole in the right half-plane) is :class:`GainDesignError`, an
+:class:`~planner.errors.InvalidRequest` naming ``feedback``. ``deadline`` (time.monotonic) stops
+the design with :class:`~planner.errors.Timeout` between its chunks of work.
 """
 from __future__ import annotations
 
 import dataclasses
 import functools
 import math
+import time
 
 import casadi as ca
 import numpy as np
@@ -40,8 +46,25 @@ from models import kinematics as kin
 from models import two_body as tb
 
 from .config import Settings
+from .errors import InvalidRequest, Timeout
 
-__all__ = ["Weights", "linearization", "gains", "riccati"]
+__all__ = ["Weights", "GainDesignError", "linearization", "gains", "riccati"]
+
+# Substeps (or samples) of the Riccati integration and of the linearization computed at once
+# between two looks at the deadline: a few MB of 24 x 24 matrices, tens of milliseconds.
+_CHUNK = 2048
+
+
+class GainDesignError(InvalidRequest):
+    """No stabilizing gains exist for the weights on this plan (``field`` "feedback")."""
+
+    def __init__(self, message: str):
+        super().__init__(message, "feedback")
+
+
+def _check_deadline(deadline: float, what: str) -> None:
+    if time.monotonic() > deadline:
+        raise Timeout(f"the wall-clock budget ran out while designing the feedback gains ({what})")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -102,39 +125,47 @@ def _two_body_linear_parts(params: Params) -> ca.Function:
 
 def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray,
                   tau: np.ndarray, base: np.ndarray | None = None, attitude: np.ndarray | None = None,
-                  momentum: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  momentum: np.ndarray | None = None, deadline: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
     """A (N, 12, 12) and B (N, 12, 6) of x_dot = f(x, tau) at the samples x (N, 12), twist
     rates a (N, 6) and torques tau (N, 6), for a payload (10,) or one per sample (N, 10) (a
     separation carries it in its push phase only).
 
     A floating base (module docstring): ``base`` its 10-vector (:meth:`models.Base.vector`),
     ``attitude`` (N, 3) B's angles in I and ``momentum`` (N, 3) the stack's angular momentum in I
-    [N m s] at the samples (a plan's ``base_pose[:, 3:6]`` and :meth:`Plan.base_momentum`)."""
+    [N m s] at the samples (a plan's ``base_pose[:, 3:6]`` and :meth:`Plan.base_momentum`).
+    ``deadline`` (time.monotonic): :class:`~planner.errors.Timeout` past it, between chunks."""
     n = len(x)
     pl = np.asarray(payload, float)
-    args = [x.T, a.T, tau.T, pl.T if pl.ndim == 2 else np.tile(pl[:, None], (1, n))]
-    if base is None:
-        F = _linear_parts(params).map(n)
-    else:
-        F = _two_body_linear_parts(params).map(n)
-        args += [np.asarray(attitude, float).T, np.asarray(momentum, float).T,
-                 np.tile(np.asarray(base, float)[:, None], (1, n))]
-    out = F(*args)
-    Jq, H, Rx, Rt = (np.array(o) for o in out[:4])
+    pl = pl if pl.ndim == 2 else np.tile(pl[None, :], (n, 1))
     A = np.empty((n, 12, 12))
     B = np.zeros((n, 12, 6))
-    for k in range(n):
-        Hk = H[:, 6 * k:6 * k + 6]
-        A[k, 0:6] = Jq[:, 12 * k:12 * k + 12]
-        A[k, 6:12] = -np.linalg.solve(Hk, Rx[:, 12 * k:12 * k + 12])
-        B[k, 6:12] = -np.linalg.solve(Hk, Rt[:, 6 * k:6 * k + 6])
+    for i0 in range(0, n, _CHUNK):
+        _check_deadline(deadline, "the linearization")
+        s = slice(i0, min(i0 + _CHUNK, n))
+        m = s.stop - s.start
+        args = [x[s].T, a[s].T, tau[s].T, pl[s].T]
+        if base is None:
+            F = _linear_parts(params).map(m)
+        else:
+            F = _two_body_linear_parts(params).map(m)
+            args += [np.asarray(attitude, float)[s].T, np.asarray(momentum, float)[s].T,
+                     np.tile(np.asarray(base, float)[:, None], (1, m))]
+        Jq, H, Rx, Rt = (np.array(o) for o in F(*args)[:4])
+
+        def per_sample(M: np.ndarray, cols: int) -> np.ndarray:  # (6 or 12, m cols) -> (m, rows, cols)
+            return M.reshape(M.shape[0], m, cols).transpose(1, 0, 2)
+
+        Hk = per_sample(H, 6)
+        A[s, 0:6] = per_sample(Jq, 12)
+        A[s, 6:12] = -np.linalg.solve(Hk, per_sample(Rx, 12))
+        B[s, 6:12] = -np.linalg.solve(Hk, per_sample(Rt, 6))
     return A, B
 
 
 def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
           tau: np.ndarray, weights: Weights, step: float = 4.0, max_pole: float = math.inf,
           base: np.ndarray | None = None, attitude: np.ndarray | None = None,
-          momentum: np.ndarray | None = None) -> np.ndarray:
+          momentum: np.ndarray | None = None, deadline: float = math.inf) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
     (N, 6), torques tau (N, 6); payload (10,) or (N, 10)) [N m per unit of state error];
     ``step``: the time constants a substep of the Riccati integration spans at most (settings
@@ -146,29 +177,51 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     torque weight R is raised by (fastest / max_pole)^2 (a pole of the LQR goes about as
     R^-1/2), then checked again; so a light vehicle does not get a bandwidth its loop rate
     cannot hold, whatever the weights. ``base``, ``attitude``, ``momentum``: a floating base, as
-    for :func:`linearization` (the gains still act on the relative state)."""
-    A, B = linearization(params, payload, x, a, tau, base, attitude, momentum)
-    Q = np.diag(np.asarray(weights.Q, float))
-    R = np.diag(np.asarray(weights.R, float))
+    for :func:`linearization` (the gains still act on the relative state).
+
+    Raises
+    ------
+    GainDesignError
+        A stationary design that does not exist or does not stabilize (module docstring).
+    planner.errors.Timeout
+        Past ``deadline`` (time.monotonic), checked between chunks of the work.
+    """
+    A, B = linearization(params, payload, x, a, tau, base, attitude, momentum, deadline=deadline)
+    q, r = np.asarray(weights.Q, float), np.asarray(weights.R, float)
+    # Only Q relative to R shapes the gains (P scales with both, R^-1 B^T P not): scale both to
+    # order one so that the Riccati solvers see no weight near the float range's ends.
+    c = 1.0 / math.sqrt(max(float(q.max()), np.finfo(float).tiny) * float(r.max()))
+    Q, R = np.diag(q * c), np.diag(r * c)
     probes = sorted({0, len(t) // 2, len(t) - 1})
     for _ in range(3):
-        fastest = max(_fastest_pole(A[k], B[k], Q, R) for k in probes)
+        _check_deadline(deadline, "the bandwidth check")
+        fastest = max(_stationary(A[k], B[k], Q, R)[1] for k in probes)
         if fastest <= max_pole * (1 + 1e-3):
             break
         R = R * (fastest / max_pole) ** 2
     # Terminal cost: the stationary solution at the end (the gain that holds it at rest).
-    P_end = scipy.linalg.solve_continuous_are(A[-1], B[-1], Q, R)
-    return riccati(np.asarray(t, float), A, B, Q, R, P_end, step)
+    P_end = _stationary(A[-1], B[-1], Q, R)[0]
+    return riccati(np.asarray(t, float), A, B, Q, R, P_end, step, deadline=deadline)
 
 
-def _fastest_pole(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> float:
-    """|largest closed-loop eigenvalue| [rad/s] of the stationary LQR of (A, B) with Q, R."""
-    K = np.linalg.solve(R, B.T @ scipy.linalg.solve_continuous_are(A, B, Q, R))
-    return float(np.max(np.abs(np.linalg.eigvals(A - B @ K))))
+def _stationary(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, float]:
+    """The stabilizing solution P (12, 12) of the algebraic Riccati equation of (A, B) with Q, R
+    and the |largest closed-loop eigenvalue| [rad/s] of its LQR; :class:`GainDesignError` when
+    none exists (scipy's solver fails, or its answer leaves a pole in the right half-plane)."""
+    try:
+        P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+        ev = np.linalg.eigvals(A - B @ np.linalg.solve(R, B.T @ P))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise GainDesignError(f"no stabilizing feedback gains exist for these weights on this plan (the "
+                              f"Riccati equation has no stabilizing solution: {exc})") from None
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(ev)) and float(ev.real.max()) < 0):
+        raise GainDesignError("no stabilizing feedback gains exist for these weights on this plan (the Riccati "
+                              "solution leaves the closed loop unstable)")
+    return P, float(np.max(np.abs(ev)))
 
 
 def riccati(t: np.ndarray, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
-            P_end: np.ndarray, step: float = 4.0) -> np.ndarray:
+            P_end: np.ndarray, step: float = 4.0, *, deadline: float = math.inf) -> np.ndarray:
     """Gains K = R^-1 B^T P (N, 6, 12) of the Riccati equation integrated backwards from
     P(t[-1]) = P_end (12, 12), with A (N, 12, 12) and B (N, 12, 6) linear between the samples
     t (N,) [s].
@@ -178,30 +231,42 @@ def riccati(t: np.ndarray, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.nd
     taken at each substep's middle; over a substep of length d the Riccati solution is exact
     for those A, B: [X; Y] = expm(-H d) [I; P], P <- Y X^-1 (Radon's lemma). Fast closed-loop
     modes (heavy weights) cost no more substeps than ``step`` allows: no stiffness limit.
+    The substeps' exponentials are computed a chunk at a time, backwards, with a look at
+    ``deadline`` (time.monotonic; :class:`~planner.errors.Timeout` past it) before each chunk.
     """
     t = np.asarray(t, float)
     Rinv = np.linalg.inv(R)
     n = A.shape[1]
     h = np.diff(t)
-    Am, Bm = 0.5 * (A[:-1] + A[1:]), 0.5 * (B[:-1] + B[1:])
-    rate = np.abs(np.linalg.eigvals(_hamiltonian(Am, Bm, Rinv, Q))).max(axis=1)
+    rate = np.empty(len(h))
+    for i0 in range(0, len(h), _CHUNK):
+        _check_deadline(deadline, "the Riccati substeps")
+        s = slice(i0, min(i0 + _CHUNK, len(h)))
+        Am, Bm = 0.5 * (A[s] + A[s.start + 1:s.stop + 1]), 0.5 * (B[s] + B[s.start + 1:s.stop + 1])
+        rate[s] = np.abs(np.linalg.eigvals(_hamiltonian(Am, Bm, Rinv, Q))).max(axis=1)
     m = np.where(h > 0, np.maximum(1, np.ceil(h * rate / step)), 0).astype(int)
     k_of = np.repeat(np.arange(len(h)), m)  # the interval of each substep, in time order
     i_of = np.concatenate([np.arange(mk) for mk in m]) if m.sum() else np.zeros(0, int)
-    frac = ((i_of + 0.5) / np.maximum(m[k_of], 1))[:, None, None]
-    As = A[k_of] + frac * (A[k_of + 1] - A[k_of])
-    Bs = B[k_of] + frac * (B[k_of + 1] - B[k_of])
-    M = _expm(-_hamiltonian(As, Bs, Rinv, Q) * (h[k_of] / np.maximum(m[k_of], 1))[:, None, None])
     P = np.asarray(P_end, float)
     K = np.empty((len(t), B.shape[2], n))
     K[-1] = Rinv @ B[-1].T @ P
     ends = np.cumsum(m)  # substeps of intervals 0..k end at ends[k]
     j = len(k_of)
+    M, first = np.zeros((0, 2 * n, 2 * n)), j  # the exponentials of substeps first .. first + len(M) - 1
     for k in range(len(h) - 1, -1, -1):
         while j > ends[k] - m[k]:  # this interval's substeps, backwards
             j -= 1
-            X = M[j, :n, :n] + M[j, :n, n:] @ P
-            Y = M[j, n:, :n] + M[j, n:, n:] @ P
+            if j < first:  # the next chunk of exponentials, backwards from j
+                _check_deadline(deadline, "the Riccati integration")
+                first = max(0, j + 1 - _CHUNK)
+                kk, ii = k_of[first:j + 1], i_of[first:j + 1]
+                frac = ((ii + 0.5) / np.maximum(m[kk], 1))[:, None, None]
+                As = A[kk] + frac * (A[kk + 1] - A[kk])
+                Bs = B[kk] + frac * (B[kk + 1] - B[kk])
+                M = _expm(-_hamiltonian(As, Bs, Rinv, Q) * (h[kk] / np.maximum(m[kk], 1))[:, None, None])
+            Mj = M[j - first]
+            X = Mj[:n, :n] + Mj[:n, n:] @ P
+            Y = Mj[n:, :n] + Mj[n:, n:] @ P
             P = np.linalg.solve(X.T, Y.T)  # (Y X^-1)^T = Y X^-1: P is symmetric
             P = 0.5 * (P + P.T)
         K[k] = Rinv @ B[k].T @ P

@@ -10,6 +10,7 @@ not the reply's to give: whoever files the plan adds it (:mod:`planner.store`).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -41,7 +42,7 @@ def _verification(v: Verification | None, note: str | None = None) -> dict[str, 
 
 
 def reply_from_plan(req: Request, plan: Plan, *, model: Model, settings: Settings, sent: Plan | None = None,
-                    warm_start: bool = False, note: str | None = None) -> dict[str, Any]:
+                    warm_start: bool = False, note: str | None = None, deadline: float = math.inf) -> dict[str, Any]:
     """The service/API.md reply of a plan (arrays only for solved plans), without ``plan_id``.
 
     plan : the plan as solved (its status, figures, phases and a separation's release);
@@ -51,7 +52,8 @@ def reply_from_plan(req: Request, plan: Plan, *, model: Model, settings: Setting
     arrays, gains, peaks and ``verification`` are its own; warm_start : ``solver.warm_start``;
     note : why a ``continue`` was planned cold (into ``verification.note``, before the sent
     plan's own note and the one saying that ``reply.fields`` leaves out an array a re-check
-    needs, CHECK_FIELDS).
+    needs, CHECK_FIELDS); deadline : time.monotonic() past which the gains' design stops with
+    :class:`~planner.errors.Timeout`.
     """
     pr = req.problem
     p = pr.params
@@ -99,20 +101,20 @@ def reply_from_plan(req: Request, plan: Plan, *, model: Model, settings: Setting
         if k in fields:
             out[k] = arrays[k].tolist()
     if GAIN_FIELD in fields:
-        out[GAIN_FIELD] = _gains(req, sent, settings).tolist()
+        out[GAIN_FIELD] = _gains(req, sent, settings, deadline).tolist()
     if out["id"] is None:
         out.pop("id")
     return out
 
 
-def _gains(req: Request, plan: Plan, settings: Settings) -> np.ndarray:
+def _gains(req: Request, plan: Plan, settings: Settings, deadline: float = math.inf) -> np.ndarray:
     """The feedback gains (N, 6, 12) at the plan's samples (:func:`planner.feedback.gains`)."""
     w = fb.Weights.from_settings(settings, req.feedback_q, req.feedback_r)
     pr = req.problem
     payload = ver.problem_samples(pr, plan.phase)[0]  # per sample: a separation drops it at release
     f = settings["feedback"]
     return fb.gains(pr.params, payload, plan.t, plan.x, plan.a, plan.tau, w, f["substep"],
-                    max_pole=f["pole_per_cycle"] * f["control_rate"])
+                    max_pole=f["pole_per_cycle"] * f["control_rate"], deadline=deadline)
 
 
 def payload_object(v) -> dict[str, Any]:

@@ -127,7 +127,8 @@ def _schema_error(request: Mapping[str, Any]) -> None:
         if missing:
             path.append(missing[0])
             raise InvalidRequest(f"required field {missing[0]!r} is missing", _path(path))
-    raise InvalidRequest(err.message, _path(path))
+    reason = err.schema.get("x-reason") if isinstance(err.schema, Mapping) else None  # a physical range's why
+    raise InvalidRequest(f"{err.message}: {reason}" if reason else err.message, _path(path))
 
 
 def _duration(field: str, value: Any, default: Any, *, least: float | None = None) -> tuple[float, float]:
@@ -309,6 +310,11 @@ def _continuation(request: Mapping[str, Any], phases: list[Phase]) -> Continuati
             raise InvalidRequest("start.hold needs continue: the torque held on [0, hold] is the continued "
                                  "plan's; give continue {id, at}, or leave start.hold out", "start.hold")
         return None
+    least = default_settings()["replan"]["min_hold"]
+    if 0 < hold < least:
+        raise InvalidRequest(f"start.hold = {hold:.3g} s is below the shortest hold the planner plans ({least:g} s: no "
+                             f"reply comes back sooner, and a first mesh interval that short is ill-scaled); give 0 "
+                             f"(no hold) or at least {least:g} s", "start.hold")
     if hold > 0:
         first = phases[0]
         if first.duration_min != first.duration_max:

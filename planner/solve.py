@@ -35,6 +35,7 @@ from . import limits as lim_
 from . import verify as ver
 from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
+from .errors import Timeout
 from .jit import JIT_MODES
 from .problem import Problem, Transcription, capture_horizon, stop_time, x_max_coaxial, x_min_coaxial
 from .results import Plan, SolverState, SolverStats
@@ -46,6 +47,9 @@ __all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh", "resume_multipl
 log = logging.getLogger(__name__)
 
 _OUT_OF_TIME = "the wall-clock budget ran out"
+# Segments of a resampled plan re-simulated at once between two looks at the deadline: one
+# compiled mapaccum of this size serves every chunk, about 0.3 s of a busy core. assumed.
+_RESAMPLE_CHUNK = 2048
 
 
 def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
@@ -557,7 +561,7 @@ class Planner:
             return dataclasses.replace(last, reason=reason, solver=done())
         return dataclasses.replace(last, solver=done())
 
-    def resampled(self, plan: Plan, problem: Problem, samples: int | None) -> Plan:
+    def resampled(self, plan: Plan, problem: Problem, samples: int | None, *, deadline: float = math.inf) -> Plan:
         """The plan as a reply sends it (``reply.samples``).
 
         A solved plan resampled onto ``samples`` evenly spaced times from 0 to its end
@@ -566,13 +570,21 @@ class Planner:
         own verification when it passes; when it does not reproduce the plan within the
         tolerances, ``plan`` itself with ``verification.note`` saying so. ``plan`` as it is
         without ``samples`` or when it is not solved.
+
+        Raises
+        ------
+        planner.errors.Timeout
+            Past ``deadline`` (time.monotonic), looked at before the sampling and before each
+            chunk of the re-simulation (:func:`planner.verify.verify_chunked`).
         """
         if not samples or plan.status != "solved":
             return plan
+        if time.monotonic() > deadline:
+            raise Timeout(f"the wall-clock budget ran out before the plan was resampled (reply.samples = {samples})")
         s = plan.sample(np.linspace(0.0, float(plan.t[-1]), samples))
         payload, push = ver.problem_samples(problem, s["phase"])
-        check = ver.verify(problem.params, s["t"], s["x"], s["tau"], payload, problem.constraints, self.settings,
-                           push=push).verification
+        check = ver.verify_chunked(problem.params, s["t"], s["x"], s["tau"], payload, problem.constraints,
+                                   self.settings, push=push, chunk=_RESAMPLE_CHUNK, deadline=deadline)
         if check.passed:
             return dataclasses.replace(plan, t=s["t"], x=s["x"], a=s["a"], tau=s["tau"], phase=s["phase"],
                                        verification=check)

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
+import time
 from typing import Any, Mapping, Sequence
 
 import casadi as ca
@@ -38,11 +40,12 @@ from models import two_body as tb
 
 from . import simulate as rk
 from .config import Settings, default_settings
-from .limits import LIMITS, base_check
+from .errors import Timeout
+from .limits import LIMITS, base_check, table
 from .limits import check as check_limits
 from .results import Stack, Verification
 
-__all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
+__all__ = ["Simulator", "Verified", "verify", "verify_chunked", "check_reply", "limit_report", "interface_from_accel", "state_errors",
            "torque_rates", "phase_samples", "problem_samples", "release", "base_motion", "two_body_interface"]
 
 
@@ -370,6 +373,65 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
         Xr, Ur, tr = np.vstack([Xs, sub_x])[mask], np.vstack([U, sub_u])[mask], np.concatenate([t, sub_t])[mask]
         _push_check(lim, _interface_loads(_limit_model(params), Xr, Ur, rows_pl[mask])[:, 0], tr, params)
     return _verdict(vs, t, X, Xs, err, open_loop, mode, lim, bound)
+
+
+def verify_chunked(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
+                   enabled: frozenset[str] | None = None, settings: Settings | None = None,
+                   push: np.ndarray | None = None, *, chunk: int, deadline: float = math.inf) -> Verification:
+    """:func:`verify` of a long plan (an inertial base), ``chunk`` segments at a time: the same
+    open-loop motion (each chunk's re-simulation starts where the previous one's ended), the
+    same limits, the figures of all chunks merged (errors, violations and RK4 bounds: the
+    largest; ``worst``: the closest to its limit; passed: every chunk's). Before each chunk the
+    ``deadline`` (time.monotonic) is looked at: :class:`~planner.errors.Timeout` past it. So a
+    plan of 100000 samples is re-simulated within its request's budget or not at all, never for
+    a minute past it.
+    """
+    n = len(t)
+    pl = _per_sample(payload, n)
+    parts: list[Verification] = []
+    x_start = np.asarray(X[0], float)
+    for i0 in range(0, max(n - 1, 1), chunk):
+        if time.monotonic() > deadline:
+            raise Timeout(f"the wall-clock budget ran out while re-simulating the reply's {n} samples "
+                          f"({i0} of {n - 1} segments done)")
+        s = slice(i0, min(i0 + chunk, n - 1) + 1)
+        Xc = np.array(X[s], float)
+        Xc[0, :len(x_start)] = x_start  # the motion goes on from where the last chunk's ended
+        done = verify(params, t[s], Xc, U[s], pl[s], enabled, settings, push=None if push is None else push[s])
+        parts.append(done.verification)
+        x_start = done.x_sim[-1, :12]
+    return _merged(parts)
+
+
+def _merged(parts: Sequence[Verification]) -> Verification:
+    """One :class:`Verification` of consecutive chunks of a plan (:func:`verify_chunked`)."""
+    if len(parts) == 1:
+        return parts[0]
+    below = {row["key"] for row in table() if row["below"]} | {"push"}
+
+    def closer(key: str, a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:  # b came closer to its limit than a
+        return b["value"] < a["value"] if key in below else abs(b["value"]) > abs(a["value"])
+
+    errs = {k: max(getattr(v, k) for v in parts)
+            for k in ("max_alpha_error", "max_alpha_dot_error", "max_pose_error", "max_angle_error")}
+    viol: dict[str, float] = {}
+    worst: dict[str, dict[str, Any]] = {}
+    for v in parts:
+        for k, x in v.limit_violations.items():
+            w = v.worst.get(k)
+            if k in viol and not (x > viol[k] or (x == viol[k] and w is not None and k in worst
+                                                  and closer(k, worst[k], w))):
+                continue
+            viol[k] = x
+            if w is not None:
+                worst[k] = w
+    rk4 = all(v.integrator == "rk4" and v.error_bound is not None for v in parts)
+    bound = {k: max(v.error_bound[k] for v in parts) for k in parts[0].error_bound} if rk4 else None
+    return dataclasses.replace(
+        parts[0], max_state_error=max(errs["max_alpha_error"], errs["max_alpha_dot_error"]), **errs,
+        open_loop={k: max(v.open_loop[k] for v in parts) for k in parts[0].open_loop},
+        max_limit_violation=max(viol.values(), default=0.0), limit_violations=viol, worst=worst,
+        passed=all(v.passed for v in parts), integrator="rk4" if rk4 else "cvodes", error_bound=bound)
 
 
 def _push_check(lim: dict[str, Any], axial: np.ndarray, t: np.ndarray, params: Params) -> None:

@@ -2,16 +2,19 @@
 
 :data:`EXIT_CODES` is the table (code, name, meaning); :func:`exit_code` maps a plan reply to
 its code and :func:`run_exit_code` a batch or study run; :func:`exit_codes_help` is the table as
-the help texts print it. The command line,
-its tests and the README take the codes from here.
+the help texts print it; :func:`hard_stop` ends a process that outlives its budget. The command
+line, its tests and the README take the codes from here.
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import textwrap
-from typing import Any, Mapping, NamedTuple
+import threading
+from typing import Any, Callable, Iterator, Mapping, NamedTuple
 
 __all__ = ["ExitCode", "EXIT_CODES", "EXIT_OK", "EXIT_INVALID", "EXIT_INFEASIBLE", "EXIT_ERROR", "EXIT_INTERRUPTED",
-           "exit_code", "run_exit_code", "exit_codes_help"]
+           "exit_code", "run_exit_code", "exit_codes_help", "hard_stop"]
 
 
 class ExitCode(NamedTuple):
@@ -68,3 +71,24 @@ def exit_codes_help() -> str:
         head = f"  {c.code:<4} "
         lines += textwrap.wrap(c.meaning, _HELP_WIDTH, initial_indent=head, subsequent_indent=" " * len(head))
     return "\n".join(lines)
+
+
+@contextlib.contextmanager
+def hard_stop(after: float, report: Callable[[], int]) -> Iterator[None]:
+    """Bound what runs inside by ``after`` seconds, as the service's pool bounds a worker: past it
+    ``report()`` runs (on a timer thread; it says what happened and returns the exit code) and the
+    process ends with that code, whatever the main thread is doing (a native call that never
+    looks at a deadline included). Leaving the block in time disarms it."""
+    def stop() -> None:
+        code = EXIT_ERROR
+        with contextlib.suppress(Exception):
+            code = report()
+        os._exit(code)
+
+    timer = threading.Timer(after, stop)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
