@@ -106,12 +106,11 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             x_start = problem.start_pose[0]
         room = max(x_max_coaxial(p) - x_start, 0.0)
         mu, of = _relative_mass(problem, m_p, axial=True)
-        e_need = 0.5 * mu * speed ** 2
         e_avail = p.axial_max * (room + settings["precheck"]["axial_room_slack"])
-        if e_need > e_avail:
-            v_max = math.sqrt(2 * e_avail / mu)
+        v_max = _energy_speed(e_avail, mu)
+        if speed > v_max:  # 1/2 mu v^2 > e_avail, compared as speeds: no square of a huge speed
             return (f"interface axial load: pushing the payload to {speed:.4f} m/s{of} takes a kinetic energy of "
-                    f"{e_need:.1f} J, more than axial_max = {p.axial_max:.0f} N over the stroke left "
+                    f"{_energy(mu, speed):.1f} J, more than axial_max = {p.axial_max:.0f} N over the stroke left "
                     f"({room:.3f} m) gives (at most {e_avail:.1f} J); the largest separation speed reachable "
                     f"is below {v_max:.4f} m/s")
     if problem.phases[0].kind == "capture":
@@ -126,11 +125,11 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             closing = vp[0] <= 0
             room = (problem.start_pose[0] - x_min_coaxial(p)) if closing else (x_max_coaxial(p) - problem.start_pose[0])
             mu, of = _relative_mass(problem, m_p, axial=True)
-            e_axial = 0.5 * mu * vp[0] ** 2
             e_avail = p.axial_max * (max(room, 0.0) + settings["precheck"]["axial_room_slack"])
-            if e_axial > e_avail:
+            if abs(float(vp[0])) > _energy_speed(e_avail, mu):  # 1/2 mu v^2 > e_avail, as speeds
                 toward = "" if closing else " towards full extension (the payload moves away from the base)"
-                return (f"interface axial load: stopping the payload's axial kinetic energy {e_axial:.1f} J{of} "
+                return (f"interface axial load: stopping the payload's axial kinetic energy "
+                        f"{_energy(mu, float(vp[0])):.1f} J{of} "
                         f"within the stroke left{toward} ({room:.3f} m) needs more than axial_max = "
                         f"{p.axial_max:.0f} N (at most {e_avail:.1f} J)")
             # Then the time: the momentum within the horizon (a too-short capture).
@@ -147,15 +146,26 @@ def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, of: str, settin
     reason) and vp the payload's velocity relative to B (g is zero there)."""
     p = problem.params
     T = float(problem.phases[0].duration_max)
-    impulse = m_p * float(np.linalg.norm(vp))
+    speed = float(np.linalg.norm(vp))
     cap = math.hypot(p.axial_max, p.lateral_max) * (1 + settings["verification"]["limit_tolerance"])
-    avail = T * (cap + m_p * float(np.linalg.norm(p.g)))
-    if impulse <= avail:
+    # m_p |vp| <= T (cap + m_p |g|), divided by m_p (> 0): no product of a huge mass and speed
+    if speed <= T * (cap / m_p + float(np.linalg.norm(p.g))):
         return None
+    impulse = m_p * speed  # inf at worst (a float product overflows to inf, never raises)
     return (f"interface axial load: stopping the payload's momentum {impulse:.0f} N s{of} within the capture's "
             f"{T:.3f} s needs an average interface force of {impulse / T:.0f} N, more than the interface "
             f"carries (axial_max {p.axial_max:.0f} N with lateral_max {p.lateral_max:.0f} N: at most "
             f"{math.hypot(p.axial_max, p.lateral_max):.0f} N)")
+
+
+def _energy_speed(energy: float, mass: float) -> float:
+    """The speed [m/s] at which ``mass`` [kg] carries the kinetic ``energy`` [J], sqrt(2 E / m)."""
+    return math.sqrt(2.0 * energy / mass)
+
+
+def _energy(mass: float, speed: float) -> float:
+    """1/2 m v^2 [J], inf (never an OverflowError) beyond the float range."""
+    return 0.5 * mass * abs(speed) * abs(speed)
 
 
 def _relative_mass(problem: Problem, m_p: float, axial: bool, vp: np.ndarray | None = None) -> tuple[float, str]:
@@ -235,14 +245,16 @@ def hold_mesh(resume: Resume, intervals: int, horizon: float, settings: Settings
     """Mesh fractions (intervals,) of a first phase of ``horizon`` [s] whose first intervals end
     at the earlier plan's knots inside (0, hold) and exactly at ``hold``, the rest uniform.
 
-    The earlier torque is linear between its knots, so on these intervals a linear torque can
-    be exactly it. Knots closer than ``[replan] min_interval`` of a uniform interval to a kept
+    The earlier torque is linear between its knots and constant after its end (its last
+    sample, the holding torque the client flies on), so on these intervals a linear torque can
+    be exactly it: the earlier plan's end, when ``at + hold`` passes it, is a knot like the
+    others. Knots closer than ``[replan] min_interval`` of a uniform interval to a kept
     boundary are left out (there the new torque leaves the earlier one by at most the change
     of slope times that distance); at most ``intervals - 1`` boundaries are kept.
     """
     hold = float(resume.hold)
     gap = settings["replan"]["min_interval"] * horizon / intervals
-    kinks = resume.stored.knots() - resume.at
+    kinks = np.append(resume.stored.knots(), float(resume.stored.t[-1])) - resume.at
     breaks: list[float] = []
     for k in np.sort(kinks[(kinks > 0) & (kinks < hold)]):
         if k - (breaks[-1] if breaks else 0.0) >= gap and hold - k >= gap:
@@ -671,24 +683,45 @@ class Planner:
 
     def _infeasibility_reason(self, nlp: CollocationNLP, problem: Problem, res: BackendResult,
                               given: dict[str, np.ndarray], t: np.ndarray) -> str:
-        """Name the limits that bind at the last iterate, with figures.
+        """Name the limits that bind at the last iterate, with figures; never one that does not.
 
-        A limit binds where its constraint sits at its bound with a nonzero multiplier (the
-        restoration phase's answer to "which limits keep the motion from being feasible");
-        violated limits are named first.
+        A limit binds where its constraint is violated, or sits at the limit's own bound with a
+        nonzero multiplier (the infeasibility certificate's answer to "which limits keep the
+        motion from being feasible"); violated limits are named first. Not a limit, and never
+        named as one: a knot torque fixed by the request (the start torque, a held torque), and
+        the push's floor of zero axial load (named as the push, which cannot pull). After
+        Ipopt's ``Restoration_Failed`` the multipliers are the restoration problem's, no
+        certificate: only violated limits are named, and when none is, the reason says that no
+        limit was shown to bind (and what the last iterate does violate).
         """
         p = problem.params
         L = nlp.layout
         inf_s = self.settings["infeasibility"]
+        tol = inf_s["active_tolerance"]
+        certified = res.status not in ("Restoration_Failed",)
         g, lbg, ubg, lam = res.g, given["lbg"], given["ubg"], res.lam_g
         with np.errstate(invalid="ignore"):
             viol = np.maximum(lbg - g, g - ubg)
         viol = np.where(np.isfinite(viol), viol, 0.0)
         gap = np.minimum(np.abs(g - lbg), np.abs(ubg - g))
-        active = np.where((gap <= inf_s["active_tolerance"]) | (viol > 0), np.abs(lam), 0.0)
+        weight = np.abs(lam) if certified else np.zeros_like(lam)
+        active = np.where(viol > 0, np.abs(lam), np.where(gap <= tol, weight, 0.0))
         path_v, path_a, path_g = L.path_values(viol), L.path_values(active), L.path_values(g)
         tp = t[L.path_points]
         found = []
+        # The push's floor (axial load >= 0 where the latches are open) is physics, not the axial limit.
+        ax = lim_.path_layout()["axial"].start
+        push = np.array([problem.phases[k].push_only for k in L.point_phase()[L.path_points]], dtype=bool)
+        low = L.path_values(lbg)[:, ax]
+        floor = push & (path_g[:, ax] <= low + tol) & (low >= 0.0)
+        if floor.any():
+            score = np.where(floor, np.where(path_v[:, ax] > 1e-6, 1e6 + path_v[:, ax], path_a[:, ax]), 0.0)
+            if score.max() > 1e-9:
+                k = int(np.argmax(score))
+                found.append((float(score[k]), f"push: the ring cannot pull the released vehicle (axial interface "
+                                               f"load at its floor, {path_g[k, ax] * p.axial_max:.1f} N) at t = {tp[k]:.3f} s"))
+            path_v, path_a = path_v.copy(), path_a.copy()
+            path_v[floor, ax] = path_a[floor, ax] = 0.0
         columns = [(lim, sl, p) for lim, sl in zip(lim_.POINT_LIMITS, lim_.path_layout().values())]
         if problem.base is not None:  # the active vehicle's limits follow the mechanism's, with its values
             columns += [(lim, slice(lim_.N_PATH + i, lim_.N_PATH + i + 1), problem.base)
@@ -701,23 +734,33 @@ class Planner:
                 found.append((float(score[k, j]), lim.message(owner, float(path_g[k, sl][j]), int(j), float(tp[k]))))
         T, X, A, U = L.unpack(res.x)
         Uk = L.knot_controls(U)
+        xu, lo, hi = res.x[L.u_index], given["lbx"][L.u_index], given["ubx"][L.u_index]
+        # a knot torque at its limit: at (or beyond) a bound that is not a value fixed by the request
+        at_bound = (lo < hi) & ((np.abs(xu - lo) <= tol) | (np.abs(hi - xu) <= tol) | (xu < lo) | (xu > hi))
         for lim in lim_.LIMITS:
             if lim.where != "knot" or lim.switch not in problem.constraints:
                 continue
-            lamU = np.abs(res.lam_x[L.u_index])
+            lamU = np.where(at_bound, np.abs(res.lam_x[L.u_index]) if certified else 0.0, 0.0)
+            lamU = np.where(at_bound & ((xu < lo - tol) | (xu > hi + tol)), 1e6 + lamU, lamU)
             if lamU.max() > 1e-9:
                 k, j = np.unravel_index(int(np.argmax(lamU)), lamU.shape)
                 found.append((float(lamU[k, j]), lim.message(p, float(Uk[k, j]), int(j), float(t[L.u_points[k]]))))
         for k, ph in enumerate(problem.phases):
-            lamT = abs(res.lam_x[L.T_index[k]])
+            lamT = abs(res.lam_x[L.T_index[k]]) if certified else 0.0
             if lamT > 1e-9 and T[k] >= ph.duration_max * (1 - 1e-6):
                 what = "fixed at" if ph.duration_min == ph.duration_max else "at its maximum"
                 found.append((float(lamT), f"horizon: phase {k} ({ph.kind}) {what} {ph.duration_max:.3f} s"))
         found.sort(key=lambda f: -f[0])
         parts = [msg for _, msg in found[:inf_s["report"]]]
-        if not parts:
-            parts.append("the motion cannot be brought to rest within the limits")
-        return f"{_backend_label(nlp.backend_name)}: {res.status}; binding: " + "; ".join(parts)
+        label = f"{_backend_label(nlp.backend_name)}: {res.status}"
+        if parts:
+            return f"{label}; binding: " + "; ".join(parts)
+        worst = float(viol.max(initial=0.0))
+        limits_v = float(L.path_values(viol).max(initial=0.0))
+        what = (f"; its largest violation is of the dynamics (the collocation equations, {worst:.2e} scaled)"
+                if worst > max(limits_v, tol) else "")
+        why = " (the restoration phase found no feasible point near the last iterate)" if not certified else ""
+        return f"{label}{why}; no limit was shown to bind at the last iterate{what}"
 
 
 def _held_torques(nlp: CollocationNLP, problem: Problem, frac: np.ndarray, resume: Resume | None

@@ -32,6 +32,7 @@ from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 
 from models import BASE_SIZE, PAYLOAD_SIZE, Base, Model, Params, default, payload_from_request
 from models import dynamics as dyn
@@ -354,16 +355,25 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
     # Under gravity the open-loop run is a diagnostic only (see below): RK4's first answer.
     (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not gravity)
     err = open_loop = state_errors(model, X, Xs)
-    mode = "open-loop"
-    if gravity:
+    mode, note = "open-loop", None
+    growth = None if gravity or _within(vs, err, bound) else open_loop_growth(params, t, X, U, payload, settings)
+    if gravity or (growth is not None and growth > vs["open_loop_growth"]):
         # Under gravity the mechanism at rest under constant torques is unstable (real
         # eigenvalues of a few 1/s on the default stand): an open-loop re-simulation grows
-        # any round-off by e^(lambda t), whatever the plan. Each segment is then re-simulated
-        # from the planned state: the plan is certified dynamically consistent segment by
-        # segment, and the open-loop departure is reported as well.
+        # any round-off by e^(lambda t), whatever the plan. So it does along a plan whose own
+        # motion is unstable in open loop (a light ring's roll under the capture's leg loads
+        # when the payload is a point mass: nothing but the ring's 16 kg m^2 resists it), where
+        # a state error grows past what the tolerance allows over the solver's own accuracy
+        # (settings verification.open_loop_growth). Each segment is then re-simulated from the
+        # planned state: the plan is certified dynamically consistent segment by segment, and
+        # the open-loop departure is reported as well.
         mode = "segments"
         (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, True)
         err = state_errors(model, X, Xs)
+        if growth is not None:
+            note = (f"the motion of this plan is unstable in open loop (a state error grows {growth:.3g} times "
+                    f"along it, more than the {vs['open_loop_growth']:g} the tolerances allow over the solver's "
+                    f"accuracy): verified segment by segment from the planned states; fly it with its gains")
     n_sub = len(sub_t) // max(len(t) - 1, 1)
     rows_pl = np.vstack([payload, np.repeat(payload[1:], n_sub, axis=0)])  # the samples, then each segment's points
     lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), rows_pl, enabled,
@@ -372,7 +382,42 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
         mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
         Xr, Ur, tr = np.vstack([Xs, sub_x])[mask], np.vstack([U, sub_u])[mask], np.concatenate([t, sub_t])[mask]
         _push_check(lim, _interface_loads(_limit_model(params), Xr, Ur, rows_pl[mask])[:, 0], tr, params)
-    return _verdict(vs, t, X, Xs, err, open_loop, mode, lim, bound)
+    return _verdict(vs, t, X, Xs, err, open_loop, mode, lim, bound, note=note)
+
+
+def _within(vs: Mapping[str, Any], err: Mapping[str, float], bound: Mapping[str, float] | None) -> bool:
+    """Whether the pose and angle errors (with RK4's bound) are within the tolerances."""
+    b_pos, b_ang = (bound["position"], bound["angle"]) if bound is not None else (0.0, 0.0)
+    return err["max_pose_error"] + b_pos <= vs["pose_tolerance"] and err["max_angle_error"] + b_ang <= vs["angle_tolerance"]
+
+
+@functools.lru_cache(maxsize=8)
+def _open_loop_jacobian(params: Params) -> ca.Function:
+    """d(x_dot)/dx (12, 12) of the open-loop dynamics at (x (12), tau (6), payload)."""
+    x, u, pl = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+    f = ca.vertcat(kin.pose_rate(x[0:6], x[6:12]), dyn.forward_dynamics_pose(params, x[0:6], x[6:12], u,
+                                                                              ca.DM.zeros(6), pl))
+    return ca.Function("open_loop_jacobian", [x, u, pl], [ca.jacobian(f, x)])
+
+
+def open_loop_growth(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
+                     settings: Settings | None = None) -> float:
+    """How much a state error grows along a plan in open loop [1]: the largest norm of the
+    linearized flow Phi(t_k, 0) (d(delta)/dt = A(t) delta, A the Jacobian of the forward dynamics
+    at the plan's samples t (N,), X (N, 12), U (N, 6), payload (10,) or (N, 10); A taken at each
+    segment's middle, exp(A h) per segment) in the NLP's scaled coordinates (settings
+    ``[scaling]``: a position error of 0.1 m weighs as an angular rate error of 0.01 rad/s)."""
+    s = (settings if settings is not None else default_settings())["scaling"]
+    scale = np.repeat([s["position"], s["angle"], s["velocity"], s["angular_velocity"]], 3)
+    n = len(t)
+    J = np.array(_open_loop_jacobian(params).map(n)(np.asarray(X, float)[:, :12].T, np.asarray(U, float).T,
+                                                    _per_sample(payload, n).T))
+    A = J.reshape(12, n, 12).transpose(1, 0, 2) / scale[None, :, None] * scale[None, None, :]
+    phi, most = np.eye(12), 1.0
+    for k in range(n - 1):
+        phi = scipy.linalg.expm(0.5 * (A[k] + A[k + 1]) * float(t[k + 1] - t[k])) @ phi
+        most = max(most, float(np.linalg.norm(phi, 2)))
+    return most
 
 
 def verify_chunked(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
@@ -444,7 +489,7 @@ def _push_check(lim: dict[str, Any], axial: np.ndarray, t: np.ndarray, params: P
 
 def _verdict(vs, t: np.ndarray, X: np.ndarray, Xs: np.ndarray, err: dict[str, float], open_loop: dict[str, float],
              mode: str, lim: dict[str, Any], bound: dict[str, float] | None,
-             base_error: dict[str, float] | None = None) -> Verified:
+             base_error: dict[str, float] | None = None, note: str | None = None) -> Verified:
     """The :class:`Verified` of a re-simulation: the ring's planned and simulated states X, Xs
     (N, >= 12), their errors, the limit report, RK4's error bound (None: CVODES)."""
     maxviol = max(lim["violations"].values(), default=0.0)
@@ -458,7 +503,8 @@ def _verdict(vs, t: np.ndarray, X: np.ndarray, Xs: np.ndarray, err: dict[str, fl
                      open_loop=dict(open_loop), max_limit_violation=maxviol, limit_violations=lim["violations"],
                      worst=lim["worst"], tolerances={"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"],
                                                      "limit": vs["limit_tolerance"]}, passed=bool(passed),
-                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound, base_error=base_error)
+                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound, base_error=base_error,
+                     note=note)
     return Verified(v, np.maximum(pose_err, ang_err), Xs)
 
 

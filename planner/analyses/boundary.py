@@ -164,8 +164,9 @@ def _limit_prefixes() -> list[tuple[str, str]]:
 
 
 _PREFIXES = _limit_prefixes()
-# Reasons that are not a limit of the registry: the phase horizon and a separating contact.
-_OTHER = (("horizon", "horizon"), ("separating", "separating"))
+# Reasons that are not a limit of the registry: the phase horizon, a separating contact, and a
+# push-off's push, which cannot pull.
+_OTHER = (("horizon", "horizon"), ("separating", "separating"), ("push", "push"))
 
 
 def binding_limit(reason: str | None) -> tuple[str | None, str | None]:
