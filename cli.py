@@ -452,15 +452,14 @@ def cmd_montecarlo(args) -> int:
 def cmd_check(args) -> int:
     reply = _call(f"cannot read {args.reply!r}: ", replyfiles.read_reply, args.reply)
     request, o = _call("", cases.read_request, args.request) if args.request else None, _overrides(args)
-    request = cases.merge_overrides(request or {}, model=o["model"], model_base=o["model_base"]) \
-        if o["model_base"] or o["model"] else request
     if not (isinstance(reply.get("t"), list) and reply["t"]):
         raise CLIError(f"{args.reply}: the reply (status {reply.get('status')}) holds no plan to check")
     if request is None and "payload" not in reply:
         _err("check: no --request given and the reply carries no payload: assuming no payload and the default model")
     from planner.verify import check_reply
-    with text.native_stdout_to_stderr():  # a refused request is a ValueError
-        ver = _call(f"{args.request or args.reply}: cannot check: ", check_reply, reply, request)
+    model = {**(o["model_base"] or {}), **(o["model"] or {})}  # --model-file, then --set, over the reply's own
+    with text.native_stdout_to_stderr():  # a reply that cannot be checked, a refused request: a ValueError
+        ver = _call(f"{args.request or args.reply}: cannot check: ", check_reply, reply, request, model=model)
     _out(json.dumps(ver, separators=(",", ":"), default=text.jsonable) if args.json else
          summary.format_check(ver, reply))
     return EXIT_OK if ver.get("passed") else EXIT_INFEASIBLE

@@ -219,8 +219,11 @@ def read_json(text: str | bytes) -> Any:
     Raises
     ------
     ValueError
-        Not JSON, or a NaN/Infinity token.
+        Not JSON, a NaN/Infinity token, or nested deeper than the decoder goes.
     """
     def refuse(token: str) -> Any:
         raise ValueError(f"{token} is not a JSON number")
-    return json.loads(text, parse_constant=refuse)
+    try:
+        return json.loads(text, parse_constant=refuse)
+    except RecursionError:
+        raise ValueError("nested too deeply for a JSON decoder") from None

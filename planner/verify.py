@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from models import BASE_SIZE, PAYLOAD_SIZE, Base, Model, Params, default, payload_from_request
+from models import BASE_SIZE, PAYLOAD_SIZE, Base, Model, ParameterError, Params, default, payload_from_request
 from models import dynamics as dyn
 from models import kinematics as kin
 from models import two_body as tb
@@ -43,10 +43,12 @@ from . import simulate as rk
 from .config import Settings, default_settings
 from .errors import Timeout
 from .limits import LIMITS, base_check, table
+from .problem import CONSTRAINTS
 from .limits import check as check_limits
 from .results import Stack, Verification
 
-__all__ = ["Simulator", "Verified", "verify", "verify_chunked", "check_reply", "limit_report", "interface_from_accel", "state_errors",
+__all__ = ["Simulator", "Verified", "verify", "verify_chunked", "check_reply", "saved_plan", "SavedPlan", "ReplyError",
+           "open_loop_growth", "limit_report", "interface_from_accel", "state_errors",
            "torque_rates", "phase_samples", "problem_samples", "release", "base_motion", "two_body_interface"]
 
 
@@ -667,47 +669,221 @@ def two_body_interface(params: Params, base: Base, x: np.ndarray, a: np.ndarray,
 
 # The phases of a reply that change what the ring carries: (carries the payload, can only push).
 _REPLY_PHASES = {"push": (True, True), "stop": (False, False)}
+# Every phase kind a reply names: the request's kinds and a separation's two phases.
+_REPLY_KINDS = ("capture", "align", "retract", "push", "stop")
+
+
+class ReplyError(ValueError):
+    """A saved reply that cannot be checked; ``field`` is the dotted path of what is wrong."""
+
+    def __init__(self, message: str, field: str | None):
+        super().__init__(message)
+        self.field = field
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SavedPlan:
+    """What a re-check reads of a saved reply, validated (:func:`saved_plan`).
+
+    t (N,) [s]; x (N, 12) pose and twist; tau (N, 6) [N m]; phase (N,) indices into ``kinds``
+    (None when the reply gives neither ``phase`` nor the phases' times and needs none); kinds:
+    the phase kinds; payload (10,) or None (the reply gives none); overrides: the reply's
+    ``model_overrides`` (None: not given); enabled: the limit switches of its ``constraints``
+    (None: not given).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    tau: np.ndarray
+    phase: np.ndarray | None
+    kinds: tuple[str, ...]
+    payload: np.ndarray | None
+    overrides: dict[str, Any] | None
+    enabled: frozenset[str] | None
+
+
+def _real(v: Any) -> bool:
+    """Whether ``v`` is a number that is a finite float (an integer within the float range)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _matrix(reply: Mapping[str, Any], key: str, n: int | None, cols: int | None) -> np.ndarray:
+    """The reply's ``key`` as finite numbers: (n,) when ``cols`` is None, else (n, cols)."""
+    v = reply.get(key)
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if not isinstance(v, list):
+        raise ReplyError(f"must be a list of samples, got {type(v).__name__}", key)
+    if n is not None and len(v) != n:
+        raise ReplyError(f"has {len(v)} samples where t has {n}", key)
+    for i, row in enumerate(v):
+        items = [row] if cols is None else row
+        if cols is not None and (not isinstance(row, list) or len(row) != cols):
+            raise ReplyError(f"each sample must be {cols} numbers", f"{key}[{i}]")
+        for j, x in enumerate(items):
+            if not _real(x):
+                where = f"{key}[{i}]" if cols is None else f"{key}[{i}][{j}]"
+                raise ReplyError(f"must be a finite number, got {x!r}"[:120], where)
+    return np.asarray(v, float).reshape((len(v),) if cols is None else (len(v), cols))
+
+
+def saved_plan(reply: Mapping[str, Any]) -> SavedPlan:
+    """Validate what a re-check reads of a saved reply (wherever it comes from: a file of
+    ``plan -o``, a reply received from anywhere), once, with errors that name the field.
+
+    ``t``: at least 2 finite, strictly increasing times from >= 0, no longer than the planner's
+    longest horizon per phase (settings ``duration.max``); ``tau``, ``pose``, ``velocity``: one
+    row of 6 finite numbers per sample; ``phases``: objects with a known ``kind`` (and numbers
+    ``t_start``, ``t_end`` when given); ``phase``: an index into them per sample (or, for a
+    separation, the phases' ``t_end`` to place the samples); ``payload`` and ``model_overrides``:
+    objects; ``constraints``: a list of the request's limit switches.
+
+    Raises
+    ------
+    ReplyError
+        (a ValueError) naming the field.
+    """
+    if not isinstance(reply, Mapping):
+        raise ReplyError(f"a reply is a JSON object, got {type(reply).__name__}", None)
+    if "status" in reply and reply["status"] not in ("solved", "infeasible", "error"):
+        raise ReplyError(f"a reply's status is solved, infeasible or error, got {reply['status']!r}"[:120], "status")
+    for k in ("t", "tau", "pose", "velocity"):
+        if k not in reply:
+            raise ReplyError(f"reply has no {k!r}: checking needs t, tau, pose and velocity", k)
+    t = _matrix(reply, "t", None, None)
+    n = len(t)
+    if n < 2:
+        raise ReplyError(f"a plan has at least 2 samples, got {n}", "t")
+    if t[0] < 0:
+        raise ReplyError(f"times start at 0 or later, got {t[0]!r}", "t[0]")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise ReplyError(f"sample times must increase (t[{k - 1}] = {t[k - 1]!r}, t[{k}] = {t[k]!r})", f"t[{k}]")
+    phases = reply.get("phases")
+    if phases is not None and (not isinstance(phases, list) or not phases):
+        raise ReplyError("must be a non-empty list of {kind, t_start, t_end}", "phases")
+    kinds: list[str] = []
+    for i, ph in enumerate(phases or ()):
+        if not isinstance(ph, Mapping) or ph.get("kind") not in _REPLY_KINDS:
+            what = ph.get("kind") if isinstance(ph, Mapping) else ph
+            raise ReplyError(f"a phase is {{kind, t_start, t_end}} with kind one of {', '.join(_REPLY_KINDS)}, got "
+                             f"{what!r}"[:160], f"phases[{i}]" + (".kind" if isinstance(ph, Mapping) else ""))
+        for k in ("t_start", "t_end"):
+            if k in ph and not _real(ph[k]):
+                raise ReplyError(f"must be a finite number, got {ph[k]!r}"[:120], f"phases[{i}].{k}")
+            slack = 1e-9 * (1.0 + abs(float(t[-1])))  # the phases' times are the samples' own
+            if k in ph and not float(t[0]) - slack <= float(ph[k]) <= float(t[-1]) + slack:
+                raise ReplyError(f"{float(ph[k]):.6g} s is outside the samples' times [{t[0]:.6g}, {t[-1]:.6g}] s",
+                                 f"phases[{i}].{k}")
+        if "t_start" in ph and "t_end" in ph and not float(ph["t_start"]) <= float(ph["t_end"]):
+            raise ReplyError(f"a phase ends ({ph['t_end']:.6g} s) before it starts ({ph['t_start']:.6g} s)",
+                             f"phases[{i}].t_end")
+        kinds.append(ph["kind"])
+    cap = default_settings()["duration"]["max"] * max(len(kinds), 1)
+    if t[-1] - t[0] > cap:
+        raise ReplyError(f"a horizon of {t[-1] - t[0]:.4g} s is beyond the planner's longest ({cap:g} s: "
+                         f"{default_settings()['duration']['max']:g} s per phase)", "t")
+    tau = _matrix(reply, "tau", n, 6)
+    x = np.hstack([_matrix(reply, "pose", n, 6), _matrix(reply, "velocity", n, 6)])
+    phase = None
+    if "phase" in reply:
+        raw = reply["phase"]
+        raw = raw.tolist() if isinstance(raw, np.ndarray) else raw
+        if not isinstance(raw, list) or len(raw) != n:
+            raise ReplyError(f"must be one phase index per sample ({n})", "phase")
+        for i, k in enumerate(raw):
+            if isinstance(k, bool) or not isinstance(k, (int, float)) or k != int(k) or not 0 <= k < max(len(kinds), 1):
+                raise ReplyError(f"must index the reply's {len(kinds)} phases (0 to {len(kinds) - 1}), got "
+                                 f"{k!r}"[:120], f"phase[{i}]")
+        phase = np.asarray(raw, int)
+    elif any(k in _REPLY_PHASES for k in kinds):  # from the phase times: a boundary sample is the phase it ends
+        missing = [i for i, ph in enumerate(phases) if "t_end" not in ph]
+        if missing:
+            raise ReplyError("a separation's reply places its samples by phase or by the phases' t_end",
+                             f"phases[{missing[0]}].t_end")
+        ends = np.array([float(ph["t_end"]) for ph in phases])
+        phase = np.minimum(np.searchsorted(ends, t, side="left"), len(ends) - 1)
+    payload = overrides = enabled = None
+    if "payload" in reply:
+        if not isinstance(reply["payload"], Mapping):
+            raise ReplyError(f"must be an object {{mass, inertia, com}}, got {type(reply['payload']).__name__}",
+                             "payload")
+        try:
+            payload = np.asarray(payload_from_request(reply["payload"]), float)
+        except ParameterError as exc:
+            raise ReplyError(exc.reason, exc.name) from None
+    if reply.get("model_overrides") is not None:
+        if not isinstance(reply["model_overrides"], Mapping):
+            raise ReplyError(f"must be an object of parameter values, got {type(reply['model_overrides']).__name__}",
+                             "model_overrides")
+        overrides = dict(reply["model_overrides"])
+    if "constraints" in reply:
+        cons = reply["constraints"]
+        if not isinstance(cons, list):
+            raise ReplyError(f"must be a list of limit switches ({', '.join(CONSTRAINTS)}), got "
+                             f"{type(cons).__name__}", "constraints")
+        for i, c in enumerate(cons):
+            if c not in CONSTRAINTS:
+                raise ReplyError(f"unknown limit {c!r} (known: {', '.join(CONSTRAINTS)})"[:200], f"constraints[{i}]")
+        enabled = frozenset(cons)
+    return SavedPlan(t=t, x=x, tau=tau, phase=phase, kinds=tuple(kinds), payload=payload, overrides=overrides,
+                     enabled=enabled)
 
 
 def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = None,
-                params: Params | None = None) -> dict[str, Any]:
+                params: Params | None = None, *, model: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Re-verify a saved reply independently of the solver: re-simulation and every limit.
 
-    The reply must carry ``t``, ``tau``, ``pose`` and ``velocity``. Payload, model overrides and
-    enabled limits come from ``request`` when given, else from the reply's ``payload``,
-    ``model_overrides`` and ``constraints`` (which this planner's replies carry), else none.
+    The reply is validated first (:func:`saved_plan`). Payload, model overrides and enabled
+    limits come from ``request`` when given, else from the reply's ``payload``,
+    ``model_overrides`` and ``constraints`` (which this planner's replies carry; a reply that
+    lacks them is checked without payload, on the parameters, with every limit). ``model``:
+    parameter overrides applied on top of either (a re-check against other parameters). A
+    re-simulation that cannot be carried out (a motion that leaves the float range under
+    absurd torques) is a failed check, with its ``note``.
+
+    Raises
+    ------
+    ReplyError
+        The reply cannot be checked (the field named); planner.errors.InvalidRequest, the
+        ``request`` is refused; models.ParameterError, an override of ``model`` is.
     """
-    for k in ("t", "tau", "pose", "velocity"):
-        if k not in reply:
-            raise ValueError(f"reply has no {k!r}: checking needs t, tau, pose and velocity")
+    plan = saved_plan(reply)
     p = params if params is not None else default()
     payload = np.zeros(PAYLOAD_SIZE)
     enabled = None
-    if request is None and "payload" in reply:
+    if request is None:
         # A reply of this planner carries what the check needs besides its arrays.
-        p = p.replace(reply.get("model_overrides") or None)
-        payload = payload_from_request(reply["payload"])
-        enabled = frozenset(reply.get("constraints", ())) or None
-    if request is not None:
+        try:
+            p = p.replace(plan.overrides or None)
+        except ParameterError as exc:
+            raise ReplyError(exc.reason, f"model_overrides.{exc.name}") from None
+        payload = plan.payload if plan.payload is not None else payload
+        enabled = plan.enabled
+    else:
         from .request import parse  # local: request imports this module's package
         r = parse(request, p)
         p = r.problem.params
         payload = np.asarray(r.problem.payload)
         enabled = r.problem.constraints
-    t = np.asarray(reply["t"], float)
-    U = np.asarray(reply["tau"], float)
-    X = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
-    if not (t.ndim == 1 and U.shape == (len(t), 6) and X.shape == (len(t), 12)):
-        raise ValueError(f"reply arrays disagree in shape: t {t.shape}, tau {U.shape}, pose+velocity {X.shape}")
-    # A separation's phases: the payload is carried up to the release, the ring only pushes.
-    kinds = [ph.get("kind") for ph in reply.get("phases") or () if isinstance(ph, Mapping)]
+    if model:
+        p = p.replace(model)
     push = None
-    if any(k in _REPLY_PHASES for k in kinds):
-        if "phase" in reply:
-            phase = np.asarray(reply["phase"], int)
-        else:  # from the phase times: a boundary sample belongs to the phase it ends
-            ends = np.array([float(ph["t_end"]) for ph in reply["phases"]])
-            phase = np.minimum(np.searchsorted(ends, t, side="left"), len(ends) - 1)
-        flags = [_REPLY_PHASES.get(k, (True, False)) for k in kinds]
-        payload, push = phase_samples(payload, [f[0] for f in flags], [f[1] for f in flags], phase)
-    return verify(p, t, X, U, payload, enabled, push=push).verification.to_dict()
+    if plan.phase is not None and any(k in _REPLY_PHASES for k in plan.kinds):
+        # A separation's phases: the payload is carried up to the release, the ring only pushes.
+        flags = [_REPLY_PHASES.get(k, (True, False)) for k in plan.kinds]
+        payload, push = phase_samples(payload, [f[0] for f in flags], [f[1] for f in flags], plan.phase)
+    try:
+        with np.errstate(all="ignore"):
+            return verify(p, plan.t, plan.x, plan.tau, payload, enabled, push=push).verification.to_dict()
+    except RuntimeError as exc:  # CasADi's integrators on a motion beyond the float range
+        why = str(exc).strip().splitlines()[-1][:200] if str(exc).strip() else type(exc).__name__
+        return {"max_state_error": None, "max_limit_violation": None, "passed": False,
+                "note": f"the re-simulation under the reply's torques could not be carried out ({why}): the plan "
+                        f"does not pass"}

@@ -16,6 +16,7 @@ import math
 import os
 import re
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -51,6 +52,7 @@ _ARRAY_UNITS = {
 }
 _ARRAY_UNITS["gain"] = _ARRAY_UNITS["gain"] * 6
 _INTEGER_ARRAYS = ("phase",)
+_MAX_COLUMNS = max(len(v) for v in _ARRAY_LABELS.values())  # the widest sample of a reply array (gain: 72)
 _HEADER = re.compile(r"^\s*(?P<name>[^\[\]]*?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
 
 
@@ -227,11 +229,11 @@ def _read_csv(p: Path) -> dict[str, Any]:
         raise ValueError(f"{str(p)!r}: its columns do not match {meta_path.name}")
     arrays = meta.pop("arrays", None)
     meta.pop("columns"), meta.pop("units", None)
-    if not isinstance(arrays, dict):  # written before the array shapes were kept
+    if arrays is None:  # written before the array shapes were kept
         arrays = {k: {"ndim": 1 if len(v) == 1 else 2} for k, v in _ARRAY_LABELS.items()}
     col = {name: i for i, name in enumerate(header)}
     reply = dict(meta)
-    for k, spec in arrays.items():
+    for k, spec in _array_specs(arrays, meta_path.name).items():
         labels = _ARRAY_LABELS.get(k, [k])
         if not all(c in col for c in labels):
             labels = sorted((c for c in header if re.fullmatch(rf"{re.escape(k)}_\d+", c)),
@@ -239,11 +241,32 @@ def _read_csv(p: Path) -> dict[str, Any]:
         if not labels:
             continue
         a = table[:, [col[c] for c in labels]]
-        a = a[:, 0] if spec.get("ndim") == 1 else a
-        if spec.get("ndim", 2) > 2:
+        a = a[:, 0] if spec["ndim"] == 1 else a
+        if spec["ndim"] > 2:
+            if math.prod(spec["shape"]) != a.shape[1]:
+                raise ValueError(f"{meta_path.name}: arrays.{k}.shape {spec['shape']} does not hold its "
+                                 f"{a.shape[1]} columns")
             a = a.reshape(len(a), *spec["shape"])
         reply[k] = a.astype(np.int64).tolist() if k in _INTEGER_ARRAYS else a.tolist()
     return reply
+
+
+def _array_specs(arrays: Any, where: str) -> dict[str, dict[str, Any]]:
+    """The ``arrays`` of a .csv reply's metadata, checked: {name: {"ndim": 1, 2 or 3, "shape":
+    [positive integers] (ndim 3)}}; a ValueError naming ``where`` and the entry otherwise."""
+    if not isinstance(arrays, dict):
+        raise ValueError(f"{where}: arrays must be an object {{name: {{ndim, shape}}}}, got {type(arrays).__name__}")
+    out = {}
+    for k, spec in arrays.items():
+        ndim = spec.get("ndim", 2) if isinstance(spec, dict) else None
+        if isinstance(ndim, bool) or ndim not in (1, 2, 3):
+            raise ValueError(f"{where}: arrays.{k} must be {{ndim: 1, 2 or 3}}, got {spec!r}"[:200])
+        shape = spec.get("shape") if ndim == 3 else None
+        if ndim == 3 and not (isinstance(shape, list) and shape and all(
+                isinstance(n, int) and not isinstance(n, bool) and 0 < n <= _MAX_COLUMNS for n in shape)):
+            raise ValueError(f"{where}: arrays.{k}.shape must list the sizes of a sample, got {shape!r}"[:200])
+        out[k] = {"ndim": ndim, "shape": shape}
+    return out
 
 
 def read_reply(path: str | os.PathLike) -> dict[str, Any]:
@@ -271,10 +294,15 @@ def read_reply(path: str | os.PathLike) -> dict[str, Any]:
         with z:
             if "reply_json" not in z.files:
                 raise ValueError(f"{str(p)!r}: not a dockplan reply (.npz without reply_json)")
-            reply = read_json(str(z["reply_json"].item()))
-            for k in z.files:
-                if k != "reply_json":
-                    reply[k] = z[k].tolist()
+            try:
+                reply = read_json(str(z["reply_json"].item()))
+                if not isinstance(reply, dict):
+                    raise ValueError(f"reply_json holds {type(reply).__name__}, not an object")
+                for k in z.files:
+                    if k != "reply_json":
+                        reply[k] = z[k].tolist()
+            except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:  # a damaged archive
+                raise ValueError(f"{str(p)!r}: not a readable dockplan .npz reply ({exc})") from None
     elif ext == ".csv":
         reply = _read_csv(p)
     else:

@@ -124,6 +124,9 @@ def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
         ph = ", ".join(f"{p.get('kind')} {_num(p.get('t_start')) or 0:.2f}-{_num(p.get('t_end')) or 0:.2f} s"
                        for p in phases if isinstance(p, Mapping))
         lines.append(f"horizon       {horizon:.3f} s" + (f"   {kind}" if kind else "") + (f": {ph}" if ph else ""))
+    payload = _payload_line(reply.get("payload"))
+    if payload:
+        lines.append(payload)
     rel = reply.get("release") if isinstance(reply.get("release"), Mapping) else None
     if rel is not None and _num(rel.get("t")) is not None and isinstance(rel.get("velocity"), list) \
             and len(rel["velocity"]) == 6 and all(_num(v) is not None for v in rel["velocity"]):
@@ -146,11 +149,38 @@ def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
             bits.append(f"{solver['refinements']} refinements")
         if solver.get("status"):
             bits.append(f"Ipopt: {solver['status']}")
+        if solver.get("warm_start"):
+            bits.append("warm start from the continued plan")
         lines.append("solve time    " + ", ".join(bits))
     ver = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
-    if any(v is not None for k, v in ver.items() if not k.startswith("_")):
+    if any(v is not None for k, v in ver.items() if not k.startswith("_") and k != "note"):
         lines.append(verification_line(ver))
+    if isinstance(ver.get("note"), str) and ver["note"]:  # a cold start, a hold not applied, resampling, segments
+        lines.append(f"note          {ver['note']}")
     return lines
+
+
+def _payload_line(payload: Any) -> str | None:
+    """The payload planned for: mass [kg], centre of mass [m] and principal inertia [kg m^2]
+    (the diagonal of its 3x3; "not diagonal" when it has products), or the ring alone; None
+    when the reply does not say (an error)."""
+    if not isinstance(payload, Mapping):
+        return None
+    m = _num(payload.get("mass"))
+    if m is None or m == 0:
+        return "payload       none: the ring alone (the request gives no payload, or one of mass 0)"
+    com = payload.get("com") if isinstance(payload.get("com"), list) else []
+    I = payload.get("inertia") if isinstance(payload.get("inertia"), list) else []
+    text = f"payload       {m:g} kg"
+    if len(com) == 3 and all(_num(c) is not None for c in com):
+        text += ", centre of mass (" + ", ".join(f"{float(c):.3f}" for c in com) + ") m"
+    if len(I) == 3 and all(isinstance(r, list) and len(r) == 3 and all(_num(x) is not None for x in r) for r in I):
+        diag = [float(I[i][i]) for i in range(3)]
+        off = any(float(I[i][j]) != 0 for i in range(3) for j in range(3) if i != j)
+        text += ", inertia (" + ", ".join(f"{x:g}" for x in diag) + ") kg m^2" + (" on the diagonal" if off else "")
+        if not any(diag):
+            text += " (a point mass)"
+    return text
 
 
 def _violation(name: str, rel: float, worst: Mapping[str, Any] | None) -> str:
@@ -169,32 +199,53 @@ def _violation(name: str, rel: float, worst: Mapping[str, Any] | None) -> str:
 
 
 def verification_line(ver: Mapping[str, Any]) -> str:
-    """The verification as one line: state, pose and angle errors [rad, rad/s, m, rad], the
-    largest relative limit violation, each violated limit with its value and bound in units,
-    passed or FAILED."""
-    bits = [f"state error {_g(_num(ver.get('max_state_error')), '.2e')} (rad, rad/s)"]
-    if _num(ver.get("max_pose_error")) is not None:
-        bits.append(f"pose error {ver['max_pose_error']:.2e} m")
-    if _num(ver.get("max_angle_error")) is not None:
-        bits.append(f"angle error {ver['max_angle_error']:.2e} rad")
-    bits.append(f"limit violation {_g(_num(ver.get('max_limit_violation')), '.2e')} (relative)")
+    """The verification as one line, each figure in its own unit against its tolerance: the pose
+    error [mm] and angle error [deg] of the re-simulated ring, the largest limit excess [%] (each
+    violated limit with its value and bound in units), the input links' angle [rad] and rate
+    [rad/s] errors, how it was re-simulated (open-loop or segments; rk4 or cvodes), and passed or
+    FAILED."""
+    tol = ver.get("tolerances") if isinstance(ver.get("tolerances"), Mapping) else {}
+    bits = []
+    pose, angle = _num(ver.get("max_pose_error")), _num(ver.get("max_angle_error"))
+    if pose is not None:
+        bits.append(f"pose error {pose * 1e3:.3g} mm" + _tolerance(tol.get("pose"), 1e3, "mm"))
+    if angle is not None:
+        bits.append(f"angle error {math.degrees(angle):.3g} deg" + _tolerance(tol.get("angle"), math.degrees(1.0),
+                                                                              "deg"))
+    excess = _num(ver.get("max_limit_violation"))
+    bits.append("limit excess " + ("-" if excess is None else f"{100 * excess:.3g} %")
+                + _tolerance(tol.get("limit"), 100.0, "%"))
     viol = ver.get("limit_violations")
     worst = ver.get("worst") if isinstance(ver.get("worst"), Mapping) else {}
     if isinstance(viol, Mapping):
         bad = {k: v for k, v in viol.items() if _num(v) and v > 0}
         if bad:
             bits.append("violated: " + "; ".join(_violation(k, v, worst.get(k)) for k, v in bad.items()))
+    a, ad = _num(ver.get("max_alpha_error")), _num(ver.get("max_alpha_dot_error"))
+    if a is not None and ad is not None:
+        bits.append(f"input links {a:.2e} rad, {ad:.2e} rad/s")
+    elif _num(ver.get("max_state_error")) is not None:
+        bits.append(f"input links {ver['max_state_error']:.2e} (rad or rad/s)")
+    how = ", ".join(str(ver[k]) for k in ("mode", "integrator") if isinstance(ver.get(k), str))
+    head = "verification  " + ", ".join(bits) + (f"; {how}" if how else "")
     if "passed" in ver:
-        bits.append("passed" if ver["passed"] else "FAILED")
-    return "verification  " + ", ".join(bits)
+        head += ": passed" if ver["passed"] else ": FAILED"
+    return head
+
+
+def _tolerance(value: Any, factor: float, unit: str) -> str:
+    """`` (tolerance X unit)`` of a tolerance in SI times ``factor``, or "" when not given."""
+    v = _num(value)
+    return "" if v is None else f" (tolerance {v * factor:.3g} {unit})"
 
 
 def format_check(ver: Mapping[str, Any], reply: Mapping[str, Any]) -> str:
     """A re-verification of ``reply`` (:func:`planner.verify.check_reply`'s ``ver``) as text: its
     :func:`verification_line`, and what the reply itself said when it carries a verdict."""
     said = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
+    note = f"\nnote: {ver['note']}" if isinstance(ver.get("note"), str) and ver["note"] else ""
     own = f"\n(the reply itself says: {'passed' if said['passed'] else 'FAILED'})" if "passed" in said else ""
-    return verification_line(ver) + own
+    return verification_line(ver) + note + own
 
 
 # --------------------------------------------------------------------------------------------
