@@ -40,15 +40,20 @@ import sys
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 from models import default as default_params
 
+from ..errors import InvalidRequest
+from ..json_input import check_plain
 from ..limits import LIMITS
+from ..reports.text import plural
 from .cases import Case, prepare_request
 from .runner import PlanMany
 from .studies import AXES, AxisSettings, StudySettings, study_settings
 
 __all__ = ["BoundaryRow", "ROW_STATUSES", "axis_value", "with_axis_value", "binding_limit", "find_boundaries",
-           "write_boundaries", "read_boundaries", "case_family", "format_boundaries", "axis_range"]
+           "write_boundaries", "read_boundaries", "case_family", "format_boundaries", "axis_range", "replies_folder"]
 
 log = logging.getLogger(__name__)
 
@@ -67,21 +72,29 @@ _ID_KEEP = 200
 
 
 # -- the axes ----------------------------------------------------------------------------------
+def _finite(x: Any) -> bool:
+    """Whether ``x`` is a number that is a finite float (an integer within the float range)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
+
+
 def _velocity(request: Mapping[str, Any]) -> list[float]:
     start = request.get("start")
     if not isinstance(start, Mapping):
         raise ValueError("start: the request has no start state")
     v = start.get("velocity", [0.0] * 6)
-    if not isinstance(v, list) or len(v) != 6 or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+    if not isinstance(v, list) or len(v) != 6 or not all(_finite(x) for x in v):
         raise ValueError("start.velocity: not 6 finite numbers")
     return [float(x) for x in v]
 
 
 def _pose(request: Mapping[str, Any]) -> list[float]:
     p = request.get("start", {}).get("pose")
-    if not isinstance(p, list) or len(p) != 6 or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in p):
+    if not isinstance(p, list) or len(p) != 6 or not all(_finite(x) for x in p):
         raise ValueError("start.pose: not 6 finite numbers")
     return [float(x) for x in p]
 
@@ -110,6 +123,16 @@ def axis_value(request: Mapping[str, Any], axis: str) -> float:
             raise ValueError("separation.speed: the separation_speed axis needs a kind 'separate' request with "
                              "separation.speed")
         return float(sep["speed"])
+    if axis not in AXES:
+        raise ValueError(f"axis {axis!r} is not one of {', '.join(AXES)}")
+    kind = request.get("kind")
+    first = (request.get("phases") or ["capture"])[0] if kind == "sequence" else kind
+    if first != "capture":  # the start twist is a capture's contact state; every other plan starts at rest
+        if kind == "separate":
+            raise ValueError(f"kind: a push-off starts latched at rest, its boundary is along separation_speed "
+                             f"(--axis separation_speed), not {axis}")
+        raise ValueError(f"kind: the {axis} axis is the start twist of a capture; a {kind!r} plan"
+                         f"{' whose first phase is ' + repr(first) if kind == 'sequence' else ''} starts at rest")
     v = _velocity(request)
     if axis == "closing_speed":
         return -v[0]
@@ -274,7 +297,7 @@ def case_family(request: Mapping[str, Any] | None, axis: str) -> str:
 def _mass(request: Mapping[str, Any] | None) -> float:
     pl = request.get("payload") if isinstance(request, Mapping) else None
     m = pl.get("mass") if isinstance(pl, Mapping) else 0.0
-    return float(m) if isinstance(m, (int, float)) and not isinstance(m, bool) else 0.0
+    return float(m) if _finite(m) else 0.0
 
 
 # -- the search --------------------------------------------------------------------------------
@@ -288,7 +311,10 @@ class _Cache:
     def __init__(self, folder: Path | None):
         self.folder = folder
         if folder is not None:
-            folder.mkdir(parents=True, exist_ok=True)
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ValueError(f"cannot make the probes' folder {str(folder)!r} ({exc.strerror or exc})") from None
 
     def get(self, request: Mapping[str, Any]) -> dict | None:
         if self.folder is None:
@@ -339,8 +365,12 @@ class _Search:
             self._finish("invalid", reason="the case is not a JSON object")
             return
         try:
+            check_plain(self.base)  # numbers beyond floats, nesting, sizes: named as the planner names them
             axis_value(self.base, axis)
             with_axis_value(self.base, axis, rng.min)
+        except InvalidRequest as exc:
+            self._finish("invalid", reason=f"{exc.field + ': ' if exc.field else ''}{exc.message}")
+            return
         except ValueError as exc:
             self._finish("invalid", reason=str(exc))
             return
@@ -404,6 +434,8 @@ class _Search:
             self._finish("solved_at_max")
         elif hi[0] - lo[0] <= rng.tol * (1 + 1e-9):
             self._finish("bracketed")
+        elif not lo[0] < 0.5 * (lo[0] + hi[0]) < hi[0]:  # no float between: as tight as a bracket gets
+            self._finish("bracketed", reason=f"the bracket [{lo[0]!r}, {hi[0]!r}] holds no float between its ends")
         else:
             self.queue = [0.5 * (lo[0] + hi[0])]
 
@@ -421,8 +453,15 @@ def axis_range(axis: str, lo: float | None = None, hi: float | None = None, tol:
     if axis not in AXES:
         raise ValueError(f"axis {axis!r} is not one of {', '.join(AXES)}")
     d = (settings if settings is not None else study_settings()).axes[axis]
-    return AxisSettings(min=d.min if lo is None else lo, max=d.max if hi is None else hi,
-                        tol=d.tol if tol is None else tol)
+    out = AxisSettings(min=d.min if lo is None else lo, max=d.max if hi is None else hi,
+                       tol=d.tol if tol is None else tol)
+    # A bisection halves its bracket while a float lies between the ends: a width of two float
+    # spacings at max is the finest any bracket of the range can reach.
+    finest = 2.0 * float(np.spacing(out.max))
+    if out.tol < finest:
+        raise ValueError(f"tol {out.tol:g} is below the float resolution at max = {out.max:g} "
+                         f"({finest:.3g}): no bisection gets that close")
+    return out
 
 
 def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "closing_speed",
@@ -504,7 +543,7 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
         if progress:
             n_done = sum(s.done is not None for s in searches)
             print(f"boundary: round {rnd}: {len(todo)} planned, {len(batch) - len(todo)} reused; "
-                  f"{n_done}/{len(searches)} cases done", file=sys.stderr, flush=True)
+                  f"{n_done} of {plural(len(searches), 'case')} done", file=sys.stderr, flush=True)
     return [s.done for s in searches]
 
 
@@ -517,7 +556,7 @@ def write_boundaries(rows: Sequence[BoundaryRow], path: str | os.PathLike, *,
     from ..reports.replyfiles import write_reply
 
     p = Path(path)
-    folder = p.with_name(p.stem + ".replies")
+    folder = replies_folder(p)
     out = []
     for row in rows:
         files = {}
@@ -533,6 +572,13 @@ def write_boundaries(rows: Sequence[BoundaryRow], path: str | os.PathLike, *,
     tmp.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n", encoding="utf-8")
     os.replace(tmp, p)
     return p
+
+
+def replies_folder(path: str | os.PathLike) -> Path:
+    """Where a ``boundary -o OUT.json`` keeps its replies: ``OUT.replies/`` (the probes in its
+    ``probes/``)."""
+    p = Path(path)
+    return p.with_name(p.stem + ".replies")
 
 
 def read_boundaries(path: str | os.PathLike) -> dict[str, Any]:

@@ -40,6 +40,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ..errors import InvalidRequest
+from ..json_input import check_plain, read_json
 from ..limits import LIMITS
 from .cases import Case
 from .runner import BatchResult, PlanMany, run_batch
@@ -48,9 +50,12 @@ from .studies import SAMPLERS, StudySettings, study_settings
 __all__ = ["Dispersion", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "load_study", "study_from_dict",
            "draw", "sample_requests", "sample_cases", "dispersion_report", "format_report", "wilson_interval",
            "clopper_pearson_interval", "limit_margins", "StudyError", "StudyRun", "run_study", "STUDY_FILE",
-           "SAMPLES_FILE", "REPORT_FILE"]
+           "SAMPLES_FILE", "REPORT_FILE", "sample_count"]
 
 DISTRIBUTIONS = ("normal", "uniform", "truncnormal")
+# The design's coordinates are kept inside (eps, 1 - eps) (see :func:`draw`): a distribution's
+# draws lie between its inverse CDF at these two.
+_DESIGN_ENDS = (float(np.finfo(float).eps), 1.0 - float(np.finfo(float).eps))
 
 # name -> (request field, index, sign, unit): the value goes to field[index] times sign.
 QUANTITIES: dict[str, tuple[str, int, float, str]] = {
@@ -100,8 +105,8 @@ class Dispersion:
         from scipy import stats
 
         u = np.asarray(u, dtype=float)
-        if self.distribution == "uniform":
-            return self.low + u * (self.high - self.low)
+        if self.distribution == "uniform":  # as weights of the ends: high - low may be beyond floats
+            return self.low * (1.0 - u) + self.high * u
         if self.distribution == "normal":
             return self.mean + self.sigma * stats.norm.ppf(u)
         a, b = (self.low - self.mean) / self.sigma, (self.high - self.mean) / self.sigma
@@ -138,9 +143,21 @@ def _unit(quantity: str) -> str:
 
 
 def _number(v: Any, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise StudyError(f"{where}: must be a finite number, got {v!r}")
+    try:
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(float(v))
+    except OverflowError:  # an integer beyond the float range
+        ok = False
+    if not ok:
+        raise StudyError(f"{where}: must be a finite number, got {_text(v)}")
     return float(v)
+
+
+def _text(v: Any) -> str:
+    """A value as a message quotes it: cut, and an integer beyond floats by its size."""
+    if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 1024:
+        return f"an integer of about {int(v.bit_length() * math.log10(2)) + 1} digits"
+    s = repr(v)
+    return s if len(s) <= 60 else s[:57] + "..."
 
 
 def _get(request: Mapping[str, Any], quantity: str) -> float | None:
@@ -239,6 +256,16 @@ def study_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Study:
             raise StudyError(f"{where}: high ({vals['high']!r}) must exceed low ({vals['low']!r})")
         if kind == "truncnormal" and not vals["low"] <= vals["mean"] <= vals["high"]:
             raise StudyError(f"{where}.mean: {vals['mean']!r} is outside [low, high]")
+        ends = Dispersion(quantity=q, distribution=kind, **vals).ppf(np.array(_DESIGN_ENDS))
+        if q == "payload_mass":  # the inertia scales with the mass: it must stay a number too
+            m0 = _get(nominal, q) or 0.0
+            inertia = np.abs(np.asarray((nominal.get("payload") or {}).get("inertia") or [0.0], float))
+            with np.errstate(over="ignore", invalid="ignore"):
+                ends = np.append(ends, ends * (inertia.max() / m0) if m0 > 0 else [])
+        if not np.all(np.isfinite(ends)):  # the draws must be numbers a request can carry
+            raise StudyError(f"{where}: draws values beyond the float range (from {ends[0]:g} to {ends[1]:g}"
+                             f"{', the inertia scaled with them' if q == 'payload_mass' else ''}); give a narrower "
+                             f"distribution")
         if q.startswith("model.") or QUANTITIES[q][0].startswith("payload"):
             if q in ("com_x", "com_y", "com_z", "payload_mass") and not isinstance(nominal.get("payload"), Mapping):
                 raise StudyError(f"{where}: the nominal request has no payload to disperse")
@@ -255,12 +282,37 @@ def load_study(path: str | os.PathLike) -> Study:
         Unreadable. StudyError : not a study (the field named).
     """
     p = Path(path)
-    text = p.read_text(encoding="utf-8")
+    fmt = "TOML" if p.suffix.lower() == ".toml" else "JSON"
     try:
-        data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise StudyError(f"{p}: not {fmt} text (not UTF-8: {exc.reason} at byte {exc.start})") from None
+    try:
+        data = tomllib.loads(text) if fmt == "TOML" else read_json(text)
+    except RecursionError:
+        raise StudyError(f"{p}: not {fmt} a study can be (nested too deeply)") from None
     except (tomllib.TOMLDecodeError, ValueError) as exc:
-        raise StudyError(f"{p}: not {'TOML' if p.suffix.lower() == '.toml' else 'JSON'} ({exc})") from None
+        raise StudyError(f"{p}: not {fmt} ({exc})") from None
+    try:  # numbers beyond floats, nesting and sizes, named by their path, as a request's
+        check_plain(data)
+    except InvalidRequest as exc:
+        raise StudyError(f"{p}: {exc.field + ': ' if exc.field else ''}{exc.message}") from None
     return study_from_dict(data, str(p))
+
+
+def sample_count(n: int, settings: StudySettings | None = None) -> int:
+    """``n`` when a study may draw that many samples (1 to studies.toml ``montecarlo.max_samples``).
+
+    Raises
+    ------
+    StudyError
+        Otherwise, saying the range.
+    """
+    most = (settings if settings is not None else study_settings()).max_samples
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= most:
+        raise StudyError(f"the number of samples must be 1 to {most} (planner/analyses/studies.toml "
+                         f"montecarlo.max_samples), got {n!r}")
+    return n
 
 
 def draw(study: Study, n: int, *, seed: int = 0, sampler: str = "sobol") -> np.ndarray:
@@ -272,8 +324,7 @@ def draw(study: Study, n: int, *, seed: int = 0, sampler: str = "sobol") -> np.n
     """
     from scipy.stats import qmc
 
-    if n < 1:
-        raise ValueError(f"n must be at least 1, got {n}")
+    sample_count(n)
     d = len(study.dispersions)
     if sampler == "sobol":
         with warnings.catch_warnings():
@@ -283,8 +334,7 @@ def draw(study: Study, n: int, *, seed: int = 0, sampler: str = "sobol") -> np.n
         u = qmc.LatinHypercube(d, seed=seed).random(n)
     else:
         raise ValueError(f"sampler {sampler!r} is not one of {', '.join(SAMPLERS)}")
-    tiny = np.finfo(float).eps
-    u = np.clip(u, tiny, 1 - tiny)
+    u = np.clip(u, *_DESIGN_ENDS)
     return np.column_stack([disp.ppf(u[:, j]) for j, disp in enumerate(study.dispersions)])
 
 
@@ -500,6 +550,7 @@ def run_study(study: Study, n: int, out_dir: str | os.PathLike, plan_many: PlanM
     StudyError
         ``out_dir`` already holds another study, design or set of overrides.
     """
+    sample_count(n, settings)  # before any file is made
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     meta = json.loads(json.dumps({"study": study.digest, "n": n, "seed": seed, "sampler": sampler,

@@ -33,7 +33,7 @@ STUDIES_SCHEMA: Schema = {
     "boundary": {"retries": Number(low=0, integer=True), **{axis: Table(_AXIS_KEYS) for axis in AXES}},
     "montecarlo": {"confidence": Number(low=0.0, high=1.0, low_open=True, high_open=True),
                    "percentiles": Vector(Number(low=0.0, high=100.0)), "histogram_bins": Number(low=1, integer=True),
-                   "worst": Number(low=0, integer=True)},
+                   "worst": Number(low=0, integer=True), "max_samples": Number(low=1, integer=True)},
 }
 """planner/analyses/studies.toml: its sections, keys and what each value must be."""
 
@@ -78,6 +78,8 @@ class StudySettings:
         Bins of a margin histogram over [0, 1].
     worst : int
         Samples listed as the worst cases.
+    max_samples : int
+        The most samples a study draws.
     """
 
     retries: int
@@ -86,6 +88,7 @@ class StudySettings:
     percentiles: tuple[float, ...]
     histogram_bins: int
     worst: int
+    max_samples: int
 
 
 def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
@@ -106,7 +109,7 @@ def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
             raise SettingsError(f"{path}: boundary.{name}: {exc}") from None
     return StudySettings(retries=b["retries"], axes=axes, confidence=float(m["confidence"]),
                          percentiles=tuple(float(x) for x in m["percentiles"]),
-                         histogram_bins=m["histogram_bins"], worst=m["worst"])
+                         histogram_bins=m["histogram_bins"], worst=m["worst"], max_samples=m["max_samples"])
 
 
 @functools.cache

@@ -17,6 +17,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..limits import LIMITS, Limit
+from .text import plural
 
 __all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion", "PLOT_FORMATS",
            "plotting_missing"]
@@ -341,7 +342,7 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     n_ok = sum(r.get("status") == "solved" for r in rows)
     n_inf = sum(r.get("status") == "infeasible" for r in rows)
     fig.suptitle(title or f"dockplan envelope: {n_ok} solved, {n_inf} infeasible, "
-                          f"{len(rows) - n_ok - n_inf} error, of {len(rows)} cases")
+                          f"{len(rows) - n_ok - n_inf} error, of {plural(len(rows), 'case')}")
     return _save(fig, path)
 
 
@@ -548,8 +549,9 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     ax.set_ylabel(_AXIS_LABELS.get(axis, axis))
     ax.grid(True, alpha=0.3)
     ax.set_ylim(bottom=0.0)
-    fig.suptitle(title or f"dockplan capture boundary: {len(rows)} cases, {len(families)} families "
-                          "(bar: the bracket, solved below, infeasible on top)")
+    fig.suptitle(title or f"dockplan capture boundary: {plural(len(rows), 'case')}, "
+                          f"{plural(len(families), 'family', 'families')} (bar: the bracket, solved below, infeasible "
+                          "on top)")
     return _save(fig, path)
 
 

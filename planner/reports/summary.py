@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import limits
 from ..analyses.cases import Case
+from .text import plural
 
 __all__ = ["summary_peaks", "summarize_reply", "verification_line", "format_check", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
@@ -434,4 +435,4 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def format_counts(rows: Sequence[Mapping[str, Any]]) -> str:
     """``<n> cases: <k> solved, <k> infeasible, <k> error``: the statuses of summary rows."""
-    return f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in status_counts(rows).items())
+    return f"{plural(len(rows), 'case')}: " + ", ".join(f"{v} {k}" for k, v in status_counts(rows).items())

@@ -5,7 +5,8 @@
 :func:`format_bench_table` aligns a benchmark table ``{title, columns, rows, notes}`` (what
 ``models.bench``, ``planner.bench`` and ``service.bench`` return). :func:`native_stdout_to_stderr`
 keeps what native code (Ipopt, CasADi, a compiler) prints off standard output, so that a
-program's stdout carries its own text only (a summary, or JSON for a pipe).
+program's stdout carries its own text only (a summary, or JSON for a pipe). :func:`plural`
+counts in words ("1 case", "2 cases").
 """
 from __future__ import annotations
 
@@ -18,12 +19,17 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-__all__ = ["pretty_json", "format_bench_table", "jsonable", "native_stdout_to_stderr"]
+__all__ = ["pretty_json", "format_bench_table", "jsonable", "native_stdout_to_stderr", "plural"]
 
 # Magnitudes printed as whole numbers in a bench table (times in us and the like): below the
 # upper one a float has no exponent and at least four significant digits.
 _WHOLE = (1e3, 1e9)
 _SMALL = 1e-3  # below this a bench figure is printed in exponent form
+
+
+def plural(n: int, noun: str, nouns: str | None = None) -> str:
+    """``"1 case"``, ``"2 cases"``: a count with its noun (``nouns``: an irregular plural)."""
+    return f"{n} {noun if n == 1 else (nouns or noun + 's')}"
 
 
 def jsonable(x: Any) -> Any:
