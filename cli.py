@@ -214,7 +214,8 @@ def _check_outputs(args, reply_formats: bool = False, plot_file: str | None = No
 
 
 def _draw(name: str, data: Any, path: str) -> None:  # planner.reports.plot.<name>; a failure is exit 4
-    _err(f"plot written to {_call(f'--plot {path!r}: ', getattr(plot, name), data, path, code=EXIT_ERROR)}")
+    _call(f"--plot {path!r}: ", getattr(plot, name), data, path, code=EXIT_ERROR)
+    _err(f"plot written to {path}")
 
 
 def _report_reply(reply: Mapping[str, Any], args) -> int:  # print, save and draw a reply; the exit code of its status.
@@ -378,7 +379,8 @@ def cmd_envelope(args) -> int:
     if args.plot:
         _check_outputs(args, plot_file=args.plot[1])
         rows = _call(f"{args.plot[0]!r}: ", summary.read_summary, args.plot[0])
-        _err(f"plot written to {_call(f'{args.plot[0]}: ', plot.plot_envelope, rows, args.plot[1])}")
+        _call(f"{args.plot[0]}: ", plot.plot_envelope, rows, args.plot[1])
+        _err(f"plot written to {args.plot[1]}")
         _out(summary.format_counts(rows))
         return EXIT_OK
     from planner.contact import contact_request

@@ -568,7 +568,9 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 def test_plot_reply_writes_a_png_of_the_plan(tmp_path):
-    p = plot_reply(fake_reply("fig"), tmp_path / "sub" / "plan.png")
+    p = tmp_path / "sub" / "plan.png"
+    fig = plot_reply(fake_reply("fig"), p)
+    assert len(fig.axes) >= 8  # the Figure comes back too (a notebook shows it inline)
     w, h = png_size(p)
     assert (w, h) == (1800, 2175)  # 12 x 14.5 in at 150 dpi
     # Eight panels of curves: far more than a blank canvas (which compresses to a few kB).
@@ -587,7 +589,8 @@ def test_plot_envelope_from_a_summary(tmp_path):
                      "closing_speed": v, "payload_mass": float(m), "lateral_offset": 0.1 * (i % 2),
                      "lateral_speed": 0.04, "tilt_deg": 4.0 * (i % 2), "roll_deg": 0.0, "rate_deg_s": 0.2})
     summary.write_summary(rows, tmp_path / "summary.csv")
-    p = plot_envelope(summary.read_summary(tmp_path / "summary.csv"), tmp_path / "env.png")
+    p = tmp_path / "env.png"
+    plot_envelope(summary.read_summary(tmp_path / "summary.csv"), p)
     assert png_size(p) == (1800, 1350)
     with pytest.raises(ValueError, match="contact conditions"):
         plot_envelope([{"case": "x", "status": "solved"}], tmp_path / "y.png")

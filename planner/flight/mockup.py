@@ -63,7 +63,10 @@ class FlightSettings:
     control_rate [Hz], replan_rate [Hz] (0: open-loop flights use none), hold [s], min_left [s]
     (no replan with less time left), fields (reply.fields asked for: "gain" among them);
     targets: speed [m/s], rate [rad/s], torque
-    (fraction over tau_max), stop [m] (allowed excursion past a leg stop).
+    (fraction over tau_max), stop [m] (allowed excursion past a leg stop); ranges of the flight's
+    inputs: mismatch_factor (low, high) [1] of mass and inertia, mismatch_com [m] the largest
+    centre-of-mass shift, noise (4,) the largest sensor noise (position [m], angle [rad], speed
+    [m/s], rate [rad/s]).
     """
 
     control_rate: float
@@ -75,14 +78,24 @@ class FlightSettings:
     rate: float
     torque: float
     stop: float
+    mismatch_factor: tuple[float, float]
+    mismatch_com: float
+    noise: tuple[float, float, float, float]
 
     def __post_init__(self) -> None:
         if not self.control_rate > 0:
             raise ValueError(f"control_rate must be > 0 Hz, got {self.control_rate!r}")
-        if not self.replan_rate >= 0:
-            raise ValueError(f"replan_rate must be >= 0 Hz, got {self.replan_rate!r}")
-        if not self.hold >= 0:
-            raise ValueError(f"hold must be >= 0 s, got {self.hold!r}")
+        # A replan period longer than the longest plan never replans; more than one per control cycle
+        # cannot be flown.
+        slowest = 1.0 / default_settings()["duration"]["max"]
+        if not (self.replan_rate == 0 or slowest <= self.replan_rate <= self.control_rate):
+            raise ValueError(f"replan rate must be 0 (no replans) or within [{slowest:g}, {self.control_rate:g}] Hz "
+                             f"(one per longest plan, {default_settings()['duration']['max']:g} s, to one per control "
+                             f"cycle), got {self.replan_rate!r}")
+        least = default_settings()["replan"]["min_hold"]
+        if not (self.hold == 0 or self.hold >= least):
+            raise ValueError(f"hold must be 0 or at least {least:g} s (the planner's shortest start.hold), "
+                             f"got {self.hold!r}")
         if self.replan_rate > 0 and self.hold >= 1.0 / self.replan_rate:
             raise ValueError(f"hold ({self.hold} s) must be shorter than the replan period "
                              f"({1.0 / self.replan_rate} s)")
@@ -100,6 +113,7 @@ FLIGHT_SCHEMA: Schema = {
     "loop": {"control_rate": Derived("feedback.control_rate", default_settings), "replan_rate": NON_NEGATIVE,
              "hold": NON_NEGATIVE, "min_left": NON_NEGATIVE, "fields": Vector(Text())},
     "targets": {"speed": POSITIVE, "rate": POSITIVE, "torque": NON_NEGATIVE, "stop": NON_NEGATIVE},
+    "ranges": {"mismatch_factor": Vector(POSITIVE, 2), "mismatch_com": POSITIVE, "noise": Vector(NON_NEGATIVE, 4)},
 }
 """planner/flight/flight.toml: its sections, keys and what each value must be; the loop's
 ``control_rate`` is the rate the planner designs its gains for (planner/settings.toml
@@ -119,10 +133,12 @@ def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
     raw = read_settings(path, FLIGHT_SCHEMA)
     lp, tg = raw["loop"], raw["targets"]
     try:
+        rg = raw["ranges"]
         return FlightSettings(control_rate=float(lp["control_rate"]), replan_rate=float(lp["replan_rate"]),
                               hold=float(lp["hold"]), min_left=float(lp["min_left"]), fields=tuple(lp["fields"]),
                               speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
-                              stop=float(tg["stop"]))
+                              stop=float(tg["stop"]), mismatch_factor=tuple(float(x) for x in rg["mismatch_factor"]),
+                              mismatch_com=float(rg["mismatch_com"]), noise=tuple(float(x) for x in rg["noise"]))
     except ValueError as exc:
         raise SettingsError(f"{path}: loop: {exc}") from None
 
@@ -150,10 +166,16 @@ class Noise:
     rate: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("position", "angle", "speed", "rate"):
+        units = {"position": (1.0, "m"), "angle": (math.degrees(1.0), "deg"), "speed": (1.0, "m/s"),
+                 "rate": (math.degrees(1.0), "deg/s")}
+        for name, most in zip(("position", "angle", "speed", "rate"), flight_settings().noise):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"noise {name}: a finite number >= 0 expected, got {v!r}")
+            if v > most:
+                k, unit = units[name]
+                raise ValueError(f"noise {name}: {v * k:g} {unit} is beyond the sensors' physical range (at most "
+                                 f"{most * k:g} {unit}, planner/flight/flight.toml ranges.noise)")
 
     @property
     def sigma(self) -> np.ndarray:
@@ -167,9 +189,9 @@ def parse_noise(text: str) -> Noise:
     what = "4 comma-separated numbers >= 0: position [m], angle [deg], speed [m/s], rate [deg/s]"
     try:
         p, a, v, w = (float(x) for x in text.split(","))
-        return Noise(p, math.radians(a), v, math.radians(w))
     except ValueError:
         raise ValueError(f"expected {what}, got {text!r}") from None
+    return Noise(p, math.radians(a), v, math.radians(w))  # its own refusal names the value out of range
 
 
 class Sensor:
@@ -416,7 +438,8 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
             tau_p, q, w, _ = ref.sample(t - ref.t0)
             tau, r = tau_p, np.concatenate([q, w])
         tau_p = ref.sample(t - ref.t0)[0]
-        x_next = plant.step(x, tau, h)
+        with np.errstate(all="ignore"):
+            x_next = plant.step(x, tau, h)
         # after the step: a plant may keep the twist rate of its step's start for this
         iface.append(interface_components(plant.interface_wrench(x, tau)))
         x = x_next
@@ -425,6 +448,9 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
         taus.append(tau)
         tplan.append(tau_p)
         refs.append(r)
+        if not np.all(np.isfinite(x)):  # diverged: nothing further is a flight (judged a failure)
+            times = times[:k + 2]
+            break
     X, U = np.array(xs), np.array(taus)
     legs = np.array([plant.leg_lengths(xi) for xi in X])
     iface.append(interface_components(plant.interface_wrench(X[-1], U[-1])))
@@ -443,19 +469,24 @@ def _margins(X: np.ndarray, U: np.ndarray, legs: np.ndarray, iface: np.ndarray, 
     end_rate = float(np.linalg.norm(X[-1, 9:12]))
     peak = float(np.max(np.abs(U)))
     room = np.minimum(legs - L_min, L_max - legs)
-    k, j = np.unravel_index(int(np.argmin(room)), room.shape)
+    k, j = np.unravel_index(int(np.argmin(np.where(np.isnan(room), -np.inf, room))), room.shape)
     closest = float(room[k, j])
     names = ("axial", "lateral", "bending", "torsion")
     peaks = {n: float(np.max(np.abs(iface[:, i]))) for i, n in enumerate(names)}
     ilim = {n: float(lim[f"{n}_max"]) for n in names if lim.get(f"{n}_max") is not None}
     failures = []
-    if end_speed > s.speed:
+    bad = ~np.all(np.isfinite(X), axis=1)
+    if bad.any() or not np.all(np.isfinite(U)):  # a NaN is never within a target
+        k_bad = int(np.argmax(bad)) if bad.any() else len(X) - 1
+        failures.append(f"the flight diverged: the state left the float range at control step {k_bad}")
+    # each target as "not within" it: a NaN figure fails it
+    if not end_speed <= s.speed:
         failures.append(f"end speed {end_speed * 1e3:.3f} mm/s above {s.speed * 1e3:g} mm/s")
-    if end_rate > s.rate:
+    if not end_rate <= s.rate:
         failures.append(f"end rate {math.degrees(end_rate):.4f} deg/s above {math.degrees(s.rate):g} deg/s")
-    if peak > tau_max * (1 + s.torque):
+    if not peak <= tau_max * (1 + s.torque):
         failures.append(f"peak torque {peak:.3f} N m above tau_max {tau_max:g} N m + {s.torque:.0%}")
-    if closest < -s.stop:
+    if not closest >= -s.stop:
         failures.append(f"leg {j + 1} {-closest * 1e3:.3f} mm past its stop (allowed {s.stop * 1e3:g} mm)")
     return Margins(end_speed=end_speed, end_rate=end_rate, peak_torque=peak, tau_max=tau_max,
                    closest_stop=closest, closest_leg=int(j) + 1, interface=peaks, interface_limits=ilim,
@@ -491,7 +522,8 @@ def format_flight(f: Flight, settings: FlightSettings, vehicle: str = "as declar
         lines.append(f"replans: {len(f.replans)} (" + ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
                      + f"), time median {statistics.median(times):.3f} s, max {max(times):.3f} s; "
                      + f"{sum(bool(r.warm_start) for r in f.replans)} warm-started; "
-                     + f"{sum(r.late for r in f.replans)} over hold")
+                     + f"{sum(r.late for r in f.replans)} came later than the {settings.hold:g} s hold (flown from "
+                     + "the hold all the same: the simulated clock waits for the planner)")
         lines += [f"  at {r.t:.2f} s: {r.status}: {r.detail} (the old plan flew on)" for r in f.replans if not r.used]
     lines.append("within the targets" if m.met else "missed: " + "; ".join(m.failures))
     return "\n".join(lines)

@@ -30,12 +30,23 @@ class Mismatch:
     com: float = 0.0
 
     def __post_init__(self) -> None:
+        from .mockup import flight_settings  # the physical ranges of a flight's inputs (flight.toml [ranges])
+
+        s = flight_settings()
+        lo, hi = s.mismatch_factor
         for name in ("mass", "inertia"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"mismatch {name}: a factor > 0 expected, got {v!r}")
+            if not lo <= v <= hi:
+                raise ValueError(f"mismatch {name}: a factor of {v:g} is beyond the physical range [{lo:g}, {hi:g}] "
+                                 f"(planner/flight/flight.toml ranges.mismatch_factor: a vehicle known worse is "
+                                 f"another vehicle)")
         if not math.isfinite(self.com):
             raise ValueError(f"mismatch com: a finite distance [m] expected, got {self.com!r}")
+        if abs(self.com) > s.mismatch_com:
+            raise ValueError(f"mismatch com: a shift of {self.com:g} m is beyond the physical range of +-"
+                             f"{s.mismatch_com:g} m (planner/flight/flight.toml ranges.mismatch_com)")
 
 
 def parse_mismatch(text: str) -> Mismatch:

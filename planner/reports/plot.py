@@ -4,6 +4,8 @@ dispersions) (PNG, SVG or PDF by the file's extension).
 matplotlib is imported only inside the plotting functions, so that a headless service that
 imports the planner never pays for it, and only its object-oriented API is used (no pyplot,
 no global backend switch): plotting from a script with an interactive backend is unaffected.
+Every function returns its matplotlib Figure (a notebook shows it inline) and writes it to a
+file only when given a path.
 """
 from __future__ import annotations
 
@@ -42,6 +44,7 @@ def plotting_missing() -> str | None:
 # Figure geometry: 6 panels in 3 rows of 2 at 150 dpi gives 1800 x 1650 px, legible on a
 # README page and in a report.
 _REPLY_SIZE_IN = (12.0, 14.5)
+_FLIGHT_SIZE_IN = (12.0, 11.0)  # three rows of the reply's four
 _ENVELOPE_SIZE_IN = (12.0, 9.0)
 _DPI = 150
 _LIMIT_STYLE = {"color": "0.25", "linestyle": "--", "linewidth": 1.0}
@@ -88,18 +91,21 @@ def _phases(ax, reply: Mapping[str, Any], label: bool = False) -> None:
                     fontsize="small", color="tab:red")
 
 
-def _save(fig, path: str | os.PathLike) -> Path:
+def _save(fig, path: str | os.PathLike | None) -> Any:
+    """The Figure, on a canvas (so that a notebook shows it inline), written to ``path`` when given."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    p = Path(path)
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    fig.savefig(p, dpi=_DPI)
-    return p
+    if path is not None:
+        p = Path(path)
+        if p.parent and not p.parent.exists():
+            p.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(p, dpi=_DPI)
+    return fig
 
 
-def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike | None = None, *,
+               title: str | None = None) -> Any:
     """Draw a plan reply: ring pose, leg lengths, input speeds and torques with their limits,
     interface loads with theirs.
 
@@ -114,8 +120,8 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     ----------
     reply : dict
         A reply of service/API.md (status "solved" or with arrays; at least ``t``).
-    path : path
-        Output file; the format follows its extension (.png, .svg, .pdf).
+    path : path, optional
+        Output file; the format follows its extension (.png, .svg, .pdf). None: none written.
     title : str, optional
         Defaults to the reply's kind, status, horizon and id.
 
@@ -275,8 +281,8 @@ _ENVELOPE_PANELS = (
 )
 
 
-def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
-                  title: str | None = None) -> Path:
+def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike | None = None, *,
+                  title: str | None = None) -> Any:
     """Which cases of an envelope sweep are feasible: four panels over pairs of contact
     conditions (closing speed and payload mass, lateral offset and speed, misalignments,
     angular rate and payload mass); each grid point is coloured by the fraction of the cases
@@ -286,8 +292,8 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     ----------
     rows : sequence of dict
         Summary rows (:func:`planner.reports.summary.read_summary` of a batch's summary.csv).
-    path : path
-        Output file (.png, .svg, .pdf).
+    path : path, optional
+        Output file (.png, .svg, .pdf). None: none written.
 
     Raises
     ------
@@ -346,7 +352,8 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     return _save(fig, path)
 
 
-def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_flight(flight: Any, path: str | os.PathLike | None = None, *,
+                title: str | None = None) -> Any:
     """Draw a flight (:class:`planner.flight.mockup.Flight`): planned against flown.
 
     Panels: ring centre [mm] (x_c left, y_c and z_c on a twin axis); ring angles [deg]; linear
@@ -358,8 +365,8 @@ def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = Non
     Parameters
     ----------
     flight : planner.flight.mockup.Flight
-    path : path
-        Output file; the format follows its extension (.png, .svg, .pdf).
+    path : path, optional
+        Output file; the format follows its extension (.png, .svg, .pdf). None: none written.
     title : str, optional
         Defaults to closed/open loop, the end speed and rate and the verdict.
 
@@ -376,8 +383,8 @@ def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = Non
     tc = t[:-1]  # control instants (the commanded torque holds from each to the next)
     X, ref, U, Up = (np.asarray(a, float) for a in (flight.x, flight.reference, flight.tau, flight.tau_plan))
     limits = flight.plans[0].get("limits") or {} if flight.plans else {}
-    fig = Figure(figsize=_REPLY_SIZE_IN, layout="constrained")
-    axes = fig.subplots(4, 2, sharex=True)
+    fig = Figure(figsize=_FLIGHT_SIZE_IN, layout="constrained")
+    axes = fig.subplots(3, 2, sharex=True)
     dashed = {"linestyle": "--", "linewidth": 1.0}
 
     def pair(ax, k, scale, color, label):
@@ -475,7 +482,8 @@ def _family_label(request: Mapping[str, Any] | None, axis: str) -> str:
     return ", ".join(parts)
 
 
-def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike | None = None, *,
+                  title: str | None = None) -> Any:
     """The boundary of each case against the vehicle mass, one line per case family, each
     point marked by the limit that binds at its upper end; the bracket [lo, hi] as an error
     bar. A case still solved at the largest value probed is drawn there with an up-arrow; one
@@ -486,8 +494,8 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     ----------
     rows : sequence of dict
         The rows of a ``boundary -o`` file (:meth:`planner.analyses.boundary.BoundaryRow.to_dict`).
-    path : path
-        Output file (.png, .svg, .pdf).
+    path : path, optional
+        Output file (.png, .svg, .pdf). None: none written.
 
     Raises
     ------
@@ -555,7 +563,8 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     return _save(fig, path)
 
 
-def plot_dispersion(report: Mapping[str, Any], path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_dispersion(report: Mapping[str, Any], path: str | os.PathLike | None = None, *,
+                    title: str | None = None) -> Any:
     """A dispersion study: left, each check's margin over the solved samples (bar from the 5th
     to the 95th percentile, dot at the median, tick at the minimum); right, the samples over
     the first two dispersed quantities, captured ones coloured by their least margin,
@@ -565,8 +574,8 @@ def plot_dispersion(report: Mapping[str, Any], path: str | os.PathLike, *, title
     ----------
     report : dict
         :func:`planner.analyses.montecarlo.dispersion_report`'s (``report.json``).
-    path : path
-        Output file (.png, .svg, .pdf).
+    path : path, optional
+        Output file (.png, .svg, .pdf). None: none written.
 
     Raises
     ------
