@@ -232,7 +232,8 @@ def _report_reply(reply: Mapping[str, Any], args) -> int:  # print, save and dra
 
 def _check_via(args) -> None:  # the runners' rule: the local flags need --via local, the Zenoh flags --via zenoh.
     if wrong := [n for n in _VIA_ONLY[args.via] if getattr(args, n, None) not in (None, [])]:
-        raise CLIError(f"{', '.join('--' + n.replace('_', '-') for n in wrong)} {'needs' if len(wrong) == 1 else 'need'} --via "
+        verb = "needs" if len(wrong) == 1 else "need"
+        raise CLIError(f"{', '.join('--' + n.replace('_', '-') for n in wrong)} {verb} --via "
                        + ("local (with --via zenoh: --per-instance N for the requests in flight per service, --wait S "
                           "for the wait of each reply)" if args.via == "zenoh" else "zenoh"))
 
@@ -351,7 +352,8 @@ def cmd_batch(args) -> int:
     _check_via(args)
     overrides, todo = _overrides(args), _call("", cases.load_cases, args.cases)
     _call(f"-o {args.output!r}: ", replyfiles.make_output_folder, args.output)
-    _err(f"batch: {text.plural(len(todo), 'case')} from {args.cases} -> {args.output}" + " via zenoh" * (args.via == "zenoh"))
+    _err(f"batch: {text.plural(len(todo), 'case')} from {args.cases} -> {args.output}"
+         + " via zenoh" * (args.via == "zenoh"))
     with _runner(args) as plan_many:
         result = _call(f"-o {args.output!r}: ", runner.run_batch, todo, args.output, plan_many, **overrides,
                        retry_errors=args.retry_errors, progress=False if args.no_progress else None, code=EXIT_ERROR)
@@ -389,7 +391,8 @@ def cmd_envelope(args) -> int:
     reqs = _call("the sweep gives an invalid request: ", envelope.envelope_cases, sweep,
                  functools.partial(contact_request, params=args.params), model={**o["model_base"], **o["model"]},
                  request_grid=o["grid"], timeout=args.timeout)
-    _out(f"{text.plural(len(reqs), 'case')} written to {_call(f'-o {args.output!r}: ', cases.write_cases, reqs, args.output)}")
+    written = _call(f"-o {args.output!r}: ", cases.write_cases, reqs, args.output)
+    _out(f"{text.plural(len(reqs), 'case')} written to {written}")
     return EXIT_OK
 
 
@@ -410,7 +413,8 @@ def cmd_boundary(args) -> int:
     rng = _call("--min/--max/--tol: ", boundary.axis_range, args.axis, args.min, args.max, args.tol)
     overrides, todo, out = _overrides(args), _call("", cases.load_cases, args.cases), Path(args.output)
     probes = _call(f"-o {args.output!r}: ", replyfiles.make_output_folder, boundary.replies_folder(out) / "probes")
-    _err(f"boundary: {text.plural(len(todo), 'case')} from {args.cases}, {args.axis} in [{rng.min:g}, {rng.max:g}] to {rng.tol:g}"
+    _err(f"boundary: {text.plural(len(todo), 'case')} from {args.cases}, {args.axis} in [{rng.min:g}, {rng.max:g}] "
+         f"to {rng.tol:g}"
          + " via zenoh" * (args.via == "zenoh"))
     with _runner(args) as plan_many:  # Ctrl-C or a runner that fails: the probes done are kept for a rerun
         rows = boundary.find_boundaries(todo, plan_many, axis=args.axis, lo=rng.min, hi=rng.max, tol=rng.tol,
@@ -438,7 +442,8 @@ def cmd_montecarlo(args) -> int:
     _check_outputs(args)
     study = _call(f"cannot read {args.dispersions!r}: ", load_study, args.dispersions)
     overrides, out = _overrides(args), _call(f"-o {args.output!r}: ", replyfiles.make_output_folder, args.output)
-    _err(f"montecarlo: {text.plural(args.samples, 'sample')} of {study.source} -> {out}" + " via zenoh" * (args.via == "zenoh"))
+    _err(f"montecarlo: {text.plural(args.samples, 'sample')} of {study.source} -> {out}"
+         + " via zenoh" * (args.via == "zenoh"))
     with _runner(args) as plan_many:  # a folder of another study: exit 2; a result not written: exit 4
         done = _call(f"-o {args.output!r}: ", run_study, study, args.samples, out, plan_many, seed=args.seed,
                      sampler=args.sampler, overrides=overrides, retry_errors=args.retry_errors,

@@ -12,7 +12,8 @@ Layers, kept apart:
 * the result: :mod:`planner.results` (typed plans), :mod:`planner.verify` (re-simulation and
   limit checks), :mod:`planner.feedback` (gains for the closed loop), :mod:`planner.retime`
   (TOPP-RA);
-* at the edge: :mod:`planner.api` (request in, reply out), :mod:`planner.contact` (contact
+* at the edge: :mod:`planner.api` (request in, reply out: a dict, or a typed :class:`~planner.api.Reply`
+  with numpy arrays), :mod:`planner.contact` (contact
   conditions), :mod:`planner.analyses.cases`, :mod:`planner.reports.replyfiles`, :mod:`planner.reports.summary`,
   :mod:`planner.analyses.envelope` and :mod:`planner.reports.plot` (files, text and figures for the CLI).
 
@@ -27,7 +28,8 @@ import importlib
 from typing import Any
 
 __all__ = [
-    "plan_request", "solve_request", "planner_info", "contact_request", "default_request", "vehicle_payload",
+    "plan_request", "plan_reply", "Reply", "solve_request", "planner_info", "contact_request", "default_request",
+    "vehicle_payload",
     "PlannerError", "InvalidRequest", "SolverFailed", "Timeout", "Busy", "error_reply",
     "Phase", "Problem", "Transcription", "ARRAY_FIELDS", "Request", "loads", "parse",
     "Plan", "Planner", "check_reply",
@@ -35,7 +37,7 @@ __all__ = [
 
 # name -> the submodule that defines it
 _WHERE = {
-    "plan_request": "api", "solve_request": "api", "planner_info": "api",
+    "plan_request": "api", "plan_reply": "api", "Reply": "api", "solve_request": "api", "planner_info": "api",
     "contact_request": "contact", "default_request": "contact", "vehicle_payload": "contact",
     "PlannerError": "errors", "InvalidRequest": "errors", "SolverFailed": "errors", "Timeout": "errors",
     "Busy": "errors", "error_reply": "errors",

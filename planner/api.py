@@ -8,6 +8,9 @@
   ``continue`` names, when held) to its reply and the solved plan to file. The service's
   workers run it (:func:`service.handler.plan_with_planner`), :func:`plan_request` does too.
 * :func:`solve_request`: a parsed request to its typed :class:`~planner.results.Plan`, as solved.
+* :func:`plan_reply` (the notebook user's call): :func:`plan_request` with the reply as a
+  :class:`Reply`, the same fields typed, the arrays as numpy arrays, a ``sample`` and a ``plot``
+  (the dict API stays as it is; ``Reply.of`` views any reply dict, one read from a file too).
 
 The way of a request: :func:`resume_of` (the warm start of a ``continue``), then
 :meth:`Planner.solve <planner.solve.Planner.solve>` and :meth:`Planner.resampled
@@ -28,6 +31,8 @@ import math
 import time
 from typing import Any, Mapping
 
+import numpy as np
+
 from models import Params, default
 
 from .config import default_settings
@@ -40,7 +45,7 @@ from .solve import Planner, Resume
 from .store import PlanStore, StoredPlan, shared_store
 
 __all__ = ["plan_request", "plan_validated", "solve_request", "planner_info", "shared_planner", "version",
-           "resume_of"]
+           "resume_of", "Reply", "plan_reply"]
 
 log = logging.getLogger(__name__)
 
@@ -177,3 +182,134 @@ def planner_info(params: Params | None = None) -> dict[str, Any]:
         "units": "SI; angles in radians; vectors in the base frame B",
         "schema": "planner/request.schema.json",
     }
+
+
+# The reply's per-sample arrays and their shapes per sample (service/API.md): () is one number.
+_REPLY_ARRAYS = {"t": (), "alpha": (6,), "alpha_dot": (6,), "tau": (6,), "pose": (6,), "velocity": (6,),
+                 "leg_length": (6,), "interface_load": (4,), "phase": (), "gain": (6, 12)}
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
+class Reply:
+    """A reply (service/API.md) as a Python user reads it: its fields typed, its arrays numpy.
+
+    status : "solved", "infeasible" or "error"; id, plan_id, kind, reason : str or None;
+    error : {code, message, field} or None; objective [N^2 m^2 s], horizon [s] : float or None;
+    phases : [{kind, t_start, t_end}]; payload, verification, solver, release, limits, peaks :
+    the reply's objects (dicts; None when absent). Arrays (None when the reply has none, e.g.
+    not solved or left out by ``reply.fields``): t (N,) [s]; tau (N, 6) [N m]; pose (N, 6) [m,
+    rad]; velocity (N, 6) [m/s, rad/s] (v, omega in B); alpha (N, 6) [rad]; alpha_dot (N, 6)
+    [rad/s]; leg_length (N, 6) [m]; interface_load (N, 4) [N, N, N m, N m]; phase (N,) int;
+    gain (N, 6, 12). ``data`` is the reply dict itself (what :func:`plan_request` returns).
+    """
+
+    data: Mapping[str, Any]
+    status: str
+    id: str | None = None
+    plan_id: str | None = None
+    kind: str | None = None
+    reason: str | None = None
+    error: dict[str, Any] | None = None
+    objective: float | None = None
+    horizon: float | None = None
+    phases: tuple[dict[str, Any], ...] = ()
+    payload: dict[str, Any] | None = None
+    verification: dict[str, Any] | None = None
+    solver: dict[str, Any] | None = None
+    release: dict[str, Any] | None = None
+    limits: dict[str, Any] | None = None
+    peaks: dict[str, Any] | None = None
+    t: np.ndarray | None = None
+    tau: np.ndarray | None = None
+    pose: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    alpha: np.ndarray | None = None
+    alpha_dot: np.ndarray | None = None
+    leg_length: np.ndarray | None = None
+    interface_load: np.ndarray | None = None
+    phase: np.ndarray | None = None
+    gain: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, reply: Mapping[str, Any]) -> "Reply":
+        """The typed view of a reply dict (from :func:`plan_request`, the service, or a file:
+        :func:`planner.reports.replyfiles.read_reply`).
+
+        Raises
+        ------
+        ValueError
+            Not a reply (no ``status``), or an array of another shape than service/API.md's.
+        """
+        if not isinstance(reply, Mapping) or reply.get("status") not in ("solved", "infeasible", "error"):
+            raise ValueError("not a reply: a mapping whose status is solved, infeasible or error")
+        arrays: dict[str, np.ndarray] = {}
+        n = len(reply["t"]) if isinstance(reply.get("t"), list) else None
+        for k, shape in _REPLY_ARRAYS.items():
+            if reply.get(k) is None:
+                continue
+            a = np.asarray(reply[k], dtype=int if k == "phase" else float)
+            if a.shape != (n, *shape):
+                raise ValueError(f"{k}: shape {a.shape}, expected {(n, *shape)}")
+            a.flags.writeable = False
+            arrays[k] = a
+
+        def obj(key: str) -> dict[str, Any] | None:
+            v = reply.get(key)
+            return dict(v) if isinstance(v, Mapping) else None
+
+        def num(key: str) -> float | None:
+            v = reply.get(key)
+            return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+        return cls(data=reply, status=reply["status"], id=reply.get("id"), plan_id=reply.get("plan_id"),
+                   kind=reply.get("kind"), reason=reply.get("reason"), error=obj("error"), objective=num("objective"),
+                   horizon=num("horizon"),
+                   phases=tuple(dict(p) for p in reply.get("phases") or () if isinstance(p, Mapping)),
+                   payload=obj("payload"), verification=obj("verification"), solver=obj("solver"),
+                   release=obj("release"), limits=obj("limits"), peaks=obj("peaks"), **arrays)
+
+    @property
+    def solved(self) -> bool:
+        """Whether the reply is a plan that passed its verification."""
+        return self.status == "solved"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The reply dict (a copy of ``data``)."""
+        return dict(self.data)
+
+    def sample(self, times: Any) -> dict[str, np.ndarray]:
+        """The arrays at ``times`` (M,) [s] within [0, horizon], each linear between the reply's
+        samples (the contract's interpolation of ``tau`` and ``gain``; of the states a first-order
+        one): {"t": (M,), and every array the reply has but ``phase``: (M, ...)}.
+
+        Raises
+        ------
+        ValueError
+            The reply has no samples.
+        """
+        if self.t is None or len(self.t) < 2:
+            raise ValueError(f"the reply (status {self.status}) has no samples to interpolate")
+        ts = np.clip(np.atleast_1d(np.asarray(times, float)), float(self.t[0]), float(self.t[-1]))
+        out = {"t": ts}
+        for k in _REPLY_ARRAYS:
+            a = getattr(self, k)
+            if k in ("t", "phase") or a is None:
+                continue
+            flat = a.reshape(len(a), -1)
+            out[k] = np.stack([np.interp(ts, self.t, flat[:, j]) for j in range(flat.shape[1])], axis=-1) \
+                .reshape(len(ts), *a.shape[1:])
+        return out
+
+    def plot(self, path: Any = None, **kw: Any) -> Any:
+        """The plan's figure (:func:`planner.reports.plot.plot_reply`, needs dockplan[plot]): a
+        matplotlib Figure, shown inline in a notebook; written to ``path`` when given."""
+        from .reports.plot import plot_reply
+
+        return plot_reply(self.data, path, **kw)
+
+
+def plan_reply(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None,
+               store: PlanStore | None = None) -> Reply:
+    """:func:`plan_request` with its reply as a :class:`Reply` (arrays as numpy arrays); like it,
+    never raises for a user's error (see ``status`` and ``error``)."""
+    return Reply.of(plan_request(request, timeout=timeout, store=store))

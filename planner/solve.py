@@ -719,7 +719,8 @@ class Planner:
             if score.max() > 1e-9:
                 k = int(np.argmax(score))
                 found.append((float(score[k]), f"push: the ring cannot pull the released vehicle (axial interface "
-                                               f"load at its floor, {path_g[k, ax] * p.axial_max:.1f} N) at t = {tp[k]:.3f} s"))
+                                               f"load at its floor, {path_g[k, ax] * p.axial_max:.1f} N) at "
+                                               f"t = {tp[k]:.3f} s"))
             path_v, path_a = path_v.copy(), path_a.copy()
             path_v[floor, ax] = path_a[floor, ax] = 0.0
         columns = [(lim, sl, p) for lim, sl in zip(lim_.POINT_LIMITS, lim_.path_layout().values())]

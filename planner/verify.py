@@ -390,7 +390,8 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
 def _within(vs: Mapping[str, Any], err: Mapping[str, float], bound: Mapping[str, float] | None) -> bool:
     """Whether the pose and angle errors (with RK4's bound) are within the tolerances."""
     b_pos, b_ang = (bound["position"], bound["angle"]) if bound is not None else (0.0, 0.0)
-    return err["max_pose_error"] + b_pos <= vs["pose_tolerance"] and err["max_angle_error"] + b_ang <= vs["angle_tolerance"]
+    return (err["max_pose_error"] + b_pos <= vs["pose_tolerance"]
+            and err["max_angle_error"] + b_ang <= vs["angle_tolerance"])
 
 
 @functools.lru_cache(maxsize=8)

@@ -84,7 +84,7 @@ class NoReply(ServiceError, TimeoutError):
     @staticmethod
     def _text(key: str, timeout: float, detail: str, via: str) -> str:
         return (f"no planner answered on {key}{via} within {timeout:g} s{detail}; a plan may need a longer wait "
-                f"(--timeout), or every instance is busy")
+                f"(--wait), or every instance is busy")
 
 
 class NoPlanner(NoReply):
