@@ -110,9 +110,9 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
         v_max = _energy_speed(e_avail, mu)
         if speed > v_max:  # 1/2 mu v^2 > e_avail, compared as speeds: no square of a huge speed
             return (f"interface axial load: pushing the payload to {speed:.4f} m/s{of} takes a kinetic energy of "
-                    f"{_energy(mu, speed):.1f} J, more than axial_max = {p.axial_max:.0f} N over the stroke left "
-                    f"({room:.3f} m) gives (at most {e_avail:.1f} J); the largest separation speed reachable "
-                    f"is below {v_max:.4f} m/s")
+                    f"{_figure(_energy(mu, speed), 1)} J, more than axial_max = {p.axial_max:.0f} N over the stroke "
+                    f"left ({room:.3f} m) gives (at most {e_avail:.1f} J); the largest separation speed reachable "
+                    f"is below {_figure(v_max, 4)} m/s")
     if problem.phases[0].kind == "capture":
         v = np.asarray(problem.start_velocity)
         R = np.array(kin.rotation(ca.DM(problem.start_pose[3:6])))
@@ -129,7 +129,7 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             if abs(float(vp[0])) > _energy_speed(e_avail, mu):  # 1/2 mu v^2 > e_avail, as speeds
                 toward = "" if closing else " towards full extension (the payload moves away from the base)"
                 return (f"interface axial load: stopping the payload's axial kinetic energy "
-                        f"{_energy(mu, float(vp[0])):.1f} J{of} "
+                        f"{_figure(_energy(mu, float(vp[0])), 1)} J{of} "
                         f"within the stroke left{toward} ({room:.3f} m) needs more than axial_max = "
                         f"{p.axial_max:.0f} N (at most {e_avail:.1f} J)")
             # Then the time: the momentum within the horizon (a too-short capture).
@@ -161,6 +161,12 @@ def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, of: str, settin
 def _energy_speed(energy: float, mass: float) -> float:
     """The speed [m/s] at which ``mass`` [kg] carries the kinetic ``energy`` [J], sqrt(2 E / m)."""
     return math.sqrt(2.0 * energy / mass)
+
+
+def _figure(x: float, decimals: int) -> str:
+    """``x`` with ``decimals`` decimals where that reads (10^-decimals .. 10^9), else 4 significant
+    digits (a kinetic energy of 5e301 J is not printed with 300 digits, nor 1e-152 m/s as 0.0000)."""
+    return f"{x:.{decimals}f}" if 10.0 ** -decimals <= abs(x) < 1e9 or x == 0 else f"{x:.4g}"
 
 
 def _energy(mass: float, speed: float) -> float:

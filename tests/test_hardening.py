@@ -641,3 +641,514 @@ def test_a_horizon_below_the_shortest_phase_is_refused_on_duration(duration):
     kind = {"kind": "sequence"} if isinstance(duration, list) else {}
     err = refused(json.dumps(valid_request(duration=duration, **kind)).encode())
     assert err["field"].startswith("duration") and "below the shortest the planner plans" in err["message"]
+
+
+# =============================================================================================
+# Second pass: the new surfaces (closed loop, feedback, separation, phases, start states and
+# payloads; boundary, montecarlo, fly and check) under hostile input, one regression test per
+# class of the fuzz campaign, then property tests of the new fields and of the commands' files.
+# =============================================================================================
+import contextlib
+import dataclasses
+import io
+import math
+import time
+import zlib
+
+import cli
+import plant as plant_mod
+import reference as ref
+from planner import feedback as fb
+from planner import verify as ver
+from planner.analyses import boundary as bd
+from planner.analyses import montecarlo as mc
+from planner.analyses.cases import Case
+from planner.api import Reply, plan_reply, plan_request, plan_validated, shared_planner
+from planner.config import default_settings
+from planner.contact import default_request
+from planner.errors import Timeout
+from planner.flight import mockup, plant as flight_plant
+from planner.reports import replyfiles, summary
+from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INVALID, EXIT_OK
+from planner.store import PlanStore
+from runners import ListRunner
+
+SMALL = {"intervals": 10}
+CAPTURE = dict(default_request(), kind="capture", id="cap", grid=SMALL)
+SEPARATE = json.loads((ROOT / "planner" / "examples" / "separate.json").read_text()) | {"grid": SMALL}
+PARAMS = models.default()
+MECH = ref.Mechanism.from_mapping(PARAMS.to_dict())
+
+
+def run_cli(*argv: Any) -> tuple[int, str, str]:
+    """cli.main in this process: (exit code, stdout, stderr); an exception escapes (a traceback)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main([str(a) for a in argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def capture_reply() -> dict:
+    """A real solved capture (12 t, IDSS corner) with its gains, on a small mesh."""
+    reply = plan_request(dict(CAPTURE, reply={"fields": ["t", "tau", "pose", "velocity", "gain", "phase"]}))
+    assert reply["status"] == "solved", reply
+    return reply
+
+
+@pytest.fixture(scope="module")
+def separate_reply() -> dict:
+    reply = plan_request(SEPARATE)
+    assert reply["status"] == "solved", reply
+    return reply
+
+
+# --------------------------------------------- class 1: feedback weights, the filing of a plan
+@pytest.mark.parametrize("feedback,field", [({"R": [1e-300] * 6}, "feedback.R"), ({"Q": [1e300] * 12}, "feedback.Q"),
+                                            ({"Q": [0.0] * 12}, "feedback.Q"), ({"R": [1e7] * 6}, "feedback.R"),
+                                            ({"Q": [1e4] * 3 + [0.0] + [1e6] * 2 + [1e5] * 6}, "feedback.Q[3]")])
+def test_feedback_weights_outside_their_physical_range_are_refused_with_the_reason(feedback, field):
+    err = refused(json.dumps(valid_request(feedback=feedback)).encode())
+    assert err["field"].startswith(field), err
+    assert "acceptable" in err["message"] and re.search(r"minimum|maximum", err["message"]), err
+    if field == "feedback.Q[3]":  # a pose weight of 0: no stabilizing gains, and the reason says so
+        assert "no stabilizing gains exist" in err["message"]
+
+
+def test_the_gains_exist_and_stabilize_at_the_corners_of_the_weights_range(capture_reply):
+    """Every corner of the schema's ranges gives finite gains that stabilize the end state, checked
+    on the independent plant's finite-difference linearization (its error, about 1e-9 relative,
+    is far below the closed loop's stability margin, the real part of its slowest pole)."""
+    defs = parse_schema_defs()
+    lo = [defs[k]["minimum"] for k in Q_KINDS]
+    hi = [defs[k]["maximum"] for k in Q_KINDS]
+    r_lo, r_hi = defs["torque_weight"]["minimum"], defs["torque_weight"]["maximum"]
+    req = parse(dict(CAPTURE, reply={"fields": ["gain"]}))
+    plan = shared_planner().solve(req.problem, req.transcription)
+    payload = ref.payload_from_vector(np.asarray(req.problem.payload))
+    P = plant_mod.Plant(MECH, payload)
+    A, B = P.linearization(plan.x[-1], plan.tau[-1])
+    s = default_settings()["feedback"]
+    for q in (lo, hi):
+        for r in (r_lo, r_hi):
+            w = fb.Weights(Q=tuple(q), R=(r,) * 6)
+            K = fb.gains(req.problem.params, np.asarray(req.problem.payload), plan.t, plan.x, plan.a, plan.tau, w,
+                         s["substep"], max_pole=s["pole_per_cycle"] * s["control_rate"])
+            assert np.all(np.isfinite(K))
+            assert np.linalg.eigvals(A - B @ K[-1]).real.max() < 0, (q[0], r)
+
+
+Q_KINDS = ["position_weight"] * 3 + ["angle_weight"] * 3 + ["velocity_weight"] * 3 + ["angular_velocity_weight"] * 3
+
+
+def parse_schema_defs() -> dict:
+    return json.loads((ROOT / "planner" / "request.schema.json").read_text())["$defs"]
+
+
+def test_a_design_without_a_stabilizing_solution_is_refused_naming_feedback():
+    """Q = 0 leaves the free vehicle's rigid modes unobserved (the schema refuses it; the design
+    refuses it too when called directly): a refusal of the request's field, not an internal error."""
+    A = np.zeros((1, 12, 12))
+    A[0, :6, 6:] = np.eye(6)  # a free rigid body: a double integrator per coordinate
+    B = np.zeros((1, 12, 6))
+    B[0, 6:] = np.eye(6)
+    with pytest.raises(fb.GainDesignError) as exc:
+        fb._stationary(A[0], B[0], np.zeros((12, 12)), np.eye(6))
+    assert exc.value.field == "feedback" and exc.value.code == "invalid_request"
+    assert "no stabilizing feedback gains" in exc.value.message
+
+
+def test_a_plan_whose_reply_fails_is_never_filed(monkeypatch):
+    """The reply is built before the plan is filed: a failure of the gains files nothing (no id
+    is drawn for a plan the client never hears of)."""
+    def no_gains(*args, **kwargs):
+        raise fb.GainDesignError("no stabilizing feedback gains exist (test)")
+
+    monkeypatch.setattr(fb, "gains", no_gains)
+    store = PlanStore(size=4)
+    reply = plan_request(dict(CAPTURE, reply={"fields": ["t", "gain"]}), store=store)
+    assert reply["status"] == "error" and reply["error"]["field"] == "feedback", reply
+    assert len(store) == 0 and "plan_id" not in reply
+
+
+# ------------------------------------------------------ class 2: separation speed, overflow
+def test_a_separation_speed_beyond_its_range_is_refused_naming_it():
+    for speed in (1e200, 10.5, 5e-324, 1e-5):
+        err = refused(json.dumps(dict(SEPARATE, separation={"speed": speed})).encode())
+        assert err["field"] == "separation.speed" and "push-off's speed lies between" in err["message"], err
+
+
+def test_the_push_precheck_compares_speeds_and_never_overflows():
+    """The heaviest vehicle the schema takes at the largest speed: infeasible before any solve,
+    with the largest reachable speed of the energy bound computed here independently,
+    sqrt(2 axial_max (stroke left + slack) / m)."""
+    m = 1e300
+    req = parse(dict(SEPARATE, separation={"speed": 10.0}, payload={"mass": m}))
+    from planner.problem import x_max_coaxial
+    from planner.solve import precheck
+
+    reason = precheck(req.problem, shared_planner().model(req.problem.params), default_settings())
+    room = x_max_coaxial(PARAMS) - SEPARATE["start"]["pose"][0]
+    v_max = math.sqrt(2 * PARAMS.axial_max * (room + default_settings()["precheck"]["axial_room_slack"]) / m)
+    assert reason is not None and f"below {v_max:.4g} m/s" in reason and "kinetic energy of 5e+301 J" in reason
+    reason = precheck(parse(dict(SEPARATE, separation={"speed": 10.0}, payload={"mass": 1e308})).problem,
+                      shared_planner().model(PARAMS), default_settings())
+    assert "kinetic energy of inf J" in reason  # 1/2 m v^2 beyond floats: compared as speeds all the same
+
+
+# ------------------------------------------------------------------ class 3: budgets are bounds
+def test_the_resampled_verification_looks_at_the_deadline_and_agrees_with_one_run(capture_reply):
+    """verify_chunked is the one open-loop re-simulation cut into chunks: the same figures as
+    verify on the whole (to RK4's own error bound, the chunks being integrated separately), and a
+    Timeout before any work past the deadline."""
+    req = parse(CAPTURE)
+    plan = shared_planner().solve(req.problem, req.transcription)
+    s = plan.sample(np.linspace(0.0, float(plan.t[-1]), 400))
+    payload, push = ver.problem_samples(req.problem, s["phase"])
+    whole = ver.verify(req.problem.params, s["t"], s["x"], s["tau"], payload, req.problem.constraints).verification
+    parts = ver.verify_chunked(req.problem.params, s["t"], s["x"], s["tau"], payload, req.problem.constraints,
+                               push=push, chunk=64)
+    assert parts.passed == whole.passed and parts.mode == whole.mode
+    bound = max(whole.error_bound["position"], parts.error_bound["position"])
+    assert abs(parts.max_pose_error - whole.max_pose_error) <= 2 * bound + 1e-12
+    assert parts.limit_violations.keys() == whole.limit_violations.keys()
+    for k, w in whole.worst.items():
+        assert parts.worst[k]["value"] == pytest.approx(w["value"], rel=1e-6, abs=1e-9), k
+    with pytest.raises(Timeout, match="re-simulating the reply's 400 samples"):
+        ver.verify_chunked(req.problem.params, s["t"], s["x"], s["tau"], payload, None, chunk=64,
+                           deadline=time.monotonic() - 1.0)
+
+
+def test_the_gains_look_at_the_deadline(capture_reply):
+    req = parse(CAPTURE)
+    plan = shared_planner().solve(req.problem, req.transcription)
+    w = fb.Weights.from_settings(default_settings())
+    with pytest.raises(Timeout, match="feedback gains"):
+        fb.gains(req.problem.params, np.asarray(req.problem.payload), plan.t, plan.x, plan.a, plan.tau, w,
+                 deadline=time.monotonic() - 1.0)
+
+
+def test_a_budget_spent_on_the_reply_is_a_timeout_reply_and_nothing_is_filed(monkeypatch):
+    def late(self, plan, problem, samples, *, deadline=math.inf):
+        raise Timeout("the wall-clock budget ran out while re-simulating the reply's samples (test)")
+
+    monkeypatch.setattr(type(shared_planner()), "resampled", late)
+    reply, solved = plan_validated(parse(dict(CAPTURE, reply={"samples": 100})))
+    assert reply["status"] == "error" and reply["error"]["code"] == "timeout" and solved is None
+    assert reply["solver"]["iterations"] > 0  # the solve's own figures come with it
+
+
+def test_hard_stop_ends_the_process_with_the_report_at_its_bound():
+    code = ("import sys, time; sys.path.insert(0, '.');"
+            "from planner.reports.exits import hard_stop\n"
+            "with hard_stop(0.2, lambda: (print('stopped at the bound'), 4)[1]):\n"
+            "    time.sleep(600)\n"
+            "print('never')")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == EXIT_ERROR and r.stdout.strip() == "stopped at the bound", r
+
+
+def test_cli_plan_has_a_budget_by_default_and_honours_timeout():
+    code, out, _ = run_cli("plan", "--timeout", "1e-9", "--intervals", "4")
+    assert code == EXIT_ERROR and "error         timeout: the wall-clock budget ran out" in out
+
+
+# -------------------------------------------------------- class 4: a hold past the plan's end
+def test_a_hold_past_the_continued_plans_end_flies_its_holding_torque_exactly():
+    """continue.at + hold beyond the continued plan's end: the new plan's torque on [0, hold] is
+    the old plan's (linear between its samples, its last one after its end), to round-off, at
+    every sample of the new plan there (both are linear between samples and share the knots)."""
+    store = PlanStore(size=4)
+    first = plan_request(CAPTURE, store=store)
+    t0, tau0 = np.asarray(first["t"]), np.asarray(first["tau"])
+    T = float(t0[-1])
+    at, hold = T - 0.3, 0.6
+    q = [float(np.interp(at, t0, np.asarray(first["pose"])[:, j])) for j in range(6)]
+    w = [float(np.interp(at, t0, np.asarray(first["velocity"])[:, j])) for j in range(6)]
+    again = plan_request(dict(CAPTURE, start={"pose": q, "velocity": w, "hold": hold}, duration=2.0,
+                              **{"continue": {"id": first["plan_id"], "at": at}}), store=store)
+    assert again["status"] == "solved" and again["solver"]["warm_start"], again
+    t, tau = np.asarray(again["t"]), np.asarray(again["tau"])
+    on = t <= hold * (1 + 1e-12)
+    flown = np.stack([np.interp(np.minimum(at + t[on], T), t0, tau0[:, j]) for j in range(6)], axis=-1)
+    assert np.abs(tau[on] - flown).max() <= 1e-9
+
+
+# ---------------------------------------------------------- classes 5, 6: check of saved replies
+def _mutations(reply: dict) -> dict[str, dict]:
+    n = len(reply["t"])
+    out = {
+        "phase index out of range": dict(reply, phase=[7] * n),
+        "negative phase": dict(reply, phase=[-1] * n),
+        "push without t_end": dict({k: v for k, v in reply.items() if k != "phase"},
+                                   phases=[{"kind": "push", "t_start": 0.0}, reply["phases"][1]]),
+        "constraints a number": dict(reply, constraints=5),
+        "constraints a string": dict(reply, constraints="torque"),
+        "unknown constraint": dict(reply, constraints=["nope"]),
+        "tau 1e308": dict(reply, tau=[[1e308] * 6] * n),
+        "tau null": dict(reply, tau=[[None] * 6] * n),
+        "t decreasing": dict(reply, t=reply["t"][::-1]),
+        "t far beyond any horizon": dict(reply, t=[x * 1e300 for x in reply["t"]]),
+        "phase kind unknown": dict(reply, phases=[dict(p, kind="nope") for p in reply["phases"]]),
+        "t_end out of the samples": dict(reply, phases=[dict(reply["phases"][0], t_end=1e308), reply["phases"][1]]),
+        "payload a string": dict(reply, payload="x"),
+        "overrides a list": dict(reply, model_overrides=[1]),
+        "override unknown": dict(reply, model_overrides={"nope": 1.0}),
+        "status unknown": dict(reply, status=5),
+        "a 401-digit torque": dict(reply, tau=[[10 ** 400] * 6] + reply["tau"][1:]),
+    }
+    return out
+
+
+def test_check_of_a_malformed_reply_is_one_line_naming_the_field_or_a_failed_check(separate_reply, tmp_path):
+    """Every malformed file of the campaign's kinds, in every format plan -o writes: exit 2 with
+    the field named, or (a motion beyond floats) exit 3, never a traceback, never passed."""
+    for name, bad in _mutations(separate_reply).items():
+        for ext in (".json", ".npz", ".csv"):
+            f = tmp_path / f"{re.sub(r'[^a-z0-9]+', '_', name)}{ext}"
+            try:
+                replyfiles.write_reply(bad, f)
+            except (TypeError, ValueError, OverflowError):
+                continue  # a format that cannot hold it (the .npz and .csv carry numbers only)
+            code, out, err = run_cli("check", f)
+            assert code in (EXIT_INVALID, EXIT_INFEASIBLE), (name, ext, code, out, err)
+            if code == EXIT_INVALID:
+                assert "dockplan check: error:" in err and "Traceback" not in err, (name, ext, err)
+            else:
+                assert "FAILED" in out, (name, ext, out)
+
+
+def test_check_names_the_unknown_limit_and_refuses_it(separate_reply, tmp_path):
+    for cons, field in ((["torque", "nope"], "constraints[1]"), ("torque", "constraints"), (5, "constraints")):
+        f = tmp_path / "r.json"
+        f.write_text(json.dumps(dict(separate_reply, constraints=cons)))
+        code, _, err = run_cli("check", f)
+        assert code == EXIT_INVALID and f"[field {field}]" in err, err
+    with pytest.raises(ver.ReplyError) as exc:
+        ver.check_reply(dict(separate_reply, constraints=["nope"]))
+    assert exc.value.field == "constraints[0]"
+
+
+def test_damaged_reply_files_are_one_line(separate_reply, tmp_path):
+    good = replyfiles.write_reply(separate_reply, tmp_path / "good.npz")
+    raw = good.read_bytes()
+    damaged = bytearray(raw)
+    for i in range(200, len(damaged), 97):
+        damaged[i] ^= 0xFF
+    cases = {"half.npz": raw[: len(raw) // 2], "flipped.npz": bytes(damaged)}
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+    np.savez(tmp_path / "deep.npz", reply_json=np.array("[" * 100000 + "]" * 100000))
+    replyfiles.write_reply(separate_reply, tmp_path / "m.csv")
+    meta = json.loads((tmp_path / "m.meta.json").read_text())
+    for name, arrays in (("a", "x"), ("b", {"tau": {"ndim": 3, "shape": [7, 7]}}), ("c", {"tau": 5})):
+        (tmp_path / f"{name}.csv").write_text((tmp_path / "m.csv").read_text())
+        (tmp_path / f"{name}.meta.json").write_text(json.dumps(dict(meta, arrays=arrays)))
+        cases[f"{name}.csv"] = None
+    for name in cases:
+        code, _, err = run_cli("check", tmp_path / name)
+        assert code == EXIT_INVALID and "cannot read" in err, (name, err)
+    assert zlib  # the decompression error of a damaged archive is one of these refusals
+
+
+def test_a_reply_checks_alone_against_other_parameters(separate_reply, tmp_path):
+    """check REPLY --set tau_max=X needs no --request: the reply's own payload and limits with
+    the parameter changed. Below the plan's peak torque (read from its arrays here) it fails,
+    naming the torque; above it passes."""
+    f = tmp_path / "r.json"
+    f.write_text(json.dumps(separate_reply))
+    peak = float(np.max(np.abs(separate_reply["tau"])))
+    code, out, _ = run_cli("check", f, "--set", f"tau_max={0.5 * peak}")
+    assert code == EXIT_INFEASIBLE and "torque" in out and "FAILED" in out, out
+    code, out, _ = run_cli("check", f, "--set", f"tau_max={2 * peak}")
+    assert code == EXIT_OK and out.splitlines()[0].endswith(": passed"), out
+
+
+# -------------------------------------------------------------------- class 7: boundary inputs
+def _boundary_case(request: Any, name: str = "c") -> Case:
+    return Case(name=name, source="test", text=json.dumps(request) if isinstance(request, dict) else str(request),
+                request=request if isinstance(request, dict) else None)
+
+
+def test_a_case_with_a_number_beyond_floats_is_invalid_naming_the_field():
+    req = dict(CAPTURE, start={"pose": CAPTURE["start"]["pose"], "velocity": [-(10 ** 400), 0, 0, 0, 0, 0]})
+    runner = ListRunner(lambda rs: pytest.fail("no probe is planned"))
+    [row] = bd.find_boundaries([_boundary_case(req)], runner, progress=False)
+    assert row.status == "invalid" and row.reason.startswith("start.velocity[0]: an integer of about 401 digits")
+
+
+def test_a_push_off_case_on_a_twist_axis_is_refused_with_the_axis_to_use():
+    for axis in ("closing_speed", "lateral_speed", "rate"):
+        [row] = bd.find_boundaries([_boundary_case(SEPARATE)], ListRunner(lambda rs: []), axis=axis, progress=False)
+        assert row.status == "invalid" and "--axis separation_speed" in row.reason, row
+
+
+def test_the_tolerance_is_bounded_by_the_float_spacing_and_the_bisection_ends():
+    with pytest.raises(ValueError, match="below the float resolution"):
+        bd.axis_range("closing_speed", tol=1e-17)
+    finest = 2 * float(np.spacing(0.5))
+    edge = 0.1234567  # feasible up to here: solved below, infeasible above (a synthetic planner)
+    runner = ListRunner(lambda rs: [{"status": "solved" if bd.axis_value(r, "closing_speed") <= edge else "infeasible",
+                                     "reason": "torque limit: x"} for r in rs])
+    [row] = bd.find_boundaries([_boundary_case(CAPTURE)], runner, tol=finest, progress=False)
+    lo, hi = row.bracket
+    assert row.status == "bracketed" and lo <= edge < hi and hi - lo <= finest
+    assert len(runner.calls) <= 2 + math.ceil(math.log2(0.5 / finest))  # each round halves the bracket
+
+
+def test_boundary_refuses_output_folders_it_cannot_make(tmp_path):
+    cases = tmp_path / "c.jsonl"
+    cases.write_text(json.dumps(CAPTURE) + "\n")
+    (tmp_path / "out.replies").write_text("a file where the replies' folder goes")
+    code, _, err = run_cli("boundary", cases, "-o", tmp_path / "out.json", "--no-progress")
+    assert code == EXIT_INVALID and "-o" in err and "cannot make" in err, err
+
+
+# ------------------------------------------------------------------ class 8: montecarlo inputs
+@pytest.fixture()
+def study_dict() -> dict:
+    import tomllib
+
+    return tomllib.loads((ROOT / "planner" / "examples" / "dispersion.toml").read_text())
+
+
+def test_study_files_that_cannot_be_a_study_are_refused_naming_what(study_dict, tmp_path):
+    src = (ROOT / "planner" / "examples" / "dispersion.toml").read_bytes()
+    files = {"nonutf.toml": src + b"\n# \xff\xfe\n", "deep.json": ('{"nominal": ' + "[" * 5000 + "]" * 5000 + "}").encode()}
+    big = copy.deepcopy(study_dict)
+    big["dispersions"]["closing_speed"]["sigma"] = MARK
+    files["big.json"] = json.dumps(big).replace(json.dumps(MARK), HUGE).encode()
+    wide = copy.deepcopy(study_dict)
+    wide["dispersions"]["payload_mass"] = {"distribution": "uniform", "low": -1e308, "high": 1e308}
+    files["wide.json"] = json.dumps(wide).encode()
+    normal = copy.deepcopy(study_dict)
+    normal["dispersions"]["lateral_offset_z"]["sigma"] = 1e308
+    files["normal.json"] = json.dumps(normal).encode()
+    expected = {"nonutf.toml": "not UTF-8", "deep.json": "nested", "big.json": "dispersions.closing_speed.sigma: an "
+                "integer of about 401 digits", "wide.json": "dispersions.payload_mass: draws values beyond the float "
+                "range", "normal.json": "dispersions.lateral_offset_z: draws values beyond the float range"}
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(mc.StudyError, match=re.escape(expected[name])):
+            mc.load_study(tmp_path / name)
+        code, _, err = run_cli("montecarlo", tmp_path / name, "-n", 4, "-o", tmp_path / f"out-{name}")
+        assert code == EXIT_INVALID and expected[name] in err, err
+        assert not (tmp_path / f"out-{name}").exists()
+
+
+def test_the_number_of_samples_is_bounded_before_any_work(tmp_path):
+    most = mc.study_settings().max_samples
+    with pytest.raises(mc.StudyError, match=f"1 to {most}"):
+        mc.sample_count(most + 1)
+    assert mc.sample_count(most) == most
+    code, _, err = run_cli("montecarlo", ROOT / "planner" / "examples" / "dispersion.toml", "-n", 10 ** 9, "-o",
+                           tmp_path / "out")
+    assert code == EXIT_INVALID and "-n: the number of samples must be 1 to" in err and not (tmp_path / "out").exists()
+
+
+def test_a_uniform_over_the_float_range_draws_finite_values():
+    d = mc.Dispersion(quantity="x_c", distribution="uniform", low=-1e308, high=1e308)
+    u = np.array(mc._DESIGN_ENDS)
+    assert np.all(np.isfinite(d.ppf(u))) and d.ppf(np.array([0.5]))[0] == 0.0
+
+
+# ------------------------------------------------------------------------ class 9: fly inputs
+@pytest.mark.parametrize("text,what", [("mass=1e308", "mismatch mass"), ("inertia=1e-300", "mismatch inertia"),
+                                       ("com=1e6", "mismatch com"), ("mass=0", "mismatch mass")])
+def test_a_mismatch_beyond_its_physical_range_is_refused(text, what):
+    with pytest.raises(ValueError, match=what):
+        flight_plant.parse_mismatch(text)
+    code, _, err = run_cli("fly", "--mismatch", text)
+    assert code == EXIT_INVALID and what in err
+
+
+@pytest.mark.parametrize("text", ["1e308,0,0,0", "0,1e308,0,0", "0,0,1e308,0", "0,0,0,1e308", "-1,0,0,0"])
+def test_sensor_noise_beyond_its_physical_range_is_refused(text):
+    with pytest.raises(ValueError, match="noise"):
+        mockup.parse_noise(text)
+
+
+@pytest.mark.parametrize("rate,hold", [(1e-308, None), (1e6, None), (None, 5e-324)])
+def test_replan_rates_and_holds_outside_what_can_be_flown_are_refused(rate, hold):
+    with pytest.raises(ValueError, match="replan rate|hold"):
+        mockup.flight_settings().replace(replan_rate=rate, hold=hold)
+
+
+def test_a_nan_in_a_flight_is_a_failure_never_within_the_targets():
+    s = mockup.flight_settings()
+    X = np.zeros((3, 12))
+    X[2, 6] = np.nan
+    U, legs = np.zeros((2, 6)), np.full((3, 6), 0.6)
+    reply = {"limits": {"tau_max": 4.0, "L_min": 0.4, "L_max": 0.86, "axial_max": 3000.0}}
+    m = mockup._margins(X, U, legs, np.zeros((3, 4)), reply, s)
+    assert not m.met and any("diverged" in f for f in m.failures) and any("end speed" in f for f in m.failures)
+
+
+# ------------------------------------------------------------- class 10: infeasibility reasons
+def test_no_fixed_torque_nor_the_push_floor_is_named_as_a_limit_and_a_failed_restoration_says_so():
+    """An align far too short for its misalignment: infeasible. Its reason names no torque at the
+    fixed start value (0 N m: 0 % of tau_max); the same last iterate under Ipopt's
+    Restoration_Failed (no certificate) names only violated limits, or says none was shown to bind."""
+    pl = shared_planner()
+    req = parse(valid_request(start={"pose": [0.68, 0.036, 0.094, 0.096, 0.036, 0.043]}, duration=0.8,
+                              grid=SMALL, payload={"mass": 500.0, "inertia": [1000.0, 2000.0, 2000.0],
+                                                   "com": [3.0, 0.0, 0.0]}))
+    plan = pl.solve(req.problem, req.transcription)
+    assert plan.status == "infeasible", plan.reason
+    assert "+0.000 N m" not in plan.reason and "binding: " in plan.reason
+    nlp, _ = pl.nlp(req.problem, req.transcription)
+    frac = np.full(SMALL["intervals"], 1.0 / SMALL["intervals"])
+    res, given = nlp.solve(req.problem, frac, pl.guess(nlp, req.problem, frac))
+    failed = dataclasses.replace(res, status="Restoration_Failed")
+    text = pl._infeasibility_reason(nlp, req.problem, failed, given, nlp.layout.times(nlp.layout.unpack(res.x)[0], frac))
+    assert text.startswith("Ipopt: Restoration_Failed")
+    if "binding: " in text:  # only what the last iterate violates
+        assert "horizon" not in text
+    else:
+        assert "no limit was shown to bind at the last iterate" in text
+
+
+def test_the_push_floor_is_named_as_the_push_not_as_the_axial_limit():
+    """A 500 kg push-off at 0.35 m/s from 0.25 m (a campaign case): Ipopt proves it infeasible
+    with the push's floor of zero axial load binding; the reason names the push (the ring cannot
+    pull), never "interface axial load: 0.0 N (axial_max = 3000 N)", a limit at 0 % of its value."""
+    reply = plan_request({"kind": "separate", "grid": {"intervals": 16}, "start": {"pose": [0.2545828, 0, 0, 0, 0, 0]},
+                          "separation": {"speed": 0.3513796}, "timeout": 120,
+                          "payload": {"mass": 500, "inertia": [1000, 2000, 2000], "com": [3.0, 0, 0]}})
+    assert reply["status"] == "infeasible", reply
+    assert "push: the ring cannot pull the released vehicle" in reply["reason"], reply["reason"]
+    assert not re.search(r"interface axial load: 0\.0 N", reply["reason"]), reply["reason"]
+
+
+# -------------------------------------------------------------- class 11: point-mass payloads
+def test_a_point_mass_payload_is_planned_true_segment_by_segment():
+    """12 t on the axis with no inertia of its own: the roll is the ring's 16 kg m^2 against the
+    capture's leg loads, unstable in open loop (a state error grows > 500 times along the plan),
+    so the plan is verified segment by segment. Checked independently: each segment flown on the
+    numpy plant (DOP853) from its planned state under the reply's torques ends within the pose
+    tolerance of the next planned state."""
+    req = dict(kind="align", payload={"mass": 12000.0, "inertia": [0.0, 0.0, 0.0], "com": [3.0, 0.0, 0.0]},
+               start={"pose": [0.5, 0.05, 0.0, 0.0, 0.03, 0.0]})
+    reply = plan_request(req)
+    v = reply["verification"]
+    assert reply["status"] == "solved" and v["mode"] == "segments" and "unstable in open loop" in v["note"], reply
+    assert v["open_loop"]["max_pose_error"] > v["tolerances"]["pose"]  # why: the open loop departs
+    P = plant_mod.Plant(MECH, ref.payload_from_vector(models.payload_from_request(req["payload"])), rtol=1e-9,
+                        atol=1e-11)
+    t, tau = np.asarray(reply["t"]), np.asarray(reply["tau"])
+    X = np.hstack([reply["pose"], reply["velocity"]])
+    worst = 0.0
+    for k in range(0, len(t) - 1, 8):  # every 8th segment: the check is the same for each
+        law = lambda s, k=k: tau[k] + (s - t[k]) / (t[k + 1] - t[k]) * (tau[k + 1] - tau[k])  # noqa: E731
+        x1 = P.fly(X[k], law, float(t[k]), float(t[k + 1]))
+        worst = max(worst, float(np.abs(x1[0:3] - X[k + 1, 0:3]).max()))
+    assert worst <= v["tolerances"]["pose"]
+
+
+# ------------------------------------------------------------------- class 12: denormal holds
+@pytest.mark.parametrize("hold", [5e-324, 1e-300, 1e-4])
+def test_a_hold_below_the_shortest_is_refused_naming_start_hold(hold):
+    req = valid_request(start={"pose": [0.5, 0, 0, 0, 0, 0], "hold": hold}, duration=5.0,
+                        **{"continue": {"id": "p-1", "at": 0.1}})
+    err = refused(json.dumps(req).encode())
+    assert err["field"] == "start.hold" and "shortest hold" in err["message"]

@@ -256,11 +256,11 @@ def study_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Study:
             raise StudyError(f"{where}: high ({vals['high']!r}) must exceed low ({vals['low']!r})")
         if kind == "truncnormal" and not vals["low"] <= vals["mean"] <= vals["high"]:
             raise StudyError(f"{where}.mean: {vals['mean']!r} is outside [low, high]")
-        ends = Dispersion(quantity=q, distribution=kind, **vals).ppf(np.array(_DESIGN_ENDS))
-        if q == "payload_mass":  # the inertia scales with the mass: it must stay a number too
-            m0 = _get(nominal, q) or 0.0
-            inertia = np.abs(np.asarray((nominal.get("payload") or {}).get("inertia") or [0.0], float))
-            with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow here is what is refused below
+            ends = Dispersion(quantity=q, distribution=kind, **vals).ppf(np.array(_DESIGN_ENDS))
+            if q == "payload_mass":  # the inertia scales with the mass: it must stay a number too
+                m0 = _get(nominal, q) or 0.0
+                inertia = np.abs(np.asarray((nominal.get("payload") or {}).get("inertia") or [0.0], float))
                 ends = np.append(ends, ends * (inertia.max() / m0) if m0 > 0 else [])
         if not np.all(np.isfinite(ends)):  # the draws must be numbers a request can carry
             raise StudyError(f"{where}: draws values beyond the float range (from {ends[0]:g} to {ends[1]:g}"
