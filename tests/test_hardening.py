@@ -498,11 +498,11 @@ RAW = st.one_of(
 
 
 @st.composite
-def mutated_requests(draw) -> bytes:
+def mutated_requests(draw, bases: list | None = None) -> bytes:
     """A valid request with one to three mutations: a value replaced by any JSON text (huge,
     tiny, non-finite, of another type, deeply nested, long), a field removed, or an unknown
     field added."""
-    req = copy.deepcopy(draw(st.sampled_from(BASES)))
+    req = copy.deepcopy(draw(st.sampled_from(bases or BASES)))
     raws: list[str] = []
     for _ in range(draw(st.integers(1, 3))):
         paths = _paths(req)
@@ -533,10 +533,10 @@ EXTREME = st.one_of(st.sampled_from([1e308, -1e308, 5e-324, -5e-324, 1e-300, 0.0
 
 
 @st.composite
-def extreme_requests(draw) -> bytes:
+def extreme_requests(draw, bases: list | None = None) -> bytes:
     """A valid request with one to four numbers replaced by extreme finite ones (the schema's
     types kept: many stay valid and reach the physics checks)."""
-    req = copy.deepcopy(draw(st.sampled_from(BASES)))
+    req = copy.deepcopy(draw(st.sampled_from(bases or BASES)))
     numeric = [p for p in _paths(req) if isinstance(_get(req, p), (int, float)) and not isinstance(_get(req, p), bool)]
     for path in draw(st.lists(st.sampled_from(numeric), min_size=1, max_size=4, unique=True)):
         _set(req, path, draw(EXTREME))
@@ -1152,3 +1152,152 @@ def test_a_hold_below_the_shortest_is_refused_naming_start_hold(hold):
                         **{"continue": {"id": "p-1", "at": 0.1}})
     err = refused(json.dumps(req).encode())
     assert err["field"] == "start.hold" and "shortest hold" in err["message"]
+
+
+
+# -------------------------------------------------- property tests of the new fields and files
+# Requests that set every field added lately: feedback, continue with start.hold, a start
+# velocity, a push-off (its separation), a sequence's phases ending in one, point-mass and 3x3
+# payloads.
+NEW_BASES = [
+    dict(valid_request(kind="capture", start={"pose": [0.5, 0.02, 0.0, 0.0, 0.01, 0.0],
+                                              "velocity": [-0.05, 0.01, 0.0, 0.0, 0.001, 0.0], "hold": 0.1}),
+         duration=5.0, feedback={"Q": [1e4] * 3 + [1e6] * 3 + [1e5] * 3 + [1e6] * 3, "R": [1.0] * 6},
+         payload={"mass": 12000.0, "inertia": [0.0, 0.0, 0.0], "com": [3.0, 0.0, 0.0]},
+         reply={"fields": ["t", "tau", "gain"]}, **{"continue": {"id": "abc-1", "at": 0.25}}),
+    dict(SEPARATE, separation={"speed": 0.1, "rate_max": 0.001}, duration=[2.0, 2.0]),
+    {"kind": "sequence", "phases": ["retract", "separate"], "start": {"pose": [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]},
+     "separation": {"speed": 0.05}, "payload": {"mass": 5000.0, "inertia": [[1e4, 0.0, 0.0], [0.0, 2e4, 0.0],
+                                                                            [0.0, 0.0, 2e4]], "com": [2.0, 0.0, 0.0]}},
+]
+FILE_PROPERTY = hsettings(max_examples=60, derandomize=True, deadline=None, database=None,
+                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                                 HealthCheck.function_scoped_fixture])
+
+
+def test_the_new_bases_are_valid():
+    for base in NEW_BASES:
+        job = handler.prepare(json.dumps(base).encode())
+        assert isinstance(job.request, Request)
+
+
+@PROPERTY
+@given(st.one_of(mutated_requests(NEW_BASES), extreme_requests(NEW_BASES)))
+def test_prepare_answers_every_mutated_new_field_with_a_job_or_a_refusal_naming_it(payload):
+    try:
+        job = handler.prepare(payload)
+    except InvalidRequest as exc:
+        assert_field_in_request(payload, exc.to_dict())
+        return
+    assert isinstance(job.request, Request) and 0 < job.budget
+
+
+@PROPERTY
+@given(st.one_of(mutated_requests(NEW_BASES), extreme_requests(NEW_BASES)))
+def test_the_handler_answers_every_mutated_new_field_within_the_contract(payload):
+    rec = Recorder()
+    ok, body = handler.handle(payload, plan=rec)
+    reply = assert_contract_reply(payload, ok, body)
+    assert (reply["status"] == "solved") == bool(rec.calls) or reply["status"] == "error"
+
+
+@pytest.fixture(scope="module")
+def tiny_reply() -> dict:
+    """A real push-off on the smallest mesh (17 samples): cheap to re-simulate many times."""
+    reply = plan_request(dict(SEPARATE, grid={"intervals": 4}))
+    assert reply["status"] == "solved", reply
+    return reply
+
+
+def _json_mutation(draw, obj: dict) -> str:
+    """The JSON text of ``obj`` with one to three values replaced (by any JSON text of RAW) or
+    fields removed."""
+    obj = copy.deepcopy(obj)
+    raws: list[str] = []
+    for _ in range(draw(st.integers(1, 3))):
+        paths = _paths(obj)
+        path = draw(st.sampled_from(paths))
+        *head, last = _tokens(path)
+        parent = _get(obj, "".join(f"[{t}]" if isinstance(t, int) else f".{t}" for t in head).lstrip("."))
+        if draw(st.booleans()) and isinstance(parent, dict):
+            del parent[last]
+        else:
+            parent[last] = f"{MARK}{len(raws)}"
+            raws.append(draw(RAW))
+    text = json.dumps(obj)
+    for i, raw in enumerate(raws):
+        text = text.replace(json.dumps(f"{MARK}{i}"), raw, 1)
+    return text
+
+
+@FILE_PROPERTY
+@given(st.data())
+def test_check_answers_every_mutated_reply_file_with_a_verdict_or_one_line(tiny_reply, tmp_path, data):
+    f = tmp_path / "r.json"
+    f.write_text(_json_mutation(data.draw, tiny_reply))
+    code, out, err = run_cli("check", f)
+    assert code in (EXIT_OK, EXIT_INVALID, EXIT_INFEASIBLE), (code, out, err)
+    if code == EXIT_INVALID:
+        assert err.startswith("dockplan check: error:") and "Traceback" not in err, err
+    else:
+        assert out.startswith("verification  ") and (": passed" in out) == (code == EXIT_OK), out
+
+
+@FILE_PROPERTY
+@given(st.data())
+def test_boundary_answers_every_mutated_case_with_a_row(data):
+    """Case lines mutated anywhere: every case gets a row of the contract's statuses (probes
+    answered by the pure handler with a fake plan: validation is real, no solve runs)."""
+    text = _json_mutation(data.draw, data.draw(st.sampled_from([CAPTURE, SEPARATE] + NEW_BASES)))
+    case = Case(name="c", source="test", text=text, request=_tolerant_object(text))
+    runner = ListRunner(lambda rs: [json.loads(handler.handle(r if isinstance(r, str) else json.dumps(r).encode(),
+                                                              plan=Recorder())[1]) for r in rs])
+    axis = data.draw(st.sampled_from(list(studies_axes())))
+    [row] = bd.find_boundaries([case], runner, axis=axis, progress=False)
+    assert row.status in bd.ROW_STATUSES
+
+
+def studies_axes():
+    from planner.analyses.studies import AXES
+
+    return AXES
+
+
+def _tolerant_object(text: str) -> dict | None:
+    try:
+        obj = json.loads(text)
+    except ValueError:
+        return None
+    return obj if isinstance(obj, dict) else None
+
+
+@FILE_PROPERTY
+@given(st.data())
+def test_montecarlo_reads_every_mutated_study_file_or_refuses_it_in_one_line(study_dict, tmp_path, data):
+    f = tmp_path / "study.json"
+    f.write_text(_json_mutation(data.draw, study_dict))
+    try:
+        study = mc.load_study(f)
+    except mc.StudyError as exc:
+        assert str(exc) and "Traceback" not in str(exc)
+        return
+    values = mc.draw(study, 4, seed=1)
+    assert np.all(np.isfinite(values))
+    assert len(mc.sample_requests(study, values)) == 4
+
+
+@FILE_PROPERTY
+@given(st.text(max_size=40), st.text(max_size=40),
+       st.one_of(st.none(), st.floats(allow_nan=True)), st.one_of(st.none(), st.floats(allow_nan=True)))
+def test_fly_options_are_taken_or_refused_with_a_value_error(mismatch, noise, rate, hold):
+    for parse_option, text in ((flight_plant.parse_mismatch, mismatch), (mockup.parse_noise, noise)):
+        try:
+            parse_option(text)
+        except ValueError as exc:
+            assert str(exc)
+    try:
+        s = mockup.flight_settings().replace(replan_rate=rate, hold=hold)
+    except ValueError as exc:
+        assert str(exc)
+    else:
+        assert s.replan_rate == 0 or 1 / s.replan_rate >= 1 / s.control_rate
