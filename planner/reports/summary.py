@@ -200,22 +200,21 @@ def _violation(name: str, rel: float, worst: Mapping[str, Any] | None) -> str:
 
 
 def verification_line(ver: Mapping[str, Any]) -> str:
-    """The verification as one line, each figure in its own unit against its tolerance: the pose
-    error [mm] and angle error [deg] of the re-simulated ring, the largest limit excess [%] (each
-    violated limit with its value and bound in units), the input links' angle [rad] and rate
-    [rad/s] errors, how it was re-simulated (open-loop or segments; rk4 or cvodes), and passed or
+    """The verification as one line, each figure in its own unit against its tolerance, as the
+    peak lines write a value against its limit (``value/tolerance unit``): the pose error [mm]
+    and angle error [deg] of the re-simulated ring, the largest limit excess [%] (each violated
+    limit with its value and bound in units), the input links' angle [rad] and rate [rad/s]
+    errors, how it was re-simulated (open-loop or segments, with rk4 or cvodes), and passed or
     FAILED."""
     tol = ver.get("tolerances") if isinstance(ver.get("tolerances"), Mapping) else {}
     bits = []
     pose, angle = _num(ver.get("max_pose_error")), _num(ver.get("max_angle_error"))
     if pose is not None:
-        bits.append(f"pose error {pose * 1e3:.3g} mm" + _tolerance(tol.get("pose"), 1e3, "mm"))
+        bits.append(f"pose error {_against(pose * 1e3, tol.get('pose'), 1e3)} mm")
     if angle is not None:
-        bits.append(f"angle error {math.degrees(angle):.3g} deg" + _tolerance(tol.get("angle"), math.degrees(1.0),
-                                                                              "deg"))
+        bits.append(f"angle error {_against(math.degrees(angle), tol.get('angle'), math.degrees(1.0))} deg")
     excess = _num(ver.get("max_limit_violation"))
-    bits.append("limit excess " + ("-" if excess is None else f"{100 * excess:.3g} %")
-                + _tolerance(tol.get("limit"), 100.0, "%"))
+    bits.append("limit excess " + ("-" if excess is None else f"{_against(100 * excess, tol.get('limit'), 100.0)} %"))
     viol = ver.get("limit_violations")
     worst = ver.get("worst") if isinstance(ver.get("worst"), Mapping) else {}
     if isinstance(viol, Mapping):
@@ -227,17 +226,19 @@ def verification_line(ver: Mapping[str, Any]) -> str:
         bits.append(f"input links {a:.2e} rad, {ad:.2e} rad/s")
     elif _num(ver.get("max_state_error")) is not None:
         bits.append(f"input links {ver['max_state_error']:.2e} (rad or rad/s)")
-    how = ", ".join(str(ver[k]) for k in ("mode", "integrator") if isinstance(ver.get(k), str))
-    head = "verification  " + ", ".join(bits) + (f"; {how}" if how else "")
+    mode, integrator = (ver.get(k) if isinstance(ver.get(k), str) else None for k in ("mode", "integrator"))
+    how = f"; {mode}" if mode else ""
+    how += f" ({integrator})" if mode and integrator else (f"; {integrator}" if integrator else "")
+    head = "verification  " + ", ".join(bits) + how
     if "passed" in ver:
         head += ": passed" if ver["passed"] else ": FAILED"
     return head
 
 
-def _tolerance(value: Any, factor: float, unit: str) -> str:
-    """`` (tolerance X unit)`` of a tolerance in SI times ``factor``, or "" when not given."""
-    v = _num(value)
-    return "" if v is None else f" (tolerance {v * factor:.3g} {unit})"
+def _against(value: float, tolerance: Any, factor: float) -> str:
+    """``value/tolerance`` (the tolerance in SI times ``factor``), or ``value`` when none is given."""
+    v = _num(tolerance)
+    return f"{value:.3g}" + ("" if v is None else f"/{v * factor:.3g}")
 
 
 def format_check(ver: Mapping[str, Any], reply: Mapping[str, Any]) -> str:
