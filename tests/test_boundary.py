@@ -356,7 +356,7 @@ def test_cli_boundary_end_to_end_with_check_and_plan_on_the_ends(tmp_path):
 def test_cli_boundary_refuses_flags_of_the_other_runner(tmp_path):
     f = write_cases([contact_request(0.1)], tmp_path / "c.jsonl")
     r = run_cli("boundary", f, "-o", tmp_path / "b.json", "--via", "zenoh", "--jobs", "2")
-    assert r.returncode == 2 and "--jobs need --via local" in r.stderr
+    assert r.returncode == 2 and "--jobs needs --via local" in r.stderr
     r = run_cli("boundary", f, "-o", tmp_path / "b.json", "--wait", "3")
     assert r.returncode == 2 and "--wait need --via zenoh" in r.stderr
     r = run_cli("boundary", f, "-o", tmp_path / "b.csv")

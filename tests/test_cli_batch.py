@@ -499,7 +499,8 @@ def test_summary_lines_of_each_status():
     assert "peak |tau|    legs 1-6: 0.600  0.700  0.800  0.900  1.000  1.100 N m   limit 4 N m (28 %)" in text
     assert "axial 1200.0/3000 N (40 %)" in text and "torsion 20.0/1000 N m (2 %)" in text
     assert "solve time    0.042 s, build 0.800 s, 17 iterations, hermite-simpson, 20 intervals" in text
-    assert "verification  state error 1.00e-07 (rad, rad/s)" in text and text.endswith("passed")
+    assert "verification  pose error 0.002 mm, angle error 5.73e-05 deg, limit excess 0 %, input links 1.00e-07 " \
+           "(rad or rad/s): passed" in text and text.endswith("passed")
     inf = summary.summarize_reply(fake_plan_reply({"id": "infeasible"}))
     assert inf[0].startswith("status        infeasible") and "reason        fake: the torque limit" in inf[1]
     # A refused request: what the planner's reply carries (no solve ran, nothing verified),
@@ -521,7 +522,7 @@ def test_violations_print_with_their_units():
                      "stroke_min": {"value": 0.396, "limit": 0.4, "leg": 2, "t": 3.0},
                      "singularity": {"value": 0.08, "limit": 0.1, "leg": None, "t": 2.5}}}
     line = summary.verification_line(ver)
-    assert "limit violation 5.00e-02 (relative)" in line
+    assert "limit excess 5 %" in line
     assert "torque 4.2 N m > 4 N m (+5 %, leg 3, t 1.25 s)" in line
     assert "stroke_min 0.396 m < 0.4 m (-1 %, leg 2, t 3.00 s)" in line
     assert "singularity 0.08 det ratio < 0.1 det ratio (-20 %, t 2.50 s)" in line

@@ -88,11 +88,12 @@ def test_plan_summary_lines(capsys, tmp_path):
     reply = replyfiles.read_reply(tmp_path / "r.npz")
     assert lines[0] == "status        solved   (id cli-2)"
     assert lines[1].startswith(f"horizon       {reply['horizon']:.3f} s   capture")
+    assert lines[2] == "payload       12000 kg, centre of mass (3.000, 0.000, 0.000) m, inertia (24000, 48000, 48000) kg m^2"
     peaks = " ".join(f"{x:.3f}" for x in reply["peaks"]["tau"]).replace(" ", "  ")
-    assert lines[2].startswith(f"peak |tau|    legs 1-6: {peaks} N m   limit 4 N m (")
-    assert lines[4].startswith(f"peak loads    axial {reply['peaks']['interface']['axial']:.1f}/3000 N")
-    assert lines[5].startswith(f"solve time    {reply['solver']['solve_time']:.3f} s")
-    assert lines[6].startswith("verification  state error") and lines[6].endswith("passed")
+    assert lines[3].startswith(f"peak |tau|    legs 1-6: {peaks} N m   limit 4 N m (")
+    assert lines[5].startswith(f"peak loads    axial {reply['peaks']['interface']['axial']:.1f}/3000 N")
+    assert lines[6].startswith(f"solve time    {reply['solver']['solve_time']:.3f} s")
+    assert lines[7].startswith("verification  pose error") and lines[7].endswith(": passed")
     assert "reply written to" in err
 
 
@@ -220,7 +221,7 @@ def test_check_passes_a_saved_plan_and_fails_a_tampered_one(solved, capsys, tmp_
     d, _ = solved
     code, out, _ = run(capsys, "check", d / "reply.json", "--request", d / "saved.json")
     assert code == 0
-    assert out.startswith("verification  state error") and "passed" in out
+    assert out.startswith("verification  pose error") and ": passed" in out
     reply = json.loads((d / "reply.json").read_text())
     reply["tau"] = (1.5 * np.asarray(reply["tau"])).tolist()  # torques no longer match the motion
     (tmp_path / "tampered.json").write_text(json.dumps(reply))
@@ -251,7 +252,7 @@ def test_check_reads_every_format_plan_writes(solved, capsys, tmp_path):
         p = replyfiles.write_reply(reply, tmp_path / f"r.{ext}")
         code, out, err = run(capsys, "check", p, "--request", d / "saved.json")
         assert code == 0, err
-        assert out.startswith("verification  state error") and "passed" in out
+        assert out.startswith("verification  pose error") and ": passed" in out
 
 
 # -- batch -----------------------------------------------------------------------------------
@@ -299,7 +300,7 @@ def test_batch_refuses_bad_cases_and_options(capsys, tmp_path):
     assert code == 2 and "no such file" in err
     (tmp_path / "c.jsonl").write_text("{}\n")
     code, _, err = run(capsys, "batch", tmp_path / "c.jsonl", "-o", tmp_path / "o", "--connect", "tcp/127.0.0.1:1")
-    assert code == 2 and "need --via zenoh" in err
+    assert code == 2 and "--connect needs --via zenoh" in err
     code, _, err = run(capsys, "batch", tmp_path / "c.jsonl", "-o", tmp_path / "o", "--jobs", "0")
     assert code == 2 and "--jobs" in err
     (tmp_path / "afile").write_text("")

@@ -323,7 +323,7 @@ def test_cli_montecarlo_refuses_bad_input(tmp_path):
     r = run_cli("montecarlo", bad, "-n", "4", "-o", tmp_path / "o")
     assert r.returncode == 2 and "dispersions.closing_speed.sigma: missing" in r.stderr
     r = run_cli("montecarlo", EXAMPLE, "-n", "4", "-o", tmp_path / "o", "--via", "zenoh", "--jobs", "2")
-    assert r.returncode == 2 and "--jobs need --via local" in r.stderr
+    assert r.returncode == 2 and "--jobs needs --via local" in r.stderr
     r = run_cli("montecarlo", tmp_path / "none.toml", "-n", "4", "-o", tmp_path / "o")
     assert r.returncode == 2 and "cannot read" in r.stderr
 
