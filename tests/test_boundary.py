@@ -358,7 +358,7 @@ def test_cli_boundary_refuses_flags_of_the_other_runner(tmp_path):
     r = run_cli("boundary", f, "-o", tmp_path / "b.json", "--via", "zenoh", "--jobs", "2")
     assert r.returncode == 2 and "--jobs needs --via local" in r.stderr
     r = run_cli("boundary", f, "-o", tmp_path / "b.json", "--wait", "3")
-    assert r.returncode == 2 and "--wait need --via zenoh" in r.stderr
+    assert r.returncode == 2 and "--wait needs --via zenoh" in r.stderr
     r = run_cli("boundary", f, "-o", tmp_path / "b.csv")
     assert r.returncode == 2 and "unknown format" in r.stderr
     r = run_cli("boundary", f, "-o", tmp_path / "b.json", "--min", "0.4", "--max", "0.3")

@@ -254,10 +254,10 @@ def test_batch_flags_mean_one_thing_per_mode(capsys, tmp_path):
     cases = write(tmp_path / "c.jsonl", json.dumps(valid_request(id="a")) + "\n")
     for flag, value in (("--jobs", "2"), ("--kill-after", "5")):
         code, _, err = run(capsys, "batch", cases, "-o", tmp_path / "o", "--via", "zenoh", flag, value)
-        assert code == 2 and f"{flag} need --via local" in err and "--per-instance" in err
+        assert code == 2 and f"{flag} needs --via local" in err and "--per-instance" in err
     for flag, value in (("--per-instance", "2"), ("--wait", "5"), ("--prefix", "x")):
         code, _, err = run(capsys, "batch", cases, "-o", tmp_path / "o", flag, value)
-        assert code == 2 and f"{flag} need --via zenoh" in err
+        assert code == 2 and f"{flag} needs --via zenoh" in err
     assert not (tmp_path / "o").exists()
 
 

@@ -352,6 +352,6 @@ def test_cli_fly_refuses_bad_options(capsys):
     assert cli.main(["fly", "--mismatch", "density=2"]) == cli.EXIT_INVALID
     assert "mass, inertia, com" in capsys.readouterr().err
     assert cli.main(["fly", "--connect", "tcp/127.0.0.1:1"]) == cli.EXIT_INVALID
-    assert "need --via zenoh" in capsys.readouterr().err
+    assert "needs --via zenoh" in capsys.readouterr().err
     assert cli.main(["fly", "--hold", "0.5"]) == cli.EXIT_INVALID
     assert "hold" in capsys.readouterr().err
