@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import InvalidRequest
 
-__all__ = ["SCHEMA_FILE", "size_limits", "strict_loads", "check_plain", "join_path", "read_json"]
+__all__ = ["SCHEMA_FILE", "size_limits", "strict_loads", "check_plain", "join_path", "read_json", "finite_number"]
 
 SCHEMA_FILE = Path(__file__).with_name("request.schema.json")
 
@@ -77,6 +77,12 @@ def _float_ok(v: Any) -> bool:
         return math.isfinite(float(v))
     except OverflowError:
         return False
+
+
+def finite_number(v: Any) -> bool:
+    """Whether ``v`` is a number (not a bool) that is a finite float (an integer within the float
+    range): what a file's number must be wherever the planner reads one."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and _float_ok(v)
 
 
 def _short(text: str) -> str:

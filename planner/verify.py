@@ -42,6 +42,7 @@ from models import two_body as tb
 from . import simulate as rk
 from .config import Settings, default_settings
 from .errors import Timeout
+from .json_input import finite_number
 from .limits import LIMITS, base_check, table
 from .problem import CONSTRAINTS
 from .limits import check as check_limits
@@ -703,16 +704,6 @@ class SavedPlan:
     enabled: frozenset[str] | None
 
 
-def _real(v: Any) -> bool:
-    """Whether ``v`` is a number that is a finite float (an integer within the float range)."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return False
-    try:
-        return math.isfinite(float(v))
-    except OverflowError:
-        return False
-
-
 def _matrix(reply: Mapping[str, Any], key: str, n: int | None, cols: int | None) -> np.ndarray:
     """The reply's ``key`` as finite numbers: (n,) when ``cols`` is None, else (n, cols)."""
     v = reply.get(key)
@@ -727,7 +718,7 @@ def _matrix(reply: Mapping[str, Any], key: str, n: int | None, cols: int | None)
         if cols is not None and (not isinstance(row, list) or len(row) != cols):
             raise ReplyError(f"each sample must be {cols} numbers", f"{key}[{i}]")
         for j, x in enumerate(items):
-            if not _real(x):
+            if not finite_number(x):
                 where = f"{key}[{i}]" if cols is None else f"{key}[{i}][{j}]"
                 raise ReplyError(f"must be a finite number, got {x!r}"[:120], where)
     return np.asarray(v, float).reshape((len(v),) if cols is None else (len(v), cols))
@@ -776,7 +767,7 @@ def saved_plan(reply: Mapping[str, Any]) -> SavedPlan:
             raise ReplyError(f"a phase is {{kind, t_start, t_end}} with kind one of {', '.join(_REPLY_KINDS)}, got "
                              f"{what!r}"[:160], f"phases[{i}]" + (".kind" if isinstance(ph, Mapping) else ""))
         for k in ("t_start", "t_end"):
-            if k in ph and not _real(ph[k]):
+            if k in ph and not finite_number(ph[k]):
                 raise ReplyError(f"must be a finite number, got {ph[k]!r}"[:120], f"phases[{i}].{k}")
             slack = 1e-9 * (1.0 + abs(float(t[-1])))  # the phases' times are the samples' own
             if k in ph and not float(t[0]) - slack <= float(ph[k]) <= float(t[-1]) + slack:

@@ -53,6 +53,21 @@ SEQ = {"kind": "sequence", "start": {"pose": [0.45, 0.0, 0.0, 0.0, 0.0, 0.0], "v
        "duration": [5.0, {"min": 1.0, "max": 8.0}, 10.0], "grid": {"intervals": [10, 10, 10]},
        "payload": {"mass": 50.0, "inertia": [5.0, 4.0, 4.0]}}
 BASES = [valid_request(), FULL, SEQ]
+SEPARATE = json.loads((ROOT / "planner" / "examples" / "separate.json").read_text()) | {"grid": {"intervals": 10}}
+# Requests that set every field added lately: feedback, continue with start.hold, a start
+# velocity, a push-off (its separation), a sequence's phases ending in one, point-mass and 3x3
+# payloads.
+NEW_BASES = [
+    dict(valid_request(kind="capture", start={"pose": [0.5, 0.02, 0.0, 0.0, 0.01, 0.0],
+                                              "velocity": [-0.05, 0.01, 0.0, 0.0, 0.001, 0.0], "hold": 0.1}),
+         duration=5.0, feedback={"Q": [1e4] * 3 + [1e6] * 3 + [1e5] * 3 + [1e6] * 3, "R": [1.0] * 6},
+         payload={"mass": 12000.0, "inertia": [0.0, 0.0, 0.0], "com": [3.0, 0.0, 0.0]},
+         reply={"fields": ["t", "tau", "gain"]}, **{"continue": {"id": "abc-1", "at": 0.25}}),
+    dict(SEPARATE, separation={"speed": 0.1, "rate_max": 0.001}, duration=[2.0, 2.0]),
+    {"kind": "sequence", "phases": ["retract", "separate"], "start": {"pose": [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]},
+     "separation": {"speed": 0.05}, "payload": {"mass": 5000.0, "inertia": [[1e4, 0.0, 0.0], [0.0, 2e4, 0.0],
+                                                                            [0.0, 0.0, 2e4]], "com": [2.0, 0.0, 0.0]}},
+]
 
 NUMERIC_FIELDS = [
     (FULL, "start.pose[0]"), (FULL, "start.velocity[2]"), (FULL, "goal.pose[1]"), (FULL, "duration.min"),
@@ -513,18 +528,28 @@ def mutated_requests(draw, bases: list | None = None) -> bytes:
             where[key] = f"{MARK}{len(raws)}"
             raws.append(draw(RAW))
             continue
-        path = draw(st.sampled_from(paths))
-        *head, last = _tokens(path)
-        parent = _get(req, "".join(f"[{t}]" if isinstance(t, int) else f".{t}" for t in head).lstrip("."))
-        if op == "delete":
-            del parent[last]
-        else:
-            parent[last] = f"{MARK}{len(raws)}"
-            raws.append(draw(RAW))
-    text = json.dumps(req)
+        _mutate_at(draw, req, draw(st.sampled_from(paths)), raws, delete=op == "delete")
+    return _with_raws(req, raws).encode()
+
+
+def _mutate_at(draw, obj: Any, path: str, raws: list[str], delete: bool) -> None:
+    """Delete the value at ``path`` of ``obj``, or replace it by a marker whose JSON text (one of
+    RAW) goes into ``raws``, for :func:`_with_raws`."""
+    *head, last = _tokens(path)
+    parent = _get(obj, "".join(f"[{t}]" if isinstance(t, int) else f".{t}" for t in head).lstrip("."))
+    if delete and isinstance(parent, dict):
+        del parent[last]
+    else:
+        parent[last] = f"{MARK}{len(raws)}"
+        raws.append(draw(RAW))
+
+
+def _with_raws(obj: Any, raws: list[str]) -> str:
+    """The JSON text of ``obj`` with each marker replaced by its raw JSON text."""
+    text = json.dumps(obj)
     for i, raw in enumerate(raws):
         text = text.replace(json.dumps(f"{MARK}{i}"), raw, 1)
-    return text.encode()
+    return text
 
 
 EXTREME = st.one_of(st.sampled_from([1e308, -1e308, 5e-324, -5e-324, 1e-300, 0.0, -0.0, 1.0, 2, 10 ** 300,
@@ -554,7 +579,7 @@ PROPERTY = hsettings(max_examples=300, derandomize=True, deadline=None, database
 
 
 @PROPERTY
-@given(mutated_requests())
+@given(st.one_of(mutated_requests(), mutated_requests(NEW_BASES), extreme_requests(NEW_BASES)))
 def test_prepare_answers_every_mutated_request_with_a_job_or_invalid_request(payload):
     try:
         job = handler.prepare(payload)
@@ -566,7 +591,7 @@ def test_prepare_answers_every_mutated_request_with_a_job_or_invalid_request(pay
 
 
 @PROPERTY
-@given(mutated_requests())
+@given(st.one_of(mutated_requests(), mutated_requests(NEW_BASES), extreme_requests(NEW_BASES)))
 def test_the_handler_answers_every_mutated_request_within_the_contract(payload):
     rec = Recorder()
     bodies = handler.handle_parts(payload, plan=rec)
@@ -675,7 +700,6 @@ from runners import ListRunner
 
 SMALL = {"intervals": 10}
 CAPTURE = dict(default_request(), kind="capture", id="cap", grid=SMALL)
-SEPARATE = json.loads((ROOT / "planner" / "examples" / "separate.json").read_text()) | {"grid": SMALL}
 PARAMS = models.default()
 MECH = ref.Mechanism.from_mapping(PARAMS.to_dict())
 
@@ -1156,20 +1180,6 @@ def test_a_hold_below_the_shortest_is_refused_naming_start_hold(hold):
 
 
 # -------------------------------------------------- property tests of the new fields and files
-# Requests that set every field added lately: feedback, continue with start.hold, a start
-# velocity, a push-off (its separation), a sequence's phases ending in one, point-mass and 3x3
-# payloads.
-NEW_BASES = [
-    dict(valid_request(kind="capture", start={"pose": [0.5, 0.02, 0.0, 0.0, 0.01, 0.0],
-                                              "velocity": [-0.05, 0.01, 0.0, 0.0, 0.001, 0.0], "hold": 0.1}),
-         duration=5.0, feedback={"Q": [1e4] * 3 + [1e6] * 3 + [1e5] * 3 + [1e6] * 3, "R": [1.0] * 6},
-         payload={"mass": 12000.0, "inertia": [0.0, 0.0, 0.0], "com": [3.0, 0.0, 0.0]},
-         reply={"fields": ["t", "tau", "gain"]}, **{"continue": {"id": "abc-1", "at": 0.25}}),
-    dict(SEPARATE, separation={"speed": 0.1, "rate_max": 0.001}, duration=[2.0, 2.0]),
-    {"kind": "sequence", "phases": ["retract", "separate"], "start": {"pose": [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]},
-     "separation": {"speed": 0.05}, "payload": {"mass": 5000.0, "inertia": [[1e4, 0.0, 0.0], [0.0, 2e4, 0.0],
-                                                                            [0.0, 0.0, 2e4]], "com": [2.0, 0.0, 0.0]}},
-]
 FILE_PROPERTY = hsettings(max_examples=60, derandomize=True, deadline=None, database=None,
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                                  HealthCheck.function_scoped_fixture])
@@ -1179,26 +1189,6 @@ def test_the_new_bases_are_valid():
     for base in NEW_BASES:
         job = handler.prepare(json.dumps(base).encode())
         assert isinstance(job.request, Request)
-
-
-@PROPERTY
-@given(st.one_of(mutated_requests(NEW_BASES), extreme_requests(NEW_BASES)))
-def test_prepare_answers_every_mutated_new_field_with_a_job_or_a_refusal_naming_it(payload):
-    try:
-        job = handler.prepare(payload)
-    except InvalidRequest as exc:
-        assert_field_in_request(payload, exc.to_dict())
-        return
-    assert isinstance(job.request, Request) and 0 < job.budget
-
-
-@PROPERTY
-@given(st.one_of(mutated_requests(NEW_BASES), extreme_requests(NEW_BASES)))
-def test_the_handler_answers_every_mutated_new_field_within_the_contract(payload):
-    rec = Recorder()
-    ok, body = handler.handle(payload, plan=rec)
-    reply = assert_contract_reply(payload, ok, body)
-    assert (reply["status"] == "solved") == bool(rec.calls) or reply["status"] == "error"
 
 
 @pytest.fixture(scope="module")
@@ -1215,19 +1205,8 @@ def _json_mutation(draw, obj: dict) -> str:
     obj = copy.deepcopy(obj)
     raws: list[str] = []
     for _ in range(draw(st.integers(1, 3))):
-        paths = _paths(obj)
-        path = draw(st.sampled_from(paths))
-        *head, last = _tokens(path)
-        parent = _get(obj, "".join(f"[{t}]" if isinstance(t, int) else f".{t}" for t in head).lstrip("."))
-        if draw(st.booleans()) and isinstance(parent, dict):
-            del parent[last]
-        else:
-            parent[last] = f"{MARK}{len(raws)}"
-            raws.append(draw(RAW))
-    text = json.dumps(obj)
-    for i, raw in enumerate(raws):
-        text = text.replace(json.dumps(f"{MARK}{i}"), raw, 1)
-    return text
+        _mutate_at(draw, obj, draw(st.sampled_from(_paths(obj))), raws, delete=draw(st.booleans()))
+    return _with_raws(obj, raws)
 
 
 @FILE_PROPERTY
@@ -1301,3 +1280,88 @@ def test_fly_options_are_taken_or_refused_with_a_value_error(mismatch, noise, ra
         assert str(exc)
     else:
         assert s.replan_rate == 0 or 1 / s.replan_rate >= 1 / s.control_rate
+
+
+# ------------------------------------------------------------- what a new user tripped over
+def test_the_summary_states_the_payload_or_that_there_is_none(capture_reply):
+    lines = summary.summarize_reply(capture_reply)
+    assert lines[2] == ("payload       12000 kg, centre of mass (3.000, 0.000, 0.000) m, inertia (24000, 48000, "
+                        "48000) kg m^2")
+    empty = summary.summarize_reply(dict(capture_reply, payload={"mass": 0.0, "inertia": [[0.0] * 3] * 3,
+                                                                 "com": [0.0] * 3}))
+    assert "payload       none: the ring alone (the request gives no payload, or one of mass 0)" in empty
+    point = summary.summarize_reply(dict(capture_reply, payload={"mass": 5.0, "inertia": [[0.0] * 3] * 3,
+                                                                 "com": [1.0, 0.0, 0.0]}))
+    assert any(ln.endswith("(a point mass)") for ln in point)
+
+
+def test_a_replans_summary_says_it_was_planned_cold_and_its_hold_not_applied():
+    reply = plan_request(dict(CAPTURE, start=dict(CAPTURE["start"], hold=0.1), duration=4.0,
+                              **{"continue": {"id": "nobody-7", "at": 0.5}}))
+    assert reply["status"] == "solved" and reply["solver"]["warm_start"] is False
+    note = [ln for ln in summary.summarize_reply(reply) if ln.startswith("note          ")]
+    assert note and "planned cold: plan 'nobody-7' is not known here" in note[0]
+    assert "start.hold = 0.1 s not applied" in note[0]
+
+
+def test_the_verification_line_gives_each_figure_against_its_tolerance_in_its_unit():
+    ver = {"max_pose_error": 2.23e-5, "max_angle_error": math.radians(3.27e-4), "max_limit_violation": 0.0,
+           "max_alpha_error": 1.39e-2, "max_alpha_dot_error": 4.99e-3, "mode": "open-loop", "integrator": "rk4",
+           "tolerances": {"pose": 5e-4, "angle": math.radians(0.05), "limit": 1e-3}, "passed": True}
+    assert summary.verification_line(ver) == (
+        "verification  pose error 0.0223/0.5 mm, angle error 0.000327/0.05 deg, limit excess 0/0.1 %, input links "
+        "1.39e-02 rad, 4.99e-03 rad/s; open-loop (rk4): passed")
+
+
+def test_counts_and_flags_are_in_words():
+    assert summary.format_counts([{"status": "solved"}]) == "1 case: 1 solved, 0 infeasible, 0 error"
+    assert summary.format_counts([{"status": "solved"}, {"status": "error"}]).startswith("2 cases: ")
+    code, _, err = run_cli("batch", ROOT / "README.md", "-o", "/nonexistent/x", "--connect", "tcp/127.0.0.1:1")
+    assert code == EXIT_INVALID and "--connect needs --via zenoh" in err
+
+
+def test_the_no_answer_hint_names_the_wait_flag():
+    text = str(client.NoReply("dockplan/plan", 0.05))
+    assert "a plan may need a longer wait (--wait)" in text and "--timeout" not in text
+
+
+def test_a_typed_reply_has_numpy_arrays_a_sample_and_a_figure(capture_reply):
+    r = Reply.of(capture_reply)
+    n = len(capture_reply["t"])
+    assert r.solved and r.t.shape == (n,) and r.tau.shape == (n, 6) and r.gain.shape == (n, 6, 12)
+    assert r.alpha is None and r.phase.dtype.kind == "i"  # left out by reply.fields; the phase an index
+    mid = 0.5 * (r.t[3] + r.t[4])
+    s = r.sample([mid])
+    assert np.allclose(s["tau"][0], 0.5 * (r.tau[3] + r.tau[4]), rtol=0, atol=1e-12)  # linear, as the contract
+    assert np.allclose(s["gain"][0], 0.5 * (r.gain[3] + r.gain[4]), rtol=0, atol=1e-9)
+    fig = r.plot()  # no file: a Figure for a notebook
+    assert len(fig.axes) >= 8
+    with pytest.raises(ValueError, match="tau: shape"):
+        Reply.of(dict(capture_reply, tau=capture_reply["tau"][:-1]))
+    refused_reply = plan_reply({"kind": "capture"})
+    assert refused_reply.status == "error" and refused_reply.t is None and refused_reply.error["field"] == "start"
+
+
+def _flight(late: bool) -> mockup.Flight:
+    """A two-step flight at rest (plain data), with one replan that came later than the hold."""
+    n = 3
+    s = mockup.flight_settings()
+    reply = {"limits": {"tau_max": 4.0, "L_min": 0.4, "L_max": 0.86}}
+    X = np.zeros((n, 12))
+    X[:, 0] = 0.5
+    m = mockup._margins(X, np.zeros((n - 1, 6)), np.full((n, 6), 0.6), np.zeros((n, 4)), reply, s)
+    rp = mockup.Replan(t=0.01, status="solved", detail=None, wall_time=0.3, used=True, late=late, warm_start=True)
+    return mockup.Flight(t=np.array([0.0, 0.01, 0.02]), x=X, y=X[:-1], tau=np.zeros((n - 1, 6)),
+                         tau_plan=np.zeros((n - 1, 6)), reference=X[:-1], legs=np.full((n, 6), 0.6),
+                         interface=np.zeros((n, 4)), plans=(reply,), replans=(rp,), margins=m, closed_loop=True)
+
+
+def test_fly_explains_replies_later_than_the_hold_and_its_plot_has_no_empty_panel():
+    text = mockup.format_flight(_flight(late=True), mockup.flight_settings())
+    hold = mockup.flight_settings().hold
+    assert f"1 came later than the {hold:g} s hold (flown from the hold all the same" in text
+    from planner.reports.plot import plot_flight
+
+    fig = plot_flight(_flight(late=False))
+    panels = [ax for ax in fig.axes if ax.get_ylabel()]
+    assert len(panels) >= 6 and all(ax.lines for ax in panels)

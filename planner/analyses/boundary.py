@@ -45,7 +45,7 @@ import numpy as np
 from models import default as default_params
 
 from ..errors import InvalidRequest
-from ..json_input import check_plain
+from ..json_input import check_plain, finite_number
 from ..limits import LIMITS
 from ..reports.text import plural
 from .cases import Case, prepare_request
@@ -72,29 +72,19 @@ _ID_KEEP = 200
 
 
 # -- the axes ----------------------------------------------------------------------------------
-def _finite(x: Any) -> bool:
-    """Whether ``x`` is a number that is a finite float (an integer within the float range)."""
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        return False
-    try:
-        return math.isfinite(float(x))
-    except OverflowError:
-        return False
-
-
 def _velocity(request: Mapping[str, Any]) -> list[float]:
     start = request.get("start")
     if not isinstance(start, Mapping):
         raise ValueError("start: the request has no start state")
     v = start.get("velocity", [0.0] * 6)
-    if not isinstance(v, list) or len(v) != 6 or not all(_finite(x) for x in v):
+    if not isinstance(v, list) or len(v) != 6 or not all(finite_number(x) for x in v):
         raise ValueError("start.velocity: not 6 finite numbers")
     return [float(x) for x in v]
 
 
 def _pose(request: Mapping[str, Any]) -> list[float]:
     p = request.get("start", {}).get("pose")
-    if not isinstance(p, list) or len(p) != 6 or not all(_finite(x) for x in p):
+    if not isinstance(p, list) or len(p) != 6 or not all(finite_number(x) for x in p):
         raise ValueError("start.pose: not 6 finite numbers")
     return [float(x) for x in p]
 
@@ -297,7 +287,7 @@ def case_family(request: Mapping[str, Any] | None, axis: str) -> str:
 def _mass(request: Mapping[str, Any] | None) -> float:
     pl = request.get("payload") if isinstance(request, Mapping) else None
     m = pl.get("mass") if isinstance(pl, Mapping) else 0.0
-    return float(m) if _finite(m) else 0.0
+    return float(m) if finite_number(m) else 0.0
 
 
 # -- the search --------------------------------------------------------------------------------

@@ -41,7 +41,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..errors import InvalidRequest
-from ..json_input import check_plain, read_json
+from ..json_input import check_plain, finite_number, read_json
 from ..limits import LIMITS
 from .cases import Case
 from .runner import BatchResult, PlanMany, run_batch
@@ -143,11 +143,7 @@ def _unit(quantity: str) -> str:
 
 
 def _number(v: Any, where: str) -> float:
-    try:
-        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(float(v))
-    except OverflowError:  # an integer beyond the float range
-        ok = False
-    if not ok:
+    if not finite_number(v):
         raise StudyError(f"{where}: must be a finite number, got {_text(v)}")
     return float(v)
 
