@@ -956,10 +956,13 @@ def test_check_names_the_unknown_limit_and_refuses_it(separate_reply, tmp_path):
 def test_damaged_reply_files_are_one_line(separate_reply, tmp_path):
     good = replyfiles.write_reply(separate_reply, tmp_path / "good.npz")
     raw = good.read_bytes()
-    damaged = bytearray(raw)
-    for i in range(200, len(damaged), 97):
-        damaged[i] ^= 0xFF
-    cases = {"half.npz": raw[: len(raw) // 2], "flipped.npz": bytes(damaged)}
+    cases: dict[str, bytes | None] = {f"cut{k}.npz": raw[: len(raw) * k // 8] for k in range(1, 8)}
+    for start in (0, 40, 200):
+        for stride in (53, 97, 211, 1009):  # bytes flipped all through: headers, directory, data
+            damaged = bytearray(raw)
+            for i in range(start, len(damaged), stride):
+                damaged[i] ^= 0xFF
+            cases[f"flip{start}-{stride}.npz"] = bytes(damaged)
     for name, data in cases.items():
         (tmp_path / name).write_bytes(data)
     np.savez(tmp_path / "deep.npz", reply_json=np.array("[" * 100000 + "]" * 100000))

@@ -53,6 +53,9 @@ _ARRAY_UNITS = {
 _ARRAY_UNITS["gain"] = _ARRAY_UNITS["gain"] * 6
 _INTEGER_ARRAYS = ("phase",)
 _MAX_COLUMNS = max(len(v) for v in _ARRAY_LABELS.values())  # the widest sample of a reply array (gain: 72)
+# What reading a damaged .npz raises, from numpy, zipfile (a corrupt directory: BadZipFile,
+# NotImplementedError for an impossible version, RuntimeError for an "encrypted" entry) and zlib.
+_DAMAGED = (OSError, EOFError, ValueError, KeyError, RuntimeError, NotImplementedError, zipfile.BadZipFile, zlib.error)
 _HEADER = re.compile(r"^\s*(?P<name>[^\[\]]*?)\s*(\[(?P<unit>[^\]]*)\])?\s*$")
 
 
@@ -287,7 +290,7 @@ def read_reply(path: str | os.PathLike) -> dict[str, Any]:
             z = np.load(p, allow_pickle=False)
         except FileNotFoundError:
             raise
-        except (OSError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+        except _DAMAGED as exc:
             raise ValueError(f"{str(p)!r}: not a readable .npz file ({exc})") from None
         if not isinstance(z, np.lib.npyio.NpzFile):
             raise ValueError(f"{str(p)!r}: not a dockplan reply (a .npy array, not an .npz archive)")
@@ -301,7 +304,7 @@ def read_reply(path: str | os.PathLike) -> dict[str, Any]:
                 for k in z.files:
                     if k != "reply_json":
                         reply[k] = z[k].tolist()
-            except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:  # a damaged archive
+            except _DAMAGED as exc:
                 raise ValueError(f"{str(p)!r}: not a readable dockplan .npz reply ({exc})") from None
     elif ext == ".csv":
         reply = _read_csv(p)
