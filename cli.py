@@ -139,7 +139,7 @@ _MODEL = _group("model parameters", _arg("--model-file", metavar="FILE", help="p
 _TRANSCRIPTION = _group("transcription and budget (override the request's 'grid' and 'timeout')",
                         _arg("--intervals", type=_positive_int, metavar="N", help="collocation intervals per phase"),
                         _arg("--method", metavar="NAME", help="hermite-simpson or legendre-gauss-radau"),
-                        _arg("--timeout", type=_positive, metavar="S", help="budget of each solve [s] (default: the "
+                        _arg("--timeout", type=_positive, metavar="S", help="budget of each answer [s] (default: the "
                              f"request's, else {_ST['pool']['default_timeout']:g} s)"))
 _REPLY = (_arg("request", nargs="?", metavar="REQUEST.json", help="the request, '-' stdin (default: the embedded one)"),
           _arg("-o", "--output", metavar="FILE", help="write the reply: .json, .npz, or .csv (+ <stem>.meta.json)"),
