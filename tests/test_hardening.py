@@ -951,6 +951,9 @@ def test_check_names_the_unknown_limit_and_refuses_it(separate_reply, tmp_path):
     with pytest.raises(ver.ReplyError) as exc:
         ver.check_reply(dict(separate_reply, constraints=["nope"]))
     assert exc.value.field == "constraints[0]"
+    f.write_text(json.dumps(dict(separate_reply, constraints=[])))  # every switch off: it says so
+    code, out, _ = run_cli("check", f)
+    assert "no limit checked (none is enabled)" in out and "limit excess" not in out
 
 
 def test_damaged_reply_files_are_one_line(separate_reply, tmp_path):

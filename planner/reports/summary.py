@@ -214,8 +214,11 @@ def verification_line(ver: Mapping[str, Any]) -> str:
     if angle is not None:
         bits.append(f"angle error {_against(math.degrees(angle), tol.get('angle'), math.degrees(1.0))} deg")
     excess = _num(ver.get("max_limit_violation"))
-    bits.append("limit excess " + ("-" if excess is None else f"{_against(100 * excess, tol.get('limit'), 100.0)} %"))
     viol = ver.get("limit_violations")
+    if isinstance(viol, Mapping) and not viol:  # a plan made with every limit switched off
+        bits.append("no limit checked (none is enabled)")
+    else:
+        bits.append("limit excess " + ("-" if excess is None else f"{_against(100 * excess, tol.get('limit'), 100.0)} %"))
     worst = ver.get("worst") if isinstance(ver.get("worst"), Mapping) else {}
     if isinstance(viol, Mapping):
         bad = {k: v for k, v in viol.items() if _num(v) and v > 0}
