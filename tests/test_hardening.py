@@ -942,7 +942,7 @@ def test_check_of_a_malformed_reply_is_one_line_naming_the_field_or_a_failed_che
                 assert "FAILED" in out, (name, ext, out)
 
 
-def test_check_names_the_unknown_limit_and_refuses_it(separate_reply, tmp_path):
+def test_check_names_the_unknown_limit_and_refuses_it(separate_reply, capture_reply, tmp_path):
     for cons, field in ((["torque", "nope"], "constraints[1]"), ("torque", "constraints"), (5, "constraints")):
         f = tmp_path / "r.json"
         f.write_text(json.dumps(dict(separate_reply, constraints=cons)))
@@ -951,7 +951,7 @@ def test_check_names_the_unknown_limit_and_refuses_it(separate_reply, tmp_path):
     with pytest.raises(ver.ReplyError) as exc:
         ver.check_reply(dict(separate_reply, constraints=["nope"]))
     assert exc.value.field == "constraints[0]"
-    f.write_text(json.dumps(dict(separate_reply, constraints=[])))  # every switch off: it says so
+    f.write_text(json.dumps(dict(capture_reply, constraints=[])))  # every switch off (no push either): it says so
     code, out, _ = run_cli("check", f)
     assert "no limit checked (none is enabled)" in out and "limit excess" not in out
 
