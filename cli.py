@@ -19,7 +19,8 @@ from planner.analyses import cases, envelope, runner, studies
 from planner.flight import mockup, plant
 from planner.reports import plot, replyfiles, summary, text
 from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code
-from planner.reports.exits import exit_codes_help, run_exit_code
+from planner.errors import Timeout, error_reply
+from planner.reports.exits import exit_codes_help, hard_stop, run_exit_code
 from service.settings import settings  # the service's defaults, which the help texts state
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INVALID", "EXIT_INFEASIBLE", "EXIT_ERROR", "EXIT_INTERRUPTED",
@@ -138,7 +139,7 @@ _MODEL = _group("model parameters", _arg("--model-file", metavar="FILE", help="p
 _TRANSCRIPTION = _group("transcription and budget (override the request's 'grid' and 'timeout')",
                         _arg("--intervals", type=_positive_int, metavar="N", help="collocation intervals per phase"),
                         _arg("--method", metavar="NAME", help="hermite-simpson or legendre-gauss-radau"),
-                        _arg("--timeout", type=_positive, metavar="S", help="budget of each solve [s] (default: the "
+                        _arg("--timeout", type=_positive, metavar="S", help="budget of each answer [s] (default: the "
                              f"request's, else {_ST['pool']['default_timeout']:g} s)"))
 _REPLY = (_arg("request", nargs="?", metavar="REQUEST.json", help="the request, '-' stdin (default: the embedded one)"),
           _arg("-o", "--output", metavar="FILE", help="write the reply: .json, .npz, or .csv (+ <stem>.meta.json)"),
@@ -213,7 +214,8 @@ def _check_outputs(args, reply_formats: bool = False, plot_file: str | None = No
 
 
 def _draw(name: str, data: Any, path: str) -> None:  # planner.reports.plot.<name>; a failure is exit 4
-    _err(f"plot written to {_call(f'--plot {path!r}: ', getattr(plot, name), data, path, code=EXIT_ERROR)}")
+    _call(f"--plot {path!r}: ", getattr(plot, name), data, path, code=EXIT_ERROR)
+    _err(f"plot written to {path}")
 
 
 def _report_reply(reply: Mapping[str, Any], args) -> int:  # print, save and draw a reply; the exit code of its status.
@@ -230,7 +232,8 @@ def _report_reply(reply: Mapping[str, Any], args) -> int:  # print, save and dra
 
 def _check_via(args) -> None:  # the runners' rule: the local flags need --via local, the Zenoh flags --via zenoh.
     if wrong := [n for n in _VIA_ONLY[args.via] if getattr(args, n, None) not in (None, [])]:
-        raise CLIError(f"{', '.join('--' + n.replace('_', '-') for n in wrong)} need --via "
+        verb = "needs" if len(wrong) == 1 else "need"
+        raise CLIError(f"{', '.join('--' + n.replace('_', '-') for n in wrong)} {verb} --via "
                        + ("local (with --via zenoh: --per-instance N for the requests in flight per service, --wait S "
                           "for the wait of each reply)" if args.via == "zenoh" else "zenoh"))
 
@@ -278,8 +281,14 @@ def cmd_plan(args) -> int:
         _err(f"request written to {args.save_request}")
     if args.command == "plan":
         from planner.api import plan_request
-        with text.native_stdout_to_stderr():
-            reply = plan_request(request)
+        own = request.get("timeout")  # the budget: the request's (or --timeout), else the service's default
+        budget = float(own) if isinstance(own, (int, float)) and not isinstance(own, bool) and own > 0 else \
+            float(_ST["pool"]["default_timeout"])
+        grace, rid = float(_ST["pool"]["kill_grace"]), request.get("id") if isinstance(request.get("id"), str) else None
+        late = Timeout(f"no answer within the budget of {budget:g} s (+ {grace:g} s): the plan was stopped")
+        with hard_stop(budget + grace, lambda: _report_reply(error_reply(late, rid), args)), \
+                text.native_stdout_to_stderr():
+            reply = plan_request(request, timeout=budget)
         return _report_reply(reply, args)
     from service import client
     try:
@@ -344,7 +353,8 @@ def cmd_batch(args) -> int:
     _check_via(args)
     overrides, todo = _overrides(args), _call("", cases.load_cases, args.cases)
     _call(f"-o {args.output!r}: ", replyfiles.make_output_folder, args.output)
-    _err(f"batch: {len(todo)} cases from {args.cases} -> {args.output}" + " via zenoh" * (args.via == "zenoh"))
+    _err(f"batch: {text.plural(len(todo), 'case')} from {args.cases} -> {args.output}"
+         + " via zenoh" * (args.via == "zenoh"))
     with _runner(args) as plan_many:
         result = _call(f"-o {args.output!r}: ", runner.run_batch, todo, args.output, plan_many, **overrides,
                        retry_errors=args.retry_errors, progress=False if args.no_progress else None, code=EXIT_ERROR)
@@ -372,7 +382,8 @@ def cmd_envelope(args) -> int:
     if args.plot:
         _check_outputs(args, plot_file=args.plot[1])
         rows = _call(f"{args.plot[0]!r}: ", summary.read_summary, args.plot[0])
-        _err(f"plot written to {_call(f'{args.plot[0]}: ', plot.plot_envelope, rows, args.plot[1])}")
+        _call(f"{args.plot[0]}: ", plot.plot_envelope, rows, args.plot[1])
+        _err(f"plot written to {args.plot[1]}")
         _out(summary.format_counts(rows))
         return EXIT_OK
     from planner.contact import contact_request
@@ -381,7 +392,8 @@ def cmd_envelope(args) -> int:
     reqs = _call("the sweep gives an invalid request: ", envelope.envelope_cases, sweep,
                  functools.partial(contact_request, params=args.params), model={**o["model_base"], **o["model"]},
                  request_grid=o["grid"], timeout=args.timeout)
-    _out(f"{len(reqs)} cases written to {_call(f'-o {args.output!r}: ', cases.write_cases, reqs, args.output)}")
+    written = _call(f"-o {args.output!r}: ", cases.write_cases, reqs, args.output)
+    _out(f"{text.plural(len(reqs), 'case')} written to {written}")
     return EXIT_OK
 
 
@@ -401,14 +413,16 @@ def cmd_boundary(args) -> int:
     _check_outputs(args)
     rng = _call("--min/--max/--tol: ", boundary.axis_range, args.axis, args.min, args.max, args.tol)
     overrides, todo, out = _overrides(args), _call("", cases.load_cases, args.cases), Path(args.output)
-    _err(f"boundary: {len(todo)} cases from {args.cases}, {args.axis} in [{rng.min:g}, {rng.max:g}] to {rng.tol:g}"
+    probes = _call(f"-o {args.output!r}: ", replyfiles.make_output_folder, boundary.replies_folder(out) / "probes")
+    _err(f"boundary: {text.plural(len(todo), 'case')} from {args.cases}, {args.axis} in [{rng.min:g}, {rng.max:g}] "
+         f"to {rng.tol:g}"
          + " via zenoh" * (args.via == "zenoh"))
     with _runner(args) as plan_many:  # Ctrl-C or a runner that fails: the probes done are kept for a rerun
         rows = boundary.find_boundaries(todo, plan_many, axis=args.axis, lo=rng.min, hi=rng.max, tol=rng.tol,
-                                        overrides=overrides, cache=out.with_name(out.stem + ".replies") / "probes",
+                                        overrides=overrides, cache=probes,
                                         progress=not args.no_progress)
     p = _call(f"-o {args.output!r}: ", boundary.write_boundaries, rows, out, settings={"axis": args.axis, **vars(rng)})
-    _out(boundary.format_boundaries(rows) + f"\nboundaries: {p}  ({len(rows)} cases)")
+    _out(boundary.format_boundaries(rows) + f"\nboundaries: {p}  ({text.plural(len(rows), 'case')})")
     if args.plot:
         _draw("plot_boundary", [r.to_dict() for r in rows], args.plot)
     return EXIT_OK
@@ -423,12 +437,14 @@ def cmd_boundary(args) -> int:
           _arg("--plot", metavar="FILE.png", help="draw the margins and the samples (needs dockplan[plot])"),
           _arg("--retry-errors", action="store_true", help="plan again the samples answered with an error"), *_RUNNER)
 def cmd_montecarlo(args) -> int:
-    from planner.analyses.montecarlo import format_report, load_study, run_study
+    from planner.analyses.montecarlo import format_report, load_study, run_study, sample_count
     _check_via(args)
+    _call("-n: ", sample_count, args.samples)
     _check_outputs(args)
     study = _call(f"cannot read {args.dispersions!r}: ", load_study, args.dispersions)
     overrides, out = _overrides(args), _call(f"-o {args.output!r}: ", replyfiles.make_output_folder, args.output)
-    _err(f"montecarlo: {args.samples} samples of {study.source} -> {out}" + " via zenoh" * (args.via == "zenoh"))
+    _err(f"montecarlo: {text.plural(args.samples, 'sample')} of {study.source} -> {out}"
+         + " via zenoh" * (args.via == "zenoh"))
     with _runner(args) as plan_many:  # a folder of another study: exit 2; a result not written: exit 4
         done = _call(f"-o {args.output!r}: ", run_study, study, args.samples, out, plan_many, seed=args.seed,
                      sampler=args.sampler, overrides=overrides, retry_errors=args.retry_errors,
@@ -446,15 +462,14 @@ def cmd_montecarlo(args) -> int:
 def cmd_check(args) -> int:
     reply = _call(f"cannot read {args.reply!r}: ", replyfiles.read_reply, args.reply)
     request, o = _call("", cases.read_request, args.request) if args.request else None, _overrides(args)
-    request = cases.merge_overrides(request or {}, model=o["model"], model_base=o["model_base"]) \
-        if o["model_base"] or o["model"] else request
     if not (isinstance(reply.get("t"), list) and reply["t"]):
         raise CLIError(f"{args.reply}: the reply (status {reply.get('status')}) holds no plan to check")
     if request is None and "payload" not in reply:
         _err("check: no --request given and the reply carries no payload: assuming no payload and the default model")
     from planner.verify import check_reply
-    with text.native_stdout_to_stderr():  # a refused request is a ValueError
-        ver = _call(f"{args.request or args.reply}: cannot check: ", check_reply, reply, request)
+    model = {**(o["model_base"] or {}), **(o["model"] or {})}  # --model-file, then --set, over the reply's own
+    with text.native_stdout_to_stderr():  # a reply that cannot be checked, a refused request: a ValueError
+        ver = _call(f"{args.request or args.reply}: cannot check: ", check_reply, reply, request, model=model)
     _out(json.dumps(ver, separators=(",", ":"), default=text.jsonable) if args.json else
          summary.format_check(ver, reply))
     return EXIT_OK if ver.get("passed") else EXIT_INFEASIBLE

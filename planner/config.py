@@ -328,7 +328,8 @@ PLANNER_SCHEMA: Schema = {
     "verification": {"pose_tolerance": POSITIVE, "angle_tolerance": POSITIVE, "limit_tolerance": NON_NEGATIVE,
                      "integrator": Choice(("rk4", "cvodes")), "integrator_reltol": POSITIVE,
                      "integrator_abstol": POSITIVE, "check_points_per_interval": _COUNT,
-                     "max_refinements": Number(low=0, integer=True), "refine_factor": Number(low=2, integer=True)},
+                     "max_refinements": Number(low=0, integer=True), "refine_factor": Number(low=2, integer=True),
+                     "open_loop_growth": Number(low=1.0)},
     "margins": {"limit": FRACTION, "torque": FRACTION, "torque_rate": FRACTION, "speed": FRACTION,
                 "stroke": NON_NEGATIVE, "cone": NON_NEGATIVE, "singularity": FRACTION, "interface": FRACTION,
                 "recovery_time": NON_NEGATIVE, "base": FRACTION},
@@ -352,7 +353,7 @@ PLANNER_SCHEMA: Schema = {
     "feedback": {"position": POSITIVE, "angle": POSITIVE, "velocity": POSITIVE, "angular_velocity": POSITIVE,
                  "torque": POSITIVE, "substep": POSITIVE, "control_rate": POSITIVE, "pole_per_cycle": POSITIVE},
     "store": {"plans": _COUNT},
-    "replan": {"min_interval": FRACTION},
+    "replan": {"min_interval": FRACTION, "min_hold": POSITIVE},
 }
 """planner/settings.toml: every section and key the planner reads, and what each value must be."""
 

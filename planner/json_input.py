@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import InvalidRequest
 
-__all__ = ["SCHEMA_FILE", "size_limits", "strict_loads", "check_plain", "join_path", "read_json"]
+__all__ = ["SCHEMA_FILE", "size_limits", "strict_loads", "check_plain", "join_path", "read_json", "finite_number"]
 
 SCHEMA_FILE = Path(__file__).with_name("request.schema.json")
 
@@ -77,6 +77,12 @@ def _float_ok(v: Any) -> bool:
         return math.isfinite(float(v))
     except OverflowError:
         return False
+
+
+def finite_number(v: Any) -> bool:
+    """Whether ``v`` is a number (not a bool) that is a finite float (an integer within the float
+    range): what a file's number must be wherever the planner reads one."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and _float_ok(v)
 
 
 def _short(text: str) -> str:
@@ -219,8 +225,11 @@ def read_json(text: str | bytes) -> Any:
     Raises
     ------
     ValueError
-        Not JSON, or a NaN/Infinity token.
+        Not JSON, a NaN/Infinity token, or nested deeper than the decoder goes.
     """
     def refuse(token: str) -> Any:
         raise ValueError(f"{token} is not a JSON number")
-    return json.loads(text, parse_constant=refuse)
+    try:
+        return json.loads(text, parse_constant=refuse)
+    except RecursionError:
+        raise ValueError("nested too deeply for a JSON decoder") from None

@@ -26,23 +26,30 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
+import time
 from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 
-from models import BASE_SIZE, PAYLOAD_SIZE, Base, Model, Params, base_from_request, default, payload_from_request
+from models import BASE_SIZE, PAYLOAD_SIZE, Base, Model, ParameterError, Params, base_from_request, default, payload_from_request
 from models import dynamics as dyn
 from models import kinematics as kin
 from models import two_body as tb
 
 from . import simulate as rk
 from .config import Settings, default_settings
-from .limits import LIMITS, base_check
+from .errors import Timeout
+from .json_input import finite_number
+from .limits import LIMITS, base_check, table
+from .problem import CONSTRAINTS
 from .limits import check as check_limits
 from .results import Stack, Verification
 
-__all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
+__all__ = ["Simulator", "Verified", "verify", "verify_chunked", "check_reply", "saved_plan", "SavedPlan", "ReplyError",
+           "open_loop_growth", "limit_report", "interface_from_accel", "state_errors",
            "torque_rates", "phase_samples", "problem_samples", "release", "base_motion", "two_body_interface"]
 
 
@@ -351,16 +358,25 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
     # Under gravity the open-loop run is a diagnostic only (see below): RK4's first answer.
     (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not gravity)
     err = open_loop = state_errors(model, X, Xs)
-    mode = "open-loop"
-    if gravity:
+    mode, note = "open-loop", None
+    growth = None if gravity or _within(vs, err, bound) else open_loop_growth(params, t, X, U, payload, settings)
+    if gravity or (growth is not None and growth > vs["open_loop_growth"]):
         # Under gravity the mechanism at rest under constant torques is unstable (real
         # eigenvalues of a few 1/s on the default stand): an open-loop re-simulation grows
-        # any round-off by e^(lambda t), whatever the plan. Each segment is then re-simulated
-        # from the planned state: the plan is certified dynamically consistent segment by
-        # segment, and the open-loop departure is reported as well.
+        # any round-off by e^(lambda t), whatever the plan. So it does along a plan whose own
+        # motion is unstable in open loop (a light ring's roll under the capture's leg loads
+        # when the payload is a point mass: nothing but the ring's 16 kg m^2 resists it), where
+        # a state error grows past what the tolerance allows over the solver's own accuracy
+        # (settings verification.open_loop_growth). Each segment is then re-simulated from the
+        # planned state: the plan is certified dynamically consistent segment by segment, and
+        # the open-loop departure is reported as well.
         mode = "segments"
         (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, True)
         err = state_errors(model, X, Xs)
+        if growth is not None:
+            note = (f"the motion of this plan is unstable in open loop (a state error grows {growth:.3g} times "
+                    f"along it, more than the {vs['open_loop_growth']:g} the tolerances allow over the solver's "
+                    f"accuracy): verified segment by segment from the planned states; fly it with its gains")
     n_sub = len(sub_t) // max(len(t) - 1, 1)
     rows_pl = np.vstack([payload, np.repeat(payload[1:], n_sub, axis=0)])  # the samples, then each segment's points
     lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), rows_pl, enabled,
@@ -369,7 +385,102 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
         mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
         Xr, Ur, tr = np.vstack([Xs, sub_x])[mask], np.vstack([U, sub_u])[mask], np.concatenate([t, sub_t])[mask]
         _push_check(lim, _interface_loads(_limit_model(params), Xr, Ur, rows_pl[mask])[:, 0], tr, params)
-    return _verdict(vs, t, X, Xs, err, open_loop, mode, lim, bound)
+    return _verdict(vs, t, X, Xs, err, open_loop, mode, lim, bound, note=note)
+
+
+def _within(vs: Mapping[str, Any], err: Mapping[str, float], bound: Mapping[str, float] | None) -> bool:
+    """Whether the pose and angle errors (with RK4's bound) are within the tolerances."""
+    b_pos, b_ang = (bound["position"], bound["angle"]) if bound is not None else (0.0, 0.0)
+    return (err["max_pose_error"] + b_pos <= vs["pose_tolerance"]
+            and err["max_angle_error"] + b_ang <= vs["angle_tolerance"])
+
+
+@functools.lru_cache(maxsize=8)
+def _open_loop_jacobian(params: Params) -> ca.Function:
+    """d(x_dot)/dx (12, 12) of the open-loop dynamics at (x (12), tau (6), payload)."""
+    x, u, pl = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+    f = ca.vertcat(kin.pose_rate(x[0:6], x[6:12]), dyn.forward_dynamics_pose(params, x[0:6], x[6:12], u,
+                                                                              ca.DM.zeros(6), pl))
+    return ca.Function("open_loop_jacobian", [x, u, pl], [ca.jacobian(f, x)])
+
+
+def open_loop_growth(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
+                     settings: Settings | None = None) -> float:
+    """How much a state error grows along a plan in open loop [1]: the largest norm of the
+    linearized flow Phi(t_k, 0) (d(delta)/dt = A(t) delta, A the Jacobian of the forward dynamics
+    at the plan's samples t (N,), X (N, 12), U (N, 6), payload (10,) or (N, 10); A taken at each
+    segment's middle, exp(A h) per segment) in the NLP's scaled coordinates (settings
+    ``[scaling]``: a position error of 0.1 m weighs as an angular rate error of 0.01 rad/s)."""
+    s = (settings if settings is not None else default_settings())["scaling"]
+    scale = np.repeat([s["position"], s["angle"], s["velocity"], s["angular_velocity"]], 3)
+    n = len(t)
+    J = np.array(_open_loop_jacobian(params).map(n)(np.asarray(X, float)[:, :12].T, np.asarray(U, float).T,
+                                                    _per_sample(payload, n).T))
+    A = J.reshape(12, n, 12).transpose(1, 0, 2) / scale[None, :, None] * scale[None, None, :]
+    phi, most = np.eye(12), 1.0
+    for k in range(n - 1):
+        phi = scipy.linalg.expm(0.5 * (A[k] + A[k + 1]) * float(t[k + 1] - t[k])) @ phi
+        most = max(most, float(np.linalg.norm(phi, 2)))
+    return most
+
+
+def verify_chunked(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
+                   enabled: frozenset[str] | None = None, settings: Settings | None = None,
+                   push: np.ndarray | None = None, *, chunk: int, deadline: float = math.inf) -> Verification:
+    """:func:`verify` of a long plan (an inertial base), ``chunk`` segments at a time: the same
+    open-loop motion (each chunk's re-simulation starts where the previous one's ended), the
+    same limits, the figures of all chunks merged (errors, violations and RK4 bounds: the
+    largest; ``worst``: the closest to its limit; passed: every chunk's). Before each chunk the
+    ``deadline`` (time.monotonic) is looked at: :class:`~planner.errors.Timeout` past it. So a
+    plan of 100000 samples is re-simulated within its request's budget or not at all, never for
+    a minute past it.
+    """
+    n = len(t)
+    pl = _per_sample(payload, n)
+    parts: list[Verification] = []
+    x_start = np.asarray(X[0], float)
+    for i0 in range(0, max(n - 1, 1), chunk):
+        if time.monotonic() > deadline:
+            raise Timeout(f"the wall-clock budget ran out while re-simulating the reply's {n} samples "
+                          f"({i0} of {n - 1} segments done)")
+        s = slice(i0, min(i0 + chunk, n - 1) + 1)
+        Xc = np.array(X[s], float)
+        Xc[0, :len(x_start)] = x_start  # the motion goes on from where the last chunk's ended
+        done = verify(params, t[s], Xc, U[s], pl[s], enabled, settings, push=None if push is None else push[s])
+        parts.append(done.verification)
+        x_start = done.x_sim[-1, :12]
+    return _merged(parts)
+
+
+def _merged(parts: Sequence[Verification]) -> Verification:
+    """One :class:`Verification` of consecutive chunks of a plan (:func:`verify_chunked`)."""
+    if len(parts) == 1:
+        return parts[0]
+    below = {row["key"] for row in table() if row["below"]} | {"push"}
+
+    def closer(key: str, a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:  # b came closer to its limit than a
+        return b["value"] < a["value"] if key in below else abs(b["value"]) > abs(a["value"])
+
+    errs = {k: max(getattr(v, k) for v in parts)
+            for k in ("max_alpha_error", "max_alpha_dot_error", "max_pose_error", "max_angle_error")}
+    viol: dict[str, float] = {}
+    worst: dict[str, dict[str, Any]] = {}
+    for v in parts:
+        for k, x in v.limit_violations.items():
+            w = v.worst.get(k)
+            if k in viol and not (x > viol[k] or (x == viol[k] and w is not None and k in worst
+                                                  and closer(k, worst[k], w))):
+                continue
+            viol[k] = x
+            if w is not None:
+                worst[k] = w
+    rk4 = all(v.integrator == "rk4" and v.error_bound is not None for v in parts)
+    bound = {k: max(v.error_bound[k] for v in parts) for k in parts[0].error_bound} if rk4 else None
+    return dataclasses.replace(
+        parts[0], max_state_error=max(errs["max_alpha_error"], errs["max_alpha_dot_error"]), **errs,
+        open_loop={k: max(v.open_loop[k] for v in parts) for k in parts[0].open_loop},
+        max_limit_violation=max(viol.values(), default=0.0), limit_violations=viol, worst=worst,
+        passed=all(v.passed for v in parts), integrator="rk4" if rk4 else "cvodes", error_bound=bound)
 
 
 def _push_check(lim: dict[str, Any], axial: np.ndarray, t: np.ndarray, params: Params) -> None:
@@ -382,7 +493,7 @@ def _push_check(lim: dict[str, Any], axial: np.ndarray, t: np.ndarray, params: P
 
 def _verdict(vs, t: np.ndarray, X: np.ndarray, Xs: np.ndarray, err: dict[str, float], open_loop: dict[str, float],
              mode: str, lim: dict[str, Any], bound: dict[str, float] | None,
-             base_error: dict[str, float] | None = None) -> Verified:
+             base_error: dict[str, float] | None = None, note: str | None = None) -> Verified:
     """The :class:`Verified` of a re-simulation: the ring's planned and simulated states X, Xs
     (N, >= 12), their errors, the limit report, RK4's error bound (None: CVODES)."""
     maxviol = max(lim["violations"].values(), default=0.0)
@@ -399,7 +510,8 @@ def _verdict(vs, t: np.ndarray, X: np.ndarray, Xs: np.ndarray, err: dict[str, fl
                      open_loop=dict(open_loop), max_limit_violation=maxviol, limit_violations=lim["violations"],
                      worst=lim["worst"], tolerances={"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"],
                                                      "limit": vs["limit_tolerance"]}, passed=bool(passed),
-                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound, base_error=base_error)
+                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound, base_error=base_error,
+                     note=note)
     return Verified(v, np.maximum(pose_err, ang_err), Xs)
 
 
@@ -562,58 +674,224 @@ def two_body_interface(params: Params, base: Base, x: np.ndarray, a: np.ndarray,
 
 # The phases of a reply that change what the ring carries: (carries the payload, can only push).
 _REPLY_PHASES = {"push": (True, True), "stop": (False, False)}
+# Every phase kind a reply names: the request's kinds and a separation's two phases.
+_REPLY_KINDS = ("capture", "align", "retract", "push", "stop")
+
+
+class ReplyError(ValueError):
+    """A saved reply that cannot be checked; ``field`` is the dotted path of what is wrong."""
+
+    def __init__(self, message: str, field: str | None):
+        super().__init__(message)
+        self.field = field
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SavedPlan:
+    """What a re-check reads of a saved reply, validated (:func:`saved_plan`).
+
+    t (N,) [s]; x (N, 12) pose and twist; tau (N, 6) [N m]; phase (N,) indices into ``kinds``
+    (None when the reply gives neither ``phase`` nor the phases' times and needs none); kinds:
+    the phase kinds; payload (10,) or None (the reply gives none); overrides: the reply's
+    ``model_overrides`` (None: not given); enabled: the limit switches of its ``constraints``
+    (None: not given).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    tau: np.ndarray
+    phase: np.ndarray | None
+    kinds: tuple[str, ...]
+    payload: np.ndarray | None
+    overrides: dict[str, Any] | None
+    enabled: frozenset[str] | None
+
+
+def _matrix(reply: Mapping[str, Any], key: str, n: int | None, cols: int | None) -> np.ndarray:
+    """The reply's ``key`` as finite numbers: (n,) when ``cols`` is None, else (n, cols)."""
+    v = reply.get(key)
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if not isinstance(v, list):
+        raise ReplyError(f"must be a list of samples, got {type(v).__name__}", key)
+    if n is not None and len(v) != n:
+        raise ReplyError(f"has {len(v)} samples where t has {n}", key)
+    for i, row in enumerate(v):
+        items = [row] if cols is None else row
+        if cols is not None and (not isinstance(row, list) or len(row) != cols):
+            raise ReplyError(f"each sample must be {cols} numbers", f"{key}[{i}]")
+        for j, x in enumerate(items):
+            if not finite_number(x):
+                where = f"{key}[{i}]" if cols is None else f"{key}[{i}][{j}]"
+                raise ReplyError(f"must be a finite number, got {x!r}"[:120], where)
+    return np.asarray(v, float).reshape((len(v),) if cols is None else (len(v), cols))
+
+
+def saved_plan(reply: Mapping[str, Any]) -> SavedPlan:
+    """Validate what a re-check reads of a saved reply (wherever it comes from: a file of
+    ``plan -o``, a reply received from anywhere), once, with errors that name the field.
+
+    ``t``: at least 2 finite, strictly increasing times from >= 0, no longer than the planner's
+    longest horizon per phase (settings ``duration.max``); ``tau``, ``pose``, ``velocity``: one
+    row of 6 finite numbers per sample; ``phases``: objects with a known ``kind`` (and numbers
+    ``t_start``, ``t_end`` when given); ``phase``: an index into them per sample (or, for a
+    separation, the phases' ``t_end`` to place the samples); ``payload`` and ``model_overrides``:
+    objects; ``constraints``: a list of the request's limit switches.
+
+    Raises
+    ------
+    ReplyError
+        (a ValueError) naming the field.
+    """
+    if not isinstance(reply, Mapping):
+        raise ReplyError(f"a reply is a JSON object, got {type(reply).__name__}", None)
+    if "status" in reply and reply["status"] not in ("solved", "infeasible", "error"):
+        raise ReplyError(f"a reply's status is solved, infeasible or error, got {reply['status']!r}"[:120], "status")
+    for k in ("t", "tau", "pose", "velocity"):
+        if k not in reply:
+            raise ReplyError(f"reply has no {k!r}: checking needs t, tau, pose and velocity", k)
+    t = _matrix(reply, "t", None, None)
+    n = len(t)
+    if n < 2:
+        raise ReplyError(f"a plan has at least 2 samples, got {n}", "t")
+    if t[0] < 0:
+        raise ReplyError(f"times start at 0 or later, got {t[0]!r}", "t[0]")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise ReplyError(f"sample times must increase (t[{k - 1}] = {t[k - 1]!r}, t[{k}] = {t[k]!r})", f"t[{k}]")
+    phases = reply.get("phases")
+    if phases is not None and (not isinstance(phases, list) or not phases):
+        raise ReplyError("must be a non-empty list of {kind, t_start, t_end}", "phases")
+    kinds: list[str] = []
+    for i, ph in enumerate(phases or ()):
+        if not isinstance(ph, Mapping) or ph.get("kind") not in _REPLY_KINDS:
+            what = ph.get("kind") if isinstance(ph, Mapping) else ph
+            raise ReplyError(f"a phase is {{kind, t_start, t_end}} with kind one of {', '.join(_REPLY_KINDS)}, got "
+                             f"{what!r}"[:160], f"phases[{i}]" + (".kind" if isinstance(ph, Mapping) else ""))
+        for k in ("t_start", "t_end"):
+            if k in ph and not finite_number(ph[k]):
+                raise ReplyError(f"must be a finite number, got {ph[k]!r}"[:120], f"phases[{i}].{k}")
+            slack = 1e-9 * (1.0 + abs(float(t[-1])))  # the phases' times are the samples' own
+            if k in ph and not float(t[0]) - slack <= float(ph[k]) <= float(t[-1]) + slack:
+                raise ReplyError(f"{float(ph[k]):.6g} s is outside the samples' times [{t[0]:.6g}, {t[-1]:.6g}] s",
+                                 f"phases[{i}].{k}")
+        if "t_start" in ph and "t_end" in ph and not float(ph["t_start"]) <= float(ph["t_end"]):
+            raise ReplyError(f"a phase ends ({ph['t_end']:.6g} s) before it starts ({ph['t_start']:.6g} s)",
+                             f"phases[{i}].t_end")
+        kinds.append(ph["kind"])
+    cap = default_settings()["duration"]["max"] * max(len(kinds), 1)
+    if t[-1] - t[0] > cap:
+        raise ReplyError(f"a horizon of {t[-1] - t[0]:.4g} s is beyond the planner's longest ({cap:g} s: "
+                         f"{default_settings()['duration']['max']:g} s per phase)", "t")
+    tau = _matrix(reply, "tau", n, 6)
+    x = np.hstack([_matrix(reply, "pose", n, 6), _matrix(reply, "velocity", n, 6)])
+    phase = None
+    if "phase" in reply:
+        raw = reply["phase"]
+        raw = raw.tolist() if isinstance(raw, np.ndarray) else raw
+        if not isinstance(raw, list) or len(raw) != n:
+            raise ReplyError(f"must be one phase index per sample ({n})", "phase")
+        for i, k in enumerate(raw):
+            if isinstance(k, bool) or not isinstance(k, (int, float)) or k != int(k) or not 0 <= k < max(len(kinds), 1):
+                raise ReplyError(f"must index the reply's {len(kinds)} phases (0 to {len(kinds) - 1}), got "
+                                 f"{k!r}"[:120], f"phase[{i}]")
+        phase = np.asarray(raw, int)
+    elif any(k in _REPLY_PHASES for k in kinds):  # from the phase times: a boundary sample is the phase it ends
+        missing = [i for i, ph in enumerate(phases) if "t_end" not in ph]
+        if missing:
+            raise ReplyError("a separation's reply places its samples by phase or by the phases' t_end",
+                             f"phases[{missing[0]}].t_end")
+        ends = np.array([float(ph["t_end"]) for ph in phases])
+        phase = np.minimum(np.searchsorted(ends, t, side="left"), len(ends) - 1)
+    payload = overrides = enabled = None
+    if "payload" in reply:
+        if not isinstance(reply["payload"], Mapping):
+            raise ReplyError(f"must be an object {{mass, inertia, com}}, got {type(reply['payload']).__name__}",
+                             "payload")
+        try:
+            payload = np.asarray(payload_from_request(reply["payload"]), float)
+        except ParameterError as exc:
+            raise ReplyError(exc.reason, exc.name) from None
+    if reply.get("model_overrides") is not None:
+        if not isinstance(reply["model_overrides"], Mapping):
+            raise ReplyError(f"must be an object of parameter values, got {type(reply['model_overrides']).__name__}",
+                             "model_overrides")
+        overrides = dict(reply["model_overrides"])
+    if "constraints" in reply:
+        cons = reply["constraints"]
+        if not isinstance(cons, list):
+            raise ReplyError(f"must be a list of limit switches ({', '.join(CONSTRAINTS)}), got "
+                             f"{type(cons).__name__}", "constraints")
+        for i, c in enumerate(cons):
+            if c not in CONSTRAINTS:
+                raise ReplyError(f"unknown limit {c!r} (known: {', '.join(CONSTRAINTS)})"[:200], f"constraints[{i}]")
+        enabled = frozenset(cons)
+    return SavedPlan(t=t, x=x, tau=tau, phase=phase, kinds=tuple(kinds), payload=payload, overrides=overrides,
+                     enabled=enabled)
 
 
 def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = None,
-                params: Params | None = None) -> dict[str, Any]:
+                params: Params | None = None, *, model: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Re-verify a saved reply independently of the solver: re-simulation and every limit.
 
-    The reply must carry ``t``, ``tau``, ``pose`` and ``velocity``. Payload, model overrides and
-    enabled limits come from ``request`` when given, else from the reply's ``payload``,
-    ``model_overrides`` and ``constraints`` (which this planner's replies carry), else none.
-    A floating base (the request's ``base``, else the reply's echo of it): both bodies
-    re-simulated from B's twist ``base.velocity``, and B's pose compared with the reply's
-    ``base_pose`` when it carries one (``base_error``).
+    The reply is validated first (:func:`saved_plan`). Payload, model overrides and enabled
+    limits come from ``request`` when given, else from the reply's ``payload``,
+    ``model_overrides`` and ``constraints`` (which this planner's replies carry; a reply that
+    lacks them is checked without payload, on the parameters, with every limit). ``model``:
+    parameter overrides applied on top of either (a re-check against other parameters). A
+    re-simulation that cannot be carried out (a motion that leaves the float range under
+    absurd torques) is a failed check, with its ``note``. A floating base (the request's
+    ``base``, else the reply's echo of it): both bodies re-simulated from B's twist
+    ``base.velocity``, and B's pose compared with the reply's ``base_pose`` when it carries one
+    (``base_error``).
+
+    Raises
+    ------
+    ReplyError
+        The reply cannot be checked (the field named); planner.errors.InvalidRequest, the
+        ``request`` is refused; models.ParameterError, an override of ``model`` is.
     """
-    for k in ("t", "tau", "pose", "velocity"):
-        if k not in reply:
-            raise ValueError(f"reply has no {k!r}: checking needs t, tau, pose and velocity")
+    plan = saved_plan(reply)
     p = params if params is not None else default()
     payload = np.zeros(PAYLOAD_SIZE)
     enabled = base = None
-    if request is None and "payload" in reply:
+    if request is None:
         # A reply of this planner carries what the check needs besides its arrays.
-        p = p.replace(reply.get("model_overrides") or None)
-        payload = payload_from_request(reply["payload"])
-        enabled = frozenset(reply.get("constraints", ())) or None
-    if request is None and reply.get("base") is not None:  # a floating base, as planned
-        base = base_from_request(reply["base"], params=p)
-    if request is not None:
+        try:
+            p = p.replace(plan.overrides or None)
+        except ParameterError as exc:
+            raise ReplyError(exc.reason, f"model_overrides.{exc.name}") from None
+        payload = plan.payload if plan.payload is not None else payload
+        enabled = plan.enabled
+        if reply.get("base") is not None:  # a floating base, as planned
+            try:
+                base = base_from_request(reply["base"], params=p)
+            except ParameterError as exc:
+                raise ReplyError(exc.reason, exc.name) from None
+    else:
         from .request import parse  # local: request imports this module's package
         r = parse(request, p)
         p = r.problem.params
         payload = np.asarray(r.problem.payload)
         enabled = r.problem.constraints
         base = r.problem.base
-    t = np.asarray(reply["t"], float)
-    U = np.asarray(reply["tau"], float)
-    X = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
-    if not (t.ndim == 1 and U.shape == (len(t), 6) and X.shape == (len(t), 12)):
-        raise ValueError(f"reply arrays disagree in shape: t {t.shape}, tau {U.shape}, pose+velocity {X.shape}")
-    # A separation's phases: the payload is carried up to the release, the ring only pushes.
-    kinds = [ph.get("kind") for ph in reply.get("phases") or () if isinstance(ph, Mapping)]
+    if model:
+        p = p.replace(model)
     push = None
-    if any(k in _REPLY_PHASES for k in kinds):
-        if "phase" in reply:
-            phase = np.asarray(reply["phase"], int)
-        else:  # from the phase times: a boundary sample belongs to the phase it ends
-            ends = np.array([float(ph["t_end"]) for ph in reply["phases"]])
-            phase = np.minimum(np.searchsorted(ends, t, side="left"), len(ends) - 1)
-        flags = [_REPLY_PHASES.get(k, (True, False)) for k in kinds]
-        payload, push = phase_samples(payload, [f[0] for f in flags], [f[1] for f in flags], phase)
+    if plan.phase is not None and any(k in _REPLY_PHASES for k in plan.kinds):
+        # A separation's phases: the payload is carried up to the release, the ring only pushes.
+        flags = [_REPLY_PHASES.get(k, (True, False)) for k in plan.kinds]
+        payload, push = phase_samples(payload, [f[0] for f in flags], [f[1] for f in flags], plan.phase)
     base_pose = None
     if base is not None and reply.get("base_pose") is not None:
-        base_pose = np.asarray(reply["base_pose"], float)
-        if base_pose.shape != (len(t), 6):
-            raise ValueError(f"reply arrays disagree in shape: t {t.shape}, base_pose {base_pose.shape}")
-    return verify(p, t, X, U, payload, enabled, push=push, base=base, base_pose=base_pose).verification.to_dict()
+        base_pose = _matrix(reply, "base_pose", len(plan.t), 6)
+    try:
+        with np.errstate(all="ignore"):
+            return verify(p, plan.t, plan.x, plan.tau, payload, enabled, push=push, base=base,
+                          base_pose=base_pose).verification.to_dict()
+    except RuntimeError as exc:  # CasADi's integrators on a motion beyond the float range
+        why = str(exc).strip().splitlines()[-1][:200] if str(exc).strip() else type(exc).__name__
+        return {"max_state_error": None, "max_limit_violation": None, "passed": False,
+                "note": f"the re-simulation under the reply's torques could not be carried out ({why}): the plan "
+                        f"does not pass"}

@@ -499,7 +499,8 @@ def test_summary_lines_of_each_status():
     assert "peak |tau|    legs 1-6: 0.600  0.700  0.800  0.900  1.000  1.100 N m   limit 4 N m (28 %)" in text
     assert "axial 1200.0/3000 N (40 %)" in text and "torsion 20.0/1000 N m (2 %)" in text
     assert "solve time    0.042 s, build 0.800 s, 17 iterations, hermite-simpson, 20 intervals" in text
-    assert "verification  state error 1.00e-07 (rad, rad/s)" in text and text.endswith("passed")
+    assert "verification  pose error 0.002 mm, angle error 5.73e-05 deg, limit excess 0 %, input links 1.00e-07 " \
+           "(rad or rad/s): passed" in text and text.endswith("passed")
     inf = summary.summarize_reply(fake_plan_reply({"id": "infeasible"}))
     assert inf[0].startswith("status        infeasible") and "reason        fake: the torque limit" in inf[1]
     # A refused request: what the planner's reply carries (no solve ran, nothing verified),
@@ -521,7 +522,7 @@ def test_violations_print_with_their_units():
                      "stroke_min": {"value": 0.396, "limit": 0.4, "leg": 2, "t": 3.0},
                      "singularity": {"value": 0.08, "limit": 0.1, "leg": None, "t": 2.5}}}
     line = summary.verification_line(ver)
-    assert "limit violation 5.00e-02 (relative)" in line
+    assert "limit excess 5 %" in line
     assert "torque 4.2 N m > 4 N m (+5 %, leg 3, t 1.25 s)" in line
     assert "stroke_min 0.396 m < 0.4 m (-1 %, leg 2, t 3.00 s)" in line
     assert "singularity 0.08 det ratio < 0.1 det ratio (-20 %, t 2.50 s)" in line
@@ -568,7 +569,9 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 def test_plot_reply_writes_a_png_of_the_plan(tmp_path):
-    p = plot_reply(fake_reply("fig"), tmp_path / "sub" / "plan.png")
+    p = tmp_path / "sub" / "plan.png"
+    fig = plot_reply(fake_reply("fig"), p)
+    assert len(fig.axes) >= 8  # the Figure comes back too (a notebook shows it inline)
     w, h = png_size(p)
     assert (w, h) == (1800, 2175)  # 12 x 14.5 in at 150 dpi
     # Eight panels of curves: far more than a blank canvas (which compresses to a few kB).
@@ -587,7 +590,8 @@ def test_plot_envelope_from_a_summary(tmp_path):
                      "closing_speed": v, "payload_mass": float(m), "lateral_offset": 0.1 * (i % 2),
                      "lateral_speed": 0.04, "tilt_deg": 4.0 * (i % 2), "roll_deg": 0.0, "rate_deg_s": 0.2})
     summary.write_summary(rows, tmp_path / "summary.csv")
-    p = plot_envelope(summary.read_summary(tmp_path / "summary.csv"), tmp_path / "env.png")
+    p = tmp_path / "env.png"
+    plot_envelope(summary.read_summary(tmp_path / "summary.csv"), p)
     assert png_size(p) == (1800, 1350)
     with pytest.raises(ValueError, match="contact conditions"):
         plot_envelope([{"case": "x", "status": "solved"}], tmp_path / "y.png")

@@ -108,7 +108,12 @@ def test_without_a_base_the_reply_is_todays():
     assert isinstance(reply.pop("plan_id"), str)
     for k in TIMING:
         reply["solver"][k] = None
-    _same(reply, golden["reply"])
+    # The gains come from a backward Riccati sweep that amplifies the plan's round-off (its
+    # Hamiltonian's condition, about 1e5): a plan equal to 1e-14 (another machine, or an NLP rebuilt
+    # on compiled blocks in this process) leaves them equal to about 1e-9 of their largest entry.
+    gain, gain0 = np.array(reply.pop("gain")), np.array(golden["reply"]["gain"])
+    assert gain.shape == gain0.shape and np.abs(gain - gain0).max() <= 1e-8 * np.abs(gain0).max()
+    _same(reply, {k: v for k, v in golden["reply"].items() if k != "gain"})
     assert not {"base", "stack", *BASE_FIELDS} & set(reply)
 
 
@@ -242,7 +247,9 @@ def test_the_summary_has_a_base_line(free):
     assert f"drifts {np.linalg.norm(st['drift_velocity']):.4f} m/s" in line
     assert not [ln for ln in summary.summarize_reply({k: v for k, v in free.items() if k != "base"})
                 if ln.startswith("base ")]
-    assert f"B pose error {free['verification']['base_error']['position']:.2e} m" in \
+    be, tol = free["verification"]["base_error"], free["verification"]["tolerances"]
+    assert f"B pose error {be['position'] * 1e3:.3g}/{tol['pose'] * 1e3:.3g} mm, " \
+           f"{np.degrees(be['angle']):.3g}/{np.degrees(tol['angle']):.3g} deg" in \
         summary.verification_line(free["verification"])
     row = summary.summary_row(cli.cases.Case("free", "-", "", free_request()), free)
     assert row["base_mass"] == BASE["mass"] and row["base_peak_rate"] == st["base_peak_rate"]
@@ -255,9 +262,10 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 def test_the_figure_has_a_row_for_the_base(free, tmp_path):
-    assert png_size(plot.plot_reply(free, tmp_path / "free.png")) == (1800, 2700)  # 12 x 18 in at 150 dpi
-    without = {k: v for k, v in free.items() if k != "base"}
-    assert png_size(plot.plot_reply(without, tmp_path / "fixed.png")) == (1800, 2175)
+    plot.plot_reply(free, tmp_path / "free.png")
+    assert png_size(tmp_path / "free.png") == (1800, 2700)  # 12 x 18 in at 150 dpi
+    plot.plot_reply({k: v for k, v in free.items() if k != "base"}, tmp_path / "fixed.png")
+    assert png_size(tmp_path / "fixed.png") == (1800, 2175)
 
 
 # -- continue -----------------------------------------------------------------------------------------

@@ -34,7 +34,7 @@ STUDIES_SCHEMA: Schema = {
     "boundary": {"retries": Number(low=0, integer=True), **{axis: Table(_AXIS_KEYS) for axis in AXES}},
     "montecarlo": {"confidence": Number(low=0.0, high=1.0, low_open=True, high_open=True),
                    "percentiles": Vector(Number(low=0.0, high=100.0)), "histogram_bins": Number(low=1, integer=True),
-                   "worst": Number(low=0, integer=True)},
+                   "worst": Number(low=0, integer=True), "max_samples": Number(low=1, integer=True)},
     "base": {"reference_mass": POSITIVE, "reference_inertia": Vector(POSITIVE), "com": Vector(Number())},
 }
 """planner/analyses/studies.toml: its sections, keys and what each value must be."""
@@ -83,6 +83,8 @@ class StudySettings:
     base : dict
         The reference floating base a study scales to a given mass: reference_mass [kg],
         reference_inertia (3,) [kg m^2, about its centre of mass, B axes], com (3,) [m, in B].
+    max_samples : int
+        The most samples a study draws.
     """
 
     retries: int
@@ -92,6 +94,7 @@ class StudySettings:
     histogram_bins: int
     worst: int
     base: Mapping[str, object]
+    max_samples: int
 
 
 def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
@@ -115,7 +118,7 @@ def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
             raise SettingsError(f"{path}: boundary.{name}: {exc}") from None
     return StudySettings(retries=b["retries"], axes=axes, confidence=float(m["confidence"]),
                          percentiles=tuple(float(x) for x in m["percentiles"]),
-                         histogram_bins=m["histogram_bins"], worst=m["worst"],
+                         histogram_bins=m["histogram_bins"], worst=m["worst"], max_samples=m["max_samples"],
                          base={"reference_mass": float(fb["reference_mass"]),
                                "reference_inertia": tuple(float(x) for x in fb["reference_inertia"]),
                                "com": tuple(float(x) for x in fb["com"])})

@@ -4,6 +4,8 @@ dispersions) (PNG, SVG or PDF by the file's extension).
 matplotlib is imported only inside the plotting functions, so that a headless service that
 imports the planner never pays for it, and only its object-oriented API is used (no pyplot,
 no global backend switch): plotting from a script with an interactive backend is unaffected.
+Every function returns its matplotlib Figure (a notebook shows it inline) and writes it to a
+file only when given a path.
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ import numpy as np
 
 from ..flight.mockup import attitude_change
 from ..limits import LIMITS, Limit
+from .text import plural
 
 __all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion", "PLOT_FORMATS",
            "plotting_missing"]
@@ -44,6 +47,7 @@ def plotting_missing() -> str | None:
 # makes it _EXTRA_ROW_IN taller (1800 x 2700 px with a base).
 _REPLY_SIZE_IN = (12.0, 14.5)
 _EXTRA_ROW_IN = 3.5
+_FLIGHT_SIZE_IN = (12.0, 11.0)  # three rows of the reply's four
 _ENVELOPE_SIZE_IN = (12.0, 9.0)
 _DPI = 150
 _LIMIT_STYLE = {"color": "0.25", "linestyle": "--", "linewidth": 1.0}
@@ -90,18 +94,21 @@ def _phases(ax, reply: Mapping[str, Any], label: bool = False) -> None:
                     fontsize="small", color="tab:red")
 
 
-def _save(fig, path: str | os.PathLike) -> Path:
+def _save(fig, path: str | os.PathLike | None) -> Any:
+    """The Figure, on a canvas (so that a notebook shows it inline), written to ``path`` when given."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    p = Path(path)
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    fig.savefig(p, dpi=_DPI)
-    return p
+    if path is not None:
+        p = Path(path)
+        if p.parent and not p.parent.exists():
+            p.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(p, dpi=_DPI)
+    return fig
 
 
-def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike | None = None, *,
+               title: str | None = None) -> Any:
     """Draw a plan reply: ring pose, leg lengths, input speeds and torques with their limits,
     interface loads with theirs; with a floating base (the reply's ``base``) a fifth row: B's
     attitude and angular rate in I against base.angle_max and base.rate_max.
@@ -117,8 +124,8 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike, *, title: str 
     ----------
     reply : dict
         A reply of service/API.md (status "solved" or with arrays; at least ``t``).
-    path : path
-        Output file; the format follows its extension (.png, .svg, .pdf).
+    path : path, optional
+        Output file; the format follows its extension (.png, .svg, .pdf). None: none written.
     title : str, optional
         Defaults to the reply's kind, status, horizon and id.
 
@@ -319,8 +326,8 @@ _ENVELOPE_PANELS = (
 )
 
 
-def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
-                  title: str | None = None) -> Path:
+def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike | None = None, *,
+                  title: str | None = None) -> Any:
     """Which cases of an envelope sweep are feasible: four panels over pairs of contact
     conditions (closing speed and payload mass, lateral offset and speed, misalignments,
     angular rate and payload mass); each grid point is coloured by the fraction of the cases
@@ -330,8 +337,8 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     ----------
     rows : sequence of dict
         Summary rows (:func:`planner.reports.summary.read_summary` of a batch's summary.csv).
-    path : path
-        Output file (.png, .svg, .pdf).
+    path : path, optional
+        Output file (.png, .svg, .pdf). None: none written.
 
     Raises
     ------
@@ -386,11 +393,12 @@ def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     n_ok = sum(r.get("status") == "solved" for r in rows)
     n_inf = sum(r.get("status") == "infeasible" for r in rows)
     fig.suptitle(title or f"dockplan envelope: {n_ok} solved, {n_inf} infeasible, "
-                          f"{len(rows) - n_ok - n_inf} error, of {len(rows)} cases")
+                          f"{len(rows) - n_ok - n_inf} error, of {plural(len(rows), 'case')}")
     return _save(fig, path)
 
 
-def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_flight(flight: Any, path: str | os.PathLike | None = None, *,
+                title: str | None = None) -> Any:
     """Draw a flight (:class:`planner.flight.mockup.Flight`): planned against flown.
 
     Panels: ring centre [mm] (x_c left, y_c and z_c on a twin axis); ring angles [deg]; linear
@@ -402,8 +410,8 @@ def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = Non
     Parameters
     ----------
     flight : planner.flight.mockup.Flight
-    path : path
-        Output file; the format follows its extension (.png, .svg, .pdf).
+    path : path, optional
+        Output file; the format follows its extension (.png, .svg, .pdf). None: none written.
     title : str, optional
         Defaults to closed/open loop, the end speed and rate and the verdict.
 
@@ -420,8 +428,8 @@ def plot_flight(flight: Any, path: str | os.PathLike, *, title: str | None = Non
     tc = t[:-1]  # control instants (the commanded torque holds from each to the next)
     X, ref, U, Up = (np.asarray(a, float) for a in (flight.x, flight.reference, flight.tau, flight.tau_plan))
     limits = flight.plans[0].get("limits") or {} if flight.plans else {}
-    fig = Figure(figsize=_REPLY_SIZE_IN, layout="constrained")
-    axes = fig.subplots(4, 2, sharex=True)
+    fig = Figure(figsize=_FLIGHT_SIZE_IN, layout="constrained")
+    axes = fig.subplots(3, 2, sharex=True)
     dashed = {"linestyle": "--", "linewidth": 1.0}
 
     def pair(ax, k, scale, color, label):
@@ -522,7 +530,8 @@ def _family_label(request: Mapping[str, Any] | None, axis: str) -> str:
     return ", ".join(parts)
 
 
-def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike | None = None, *,
+                  title: str | None = None) -> Any:
     """The boundary of each case against the vehicle mass, one line per case family, each
     point marked by the limit that binds at its upper end; the bracket [lo, hi] as an error
     bar. A case still solved at the largest value probed is drawn there with an up-arrow; one
@@ -533,8 +542,8 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     ----------
     rows : sequence of dict
         The rows of a ``boundary -o`` file (:meth:`planner.analyses.boundary.BoundaryRow.to_dict`).
-    path : path
-        Output file (.png, .svg, .pdf).
+    path : path, optional
+        Output file (.png, .svg, .pdf). None: none written.
 
     Raises
     ------
@@ -596,12 +605,14 @@ def plot_boundary(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike, *,
     ax.set_ylabel(_AXIS_LABELS.get(axis, axis))
     ax.grid(True, alpha=0.3)
     ax.set_ylim(bottom=0.0)
-    fig.suptitle(title or f"dockplan capture boundary: {len(rows)} cases, {len(families)} families "
-                          "(bar: the bracket, solved below, infeasible on top)")
+    fig.suptitle(title or f"dockplan capture boundary: {plural(len(rows), 'case')}, "
+                          f"{plural(len(families), 'family', 'families')} (bar: the bracket, solved below, infeasible "
+                          "on top)")
     return _save(fig, path)
 
 
-def plot_dispersion(report: Mapping[str, Any], path: str | os.PathLike, *, title: str | None = None) -> Path:
+def plot_dispersion(report: Mapping[str, Any], path: str | os.PathLike | None = None, *,
+                    title: str | None = None) -> Any:
     """A dispersion study: left, each check's margin over the solved samples (bar from the 5th
     to the 95th percentile, dot at the median, tick at the minimum); right, the samples over
     the first two dispersed quantities, captured ones coloured by their least margin,
@@ -611,8 +622,8 @@ def plot_dispersion(report: Mapping[str, Any], path: str | os.PathLike, *, title
     ----------
     report : dict
         :func:`planner.analyses.montecarlo.dispersion_report`'s (``report.json``).
-    path : path
-        Output file (.png, .svg, .pdf).
+    path : path, optional
+        Output file (.png, .svg, .pdf). None: none written.
 
     Raises
     ------

@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import limits
 from ..analyses.cases import Case
+from .text import plural
 
 __all__ = ["summary_peaks", "summarize_reply", "verification_line", "format_check", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
@@ -159,6 +160,9 @@ def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
         ph = ", ".join(f"{p.get('kind')} {_num(p.get('t_start')) or 0:.2f}-{_num(p.get('t_end')) or 0:.2f} s"
                        for p in phases if isinstance(p, Mapping))
         lines.append(f"horizon       {horizon:.3f} s" + (f"   {kind}" if kind else "") + (f": {ph}" if ph else ""))
+    payload = _payload_line(reply.get("payload"))
+    if payload:
+        lines.append(payload)
     rel = reply.get("release") if isinstance(reply.get("release"), Mapping) else None
     if rel is not None and _num(rel.get("t")) is not None and isinstance(rel.get("velocity"), list) \
             and len(rel["velocity"]) == 6 and all(_num(v) is not None for v in rel["velocity"]):
@@ -183,11 +187,38 @@ def summarize_reply(reply: Mapping[str, Any]) -> list[str]:
             bits.append(f"{solver['refinements']} refinements")
         if solver.get("status"):
             bits.append(f"Ipopt: {solver['status']}")
+        if solver.get("warm_start"):
+            bits.append("warm start from the continued plan")
         lines.append("solve time    " + ", ".join(bits))
     ver = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
-    if any(v is not None for k, v in ver.items() if not k.startswith("_")):
+    if any(v is not None for k, v in ver.items() if not k.startswith("_") and k != "note"):
         lines.append(verification_line(ver))
+    if isinstance(ver.get("note"), str) and ver["note"]:  # a cold start, a hold not applied, resampling, segments
+        lines.append(f"note          {ver['note']}")
     return lines
+
+
+def _payload_line(payload: Any) -> str | None:
+    """The payload planned for: mass [kg], centre of mass [m] and principal inertia [kg m^2]
+    (the diagonal of its 3x3; "not diagonal" when it has products), or the ring alone; None
+    when the reply does not say (an error)."""
+    if not isinstance(payload, Mapping):
+        return None
+    m = _num(payload.get("mass"))
+    if m is None or m == 0:
+        return "payload       none: the ring alone (the request gives no payload, or one of mass 0)"
+    com = payload.get("com") if isinstance(payload.get("com"), list) else []
+    I = payload.get("inertia") if isinstance(payload.get("inertia"), list) else []
+    text = f"payload       {m:g} kg"
+    if len(com) == 3 and all(_num(c) is not None for c in com):
+        text += ", centre of mass (" + ", ".join(f"{float(c):.3f}" for c in com) + ") m"
+    if len(I) == 3 and all(isinstance(r, list) and len(r) == 3 and all(_num(x) is not None for x in r) for r in I):
+        diag = [float(I[i][i]) for i in range(3)]
+        off = any(float(I[i][j]) != 0 for i in range(3) for j in range(3) if i != j)
+        text += ", inertia (" + ", ".join(f"{x:g}" for x in diag) + ") kg m^2" + (" on the diagonal" if off else "")
+        if not any(diag):
+            text += " (a point mass)"
+    return text
 
 
 def _violation(name: str, rel: float, worst: Mapping[str, Any] | None) -> str:
@@ -206,35 +237,61 @@ def _violation(name: str, rel: float, worst: Mapping[str, Any] | None) -> str:
 
 
 def verification_line(ver: Mapping[str, Any]) -> str:
-    """The verification as one line: state, pose and angle errors [rad, rad/s, m, rad] (a
-    floating base's pose error too), the largest relative limit violation, each violated limit
-    with its value and bound in units, passed or FAILED."""
-    bits = [f"state error {_g(_num(ver.get('max_state_error')), '.2e')} (rad, rad/s)"]
-    if _num(ver.get("max_pose_error")) is not None:
-        bits.append(f"pose error {ver['max_pose_error']:.2e} m")
-    if _num(ver.get("max_angle_error")) is not None:
-        bits.append(f"angle error {ver['max_angle_error']:.2e} rad")
+    """The verification as one line, each figure in its own unit against its tolerance, as the
+    peak lines write a value against its limit (``value/tolerance unit``): the pose error [mm]
+    and angle error [deg] of the re-simulated ring (and of B, a floating base), the largest limit excess [%] (each violated
+    limit with its value and bound in units), the input links' angle [rad] and rate [rad/s]
+    errors, how it was re-simulated (open-loop or segments, with rk4 or cvodes), and passed or
+    FAILED."""
+    tol = ver.get("tolerances") if isinstance(ver.get("tolerances"), Mapping) else {}
+    bits = []
+    pose, angle = _num(ver.get("max_pose_error")), _num(ver.get("max_angle_error"))
+    if pose is not None:
+        bits.append(f"pose error {_against(pose * 1e3, tol.get('pose'), 1e3)} mm")
+    if angle is not None:
+        bits.append(f"angle error {_against(math.degrees(angle), tol.get('angle'), math.degrees(1.0))} deg")
     be = ver.get("base_error") if isinstance(ver.get("base_error"), Mapping) else {}
     if _num(be.get("position")) is not None and _num(be.get("angle")) is not None:  # a floating base's pose
-        bits.append(f"B pose error {be['position']:.2e} m, {be['angle']:.2e} rad")
-    bits.append(f"limit violation {_g(_num(ver.get('max_limit_violation')), '.2e')} (relative)")
+        bits.append(f"B pose error {_against(be['position'] * 1e3, tol.get('pose'), 1e3)} mm, "
+                    f"{_against(math.degrees(be['angle']), tol.get('angle'), math.degrees(1.0))} deg")
+    excess = _num(ver.get("max_limit_violation"))
     viol = ver.get("limit_violations")
+    if isinstance(viol, Mapping) and not viol:  # a plan made with every limit switched off
+        bits.append("no limit checked (none is enabled)")
+    else:
+        bits.append("limit excess " + ("-" if excess is None else f"{_against(100 * excess, tol.get('limit'), 100.0)} %"))
     worst = ver.get("worst") if isinstance(ver.get("worst"), Mapping) else {}
     if isinstance(viol, Mapping):
         bad = {k: v for k, v in viol.items() if _num(v) and v > 0}
         if bad:
             bits.append("violated: " + "; ".join(_violation(k, v, worst.get(k)) for k, v in bad.items()))
+    a, ad = _num(ver.get("max_alpha_error")), _num(ver.get("max_alpha_dot_error"))
+    if a is not None and ad is not None:
+        bits.append(f"input links {a:.2e} rad, {ad:.2e} rad/s")
+    elif _num(ver.get("max_state_error")) is not None:
+        bits.append(f"input links {ver['max_state_error']:.2e} (rad or rad/s)")
+    mode, integrator = (ver.get(k) if isinstance(ver.get(k), str) else None for k in ("mode", "integrator"))
+    how = f"; {mode}" if mode else ""
+    how += f" ({integrator})" if mode and integrator else (f"; {integrator}" if integrator else "")
+    head = "verification  " + ", ".join(bits) + how
     if "passed" in ver:
-        bits.append("passed" if ver["passed"] else "FAILED")
-    return "verification  " + ", ".join(bits)
+        head += ": passed" if ver["passed"] else ": FAILED"
+    return head
+
+
+def _against(value: float, tolerance: Any, factor: float) -> str:
+    """``value/tolerance`` (the tolerance in SI times ``factor``), or ``value`` when none is given."""
+    v = _num(tolerance)
+    return f"{value:.3g}" + ("" if v is None else f"/{v * factor:.3g}")
 
 
 def format_check(ver: Mapping[str, Any], reply: Mapping[str, Any]) -> str:
     """A re-verification of ``reply`` (:func:`planner.verify.check_reply`'s ``ver``) as text: its
     :func:`verification_line`, and what the reply itself said when it carries a verdict."""
     said = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
+    note = f"\nnote: {ver['note']}" if isinstance(ver.get("note"), str) and ver["note"] else ""
     own = f"\n(the reply itself says: {'passed' if said['passed'] else 'FAILED'})" if "passed" in said else ""
-    return verification_line(ver) + own
+    return verification_line(ver) + note + own
 
 
 # --------------------------------------------------------------------------------------------
@@ -430,4 +487,4 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def format_counts(rows: Sequence[Mapping[str, Any]]) -> str:
     """``<n> cases: <k> solved, <k> infeasible, <k> error``: the statuses of summary rows."""
-    return f"{len(rows)} cases: " + ", ".join(f"{v} {k}" for k, v in status_counts(rows).items())
+    return f"{plural(len(rows), 'case')}: " + ", ".join(f"{v} {k}" for k, v in status_counts(rows).items())
