@@ -19,8 +19,8 @@ from planner.analyses import cases, envelope, runner, studies
 from planner.flight import mockup, plant
 from planner.reports import plot, replyfiles, summary, text
 from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code
-from planner.errors import Timeout, error_reply
-from planner.reports.exits import exit_codes_help, hard_stop, run_exit_code
+from planner.reports import exits
+from planner.reports.exits import exit_codes_help, run_exit_code
 from service.settings import settings  # the service's defaults, which the help texts state
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INVALID", "EXIT_INFEASIBLE", "EXIT_ERROR", "EXIT_INTERRUPTED",
@@ -280,15 +280,9 @@ def cmd_plan(args) -> int:
               text.pretty_json(request) + "\n")
         _err(f"request written to {args.save_request}")
     if args.command == "plan":
-        from planner.api import plan_request
-        own = request.get("timeout")  # the budget: the request's (or --timeout), else the service's default
-        budget = float(own) if isinstance(own, (int, float)) and not isinstance(own, bool) and own > 0 else \
-            float(_ST["pool"]["default_timeout"])
-        grace, rid = float(_ST["pool"]["kill_grace"]), request.get("id") if isinstance(request.get("id"), str) else None
-        late = Timeout(f"no answer within the budget of {budget:g} s (+ {grace:g} s): the plan was stopped")
-        with hard_stop(budget + grace, lambda: _report_reply(error_reply(late, rid), args)), \
-                text.native_stdout_to_stderr():
-            reply = plan_request(request, timeout=budget)
+        with text.native_stdout_to_stderr():
+            reply = exits.plan_in_process(request, default_budget=_ST["pool"]["default_timeout"],
+                                          grace=_ST["pool"]["kill_grace"], report=lambda r: _report_reply(r, args))
         return _report_reply(reply, args)
     from service import client
     try:
