@@ -111,6 +111,10 @@ class Params:
     """Gravity in B [m/s^2]; zero in orbit."""
     singularity_margin: float
     """Keep-out: det(A) / det(A at home) may not fall below this [1]."""
+    drive_damping: float
+    """Back-EMF damping of a shorted drive at the input link, tau = -c alpha_dot [N m s/rad]."""
+    brake_torque: float
+    """Holding torque of a locked drive's brake at the input link [N m]."""
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -245,7 +249,8 @@ _GEOMETRY = ("r_b", "r_r", "beta", "rho", "L_min", "L_max", "cone")
 
 def _validate(p: Params) -> None:
     for name in ("r_b", "r_r", "h_0", "x_retracted", "lead", "J_in", "tau_max", "tau_dot_max", "alpha_dot_max",
-                 "L_min", "L_max", "m_r", "axial_max", "lateral_max", "bending_max", "torsion_max"):
+                 "L_min", "L_max", "m_r", "axial_max", "lateral_max", "bending_max", "torsion_max",
+                 "drive_damping", "brake_torque"):
         v = getattr(p, name)
         if not v > 0:
             raise ParameterError(name, f"must be positive, got {v!r}")

@@ -19,6 +19,19 @@ transcriptions the torque is linear on each interval (decision values at the kno
 interpolation between samples is exactly the control the NLP used. (Torques free at every Radau
 point would make the control kink inside intervals, where the Radau quadrature is not exact: the
 optimizer then exploits that error with torques that ring between points.)
+
+Failed drives (a problem's ``faults``, models/MODEL.md "Failed drives"). What enters the
+dynamics at a point is :func:`drive_torque` of the knot torques and the point's state: the
+commanded torque (the knot values, linear on the interval: zero, by bounds, for a drive that
+gives no command), minus each shorted drive's back-EMF damping times its input rate at that
+point, plus each locked drive's brake reaction. weak, free and shorted keep the NLP of the
+healthy shape: their per-drive bounds (a weak drive's scaled limits, the knot torques of the
+others fixed at zero) and the damping (an NLP parameter, zero for a healthy drive) change, not
+its size. A shape with k locked legs (:attr:`Shape.locked`) adds k rows at every collocation
+point after the start, the locked legs' input rates held at zero (the velocity-level constraint
+A_i w = 0; the start's is zero, or the request is refused), and, with ``[faults] reaction =
+"point"``, the reactions as k decision values at every point; which legs they are is an NLP
+parameter (a k x 6 selection), so one built NLP serves every choice of k locked legs.
 """
 from __future__ import annotations
 
@@ -40,28 +53,31 @@ from .config import Settings
 from .layout import Layout, Scales
 from .jit import compiled, compiled_path, jit_mode
 from .limits import N_PATH
-from .problem import Problem, Transcription
+from .problem import Problem, Transcription, input_rates
 
-__all__ = ["Shape", "CollocationNLP", "point_function", "recovery_ramp", "relaxed"]
+__all__ = ["Shape", "CollocationNLP", "point_function", "drive_torque", "recovery_ramp", "relaxed"]
 
 log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
 class Shape:
-    """What fixes the NLP: parameter digest, phase count, method, degree, intervals per phase."""
+    """What fixes the NLP: parameter digest, phase count, method, degree, intervals per phase,
+    the number of locked drives."""
 
     digest: str
     n_phases: int
     method: str
     degree: int
     intervals: tuple[int, ...]
+    locked: int = 0
 
     @classmethod
     def of(cls, problem: Problem, tr: Transcription) -> "Shape":
         ints = tr.per_phase(len(problem.phases))
         deg = tr.degree if tr.method == "legendre-gauss-radau" else 3
-        return cls(problem.params.digest(), len(problem.phases), tr.method, deg, ints)
+        return cls(problem.params.digest(), len(problem.phases), tr.method, deg, ints,
+                   int(problem.faults.locked.sum()))
 
 
 def point_function(p: Params, settings: Settings) -> tuple[ca.Function, ca.Function]:
@@ -81,6 +97,15 @@ def point_function(p: Params, settings: Settings) -> tuple[ca.Function, ca.Funct
     path = lim_.path_expression(p, Q)
     return (ca.Function("point", [x, a, tau, pl], [xdot, r], ["x", "a", "tau", "payload"], ["xdot", "residual"]),
             ca.Function("path", [x, a, pl], [path], ["x", "a", "payload"], ["path"]))
+
+
+def drive_torque(p: Params, x, u, damping, reaction):
+    """The torque (6,) [N m] each drive gives at a state x = (q, w) (12,) under its command u
+    (6,): u - damping * alpha_dot(x) + reaction (models/MODEL.md, "Failed drives"); damping
+    (6,) [N m s/rad] is a shorted drive's back-EMF damping (zero elsewhere), reaction (6,) a
+    locked drive's brake reaction (zero elsewhere); a drive that gives no command has u = 0.
+    CasADi expressions (SX or MX)."""
+    return u - damping * kin.input_rates(p, x[0:6], x[6:12]) + reaction
 
 
 def recovery_ramp(t: np.ndarray, recovery_time: float) -> np.ndarray:
@@ -123,10 +148,18 @@ class CollocationNLP:
         own_path = [1, 2] if hs and nlp_s["path_at_midpoints"] else ([2] if hs else list(range(1, d + 1)))
         n_def = 24 if hs else 12 * d
         n_iv = sum(lim.size for lim in lim_.interval_limits())
+        k = shape.locked
+        self.reaction_mode = settings["faults"]["reaction"]
+        if self.reaction_mode not in ("point", "interval"):
+            raise ValueError(f"faults.reaction must be 'point' or 'interval', got {self.reaction_mode!r}")
         self.layout = L = Layout(shape.intervals, taus, n_def, N_PATH, own_path,
-                                 Scales.from_settings(settings["scaling"]), n_iv)
+                                 Scales.from_settings(settings["scaling"]), n_iv, n_lock=k,
+                                 n_reaction=k if self.reaction_mode == "point" else 0)
         Ni = L.n_int
-        self.np_ = PAYLOAD_SIZE * P + Ni + 2  # the payload of each phase, the mesh, the weights
+        # The drives: damping (6), the k x 6 selection of the locked legs and, when the reactions
+        # are the locked legs' knot torques, the effort mask of the objective (6).
+        self.n_fault = 6 + 6 * k + (6 if k and self.reaction_mode == "interval" else 0)
+        self.np_ = PAYLOAD_SIZE * P + Ni + 2 + self.n_fault  # the payload of each phase, the mesh, the weights, the drives
 
         E, JE, HE, E0, JE0, HE0, GE = self._element_functions(params, hs, d, own_path)
         # The point limits at a start state under a torque (the twist rate from the forward
@@ -134,6 +167,7 @@ class CollocationNLP:
         xs, us, ps = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
         a_s = dyn.forward_dynamics_pose(params, xs[0:6], xs[6:12], us, ca.DM.zeros(6), ps)
         self._start_path = ca.Function("start_path", [xs, us, ps], [point_function(params, settings)[1](xs, a_s, ps)])
+        self._rates = ca.Function("rates", [xs], [kin.input_rates(params, xs[0:6], xs[6:12])])
         assert E.size1_out(0) == L.n_c and E0.size1_out(0) == L.n_c0
         idx, idx0 = L.element_index, L.start_index
         mapping = nlp_s["map"]
@@ -141,15 +175,17 @@ class CollocationNLP:
         V = ca.MX.sym("V", L.nv)
         Pv = ca.MX.sym("p", self.np_)
         npl = PAYLOAD_SIZE * P
-        PLP, frac, wts = ca.reshape(Pv[0:npl], PAYLOAD_SIZE, P), Pv[npl:npl + Ni], Pv[npl + Ni:]
+        PLP, frac, wts = ca.reshape(Pv[0:npl], PAYLOAD_SIZE, P), Pv[npl:npl + Ni], Pv[npl + Ni:npl + Ni + 2]
+        FP = Pv[npl + Ni + 2:]
         pl = PLP[:, 0]  # the start point's: its phase's
         nz = idx.shape[0]
         Z = ca.reshape(V[idx.ravel(order="F").tolist()], nz, Ni)
         z0 = V[idx0.tolist()]
         PL = PLP[:, L.phase_of_interval.tolist()]  # each element's: its phase's
         W = ca.repmat(wts, 1, Ni)
-        C, Fo, Jt = E.map(Ni, mapping)(Z, frac.T, PL, W)
-        c0 = E0(z0, pl)
+        FPm = ca.repmat(FP, 1, Ni)
+        C, Fo, Jt = E.map(Ni, mapping)(Z, frac.T, PL, W, FPm)
+        c0 = E0(z0, pl, FP)
         VT = V[L.T_index.tolist()]
         Ttot = ca.sum1(VT) * L.scales.horizon
         li = L.link_intervals
@@ -171,8 +207,8 @@ class CollocationNLP:
                 L.T_index]
         rows, cols = np.concatenate(rows), np.concatenate(cols)
         spJ, mapJ = ca.Sparsity.triplet(L.ng, L.nv, rows.tolist(), cols.tolist(), True)
-        JEm = JE.map(Ni, mapping)(Z, frac.T, PL, W)
-        vals = ca.vertcat(JE0(z0, pl).nz[:], JEm.nz[:], ca.DM.ones(len(li)), -ca.DM.ones(len(li)),
+        JEm = JE.map(Ni, mapping)(Z, frac.T, PL, W, FPm)
+        vals = ca.vertcat(JE0(z0, pl, FP).nz[:], JEm.nz[:], ca.DM.ones(len(li)), -ca.DM.ones(len(li)),
                           ca.DM.ones(P) * L.scales.horizon)
         inv = np.empty(len(mapJ), dtype=int)
         inv[np.array(mapJ)] = np.arange(len(mapJ))
@@ -194,8 +230,8 @@ class CollocationNLP:
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", L.ng)
         lam0 = lam_g[0:L.n_c0]
         lamC = ca.reshape(lam_g[L.raw_rows[L.n_c0:L.n_c0 + L.n_c * Ni].tolist()], L.n_c, Ni)
-        HEm = HE.map(Ni, mapping)(Z, frac.T, PL, W, lamC, ca.repmat(lam_f, 1, Ni))
-        hvals = ca.mtimes(S, ca.vertcat(HE0(z0, pl, lam0).nz[:], HEm.nz[:]))
+        HEm = HE.map(Ni, mapping)(Z, frac.T, PL, W, FPm, lamC, ca.repmat(lam_f, 1, Ni))
+        hvals = ca.mtimes(S, ca.vertcat(HE0(z0, pl, FP, lam0).nz[:], HEm.nz[:]))
         hess = ca.MX(spH, hvals)
         hess_lag = ca.Function("nlp_hess_l", [V, Pv, lam_f, lam_g], [hess],
                                ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
@@ -205,7 +241,7 @@ class CollocationNLP:
         rG = np.array(sG.get_triplet()[0])
         grows = np.concatenate([idx[rG, i] for i in range(Ni)])
         SG = ca.DM.triplet(grows.tolist(), list(range(len(grows))), ca.DM.ones(len(grows)), L.nv, len(grows))
-        GEm = GE.map(Ni, mapping)(Z, frac.T, PL, W)
+        GEm = GE.map(Ni, mapping)(Z, frac.T, PL, W, FPm)
         tsel = ca.DM.triplet(L.T_index.tolist(), [0] * P, ca.DM.ones(P), L.nv, 1)
         grad = ca.mtimes(SG, GEm.nz[:]) + tsel * wts[1]
         grad_f = ca.Function("nlp_grad_f", [V, Pv], [f, grad], ["x", "p"], ["f", "grad_f_x"])
@@ -224,17 +260,31 @@ class CollocationNLP:
         Jacobians and Hessians: the NLP's derivatives are these blocks, placed and summed.
 
         Element variables z (scaled): T of its phase, x and a at its d + 1 points, torques at
-        its controls (HS: the two knots; LGR: every point). Outputs: constraints c =
-        (collocation defects, dynamics residuals at points 1..d, path at ``own_path``, the
-        interval limits of :mod:`planner.limits`), the objective term and the torque integral.
+        its two knots, the locked legs' reactions at its d + 1 points (``[faults] reaction =
+        "point"``). Outputs: constraints c = (collocation defects, dynamics residuals at points
+        1..d, path at ``own_path``, the interval limits of :mod:`planner.limits`, the locked legs'
+        input rates at points 1..d), the objective term and the torque integral. The torque in
+        the dynamics at a point is :func:`drive_torque` there, from the NLP parameters ``drives``
+        (damping (6), the k x 6 selection of the locked legs, column-major, and, with the
+        reactions in the knot torques, the objective's effort mask (6)).
         """
         sc = self.settings["scaling"]
         L = self.layout
         n_ctrl = 2
+        k = L.n_lock
         zT = ca.SX.sym("T")
         zX, zA, zU = ca.SX.sym("X", 12, d + 1), ca.SX.sym("A", 6, d + 1), ca.SX.sym("U", 6, n_ctrl)
-        z = ca.vertcat(zT, ca.vec(zX), ca.vec(zA), ca.vec(zU))
+        zR = ca.SX.sym("R", L.n_reaction, d + 1)
+        z = ca.vertcat(zT, ca.vec(zX), ca.vec(zA), ca.vec(zU), ca.vec(zR))
         frac, pl, wts = ca.SX.sym("frac"), ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("weights", 2)
+        drives = ca.SX.sym("drives", self.n_fault)
+        damping, select = drives[0:6], ca.reshape(drives[6:6 + 6 * k], k, 6)
+
+        def torque_at(x, u, r):
+            """What enters the dynamics at a point: the drives' torque there (scaled reactions r)."""
+            reaction = ca.mtimes(select.T, L.scales.u[0] * r) if L.n_reaction else ca.DM.zeros(6)
+            return drive_torque(p, x, u, damping, reaction)
+
         X = ca.diag(ca.DM(L.scales.x)) @ zX
         A = ca.diag(ca.DM(L.scales.a)) @ zA
         Uc = ca.diag(ca.DM(L.scales.u)) @ zU
@@ -243,7 +293,8 @@ class CollocationNLP:
         U = ca.horzcat(*[Uc[:, 0] + float(tj) * (Uc[:, 1] - Uc[:, 0]) for tj in L.taus])
         h = zT * L.scales.horizon * frac
         pt, pth = point_function(p, self.settings)
-        F = ca.horzcat(*[pt(X[:, j], A[:, j], U[:, j], pl)[0] for j in range(d + 1)])
+        Tau = [torque_at(X[:, j], U[:, j], zR[:, j]) for j in range(d + 1)]
+        F = ca.horzcat(*[pt(X[:, j], A[:, j], Tau[j], pl)[0] for j in range(d + 1)])
         xsd = ca.diag(ca.DM(1.0 / L.scales.x))
         if hs:
             simpson = X[:, 2] - X[:, 0] - h / 6 * (F[:, 0] + 4 * F[:, 1] + F[:, 2])
@@ -252,16 +303,24 @@ class CollocationNLP:
         else:
             D = _lagrange_derivative(L.taus)
             defects = ca.vec(xsd @ (X @ ca.DM(D[1:, :].T) - h * F[:, 1:]))
-        resid = [pt(X[:, j], A[:, j], U[:, j], pl)[1] for j in range(1, d + 1)]
+        resid = [pt(X[:, j], A[:, j], Tau[j], pl)[1] for j in range(1, d + 1)]
         path = [pth(X[:, j], A[:, j], pl) for j in own_path]
         ivl = lim_.interval_expression(p, {"u0": Uc[:, 0], "u1": Uc[:, 1], "h": h})
-        c = ca.vertcat(defects, *resid, *path, ivl)
+        # The locked legs' input rates held at zero (scaled by the speed limit).
+        lock = [ca.mtimes(select, kin.input_rates(p, X[0:6, j], X[6:12, j])) / p.alpha_dot_max
+                for j in range(1, d + 1)] if k else []
+        # One node per subexpression (the drives' law and the residual share each point's leg
+        # matrix): the derivative blocks below are taken of the merged graph.
+        c = ca.cse(ca.vertcat(defects, *resid, *path, ivl, *lock))
         seg = ca.DM(np.diff(L.taus))
         ua, ub = U[:, :-1], U[:, 1:]
-        Jt = h / 3 * ca.dot(seg, ca.sum1(ua * ua + ua * ub + ub * ub).T)
+        effort = ua * ua + ua * ub + ub * ub
+        if k and not L.n_reaction:  # the locked legs' knot torques are their reactions: no effort
+            effort = ca.repmat(drives[6 + 6 * k:12 + 6 * k], 1, d) * effort
+        Jt = h / 3 * ca.dot(seg, ca.sum1(effort).T)
         fo = wts[0] * Jt / sc["objective"]
         lam, sig = ca.SX.sym("lam", c.numel()), ca.SX.sym("sigma")
-        ins, names = [z, frac, pl, wts], ["z", "frac", "payload", "weights"]
+        ins, names = [z, frac, pl, wts, drives], ["z", "frac", "payload", "weights", "drives"]
         E = ca.Function("element", ins, [c, fo, Jt], names, ["c", "f", "J"])
         GE = ca.Function("element_grad", ins, [ca.gradient(fo, z)], names, ["grad"])
         JE = ca.Function("element_jac", ins, [ca.jacobian(c, z)], names, ["jac"])
@@ -269,16 +328,17 @@ class CollocationNLP:
         HE = ca.Function("element_hess", ins + [lam, sig], [H], names + ["lam", "sigma"], ["hess"])
         # The start point: dynamics residual and path constraints at t = 0.
         x0, a0, u0 = ca.SX.sym("x", 12), ca.SX.sym("a", 6), ca.SX.sym("u", 6)
-        z0 = ca.vertcat(x0, a0, u0)
+        r0 = ca.SX.sym("r", L.n_reaction)
+        z0 = ca.vertcat(x0, a0, u0, r0)
         X0 = ca.DM(L.scales.x) * x0
         A0 = ca.DM(L.scales.a) * a0
         U0 = ca.DM(L.scales.u) * u0
-        c0 = ca.vertcat(pt(X0, A0, U0, pl)[1], pth(X0, A0, pl))
+        c0 = ca.cse(ca.vertcat(pt(X0, A0, torque_at(X0, U0, r0), pl)[1], pth(X0, A0, pl)))
         lam0 = ca.SX.sym("lam", c0.numel())
-        E0 = ca.Function("start", [z0, pl], [c0], ["z", "payload"], ["c"])
-        JE0 = ca.Function("start_jac", [z0, pl], [ca.jacobian(c0, z0)], ["z", "payload"], ["jac"])
-        HE0 = ca.Function("start_hess", [z0, pl, lam0], [ca.triu(ca.hessian(ca.dot(lam0, c0), z0)[0])],
-                          ["z", "payload", "lam"], ["hess"])
+        E0 = ca.Function("start", [z0, pl, drives], [c0], ["z", "payload", "drives"], ["c"])
+        JE0 = ca.Function("start_jac", [z0, pl, drives], [ca.jacobian(c0, z0)], ["z", "payload", "drives"], ["jac"])
+        HE0 = ca.Function("start_hess", [z0, pl, drives, lam0], [ca.triu(ca.hessian(ca.dot(lam0, c0), z0)[0])],
+                          ["z", "payload", "drives", "lam"], ["hess"])
         fns = (E, JE, HE, E0, JE0, HE0, GE)
         mode = jit_mode(self.settings["nlp"]["jit"])
         self.compiled_blocks = 0
@@ -349,10 +409,11 @@ class CollocationNLP:
         ramp = recovery_ramp(t_low, ms["recovery_time"])
         tau0 = None if problem.start_torque is None else np.asarray(problem.start_torque, float)
         tight_u = lim_.knot_bound(p, problem.constraints, ms)
+        scale = problem.faults.limit_scale  # per drive: 1, a weak drive's torque_scale (inf: see _drive_bounds)
         if math.isfinite(tight_u):
             hard_u = lim_.knot_bound(p, problem.constraints, None)
-            viol = np.zeros(6, dtype=bool) if tau0 is None else np.abs(tau0) > tight_u
-            bound = relaxed(np.full(6, tight_u), np.full(6, hard_u), viol, ramp[L.u_points]) / s.u
+            viol = np.zeros(6, dtype=bool) if tau0 is None else np.abs(tau0) > tight_u * scale
+            bound = relaxed(tight_u * scale, hard_u * scale, viol, ramp[L.u_points]) / s.u
             lbx[L.u_index], ubx[L.u_index] = -bound, bound
         if tau0 is not None:
             lbx[L.u_index[0]] = ubx[L.u_index[0]] = tau0 / s.u
@@ -360,7 +421,11 @@ class CollocationNLP:
         lt, ut = lim_.path_bounds(p, problem.constraints, ms)
         lh, uh = lim_.path_bounds(p, problem.constraints, None)
         pl0 = self.parameters(problem, frac)[0:PAYLOAD_SIZE]  # the payload of the first phase
-        g0 = np.array(self._start_path(problem.x0, np.zeros(6) if tau0 is None else tau0, pl0)).ravel()
+        tau_start = np.zeros(6) if tau0 is None else tau0
+        if problem.faults:  # what the drives give at the start (a locked leg's reaction unknown: 0)
+            tau_start = (np.where(problem.faults.commanded, tau_start, 0.0)
+                         - problem.faults.damping(p) * input_rates(p, problem.start_pose, problem.start_velocity))
+        g0 = np.array(self._start_path(problem.x0, tau_start, pl0)).ravel()
         rp = ramp[L.path_points]
         lbg[L.g_path_index] = relaxed(lt, lh, g0 < lt, rp)
         ubg[L.g_path_index] = relaxed(ut, uh, g0 > ut, rp)
@@ -371,20 +436,83 @@ class CollocationNLP:
         if push.any():
             rows = L.g_path_index[push, ax]
             lbg[rows] = np.maximum(lbg[rows], 0.0)
-        il, iu = lim_.interval_bounds(p, problem.constraints, ms)
+        il, iu = lim_.interval_bounds(p, problem.constraints, ms, scale)
         lbg[L.g_interval_index], ubg[L.g_interval_index] = il, iu
         if problem.total_duration is None:
             lbg[L.total_row], ubg[L.total_row] = -inf, inf
         else:
             lbg[L.total_row], ubg[L.total_row] = problem.total_duration
+        if problem.faults:
+            self._drive_bounds(problem, lbx, ubx, lbg, ubg)
         return lbx, ubx, lbg, ubg
+
+    def _drive_bounds(self, problem: Problem, lbx: np.ndarray, ubx: np.ndarray, lbg: np.ndarray,
+                      ubg: np.ndarray) -> None:
+        """The bounds failed drives set, in place (physics, whatever the request's switches): a
+        drive that gives no command has zero knot torques (its torque is the law of
+        :func:`drive_torque`), from t = 0 on (the start torque is a commanded drive's); a locked
+        leg's input rate is zero at every point after the start (the lock rows) and its
+        reaction within the brake's holding torque, kept the torque's margins inside (the
+        reaction follows the corrections of the drives left as a drive's torque does)."""
+        L, F, ms = self.layout, problem.faults, self.settings["margins"]
+        su = L.scales.u[0]
+        brake = problem.params.brake_torque * (1 - ms["limit"] - ms["torque"]) / su
+        zero = ~F.commanded
+        if L.n_lock and not L.n_reaction:  # the locked legs' knot torques are their reactions
+            zero &= ~F.locked
+            lbx[L.u_index[:, F.locked]], ubx[L.u_index[:, F.locked]] = -brake, brake
+        lbx[L.u_index[:, zero]] = ubx[L.u_index[:, zero]] = 0.0
+        lbx[L.r_index], ubx[L.r_index] = -brake, brake
+        lbg[L.g_lock_index] = ubg[L.g_lock_index] = 0.0
 
     def parameters(self, problem: Problem, frac: np.ndarray) -> np.ndarray:
         """The NLP parameter vector: the payload of each phase (zero where it is not carried),
-        mesh fractions, objective weights."""
+        mesh fractions, objective weights, then the drives' (:meth:`drive_parameters`)."""
         pl = np.asarray(problem.payload, float)
         per_phase = [pl if ph.payload else np.zeros_like(pl) for ph in problem.phases]
-        return np.concatenate([*per_phase, frac, [problem.weight_torque, problem.weight_time]])
+        return np.concatenate([*per_phase, frac, [problem.weight_torque, problem.weight_time],
+                               self.drive_parameters(problem)])
+
+    def drive_parameters(self, problem: Problem) -> np.ndarray:
+        """The drives' NLP parameters (n_fault,): each drive's back-EMF damping (6,) [N m s/rad],
+        the k x 6 selection of the locked legs (column-major) and, when their knot torques carry
+        the reactions, the objective's effort mask (6,) (0 on a locked leg)."""
+        F, k = problem.faults, self.layout.n_lock
+        legs = np.flatnonzero(F.locked)
+        if len(legs) != k:
+            raise ValueError(f"an NLP built for {k} locked drives cannot plan {len(legs)}")
+        S = np.zeros((k, 6))
+        S[np.arange(k), legs] = 1.0
+        out = [F.damping(problem.params), S.ravel(order="F")]
+        if k and not self.layout.n_reaction:
+            out.append(np.where(F.locked, 0.0, 1.0))
+        return np.concatenate(out)
+
+    def drive_torques(self, problem: Problem, v: np.ndarray) -> np.ndarray:
+        """The torque each drive gives at every point (Np, 6) [N m] of the decision vector ``v``
+        (:func:`drive_torque` there: the command linear on each interval, a shorted drive's
+        back-EMF law at the point's state, a locked drive's reaction)."""
+        L = self.layout
+        _, X, _, U = L.unpack(v)
+        F = problem.faults
+        if not F:
+            return U
+        rates = np.array(self._rates.map(L.n_points)(X.T)).T
+        out = U - F.damping(problem.params)[None, :] * rates
+        if L.n_reaction:
+            out[:, F.locked] += L.reactions(v)
+        return out
+
+    def pack(self, problem: Problem, T, X, A, U) -> np.ndarray:
+        """A scaled decision vector (nv,) from horizons T (P,), states X (Np, 12), twist rates A
+        (Np, 6) and the torque each drive gives at every point U (Np, 6) [N m] (e.g. a plan's):
+        the knot torques of the drives that give a command, the locked legs' reactions."""
+        L = self.layout
+        F = problem.faults
+        Uk = L.knot_controls(U)
+        if F:
+            Uk = np.where(F.commanded | (F.locked & (L.n_reaction == 0)), Uk, 0.0)
+        return L.pack(T, X, A, Uk, np.asarray(U)[:, F.locked] if L.n_reaction else None)
 
     # -- solve --------------------------------------------------------------------------
     def solve(self, problem: Problem, frac: np.ndarray, guess: np.ndarray, *, deadline: float = math.inf,
@@ -400,8 +528,9 @@ class CollocationNLP:
         L = self.layout
         if fixed_knots is not None:
             idx, U = fixed_knots
-            cols = L.u_index[idx]
-            lbx[cols] = ubx[cols] = np.asarray(U, float) / L.scales.u
+            cmd = problem.faults.commanded  # a failed drive's knots stay what its fault makes them
+            cols = L.u_index[idx][:, cmd]
+            lbx[cols] = ubx[cols] = np.asarray(U, float)[:, cmd] / L.scales.u[cmd]
         x0 = np.clip(guess, lbx, ubx)
         x0[L.interval_T_index] = x0[L.T_index][L.phase_of_interval]  # the linked copies agree
         res = self._solve(x0=x0, p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,

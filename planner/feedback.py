@@ -17,6 +17,16 @@ Weights (Bryson's rule: 1 / (acceptable excursion)^2 per coordinate) come from t
 ``[feedback]`` table (:meth:`Weights.from_settings`) and per request (``feedback``: ``Q`` 12
 numbers, ``R`` 6 numbers). :func:`gains` gives the reply's ``gain`` (N, 6, 12) at a plan's
 samples.
+
+With failed drives (``faults``) the inputs are the drives left: B's column of a free, shorted or
+locked drive is zero, so its row of every gain is zero; the faults' laws are in the dynamics
+(a shorted drive's -drive_damping alpha_dot_i in A; a locked leg's reaction solved with the
+twist rate from the equations of motion and Lddot_i = 0, as :func:`planner.simulate.fault_dynamics`
+does). At rest such a linearization has modes no drive left reaches (the free or shorted
+leg's own motion, the locked leg's held direction: exactly uncontrollable, a double
+integrator at zero), where the algebraic Riccati equation has no stabilizing solution: it is
+solved on the controllable subspace (:func:`stationary_cost`; A-invariant, so the reduced
+equation is exact), the uncontrollable directions left unweighted in the terminal cost.
 """
 from __future__ import annotations
 
@@ -32,9 +42,11 @@ from models import PAYLOAD_SIZE, Params
 from models import dynamics as dyn
 from models import kinematics as kin
 
+from .collocation import drive_torque
 from .config import Settings
+from .problem import Faults
 
-__all__ = ["Weights", "linearization", "gains", "riccati"]
+__all__ = ["Weights", "linearization", "gains", "riccati", "stationary_cost"]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -76,11 +88,53 @@ def _linear_parts(params: Params) -> ca.Function:
                        ["x", "a", "tau", "payload"], ["dqd_dx", "H", "r_x", "r_tau", "r"])
 
 
+@functools.lru_cache(maxsize=8)
+def _fault_parts(params: Params) -> ca.Function:
+    """The implicit equations e(x, z, u) = 0 of the motion with failed drives, z = (a, r): the
+    Newton-Euler residual under :func:`drive_torque` (reactions lock * r) and, per leg,
+    lock Lddot / lambda + (1 - lock) r; their Jacobians in x, z and the commands u."""
+    x, a, u, r = ca.SX.sym("x", 12), ca.SX.sym("a", 6), ca.SX.sym("u", 6), ca.SX.sym("r", 6)
+    pl, damping, lock = ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("damping", 6), ca.SX.sym("lock", 6)
+    q, w = x[0:6], x[6:12]
+    res = dyn.dynamics_residual(params, q, w, a, drive_torque(params, x, u, damping, lock * r), ca.DM.zeros(6), pl)
+    e = ca.vertcat(res, lock * kin.leg_accelerations(params, q, w, a) / params.lam + (1 - lock) * r)
+    z = ca.vertcat(a, r)
+    return ca.Function("fault_parts", [x, a, u, r, pl, damping, lock],
+                       [ca.jacobian(kin.pose_rate(q, w), x), ca.jacobian(e, z), ca.jacobian(e, x), ca.jacobian(e, u)],
+                       ["x", "a", "u", "r", "payload", "damping", "lock"], ["dqd_dx", "e_z", "e_x", "e_u"])
+
+
+def _fault_linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray, tau: np.ndarray,
+                         faults: Faults) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`linearization` with failed drives: tau (N, 6) the torque each drive gives (the
+    commands of the drives left, a locked drive's reaction)."""
+    n = len(x)
+    pl = np.asarray(payload, float)
+    cmd, lock = faults.commanded, faults.locked
+    u = np.where(cmd[None, :], tau, 0.0)
+    r = np.where(lock[None, :], tau, 0.0)
+    rep = (lambda v: np.tile(np.asarray(v, float)[:, None], (1, n)))
+    out = _fault_parts(params).map(n)(x.T, a.T, u.T, r.T, pl.T if pl.ndim == 2 else rep(pl),
+                                      rep(faults.damping(params)), rep(lock.astype(float)))
+    Jq, Ez, Ex, Eu = (np.array(o) for o in out)
+    A = np.empty((n, 12, 12))
+    B = np.zeros((n, 12, 6))
+    for k in range(n):
+        Ezk = Ez[:, 12 * k:12 * k + 12]
+        A[k, 0:6] = Jq[:, 12 * k:12 * k + 12]
+        A[k, 6:12] = -np.linalg.solve(Ezk, Ex[:, 12 * k:12 * k + 12])[0:6]
+        B[k, 6:12] = -np.linalg.solve(Ezk, Eu[:, 6 * k:6 * k + 6])[0:6] * cmd[None, :]
+    return A, B
+
+
 def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray,
-                  tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  tau: np.ndarray, faults: Faults = Faults()) -> tuple[np.ndarray, np.ndarray]:
     """A (N, 12, 12) and B (N, 12, 6) of x_dot = f(x, tau) at the samples x (N, 12), twist
     rates a (N, 6) and torques tau (N, 6), for a payload (10,) or one per sample (N, 10) (a
-    separation carries it in its push phase only)."""
+    separation carries it in its push phase only). With ``faults`` the inputs are the drives
+    left (B's other columns zero) and the faults' laws are in f (module docstring)."""
+    if faults:
+        return _fault_linearization(params, payload, x, a, tau, faults)
     n = len(x)
     F = _linear_parts(params).map(n)
     pl = np.asarray(payload, float)
@@ -97,7 +151,8 @@ def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndar
 
 
 def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
-          tau: np.ndarray, weights: Weights, step: float = 4.0, max_pole: float = math.inf) -> np.ndarray:
+          tau: np.ndarray, weights: Weights, step: float = 4.0, max_pole: float = math.inf,
+          faults: Faults = Faults(), rank_tolerance: float = 0.0) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
     (N, 6), torques tau (N, 6); payload (10,) or (N, 10)) [N m per unit of state error];
     ``step``: the time constants a substep of the Riccati integration spans at most (settings
@@ -108,24 +163,55 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     plan's first, middle and last samples are checked against it, and where one is faster the
     torque weight R is raised by (fastest / max_pole)^2 (a pole of the LQR goes about as
     R^-1/2), then checked again; so a light vehicle does not get a bandwidth its loop rate
-    cannot hold, whatever the weights."""
-    A, B = linearization(params, payload, x, a, tau)
+    cannot hold, whatever the weights.
+
+    faults : the failed drives (their rows of K zero, their laws in the dynamics);
+    ``rank_tolerance`` : with faults, the stationary designs are :func:`stationary_cost`'s on
+    the controllable subspace (settings ``[faults] rank_tolerance``; 0: the plain algebraic
+    Riccati equation)."""
+    A, B = linearization(params, payload, x, a, tau, faults)
     Q = np.diag(np.asarray(weights.Q, float))
     R = np.diag(np.asarray(weights.R, float))
     probes = sorted({0, len(t) // 2, len(t) - 1})
     for _ in range(3):
-        fastest = max(_fastest_pole(A[k], B[k], Q, R) for k in probes)
+        fastest = max(_fastest_pole(A[k], B[k], Q, R, rank_tolerance) for k in probes)
         if fastest <= max_pole * (1 + 1e-3):
             break
         R = R * (fastest / max_pole) ** 2
     # Terminal cost: the stationary solution at the end (the gain that holds it at rest).
-    P_end = scipy.linalg.solve_continuous_are(A[-1], B[-1], Q, R)
+    P_end = stationary_cost(A[-1], B[-1], Q, R, rank_tolerance)
     return riccati(np.asarray(t, float), A, B, Q, R, P_end, step)
 
 
-def _fastest_pole(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> float:
-    """|largest closed-loop eigenvalue| [rad/s] of the stationary LQR of (A, B) with Q, R."""
-    K = np.linalg.solve(R, B.T @ scipy.linalg.solve_continuous_are(A, B, Q, R))
+def stationary_cost(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rank_tolerance: float = 0.0
+                    ) -> np.ndarray:
+    """P (12, 12) of the algebraic Riccati equation of (A, B, Q, R) on the controllable subspace.
+
+    With ``rank_tolerance`` > 0 the controllable subspace is spanned by the left singular
+    vectors of [B, Ab B, ..., Ab^11 B] (Ab = A / |A|, so that round-off stays relative) whose
+    singular values exceed that fraction of the largest: an orthonormal basis T of an
+    A-invariant subspace, so P = T P_c T^T with P_c the solution for (T^T A T, T^T B, T^T Q T)
+    is exact there, and zero on the directions no input reaches (whose cost the gains cannot
+    change). 0: the plain equation (scipy), which needs (A, B) stabilizable."""
+    if rank_tolerance <= 0:
+        return scipy.linalg.solve_continuous_are(A, B, Q, R)
+    Ab = A / max(np.linalg.norm(A, 2), np.finfo(float).tiny)
+    blocks, M = [], B
+    for _ in range(len(A)):
+        blocks.append(M)
+        M = Ab @ M
+    U, sv, _ = np.linalg.svd(np.hstack(blocks))
+    T = U[:, sv > rank_tolerance * sv[0]]
+    if T.shape[1] == len(A):
+        return scipy.linalg.solve_continuous_are(A, B, Q, R)
+    Pc = scipy.linalg.solve_continuous_are(T.T @ A @ T, T.T @ B, T.T @ Q @ T, R)
+    return T @ Pc @ T.T
+
+
+def _fastest_pole(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rank_tolerance: float = 0.0) -> float:
+    """|largest closed-loop eigenvalue| [rad/s] of the stationary LQR of (A, B) with Q, R
+    (:func:`stationary_cost`)."""
+    K = np.linalg.solve(R, B.T @ stationary_cost(A, B, Q, R, rank_tolerance))
     return float(np.max(np.abs(np.linalg.eigvals(A - B @ K))))
 
 

@@ -23,6 +23,11 @@ would make the constraint Jacobian rank deficient); :attr:`Layout.T_index` names
 The point layout: Hermite-Simpson knot, midpoint, knot, ... (d = 2 points per interval after its
 start); Legendre-Gauss-Radau start, then the d Radau points of each interval. Torques are decision
 values at the knots, linear on each interval.
+
+Locked drives (a problem shape with ``n_lock`` > 0 locked legs): each element carries
+``n_lock`` more rows at each of its points 1..d (the locked legs' input rates, held at zero), and
+with ``n_reaction`` = ``n_lock`` the brake reactions are decision values at every point, placed
+after the stages (:attr:`Layout.r_index`; in the elements as their x and a are).
 """
 from __future__ import annotations
 
@@ -66,10 +71,13 @@ class Layout:
     own_path : local indices (1..d) of an interval's points that carry the limits.
     scales : variable scales (pack/unpack are to and from scaled vectors).
     n_interval : rows of the interval limits (on an interval's knot torques) per interval.
+    n_lock : rows per point 1..d of an element holding the locked legs' input rates at zero.
+    n_reaction : decision values per point (the locked legs' brake reactions), after the stages.
     """
 
     def __init__(self, intervals: Sequence[int], taus: np.ndarray, n_def: int, n_path: int,
-                 own_path: Sequence[int], scales: Scales, n_interval: int = 0):
+                 own_path: Sequence[int], scales: Scales, n_interval: int = 0, n_lock: int = 0,
+                 n_reaction: int = 0):
         self.intervals = tuple(int(n) for n in intervals)
         self.n_phases = P = len(self.intervals)
         self.n_int = Ni = sum(self.intervals)
@@ -83,6 +91,10 @@ class Layout:
         stage_size = np.array([1 + (NX + NA) * d + NU] * Ni + [NX + NA + NU])
         self.stage_start = np.concatenate([[0], np.cumsum(stage_size)])  # (Ni + 2,)
         self.nv = int(self.stage_start[-1])
+        # The reactions of locked legs at every point, after the stages: (Np, n_reaction).
+        self.n_reaction = int(n_reaction)
+        self.r_index = self.nv + np.arange(Np * self.n_reaction).reshape(Np, self.n_reaction)
+        self.nv += Np * self.n_reaction
         k = np.arange(Np)
         stage, j = np.minimum(k // d, Ni), np.where(k // d < Ni, k % d, 0)
         lead = np.where(stage < Ni, 1, 0)  # the stage's horizon copy comes first
@@ -99,8 +111,9 @@ class Layout:
         self.element_index = np.stack([
             np.concatenate([[self.interval_T_index[i]],
                             self.x_index[i * d:i * d + d + 1].ravel(), self.a_index[i * d:i * d + d + 1].ravel(),
-                            self.u_index[[i, i + 1]].ravel()]) for i in range(Ni)], axis=1)
-        self.start_index = np.concatenate([self.x_index[0], self.a_index[0], self.u_index[0]])
+                            self.u_index[[i, i + 1]].ravel(),
+                            self.r_index[i * d:i * d + d + 1].ravel()]) for i in range(Ni)], axis=1)
+        self.start_index = np.concatenate([self.x_index[0], self.a_index[0], self.u_index[0], self.r_index[0]])
         # -- constraint rows, stage by stage --
         # The NLP is assembled in "raw" order: the start point's rows, each element's block
         # (defects, residuals at its points 1..d, limits at its own path points, interval limits), the links
@@ -113,12 +126,14 @@ class Layout:
         own_path = list(own_path)
         self.path_points = np.array([0] + [i * d + jj for i in range(Ni) for jj in own_path])
         self.n_c0 = NA + n_path
-        self.n_c = n_def + NA * d + n_path * len(own_path) + n_interval
+        self.n_lock = int(n_lock)
+        self.n_c = n_def + NA * d + n_path * len(own_path) + n_interval + self.n_lock * d
         n_link = len(self.link_intervals)
         self.ng = self.n_c0 + Ni * self.n_c + n_link + 1
         # Element-local rows: which belong to its end point (the next stage's knot).
         local_point = np.concatenate([np.full(n_def, -1), np.repeat(np.arange(1, d + 1), NA),
-                                      np.repeat(own_path, n_path), np.full(n_interval, -1)])
+                                      np.repeat(own_path, n_path), np.full(n_interval, -1),
+                                      np.repeat(np.arange(1, d + 1), self.n_lock)])
         at_end = local_point == d
         inner = np.concatenate([np.flatnonzero(~at_end & (local_point >= 0)), np.flatnonzero(local_point < 0)])
         end = np.flatnonzero(at_end)
@@ -145,23 +160,34 @@ class Layout:
             for m in range(len(own_path)):
                 path_raw.append(b + n_def + NA * d + n_path * m + np.arange(n_path))
         self.g_path_index = self.raw_rows[np.stack(path_raw)]  # (len(path_points), n_path)
-        self.g_interval_index = self.raw_rows[(self.n_c0 + np.arange(Ni) * self.n_c + self.n_c - n_interval)[:, None]
-                                              + np.arange(n_interval)]  # (Ni, n_interval)
+        n_after = self.n_lock * d  # the lock rows follow the interval limits
+        self.g_interval_index = self.raw_rows[(self.n_c0 + np.arange(Ni) * self.n_c + self.n_c - n_after - n_interval)
+                                              [:, None] + np.arange(n_interval)]  # (Ni, n_interval)
+        # (Ni d, n_lock): the lock rows at points 1..d of each element, in point order.
+        self.g_lock_index = self.raw_rows[(self.n_c0 + np.arange(Ni) * self.n_c + self.n_c - n_after)[:, None]
+                                          + np.arange(n_after)].reshape(Ni * d, self.n_lock)
         self.g_dynamics_index = self.raw_rows[np.concatenate(dyn_raw)]
         self.equality = np.zeros(self.ng, dtype=bool)  # defects, residuals, links; limits are inequalities
         self.equality[self.g_dynamics_index] = True
         self.equality[self.link_row] = True
+        self.equality[self.g_lock_index] = True
 
     # -- packing ------------------------------------------------------------------------
-    def pack(self, T, X, A, U) -> np.ndarray:
-        """Scaled decision vector (nv,) from physical T (P,), X (Np, 12), A (Np, 6), knot torques U (Nu, 6)."""
+    def pack(self, T, X, A, U, R=None) -> np.ndarray:
+        """Scaled decision vector (nv,) from physical T (P,), X (Np, 12), A (Np, 6), knot torques U
+        (Nu, 6) and the reactions R (Np, n_reaction) [N m] (None: zero)."""
         s = self.scales
         v = np.empty(self.nv)
         v[self.interval_T_index] = np.asarray(T, float)[self.phase_of_interval] / s.horizon
         v[self.x_index] = np.asarray(X, float) / s.x
         v[self.a_index] = np.asarray(A, float) / s.a
         v[self.u_index] = np.asarray(U, float) / s.u
+        v[self.r_index] = 0.0 if R is None else np.asarray(R, float) / s.u[0]
         return v
+
+    def reactions(self, v) -> np.ndarray:
+        """The reactions (Np, n_reaction) [N m] of the decision vector."""
+        return np.asarray(v, float).ravel()[self.r_index] * self.scales.u[0]
 
     def unpack(self, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Physical (T (P,), X (Np, 12), A (Np, 6), torques at every point (Np, 6)) from the vector."""

@@ -29,6 +29,12 @@ length: its ``expression`` reads ``Q["u0"]``, ``Q["u1"]`` (N m, (6,)) and ``Q["h
 the torque rate (u1 - u0) / h / tau_dot_max within +-(1 - m - b) (the torque is linear on an
 interval, so this is its exact rate); its check reads the sampled torques (``tau_rate``: the
 rate of the torque linear between consecutive samples).
+
+Failed drives (request ``faults``). A limit with ``drive`` set bounds a drive's command (the
+torque and its rate): it scales per drive by ``Faults.limit_scale`` (a weak drive's
+torque_scale; inf, no bound, for a drive that gives no command, whose torque is physics: zero,
+the back-EMF's or the brake's reaction). The checks read that scale as ``S["drive_scale"]``
+(6,) when the sampled quantities carry it, so a check's limit may be one per leg.
 """
 from __future__ import annotations
 
@@ -80,6 +86,7 @@ class Limit:
     reply_array: str | None = None  # the reply array holding the quantity
     column: int | None = None  # its column there (None: every column, one per leg)
     peak: tuple[str, ...] | None = None  # where the reply's peaks carry its maximum
+    drive: bool = False  # bounds a drive's command: scaled per drive under faults (module docstring)
 
     @property
     def per_leg(self) -> bool:
@@ -102,10 +109,13 @@ def _ratio(values: np.ndarray, limit: float) -> np.ndarray:
     return values / limit - 1
 
 
-def _abs_check(key: str, label: str, param: str, unit: str, quantity: str, column: int | None = None) -> Check:
+def _abs_check(key: str, label: str, param: str, unit: str, quantity: str, column: int | None = None,
+               drive: bool = False) -> Check:
     def ev(S, p):
         v = np.abs(S[quantity] if column is None else S[quantity][:, column])
         lim = getattr(p, param)
+        if drive and S.get("drive_scale") is not None:
+            lim = lim * np.asarray(S["drive_scale"], float)  # one per leg (inf: no command)
         return v, lim, _ratio(v, lim)
 
     return Check(key, label, param, unit, ev)
@@ -173,16 +183,18 @@ def _singularity(S, p):
 
 
 LIMITS: tuple[Limit, ...] = (
-    Limit("torque", "torque", "knot", 6, (_abs_check("torque", "torque limit", "tau_max", "N m", "tau"),),
+    Limit("torque", "torque", "knot", 6, (_abs_check("torque", "torque limit", "tau_max", "N m", "tau", drive=True),),
           ("tau_max",),
           lambda p, val, j, t: f"torque limit:{_leg(j)} at {val:+.3f} N m (tau_max = {p.tau_max} N m) {_t(t)}",
-          knot_bounds=lambda p, m, b: p.tau_max * (1 - m - b), reply_array="tau", peak=("tau",), backoff="torque"),
+          knot_bounds=lambda p, m, b: p.tau_max * (1 - m - b), reply_array="tau", peak=("tau",), backoff="torque",
+          drive=True),
     Limit("torque_rate", "torque_rate", "interval", 6,
-          (_abs_check("torque_rate", "torque rate limit", "tau_dot_max", "N m/s", "tau_rate"),), ("tau_dot_max",),
+          (_abs_check("torque_rate", "torque rate limit", "tau_dot_max", "N m/s", "tau_rate", drive=True),),
+          ("tau_dot_max",),
           lambda p, val, j, t: (f"torque rate limit:{_leg(j)} {val * p.tau_dot_max:+.2f} N m/s "
                                 f"(tau_dot_max = {p.tau_dot_max} N m/s) {_t(t)}"),
           lambda p, Q: (Q["u1"] - Q["u0"]) / Q["h"] / p.tau_dot_max, lambda p, m, b: (-(1 - m - b), 1 - m - b),
-          backoff="torque_rate"),
+          backoff="torque_rate", drive=True),
     Limit("speed", "speed", "point", 6,
           (_abs_check("speed", "input-link speed limit", "alpha_dot_max", "rad/s", "alpha_dot"),), ("alpha_dot_max",),
           lambda p, val, j, t: (f"input-link speed limit:{_leg(j)} {val * p.alpha_dot_max:.2f} rad/s "
@@ -264,17 +276,20 @@ def interval_expression(p: Params, Q: Mapping[str, Any]):
     return ca.vertcat(*[lim.expression(p, Q) for lim in interval_limits()])
 
 
-def interval_bounds(p: Params, enabled: frozenset[str], margins: Mapping[str, float]
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def interval_bounds(p: Params, enabled: frozenset[str], margins: Mapping[str, float],
+                    drive_scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of the scaled interval limits of one interval, tightened by the settings'
-    ``margins`` (free when switched off)."""
+    ``margins`` (free when switched off); a drive limit's scaled by ``drive_scale`` (6,), one
+    factor per drive (``Faults.limit_scale``; None: 1)."""
     lims = interval_limits()
     n = sum(lim.size for lim in lims)
     lb, ub = np.full(n, -math.inf), np.full(n, math.inf)
     i = 0
     for lim in lims:
         if lim.switch in enabled:
-            lb[i:i + lim.size], ub[i:i + lim.size] = lim.bounds(p, *lim.margin(margins))
+            lo, hi = lim.bounds(p, *lim.margin(margins))
+            k = np.asarray(drive_scale, float) if lim.drive and drive_scale is not None else 1.0
+            lb[i:i + lim.size], ub[i:i + lim.size] = lo * k, hi * k
         i += lim.size
     return lb, ub
 
@@ -292,6 +307,8 @@ def check(S: Mapping[str, np.ndarray], p: Params, enabled: frozenset[str], t: np
             values, limit, rel = c.evaluate(S, p)
             idx = np.unravel_index(int(np.argmax(rel)), rel.shape)
             viol[c.key] = float(max(0.0, rel[idx]))
+            if np.ndim(limit):  # one per leg
+                limit = np.asarray(limit)[idx[-1]]
             worst[c.key] = {"value": float(values[idx]), "limit": float(limit),
                             "leg": int(idx[1]) + 1 if rel.ndim == 2 else None,
                             "t": None if t is None else float(t[idx[0]])}

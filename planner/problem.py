@@ -1,6 +1,7 @@
 """Problems and transcriptions: plain, frozen data (no CasADi here).
 
-A :class:`Problem` says what to plan (phases, start state, goal, payload, limits, objective);
+A :class:`Problem` says what to plan (phases, start state, goal, payload, limits, objective,
+failed drives: :class:`Faults`);
 a :class:`Transcription` says how to discretize it (method, intervals per phase, degree). The
 two are kept apart, as rockit and python-control do: the same problem can be solved on any
 grid, and a problem *shape* (:meth:`Problem.shape` plus the transcription) is built once.
@@ -20,7 +21,8 @@ from .config import SETTINGS_FILE, Settings, default_settings
 from .errors import InvalidRequest
 
 __all__ = [
-    "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "Transcription", "Phase", "Problem",
+    "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "FAULT_MODES", "Transcription", "Phase", "Problem",
+    "Fault", "Faults", "input_rates",
     "settings", "x_min_coaxial", "x_max_coaxial", "separation_phases", "push_horizon", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
     "SETTINGS_FILE",
 ]
@@ -31,6 +33,9 @@ PHASE_KINDS = ("capture", "align", "retract", "separate")
 METHODS = ("hermite-simpson", "legendre-gauss-radau")
 # The request's limit switches (each enables the limits of planner.limits with that switch).
 CONSTRAINTS = ("torque", "torque_rate", "speed", "stroke", "cone", "singularity", "interface")
+# What a failed drive does (service/API.md "Faults", models/MODEL.md "Failed drives").
+FAULT_MODES = ("weak", "free", "shorted", "locked")
+N_LEGS = 6
 
 
 def settings() -> Settings:
@@ -114,6 +119,143 @@ class Phase:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class Fault:
+    """One failed drive, in force from t = 0.
+
+    leg : 1..6; mode : one of FAULT_MODES; torque_scale : for ``weak`` the fraction of tau_max
+    and tau_dot_max the drive still gives, in (0, 1) (1 for the other modes, which give no
+    command at all).
+    """
+
+    leg: int
+    mode: str
+    torque_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.leg, bool) or not isinstance(self.leg, int) or not 1 <= self.leg <= N_LEGS:
+            raise InvalidRequest(f"a fault's leg must be an integer in [1, {N_LEGS}], got {self.leg!r}", "faults")
+        if self.mode not in FAULT_MODES:
+            raise InvalidRequest(f"unknown fault mode {self.mode!r} (known: {', '.join(FAULT_MODES)})", "faults")
+        if self.mode == "weak" and not 0 < self.torque_scale < 1:
+            raise InvalidRequest(f"a weak drive's torque_scale must lie in (0, 1), got {self.torque_scale!r}", "faults")
+        if self.mode != "weak" and self.torque_scale != 1.0:
+            raise InvalidRequest(f"torque_scale applies to a weak drive only, not to a {self.mode} one", "faults")
+
+    def describe(self) -> str:
+        """'leg 3 free', 'leg 2 weak (torque_scale 0.5)'."""
+        extra = f" (torque_scale {self.torque_scale:g})" if self.mode == "weak" else ""
+        return f"leg {self.leg} {self.mode}{extra}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The request's form: {"leg", "mode"} (and "torque_scale" for a weak drive)."""
+        out: dict[str, Any] = {"leg": self.leg, "mode": self.mode}
+        if self.mode == "weak":
+            out["torque_scale"] = self.torque_scale
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Faults:
+    """The failed drives of a problem (at most one fault per leg, sorted by leg) and what they
+    make of each drive's torque tau_i (models/MODEL.md, "Failed drives"):
+
+    * weak: a command within torque_scale times tau_max and tau_dot_max;
+    * free: tau_i = 0 (no command; the rotor's inertia stays);
+    * shorted: tau_i = -drive_damping alpha_dot_i (no command: the back-EMF's law);
+    * locked: alpha_dot_i = 0 throughout, tau_i the brake's reaction, |tau_i| <= brake_torque.
+
+    Empty (the default): six healthy drives. Per-leg arrays are (6,), legs in order.
+    """
+
+    items: tuple[Fault, ...] = ()
+
+    def __post_init__(self) -> None:
+        legs = [f.leg for f in self.items]
+        for leg in sorted(set(legs)):
+            if legs.count(leg) > 1:
+                raise InvalidRequest(f"leg {leg} has {legs.count(leg)} faults: at most one per leg", "faults")
+        object.__setattr__(self, "items", tuple(sorted(self.items, key=lambda f: f.leg)))
+
+    def __bool__(self) -> bool:
+        return bool(self.items)
+
+    def __iter__(self):
+        return iter(self.items)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def _mask(self, *modes: str) -> np.ndarray:
+        m = np.zeros(N_LEGS, dtype=bool)
+        for f in self.items:
+            if f.mode in modes:
+                m[f.leg - 1] = True
+        return m
+
+    def mode(self, j: int) -> str:
+        """The mode of the drive of leg index j (0-based), "healthy" when it has no fault."""
+        return next((f.mode for f in self.items if f.leg == j + 1), "healthy")
+
+    @property
+    def commanded(self) -> np.ndarray:
+        """(6,) bool: the drives that follow a command (healthy and weak)."""
+        return ~self._mask("free", "shorted", "locked")
+
+    @property
+    def locked(self) -> np.ndarray:
+        """(6,) bool: the locked drives."""
+        return self._mask("locked")
+
+    @property
+    def limit_scale(self) -> np.ndarray:
+        """(6,): the factor on each drive's torque and torque-rate limits: 1 healthy, its
+        torque_scale weak, inf for a drive that gives no command (its torque is physics, not
+        a command: the drive limits do not apply to it; a locked drive's has the brake's)."""
+        out = np.where(self.commanded, 1.0, math.inf)
+        for f in self.items:
+            if f.mode == "weak":
+                out[f.leg - 1] = f.torque_scale
+        return out
+
+    def damping(self, p: Params) -> np.ndarray:
+        """(6,) [N m s/rad]: each drive's back-EMF damping, ``drive_damping`` where shorted."""
+        return np.where(self._mask("shorted"), p.drive_damping, 0.0)
+
+    def describe(self) -> str:
+        """The faults in words: 'leg 3 free', 'leg 1 weak (torque_scale 0.5) and leg 4 locked'."""
+        parts = [f.describe() for f in self.items]
+        return " and ".join(parts) if len(parts) < 3 else ", ".join(parts[:-1]) + " and " + parts[-1]
+
+    def to_list(self) -> list[dict[str, Any]]:
+        """The request's ``faults`` (plain data)."""
+        return [f.to_dict() for f in self.items]
+
+    @classmethod
+    def from_request(cls, data: Any) -> "Faults":
+        """The request's ``faults`` list (already checked against the schema), refused by its
+        dotted field (``faults[1].torque_scale``) where a value is impossible."""
+        if data is None:
+            return cls()
+        items, seen = [], {}
+        for i, d in enumerate(data):
+            where = f"faults[{i}]"
+            leg, mode = d["leg"], d["mode"]
+            if leg in seen:
+                raise InvalidRequest(f"leg {leg} already has a fault ({seen[leg]}): at most one per leg", f"{where}.leg")
+            seen[leg] = where
+            if mode == "weak" and "torque_scale" not in d:
+                raise InvalidRequest("a weak drive needs its torque_scale, in (0, 1)", f"{where}.torque_scale")
+            if mode != "weak" and "torque_scale" in d:
+                raise InvalidRequest(f"torque_scale applies to a weak drive only, not to a {mode} one",
+                                     f"{where}.torque_scale")
+            try:
+                items.append(Fault(leg=leg, mode=mode, torque_scale=float(d.get("torque_scale", 1.0))))
+            except InvalidRequest as exc:
+                raise InvalidRequest(str(exc), where) from None
+        return cls(tuple(items))
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class Problem:
     """What to plan.
 
@@ -123,7 +265,8 @@ class Problem:
     ``total_duration`` an optional (min, max) on the sum of the phase horizons [s];
     ``start_torque`` (6,) [N m] the torque the drives hold at t = 0 (the first knot's torque is
     fixed to it, so that the plan continues it without a step), or None: free (see
-    :func:`start_torque` for the rule a request follows).
+    :func:`start_torque` for the rule a request follows; it applies to the drives that follow a
+    command); ``faults`` the failed drives (:class:`Faults`, none by default).
     """
 
     kind: str
@@ -137,6 +280,7 @@ class Problem:
     constraints: frozenset[str] = frozenset(CONSTRAINTS)
     total_duration: tuple[float, float] | None = None
     start_torque: tuple[float, ...] | None = None
+    faults: Faults = Faults()
 
     @property
     def x0(self) -> np.ndarray:
@@ -211,6 +355,20 @@ def _rotation(angles) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
+def _leg_matrix(p: Params, pose: np.ndarray) -> np.ndarray:
+    """A (6, 6) with dL/dt = A (v, omega): rows (u_i, (R b_i) x u_i) (models/MODEL.md), numpy."""
+    Rb = p.ring_points() @ _rotation(pose[3:6]).T  # (6, 3): R b_i
+    l = pose[0:3] + Rb - p.base_points()
+    u = l / np.linalg.norm(l, axis=1, keepdims=True)
+    return np.hstack([u, np.cross(Rb, u)])
+
+
+def input_rates(p: Params, pose, velocity) -> np.ndarray:
+    """alpha_dot (6,) [rad/s] of the input links at ``pose`` (6,) moving with the twist
+    ``velocity`` (6,) = (v, omega) in B: A w / lambda (numpy)."""
+    return _leg_matrix(p, np.asarray(pose, float)) @ np.asarray(velocity, float) / p.lam
+
+
 def holding_torque(p: Params, pose, payload) -> np.ndarray:
     """The torques (6,) [N m] that hold the ring (with ``payload``, the 10-vector) still at
     ``pose`` (6,): zero twist and twist rate, so the legs carry the weight alone,
@@ -221,10 +379,7 @@ def holding_torque(p: Params, pose, payload) -> np.ndarray:
     if not np.any(g):
         return np.zeros(6)
     R = _rotation(pose[3:6])
-    Rb = p.ring_points() @ R.T  # (6, 3): R b_i
-    l = pose[0:3] + Rb - p.base_points()
-    u = l / np.linalg.norm(l, axis=1, keepdims=True)
-    A = np.hstack([u, np.cross(Rb, u)])
+    A = _leg_matrix(p, pose)
     m = p.m_r + pl[0]
     rc = R @ (pl[0] * pl[1:4] / m)
     G = np.concatenate([m * g, np.cross(rc, m * g)])

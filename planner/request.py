@@ -25,8 +25,8 @@ from models import ParameterError, Params, default, payload_from_request
 from . import limits as registry
 from .errors import InvalidRequest
 from .json_input import SCHEMA_FILE, check_plain, join_path, strict_loads
-from .problem import (CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, push_horizon,
-                      separation_phases, settings, start_torque)
+from .problem import (CONSTRAINTS, Faults, Phase, Problem, Transcription, capture_horizon, input_rates, phase_goal,
+                      push_horizon, separation_phases, settings, start_torque)
 
 __all__ = ["ARRAY_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema",
            "reply_floor"]
@@ -280,10 +280,11 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
     # No torque step at t = 0: the plan starts from the torque the drives hold (the rule of
     # planner.problem.start_torque); free only where that torque is not known.
     tau0 = start_torque(kinds[0], p, pose, vel, payload)
+    faults = _faults(request, p, pose, vel)
     problem = Problem(kind=kind, phases=tuple(phases), start_pose=tuple(pose), start_velocity=tuple(vel),
                       payload=tuple(payload), params=p, weight_torque=wt, weight_time=wT,
                       constraints=enabled, total_duration=total,
-                      start_torque=None if tau0 is None else tuple(float(x) for x in tau0))
+                      start_torque=None if tau0 is None else tuple(float(x) for x in tau0), faults=faults)
     reply = request.get("reply", {})
     fields = reply.get("fields")
     fb = request.get("feedback", {})
@@ -292,6 +293,20 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
                    max_bytes=reply.get("max_bytes"), continuation=_continuation(request, phases),
                    feedback_q=None if "Q" not in fb else tuple(float(v) for v in fb["Q"]),
                    feedback_r=None if "R" not in fb else tuple(float(v) for v in fb["R"]))
+
+
+def _faults(request: Mapping[str, Any], p: Params, pose: np.ndarray, velocity: np.ndarray) -> Faults:
+    """The request's ``faults``, checked: a locked drive holds its input link still, so a start
+    that moves it (beyond ``[faults] still_rate``) is refused, naming the leg and its speed."""
+    faults = Faults.from_request(request.get("faults"))
+    still = settings()["faults"]["still_rate"]
+    rates = input_rates(p, pose, velocity)
+    for j in np.flatnonzero(faults.locked):
+        if abs(rates[j]) > still:
+            raise InvalidRequest(f"leg {j + 1} is locked, but the start moves it: its input link turns at "
+                                 f"{rates[j]:+.4g} rad/s (a locked drive's is still, within {still:g} rad/s)",
+                                 "start.velocity")
+    return faults
 
 
 def _continuation(request: Mapping[str, Any], phases: list[Phase]) -> Continuation | None:

@@ -23,6 +23,8 @@ import numpy as np
 
 from models import kinematics as kin
 
+from .problem import Faults
+
 __all__ = ["PLAN_STATUSES", "SolverStats", "Verification", "SolverState", "Plan"]
 
 PLAN_STATUSES = ("solved", "infeasible", "timeout", "solver_failed")
@@ -67,6 +69,10 @@ class Verification:
     integration error {position [m], angle [rad], velocity [m/s], angular_velocity [rad/s]}
     (None with CVODES); the pose and angle errors pass only with it added.
     note : what the reply's arrays are, when not the plan itself (reply.samples, reply.fields).
+    faults : with failed drives, {"torque_error" [N m]: the largest gap between the planned and
+    the re-simulated torque of a drive that gives no command (its law's, its brake's reaction),
+    "lock_drift" [m]: the largest change of a locked leg's length along the re-simulation};
+    None without.
     """
 
     max_state_error: float
@@ -84,12 +90,15 @@ class Verification:
     integrator: str = "cvodes"
     error_bound: dict[str, float] | None = None
     note: str | None = None
+    faults: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The reply's ``verification`` object (plain data; ``note`` only when there is one)."""
+        """The reply's ``verification`` object (plain data; ``note`` and ``faults`` only when there
+        are)."""
         d = dataclasses.asdict(self)
-        if d["note"] is None:
-            d.pop("note")
+        for k in ("note", "faults"):
+            if d[k] is None:
+                d.pop(k)
         return d
 
 
@@ -127,11 +136,14 @@ class Plan:
 
     status : one of PLAN_STATUSES (see the module docstring); reason : why, when not solved.
     t : (N,) sample times [s]; x : (N, 12) states (q, w); a : (N, 6) twist rates; tau : (N, 6)
-    torques [N m]; horizons : (P,) phase horizons [s]; phase : (N,) phase index of each sample
+    the torque each drive gives [N m] (a commanded drive's command; with ``faults``, zero for a
+    free drive, -drive_damping alpha_dot at the sample's state for a shorted one, the brake's
+    reaction for a locked one); horizons : (P,) phase horizons [s]; phase : (N,) phase index of each sample
     (None, all of them, when no iterate exists). objective : weights times (integral of
     tau^T tau, horizon); torque_integral [N^2 m^2 s]; verification : the re-simulation check
     (None when not verified); solver : how it was solved; solver_state : the backend's last
     point and multipliers (None without a solve), which a warm start of the same shape reuses.
+    faults : the failed drives planned with (none: six healthy drives).
     """
 
     status: str
@@ -147,6 +159,7 @@ class Plan:
     torque_integral: float | None = None
     verification: Verification | None = None
     solver_state: SolverState | None = dataclasses.field(default=None, repr=False)
+    faults: Faults = Faults()
 
     def __post_init__(self) -> None:
         if self.status not in PLAN_STATUSES:
@@ -155,7 +168,9 @@ class Plan:
     def sample(self, t: np.ndarray) -> dict[str, np.ndarray]:
         """The plan at times t (M,) [s] within [0, t[-1]]: states x (M, 12) by piecewise cubic
         Hermite interpolation with the plan's own derivatives (dq/dt from the twist, dw/dt = a),
-        twist rates a (M, 6) and torques tau (M, 6) linearly (the declared control), phase (M,)."""
+        twist rates a (M, 6) and torques tau (M, 6) linearly (the declared control; a failed
+        drive's torque too, which its law reproduces between samples to the collocation's
+        accuracy), phase (M,)."""
         if self.t is None:
             raise ValueError(f"a {self.status} plan without an iterate has nothing to sample")
         t = np.asarray(t, float)

@@ -20,6 +20,14 @@ coarse solution is about 16 times that of the fine one, so
 A simulation is accepted when that bound is below ``error_fraction`` of the verification
 tolerances (pose, angle; the twist against ``limit_tolerance`` times the nominal speeds); if
 not, the number of steps is doubled, up to ``max_substeps``. The fine solution is returned.
+
+With failed drives (``drives`` of :meth:`RKSimulator.run`: each drive's back-EMF damping and
+which are locked) the motion is the one the faults make, :func:`fault_dynamics`: the commands
+of the drives left, linear between the samples, a shorted drive's -drive_damping alpha_dot of
+the simulated state, and each locked leg held: its reaction solved, with the twist rate, from
+the equations of motion and the leg's acceleration-level constraint Lddot_i = 0 at every RK
+stage (the start being at alpha_dot_i = 0, its length then stays what it was up to the
+integration error, which the same step-doubling bound covers).
 """
 from __future__ import annotations
 
@@ -36,15 +44,17 @@ from models import PAYLOAD_SIZE, Params
 from models import dynamics as dyn
 from models import kinematics as kin
 
+from .collocation import drive_torque
 from .config import Settings, default_settings
 from .jit import JIT_MODES, compiled, compiled_path, jit_mode
 
-__all__ = ["SimulationConfig", "Simulation", "RKSimulator", "simulator"]
+__all__ = ["SimulationConfig", "Simulation", "RKSimulator", "simulator", "fault_dynamics"]
 
 log = logging.getLogger(__name__)
 
 N_STATE = 12
 N_PARAM = 6 + 6 + 1 + PAYLOAD_SIZE  # u0, u1, h, payload of one segment
+N_DRIVES = 6 + 6  # with failed drives, after those: each drive's damping and lock flag
 PLAN_FUNCTIONS_KEPT = 64  # per-mesh-size wrappers (a few kB each) kept per simulator
 
 
@@ -143,19 +153,43 @@ class Simulation:
                 "velocity": float(b[:, 6:9].max()), "angular_velocity": float(b[:, 9:12].max())}
 
 
-def _rk4_step(params: Params) -> ca.Function:
+def fault_dynamics(params: Params, x, u, damping, lock, payload):
+    """The twist rate dw/dt (6,) and the torque each drive gives (6,) [N m] at x = (q, w) (12,)
+    under the commands u (6,) [N m] with failed drives: ``damping`` (6,) [N m s/rad] each drive's
+    back-EMF damping (a shorted drive's), ``lock`` (6,) 1 for a locked drive, else 0.
+
+    The torques are :func:`planner.collocation.drive_torque` with the locked legs' reactions r;
+    (dw/dt, r) solve the equations of motion (the Newton-Euler residual, affine in both) with
+    Lddot_i = 0 for each locked leg i and r_i = 0 for the others: one linear system of 12, no
+    approximation (the reaction is a leg force along u_i, the constraint's normal, so it
+    enters as a torque does). CasADi expressions (SX or MX)."""
+    q, w = x[0:6], x[6:12]
+    z = ca.SX.sym("z", 12) if isinstance(x, ca.SX) else ca.MX.sym("z", 12)
+    a, r = z[0:6], z[6:12]
+    res = dyn.dynamics_residual(params, q, w, a, drive_torque(params, x, u, damping, lock * r), ca.DM.zeros(6), payload)
+    held = lock * kin.leg_accelerations(params, q, w, a) / params.lam + (1 - lock) * r
+    e = ca.vertcat(res, held)
+    sol = ca.solve(ca.jacobian(e, z), -ca.substitute(e, z, ca.DM.zeros(12)))
+    return sol[0:6], drive_torque(params, x, u, damping, lock * sol[6:12])
+
+
+def _rk4_step(params: Params, faults: bool = False) -> ca.Function:
     """One RK4 step in normalized segment time: (x (12), s, ds, p (23)) -> x after ds.
 
     On a segment of length h [s] with torque u0 + s (u1 - u0), s in [0, 1], dx/ds = h f(x, tau(s)).
+    faults : p carries N_DRIVES more (damping (6), lock flags (6)) and f is :func:`fault_dynamics`.
     """
     x, s, ds = ca.SX.sym("x", N_STATE), ca.SX.sym("s"), ca.SX.sym("ds")
-    p = ca.SX.sym("p", N_PARAM)
-    u0, u1, h, pl = p[0:6], p[6:12], p[12], p[13:]
+    p = ca.SX.sym("p", N_PARAM + (N_DRIVES if faults else 0))
+    u0, u1, h, pl = p[0:6], p[6:12], p[12], p[13:N_PARAM]
 
     xq, tq = ca.SX.sym("xq", N_STATE), ca.SX.sym("tq")
     tau = u0 + tq * (u1 - u0)
     q, w = xq[0:6], xq[6:12]
-    acc = dyn.forward_dynamics_pose(params, q, w, tau, ca.DM.zeros(6), pl)
+    if faults:
+        acc = fault_dynamics(params, xq, tau, p[N_PARAM:N_PARAM + 6], p[N_PARAM + 6:], pl)[0]
+    else:
+        acc = dyn.forward_dynamics_pose(params, q, w, tau, ca.DM.zeros(6), pl)
     f = ca.Function("rhs", [xq, tq, p], [h * ca.vertcat(kin.pose_rate(q, w), acc)])
     k1 = f(x, s, p)
     k2 = f(x + 0.5 * ds * k1, s + 0.5 * ds, p)
@@ -165,16 +199,16 @@ def _rk4_step(params: Params) -> ca.Function:
     return ca.Function("rk4_step", [x, s, ds, p], [xn], ["x", "s", "ds", "p"], ["x_next"])
 
 
-def _segment_function(params: Params, check_points: int, substeps: int) -> ca.Function:
+def _segment_function(params: Params, check_points: int, substeps: int, faults: bool = False) -> ca.Function:
     """One segment, fine and coarse: (xf (12), xc (12), p (23)) -> (x_end (24), checks (24, c)).
 
     ``checks`` holds the fine states (rows 0..11) and coarse states (rows 12..23) at the c
     check points s = 1/c, ..., 1; the fine solution takes ``substeps`` steps per check
-    interval, the coarse one half as many.
+    interval, the coarse one half as many. faults : with failed drives (:func:`_rk4_step`).
     """
-    step = _rk4_step(params)
+    step = _rk4_step(params, faults)
     x = ca.MX.sym("x", 2 * N_STATE)
-    p = ca.MX.sym("p", N_PARAM)
+    p = ca.MX.sym("p", N_PARAM + (N_DRIVES if faults else 0))
     outs = []
     for j, n in enumerate((substeps, substeps // 2)):
         k = check_points * n
@@ -184,8 +218,8 @@ def _segment_function(params: Params, check_points: int, substeps: int) -> ca.Fu
                                           ca.repmat(p, 1, k))
         outs.append(traj[:, n - 1::n])  # (12, c) at the check points
     checks = ca.vertcat(*outs)
-    return ca.Function(f"segment_c{check_points}_n{substeps}", [x, p], [checks[:, -1], checks],
-                       ["x", "p"], ["x_end", "checks"])
+    return ca.Function(f"segment{'_faults' if faults else ''}_c{check_points}_n{substeps}", [x, p],
+                       [checks[:, -1], checks], ["x", "p"], ["x_end", "checks"])
 
 
 class RKSimulator:
@@ -202,16 +236,18 @@ class RKSimulator:
         self.params = params
         self.settings = settings if settings is not None else default_settings()
         self.config = config if config is not None else SimulationConfig.from_settings(self.settings)
-        self._segments: dict[int, ca.Function] = {}
-        self._pending: dict[int, Any] = {}  # substeps -> the shared object being compiled (a Path)
-        self._plans: dict[tuple[int, int, bool], ca.Function] = {}
+        self._segments: dict[tuple[int, bool], ca.Function] = {}
+        self._pending: dict[tuple[int, bool], Any] = {}  # (substeps, faults) -> the shared object being compiled (a Path)
+        self._plans: dict[tuple[int, int, bool, bool], ca.Function] = {}
 
-    def segment(self, substeps: int) -> ca.Function:
+    def segment(self, substeps: int, faults: bool = False) -> ca.Function:
         """The (compiled when configured) segment function with ``substeps`` fine steps per check
-        interval; in "background" mode interpreted until its compiled code is in the cache."""
-        landed = substeps in self._pending and self._pending[substeps].exists()
-        if substeps not in self._segments or landed:
-            f = _segment_function(self.params, self.config.check_points, substeps)
+        interval (``faults``: with failed drives); in "background" mode interpreted until its
+        compiled code is in the cache."""
+        key = (substeps, faults)
+        landed = key in self._pending and self._pending[key].exists()
+        if key not in self._segments or landed:
+            f = _segment_function(self.params, self.config.check_points, substeps, faults)
             out = None
             if self.config.jit != "off":
                 try:
@@ -219,16 +255,16 @@ class RKSimulator:
                 except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:  # no compiler: interpret
                     log.warning("re-simulation not compiled (%s); evaluating it interpreted", exc)
             if out is None and self.config.jit == "background":
-                self._pending[substeps] = compiled_path(f, self.settings)
+                self._pending[key] = compiled_path(f, self.settings)
             else:
-                self._pending.pop(substeps, None)
-            self._segments[substeps] = out if out is not None else f
-            self._plans = {k: v for k, v in self._plans.items() if k[1] != substeps}
-        return self._segments[substeps]
+                self._pending.pop(key, None)
+            self._segments[key] = out if out is not None else f
+            self._plans = {k: v for k, v in self._plans.items() if (k[1], k[3]) != key}
+        return self._segments[key]
 
-    def _plan_function(self, n_seg: int, substeps: int, restart: bool) -> ca.Function:
-        key = (n_seg, substeps, restart)
-        seg = self.segment(substeps)  # first: it drops the plans of a segment whose compiled code landed
+    def _plan_function(self, n_seg: int, substeps: int, restart: bool, faults: bool = False) -> ca.Function:
+        key = (n_seg, substeps, restart, faults)
+        seg = self.segment(substeps, faults)  # first: it drops the plans of a segment whose compiled code landed
         if key not in self._plans:
             # Open loop: the end state of each segment starts the next; restart: each segment
             # starts from its own given state.
@@ -238,7 +274,8 @@ class RKSimulator:
         return self._plans[key]
 
     def run(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
-            restart: np.ndarray | None = None, refine: bool = True) -> Simulation:
+            restart: np.ndarray | None = None, refine: bool = True,
+            drives: tuple[np.ndarray, np.ndarray] | None = None) -> Simulation:
         """Integrate from x0 (12,) under tau (N, 6) [N m] linear between times t (N,) [s], with a
         payload (10,), or (N, 10) per sample: the segment from t[k] to t[k + 1] carries
         payload[k + 1] (that of the phase it belongs to: a release drops the payload after its
@@ -246,7 +283,9 @@ class RKSimulator:
 
         With ``restart`` (N, 12) every segment starts from restart[k] (segment-wise
         re-simulation). Returns a :class:`Simulation` with the error bound. ``refine`` False:
-        the first step count's answer, resolved or not (no doubling).
+        the first step count's answer, resolved or not (no doubling). ``drives`` : with failed
+        drives, (damping (6,) [N m s/rad], lock flags (6,)) (:func:`fault_dynamics`); ``tau``
+        is then the commands (zero for a drive that gives none) and ``sub_u`` too.
         """
         t = np.asarray(t, float)
         tau = np.asarray(tau, float)
@@ -265,6 +304,9 @@ class RKSimulator:
         else:
             seg_payload = np.tile(payload.reshape(PAYLOAD_SIZE)[:, None], (1, n_seg))
         P = np.vstack([tau[:-1].T, tau[1:].T, h[None, :], seg_payload])
+        faults = drives is not None
+        if faults:
+            P = np.vstack([P, np.tile(np.concatenate([np.asarray(v, float) for v in drives])[:, None], (1, n_seg))])
         scale = self.config.error_scale()
         n = self.config.substeps
         while True:
@@ -273,7 +315,7 @@ class RKSimulator:
             else:
                 r = np.asarray(restart, float)[:-1].T
                 x_in = np.vstack([r, r])
-            _, checks = self._plan_function(n_seg, n, restart is not None)(x_in, P)
+            _, checks = self._plan_function(n_seg, n, restart is not None, faults)(x_in, P)
             checks = np.array(checks)  # (24, n_seg c)
             fine, coarse = checks[:N_STATE].T, checks[N_STATE:].T
             bound = np.abs(fine - coarse)
@@ -296,13 +338,14 @@ class RKSimulator:
                           sub_error_bound=bound, substeps=n, resolved=resolved)
 
     def simulate(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
-                 restart: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 restart: np.ndarray | None = None, drives: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """As :meth:`planner.verify.Simulator.simulate`: (X (N, 12), sub_x (M, 12), sub_u (M, 6), sub_t (M,)).
 
         X[0] is x0, also with ``restart`` (as the CVODES simulator's); :meth:`run` gives the
         error bound as well.
         """
-        sim = self.run(t, tau, x0, payload, restart)
+        sim = self.run(t, tau, x0, payload, restart, drives=drives)
         X = sim.x.copy()
         X[0] = x0
         return X, sim.sub_x, sim.sub_u, sim.sub_t

@@ -32,7 +32,7 @@ from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
 from .collocation import CollocationNLP, Shape
 
-__all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh", "warm_multipliers"]
+__all__ = ["Plan", "Planner", "Resume", "precheck", "fault_precheck", "hold_mesh", "warm_multipliers"]
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +40,10 @@ _OUT_OF_TIME = "the wall-clock budget ran out"
 
 
 def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
-    """Cheap a-priori feasibility checks; the reason when the problem is certainly infeasible."""
+    """Cheap a-priori feasibility checks; the reason when the problem is certainly infeasible.
+
+    With failed drives also (:func:`fault_precheck`): a locked leg's length at every fixed end,
+    and the axial energy the drives left can absorb; those reasons name the faults."""
     p = problem.params
     x0 = problem.x0
     payload = np.asarray(problem.payload)
@@ -55,11 +58,15 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             return lim_.limit_message(name, lim["worst"][name], "at the start state")
     if problem.start_torque is not None:
         tau0 = np.asarray(problem.start_torque, float)
-        bound = lim_.knot_bound(p, cons, None)
-        j = int(np.argmax(np.abs(tau0)))
-        if abs(tau0[j]) > bound:
+        bound = lim_.knot_bound(p, cons, None) * problem.faults.limit_scale  # a commanded drive's
+        j = int(np.argmax(np.abs(tau0) / bound))
+        if abs(tau0[j]) > bound[j]:
             return (f"torque limit: the start torque of leg {j + 1} is {tau0[j]:+.3f} N m, beyond "
                     f"tau_max = {p.tau_max} N m (the torque the drives hold at t = 0)")
+    if problem.faults:
+        reason = fault_precheck(problem, model, settings)
+        if reason is not None:
+            return reason
     last = problem.phases[-1]
     if np.all(np.array(last.end_lb) == np.array(last.end_ub)):
         goal = np.concatenate([last.end_ub, np.zeros(6)])
@@ -97,10 +104,7 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
                     f"({room:.3f} m) gives (at most {e_avail:.1f} J); the largest separation speed reachable "
                     f"is below {v_max:.4f} m/s")
     if problem.phases[0].kind == "capture":
-        v = np.asarray(problem.start_velocity)
-        R = np.array(kin.rotation(ca.DM(problem.start_pose[3:6])))
-        c_p = payload[1:4]
-        vp = v[0:3] + np.cross(v[3:6], R @ c_p)
+        vp = _payload_velocity(problem)
         if "interface" in cons and m_p > 0:
             # A sensed state in mid-capture may move either way along the axis (a closing contact
             # at latching has v_x < 0; a rebound, v_x > 0): the stroke left is towards the
@@ -117,6 +121,82 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             # Then the time: the momentum within the horizon (a too-short capture).
             return _impulse_check(problem, vp, m_p, settings)
     return None
+
+
+def fault_precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
+    """What failed drives make certainly infeasible, before any NLP (the reason names them).
+
+    * A locked leg keeps the length it has at the start: every phase end that fixes the pose
+      (the retracted pose, a goal) must have it there (within ``[faults] lock_tolerance``), and
+      an align's coaxial end is where it does, x_c = sqrt(L^2 - d^2) (d the leg's lateral
+      span on the axis), with the other limits held there.
+    * A capture's axial kinetic energy: stopping it takes an axial force on the payload the
+      drives left can give, at most the sum of their torque capacities through the screw
+      (tau_max times a weak drive's torque_scale, drive_damping alpha_dot_max for a shorted one,
+      nothing from a free or locked one), over at most the stroke left (plus the slack of
+      ``[precheck]``), as the interface limit's check does (a necessary condition only).
+    """
+    p, F = problem.params, problem.faults
+    x0 = problem.x0
+    tol = settings["faults"]["lock_tolerance"]
+    lk = np.flatnonzero(F.locked)
+    ik = model.functions["inverse_kinematics"]
+    if lk.size:
+        held = np.array(ik(x0[0:6])[1]).ravel()
+        for k, ph in enumerate(problem.phases):
+            lb, ub = np.array(ph.end_lb), np.array(ph.end_ub)
+            fixed = np.isfinite(lb) & (lb == ub)
+            if fixed.all():
+                where = ("the retracted pose" if ph.kind == "retract" and np.allclose(lb, p.q_retracted)
+                         else f"the end pose of phase {k} ({ph.kind})")
+                need = np.array(ik(lb)[1]).ravel()
+            elif fixed[1:].all() and not fixed[0] and np.all(lb[1:] == 0):
+                # Coaxial at any x: L_i(x)^2 = x^2 + d_i^2, d_i the leg's lateral span.
+                d = np.linalg.norm((p.ring_points() - p.base_points())[:, 1:], axis=1)
+                x = np.sqrt(np.maximum(held[lk] ** 2 - d[lk] ** 2, 0.0))
+                j = int(np.argmin(held[lk] - d[lk]))
+                if held[lk[j]] < d[lk[j]]:
+                    return (f"with {F.describe()}, no coaxial pose keeps leg {lk[j] + 1} at its {held[lk[j]]:.4f} m: "
+                            f"coaxial, it is at least {d[lk[j]]:.4f} m long (the end of phase {k}, {ph.kind})")
+                goal = np.array([float(x[0]), 0.0, 0.0, 0.0, 0.0, 0.0])
+                where = f"the coaxial end of phase {k} ({ph.kind}) at x_c = {goal[0]:.4f} m"
+                need = np.array(ik(goal)[1]).ravel()
+                lim = ver.limit_report(p, np.concatenate([goal, np.zeros(6)])[None, :], np.zeros((1, 6)),
+                                       np.asarray(problem.payload), problem.constraints & {"stroke", "cone", "singularity"},
+                                       None, settings)
+                for name, v in lim["violations"].items():
+                    if v > 0:
+                        return f"with {F.describe()}, " + lim_.limit_message(name, lim["worst"][name], f"at {where}")
+            else:
+                continue
+            gap = np.abs(need[lk] - held[lk])
+            j = int(np.argmax(gap))
+            if gap[j] > tol:
+                return (f"with {F.describe()}, {where} needs leg {lk[j] + 1} at {need[lk[j]]:.4f} m, "
+                        f"it is held at {held[lk[j]]:.4f} m")
+    m_p = float(problem.payload[0])
+    if problem.phases[0].kind == "capture" and "interface" in problem.constraints and m_p > 0:
+        cap = np.where(F.commanded, p.tau_max * np.minimum(F.limit_scale, 1.0), 0.0)
+        cap = cap + F.damping(p) * p.alpha_dot_max  # a shorted drive's largest back-EMF torque
+        force = float(np.sum(cap)) / p.lam
+        if force < p.axial_max:
+            vp = _payload_velocity(problem)
+            closing = vp[0] <= 0
+            room = (problem.start_pose[0] - x_min_coaxial(p)) if closing else (x_max_coaxial(p) - problem.start_pose[0])
+            e_axial = 0.5 * m_p * vp[0] ** 2
+            e_avail = force * (max(room, 0.0) + settings["precheck"]["axial_room_slack"])
+            if e_axial > e_avail:
+                return (f"with {F.describe()}, interface axial load: stopping the payload's axial kinetic energy "
+                        f"{e_axial:.1f} J within the stroke left ({room:.3f} m) needs more than the drives left can "
+                        f"push, at most {force:.0f} N through their screws (at most {e_avail:.1f} J)")
+    return None
+
+
+def _payload_velocity(problem: Problem) -> np.ndarray:
+    """The velocity (3,) [m/s] in B of the payload's centre of mass at the start."""
+    v = np.asarray(problem.start_velocity)
+    R = np.array(kin.rotation(ca.DM(problem.start_pose[3:6])))
+    return v[0:3] + np.cross(v[3:6], R @ np.asarray(problem.payload)[1:4])
 
 
 def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, settings: Settings) -> str | None:
@@ -287,7 +367,7 @@ class Planner:
         pl_phase = nlp.parameters(problem, frac)[0:PAYLOAD_SIZE * P].reshape(P, PAYLOAD_SIZE)
         U = np.array(model.functions["inverse_dynamics_pose"].map(n)(
             X[:, 0:6].T, X[:, 6:12].T, A.T, np.zeros((6, n)), pl_phase[L.point_phase()].T)).T
-        return L.pack(T, X, A, L.knot_controls(U))
+        return nlp.pack(problem, T, X, A, U)
 
     def _toppra_horizon(self, problem: Problem, q0: np.ndarray, ph) -> float | None:
         """TOPP-RA's time-optimal traversal of the straight pose path of a rest-to-rest phase
@@ -363,10 +443,12 @@ class Planner:
                                         solve_time=stats.solve_time + res.solve_time, intervals=tuple(intervals))
             L = nlp.layout
             T, X, A, U = L.unpack(res.x)
+            U = nlp.drive_torques(problem, res.x)  # what each drive gives (the command, or its fault's law)
             t = L.times(T, frac)
             J = nlp.torque_integral(res.x, given["p"])
             obj = problem.weight_torque * J + problem.weight_time * float(np.sum(T))
             iterate = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=L.point_phase(), objective=obj, torque_integral=J,
+                           faults=problem.faults,
                            solver_state=SolverState(shape=nlp.shape, frac=frac, x=res.x, lam_x=res.lam_x,
                                                     lam_g=res.lam_g))
             if res.outcome is Outcome.TIMEOUT:
@@ -381,7 +463,8 @@ class Planner:
                 return _timeout(last, done())
             pl_s, push_s = ver.phase_samples(np.asarray(problem.payload), [ph.payload for ph in problem.phases],
                                              [ph.push_only for ph in problem.phases], L.point_phase())
-            checked = ver.verify(problem.params, t, X, U, pl_s, problem.constraints, S, push=push_s)
+            checked = ver.verify(problem.params, t, X, U, pl_s, problem.constraints, S, push=push_s,
+                                 faults=problem.faults)
             v = checked.verification
             last = Plan(status="solved" if v.passed else "solver_failed", verification=v, solver=stats, **iterate)
             if v.passed:
@@ -421,7 +504,7 @@ class Planner:
         s = plan.sample(np.clip(L.times(T, frac), 0.0, plan.t[-1]))
         X = s["x"]
         X[0] = problem.x0
-        return L.pack(T, X, s["a"], L.knot_controls(s["tau"]))
+        return nlp.pack(problem, T, X, s["a"], s["tau"])
 
     def _guess_from_remainder(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray,
                               resume: Resume) -> np.ndarray:
@@ -445,7 +528,7 @@ class Planner:
         X = smp["x"]
         fade = np.where(ph == 0, np.clip(1.0 - local / T[0], 0.0, 1.0), 0.0)[:, None]
         X = X + fade * (problem.x0 - X[0])
-        return L.pack(T, X, smp["a"], L.knot_controls(smp["tau"]))
+        return nlp.pack(problem, T, X, smp["a"], smp["tau"])
 
     def _infeasibility_reason(self, nlp: CollocationNLP, problem: Problem, res: BackendResult,
                               given: dict[str, np.ndarray], t: np.ndarray) -> str:
@@ -453,7 +536,9 @@ class Planner:
 
         A limit binds where its constraint sits at its bound with a nonzero multiplier (the
         restoration phase's answer to "which limits keep the motion from being feasible");
-        violated limits are named first.
+        violated limits are named first. With failed drives every message is prefixed by them
+        ("with leg 3 free, ..."); a drive that gives no command has no torque limit to bind, a
+        locked one's brake has its holding torque.
         """
         p = problem.params
         L = nlp.layout
@@ -475,13 +560,23 @@ class Planner:
                 found.append((float(score[k, j]), lim.message(p, float(path_g[k, sl][j]), int(j), float(tp[k]))))
         T, X, A, U = L.unpack(res.x)
         Uk = L.knot_controls(U)
+        F = problem.faults
         for lim in lim_.LIMITS:
             if lim.where != "knot" or lim.switch not in problem.constraints:
                 continue
             lamU = np.abs(res.lam_x[L.u_index])
+            lamU[:, ~F.commanded] = 0.0  # fixed by the fault (or a locked leg's reaction), not by a limit
             if lamU.max() > 1e-9:
                 k, j = np.unravel_index(int(np.argmax(lamU)), lamU.shape)
                 found.append((float(lamU[k, j]), lim.message(p, float(Uk[k, j]), int(j), float(t[L.u_points[k]]))))
+        brake = np.abs(res.lam_x[L.r_index]) if L.n_reaction else np.abs(res.lam_x[L.u_index][:, F.locked])
+        if F.locked.any() and brake.max() > 1e-9:
+            m, j = np.unravel_index(int(np.argmax(brake)), brake.shape)
+            leg = int(np.flatnonzero(F.locked)[j])
+            val = float(L.reactions(res.x)[m, j]) if L.n_reaction else float(Uk[m, leg])
+            tm = float(t[m] if L.n_reaction else t[L.u_points[m]])
+            found.append((float(brake[m, j]), f"brake holding torque: leg {leg + 1} reaction at {val:+.3f} N m "
+                                              f"(brake_torque = {p.brake_torque} N m) at t = {tm:.3f} s"))
         for k, ph in enumerate(problem.phases):
             lamT = abs(res.lam_x[L.T_index[k]])
             if lamT > 1e-9 and T[k] >= ph.duration_max * (1 - 1e-6):
@@ -491,6 +586,8 @@ class Planner:
         parts = [msg for _, msg in found[:inf_s["report"]]]
         if not parts:
             parts.append("the motion cannot be brought to rest within the limits")
+        if F:
+            parts = [f"with {F.describe()}, {msg}" for msg in parts]
         return f"{_backend_label(nlp.backend_name)}: {res.status}; binding: " + "; ".join(parts)
 
 

@@ -13,6 +13,14 @@ the NLP used. The same code checks a reply received from anywhere (:func:`check_
 :func:`verify` returns a :class:`Verified`: the typed :class:`~planner.results.Verification`
 (the reply's ``verification``) and the diagnostics mesh refinement needs. The limits checked are
 those of the registry :mod:`planner.limits`.
+
+With failed drives (``faults``) the re-simulation is the motion the faults make
+(:func:`planner.simulate.fault_dynamics`): the commands of the drives left, linear between the
+samples, a free drive's zero, a shorted drive's -drive_damping alpha_dot of the simulated state,
+a locked leg held with its reaction solved from the constraint at every step. The limits are
+checked on the torque each drive gives along that motion: a weak drive's within its scaled
+limits, the drives that give no command outside the drive limits, a locked drive's reaction
+within ``brake_torque`` (the ``brake`` check).
 """
 from __future__ import annotations
 
@@ -31,6 +39,7 @@ from . import simulate as rk
 from .config import Settings, default_settings
 from .limits import LIMITS
 from .limits import check as check_limits
+from .problem import Faults
 from .results import Verification
 
 __all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
@@ -60,9 +69,16 @@ class Simulator:
         self.n_sub = n
         self.integrator = ca.integrator("resim", "cvodes", dae, 0.0, grid, opts)
         self.accel = _limit_model(params).accel
+        # With failed drives (built on first use): the same with the drives' damping and locks.
+        dl = ca.SX.sym("drives", rk.N_DRIVES)
+        a_f = rk.fault_dynamics(params, x, tau, dl[0:6], dl[6:12], pl)[0]
+        self._fault_dae = {"x": x, "t": s, "p": ca.vertcat(u0, u1, h, pl, dl),
+                           "ode": h * ca.vertcat(kin.pose_rate(q, w), a_f)}
+        self._grid, self._opts, self._fault_integrator = grid, opts, None
 
     def simulate(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
-                 restart: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 restart: np.ndarray | None = None, drives: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Integrate from x0 (12,) under tau (N, 6) linear between times t (N,).
 
         Returns the states at the samples (N, 12), and the states, torques and times at the
@@ -70,9 +86,16 @@ class Simulator:
         segment starts from restart[k] instead of where the previous one ended (segment-wise
         re-simulation, for dynamics that are unstable in open loop). ``payload`` : (10,), or
         (N, 10) per sample, the segment from t[k] to t[k + 1] carrying payload[k + 1] (that of
-        the phase it belongs to: a release drops the payload after its sample).
+        the phase it belongs to: a release drops the payload after its sample). ``drives`` :
+        with failed drives, (damping (6,), lock flags (6,)), as :meth:`planner.simulate.RKSimulator.run`.
         """
         per = _per_sample(payload, N := len(t))
+        integrator, extra = self.integrator, np.zeros(0)
+        if drives is not None:
+            if self._fault_integrator is None:
+                self._fault_integrator = ca.integrator("resim_faults", "cvodes", self._fault_dae, 0.0, self._grid,
+                                                       self._opts)
+            integrator, extra = self._fault_integrator, np.concatenate([np.asarray(v, float) for v in drives])
         X = np.empty((N, 12))
         X[0] = x0
         sub_x, sub_u, sub_t = [], [], []
@@ -84,8 +107,8 @@ class Simulator:
             h = float(t[k + 1] - t[k])
             if h <= 0:
                 raise ValueError(f"sample times must increase (t[{k}] = {t[k]}, t[{k + 1}] = {t[k + 1]})")
-            pvec = np.concatenate([tau[k], tau[k + 1], [h], per[k + 1]])
-            out = np.array(self.integrator(x0=x, p=pvec)["xf"])  # (12, n_sub)
+            pvec = np.concatenate([tau[k], tau[k + 1], [h], per[k + 1], extra])
+            out = np.array(integrator(x0=x, p=pvec)["xf"])  # (12, n_sub)
             sub_x.append(out.T)
             sub_u.append(tau[k][None, :] + fr[:, None] * (tau[k + 1] - tau[k])[None, :])
             sub_t.append(t[k] + fr * h)
@@ -108,17 +131,23 @@ def _simulator(params: Params, settings: Settings) -> Simulator:
 @dataclasses.dataclass(frozen=True)
 class _LimitModel:
     """What the limit checks evaluate, for one parameter set: the model's functions and the
-    twist rate (forward dynamics) at a state under a torque, accel(x (12), tau (6), payload) -> (6,)."""
+    twist rate (forward dynamics) at a state under a torque, accel(x (12), tau (6), payload) -> (6,);
+    the torque each drive gives with failed drives, drive_torques(x (12), u (6), payload, damping
+    (6), lock (6)) -> (6,) (:func:`planner.simulate.fault_dynamics`)."""
 
     model: Model
     accel: ca.Function
+    drive_torques: ca.Function
 
 
 @functools.lru_cache(maxsize=8)
 def _limit_model(params: Params) -> _LimitModel:
     xs, us, pl = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
     a_s = dyn.forward_dynamics_pose(params, xs[0:6], xs[6:12], us, ca.DM.zeros(6), pl)
-    return _LimitModel(Model(params), ca.Function("accel", [xs, us, pl], [a_s]))
+    dm, lk = ca.SX.sym("damping", 6), ca.SX.sym("lock", 6)
+    tau_f = rk.fault_dynamics(params, xs, us, dm, lk, pl)[1]
+    return _LimitModel(Model(params), ca.Function("accel", [xs, us, pl], [a_s]),
+                       ca.Function("drive_torques", [xs, us, pl, dm, lk], [tau_f]))
 
 
 def torque_rates(t: np.ndarray | None, U: np.ndarray) -> np.ndarray:
@@ -143,12 +172,15 @@ def torque_rates(t: np.ndarray | None, U: np.ndarray) -> np.ndarray:
 class _Samples(Mapping[str, np.ndarray]):
     """What the limit checks read at sampled states X (M, 12) under torques U (M, 6) at times t
     (M,) (or None), computed on first use: tau, tau_rate (:func:`torque_rates`), L, alpha_dot,
-    cone_base, cone_ring [rad], det, interface (M, 4)."""
+    cone_base, cone_ring [rad], det, interface (M, 4); drive_scale (6,), each drive's limit
+    factor, when given (failed drives)."""
 
     def __init__(self, sim: "_LimitModel", X: np.ndarray, U: np.ndarray, payload: np.ndarray,
-                 t: np.ndarray | None = None):
+                 t: np.ndarray | None = None, drive_scale: np.ndarray | None = None):
         self.sim, self.X, self.U, self.payload, self.t = sim, X, U, payload, t
         self._cache: dict[str, np.ndarray] = {"tau": U}
+        if drive_scale is not None:
+            self._cache["drive_scale"] = np.asarray(drive_scale, float)
 
     def _ik(self) -> None:
         ik = self.sim.model.functions["inverse_kinematics"].map(len(self.X))(self.X[:, 0:6].T)
@@ -180,15 +212,16 @@ class _Samples(Mapping[str, np.ndarray]):
 
 def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
                  enabled: frozenset[str] | None = None, t: np.ndarray | None = None,
-                 settings: Settings | None = None) -> dict[str, Any]:
+                 settings: Settings | None = None, drive_scale: np.ndarray | None = None) -> dict[str, Any]:
     """Relative violations of every enabled limit (0 where it holds) on states X (M, 12) under
-    torques U (M, 6), the checks of :mod:`planner.limits`.
+    torques U (M, 6), the checks of :mod:`planner.limits`; ``drive_scale`` (6,) each drive's
+    limit factor (``Faults.limit_scale``; None: 1).
 
     Returns {"violations": {key: relative excess}, "worst": {key: {value, limit, leg, t}}}.
     The twist rate at each state comes from the forward dynamics (for the interface loads).
     """
     enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
-    viol, worst = check_limits(_Samples(_limit_model(params), X, U, payload, t), params, enabled, t)
+    viol, worst = check_limits(_Samples(_limit_model(params), X, U, payload, t, drive_scale), params, enabled, t)
     return {"violations": viol, "worst": worst}
 
 
@@ -236,7 +269,8 @@ class Verified:
 
 
 def _resimulate(params: Params, settings: Settings, t: np.ndarray, X: np.ndarray, U: np.ndarray,
-                payload: np.ndarray, restart: bool, refine: bool = True
+                payload: np.ndarray, restart: bool, refine: bool = True,
+                drives: tuple[np.ndarray, np.ndarray] | None = None
                 ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, float] | None]:
     """Re-simulate with the configured integrator: ((X (N, 12), sub_x, sub_u, sub_t), error bound).
 
@@ -244,20 +278,22 @@ def _resimulate(params: Params, settings: Settings, t: np.ndarray, X: np.ndarray
     (None: CVODES, whose error at its tolerances is far below the thresholds). An RK4 run whose
     bound stays above its allowance is redone by CVODES; ``refine`` False takes RK4's first
     answer whatever its bound (a diagnostic only: the open-loop departure under gravity).
+    ``drives`` : with failed drives (damping, lock flags); U is then the commands.
     """
     if settings["verification"].get("integrator", "rk4") == "rk4":
         r = rk.simulator(params, settings).run(t, U, X[0], payload, restart=X if restart else None,
-                                               refine=refine)
+                                               refine=refine, drives=drives)
         if r.resolved or not refine:
             Xs = r.x.copy()
             Xs[0] = X[0]
             return (Xs, r.sub_x, r.sub_u, r.sub_t), r.max_error_bound()
-    return _simulator(params, settings).simulate(t, U, X[0], payload, restart=X if restart else None), None
+    return _simulator(params, settings).simulate(t, U, X[0], payload, restart=X if restart else None,
+                                                 drives=drives), None
 
 
 def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
            enabled: frozenset[str] | None = None, settings: Settings | None = None,
-           push: np.ndarray | None = None) -> Verified:
+           push: np.ndarray | None = None, faults: Faults = Faults()) -> Verified:
     """Re-simulate a plan (times t (N,), states X (N, 12), torques U (N, 6) linear between the
     samples) and check every enabled limit on the re-simulated motion.
 
@@ -268,14 +304,24 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
 
     With RK4 (settings ``verification.integrator``) the pose and angle errors must stay within
     the tolerances with the integration error bound added (reported as ``error_bound``).
+
+    faults : the failed drives (module docstring): U is then the torque each drive gives (the
+    commands of the drives left; the others' are re-computed along the re-simulation and
+    compared, ``faults.torque_error`` [N m]; a locked leg's length change is ``faults.lock_drift``
+    [m]), and a locked leg's reaction is checked against ``brake_torque`` (``brake``).
     """
     settings = settings if settings is not None else default_settings()
     vs = settings["verification"]
     model = _limit_model(params).model
     gravity = any(params.g)
     payload = _per_sample(payload, len(t))
+    U_plan, drives = U, None
+    if faults:  # the commands; the other drives' torque comes from their faults' laws
+        U = np.where(faults.commanded[None, :], U_plan, 0.0)
+        drives = (faults.damping(params), faults.locked.astype(float))
     # Under gravity the open-loop run is a diagnostic only (see below): RK4's first answer.
-    (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not gravity)
+    (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not gravity,
+                                                   drives=drives)
     err = open_loop = state_errors(model, X, Xs)
     mode = "open-loop"
     if gravity:
@@ -285,15 +331,32 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
         # from the planned state: the plan is certified dynamically consistent segment by
         # segment, and the open-loop departure is reported as well.
         mode = "segments"
-        (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, True)
+        (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, True, drives=drives)
         err = state_errors(model, X, Xs)
     n_sub = len(sub_t) // max(len(t) - 1, 1)
     rows_pl = np.vstack([payload, np.repeat(payload[1:], n_sub, axis=0)])  # the samples, then each segment's points
-    lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), rows_pl, enabled,
-                       np.concatenate([t, sub_t]), settings)
+    X_all, U_all, t_all = np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), np.concatenate([t, sub_t])
+    fault_report = None
+    if faults:  # the torque each drive gives along the re-simulated motion
+        M = len(X_all)
+        U_all = np.array(_limit_model(params).drive_torques.map(M)(
+            X_all.T, U_all.T, rows_pl.T, np.tile(drives[0][:, None], (1, M)), np.tile(drives[1][:, None], (1, M)))).T
+        off, lk = ~faults.commanded, faults.locked
+        L_sim = np.array(model.functions["inverse_kinematics"].map(M)(X_all[:, 0:6].T)[1]).T
+        fault_report = {"torque_error": float(np.max(np.abs(U_all[:len(t), off] - U_plan[:, off]), initial=0.0)),
+                        "lock_drift": float(np.max(np.abs(L_sim[:, lk] - L_sim[0, lk]), initial=0.0))}
+    lim = limit_report(params, X_all, U_all, rows_pl, enabled, t_all, settings,
+                       drive_scale=faults.limit_scale if faults else None)
+    if faults.locked.any():  # a locked drive's brake holds up to brake_torque (physics, whatever the switches)
+        legs = np.flatnonzero(faults.locked)
+        r = np.abs(U_all[:, legs])
+        i, j = np.unravel_index(int(np.argmax(r)), r.shape)
+        lim["violations"]["brake"] = float(max(0.0, r[i, j] / params.brake_torque - 1.0))
+        lim["worst"]["brake"] = {"value": float(U_all[i, legs[j]]), "limit": float(params.brake_torque),
+                                 "leg": int(legs[j]) + 1, "t": float(t_all[i])}
     if push is not None and np.any(push):  # open latches: physics, checked whatever the switches
         mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
-        Xr, Ur, tr = np.vstack([Xs, sub_x])[mask], np.vstack([U, sub_u])[mask], np.concatenate([t, sub_t])[mask]
+        Xr, Ur, tr = X_all[mask], U_all[mask], t_all[mask]
         axial = _interface_loads(_limit_model(params), Xr, Ur, rows_pl[mask])[:, 0]
         k = int(np.argmin(axial))
         lim["violations"]["push"] = float(max(0.0, -axial[k] / params.axial_max))
@@ -309,7 +372,7 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
                      open_loop=dict(open_loop), max_limit_violation=maxviol, limit_violations=lim["violations"],
                      worst=lim["worst"], tolerances={"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"],
                                                      "limit": vs["limit_tolerance"]}, passed=bool(passed),
-                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound)
+                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound, faults=fault_report)
     return Verified(v, np.maximum(pose_err, ang_err), Xs)
 
 
@@ -352,7 +415,8 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
 
     The reply must carry ``t``, ``tau``, ``pose`` and ``velocity``. Payload, model overrides and
     enabled limits come from ``request`` when given, else from the reply's ``payload``,
-    ``model_overrides`` and ``constraints`` (which this planner's replies carry), else none.
+    ``model_overrides`` and ``constraints`` (which this planner's replies carry), else none; the
+    failed drives likewise from the request's or the reply's ``faults``.
     """
     for k in ("t", "tau", "pose", "velocity"):
         if k not in reply:
@@ -360,6 +424,7 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
     p = params if params is not None else default()
     payload = np.zeros(PAYLOAD_SIZE)
     enabled = None
+    faults = Faults.from_request(reply.get("faults")) if request is None else Faults()
     if request is None and "payload" in reply:
         # A reply of this planner carries what the check needs besides its arrays.
         p = p.replace(reply.get("model_overrides") or None)
@@ -371,6 +436,7 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
         p = r.problem.params
         payload = np.asarray(r.problem.payload)
         enabled = r.problem.constraints
+        faults = r.problem.faults
     t = np.asarray(reply["t"], float)
     U = np.asarray(reply["tau"], float)
     X = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
@@ -387,4 +453,4 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
             phase = np.minimum(np.searchsorted(ends, t, side="left"), len(ends) - 1)
         flags = [_REPLY_PHASES.get(k, (True, False)) for k in kinds]
         payload, push = phase_samples(payload, [f[0] for f in flags], [f[1] for f in flags], phase)
-    return verify(p, t, X, U, payload, enabled, push=push).verification.to_dict()
+    return verify(p, t, X, U, payload, enabled, push=push, faults=faults).verification.to_dict()

@@ -309,3 +309,41 @@ def payload_from_vector(v) -> Payload:
     v = np.asarray(v, float)
     I = np.array([[v[4], v[7], v[8]], [v[7], v[5], v[9]], [v[8], v[9], v[6]]])
     return Payload(float(v[0]), tuple(v[1:4]), tuple(map(tuple, I)))
+
+
+# -- failed drives (models/MODEL.md "Failed drives") -------------------------------------------
+def input_rates(mech: Mechanism, q, w) -> np.ndarray:
+    """alpha_dot = A (v, omega) / lambda, (6,) [rad/s]."""
+    return leg_matrix(mech, q) @ np.asarray(w, float) / mech.lam
+
+
+def _affine(f, n: int = 6):
+    """(M, b) with f(z) = M z + b for an affine f of z (n,): its columns probed at the unit
+    vectors (exact for an affine map, up to round-off)."""
+    b = np.asarray(f(np.zeros(n)), float)
+    M = np.stack([np.asarray(f(e), float) - b for e in np.eye(n)], axis=1)
+    return M, b
+
+
+def fault_forward_dynamics(mech: Mechanism, q, w, u, damping, locked, payload: Payload = Payload()):
+    """Twist rate (6,) and the torque each drive gives (6,) [N m] with failed drives.
+
+    u (6,): the commands (zero for a drive that gives none); damping (6,) [N m s/rad]: a shorted
+    drive's tau_i = -c alpha_dot_i; locked (6,) bool: the leg's input link is held (alpha_dot_i
+    = 0), its torque whatever keeps Lddot_i = 0. The inverse dynamics are affine in the twist
+    rate (tau = M wdot + b) and so is Lddot (= G wdot + h): with k locked legs, M wdot - S^T r
+    = tau_known - b and S G wdot = -S h, k + 6 equations in (wdot, r).
+    """
+    locked = np.asarray(locked, bool)
+    tau_known = np.asarray(u, float) - np.asarray(damping, float) * input_rates(mech, q, w)
+    M, b = _affine(lambda z: inverse_dynamics_pose(mech, q, w, z, payload=payload))
+    G, h = _affine(lambda z: leg_accelerations(mech, q, w, z))
+    legs = np.flatnonzero(locked)
+    k = len(legs)
+    S = np.eye(6)[legs]  # (k, 6)
+    K = np.block([[M, -S.T], [S @ G, np.zeros((k, k))]])
+    rhs = np.concatenate([np.where(locked, 0.0, tau_known) - b, -S @ h])
+    sol = np.linalg.solve(K, rhs)
+    tau = np.where(locked, 0.0, tau_known)
+    tau[legs] = sol[6:]
+    return sol[:6], tau
