@@ -29,9 +29,10 @@ healthy shape: their per-drive bounds (a weak drive's scaled limits, the knot to
 others fixed at zero) and the damping (an NLP parameter, zero for a healthy drive) change, not
 its size. A shape with k locked legs (:attr:`Shape.locked`) adds k rows at every collocation
 point after the start, the locked legs' input rates held at zero (the velocity-level constraint
-A_i w = 0; the start's is zero, or the request is refused), and, with ``[faults] reaction =
-"point"``, the reactions as k decision values at every point; which legs they are is an NLP
-parameter (a k x 6 selection), so one built NLP serves every choice of k locked legs.
+A_i w = 0; the start's is zero, or the request is refused), and the reactions as k decision
+values at every point (models/MODEL.md "Failed drives" has why not the knot torques, linear on
+each interval); which legs they are is an NLP parameter (a k x 6 selection), so one built NLP
+serves every choice of k locked legs.
 """
 from __future__ import annotations
 
@@ -149,16 +150,10 @@ class CollocationNLP:
         n_def = 24 if hs else 12 * d
         n_iv = sum(lim.size for lim in lim_.interval_limits())
         k = shape.locked
-        self.reaction_mode = settings["faults"]["reaction"]
-        if self.reaction_mode not in ("point", "interval"):
-            raise ValueError(f"faults.reaction must be 'point' or 'interval', got {self.reaction_mode!r}")
         self.layout = L = Layout(shape.intervals, taus, n_def, N_PATH, own_path,
-                                 Scales.from_settings(settings["scaling"]), n_iv, n_lock=k,
-                                 n_reaction=k if self.reaction_mode == "point" else 0)
+                                 Scales.from_settings(settings["scaling"]), n_iv, n_lock=k)
         Ni = L.n_int
-        # The drives: damping (6), the k x 6 selection of the locked legs and, when the reactions
-        # are the locked legs' knot torques, the effort mask of the objective (6).
-        self.n_fault = 6 + 6 * k + (6 if k and self.reaction_mode == "interval" else 0)
+        self.n_fault = 6 + 6 * k  # the drives: damping (6), the k x 6 selection of the locked legs
         self.np_ = PAYLOAD_SIZE * P + Ni + 2 + self.n_fault  # the payload of each phase, the mesh, the weights, the drives
 
         E, JE, HE, E0, JE0, HE0, GE = self._element_functions(params, hs, d, own_path)
@@ -260,13 +255,11 @@ class CollocationNLP:
         Jacobians and Hessians: the NLP's derivatives are these blocks, placed and summed.
 
         Element variables z (scaled): T of its phase, x and a at its d + 1 points, torques at
-        its two knots, the locked legs' reactions at its d + 1 points (``[faults] reaction =
-        "point"``). Outputs: constraints c = (collocation defects, dynamics residuals at points
+        its two knots, the locked legs' reactions at its d + 1 points. Outputs: constraints c = (collocation defects, dynamics residuals at points
         1..d, path at ``own_path``, the interval limits of :mod:`planner.limits`, the locked legs'
         input rates at points 1..d), the objective term and the torque integral. The torque in
         the dynamics at a point is :func:`drive_torque` there, from the NLP parameters ``drives``
-        (damping (6), the k x 6 selection of the locked legs, column-major, and, with the
-        reactions in the knot torques, the objective's effort mask (6)).
+        (damping (6), the k x 6 selection of the locked legs, column-major).
         """
         sc = self.settings["scaling"]
         L = self.layout
@@ -274,7 +267,7 @@ class CollocationNLP:
         k = L.n_lock
         zT = ca.SX.sym("T")
         zX, zA, zU = ca.SX.sym("X", 12, d + 1), ca.SX.sym("A", 6, d + 1), ca.SX.sym("U", 6, n_ctrl)
-        zR = ca.SX.sym("R", L.n_reaction, d + 1)
+        zR = ca.SX.sym("R", k, d + 1)
         z = ca.vertcat(zT, ca.vec(zX), ca.vec(zA), ca.vec(zU), ca.vec(zR))
         frac, pl, wts = ca.SX.sym("frac"), ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("weights", 2)
         drives = ca.SX.sym("drives", self.n_fault)
@@ -282,7 +275,7 @@ class CollocationNLP:
 
         def torque_at(x, u, r):
             """What enters the dynamics at a point: the drives' torque there (scaled reactions r)."""
-            reaction = ca.mtimes(select.T, L.scales.u[0] * r) if L.n_reaction else ca.DM.zeros(6)
+            reaction = ca.mtimes(select.T, L.scales.u[0] * r) if k else ca.DM.zeros(6)
             return drive_torque(p, x, u, damping, reaction)
 
         X = ca.diag(ca.DM(L.scales.x)) @ zX
@@ -314,10 +307,7 @@ class CollocationNLP:
         c = ca.cse(ca.vertcat(defects, *resid, *path, ivl, *lock))
         seg = ca.DM(np.diff(L.taus))
         ua, ub = U[:, :-1], U[:, 1:]
-        effort = ua * ua + ua * ub + ub * ub
-        if k and not L.n_reaction:  # the locked legs' knot torques are their reactions: no effort
-            effort = ca.repmat(drives[6 + 6 * k:12 + 6 * k], 1, d) * effort
-        Jt = h / 3 * ca.dot(seg, ca.sum1(effort).T)
+        Jt = h / 3 * ca.dot(seg, ca.sum1(ua * ua + ua * ub + ub * ub).T)
         fo = wts[0] * Jt / sc["objective"]
         lam, sig = ca.SX.sym("lam", c.numel()), ca.SX.sym("sigma")
         ins, names = [z, frac, pl, wts, drives], ["z", "frac", "payload", "weights", "drives"]
@@ -328,7 +318,7 @@ class CollocationNLP:
         HE = ca.Function("element_hess", ins + [lam, sig], [H], names + ["lam", "sigma"], ["hess"])
         # The start point: dynamics residual and path constraints at t = 0.
         x0, a0, u0 = ca.SX.sym("x", 12), ca.SX.sym("a", 6), ca.SX.sym("u", 6)
-        r0 = ca.SX.sym("r", L.n_reaction)
+        r0 = ca.SX.sym("r", L.n_lock)
         z0 = ca.vertcat(x0, a0, u0, r0)
         X0 = ca.DM(L.scales.x) * x0
         A0 = ca.DM(L.scales.a) * a0
@@ -455,12 +445,8 @@ class CollocationNLP:
         reaction within the brake's holding torque, kept the torque's margins inside (the
         reaction follows the corrections of the drives left as a drive's torque does)."""
         L, F, ms = self.layout, problem.faults, self.settings["margins"]
-        su = L.scales.u[0]
-        brake = problem.params.brake_torque * (1 - ms["limit"] - ms["torque"]) / su
+        brake = problem.params.brake_torque * (1 - ms["limit"] - ms["torque"]) / L.scales.u[0]
         zero = ~F.commanded
-        if L.n_lock and not L.n_reaction:  # the locked legs' knot torques are their reactions
-            zero &= ~F.locked
-            lbx[L.u_index[:, F.locked]], ubx[L.u_index[:, F.locked]] = -brake, brake
         lbx[L.u_index[:, zero]] = ubx[L.u_index[:, zero]] = 0.0
         lbx[L.r_index], ubx[L.r_index] = -brake, brake
         lbg[L.g_lock_index] = ubg[L.g_lock_index] = 0.0
@@ -474,19 +460,15 @@ class CollocationNLP:
                                self.drive_parameters(problem)])
 
     def drive_parameters(self, problem: Problem) -> np.ndarray:
-        """The drives' NLP parameters (n_fault,): each drive's back-EMF damping (6,) [N m s/rad],
-        the k x 6 selection of the locked legs (column-major) and, when their knot torques carry
-        the reactions, the objective's effort mask (6,) (0 on a locked leg)."""
+        """The drives' NLP parameters (n_fault,): each drive's back-EMF damping (6,) [N m s/rad]
+        and the k x 6 selection of the locked legs (column-major)."""
         F, k = problem.faults, self.layout.n_lock
         legs = np.flatnonzero(F.locked)
         if len(legs) != k:
             raise ValueError(f"an NLP built for {k} locked drives cannot plan {len(legs)}")
         S = np.zeros((k, 6))
         S[np.arange(k), legs] = 1.0
-        out = [F.damping(problem.params), S.ravel(order="F")]
-        if k and not self.layout.n_reaction:
-            out.append(np.where(F.locked, 0.0, 1.0))
-        return np.concatenate(out)
+        return np.concatenate([F.damping(problem.params), S.ravel(order="F")])
 
     def drive_torques(self, problem: Problem, v: np.ndarray) -> np.ndarray:
         """The torque each drive gives at every point (Np, 6) [N m] of the decision vector ``v``
@@ -499,7 +481,7 @@ class CollocationNLP:
             return U
         rates = np.array(self._rates.map(L.n_points)(X.T)).T
         out = U - F.damping(problem.params)[None, :] * rates
-        if L.n_reaction:
+        if L.n_lock:
             out[:, F.locked] += L.reactions(v)
         return out
 
@@ -509,10 +491,8 @@ class CollocationNLP:
         the knot torques of the drives that give a command, the locked legs' reactions."""
         L = self.layout
         F = problem.faults
-        Uk = L.knot_controls(U)
-        if F:
-            Uk = np.where(F.commanded | (F.locked & (L.n_reaction == 0)), Uk, 0.0)
-        return L.pack(T, X, A, Uk, np.asarray(U)[:, F.locked] if L.n_reaction else None)
+        Uk = np.where(F.commanded, L.knot_controls(U), 0.0)
+        return L.pack(T, X, A, Uk, np.asarray(U)[:, F.locked] if L.n_lock else None)
 
     # -- solve --------------------------------------------------------------------------
     def solve(self, problem: Problem, frac: np.ndarray, guess: np.ndarray, *, deadline: float = math.inf,

@@ -50,7 +50,7 @@ KNOWN: dict[str, frozenset[str]] = {
                            "control_rate", "pole_per_cycle"}),
     "store": frozenset({"plans"}),
     "replan": frozenset({"min_interval"}),
-    "faults": frozenset({"still_rate", "lock_tolerance", "reaction", "rank_tolerance"}),
+    "faults": frozenset({"still_rate", "lock_tolerance", "rank_tolerance"}),
 }
 
 

@@ -100,23 +100,30 @@ def _fault_parts(params: Params) -> ca.Function:
     e = ca.vertcat(res, lock * kin.leg_accelerations(params, q, w, a) / params.lam + (1 - lock) * r)
     z = ca.vertcat(a, r)
     return ca.Function("fault_parts", [x, a, u, r, pl, damping, lock],
-                       [ca.jacobian(kin.pose_rate(q, w), x), ca.jacobian(e, z), ca.jacobian(e, x), ca.jacobian(e, u)],
-                       ["x", "a", "u", "r", "payload", "damping", "lock"], ["dqd_dx", "e_z", "e_x", "e_u"])
+                       [ca.jacobian(kin.pose_rate(q, w), x), ca.jacobian(e, z), ca.jacobian(e, x), ca.jacobian(e, u), e],
+                       ["x", "a", "u", "r", "payload", "damping", "lock"], ["dqd_dx", "e_z", "e_x", "e_u", "e"])
 
 
 def _fault_linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray, tau: np.ndarray,
                          faults: Faults) -> tuple[np.ndarray, np.ndarray]:
     """:func:`linearization` with failed drives: tau (N, 6) the torque each drive gives (the
-    commands of the drives left, a locked drive's reaction)."""
+    commands of the drives left, a locked drive's reaction). The twist rate and the reactions
+    are those the equations give at each sample (one exact Newton step from the plan's: e is
+    affine in them), so that this is the linearization of the motion with the faults at the
+    plan's states, whatever the collocation's own error in a."""
     n = len(x)
     pl = np.asarray(payload, float)
     cmd, lock = faults.commanded, faults.locked
     u = np.where(cmd[None, :], tau, 0.0)
     r = np.where(lock[None, :], tau, 0.0)
     rep = (lambda v: np.tile(np.asarray(v, float)[:, None], (1, n)))
-    out = _fault_parts(params).map(n)(x.T, a.T, u.T, r.T, pl.T if pl.ndim == 2 else rep(pl),
-                                      rep(faults.damping(params)), rep(lock.astype(float)))
-    Jq, Ez, Ex, Eu = (np.array(o) for o in out)
+    F = _fault_parts(params).map(n)
+    fixed = (pl.T if pl.ndim == 2 else rep(pl), rep(faults.damping(params)), rep(lock.astype(float)))
+    out = F(x.T, a.T, u.T, r.T, *fixed)
+    Ez, e = np.array(out[1]), np.array(out[4])
+    z = np.stack([np.concatenate([a[k], r[k]]) - np.linalg.solve(Ez[:, 12 * k:12 * k + 12], e[:, k])
+                  for k in range(n)])
+    Jq, Ez, Ex, Eu, _ = (np.array(o) for o in F(x.T, z[:, 0:6].T, u.T, z[:, 6:12].T, *fixed))
     A = np.empty((n, 12, 12))
     B = np.zeros((n, 12, 6))
     for k in range(n):

@@ -26,8 +26,8 @@ values at the knots, linear on each interval.
 
 Locked drives (a problem shape with ``n_lock`` > 0 locked legs): each element carries
 ``n_lock`` more rows at each of its points 1..d (the locked legs' input rates, held at zero), and
-with ``n_reaction`` = ``n_lock`` the brake reactions are decision values at every point, placed
-after the stages (:attr:`Layout.r_index`; in the elements as their x and a are).
+the brake reactions are ``n_lock`` decision values at every point, placed after the stages
+(:attr:`Layout.r_index`; in the elements as their x and a are).
 """
 from __future__ import annotations
 
@@ -71,13 +71,12 @@ class Layout:
     own_path : local indices (1..d) of an interval's points that carry the limits.
     scales : variable scales (pack/unpack are to and from scaled vectors).
     n_interval : rows of the interval limits (on an interval's knot torques) per interval.
-    n_lock : rows per point 1..d of an element holding the locked legs' input rates at zero.
-    n_reaction : decision values per point (the locked legs' brake reactions), after the stages.
+    n_lock : locked legs: rows per point 1..d of an element holding their input rates at zero,
+        and their brake reactions, decision values at every point after the stages.
     """
 
     def __init__(self, intervals: Sequence[int], taus: np.ndarray, n_def: int, n_path: int,
-                 own_path: Sequence[int], scales: Scales, n_interval: int = 0, n_lock: int = 0,
-                 n_reaction: int = 0):
+                 own_path: Sequence[int], scales: Scales, n_interval: int = 0, n_lock: int = 0):
         self.intervals = tuple(int(n) for n in intervals)
         self.n_phases = P = len(self.intervals)
         self.n_int = Ni = sum(self.intervals)
@@ -91,10 +90,10 @@ class Layout:
         stage_size = np.array([1 + (NX + NA) * d + NU] * Ni + [NX + NA + NU])
         self.stage_start = np.concatenate([[0], np.cumsum(stage_size)])  # (Ni + 2,)
         self.nv = int(self.stage_start[-1])
-        # The reactions of locked legs at every point, after the stages: (Np, n_reaction).
-        self.n_reaction = int(n_reaction)
-        self.r_index = self.nv + np.arange(Np * self.n_reaction).reshape(Np, self.n_reaction)
-        self.nv += Np * self.n_reaction
+        # The reactions of the locked legs at every point, after the stages: (Np, n_lock).
+        self.n_lock = int(n_lock)
+        self.r_index = self.nv + np.arange(Np * self.n_lock).reshape(Np, self.n_lock)
+        self.nv += Np * self.n_lock
         k = np.arange(Np)
         stage, j = np.minimum(k // d, Ni), np.where(k // d < Ni, k % d, 0)
         lead = np.where(stage < Ni, 1, 0)  # the stage's horizon copy comes first
@@ -126,7 +125,6 @@ class Layout:
         own_path = list(own_path)
         self.path_points = np.array([0] + [i * d + jj for i in range(Ni) for jj in own_path])
         self.n_c0 = NA + n_path
-        self.n_lock = int(n_lock)
         self.n_c = n_def + NA * d + n_path * len(own_path) + n_interval + self.n_lock * d
         n_link = len(self.link_intervals)
         self.ng = self.n_c0 + Ni * self.n_c + n_link + 1
@@ -175,7 +173,7 @@ class Layout:
     # -- packing ------------------------------------------------------------------------
     def pack(self, T, X, A, U, R=None) -> np.ndarray:
         """Scaled decision vector (nv,) from physical T (P,), X (Np, 12), A (Np, 6), knot torques U
-        (Nu, 6) and the reactions R (Np, n_reaction) [N m] (None: zero)."""
+        (Nu, 6) and the locked legs' reactions R (Np, n_lock) [N m] (None: zero)."""
         s = self.scales
         v = np.empty(self.nv)
         v[self.interval_T_index] = np.asarray(T, float)[self.phase_of_interval] / s.horizon
@@ -186,7 +184,7 @@ class Layout:
         return v
 
     def reactions(self, v) -> np.ndarray:
-        """The reactions (Np, n_reaction) [N m] of the decision vector."""
+        """The locked legs' reactions (Np, n_lock) [N m] of the decision vector."""
         return np.asarray(v, float).ravel()[self.r_index] * self.scales.u[0]
 
     def unpack(self, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

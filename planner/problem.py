@@ -22,7 +22,7 @@ from .errors import InvalidRequest
 
 __all__ = [
     "KINDS", "PHASE_KINDS", "METHODS", "CONSTRAINTS", "FAULT_MODES", "Transcription", "Phase", "Problem",
-    "Fault", "Faults", "input_rates",
+    "Fault", "Faults", "input_rates", "held_twist",
     "settings", "x_min_coaxial", "x_max_coaxial", "separation_phases", "push_horizon", "stop_time", "capture_horizon", "phase_goal", "holding_torque", "start_torque",
     "SETTINGS_FILE",
 ]
@@ -367,6 +367,16 @@ def input_rates(p: Params, pose, velocity) -> np.ndarray:
     """alpha_dot (6,) [rad/s] of the input links at ``pose`` (6,) moving with the twist
     ``velocity`` (6,) = (v, omega) in B: A w / lambda (numpy)."""
     return _leg_matrix(p, np.asarray(pose, float)) @ np.asarray(velocity, float) / p.lam
+
+
+def held_twist(p: Params, pose, velocity, legs: np.ndarray) -> np.ndarray:
+    """The twist (6,) nearest to ``velocity`` (6,) (v, omega) in B at ``pose`` (6,) that keeps
+    the input links of ``legs`` ((6,) bool) still: the projection onto A_i w = 0 (numpy)."""
+    w = np.asarray(velocity, float)
+    A = _leg_matrix(p, np.asarray(pose, float))[np.asarray(legs, bool)]
+    if not len(A):
+        return w.copy()
+    return w - A.T @ np.linalg.solve(A @ A.T, A @ w)
 
 
 def holding_torque(p: Params, pose, payload) -> np.ndarray:

@@ -25,8 +25,8 @@ from models import ParameterError, Params, default, payload_from_request
 from . import limits as registry
 from .errors import InvalidRequest
 from .json_input import SCHEMA_FILE, check_plain, join_path, strict_loads
-from .problem import (CONSTRAINTS, Faults, Phase, Problem, Transcription, capture_horizon, input_rates, phase_goal,
-                      push_horizon, separation_phases, settings, start_torque)
+from .problem import (CONSTRAINTS, Faults, Phase, Problem, Transcription, capture_horizon, held_twist, input_rates,
+                      phase_goal, push_horizon, separation_phases, settings, start_torque)
 
 __all__ = ["ARRAY_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema",
            "reply_floor"]
@@ -279,8 +279,9 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         raise
     # No torque step at t = 0: the plan starts from the torque the drives hold (the rule of
     # planner.problem.start_torque); free only where that torque is not known.
-    tau0 = start_torque(kinds[0], p, pose, vel, payload)
     faults = _faults(request, p, pose, vel)
+    vel = held_twist(p, pose, vel, faults.locked)  # a locked leg is still: its sensed rate is noise
+    tau0 = start_torque(kinds[0], p, pose, vel, payload)
     problem = Problem(kind=kind, phases=tuple(phases), start_pose=tuple(pose), start_velocity=tuple(vel),
                       payload=tuple(payload), params=p, weight_torque=wt, weight_time=wT,
                       constraints=enabled, total_duration=total,
@@ -297,7 +298,9 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
 
 def _faults(request: Mapping[str, Any], p: Params, pose: np.ndarray, velocity: np.ndarray) -> Faults:
     """The request's ``faults``, checked: a locked drive holds its input link still, so a start
-    that moves it (beyond ``[faults] still_rate``) is refused, naming the leg and its speed."""
+    that moves it (beyond ``[faults] still_rate``) is refused, naming the leg and its speed; a
+    rate within that is the sensor's, and the start twist is taken as the nearest that keeps
+    the leg still (:func:`planner.problem.held_twist`)."""
     faults = Faults.from_request(request.get("faults"))
     still = settings()["faults"]["still_rate"]
     rates = input_rates(p, pose, velocity)

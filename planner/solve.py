@@ -32,7 +32,7 @@ from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
 from .collocation import CollocationNLP, Shape
 
-__all__ = ["Plan", "Planner", "Resume", "precheck", "fault_precheck", "hold_mesh", "warm_multipliers"]
+__all__ = ["Plan", "Planner", "Resume", "precheck", "fault_precheck", "onto_locks", "hold_mesh", "warm_multipliers"]
 
 log = logging.getLogger(__name__)
 
@@ -192,6 +192,34 @@ def fault_precheck(problem: Problem, model: Model, settings: Settings) -> str | 
     return None
 
 
+def onto_locks(model: Model, X: np.ndarray, locked: np.ndarray, tolerance: float) -> np.ndarray:
+    """States X (M, 12) moved onto the set the locked legs (6,) bool allow: each pose by
+    minimum-norm Gauss-Newton steps until the locked legs have their lengths of X[0] (within
+    ``tolerance`` [m], or until a step no longer halves the gap), each twist projected onto
+    A_i w = 0 (the locked legs' input rates zero)."""
+    F = model.functions
+    X = np.array(X, float)
+    M, lk = len(X), np.asarray(locked, bool)
+    held = np.array(F["inverse_kinematics"](X[0, 0:6])[1]).ravel()[lk]
+    gap = np.inf
+    while True:
+        Lq = np.array(F["inverse_kinematics"].map(M)(X[:, 0:6].T)[1]).T[:, lk] - held  # (M, k)
+        A = np.array(F["leg_matrix"].map(M)(X[:, 0:6].T)).reshape(6, M, 6).transpose(1, 0, 2)[:, lk]  # (M, k, 6)
+        worst = float(np.max(np.abs(Lq)))
+        if worst <= tolerance or worst > 0.5 * gap:
+            break
+        gap = worst
+        for m in range(M):
+            # dL = A (dp, E d(angles)): the pose's Jacobian of the locked lengths.
+            E = np.array(kin.euler_rate_matrix(ca.DM(X[m, 3:6])))
+            J = np.hstack([A[m][:, 0:3], A[m][:, 3:6] @ E])
+            X[m, 0:6] -= J.T @ np.linalg.solve(J @ J.T, Lq[m])
+    for m in range(M):
+        Am = A[m]
+        X[m, 6:12] -= Am.T @ np.linalg.solve(Am @ Am.T, Am @ X[m, 6:12])
+    return X
+
+
 def _payload_velocity(problem: Problem) -> np.ndarray:
     """The velocity (3,) [m/s] in B of the payload's centre of mass at the start."""
     v = np.asarray(problem.start_velocity)
@@ -311,7 +339,8 @@ class Planner:
     def guess(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray) -> np.ndarray:
         """A cheap physical guess: per phase a cubic Hermite pose path from the phase's start
         state to its end at rest (capture: to where constant deceleration stops), torques by
-        inverse dynamics along it."""
+        inverse dynamics along it (with locked legs, the states first moved onto the set they
+        allow, :func:`onto_locks`; the inverse dynamics' torque of a locked leg is its reaction)."""
         p = problem.params
         P = len(problem.phases)
         T = np.empty(P)
@@ -363,6 +392,8 @@ class Planner:
         X = np.vstack(X_all)
         A = np.vstack(A_all)
         model = self.model(p)
+        if problem.faults.locked.any():
+            X = onto_locks(model, X, problem.faults.locked, self.settings["faults"]["lock_tolerance"])
         n = len(X)
         pl_phase = nlp.parameters(problem, frac)[0:PAYLOAD_SIZE * P].reshape(P, PAYLOAD_SIZE)
         U = np.array(model.functions["inverse_dynamics_pose"].map(n)(
@@ -565,18 +596,19 @@ class Planner:
             if lim.where != "knot" or lim.switch not in problem.constraints:
                 continue
             lamU = np.abs(res.lam_x[L.u_index])
-            lamU[:, ~F.commanded] = 0.0  # fixed by the fault (or a locked leg's reaction), not by a limit
+            lamU[:, ~F.commanded] = 0.0  # fixed by the fault, not by a limit
+            if problem.start_torque is not None:
+                lamU[0] = 0.0  # the torque the drives hold at t = 0, fixed: not the torque limit
             if lamU.max() > 1e-9:
                 k, j = np.unravel_index(int(np.argmax(lamU)), lamU.shape)
                 found.append((float(lamU[k, j]), lim.message(p, float(Uk[k, j]), int(j), float(t[L.u_points[k]]))))
-        brake = np.abs(res.lam_x[L.r_index]) if L.n_reaction else np.abs(res.lam_x[L.u_index][:, F.locked])
-        if F.locked.any() and brake.max() > 1e-9:
+        brake = np.abs(res.lam_x[L.r_index])  # (Np, k): the locked legs' reactions at their bounds
+        if brake.size and brake.max() > 1e-9:
             m, j = np.unravel_index(int(np.argmax(brake)), brake.shape)
             leg = int(np.flatnonzero(F.locked)[j])
-            val = float(L.reactions(res.x)[m, j]) if L.n_reaction else float(Uk[m, leg])
-            tm = float(t[m] if L.n_reaction else t[L.u_points[m]])
-            found.append((float(brake[m, j]), f"brake holding torque: leg {leg + 1} reaction at {val:+.3f} N m "
-                                              f"(brake_torque = {p.brake_torque} N m) at t = {tm:.3f} s"))
+            found.append((float(brake[m, j]), f"brake holding torque: leg {leg + 1} reaction at "
+                                              f"{float(L.reactions(res.x)[m, j]):+.3f} N m (brake_torque = "
+                                              f"{p.brake_torque} N m) at t = {float(t[m]):.3f} s"))
         for k, ph in enumerate(problem.phases):
             lamT = abs(res.lam_x[L.T_index[k]])
             if lamT > 1e-9 and T[k] >= ph.duration_max * (1 - 1e-6):

@@ -303,7 +303,10 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
     axial interface load must be >= 0 (the ``push`` check, relative to axial_max).
 
     With RK4 (settings ``verification.integrator``) the pose and angle errors must stay within
-    the tolerances with the integration error bound added (reported as ``error_bound``).
+    the tolerances with the integration error bound added (reported as ``error_bound``). Under
+    gravity and with a free or shorted drive (whose direction no command holds) the motion is
+    unstable in open loop, and the plan is re-simulated segment by segment (``mode``
+    "segments"), its open-loop departure reported in ``open_loop``.
 
     faults : the failed drives (module docstring): U is then the torque each drive gives (the
     commands of the drives left; the others' are re-computed along the re-simulation and
@@ -319,12 +322,16 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
     if faults:  # the commands; the other drives' torque comes from their faults' laws
         U = np.where(faults.commanded[None, :], U_plan, 0.0)
         drives = (faults.damping(params), faults.locked.astype(float))
-    # Under gravity the open-loop run is a diagnostic only (see below): RK4's first answer.
-    (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not gravity,
+    # A free or shorted drive leaves a direction no command holds: the motion is unstable in
+    # open loop along a plan (real eigenvalues up to 0.8 1/s measured along a sequence with a
+    # shorted drive), like the mechanism under gravity.
+    unstable = gravity or bool(np.any(~faults.commanded & ~faults.locked))
+    # Then the open-loop run is a diagnostic only (see below): RK4's first answer.
+    (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not unstable,
                                                    drives=drives)
     err = open_loop = state_errors(model, X, Xs)
     mode = "open-loop"
-    if gravity:
+    if unstable:
         # Under gravity the mechanism at rest under constant torques is unstable (real
         # eigenvalues of a few 1/s on the default stand): an open-loop re-simulation grows
         # any round-off by e^(lambda t), whatever the plan. Each segment is then re-simulated

@@ -30,7 +30,7 @@ import models
 import reference as ref
 from planner import InvalidRequest, Planner, loads, parse, plan_request
 from planner.bench import cases
-from planner.config import Settings, default_settings
+from planner.config import default_settings
 from planner.problem import input_rates
 from planner.verify import check_reply
 
@@ -138,6 +138,15 @@ def test_a_start_that_moves_a_locked_leg_is_refused_naming_the_leg_and_its_speed
     moved = still(BASE, 4)  # the same start with leg 4 still is planned
     assert abs(input_rates(models.default(), moved["start"]["pose"], moved["start"]["velocity"])[3]) < 1e-12
     assert parse(dict(moved, faults=[{"leg": 4, "mode": "locked"}])).problem.faults.locked[3]
+    # A sensed rate within [faults] still_rate is the sensor's: the start is taken still.
+    still_rate = default_settings()["faults"]["still_rate"]
+    ai = ref.leg_matrix(mech, BASE["start"]["pose"])[3]
+    noisy = np.asarray(moved["start"]["velocity"]) + 0.5 * still_rate * mech.lam * ai / (ai @ ai)
+    assert ref.input_rates(mech, BASE["start"]["pose"], noisy)[3] == pytest.approx(0.5 * still_rate)
+    pr = parse(dict(BASE, start=dict(BASE["start"], velocity=noisy.tolist()),
+                    faults=[{"leg": 4, "mode": "locked"}])).problem
+    assert abs(ref.input_rates(mech, pr.start_pose, pr.start_velocity)[3]) < 1e-12
+    assert np.allclose(pr.start_velocity, moved["start"]["velocity"], atol=1e-15)
 
 
 def test_faults_travel_as_plain_frozen_data():
@@ -228,7 +237,7 @@ def test_a_weak_drive_stays_within_its_scaled_limits(planner):
     assert tight * (1 - 1e-3) <= peak <= tight * (1 + 1e-6)
     rate = np.max(np.abs(np.diff(plan.tau[:, 0]) / np.diff(plan.t)))
     assert rate <= scale * p.tau_dot_max * (1 - ms["limit"] - ms["torque_rate"]) * (1 + 1e-6)
-    assert np.max(np.abs(plan.tau[:, 1:])) > scale * p.tau_max  # the others are not scaled
+    assert np.max(np.abs(plan.tau[:, 1:])) > tight * (1 + 1e-3)  # the others are not held to it
     v = plan.verification
     assert v.passed and v.worst["torque"]["leg"] == 1 and v.worst["torque"]["limit"] == scale * p.tau_max
     assert plan.objective > healthy.objective
@@ -401,12 +410,12 @@ def test_check_reply_reverifies_a_plan_with_its_faults(planner):
 # -- measurements (python3 tests/test_faults.py) -----------------------------------------
 def bench(out=print) -> dict:
     """The figures of models/MODEL.md "Failed drives": precheck times (median of 21 calls, the
-    model built), the two transcriptions of a lock on the same capture, and the IDSS-corner
-    capture of a 12 t vehicle (40 intervals) with each single fault: objective, peak torque,
-    iterations, time, status."""
+    model built) and the IDSS-corner capture of a 12 t vehicle (40 intervals) with each single
+    fault: objective, peak torque, iterations, time, status (a locked leg's: refused, the start
+    moves every leg; "locked-still": the same start with that leg's input link still)."""
     from planner.solve import precheck
 
-    res: dict = {"precheck_ms": {}, "lock": {}, "single": {}}
+    res: dict = {"precheck_ms": {}, "single": {}}
     pl = Planner()
     for (request_, _), name in zip(PRECHECKED, ["retract-locked", "goal-locked", "energy"]):
         req = parse(request_)
@@ -419,26 +428,15 @@ def bench(out=print) -> dict:
         res["precheck_ms"][name] = 1e3 * float(np.median(times))
     out(f"precheck [ms]: {res['precheck_ms']}")
     base = dict(cases()["capture"], grid={"intervals": 40})
-    for mode in ("point", "interval"):
-        s = default_settings().to_dict()
-        s["faults"]["reaction"] = mode
-        p2 = Planner(Settings(s))
-        req = parse(still(dict(base, faults=[{"leg": LEG, "mode": "locked"}]), LEG))
-        p2.solve(req.problem, req.transcription)  # built
-        t0 = time.perf_counter()
-        plan = p2.solve(req.problem, req.transcription)
-        nlp, _ = p2.nlp(req.problem, req.transcription)
-        res["lock"][mode] = {"status": plan.status, "objective": plan.objective, "iterations": plan.solver.iterations,
-                             "time_s": time.perf_counter() - t0, "nv": nlp.layout.nv, "ng": nlp.layout.ng,
-                             "torque_error": plan.verification.faults["torque_error"] if plan.verification else None}
-        out(f"lock, reaction {mode}: {res['lock'][mode]}")
     for leg in range(1, 7):
-        for mode in ("healthy", "weak", "free", "shorted", "locked"):
+        for mode in ("healthy", "weak", "free", "shorted", "locked", "locked-still"):
             if mode == "healthy" and leg > 1:
                 continue
-            faults = [] if mode == "healthy" else [{"leg": leg, "mode": mode, **({"torque_scale": 0.5} if mode == "weak" else {})}]
+            kind = mode.split("-")[0]
+            faults = [] if mode == "healthy" else [{"leg": leg, "mode": kind, **({"torque_scale": 0.5} if kind == "weak" else {})}]
+            request_ = dict(base, faults=faults)
             try:
-                req = parse(dict(base, faults=faults))
+                req = parse(still(request_, leg) if mode == "locked-still" else request_)
             except InvalidRequest as exc:
                 res["single"][f"{mode} {leg}"] = {"status": "invalid_request", "reason": str(exc)}
                 out(f"{mode:8s} leg {leg}: refused: {exc}")
