@@ -64,7 +64,8 @@ log = logging.getLogger(__name__)
 @dataclasses.dataclass(frozen=True)
 class Shape:
     """What fixes the NLP: parameter digest, phase count, method, degree, intervals per phase,
-    the number of locked drives."""
+    the number of locked drives, and whether the limits sit at the Hermite-Simpson midpoints too
+    (``midpoints``: a push-off with a free or shorted drive, see :meth:`of`)."""
 
     digest: str
     n_phases: int
@@ -72,13 +73,22 @@ class Shape:
     degree: int
     intervals: tuple[int, ...]
     locked: int = 0
+    midpoints: bool = False
 
     @classmethod
     def of(cls, problem: Problem, tr: Transcription) -> "Shape":
         ints = tr.per_phase(len(problem.phases))
         deg = tr.degree if tr.method == "legendre-gauss-radau" else 3
-        return cls(problem.params.digest(), len(problem.phases), tr.method, deg, ints,
-                   int(problem.faults.locked.sum()))
+        F = problem.faults
+        # While the latches are open the ring only pushes: the axial load >= 0 has no margin (the
+        # push fades out to zero at the release). A free or shorted drive, whose torque is no
+        # command, bends the load between the knots (measured on a 0.1 m/s push-off of 12 t with a
+        # shorted drive: 13, 5.5 and 5.0 N of pull at a midpoint with 20, 30 and 40 intervals, the
+        # verification allowing 3 N), so there the limits are imposed at the midpoints too, where
+        # the dynamics are.
+        midpoints = bool(np.any(~F.commanded & ~F.locked)) and any(ph.push_only for ph in problem.phases)
+        return cls(problem.params.digest(), len(problem.phases), tr.method, deg, ints, int(F.locked.sum()),
+                   midpoints)
 
 
 def point_function(p: Params, settings: Settings) -> tuple[ca.Function, ca.Function]:
@@ -146,7 +156,8 @@ class CollocationNLP:
         taus = np.array([0.0, 0.5, 1.0]) if hs else np.array([0.0] + ca.collocation_points(d, "radau"))
         # Limits at the nodes: HS knots (midpoints are checked by the verification), every LGR
         # collocation point.
-        own_path = [1, 2] if hs and nlp_s["path_at_midpoints"] else ([2] if hs else list(range(1, d + 1)))
+        at_midpoints = nlp_s["path_at_midpoints"] or shape.midpoints
+        own_path = [1, 2] if hs and at_midpoints else ([2] if hs else list(range(1, d + 1)))
         n_def = 24 if hs else 12 * d
         n_iv = sum(lim.size for lim in lim_.interval_limits())
         k = shape.locked

@@ -373,9 +373,10 @@ def held_twist(p: Params, pose, velocity, legs: np.ndarray) -> np.ndarray:
     """The twist (6,) nearest to ``velocity`` (6,) (v, omega) in B at ``pose`` (6,) that keeps
     the input links of ``legs`` ((6,) bool) still: the projection onto A_i w = 0 (numpy)."""
     w = np.asarray(velocity, float)
-    A = _leg_matrix(p, np.asarray(pose, float))[np.asarray(legs, bool)]
-    if not len(A):
+    legs = np.asarray(legs, bool)
+    if not legs.any():
         return w.copy()
+    A = _leg_matrix(p, np.asarray(pose, float))[legs]
     return w - A.T @ np.linalg.solve(A @ A.T, A @ w)
 
 

@@ -302,6 +302,8 @@ def _faults(request: Mapping[str, Any], p: Params, pose: np.ndarray, velocity: n
     rate within that is the sensor's, and the start twist is taken as the nearest that keeps
     the leg still (:func:`planner.problem.held_twist`)."""
     faults = Faults.from_request(request.get("faults"))
+    if not faults.locked.any():
+        return faults
     still = settings()["faults"]["still_rate"]
     rates = input_rates(p, pose, velocity)
     for j in np.flatnonzero(faults.locked):

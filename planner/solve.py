@@ -27,7 +27,7 @@ from . import limits as lim_
 from . import verify as ver
 from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
-from .problem import Problem, Transcription, capture_horizon, stop_time, x_max_coaxial, x_min_coaxial
+from .problem import Problem, Transcription, capture_horizon, held_twist, stop_time, x_max_coaxial, x_min_coaxial
 from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
 from .collocation import CollocationNLP, Shape
@@ -58,11 +58,13 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             return lim_.limit_message(name, lim["worst"][name], "at the start state")
     if problem.start_torque is not None:
         tau0 = np.asarray(problem.start_torque, float)
-        bound = lim_.knot_bound(p, cons, None) * problem.faults.limit_scale  # a commanded drive's
+        scale = problem.faults.limit_scale  # a commanded drive's (inf: no command, no limit)
+        bound = lim_.knot_bound(p, cons, None) * scale
         j = int(np.argmax(np.abs(tau0) / bound))
         if abs(tau0[j]) > bound[j]:
+            limit = f"tau_max = {p.tau_max} N m" if scale[j] == 1 else f"tau_max x {scale[j]:g} = {bound[j]:g} N m"
             return (f"torque limit: the start torque of leg {j + 1} is {tau0[j]:+.3f} N m, beyond "
-                    f"tau_max = {p.tau_max} N m (the torque the drives hold at t = 0)")
+                    f"{limit} (the torque the drives hold at t = 0)")
     if problem.faults:
         reason = fault_precheck(problem, model, settings)
         if reason is not None:
@@ -130,6 +132,11 @@ def fault_precheck(problem: Problem, model: Model, settings: Settings) -> str | 
       (the retracted pose, a goal) must have it there (within ``[faults] lock_tolerance``), and
       an align's coaxial end is where it does, x_c = sqrt(L^2 - d^2) (d the leg's lateral
       span on the axis), with the other limits held there.
+    * A push-off's release with a locked leg: the push fades out there (twist rate zero), but
+      the leg's ring joint, moving at the release speed, runs on a sphere about its base joint
+      and needs |ldot|^2 / L of acceleration towards it; with the twist rate zero only the
+      rates' centripetal term is left, at most 3 rate_max^2 r_r, while |ldot| >= speed -
+      sqrt(3) rate_max r_r.
     * A capture's axial kinetic energy: stopping it takes an axial force on the payload the
       drives left can give, at most the sum of their torque capacities through the screw
       (tau_max times a weak drive's torque_scale, drive_damping alpha_dot_max for a shorted one,
@@ -174,6 +181,18 @@ def fault_precheck(problem: Problem, model: Model, settings: Settings) -> str | 
             if gap[j] > tol:
                 return (f"with {F.describe()}, {where} needs leg {lk[j] + 1} at {need[lk[j]]:.4f} m, "
                         f"it is held at {held[lk[j]]:.4f} m")
+        for ph in problem.phases:
+            if ph.kind != "push":
+                continue
+            speed, rate = float(ph.end_velocity_lb[0]), float(ph.end_velocity_ub[3])
+            joint = max(speed - math.sqrt(3) * rate * p.r_r, 0.0)  # the locked legs' ring joints' speed, at least
+            need, give = joint ** 2 / held[lk], 3 * rate ** 2 * p.r_r
+            j = int(np.argmax(need))
+            if need[j] > give:
+                return (f"with {F.describe()}, the push cannot fade out at the release at {speed:g} m/s: leg "
+                        f"{lk[j] + 1}'s ring joint runs on a sphere of {held[lk[j]]:.4f} m about its base joint, "
+                        f"which takes {need[j]:.3g} m/s^2 towards it, and with the twist rate zero and the rates "
+                        f"within {rate:g} rad/s at most {give:.3g} m/s^2 is left")
     m_p = float(problem.payload[0])
     if problem.phases[0].kind == "capture" and "interface" in problem.constraints and m_p > 0:
         cap = np.where(F.commanded, p.tau_max * np.minimum(F.limit_scale, 1.0), 0.0)
@@ -215,8 +234,7 @@ def onto_locks(model: Model, X: np.ndarray, locked: np.ndarray, tolerance: float
             J = np.hstack([A[m][:, 0:3], A[m][:, 3:6] @ E])
             X[m, 0:6] -= J.T @ np.linalg.solve(J @ J.T, Lq[m])
     for m in range(M):
-        Am = A[m]
-        X[m, 6:12] -= Am.T @ np.linalg.solve(Am @ Am.T, Am @ X[m, 6:12])
+        X[m, 6:12] = held_twist(model.params, X[m, 0:6], X[m, 6:12], lk)
     return X
 
 

@@ -94,6 +94,14 @@ def resimulate(problem, plan, rtol: float = 1e-11, atol: float = 1e-13):
     return X, tau
 
 
+def lock_bound(v) -> float:
+    """How far the planner's RK4 re-simulation may move a locked leg [m]: the constraint holds
+    exactly in the dynamics it integrates, so only by its integration error, whose bound it
+    reports: |dL| <= |dp| + |d(R b)| <= position + 3 r_r angle (each of the three angles turning
+    R b by at most r_r times its error)."""
+    return v.error_bound["position"] + 3 * models.default().r_r * v.error_bound["angle"]
+
+
 def leg_lengths(X: np.ndarray) -> np.ndarray:
     mech = ref.Mechanism.from_mapping(models.default().to_dict())
     return np.stack([ref.leg_lengths(mech, x[0:6]) for x in X])
@@ -182,7 +190,7 @@ def test_a_locked_leg_is_held_and_its_reaction_is_the_plans(planner):
     assert np.max(np.abs(X[:, 0:3] - plan.x[:, 0:3])) <= 0.5e-3
     v = plan.verification
     assert v.passed and v.limit_violations["brake"] == 0.0 and v.worst["brake"]["leg"] == LEG
-    assert v.faults["lock_drift"] <= 1e-9  # the planner's RK4 re-simulation holds it too
+    assert v.faults["lock_drift"] <= lock_bound(v)  # the planner's RK4 re-simulation holds it too
     mech = ref.Mechanism.from_mapping(p.to_dict())
     rates = np.array([ref.input_rates(mech, x[0:6], x[6:12])[LEG - 1] for x in plan.x])
     assert np.max(np.abs(rates)) <= 1e-6 * p.alpha_dot_max  # the plan's: Ipopt's tolerance on the lock rows
@@ -252,15 +260,22 @@ PRECHECKED = [
     (dict(cases()["capture"], faults=[{"leg": 1, "mode": "free"}] + [
         {"leg": j, "mode": "weak", "torque_scale": 0.005} for j in range(2, 7)]),
      "the drives left can push, at most 63 N"),
+    (dict(SEPARATE, faults=[{"leg": 2, "mode": "locked"}]),
+     "with leg 2 locked, the push cannot fade out at the release at 0.1 m/s: leg 2's ring joint runs on a "
+     "sphere of 0.4587 m about its base joint, which takes 0.0213 m/s^2 towards it"),
 ]
+PRECHECK_IDS = ["retract-locked", "goal-locked", "energy", "release-locked"]
 
 
-@pytest.mark.parametrize("request_,reason", PRECHECKED, ids=["retract-locked", "goal-locked", "energy"])
+@pytest.mark.parametrize("request_,reason", PRECHECKED, ids=PRECHECK_IDS)
 def test_a_precheck_decides_without_an_nlp(request_, reason):
     """The retracted pose needs every leg at 0.4587 m (the reference: sqrt(0.2^2 + 0.4128^2)),
     a leg locked at 0.3 m coaxial is at 0.5103 m; the drives left (one free, five at 0.5 % of
     4 N m) push at most 5 x 0.02 / lambda = 63 N, which cannot stop 12 t at 0.1 m/s in the
-    stroke left. The planner answers without building an NLP."""
+    stroke left; a push-off released at 0.1 m/s with the twist rate zero would need the
+    locked leg's ring joint, on its sphere of 0.4587 m, to turn without acceleration towards
+    the centre, (0.1 - sqrt(3) 0.001 x 0.6)^2 / 0.4587 = 0.0213 m/s^2 against the rates'
+    3 x 0.001^2 x 0.6. The planner answers without building an NLP."""
     pl = Planner()
     req = parse(request_)
     plan = pl.solve(req.problem, req.transcription)
@@ -313,7 +328,7 @@ def test_every_kind_with_each_mode_solves_and_verifies_or_names_the_fault(planne
     if mode == "free":
         assert np.all(plan.tau[:, LEG - 1] == 0.0)
     if mode == "locked":
-        assert v.faults["lock_drift"] <= 1e-9 and v.limit_violations["brake"] == 0.0
+        assert v.faults["lock_drift"] <= lock_bound(v) and v.limit_violations["brake"] == 0.0
 
 
 # -- the healthy plan --------------------------------------------------------------------
@@ -417,7 +432,7 @@ def bench(out=print) -> dict:
 
     res: dict = {"precheck_ms": {}, "single": {}}
     pl = Planner()
-    for (request_, _), name in zip(PRECHECKED, ["retract-locked", "goal-locked", "energy"]):
+    for (request_, _), name in zip(PRECHECKED, PRECHECK_IDS):
         req = parse(request_)
         model = pl.model(req.problem.params)
         times = []
