@@ -348,9 +348,10 @@ MAIN_CAPTURE_20 = {
 
 def test_the_healthy_plan_is_mains(planner):
     """Failed drives change nothing of a healthy NLP but its parameters: the same size, and the
-    same optimum (main's figures, to round-off: the derivative blocks are now built from
-    merged subexpressions, which reorders sums; 1e-12 relative on the objective, 1e-9 of each
-    array's range)."""
+    same optimum (main's figures, to round-off: the derivative blocks are now built from merged
+    subexpressions, which reorders sums; measured 2.4e-16 relative on the objective and 3e-15
+    of each array's range, so 1e-12 and 1e-9 leave room for another machine's arithmetic and
+    still catch any change of the problem)."""
     problem, plan = solve(planner, capture([]))
     req = parse(capture([]))
     nlp, _ = planner.nlp(req.problem, req.transcription)
