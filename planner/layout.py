@@ -34,6 +34,11 @@ decision values linked as the horizons are, H_{i+1} - H_i = 0 inside the phase, 
 release knot by the equality H_{i+1} = (momentum of what stays at the end state of interval i),
 a row with the knot's state and both copies (:attr:`Layout.release_index`), placed with the
 links of its stage.
+
+Locked drives (a problem shape with ``n_lock`` > 0 locked legs): each element carries
+``n_lock`` more rows at each of its points 1..d (the locked legs' input rates, held at zero), and
+the brake reactions are ``n_lock`` decision values at every point, placed after the stages
+(:attr:`Layout.r_index`; in the elements as their x and a are).
 """
 from __future__ import annotations
 
@@ -84,11 +89,13 @@ class Layout:
     n_interval : rows of the interval limits (on an interval's knot torques) per interval.
     released : a floating base (None: B inertial): the phases that start at a release, whose
         momentum copies are decision values (module docstring); the state then has NX + NB entries.
+    n_lock : locked legs: rows per point 1..d of an element holding their input rates at zero,
+        and their brake reactions, decision values at every point after the stages.
     """
 
     def __init__(self, intervals: Sequence[int], taus: np.ndarray, n_def: int, n_path: int,
                  own_path: Sequence[int], scales: Scales, n_interval: int = 0,
-                 released: Sequence[int] | None = None):
+                 released: Sequence[int] | None = None, n_lock: int = 0):
         self.intervals = tuple(int(n) for n in intervals)
         self.n_phases = P = len(self.intervals)
         self.n_int = Ni = sum(self.intervals)
@@ -106,6 +113,10 @@ class Layout:
         stage_size = np.array([1 + nh + (nx + NA) * d + NU] * Ni + [nx + NA + NU])
         self.stage_start = np.concatenate([[0], np.cumsum(stage_size)])  # (Ni + 2,)
         self.nv = int(self.stage_start[-1])
+        # The reactions of the locked legs at every point, after the stages: (Np, n_lock).
+        self.n_lock = int(n_lock)
+        self.r_index = self.nv + np.arange(Np * self.n_lock).reshape(Np, self.n_lock)
+        self.nv += Np * self.n_lock
         k = np.arange(Np)
         stage, j = np.minimum(k // d, Ni), np.where(k // d < Ni, k % d, 0)
         lead = np.where(stage < Ni, 1 + nh, 0)  # the stage's horizon (and momentum) copy comes first
@@ -120,12 +131,14 @@ class Layout:
         first = np.concatenate([[0], np.cumsum(self.intervals)[:-1]])
         self.T_index = self.interval_T_index[first]  # (P,): the copy carrying each phase's bounds
         # Element variables: its horizon copy, (its momentum copy,) x and a at its d + 1 points,
-        # its two knot torques.
+        # its two knot torques(, the locked legs' reactions at its d + 1 points).
         self.element_index = np.stack([
             np.concatenate([[self.interval_T_index[i]], self.h_index[i],
                             self.x_index[i * d:i * d + d + 1].ravel(), self.a_index[i * d:i * d + d + 1].ravel(),
-                            self.u_index[[i, i + 1]].ravel()]) for i in range(Ni)], axis=1)
-        self.start_index = np.concatenate([self.x_index[0], self.a_index[0], self.u_index[0], self.h_index[0]])
+                            self.u_index[[i, i + 1]].ravel(),
+                            self.r_index[i * d:i * d + d + 1].ravel()]) for i in range(Ni)], axis=1)
+        self.start_index = np.concatenate([self.x_index[0], self.a_index[0], self.u_index[0], self.h_index[0],
+                                           self.r_index[0]])
         # -- constraint rows, stage by stage --
         # The NLP is assembled in "raw" order: the start point's rows, each element's block
         # (defects, residuals at its points 1..d, limits at its own path points, interval limits), the links
@@ -142,13 +155,14 @@ class Layout:
         own_path = list(own_path)
         self.path_points = np.array([0] + [i * d + jj for i in range(Ni) for jj in own_path])
         self.n_c0 = NA + n_path
-        self.n_c = n_def + NA * d + n_path * len(own_path) + n_interval
+        self.n_c = n_def + NA * d + n_path * len(own_path) + n_interval + self.n_lock * d
         n_link = len(self.link_intervals)
         n_hl, n_rel = len(self.momentum_link_intervals), len(self.release_intervals)
         self.ng = self.n_c0 + Ni * self.n_c + n_link + nh * (n_hl + n_rel) + 1
         # Element-local rows: which belong to its end point (the next stage's knot).
         local_point = np.concatenate([np.full(n_def, -1), np.repeat(np.arange(1, d + 1), NA),
-                                      np.repeat(own_path, n_path), np.full(n_interval, -1)])
+                                      np.repeat(own_path, n_path), np.full(n_interval, -1),
+                                      np.repeat(np.arange(1, d + 1), self.n_lock)])
         at_end = local_point == d
         inner = np.concatenate([np.flatnonzero(~at_end & (local_point >= 0)), np.flatnonzero(local_point < 0)])
         end = np.flatnonzero(at_end)
@@ -181,8 +195,12 @@ class Layout:
             for m in range(len(own_path)):
                 path_raw.append(b + n_def + NA * d + n_path * m + np.arange(n_path))
         self.g_path_index = self.raw_rows[np.stack(path_raw)]  # (len(path_points), n_path)
-        self.g_interval_index = self.raw_rows[(self.n_c0 + np.arange(Ni) * self.n_c + self.n_c - n_interval)[:, None]
-                                              + np.arange(n_interval)]  # (Ni, n_interval)
+        n_after = self.n_lock * d  # the lock rows follow the interval limits
+        self.g_interval_index = self.raw_rows[(self.n_c0 + np.arange(Ni) * self.n_c + self.n_c - n_after - n_interval)
+                                              [:, None] + np.arange(n_interval)]  # (Ni, n_interval)
+        # (Ni d, n_lock): the lock rows at points 1..d of each element, in point order.
+        self.g_lock_index = self.raw_rows[(self.n_c0 + np.arange(Ni) * self.n_c + self.n_c - n_after)[:, None]
+                                          + np.arange(n_after)].reshape(Ni * d, self.n_lock)
         self.g_dynamics_index = self.raw_rows[np.concatenate(dyn_raw)]
         self.raw_hlink, self.raw_release = raw_hlink, raw_release
         self.hlink_row = self.raw_rows[raw_hlink] if n_hl else np.zeros((0, nh), dtype=int)
@@ -195,11 +213,13 @@ class Layout:
         self.equality[self.link_row] = True
         self.equality[self.hlink_row.ravel()] = True
         self.equality[self.release_row.ravel()] = True
+        self.equality[self.g_lock_index] = True
 
     # -- packing ------------------------------------------------------------------------
-    def pack(self, T, X, A, U, H=None) -> np.ndarray:
+    def pack(self, T, X, A, U, H=None, R=None) -> np.ndarray:
         """Scaled decision vector (nv,) from physical T (P,), X (Np, nx), A (Np, 6), knot torques U
-        (Nu, 6) and, with a floating base, the momentum copies H (Ni, 3) [N m s]."""
+        (Nu, 6), with a floating base the momentum copies H (Ni, 3) [N m s], and the locked legs'
+        reactions R (Np, n_lock) [N m] (None: zero)."""
         s = self.scales
         v = np.empty(self.nv)
         v[self.interval_T_index] = np.asarray(T, float)[self.phase_of_interval] / s.horizon
@@ -208,11 +228,16 @@ class Layout:
         v[self.u_index] = np.asarray(U, float) / s.u
         if self.nh:
             v[self.h_index] = np.asarray(H, float) / s.h
+        v[self.r_index] = 0.0 if R is None else np.asarray(R, float) / s.u[0]
         return v
 
     def momentum(self, v) -> np.ndarray:
         """A floating base's momentum copies (Ni, 3) [N m s] from the decision vector."""
         return np.asarray(v, float).ravel()[self.h_index] * self.scales.h
+
+    def reactions(self, v) -> np.ndarray:
+        """The locked legs' reactions (Np, n_lock) [N m] of the decision vector."""
+        return np.asarray(v, float).ravel()[self.r_index] * self.scales.u[0]
 
     def unpack(self, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Physical (T (P,), X (Np, nx), A (Np, 6), torques at every point (Np, 6)) from the vector."""

@@ -26,8 +26,8 @@ from . import limits as registry
 from .config import default_settings
 from .errors import InvalidRequest
 from .json_input import SCHEMA_FILE, check_plain, join_path, strict_loads
-from .problem import (CONSTRAINTS, Phase, Problem, Transcription, capture_horizon, phase_goal, push_horizon,
-                      separation_phases, start_torque)
+from .problem import (CONSTRAINTS, Faults, Phase, Problem, Transcription, capture_horizon, drive_rates, held_twist,
+                      phase_goal, push_horizon, separation_phases, start_torque)
 
 __all__ = ["ARRAY_FIELDS", "BASE_FIELDS", "REPLY_FIELDS", "GAIN_FIELD", "sent_fields", "Continuation", "MAX_REQUEST_BYTES", "SCHEMA_FILE", "Request", "loads", "parse", "schema",
            "reply_floor"]
@@ -286,11 +286,14 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
         raise
     # No torque step at t = 0: the plan starts from the torque the drives hold (the rule of
     # planner.problem.start_torque); free only where that torque is not known.
+    faults = _faults(request, p, pose, vel)
+    vel = held_twist(p, pose, vel, faults.locked)  # a locked leg is still: its sensed rate is noise
     tau0 = start_torque(kinds[0], p, pose, vel, payload)
     problem = Problem(kind=kind, phases=tuple(phases), start_pose=tuple(pose), start_velocity=tuple(vel),
                       payload=tuple(payload), params=p, weight_torque=wt, weight_time=wT,
                       constraints=enabled, total_duration=total,
-                      start_torque=None if tau0 is None else tuple(float(x) for x in tau0), base=floating)
+                      start_torque=None if tau0 is None else tuple(float(x) for x in tau0), base=floating,
+                      faults=faults)
     reply = request.get("reply", {})
     fields = reply.get("fields")
     if floating is None and set(fields or ()) & set(BASE_FIELDS):  # B's motion exists only with a base
@@ -302,6 +305,24 @@ def parse(request: Mapping[str, Any], params: Params | None = None) -> Request:
                    max_bytes=reply.get("max_bytes"), continuation=_continuation(request, phases),
                    feedback_q=None if "Q" not in fb else tuple(float(v) for v in fb["Q"]),
                    feedback_r=None if "R" not in fb else tuple(float(v) for v in fb["R"]))
+
+
+def _faults(request: Mapping[str, Any], p: Params, pose: np.ndarray, velocity: np.ndarray) -> Faults:
+    """The request's ``faults``, checked: a locked drive holds its input link still, so a start
+    that moves it (beyond ``[faults] still_rate``) is refused, naming the leg and its speed; a
+    rate within that is the sensor's, and the start twist is taken as the nearest that keeps
+    the leg still (:func:`planner.problem.held_twist`)."""
+    faults = Faults.from_request(request.get("faults"))
+    if not faults.locked.any():
+        return faults
+    still = default_settings()["faults"]["still_rate"]
+    rates = drive_rates(p, pose, velocity)
+    for j in np.flatnonzero(faults.locked):
+        if abs(rates[j]) > still:
+            raise InvalidRequest(f"leg {j + 1} is locked, but the start moves it: its input link turns at "
+                                 f"{rates[j]:+.4g} rad/s (a locked drive's is still, within {still:g} rad/s)",
+                                 "start.velocity")
+    return faults
 
 
 def _continuation(request: Mapping[str, Any], phases: list[Phase]) -> Continuation | None:

@@ -23,6 +23,8 @@ import numpy as np
 
 from models import kinematics as kin
 
+from .problem import Faults
+
 __all__ = ["PLAN_STATUSES", "SolverStats", "Verification", "Stack", "SolverState", "Plan"]
 
 PLAN_STATUSES = ("solved", "infeasible", "timeout", "solver_failed")
@@ -69,6 +71,10 @@ class Verification:
     note : what the reply's arrays are, when not the plan itself (reply.samples, reply.fields).
     base_error : a floating base: B's pose in I, plan against re-simulation, {position [m],
     angle [rad]} (with RK4 also its bound, bound_position, bound_angle); None without a base.
+    faults : with failed drives, {"torque_error" [N m]: the largest gap between the planned and
+    the re-simulated torque of a drive that gives no command (its law's, its brake's reaction),
+    "lock_drift" [m]: the largest change of a locked leg's length along the re-simulation};
+    None without.
     """
 
     max_state_error: float
@@ -87,12 +93,13 @@ class Verification:
     error_bound: dict[str, float] | None = None
     note: str | None = None
     base_error: dict[str, float] | None = None
+    faults: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The reply's ``verification`` object (plain data; ``note`` and ``base_error`` only when
-        there is one)."""
+        """The reply's ``verification`` object (plain data; ``note``, ``base_error`` and ``faults``
+        only when there are)."""
         d = dataclasses.asdict(self)
-        for k in ("note", "base_error"):
+        for k in ("note", "base_error", "faults"):
             if d[k] is None:
                 d.pop(k)
         return d
@@ -157,7 +164,9 @@ class Plan:
 
     status : one of PLAN_STATUSES (see the module docstring); reason : why, when not solved.
     t : (N,) sample times [s]; x : (N, 12) states (q, w); a : (N, 6) twist rates; tau : (N, 6)
-    torques [N m]; horizons : (P,) phase horizons [s]; phase : (N,) phase index of each sample
+    the torque each drive gives [N m] (a commanded drive's command; with ``faults``, zero for a
+    free drive, -drive_damping alpha_dot at the sample's state for a shorted one, the brake's
+    reaction for a locked one); horizons : (P,) phase horizons [s]; phase : (N,) phase index of each sample
     (None, all of them, when no iterate exists). objective : weights times (integral of
     tau^T tau, horizon); torque_integral [N^2 m^2 s]; verification : the re-simulation check
     (None when not verified); solver : how it was solved; solver_state : the backend's last
@@ -167,6 +176,7 @@ class Plan:
     its attitude (psi, theta, phi) [rad], R_IB = Rz Ry Rx); base_velocity (N, 6), B's (v of its
     origin [m/s], omega [rad/s]) in I; stack, the momenta and the active vehicle's peaks
     (:class:`Stack`). x, a and the other arrays stay relative to B.
+    faults : the failed drives planned with (none: six healthy drives).
     """
 
     status: str
@@ -185,6 +195,7 @@ class Plan:
     base_pose: np.ndarray | None = None
     base_velocity: np.ndarray | None = None
     stack: Stack | None = None
+    faults: Faults = Faults()
 
     def __post_init__(self) -> None:
         if self.status not in PLAN_STATUSES:
@@ -200,9 +211,11 @@ class Plan:
     def sample(self, t: np.ndarray) -> dict[str, np.ndarray]:
         """The plan at times t (M,) [s] within [0, t[-1]]: states x (M, 12) by piecewise cubic
         Hermite interpolation with the plan's own derivatives (dq/dt from the twist, dw/dt = a),
-        twist rates a (M, 6) and torques tau (M, 6) linearly (the declared control), phase (M,);
-        with a floating base also base_pose (M, 6) by cubic Hermite with its rates (B's velocity
-        and the angle rates of its angular velocity) and base_velocity (M, 6) linearly."""
+        twist rates a (M, 6) and torques tau (M, 6) linearly (the declared control; a failed
+        drive's torque too, which its law reproduces between samples to the collocation's
+        accuracy), phase (M,); with a floating base also base_pose (M, 6) by cubic Hermite with
+        its rates (B's velocity and the angle rates of its angular velocity) and base_velocity
+        (M, 6) linearly."""
         if self.t is None:
             raise ValueError(f"a {self.status} plan without an iterate has nothing to sample")
         t = np.asarray(t, float)

@@ -21,6 +21,15 @@ reply: B's pose and twist in I with the stack's drift P_I / M added back).
 :func:`verify` returns a :class:`Verified`: the typed :class:`~planner.results.Verification`
 (the reply's ``verification``) and the diagnostics mesh refinement needs. The limits checked are
 those of the registry :mod:`planner.limits`.
+
+With failed drives (``faults``) the re-simulation is the motion the faults make
+(:func:`planner.simulate.fault_dynamics`): the commands of the drives left, linear between the
+samples, a free drive's zero, a shorted drive's -drive_damping alpha_dot of the simulated state,
+a locked leg held with its reaction solved from the constraint at every step. The limits are
+checked on the torque each drive gives along that motion: a weak drive's within its scaled
+limits, the drives that give no command outside the drive limits, a locked drive's reaction
+within ``brake_torque`` (the ``brake`` check). On a floating base the same, the reaction solved
+with the two-body dynamics.
 """
 from __future__ import annotations
 
@@ -40,6 +49,7 @@ from . import simulate as rk
 from .config import Settings, default_settings
 from .limits import LIMITS, base_check
 from .limits import check as check_limits
+from .problem import Faults
 from .results import Stack, Verification
 
 __all__ = ["Simulator", "Verified", "verify", "check_reply", "limit_report", "interface_from_accel", "state_errors",
@@ -76,9 +86,35 @@ class Simulator:
         self.n_sub = n
         self.integrator = ca.integrator("resim", "cvodes", dae, 0.0, grid, opts)
         self.accel = _limit_model(params).accel
+        self.two_body = two_body
+        self._grid, self._opts, self._fault_integrator = grid, opts, None
+
+    def fault_integrator(self) -> ca.Function:
+        """The integrator with failed drives (built on first use): its parameters carry
+        rk.N_DRIVES more, each drive's damping and lock flag (:func:`planner.simulate.fault_dynamics`)."""
+        if self._fault_integrator is None:
+            nx = 24 if self.two_body else 12
+            x = ca.SX.sym("x", nx)
+            u0, u1, h, s = ca.SX.sym("u0", 6), ca.SX.sym("u1", 6), ca.SX.sym("h"), ca.SX.sym("s")
+            pl = ca.SX.sym("payload", PAYLOAD_SIZE + (BASE_SIZE if self.two_body else 0))
+            dl = ca.SX.sym("drives", rk.N_DRIVES)
+            q, w = x[0:6], x[6:12]
+            tau = u0 + s * (u1 - u0)
+            if self.two_body:
+                nu = x[12:18]
+                wdot, _, nu_dot = rk.fault_dynamics(self.params, x[0:12], tau, dl[0:6], dl[6:12], pl[0:PAYLOAD_SIZE],
+                                                    nu, pl[PAYLOAD_SIZE:])
+                ode = h * ca.vertcat(kin.pose_rate(q, w), wdot, nu_dot, tb.base_pose_rate(x[18:24], nu))
+            else:
+                a = rk.fault_dynamics(self.params, x, tau, dl[0:6], dl[6:12], pl)[0]
+                ode = h * ca.vertcat(kin.pose_rate(q, w), a)
+            dae = {"x": x, "t": s, "p": ca.vertcat(u0, u1, h, pl, dl), "ode": ode}
+            self._fault_integrator = ca.integrator("resim_faults", "cvodes", dae, 0.0, self._grid, self._opts)
+        return self._fault_integrator
 
     def simulate(self, t: np.ndarray, tau: np.ndarray, x0: np.ndarray, payload: np.ndarray,
-                 restart: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 restart: np.ndarray | None = None, drives: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Integrate from x0 (12,) under tau (N, 6) linear between times t (N,).
 
         Returns the states at the samples (N, 12), and the states, torques and times at the
@@ -86,9 +122,13 @@ class Simulator:
         segment starts from restart[k] instead of where the previous one ended (segment-wise
         re-simulation, for dynamics that are unstable in open loop). ``payload`` : (10,), or
         (N, 10) per sample, the segment from t[k] to t[k + 1] carrying payload[k + 1] (that of
-        the phase it belongs to: a release drops the payload after its sample).
+        the phase it belongs to: a release drops the payload after its sample). ``drives`` :
+        with failed drives, (damping (6,), lock flags (6,)), as :meth:`planner.simulate.RKSimulator.run`.
         """
         per = _per_sample(payload, N := len(t))
+        integrator, extra = self.integrator, np.zeros(0)
+        if drives is not None:
+            integrator, extra = self.fault_integrator(), np.concatenate([np.asarray(v, float) for v in drives])
         X = np.empty((N, len(x0)))
         X[0] = x0
         sub_x, sub_u, sub_t = [], [], []
@@ -100,8 +140,8 @@ class Simulator:
             h = float(t[k + 1] - t[k])
             if h <= 0:
                 raise ValueError(f"sample times must increase (t[{k}] = {t[k]}, t[{k + 1}] = {t[k + 1]})")
-            pvec = np.concatenate([tau[k], tau[k + 1], [h], per[k + 1]])
-            out = np.array(self.integrator(x0=x, p=pvec)["xf"])  # (12 or 24, n_sub)
+            pvec = np.concatenate([tau[k], tau[k + 1], [h], per[k + 1], extra])
+            out = np.array(integrator(x0=x, p=pvec)["xf"])  # (12 or 24, n_sub)
             sub_x.append(out.T)
             sub_u.append(tau[k][None, :] + fr[:, None] * (tau[k + 1] - tau[k])[None, :])
             sub_t.append(t[k] + fr * h)
@@ -128,6 +168,25 @@ class _LimitModel:
 
     model: Model
     accel: ca.Function
+
+    @functools.cached_property
+    def drive_torques(self) -> ca.Function:
+        """The torque each drive gives with failed drives, (x (12), u (6), payload, damping (6),
+        lock (6)) -> (6,) (:func:`planner.simulate.fault_dynamics`)."""
+        xs, us, pl = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+        dm, lk = ca.SX.sym("damping", 6), ca.SX.sym("lock", 6)
+        tau = rk.fault_dynamics(self.model.params, xs, us, dm, lk, pl)[1]
+        return ca.Function("drive_torques", [xs, us, pl, dm, lk], [tau])
+
+    @functools.cached_property
+    def two_body_drive_torques(self) -> ca.Function:
+        """:attr:`drive_torques` of both bodies (a floating base), (x (24) = (q, w, nu, B's pose),
+        u (6), payload, base (10), damping (6), lock (6)) -> (6,): the locked legs' reactions
+        from the two-body dynamics."""
+        xs, us, pl = ca.SX.sym("x", 24), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+        b, dm, lk = ca.SX.sym("base", BASE_SIZE), ca.SX.sym("damping", 6), ca.SX.sym("lock", 6)
+        tau = rk.fault_dynamics(self.model.params, xs[0:12], us, dm, lk, pl, xs[12:18], b)[1]
+        return ca.Function("two_body_drive_torques", [xs, us, pl, b, dm, lk], [tau])
 
 
 @functools.lru_cache(maxsize=8)
@@ -159,12 +218,15 @@ def torque_rates(t: np.ndarray | None, U: np.ndarray) -> np.ndarray:
 class _Samples(Mapping[str, np.ndarray]):
     """What the limit checks read at sampled states X (M, 12) under torques U (M, 6) at times t
     (M,) (or None), computed on first use: tau, tau_rate (:func:`torque_rates`), L, alpha_dot,
-    cone_base, cone_ring [rad], det, interface (M, 4)."""
+    cone_base, cone_ring [rad], det, interface (M, 4); drive_scale (6,), each drive's limit
+    factor, when given (failed drives)."""
 
     def __init__(self, sim: "_LimitModel", X: np.ndarray, U: np.ndarray, payload: np.ndarray,
-                 t: np.ndarray | None = None):
+                 t: np.ndarray | None = None, drive_scale: np.ndarray | None = None):
         self.sim, self.X, self.U, self.payload, self.t = sim, X, U, payload, t
         self._cache: dict[str, np.ndarray] = {"tau": U}
+        if drive_scale is not None:
+            self._cache["drive_scale"] = np.asarray(drive_scale, float)
 
     def _ik(self) -> None:
         ik = self.sim.model.functions["inverse_kinematics"].map(len(self.X))(self.X[:, 0:6].T)
@@ -216,8 +278,8 @@ class _TwoBodySamples(_Samples):
     [rad/s] and base_angle (M,) B's attitude change [rad] for the active vehicle's limits."""
 
     def __init__(self, sim: "_LimitModel", X: np.ndarray, U: np.ndarray, payload: np.ndarray,
-                 t: np.ndarray | None, base: Base):
-        super().__init__(sim, X, U, payload, t)
+                 t: np.ndarray | None, base: Base, drive_scale: np.ndarray | None = None):
+        super().__init__(sim, X, U, payload, t, drive_scale)
         self.base = base
 
     def __getitem__(self, key: str) -> np.ndarray:
@@ -241,15 +303,16 @@ class _TwoBodySamples(_Samples):
 
 def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
                  enabled: frozenset[str] | None = None, t: np.ndarray | None = None,
-                 settings: Settings | None = None) -> dict[str, Any]:
+                 settings: Settings | None = None, drive_scale: np.ndarray | None = None) -> dict[str, Any]:
     """Relative violations of every enabled limit (0 where it holds) on states X (M, 12) under
-    torques U (M, 6), the checks of :mod:`planner.limits`.
+    torques U (M, 6), the checks of :mod:`planner.limits`; ``drive_scale`` (6,) each drive's
+    limit factor (``Faults.limit_scale``; None: 1).
 
     Returns {"violations": {key: relative excess}, "worst": {key: {value, limit, leg, t}}}.
     The twist rate at each state comes from the forward dynamics (for the interface loads).
     """
     enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
-    viol, worst = check_limits(_Samples(_limit_model(params), X, U, payload, t), params, enabled, t)
+    viol, worst = check_limits(_Samples(_limit_model(params), X, U, payload, t, drive_scale), params, enabled, t)
     return {"violations": viol, "worst": worst}
 
 
@@ -303,7 +366,8 @@ class Verified:
 
 
 def _resimulate(params: Params, settings: Settings, t: np.ndarray, X: np.ndarray, U: np.ndarray,
-                payload: np.ndarray, restart: bool, refine: bool = True
+                payload: np.ndarray, restart: bool, refine: bool = True,
+                drives: tuple[np.ndarray, np.ndarray] | None = None
                 ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, float] | None]:
     """Re-simulate with the configured integrator: ((X (N, 12), sub_x, sub_u, sub_t), error bound).
 
@@ -311,21 +375,59 @@ def _resimulate(params: Params, settings: Settings, t: np.ndarray, X: np.ndarray
     (None: CVODES, whose error at its tolerances is far below the thresholds). An RK4 run whose
     bound stays above its allowance is redone by CVODES; ``refine`` False takes RK4's first
     answer whatever its bound (a diagnostic only: the open-loop departure under gravity).
+    ``drives`` : with failed drives (damping, lock flags); U is then the commands.
     """
     if settings["verification"].get("integrator", "rk4") == "rk4":
         r = rk.simulator(params, settings).run(t, U, X[0], payload, restart=X if restart else None,
-                                               refine=refine)
+                                               refine=refine, drives=drives)
         if r.resolved or not refine:
             Xs = r.x.copy()
             Xs[0] = X[0]
             return (Xs, r.sub_x, r.sub_u, r.sub_t), r.max_error_bound()
-    return _simulator(params, settings).simulate(t, U, X[0], payload, restart=X if restart else None), None
+    return _simulator(params, settings).simulate(t, U, X[0], payload, restart=X if restart else None,
+                                                 drives=drives), None
+
+
+def _drives(params: Params, faults: Faults, U: np.ndarray) -> tuple[np.ndarray, tuple | None, bool]:
+    """What a re-simulation with ``faults`` needs from the plan's torques U (N, 6), the torque each
+    drive gives: the commands (zero for a drive that gives none), the drives' (damping, lock
+    flags) (None without faults), and whether the motion is unstable in open loop (a free or
+    shorted drive leaves a direction no command holds: real eigenvalues up to 0.8 1/s measured
+    along a sequence with a shorted drive, like the mechanism under gravity)."""
+    if not faults:
+        return U, None, False
+    return (np.where(faults.commanded[None, :], U, 0.0), (faults.damping(params), faults.locked.astype(float)),
+            bool(np.any(~faults.commanded & ~faults.locked)))
+
+
+def _fault_report(params: Params, model: Model, faults: Faults, lim: dict[str, Any], X_all: np.ndarray,
+                  U_all: np.ndarray, U_plan: np.ndarray, t_all: np.ndarray) -> dict[str, float]:
+    """With failed drives, what the verification reports of them, from the re-simulated states X_all
+    (M, >= 12) (the samples first, U_plan (N, 6) the planned torques there) and the torque each
+    drive gives there U_all (M, 6): {"torque_error" [N m]: the largest gap between the planned and
+    the re-simulated torque of a drive that gives no command, "lock_drift" [m]: the largest change
+    of a locked leg's length}; and a locked drive's brake holds up to brake_torque (physics,
+    whatever the switches): the ``brake`` check into the limit report ``lim``."""
+    M, N = len(X_all), len(U_plan)
+    off, lk = ~faults.commanded, faults.locked
+    L_sim = np.array(model.functions["inverse_kinematics"].map(M)(X_all[:, 0:6].T)[1]).T
+    report = {"torque_error": float(np.max(np.abs(U_all[:N, off] - U_plan[:, off]), initial=0.0)),
+              "lock_drift": float(np.max(np.abs(L_sim[:, lk] - L_sim[0, lk]), initial=0.0))}
+    if lk.any():
+        legs = np.flatnonzero(lk)
+        r = np.abs(U_all[:, legs])
+        i, j = np.unravel_index(int(np.argmax(r)), r.shape)
+        lim["violations"]["brake"] = float(max(0.0, r[i, j] / params.brake_torque - 1.0))
+        lim["worst"]["brake"] = {"value": float(U_all[i, legs[j]]), "limit": float(params.brake_torque),
+                                 "leg": int(legs[j]) + 1, "t": float(t_all[i])}
+    return report
 
 
 def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
            enabled: frozenset[str] | None = None, settings: Settings | None = None,
            push: np.ndarray | None = None, base: Base | None = None,
-           base_pose: np.ndarray | None = None) -> Verified:
+           base_pose: np.ndarray | None = None, base_velocity: np.ndarray | None = None,
+           faults: Faults = Faults()) -> Verified:
     """Re-simulate a plan (times t (N,), states X (N, 12), torques U (N, 6) linear between the
     samples) and check every enabled limit on the re-simulated motion.
 
@@ -335,11 +437,21 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
     axial interface load must be >= 0 (the ``push`` check, relative to axial_max).
 
     With RK4 (settings ``verification.integrator``) the pose and angle errors must stay within
-    the tolerances with the integration error bound added (reported as ``error_bound``).
+    the tolerances with the integration error bound added (reported as ``error_bound``). Under
+    gravity and with a free or shorted drive (whose direction no command holds) the motion is
+    unstable in open loop, and the plan is re-simulated segment by segment (``mode``
+    "segments"), its open-loop departure reported in ``open_loop``.
 
     base : a floating base (module docstring): both bodies re-simulated from its twist
     ``base.velocity``; base_pose (N, 6): the plan's pose of B in I (:func:`base_motion`),
-    compared with the re-simulated one (``Verification.base_error``).
+    compared with the re-simulated one (``Verification.base_error``); base_velocity (N, 6): the
+    plan's twist of B in I, what a segment-wise re-simulation of both bodies starts each segment
+    from (without it such a plan is re-simulated in open loop only).
+
+    faults : the failed drives (module docstring): U is then the torque each drive gives (the
+    commands of the drives left; the others' are re-computed along the re-simulation and
+    compared, ``faults.torque_error`` [N m]; a locked leg's length change is ``faults.lock_drift``
+    [m]), and a locked leg's reaction is checked against ``brake_torque`` (``brake``).
     """
     settings = settings if settings is not None else default_settings()
     vs = settings["verification"]
@@ -347,29 +459,40 @@ def verify(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload:
     gravity = any(params.g)
     payload = _per_sample(payload, len(t))
     if base is not None:
-        return _verify_two_body(params, t, X, U, payload, enabled, settings, push, base, base_pose)
-    # Under gravity the open-loop run is a diagnostic only (see below): RK4's first answer.
-    (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not gravity)
+        return _verify_two_body(params, t, X, U, payload, enabled, settings, push, base, base_pose, base_velocity,
+                                faults)
+    U_plan = U
+    U, drives, unstable = _drives(params, faults, U_plan)
+    unstable = unstable or gravity
+    # Then the open-loop run is a diagnostic only (see below): RK4's first answer.
+    (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, False, refine=not unstable,
+                                                   drives=drives)
     err = open_loop = state_errors(model, X, Xs)
     mode = "open-loop"
-    if gravity:
+    if unstable:
         # Under gravity the mechanism at rest under constant torques is unstable (real
-        # eigenvalues of a few 1/s on the default stand): an open-loop re-simulation grows
-        # any round-off by e^(lambda t), whatever the plan. Each segment is then re-simulated
-        # from the planned state: the plan is certified dynamically consistent segment by
-        # segment, and the open-loop departure is reported as well.
+        # eigenvalues of a few 1/s on the default stand), and so is it with a free or shorted
+        # drive: an open-loop re-simulation grows any round-off by e^(lambda t), whatever the
+        # plan. Each segment is then re-simulated from the planned state: the plan is certified
+        # dynamically consistent segment by segment, and the open-loop departure is reported as well.
         mode = "segments"
-        (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, True)
+        (Xs, sub_x, sub_u, sub_t), bound = _resimulate(params, settings, t, X, U, payload, True, drives=drives)
         err = state_errors(model, X, Xs)
     n_sub = len(sub_t) // max(len(t) - 1, 1)
     rows_pl = np.vstack([payload, np.repeat(payload[1:], n_sub, axis=0)])  # the samples, then each segment's points
-    lim = limit_report(params, np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), rows_pl, enabled,
-                       np.concatenate([t, sub_t]), settings)
+    X_all, U_all, t_all = np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), np.concatenate([t, sub_t])
+    if faults:  # the torque each drive gives along the re-simulated motion
+        M = len(X_all)
+        U_all = np.array(_limit_model(params).drive_torques.map(M)(
+            X_all.T, U_all.T, rows_pl.T, np.tile(drives[0][:, None], (1, M)), np.tile(drives[1][:, None], (1, M)))).T
+    lim = limit_report(params, X_all, U_all, rows_pl, enabled, t_all, settings,
+                       drive_scale=faults.limit_scale if faults else None)
+    fault_report = _fault_report(params, model, faults, lim, X_all, U_all, U_plan, t_all) if faults else None
     if push is not None and np.any(push):  # open latches: physics, checked whatever the switches
         mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
-        Xr, Ur, tr = np.vstack([Xs, sub_x])[mask], np.vstack([U, sub_u])[mask], np.concatenate([t, sub_t])[mask]
-        _push_check(lim, _interface_loads(_limit_model(params), Xr, Ur, rows_pl[mask])[:, 0], tr, params)
-    return _verdict(vs, t, X, Xs, err, open_loop, mode, lim, bound)
+        _push_check(lim, _interface_loads(_limit_model(params), X_all[mask], U_all[mask], rows_pl[mask])[:, 0],
+                    t_all[mask], params)
+    return _verdict(vs, t, X, Xs, err, open_loop, mode, lim, bound, faults=fault_report)
 
 
 def _push_check(lim: dict[str, Any], axial: np.ndarray, t: np.ndarray, params: Params) -> None:
@@ -382,9 +505,10 @@ def _push_check(lim: dict[str, Any], axial: np.ndarray, t: np.ndarray, params: P
 
 def _verdict(vs, t: np.ndarray, X: np.ndarray, Xs: np.ndarray, err: dict[str, float], open_loop: dict[str, float],
              mode: str, lim: dict[str, Any], bound: dict[str, float] | None,
-             base_error: dict[str, float] | None = None) -> Verified:
+             base_error: dict[str, float] | None = None, faults: dict[str, float] | None = None) -> Verified:
     """The :class:`Verified` of a re-simulation: the ring's planned and simulated states X, Xs
-    (N, >= 12), their errors, the limit report, RK4's error bound (None: CVODES)."""
+    (N, >= 12), their errors, the limit report, RK4's error bound (None: CVODES), a floating
+    base's B pose error and the failed drives' report (:func:`_fault_report`)."""
     maxviol = max(lim["violations"].values(), default=0.0)
     b_pos, b_ang = (bound["position"], bound["angle"]) if bound is not None else (0.0, 0.0)
     passed = (err["max_pose_error"] + b_pos <= vs["pose_tolerance"]
@@ -399,38 +523,71 @@ def _verdict(vs, t: np.ndarray, X: np.ndarray, Xs: np.ndarray, err: dict[str, fl
                      open_loop=dict(open_loop), max_limit_violation=maxviol, limit_violations=lim["violations"],
                      worst=lim["worst"], tolerances={"pose": vs["pose_tolerance"], "angle": vs["angle_tolerance"],
                                                      "limit": vs["limit_tolerance"]}, passed=bool(passed),
-                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound, base_error=base_error)
+                     integrator="rk4" if bound is not None else "cvodes", error_bound=bound, base_error=base_error,
+                     faults=faults)
     return Verified(v, np.maximum(pose_err, ang_err), Xs)
+
+
+def _two_body_resimulate(params: Params, settings: Settings, t: np.ndarray, U: np.ndarray, x0: np.ndarray,
+                         payload: np.ndarray, bvec: np.ndarray, restart: np.ndarray | None, refine: bool,
+                         drives: tuple | None):
+    """Both bodies re-simulated (24 states) with the configured integrator, from x0 or, with
+    ``restart`` (N, 24), segment by segment: (Xs, sub_x, sub_u, sub_t, RK4's bound on the ring's
+    states and on B's pose, or None, None with CVODES)."""
+    if settings["verification"].get("integrator", "rk4") == "rk4":
+        r = rk.simulator(params, settings, two_body=True).run(t, U, x0, payload, restart=restart, refine=refine,
+                                                              base=bvec, drives=drives)
+        if r.resolved or not refine:
+            return r.x, r.sub_x, r.sub_u, r.sub_t, r.max_error_bound(), r.max_base_error_bound()
+    pb = np.hstack([payload, np.tile(bvec, (len(t), 1))])
+    return (*_simulator(params, settings, True).simulate(t, U, x0, pb, restart=restart, drives=drives), None, None)
 
 
 def _verify_two_body(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray, payload: np.ndarray,
                      enabled: frozenset[str] | None, settings: Settings, push: np.ndarray | None, base: Base,
-                     base_pose: np.ndarray | None) -> Verified:
+                     base_pose: np.ndarray | None, base_velocity: np.ndarray | None = None,
+                     faults: Faults = Faults()) -> Verified:
     """:func:`verify` of a floating base: both bodies re-simulated from (X[0], base.velocity, B at
-    the origin of I), the limits on that motion, B's pose against the plan's ``base_pose`` (N, 6)."""
+    the origin of I), the limits on that motion, B's pose against the plan's ``base_pose`` (N, 6);
+    with a free or shorted drive segment by segment from the plan's states of both bodies (B's
+    from ``base_pose`` and ``base_velocity``, given in I), when the plan gives them."""
     vs = settings["verification"]
+    model = _limit_model(params).model
     x0 = np.concatenate([X[0, :12], base.twist, np.zeros(6)])
     bvec = base.vector()
-    base_bound = None
-    if settings["verification"].get("integrator", "rk4") == "rk4":
-        r = rk.simulator(params, settings, two_body=True).run(t, U, x0, payload, base=bvec)
-        if r.resolved:
-            Xs, sub_x, sub_u, sub_t, bound, base_bound = r.x, r.sub_x, r.sub_u, r.sub_t, r.max_error_bound(), \
-                r.max_base_error_bound()
-    if base_bound is None:
-        pb = np.hstack([payload, np.tile(bvec, (len(t), 1))])
-        Xs, sub_x, sub_u, sub_t = _simulator(params, settings, True).simulate(t, U, x0, pb)
-        bound = None
+    U_plan = U
+    U, drives, unstable = _drives(params, faults, U_plan)
+    unstable = unstable and base_pose is not None and base_velocity is not None
+    Xs, sub_x, sub_u, sub_t, bound, base_bound = _two_body_resimulate(params, settings, t, U, x0, payload, bvec, None,
+                                                                      not unstable, drives)
     Xs[0] = x0
-    err = state_errors(_limit_model(params).model, X[:, :12], Xs[:, :12])
+    err = open_loop = state_errors(model, X[:, :12], Xs[:, :12])
+    mode = "open-loop"
+    if unstable:  # as the fixed base's (verify): each segment from the plan's state of both bodies
+        mode = "segments"
+        R = _rotations(np.asarray(base_pose, float)[:, 3:6])
+        nu = np.einsum("nji,nkj->nki", R, np.asarray(base_velocity, float).reshape(-1, 2, 3)).reshape(-1, 6)
+        restart = np.hstack([X[:, :12], nu, base_pose])
+        Xs, sub_x, sub_u, sub_t, bound, base_bound = _two_body_resimulate(params, settings, t, U, x0, payload, bvec,
+                                                                          restart, True, drives)
+        Xs[0] = x0
+        err = state_errors(model, X[:, :12], Xs[:, :12])
     n_sub = len(sub_t) // max(len(t) - 1, 1)
     rows_pl = np.vstack([payload, np.repeat(payload[1:], n_sub, axis=0)])
     times = np.concatenate([t, sub_t])
-    S = _TwoBodySamples(_limit_model(params), np.vstack([Xs, sub_x]), np.vstack([U, sub_u]), rows_pl, times, base)
+    X_all, U_all = np.vstack([Xs, sub_x]), np.vstack([U, sub_u])
+    if faults:  # the torque each drive gives along the re-simulated motion of both bodies
+        M = len(X_all)
+        U_all = np.array(_limit_model(params).two_body_drive_torques.map(M)(
+            X_all.T, U_all.T, rows_pl.T, np.tile(bvec[:, None], (1, M)), np.tile(drives[0][:, None], (1, M)),
+            np.tile(drives[1][:, None], (1, M)))).T
+    S = _TwoBodySamples(_limit_model(params), X_all, U_all, rows_pl, times, base,
+                        faults.limit_scale if faults else None)
     enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
     viol, worst = check_limits(S, params, enabled, times)
     bviol, bworst = base_check(S, base, times)
     lim = {"violations": {**viol, **bviol}, "worst": {**worst, **bworst}}
+    fault_report = _fault_report(params, model, faults, lim, X_all, U_all, U_plan, times) if faults else None
     if push is not None and np.any(push):
         mask = np.concatenate([push, np.repeat(np.asarray(push)[1:], n_sub)])
         _push_check(lim, S["interface"][mask, 0], times[mask], params)
@@ -440,7 +597,7 @@ def _verify_two_body(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray
         base_error = {"position": float(d[:, 0:3].max()), "angle": float(d[:, 3:6].max())}
         if base_bound is not None:
             base_error["bound_position"], base_error["bound_angle"] = base_bound["position"], base_bound["angle"]
-    return _verdict(vs, t, X, Xs, err, dict(err), "open-loop", lim, bound, base_error)
+    return _verdict(vs, t, X, Xs, err, dict(open_loop), mode, lim, bound, base_error, fault_report)
 
 
 def phase_samples(payload: np.ndarray, carried: Sequence[bool], push_only: Sequence[bool], phase: np.ndarray
@@ -573,7 +730,8 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
     ``model_overrides`` and ``constraints`` (which this planner's replies carry), else none.
     A floating base (the request's ``base``, else the reply's echo of it): both bodies
     re-simulated from B's twist ``base.velocity``, and B's pose compared with the reply's
-    ``base_pose`` when it carries one (``base_error``).
+    ``base_pose`` when it carries one (``base_error``). The failed drives likewise come from the
+    request's or the reply's ``faults``.
     """
     for k in ("t", "tau", "pose", "velocity"):
         if k not in reply:
@@ -581,6 +739,7 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
     p = params if params is not None else default()
     payload = np.zeros(PAYLOAD_SIZE)
     enabled = base = None
+    faults = Faults.from_request(reply.get("faults")) if request is None else Faults()
     if request is None and "payload" in reply:
         # A reply of this planner carries what the check needs besides its arrays.
         p = p.replace(reply.get("model_overrides") or None)
@@ -595,6 +754,7 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
         payload = np.asarray(r.problem.payload)
         enabled = r.problem.constraints
         base = r.problem.base
+        faults = r.problem.faults
     t = np.asarray(reply["t"], float)
     U = np.asarray(reply["tau"], float)
     X = np.hstack([np.asarray(reply["pose"], float), np.asarray(reply["velocity"], float)])
@@ -611,9 +771,14 @@ def check_reply(reply: Mapping[str, Any], request: Mapping[str, Any] | None = No
             phase = np.minimum(np.searchsorted(ends, t, side="left"), len(ends) - 1)
         flags = [_REPLY_PHASES.get(k, (True, False)) for k in kinds]
         payload, push = phase_samples(payload, [f[0] for f in flags], [f[1] for f in flags], phase)
-    base_pose = None
+    base_pose = base_velocity = None
     if base is not None and reply.get("base_pose") is not None:
         base_pose = np.asarray(reply["base_pose"], float)
         if base_pose.shape != (len(t), 6):
             raise ValueError(f"reply arrays disagree in shape: t {t.shape}, base_pose {base_pose.shape}")
-    return verify(p, t, X, U, payload, enabled, push=push, base=base, base_pose=base_pose).verification.to_dict()
+    if base_pose is not None and reply.get("base_velocity") is not None:
+        base_velocity = np.asarray(reply["base_velocity"], float)
+        if base_velocity.shape != (len(t), 6):
+            raise ValueError(f"reply arrays disagree in shape: t {t.shape}, base_velocity {base_velocity.shape}")
+    return verify(p, t, X, U, payload, enabled, push=push, base=base, base_pose=base_pose, base_velocity=base_velocity,
+                  faults=faults).verification.to_dict()
