@@ -192,14 +192,16 @@ def reply_from_plan(req: Request, plan: Plan, *, model: Model, settings: Setting
 
 def _gains(req: Request, plan: Plan, settings: Settings) -> np.ndarray:
     """The feedback gains (N, 6, 12) at the plan's samples (:func:`planner.feedback.gains`; a
-    floating base's on the two-body linearization, :attr:`Addition.gain_args`)."""
+    floating base's on the two-body linearization, :attr:`Addition.gain_args`; with failed drives
+    on the drives left, the terminal cost on the controllable subspace)."""
     w = fb.Weights.from_settings(settings, req.feedback_q, req.feedback_r)
     pr = req.problem
     payload = ver.problem_samples(pr, plan.phase)[0]  # per sample: a separation drops it at release
     f = settings["feedback"]
     extra = {k: v for a in _additions(pr) for k, v in a.gain_args(pr, plan).items()}
     return fb.gains(pr.params, payload, plan.t, plan.x, plan.a, plan.tau, w, f["substep"],
-                    max_pole=f["pole_per_cycle"] * f["control_rate"], **extra)
+                    max_pole=f["pole_per_cycle"] * f["control_rate"], faults=pr.faults,
+                    rank_tolerance=settings["faults"]["rank_tolerance"], **extra)
 
 
 def payload_object(v) -> dict[str, Any]:
