@@ -23,7 +23,7 @@ import functools
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
@@ -571,7 +571,7 @@ class Planner:
                 pts.extend(tl[i] + (tl[i + 1] - tl[i]) * L.taus[1:])
             pts = np.array(pts)
             if ph.kind in ("push", "stop"):
-                X, A, qg, w_end = _separation_guess(ph, q0, w0, Tk, pts)
+                X, A, qg, w_end = _separation_guess(ph, q0, w0, Tk, pts, self._still_at_release(problem))
             else:
                 out = self._guess_fn["path"].map(len(pts))(q0, qdot0, qg, Ts, ca.DM(np.minimum(pts, Ts)).T)
                 X = np.array(out[0]).T
@@ -595,6 +595,23 @@ class Planner:
         U = np.array(model.functions["inverse_dynamics_pose"].map(n)(
             X[:, 0:6].T, X[:, 6:12].T, A.T, np.zeros((6, n)), pl_phase[L.point_phase()].T)).T
         return nlp.pack(problem, T, X, A, U)
+
+    def _still_at_release(self, problem: Problem) -> Callable[[np.ndarray], np.ndarray] | None:
+        """The rows (k, 6) of the leg matrix at a pose (6,) of the legs a push-off's release must
+        find still, or None when there are none: the shorted drives. The push fades out at the
+        release (the twist rate zero), where every leg's force is then only the velocity terms
+        (the six leg lines span the wrenches, so none can balance another); a shorted drive's
+        back-EMF torque -c alpha_dot_i is such a force only where its input rate is zero. A
+        guess that releases along x (every leg moving) leaves Ipopt to find that: 596
+        iterations on the 12 t push-off of planner/examples/separate.json at 20 intervals with
+        leg 2 shorted (objective 32.6 N^2 m^2 s, at Ipopt's acceptable level), 53 from this
+        release (25.7, converged)."""
+        F = problem.faults
+        shorted = ~F.commanded & ~F.locked & (F.damping(problem.params) > 0)
+        if not shorted.any() or not any(ph.push_only for ph in problem.phases):
+            return None
+        A = self.model(problem.params).functions["leg_matrix"]
+        return lambda q: np.array(A(q))[shorted]
 
     def _toppra_horizon(self, problem: Problem, q0: np.ndarray, ph) -> float | None:
         """TOPP-RA's time-optimal traversal of the straight pose path of a rest-to-rest phase
@@ -934,23 +951,33 @@ def _refine(intervals: list[int], fracs: list[np.ndarray], bad: np.ndarray, fact
     return out_n, out_f
 
 
-def _separation_guess(ph, q0: np.ndarray, w0: np.ndarray, T: float, pts: np.ndarray
+def _separation_guess(ph, q0: np.ndarray, w0: np.ndarray, T: float, pts: np.ndarray,
+                      still: Callable[[np.ndarray], np.ndarray] | None = None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A push (from rest to the release speed along x) or a stop (from the release twist to
-    rest) at constant axial acceleration over T at local times pts: states (M, 12), twist
-    rates (M, 6), the end pose and end twist."""
-    v0 = float(w0[0])
-    v1 = float(ph.end_velocity_lb[0]) if ph.end_velocity_lb is not None else 0.0
+    rest) at constant acceleration over T at local times pts: states (M, 12), twist rates (M,
+    6), the end pose and end twist. ``still`` : the rows (k, 6) of the leg matrix at a pose of
+    the legs that must be still at the release (a shorted drive's: its back-EMF torque would
+    keep the push from fading out there, see :meth:`Planner._still_at_release`), or None: the
+    push releases at the nearest twist that keeps them still by a lateral velocity (the
+    release leaves v_y, v_z free), else along x."""
+    v0 = np.asarray(w0[0:3], float)
+    v1 = np.zeros(3)
+    if ph.end_velocity_lb is not None:
+        v1[0] = float(ph.end_velocity_lb[0])
+        for _ in range(3 if still is not None else 0):  # the end pose moves with the lateral velocity
+            rows = still(np.concatenate([q0[0:3] + 0.5 * (v0 + v1) * T, q0[3:6]]))[:, 0:3]
+            v1[1:3] = np.linalg.lstsq(rows[:, 1:3], -rows[:, 0] * v1[0], rcond=None)[0]
     acc = (v1 - v0) / T
     X = np.zeros((len(pts), 12))
     X[:, 0:6] = q0
-    X[:, 0] = q0[0] + v0 * pts + 0.5 * acc * pts ** 2
-    X[:, 6] = v0 + acc * pts
+    X[:, 0:3] = q0[0:3] + v0 * pts[:, None] + 0.5 * acc * pts[:, None] ** 2
+    X[:, 6:9] = v0 + acc * pts[:, None]
     A = np.zeros((len(pts), 6))
-    A[:, 0] = acc
+    A[:, 0:3] = acc
     q_end = q0.copy()
-    q_end[0] = q0[0] + v0 * T + 0.5 * acc * T ** 2
-    return X, A, q_end, np.array([v1, 0, 0, 0, 0, 0], float)
+    q_end[0:3] = q0[0:3] + v0 * T + 0.5 * acc * T ** 2
+    return X, A, q_end, np.concatenate([v1, np.zeros(3)])
 
 
 def _guess_function() -> dict[str, ca.Function]:
