@@ -34,6 +34,23 @@ phase after a release (the payload leaves with its own momentum), a decision val
 release knot to the momentum of what stays, evaluated on the release state (:func:`release_function`).
 The active vehicle's limits (:data:`planner.limits.BASE_LIMITS`) are rows only when the base gives
 their values, which are NLP parameters like its mass properties (appended after the others).
+
+Failed drives (a problem's ``faults``, models/MODEL.md "Failed drives") make a shape of their own
+(:attr:`Shape.drives`): a healthy problem keeps the NLP it had before drives could fail, to the
+bit. What enters the dynamics at a point is :func:`drive_torque` of the knot torques and the
+point's state: the commanded torque (the knot values, linear on the interval: zero, by bounds,
+for a drive that gives no command), minus each shorted drive's back-EMF damping times its input
+rate at that point, plus each locked drive's brake reaction. weak, free and shorted share one
+NLP: their per-drive bounds (a weak drive's scaled limits, the knot torques of the others fixed
+at zero) and the damping (an NLP parameter, zero for a healthy drive) change, not its size. A
+shape with k locked legs (:attr:`Shape.locked`) adds k rows at every collocation point after the
+start, the locked legs' input rates held at zero (the velocity-level constraint A_i w = 0; the
+start's is zero, or the request is refused), and the reactions as k decision values at every
+point (models/MODEL.md "Failed drives" has why not the knot torques, linear on each interval);
+which legs they are is an NLP parameter (a k x 6 selection), so one built NLP serves every
+choice of k locked legs. The drives' parameters come after every other (a floating base's
+included). With a floating base the same torque enters the two-body residual, and a lock row is
+the same relative kinematics (the rate of a leg's length does not see B move).
 """
 from __future__ import annotations
 
@@ -57,10 +74,10 @@ from .config import Settings
 from .layout import Layout, Scales
 from .jit import compiled, compiled_path, jit_mode
 from .limits import N_PATH
-from .problem import Problem, Transcription, release_phases
+from .problem import Problem, Transcription, drive_rates, release_phases
 
 __all__ = ["Shape", "FloatingShape", "CollocationNLP", "point_function", "floating_point_function", "release_function",
-           "BASE_PARAMETERS", "base_parameters", "recovery_ramp", "relaxed"]
+           "drive_torque", "BASE_PARAMETERS", "base_parameters", "recovery_ramp", "relaxed"]
 
 BASE_PARAMETERS = BASE_SIZE + 2  # a floating base's NLP parameters: its mass properties, its two limits' values
 
@@ -87,7 +104,10 @@ class FloatingShape:
 @dataclasses.dataclass(frozen=True)
 class Shape:
     """What fixes the NLP: parameter digest, phase count, method, degree, intervals per phase,
-    and a floating base's part (None: B inertial)."""
+    a floating base's part (None: B inertial), whether drives failed (``drives``: the drives'
+    law in the NLP), the number of locked drives, and whether the limits sit at the
+    Hermite-Simpson midpoints too (``midpoints``: a push-off with a free or shorted drive, see
+    :meth:`of`)."""
 
     digest: str
     n_phases: int
@@ -95,12 +115,24 @@ class Shape:
     degree: int
     intervals: tuple[int, ...]
     base: FloatingShape | None = None
+    drives: bool = False
+    locked: int = 0
+    midpoints: bool = False
 
     @classmethod
     def of(cls, problem: Problem, tr: Transcription) -> "Shape":
         ints = tr.per_phase(len(problem.phases))
         deg = tr.degree if tr.method == "legendre-gauss-radau" else 3
-        return cls(problem.params.digest(), len(problem.phases), tr.method, deg, ints, FloatingShape.of(problem))
+        F = problem.faults
+        # While the latches are open the ring only pushes: the axial load >= 0 has no margin (the
+        # push fades out to zero at the release). A free or shorted drive, whose torque is no
+        # command, bends the load between the knots (measured on a 0.1 m/s push-off of 12 t with a
+        # shorted drive: 13, 5.5 and 5.0 N of pull at a midpoint with 20, 30 and 40 intervals, the
+        # verification allowing 3 N), so there the limits are imposed at the midpoints too, where
+        # the dynamics are.
+        midpoints = bool(np.any(~F.commanded & ~F.locked)) and any(ph.push_only for ph in problem.phases)
+        return cls(problem.params.digest(), len(problem.phases), tr.method, deg, ints, FloatingShape.of(problem),
+                   bool(F), int(F.locked.sum()), midpoints)
 
 
 def point_function(p: Params, settings: Settings) -> tuple[ca.Function, ca.Function]:
@@ -188,6 +220,15 @@ def release_function(p: Params) -> ca.Function:
                        ["x", "momentum", "payload", "payload_after", "base"], ["momentum_after"])
 
 
+def drive_torque(p: Params, x, u, damping, reaction):
+    """The torque (6,) [N m] each drive gives at a state x = (q, w) (12,) under its command u
+    (6,): u - damping * alpha_dot(x) + reaction (models/MODEL.md, "Failed drives"); damping
+    (6,) [N m s/rad] is a shorted drive's back-EMF damping (zero elsewhere), reaction (6,) a
+    locked drive's brake reaction (zero elsewhere); a drive that gives no command has u = 0.
+    CasADi expressions (SX or MX)."""
+    return u - damping * kin.input_rates(p, x[0:6], x[6:12]) + reaction
+
+
 def recovery_ramp(t: np.ndarray, recovery_time: float) -> np.ndarray:
     """Share of the back-off imposed at times t (M,) [s]: 0 at the start, linear to 1 at
     ``recovery_time`` and after (1 everywhere when it is 0)."""
@@ -248,7 +289,8 @@ class CollocationNLP:
         taus = np.array([0.0, 0.5, 1.0]) if hs else np.array([0.0] + ca.collocation_points(d, "radau"))
         # Limits at the nodes: HS knots (midpoints are checked by the verification), every LGR
         # collocation point.
-        own_path = [1, 2] if hs and nlp_s["path_at_midpoints"] else ([2] if hs else list(range(1, d + 1)))
+        at_midpoints = nlp_s["path_at_midpoints"] or shape.midpoints
+        own_path = [1, 2] if hs and at_midpoints else ([2] if hs else list(range(1, d + 1)))
         fs = shape.base  # a floating base's part of the shape (None: B inertial)
         nx = 12 if fs is None else 15  # the state: (q, w), and a floating base's attitude
         n_def = 2 * nx if hs else nx * d
@@ -256,17 +298,21 @@ class CollocationNLP:
         n_path = N_PATH if fs is None else N_PATH + len(fs.limits)
         self.layout = L = Layout(shape.intervals, taus, n_def, n_path, own_path,
                                  Scales.from_settings(settings["scaling"], floating=fs is not None), n_iv,
-                                 released=None if fs is None else fs.released)
+                                 released=None if fs is None else fs.released, n_lock=shape.locked)
         Ni = L.n_int
-        # The payload of each phase, the mesh, the weights (and a floating base's parameters).
-        self.np_ = PAYLOAD_SIZE * P + Ni + 2 + (0 if fs is None else BASE_PARAMETERS)
+        # Failed drives: their NLP parameters, each drive's damping (6) and the k x 6 selection
+        # of the locked legs (none with six healthy drives).
+        self.n_fault = 6 + 6 * shape.locked if shape.drives else 0
+        # The payload of each phase, the mesh, the weights (a floating base's parameters, the drives').
+        self.np_ = PAYLOAD_SIZE * P + Ni + 2 + (0 if fs is None else BASE_PARAMETERS) + self.n_fault
 
+        xs, us, ps = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+        self._rates = ca.Function("rates", [xs], [kin.input_rates(params, xs[0:6], xs[6:12])])
         if fs is None:
             E, JE, HE, E0, JE0, HE0, GE = self._element_functions(params, hs, d, own_path)
             releases: tuple = ()
             # The point limits at a start state under a torque (the twist rate from the forward
             # dynamics): which limits a start lies inside the back-off of (bounds relaxed there).
-            xs, us, ps = ca.SX.sym("x", 12), ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
             a_s = dyn.forward_dynamics_pose(params, xs[0:6], xs[6:12], us, ca.DM.zeros(6), ps)
             self._start_path = ca.Function("start_path", [xs, us, ps],
                                            [point_function(params, settings)[1](xs, a_s, ps)])
@@ -282,7 +328,9 @@ class CollocationNLP:
         Pv = ca.MX.sym("p", self.np_)
         npl = PAYLOAD_SIZE * P
         PLP, frac, wts = ca.reshape(Pv[0:npl], PAYLOAD_SIZE, P), Pv[npl:npl + Ni], Pv[npl + Ni:npl + Ni + 2]
-        bp = [] if fs is None else [Pv[npl + Ni + 2:]]  # a floating base's parameters, every element's
+        off = npl + Ni + 2
+        bp = [] if fs is None else [Pv[off:off + BASE_PARAMETERS]]  # a floating base's parameters, every element's
+        dp = [Pv[self.np_ - self.n_fault:]] if self.n_fault else []  # the drives', every element's
         pl = PLP[:, 0]  # the start point's: its phase's
         nz = idx.shape[0]
         Z = ca.reshape(V[idx.ravel(order="F").tolist()], nz, Ni)
@@ -290,10 +338,10 @@ class CollocationNLP:
         PL = PLP[:, L.phase_of_interval.tolist()]  # each element's: its phase's
         W = ca.repmat(wts, 1, Ni)
         def ein() -> list:  # the mapped elements' inputs (fresh nodes per call, as each call had them)
-            return [Z, frac.T, PL, W, *[ca.repmat(b, 1, Ni) for b in bp]]
+            return [Z, frac.T, PL, W, *[ca.repmat(b, 1, Ni) for b in bp + dp]]
 
         C, Fo, Jt = E.map(Ni, mapping)(*ein())
-        c0 = E0(z0, pl, *bp)
+        c0 = E0(z0, pl, *bp, *dp)
         VT = V[L.T_index.tolist()]
         Ttot = ca.sum1(VT) * L.scales.horizon
         li = L.link_intervals
@@ -325,7 +373,7 @@ class CollocationNLP:
         cols = [idx0[cJ0], *[idx[cJ, i] for i in range(Ni)], L.interval_T_index[li + 1], L.interval_T_index[li],
                 L.T_index]
         JEm = JE.map(Ni, mapping)(*ein())
-        vals = [JE0(z0, pl, *bp).nz[:], JEm.nz[:], ca.DM.ones(len(li)), -ca.DM.ones(len(li)),
+        vals = [JE0(z0, pl, *bp, *dp).nz[:], JEm.nz[:], ca.DM.ones(len(li)), -ca.DM.ones(len(li)),
                 ca.DM.ones(P) * L.scales.horizon]
         if L.floating:  # the momentum links, then the release blocks
             rows += [L.raw_rows[L.raw_hlink.ravel()]] * 2
@@ -365,7 +413,7 @@ class CollocationNLP:
         lam0 = lam_g[0:L.n_c0]
         lamC = ca.reshape(lam_g[L.raw_rows[L.n_c0:L.n_c0 + L.n_c * Ni].tolist()], L.n_c, Ni)
         HEm = HE.map(Ni, mapping)(*ein(), lamC, ca.repmat(lam_f, 1, Ni))
-        hblocks = [HE0(z0, pl, *bp, lam0).nz[:], HEm.nz[:]]
+        hblocks = [HE0(z0, pl, *bp, *dp, lam0).nz[:], HEm.nz[:]]
         if len(ir):
             lamR = ca.reshape(lam_g[L.raw_rows[L.raw_release.ravel()].tolist()], L.nh, len(ir))
             hblocks.append(HRL.map(len(ir))(*rin, lamR).nz[:])
@@ -398,16 +446,22 @@ class CollocationNLP:
         Jacobians and Hessians: the NLP's derivatives are these blocks, placed and summed.
 
         Element variables z (scaled): T of its phase, x and a at its d + 1 points, torques at
-        its controls (HS: the two knots; LGR: every point). Outputs: constraints c =
-        (collocation defects, dynamics residuals at points 1..d, path at ``own_path``, the
-        interval limits of :mod:`planner.limits`), the objective term and the torque integral.
+        its two knots, the locked legs' reactions at its d + 1 points (failed drives). Outputs:
+        constraints c = (collocation defects, dynamics residuals at points 1..d, path at
+        ``own_path``, the interval limits of :mod:`planner.limits`, the locked legs' input rates at
+        points 1..d), the objective term and the torque integral. The torque in the dynamics at a
+        point is its command, or with failed drives :meth:`_torque_at` there (one more input, the
+        NLP parameters ``drives``).
         """
         L = self.layout
+        k = L.n_lock
         n_ctrl = 2
         zT = ca.SX.sym("T")
         zX, zA, zU = ca.SX.sym("X", 12, d + 1), ca.SX.sym("A", 6, d + 1), ca.SX.sym("U", 6, n_ctrl)
-        z = ca.vertcat(zT, ca.vec(zX), ca.vec(zA), ca.vec(zU))
+        zR = ca.SX.sym("R", k, d + 1)
+        z = ca.vertcat(zT, ca.vec(zX), ca.vec(zA), ca.vec(zU), *([ca.vec(zR)] if k else []))
         frac, pl, wts = ca.SX.sym("frac"), ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("weights", 2)
+        drives = ca.SX.sym("drives", self.n_fault) if self.n_fault else None
         X = ca.diag(ca.DM(L.scales.x)) @ zX
         A = ca.diag(ca.DM(L.scales.a)) @ zA
         Uc = ca.diag(ca.DM(L.scales.u)) @ zU
@@ -416,22 +470,54 @@ class CollocationNLP:
         U = ca.horzcat(*[Uc[:, 0] + float(tj) * (Uc[:, 1] - Uc[:, 0]) for tj in L.taus])
         h = zT * L.scales.horizon * frac
         pt, pth = point_function(p, self.settings)
-        F = ca.horzcat(*[pt(X[:, j], A[:, j], U[:, j], pl)[0] for j in range(d + 1)])
+        Tau = [self._torque_at(p, X[:, j], U[:, j], zR[:, j], drives) for j in range(d + 1)]
+        F = ca.horzcat(*[pt(X[:, j], A[:, j], Tau[j], pl)[0] for j in range(d + 1)])
         defects = self._defects(X, F, h, hs)
-        resid = [pt(X[:, j], A[:, j], U[:, j], pl)[1] for j in range(1, d + 1)]
+        resid = [pt(X[:, j], A[:, j], Tau[j], pl)[1] for j in range(1, d + 1)]
         path = [pth(X[:, j], A[:, j], pl) for j in own_path]
         ivl = lim_.interval_expression(p, {"u0": Uc[:, 0], "u1": Uc[:, 1], "h": h})
-        c = ca.vertcat(defects, *resid, *path, ivl)
-        E, JE, HE, GE = self._element_blocks(z, c, U, h, [z, frac, pl, wts], ["z", "frac", "payload", "weights"])
+        c = self._merged(ca.vertcat(defects, *resid, *path, ivl, *self._lock_rows(p, X, range(1, d + 1), drives)))
+        extra, extra_names = ([drives], ["drives"]) if self.n_fault else ([], [])
+        E, JE, HE, GE = self._element_blocks(z, c, U, h, [z, frac, pl, wts, *extra],
+                                             ["z", "frac", "payload", "weights", *extra_names])
         # The start point: dynamics residual and path constraints at t = 0.
-        x0, a0, u0 = ca.SX.sym("x", 12), ca.SX.sym("a", 6), ca.SX.sym("u", 6)
-        z0 = ca.vertcat(x0, a0, u0)
+        x0, a0, u0, r0 = ca.SX.sym("x", 12), ca.SX.sym("a", 6), ca.SX.sym("u", 6), ca.SX.sym("r", k)
+        z0 = ca.vertcat(x0, a0, u0, *([r0] if k else []))
         X0 = ca.DM(L.scales.x) * x0
         A0 = ca.DM(L.scales.a) * a0
         U0 = ca.DM(L.scales.u) * u0
-        c0 = ca.vertcat(pt(X0, A0, U0, pl)[1], pth(X0, A0, pl))
-        E0, JE0, HE0 = _point_blocks("start", z0, c0, [pl], ["payload"])
+        c0 = self._merged(ca.vertcat(pt(X0, A0, self._torque_at(p, X0, U0, r0, drives), pl)[1], pth(X0, A0, pl)))
+        E0, JE0, HE0 = _point_blocks("start", z0, c0, [pl, *extra], ["payload", *extra_names])
         return self._compiled((E, JE, HE, E0, JE0, HE0, GE))
+
+    def _torque_at(self, p: Params, x, u, r, drives):
+        """What enters the dynamics at a point of state x (nx,) under the command u (6,), with r
+        (k,) the locked legs' scaled reactions there: u itself with six healthy drives (``drives``
+        None: the NLP of a healthy problem is the one planned before drives could fail), else
+        :func:`drive_torque` from the NLP parameters ``drives`` (damping (6), the k x 6 selection
+        of the locked legs, column-major). SX."""
+        if drives is None:
+            return u
+        k = self.layout.n_lock
+        damping, select = drives[0:6], ca.reshape(drives[6:6 + 6 * k], k, 6)
+        reaction = ca.mtimes(select.T, self.layout.scales.u[0] * r) if k else ca.DM.zeros(6)
+        return drive_torque(p, x[0:12], u, damping, reaction)
+
+    def _lock_rows(self, p: Params, X, points, drives) -> list:
+        """The locked legs' input rates at the ``points`` (columns of the states X (nx, d + 1)),
+        scaled by the speed limit: the rows held at zero (none without locked legs). The rate of
+        a leg's length is relative kinematics: the same with a floating base."""
+        k = self.layout.n_lock
+        if not k:
+            return []
+        select = ca.reshape(drives[6:6 + 6 * k], k, 6)
+        return [ca.mtimes(select, kin.input_rates(p, X[0:6, j], X[6:12, j])) / p.alpha_dot_max for j in points]
+
+    def _merged(self, c):
+        """With failed drives, c with one node per subexpression (``ca.cse``: the drives' law and
+        the residual share each point's leg matrix; the derivative blocks are taken of the merged
+        graph); without, c as it is (the healthy NLP's graph, unchanged)."""
+        return ca.cse(c) if self.n_fault else c
 
     def _defects(self, X, F, h, hs: bool):
         """The collocation defects of one interval, scaled: states X (nx, d + 1), their rates F
@@ -479,20 +565,27 @@ class CollocationNLP:
             fns = tuple(o if o is not None else f for o, f in zip(out, fns))
         return fns
 
+
     def _floating_element_functions(self, p: Params, hs: bool, d: int, own_path: list[int], fs: FloatingShape):
         """:meth:`_element_functions` of a floating base (module docstring), and the release
         blocks: element variables z (scaled) = (T, the momentum copy H (3), x (15) and a at its
-        d + 1 points, its knot torques), one more input, the base's parameters (BASE_PARAMETERS,);
-        the start's z0 = (x, a, tau, H); a release's zr = (x at the release knot, H before, H
-        after), its rows (H after - the momentum of what stays, :func:`release_function`) / scale."""
+        d + 1 points, its knot torques, the locked legs' reactions at its d + 1 points), one more
+        input, the base's parameters (BASE_PARAMETERS,), then with failed drives their ``drives``;
+        the start's z0 = (x, a, tau, H, the reactions); a release's zr = (x at the release knot, H
+        before, H after), its rows (H after - the momentum of what stays, :func:`release_function`)
+        / scale. The drives' torque (:meth:`_torque_at`) enters the two-body residual as it enters
+        the fixed-base one, and a locked leg's rows are the same relative kinematics."""
         L = self.layout
         s = L.scales
-        nx = L.nx
+        nx, k = L.nx, L.n_lock
         zT, zH = ca.SX.sym("T"), ca.SX.sym("H", L.nh)
         zX, zA, zU = ca.SX.sym("X", nx, d + 1), ca.SX.sym("A", 6, d + 1), ca.SX.sym("U", 6, 2)
-        z = ca.vertcat(zT, zH, ca.vec(zX), ca.vec(zA), ca.vec(zU))
+        zR = ca.SX.sym("R", k, d + 1)
+        z = ca.vertcat(zT, zH, ca.vec(zX), ca.vec(zA), ca.vec(zU), *([ca.vec(zR)] if k else []))
         frac, pl, wts = ca.SX.sym("frac"), ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("weights", 2)
         bp = ca.SX.sym("base", BASE_PARAMETERS)
+        drives = ca.SX.sym("drives", self.n_fault) if self.n_fault else None
+        extra, extra_names = ([bp, drives], ["base", "drives"]) if self.n_fault else ([bp], ["base"])
         X = ca.diag(ca.DM(s.x)) @ zX
         A = ca.diag(ca.DM(s.a)) @ zA
         Uc = ca.diag(ca.DM(s.u)) @ zU
@@ -500,16 +593,21 @@ class CollocationNLP:
         U = ca.horzcat(*[Uc[:, 0] + float(tj) * (Uc[:, 1] - Uc[:, 0]) for tj in L.taus])
         h = zT * s.horizon * frac
         fpt = floating_point_function(p, self.settings, fs.limits)
-        pts = [fpt(X[:, j], A[:, j], U[:, j], pl, Hm, bp) for j in range(d + 1)]  # each point's outputs once
+        pts = [fpt(X[:, j], A[:, j], self._torque_at(p, X[:, j], U[:, j], zR[:, j], drives), pl, Hm, bp)
+               for j in range(d + 1)]  # each point's outputs once
         defects = self._defects(X, ca.horzcat(*[pt[0] for pt in pts]), h, hs)
         ivl = lim_.interval_expression(p, {"u0": Uc[:, 0], "u1": Uc[:, 1], "h": h})
-        c = ca.vertcat(defects, *[pts[j][1] for j in range(1, d + 1)], *[pts[j][2] for j in own_path], ivl)
-        E, JE, HE, GE = self._element_blocks(z, c, U, h, [z, frac, pl, wts, bp],
-                                             ["z", "frac", "payload", "weights", "base"])
+        c = self._merged(ca.vertcat(defects, *[pts[j][1] for j in range(1, d + 1)], *[pts[j][2] for j in own_path],
+                                    ivl, *self._lock_rows(p, X, range(1, d + 1), drives)))
+        E, JE, HE, GE = self._element_blocks(z, c, U, h, [z, frac, pl, wts, *extra],
+                                             ["z", "frac", "payload", "weights", *extra_names])
         x0, a0, u0, h0 = ca.SX.sym("x", nx), ca.SX.sym("a", 6), ca.SX.sym("u", 6), ca.SX.sym("H", L.nh)
-        z0 = ca.vertcat(x0, a0, u0, h0)
-        pt0 = fpt(ca.DM(s.x) * x0, ca.DM(s.a) * a0, ca.DM(s.u) * u0, pl, ca.DM(s.h) * h0, bp)
-        E0, JE0, HE0 = _point_blocks("start", z0, ca.vertcat(pt0[1], pt0[2]), [pl, bp], ["payload", "base"])
+        r0 = ca.SX.sym("r", k)
+        z0 = ca.vertcat(x0, a0, u0, h0, *([r0] if k else []))
+        X0 = ca.DM(s.x) * x0
+        pt0 = fpt(X0, ca.DM(s.a) * a0, self._torque_at(p, X0, ca.DM(s.u) * u0, r0, drives), pl, ca.DM(s.h) * h0, bp)
+        E0, JE0, HE0 = _point_blocks("start", z0, self._merged(ca.vertcat(pt0[1], pt0[2])), [pl, *extra],
+                                     ["payload", *extra_names])
         xr, hb, ha = ca.SX.sym("x", nx), ca.SX.sym("H", L.nh), ca.SX.sym("H_after", L.nh)
         pl1 = ca.SX.sym("payload_after", PAYLOAD_SIZE)
         after = release_function(p)(ca.DM(s.x) * xr, ca.DM(s.h) * hb, pl, pl1, bp)
@@ -572,10 +670,11 @@ class CollocationNLP:
         ramp = recovery_ramp(t_low, ms["recovery_time"])
         tau0 = None if problem.start_torque is None else np.asarray(problem.start_torque, float)
         tight_u = lim_.knot_bound(p, problem.constraints, ms)
+        scale = problem.faults.limit_scale  # per drive: 1, a weak drive's torque_scale (inf: see _drive_bounds)
         if math.isfinite(tight_u):
             hard_u = lim_.knot_bound(p, problem.constraints, None)
-            viol = np.zeros(6, dtype=bool) if tau0 is None else np.abs(tau0) > tight_u
-            bound = relaxed(np.full(6, tight_u), np.full(6, hard_u), viol, ramp[L.u_points]) / s.u
+            viol = np.zeros(6, dtype=bool) if tau0 is None else np.abs(tau0) > tight_u * scale
+            bound = relaxed(tight_u * scale, hard_u * scale, viol, ramp[L.u_points]) / s.u
             lbx[L.u_index], ubx[L.u_index] = -bound, bound
         if tau0 is not None:
             lbx[L.u_index[0]] = ubx[L.u_index[0]] = tau0 / s.u
@@ -584,6 +683,9 @@ class CollocationNLP:
         lh, uh = lim_.path_bounds(p, problem.constraints, None)
         pl0 = self.parameters(problem, frac)[0:PAYLOAD_SIZE]  # the payload of the first phase
         u0 = np.zeros(6) if tau0 is None else tau0
+        if problem.faults:  # what the drives give at the start (a locked leg's reaction unknown: 0)
+            u0 = (np.where(problem.faults.commanded, u0, 0.0)
+                  - problem.faults.damping(p) * drive_rates(p, problem.start_pose, problem.start_velocity))
         if fl is None:
             g0 = np.array(self._start_path(problem.x0, u0, pl0)).ravel()
         else:  # the active vehicle's limits follow the mechanism's
@@ -601,20 +703,43 @@ class CollocationNLP:
         if push.any():
             rows = L.g_path_index[push, ax]
             lbg[rows] = np.maximum(lbg[rows], 0.0)
-        il, iu = lim_.interval_bounds(p, problem.constraints, ms)
+        il, iu = lim_.interval_bounds(p, problem.constraints, ms, scale)
         lbg[L.g_interval_index], ubg[L.g_interval_index] = il, iu
         if problem.total_duration is None:
             lbg[L.total_row], ubg[L.total_row] = -inf, inf
         else:
             lbg[L.total_row], ubg[L.total_row] = problem.total_duration
+        if problem.faults:
+            self._drive_bounds(problem, lbx, ubx, lbg, ubg)
         return lbx, ubx, lbg, ubg
+
+    def _drive_bounds(self, problem: Problem, lbx: np.ndarray, ubx: np.ndarray, lbg: np.ndarray,
+                      ubg: np.ndarray) -> None:
+        """The bounds failed drives set, in place (physics, whatever the request's switches): a
+        drive that gives no command has zero knot torques (its torque is the law of
+        :func:`drive_torque`), from t = 0 on (the start torque is a commanded drive's); a locked
+        leg's input rate is zero at every point after the start (the lock rows) and its
+        reaction within the brake's holding torque, kept the torque's margins inside (the
+        reaction follows the corrections of the drives left as a drive's torque does)."""
+        L, F, ms = self.layout, problem.faults, self.settings["margins"]
+        brake = problem.params.brake_torque * (1 - ms["limit"] - ms["torque"]) / L.scales.u[0]
+        zero = ~F.commanded
+        lbx[L.u_index[:, zero]] = ubx[L.u_index[:, zero]] = 0.0
+        lbx[L.r_index], ubx[L.r_index] = -brake, brake
+        lbg[L.g_lock_index] = ubg[L.g_lock_index] = 0.0
 
     def parameters(self, problem: Problem, frac: np.ndarray) -> np.ndarray:
         """The NLP parameter vector: the payload of each phase (zero where it is not carried),
-        mesh fractions, objective weights (and a floating base's :func:`base_parameters`)."""
+        mesh fractions, objective weights (and a floating base's :func:`base_parameters`), then
+        with failed drives the drives' (:meth:`drive_parameters`)."""
         pl = np.asarray(problem.payload, float)
         per_phase = [pl if ph.payload else np.zeros_like(pl) for ph in problem.phases]
+        if bool(problem.faults) != self.shape.drives:
+            raise ValueError(f"an NLP built {'with' if self.shape.drives else 'without'} failed drives cannot plan "
+                             f"{problem.faults.describe() or 'six healthy drives'}")
         extra = [base_parameters(problem)] if self.layout.floating else []
+        if self.n_fault:
+            extra.append(self.drive_parameters(problem))
         return np.concatenate([*per_phase, frac, [problem.weight_torque, problem.weight_time], *extra])
 
     def start_momentum(self, problem: Problem) -> np.ndarray:
@@ -658,6 +783,44 @@ class CollocationNLP:
         return {"path": (lim_.base_path_bounds(problem.base, names, ms), lim_.base_path_bounds(problem.base, names, None)),
                 "momentum": H0, "parameters": base_parameters(problem)}
 
+    def drive_parameters(self, problem: Problem) -> np.ndarray:
+        """The drives' NLP parameters (n_fault,): each drive's back-EMF damping (6,) [N m s/rad]
+        and the k x 6 selection of the locked legs (column-major)."""
+        F, k = problem.faults, self.layout.n_lock
+        legs = np.flatnonzero(F.locked)
+        if len(legs) != k:
+            raise ValueError(f"an NLP built for {k} locked drives cannot plan {len(legs)}")
+        S = np.zeros((k, 6))
+        S[np.arange(k), legs] = 1.0
+        return np.concatenate([F.damping(problem.params), S.ravel(order="F")])
+
+    def drive_torques(self, problem: Problem, v: np.ndarray) -> np.ndarray:
+        """The torque each drive gives at every point (Np, 6) [N m] of the decision vector ``v``
+        (:func:`drive_torque` there: the command linear on each interval, a shorted drive's
+        back-EMF law at the point's state, a locked drive's reaction)."""
+        L = self.layout
+        _, X, _, U = L.unpack(v)
+        F = problem.faults
+        if not F:
+            return U
+        rates = np.array(self._rates.map(L.n_points)(X[:, 0:12].T)).T
+        out = U - F.damping(problem.params)[None, :] * rates
+        if L.n_lock:
+            out[:, F.locked] += L.reactions(v)
+        return out
+
+    def pack(self, problem: Problem, T, X, A, U, H=None) -> np.ndarray:
+        """A scaled decision vector (nv,) from horizons T (P,), states X (Np, nx), twist rates A
+        (Np, 6), the torque each drive gives at every point U (Np, 6) [N m] (e.g. a plan's) and,
+        with a floating base, the momentum copies H (Ni, 3) [N m s]: the knot torques of the
+        drives that give a command, the locked legs' reactions."""
+        L = self.layout
+        F = problem.faults
+        Uk = L.knot_controls(U)
+        if F:
+            Uk = np.where(F.commanded, Uk, 0.0)
+        return L.pack(T, X, A, Uk, H, np.asarray(U)[:, F.locked] if L.n_lock else None)
+
     # -- solve --------------------------------------------------------------------------
     def solve(self, problem: Problem, frac: np.ndarray, guess: np.ndarray, *, deadline: float = math.inf,
               lam_x=None, lam_g=None, fixed_knots: tuple[np.ndarray, np.ndarray] | None = None
@@ -672,8 +835,9 @@ class CollocationNLP:
         L = self.layout
         if fixed_knots is not None:
             idx, U = fixed_knots
-            cols = L.u_index[idx]
-            lbx[cols] = ubx[cols] = np.asarray(U, float) / L.scales.u
+            cmd = problem.faults.commanded  # a failed drive's knots stay what its fault makes them
+            cols = L.u_index[idx][:, cmd]
+            lbx[cols] = ubx[cols] = np.asarray(U, float)[:, cmd] / L.scales.u[cmd]
         x0 = np.clip(guess, lbx, ubx)
         x0[L.interval_T_index] = x0[L.T_index][L.phase_of_interval]  # the linked copies agree
         res = self._solve(x0=x0, p=pvec, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,

@@ -354,6 +354,8 @@ PLANNER_SCHEMA: Schema = {
                  "torque": POSITIVE, "substep": POSITIVE, "control_rate": POSITIVE, "pole_per_cycle": POSITIVE},
     "store": {"plans": _COUNT},
     "replan": {"min_interval": FRACTION, "min_hold": POSITIVE},
+    "faults": {"still_rate": POSITIVE, "lock_tolerance": POSITIVE,
+               "rank_tolerance": Number(low=0.0, high=1.0, low_open=True, high_open=True)},
 }
 """planner/settings.toml: every section and key the planner reads, and what each value must be."""
 

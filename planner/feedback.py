@@ -28,6 +28,17 @@ design that does not exist or does not stabilize (scipy's solver failing, a clos
 a pole in the right half-plane) is :class:`GainDesignError`, an
 :class:`~planner.errors.InvalidRequest` naming ``feedback``. ``deadline`` (time.monotonic) stops
 the design with :class:`~planner.errors.Timeout` between its chunks of work.
+
+With failed drives (``faults``) the inputs are the drives left: B's column of a free, shorted or
+locked drive is zero, so its row of every gain is zero; the faults' laws are in the dynamics
+(a shorted drive's -drive_damping alpha_dot_i in A; a locked leg's reaction solved with the
+twist rate from the equations of motion and Lddot_i = 0, as :func:`planner.simulate.fault_dynamics`
+does). At rest such a linearization has modes no drive left reaches (the free or shorted
+leg's own motion, the locked leg's held direction: exactly uncontrollable, a double
+integrator at zero), where the algebraic Riccati equation has no stabilizing solution: it is
+solved on the controllable subspace (:func:`stationary_cost`; A-invariant, so the reduced
+equation is exact), the uncontrollable directions left unweighted in the terminal cost. On a
+floating base the faults' laws enter the momentum form's residual as they enter the fixed base's.
 """
 from __future__ import annotations
 
@@ -45,10 +56,12 @@ from models import dynamics as dyn
 from models import kinematics as kin
 from models import two_body as tb
 
+from .collocation import drive_torque
 from .config import Settings
 from .errors import InvalidRequest, Timeout
+from .problem import Faults
 
-__all__ = ["Weights", "GainDesignError", "linearization", "gains", "riccati"]
+__all__ = ["Weights", "GainDesignError", "linearization", "gains", "riccati", "stationary_cost"]
 
 # Substeps (or samples) of the Riccati integration and of the linearization computed at once
 # between two looks at the deadline: a few MB of 24 x 24 matrices, tens of milliseconds.
@@ -123,18 +136,82 @@ def _two_body_linear_parts(params: Params) -> ca.Function:
                        ["dqd_dx", "H", "r_x", "r_tau", "r"])
 
 
+@functools.lru_cache(maxsize=8)
+def _fault_parts(params: Params, floating: bool = False) -> ca.Function:
+    """The implicit equations e(x, z, u) = 0 of the motion with failed drives, z = (a, r): the
+    Newton-Euler residual under :func:`drive_torque` (reactions lock * r) and, per leg,
+    lock Lddot / lambda + (1 - lock) r; their Jacobians in x, z and the commands u. ``floating``:
+    the residual is the momentum form's (a floating base, as :func:`_two_body_linear_parts`, three
+    more inputs: attitude, momentum, base); the lock rows are the same relative kinematics."""
+    x, a, u, r = ca.SX.sym("x", 12), ca.SX.sym("a", 6), ca.SX.sym("u", 6), ca.SX.sym("r", 6)
+    pl, damping, lock = ca.SX.sym("payload", PAYLOAD_SIZE), ca.SX.sym("damping", 6), ca.SX.sym("lock", 6)
+    q, w = x[0:6], x[6:12]
+    tau = drive_torque(params, x, u, damping, lock * r)
+    if floating:
+        extra = [ca.SX.sym("attitude", 3), ca.SX.sym("momentum", 3), ca.SX.sym("base", BASE_SIZE)]
+        h = ca.vertcat(ca.DM.zeros(3), ca.mtimes(kin.rotation(extra[0]).T, extra[1]))
+        res = tb.momentum_form(params, q, w, a, h, tau, pl, extra[2])[0]
+    else:
+        extra = []
+        res = dyn.dynamics_residual(params, q, w, a, tau, ca.DM.zeros(6), pl)
+    e = ca.vertcat(res, lock * kin.leg_accelerations(params, q, w, a) / params.lam + (1 - lock) * r)
+    z = ca.vertcat(a, r)
+    return ca.Function("fault_parts", [x, a, u, r, pl, damping, lock, *extra],
+                       [ca.jacobian(kin.pose_rate(q, w), x), ca.jacobian(e, z), ca.jacobian(e, x), ca.jacobian(e, u), e],
+                       ["x", "a", "u", "r", "payload", "damping", "lock", *(["attitude", "momentum", "base"] if floating else [])],
+                       ["dqd_dx", "e_z", "e_x", "e_u", "e"])
+
+
+def _fault_linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray, tau: np.ndarray,
+                         faults: Faults, base_args: list) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`linearization` with failed drives: tau (N, 6) the torque each drive gives (the
+    commands of the drives left, a locked drive's reaction); ``base_args`` a floating base's
+    inputs (attitude (3, N), momentum (3, N), base (10, N); empty: B inertial). The twist rate
+    and the reactions are those the equations give at each sample (one exact Newton step from
+    the plan's: e is affine in them), so that this is the linearization of the motion with the
+    faults at the plan's states, whatever the collocation's own error in a."""
+    n = len(x)
+    pl = np.asarray(payload, float)
+    cmd, lock = faults.commanded, faults.locked
+    u = np.where(cmd[None, :], tau, 0.0)
+    r = np.where(lock[None, :], tau, 0.0)
+    rep = (lambda v: np.tile(np.asarray(v, float)[:, None], (1, n)))
+    F = _fault_parts(params, bool(base_args)).map(n)
+    fixed = (pl.T if pl.ndim == 2 else rep(pl), rep(faults.damping(params)), rep(lock.astype(float)), *base_args)
+    out = F(x.T, a.T, u.T, r.T, *fixed)
+    Ez, e = np.array(out[1]), np.array(out[4])
+    z = np.stack([np.concatenate([a[k], r[k]]) - np.linalg.solve(Ez[:, 12 * k:12 * k + 12], e[:, k])
+                  for k in range(n)])
+    Jq, Ez, Ex, Eu, _ = (np.array(o) for o in F(x.T, z[:, 0:6].T, u.T, z[:, 6:12].T, *fixed))
+    A = np.empty((n, 12, 12))
+    B = np.zeros((n, 12, 6))
+    for k in range(n):
+        Ezk = Ez[:, 12 * k:12 * k + 12]
+        A[k, 0:6] = Jq[:, 12 * k:12 * k + 12]
+        A[k, 6:12] = -np.linalg.solve(Ezk, Ex[:, 12 * k:12 * k + 12])[0:6]
+        B[k, 6:12] = -np.linalg.solve(Ezk, Eu[:, 6 * k:6 * k + 6])[0:6] * cmd[None, :]
+    return A, B
+
+
 def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray,
                   tau: np.ndarray, base: np.ndarray | None = None, attitude: np.ndarray | None = None,
-                  momentum: np.ndarray | None = None, deadline: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+                  momentum: np.ndarray | None = None, faults: Faults = Faults(),
+                  deadline: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
     """A (N, 12, 12) and B (N, 12, 6) of x_dot = f(x, tau) at the samples x (N, 12), twist
     rates a (N, 6) and torques tau (N, 6), for a payload (10,) or one per sample (N, 10) (a
     separation carries it in its push phase only).
 
     A floating base (module docstring): ``base`` its 10-vector (:meth:`models.Base.vector`),
     ``attitude`` (N, 3) B's angles in I and ``momentum`` (N, 3) the stack's angular momentum in I
-    [N m s] at the samples (a plan's ``base_pose[:, 3:6]`` and :meth:`Plan.base_momentum`).
+    [N m s] at the samples (a plan's ``base_pose[:, 3:6]`` and :meth:`Plan.base_momentum`). With
+    ``faults`` the inputs are the drives left (B's other columns zero) and the faults' laws are
+    in f (module docstring), with or without a base.
     ``deadline`` (time.monotonic): :class:`~planner.errors.Timeout` past it, between chunks."""
     n = len(x)
+    base_args = [] if base is None else [np.asarray(attitude, float).T, np.asarray(momentum, float).T,
+                                         np.tile(np.asarray(base, float)[:, None], (1, n))]
+    if faults:
+        return _fault_linearization(params, payload, x, a, tau, faults, base_args)
     pl = np.asarray(payload, float)
     pl = pl if pl.ndim == 2 else np.tile(pl[None, :], (n, 1))
     A = np.empty((n, 12, 12))
@@ -165,7 +242,8 @@ def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndar
 def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: np.ndarray,
           tau: np.ndarray, weights: Weights, step: float = 4.0, max_pole: float = math.inf,
           base: np.ndarray | None = None, attitude: np.ndarray | None = None,
-          momentum: np.ndarray | None = None, deadline: float = math.inf) -> np.ndarray:
+          momentum: np.ndarray | None = None, faults: Faults = Faults(), rank_tolerance: float = 0.0,
+          deadline: float = math.inf) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
     (N, 6), torques tau (N, 6); payload (10,) or (N, 10)) [N m per unit of state error];
     ``step``: the time constants a substep of the Riccati integration spans at most (settings
@@ -179,6 +257,11 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     cannot hold, whatever the weights. ``base``, ``attitude``, ``momentum``: a floating base, as
     for :func:`linearization` (the gains still act on the relative state).
 
+    faults : the failed drives (their rows of K zero, their laws in the dynamics);
+    ``rank_tolerance`` : with faults, the stationary designs are :func:`stationary_cost`'s on
+    the controllable subspace (settings ``[faults] rank_tolerance``; 0: the plain algebraic
+    Riccati equation).
+
     Raises
     ------
     GainDesignError
@@ -186,7 +269,8 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     planner.errors.Timeout
         Past ``deadline`` (time.monotonic), checked between chunks of the work.
     """
-    A, B = linearization(params, payload, x, a, tau, base, attitude, momentum, deadline=deadline)
+    A, B = linearization(params, payload, x, a, tau, base, attitude, momentum, faults, deadline=deadline)
+    rank_tolerance = rank_tolerance if faults else 0.0  # six healthy drives reach every mode
     q, r = np.asarray(weights.Q, float), np.asarray(weights.R, float)
     # Only Q relative to R shapes the gains (P scales with both, R^-1 B^T P not): scale both to
     # order one so that the Riccati solvers see no weight near the float range's ends.
@@ -195,29 +279,59 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     probes = sorted({0, len(t) // 2, len(t) - 1})
     for _ in range(3):
         _check_deadline(deadline, "the bandwidth check")
-        fastest = max(_stationary(A[k], B[k], Q, R)[1] for k in probes)
+        fastest = max(_stationary(A[k], B[k], Q, R, rank_tolerance)[1] for k in probes)
         if fastest <= max_pole * (1 + 1e-3):
             break
         R = R * (fastest / max_pole) ** 2
     # Terminal cost: the stationary solution at the end (the gain that holds it at rest).
-    P_end = _stationary(A[-1], B[-1], Q, R)[0]
+    P_end = _stationary(A[-1], B[-1], Q, R, rank_tolerance)[0]
     return riccati(np.asarray(t, float), A, B, Q, R, P_end, step, deadline=deadline)
 
 
-def _stationary(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, float]:
+def stationary_cost(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rank_tolerance: float = 0.0
+                    ) -> np.ndarray:
+    """P (12, 12) of the algebraic Riccati equation of (A, B, Q, R) on the controllable subspace
+    (:func:`_stationary`'s P)."""
+    return _stationary(A, B, Q, R, rank_tolerance)[0]
+
+
+def _controllable_basis(A: np.ndarray, B: np.ndarray, rank_tolerance: float) -> np.ndarray | None:
+    """An orthonormal basis T (12, r) of the controllable subspace of (A, B): the left singular
+    vectors of [B, Ab B, ..., Ab^11 B] (Ab = A / |A|, so that round-off stays relative) whose
+    singular values exceed ``rank_tolerance`` times the largest; None when it is everything."""
+    Ab = A / max(np.linalg.norm(A, 2), np.finfo(float).tiny)
+    blocks, M = [], B
+    for _ in range(len(A)):
+        blocks.append(M)
+        M = Ab @ M
+    U, sv, _ = np.linalg.svd(np.hstack(blocks))
+    T = U[:, sv > rank_tolerance * sv[0]]
+    return None if T.shape[1] == len(A) else T
+
+
+def _stationary(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rank_tolerance: float = 0.0
+                ) -> tuple[np.ndarray, float]:
     """The stabilizing solution P (12, 12) of the algebraic Riccati equation of (A, B) with Q, R
     and the |largest closed-loop eigenvalue| [rad/s] of its LQR; :class:`GainDesignError` when
-    none exists (scipy's solver fails, or its answer leaves a pole in the right half-plane)."""
+    none exists (scipy's solver fails, or its answer leaves a pole in the right half-plane).
+
+    With ``rank_tolerance`` > 0 (failed drives) the equation is solved on the controllable
+    subspace T (:func:`_controllable_basis`; A-invariant, so P = T P_c T^T with P_c the solution
+    for (T^T A T, T^T B, T^T Q T) is exact there) and zero on the directions no input reaches
+    (whose cost the gains cannot change); the poles are the controllable ones (the others no
+    gain moves)."""
+    T = _controllable_basis(A, B, rank_tolerance) if rank_tolerance > 0 else None
+    Ar, Br, Qr = (A, B, Q) if T is None else (T.T @ A @ T, T.T @ B, T.T @ Q @ T)
     try:
-        P = scipy.linalg.solve_continuous_are(A, B, Q, R)
-        ev = np.linalg.eigvals(A - B @ np.linalg.solve(R, B.T @ P))
+        P = scipy.linalg.solve_continuous_are(Ar, Br, Qr, R)
+        ev = np.linalg.eigvals(Ar - Br @ np.linalg.solve(R, Br.T @ P))
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise GainDesignError(f"no stabilizing feedback gains exist for these weights on this plan (the "
                               f"Riccati equation has no stabilizing solution: {exc})") from None
     if not (np.all(np.isfinite(P)) and np.all(np.isfinite(ev)) and float(ev.real.max()) < 0):
         raise GainDesignError("no stabilizing feedback gains exist for these weights on this plan (the Riccati "
                               "solution leaves the closed loop unstable)")
-    return P, float(np.max(np.abs(ev)))
+    return (P if T is None else T @ P @ T.T), float(np.max(np.abs(ev)))
 
 
 def riccati(t: np.ndarray, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,

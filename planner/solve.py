@@ -23,7 +23,7 @@ import functools
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
@@ -37,12 +37,13 @@ from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
 from .errors import Timeout
 from .jit import JIT_MODES
-from .problem import Problem, Transcription, capture_horizon, stop_time, x_max_coaxial, x_min_coaxial
+from .problem import Problem, Transcription, capture_horizon, held_twist, stop_time, x_max_coaxial, x_min_coaxial
 from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
 from .collocation import BASE_PARAMETERS, CollocationNLP, Shape, base_parameters, floating_point_function
 
-__all__ = ["Plan", "Planner", "Resume", "precheck", "hold_mesh", "resume_multipliers", "warm_multipliers"]
+__all__ = ["Plan", "Planner", "Resume", "precheck", "fault_precheck", "onto_locks", "hold_mesh", "resume_multipliers",
+           "warm_multipliers"]
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +54,10 @@ _RESAMPLE_CHUNK = 2048
 
 
 def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
-    """Cheap a-priori feasibility checks; the reason when the problem is certainly infeasible."""
+    """Cheap a-priori feasibility checks; the reason when the problem is certainly infeasible.
+
+    With failed drives also (:func:`fault_precheck`): a locked leg's length at every fixed end,
+    and the axial energy the drives left can absorb; those reasons name the faults."""
     p = problem.params
     x0 = problem.x0
     payload = np.asarray(problem.payload)
@@ -68,11 +72,17 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             return lim_.limit_message(name, lim["worst"][name], "at the start state")
     if problem.start_torque is not None:
         tau0 = np.asarray(problem.start_torque, float)
-        bound = lim_.knot_bound(p, cons, None)
-        j = int(np.argmax(np.abs(tau0)))
-        if abs(tau0[j]) > bound:
+        scale = problem.faults.limit_scale  # a commanded drive's (inf: no command, no limit)
+        bound = lim_.knot_bound(p, cons, None) * scale
+        j = int(np.argmax(np.abs(tau0) / bound))
+        if abs(tau0[j]) > bound[j]:
+            limit = f"tau_max = {p.tau_max} N m" if scale[j] == 1 else f"tau_max x {scale[j]:g} = {bound[j]:g} N m"
             return (f"torque limit: the start torque of leg {j + 1} is {tau0[j]:+.3f} N m, beyond "
-                    f"tau_max = {p.tau_max} N m (the torque the drives hold at t = 0)")
+                    f"{limit} (the torque the drives hold at t = 0)")
+    if problem.faults:
+        reason = fault_precheck(problem, model, settings)
+        if reason is not None:
+            return reason
     last = problem.phases[-1]
     if np.all(np.array(last.end_lb) == np.array(last.end_ub)):
         goal = np.concatenate([last.end_ub, np.zeros(6)])
@@ -114,10 +124,7 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
                     f"left ({room:.3f} m) gives (at most {e_avail:.1f} J); the largest separation speed reachable "
                     f"is below {_figure(v_max, 4)} m/s")
     if problem.phases[0].kind == "capture":
-        v = np.asarray(problem.start_velocity)
-        R = np.array(kin.rotation(ca.DM(problem.start_pose[3:6])))
-        c_p = payload[1:4]
-        vp = v[0:3] + np.cross(v[3:6], R @ c_p)
+        vp = _payload_velocity(problem)
         if "interface" in cons and m_p > 0:
             # A sensed state in mid-capture may move either way along the axis (a closing contact
             # at latching has v_x < 0; a rebound, v_x > 0): the stroke left is towards the
@@ -135,6 +142,127 @@ def precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
             # Then the time: the momentum within the horizon (a too-short capture).
             return _impulse_check(problem, vp, *_relative_mass(problem, m_p, axial=False, vp=vp), settings)
     return None
+
+
+def fault_precheck(problem: Problem, model: Model, settings: Settings) -> str | None:
+    """What failed drives make certainly infeasible, before any NLP (the reason names them).
+
+    * A locked leg keeps the length it has at the start: every phase end that fixes the pose
+      (the retracted pose, a goal) must have it there (within ``[faults] lock_tolerance``), and
+      an align's coaxial end is where it does, x_c = sqrt(L^2 - d^2) (d the leg's lateral
+      span on the axis), with the other limits held there.
+    * A push-off's release with a locked leg: the push fades out there (twist rate zero), but
+      the leg's ring joint, moving at the release speed, runs on a sphere about its base joint
+      and needs |ldot|^2 / L of acceleration towards it; with the twist rate zero only the
+      rates' centripetal term is left, at most 3 rate_max^2 r_r, while |ldot| >= speed -
+      sqrt(3) rate_max r_r.
+    * A capture's axial kinetic energy: stopping it takes an axial force on the payload the
+      drives left can give, at most the sum of their torque capacities through the screw
+      (tau_max times a weak drive's torque_scale, drive_damping alpha_dot_max for a shorted one,
+      nothing from a free or locked one), over at most the stroke left (plus the slack of
+      ``[precheck]``), as the interface limit's check does (a necessary condition only).
+    """
+    p, F = problem.params, problem.faults
+    x0 = problem.x0
+    tol = settings["faults"]["lock_tolerance"]
+    lk = np.flatnonzero(F.locked)
+    ik = model.functions["inverse_kinematics"]
+    if lk.size:
+        held = np.array(ik(x0[0:6])[1]).ravel()
+        for k, ph in enumerate(problem.phases):
+            lb, ub = np.array(ph.end_lb), np.array(ph.end_ub)
+            fixed = np.isfinite(lb) & (lb == ub)
+            if fixed.all():
+                where = ("the retracted pose" if ph.kind == "retract" and np.allclose(lb, p.q_retracted)
+                         else f"the end pose of phase {k} ({ph.kind})")
+                need = np.array(ik(lb)[1]).ravel()
+            elif fixed[1:].all() and not fixed[0] and np.all(lb[1:] == 0):
+                # Coaxial at any x: L_i(x)^2 = x^2 + d_i^2, d_i the leg's lateral span.
+                d = np.linalg.norm((p.ring_points() - p.base_points())[:, 1:], axis=1)
+                x = np.sqrt(np.maximum(held[lk] ** 2 - d[lk] ** 2, 0.0))
+                j = int(np.argmin(held[lk] - d[lk]))
+                if held[lk[j]] < d[lk[j]]:
+                    return (f"with {F.describe()}, no coaxial pose keeps leg {lk[j] + 1} at its {held[lk[j]]:.4f} m: "
+                            f"coaxial, it is at least {d[lk[j]]:.4f} m long (the end of phase {k}, {ph.kind})")
+                goal = np.array([float(x[0]), 0.0, 0.0, 0.0, 0.0, 0.0])
+                where = f"the coaxial end of phase {k} ({ph.kind}) at x_c = {goal[0]:.4f} m"
+                need = np.array(ik(goal)[1]).ravel()
+                lim = ver.limit_report(p, np.concatenate([goal, np.zeros(6)])[None, :], np.zeros((1, 6)),
+                                       np.asarray(problem.payload), problem.constraints & {"stroke", "cone", "singularity"},
+                                       None, settings)
+                for name, v in lim["violations"].items():
+                    if v > 0:
+                        return f"with {F.describe()}, " + lim_.limit_message(name, lim["worst"][name], f"at {where}")
+            else:
+                continue
+            gap = np.abs(need[lk] - held[lk])
+            j = int(np.argmax(gap))
+            if gap[j] > tol:
+                return (f"with {F.describe()}, {where} needs leg {lk[j] + 1} at {need[lk[j]]:.4f} m, "
+                        f"it is held at {held[lk[j]]:.4f} m")
+        for ph in problem.phases:
+            if ph.kind != "push":
+                continue
+            speed, rate = float(ph.end_velocity_lb[0]), float(ph.end_velocity_ub[3])
+            joint = max(speed - math.sqrt(3) * rate * p.r_r, 0.0)  # the locked legs' ring joints' speed, at least
+            need, give = joint ** 2 / held[lk], 3 * rate ** 2 * p.r_r
+            j = int(np.argmax(need))
+            if need[j] > give:
+                return (f"with {F.describe()}, the push cannot fade out at the release at {speed:g} m/s: leg "
+                        f"{lk[j] + 1}'s ring joint runs on a sphere of {held[lk[j]]:.4f} m about its base joint, "
+                        f"which takes {need[j]:.3g} m/s^2 towards it, and with the twist rate zero and the rates "
+                        f"within {rate:g} rad/s at most {give:.3g} m/s^2 is left")
+    m_p = float(problem.payload[0])
+    if problem.phases[0].kind == "capture" and "interface" in problem.constraints and m_p > 0:
+        cap = np.where(F.commanded, p.tau_max * np.minimum(F.limit_scale, 1.0), 0.0)
+        cap = cap + F.damping(p) * p.alpha_dot_max  # a shorted drive's largest back-EMF torque
+        force = float(np.sum(cap)) / p.lam
+        if force < p.axial_max:
+            vp = _payload_velocity(problem)
+            closing = vp[0] <= 0
+            room = (problem.start_pose[0] - x_min_coaxial(p)) if closing else (x_max_coaxial(p) - problem.start_pose[0])
+            mu, of = _relative_mass(problem, m_p, axial=True)
+            e_axial = 0.5 * mu * vp[0] ** 2
+            e_avail = force * (max(room, 0.0) + settings["precheck"]["axial_room_slack"])
+            if e_axial > e_avail:
+                return (f"with {F.describe()}, interface axial load: stopping the payload's axial kinetic energy "
+                        f"{e_axial:.1f} J{of} within the stroke left ({room:.3f} m) needs more than the drives left "
+                        f"can push, at most {force:.0f} N through their screws (at most {e_avail:.1f} J)")
+    return None
+
+
+def onto_locks(model: Model, X: np.ndarray, locked: np.ndarray, tolerance: float) -> np.ndarray:
+    """States X (M, 12) moved onto the set the locked legs (6,) bool allow: each pose by
+    minimum-norm Gauss-Newton steps until the locked legs have their lengths of X[0] (within
+    ``tolerance`` [m], or until a step no longer halves the gap), each twist projected onto
+    A_i w = 0 (the locked legs' input rates zero)."""
+    F = model.functions
+    X = np.array(X, float)
+    M, lk = len(X), np.asarray(locked, bool)
+    held = np.array(F["inverse_kinematics"](X[0, 0:6])[1]).ravel()[lk]
+    gap = np.inf
+    while True:
+        Lq = np.array(F["inverse_kinematics"].map(M)(X[:, 0:6].T)[1]).T[:, lk] - held  # (M, k)
+        A = np.array(F["leg_matrix"].map(M)(X[:, 0:6].T)).reshape(6, M, 6).transpose(1, 0, 2)[:, lk]  # (M, k, 6)
+        worst = float(np.max(np.abs(Lq)))
+        if worst <= tolerance or worst > 0.5 * gap:
+            break
+        gap = worst
+        for m in range(M):
+            # dL = A (dp, E d(angles)): the pose's Jacobian of the locked lengths.
+            E = np.array(kin.euler_rate_matrix(ca.DM(X[m, 3:6])))
+            J = np.hstack([A[m][:, 0:3], A[m][:, 3:6] @ E])
+            X[m, 0:6] -= J.T @ np.linalg.solve(J @ J.T, Lq[m])
+    for m in range(M):
+        X[m, 6:12] = held_twist(model.params, X[m, 0:6], X[m, 6:12], lk)
+    return X
+
+
+def _payload_velocity(problem: Problem) -> np.ndarray:
+    """The velocity (3,) [m/s] in B of the payload's centre of mass at the start."""
+    v = np.asarray(problem.start_velocity)
+    R = np.array(kin.rotation(ca.DM(problem.start_pose[3:6])))
+    return v[0:3] + np.cross(v[3:6], R @ np.asarray(problem.payload)[1:4])
 
 
 def _impulse_check(problem: Problem, vp: np.ndarray, m_p: float, of: str, settings: Settings) -> str | None:
@@ -427,7 +555,8 @@ class Planner:
     def guess(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray) -> np.ndarray:
         """A cheap physical guess: per phase a cubic Hermite pose path from the phase's start
         state to its end at rest (capture: to where constant deceleration stops), torques by
-        inverse dynamics along it."""
+        inverse dynamics along it (with locked legs, the states first moved onto the set they
+        allow, :func:`onto_locks`; the inverse dynamics' torque of a locked leg is its reaction)."""
         p = problem.params
         P = len(problem.phases)
         T = np.empty(P)
@@ -464,7 +593,7 @@ class Planner:
                 pts.extend(tl[i] + (tl[i + 1] - tl[i]) * L.taus[1:])
             pts = np.array(pts)
             if ph.kind in ("push", "stop"):
-                X, A, qg, w_end = _separation_guess(ph, q0, w0, Tk, pts)
+                X, A, qg, w_end = _separation_guess(ph, q0, w0, Tk, pts, self._still_at_release(problem))
             else:
                 out = self._guess_fn["path"].map(len(pts))(q0, qdot0, qg, Ts, ca.DM(np.minimum(pts, Ts)).T)
                 X = np.array(out[0]).T
@@ -478,14 +607,33 @@ class Planner:
             q0, w0 = qg, w_end
         X = np.vstack(X_all)
         A = np.vstack(A_all)
+        model = self.model(p)
+        if problem.faults.locked.any():
+            X = onto_locks(model, X, problem.faults.locked, self.settings["faults"]["lock_tolerance"])
         if problem.base is not None:
             return self._floating_guess(nlp, problem, frac, T, X, A)
-        model = self.model(p)
         n = len(X)
         pl_phase = nlp.parameters(problem, frac)[0:PAYLOAD_SIZE * P].reshape(P, PAYLOAD_SIZE)
         U = np.array(model.functions["inverse_dynamics_pose"].map(n)(
             X[:, 0:6].T, X[:, 6:12].T, A.T, np.zeros((6, n)), pl_phase[L.point_phase()].T)).T
-        return L.pack(T, X, A, L.knot_controls(U))
+        return nlp.pack(problem, T, X, A, U)
+
+    def _still_at_release(self, problem: Problem) -> Callable[[np.ndarray], np.ndarray] | None:
+        """The rows (k, 6) of the leg matrix at a pose (6,) of the legs a push-off's release must
+        find still, or None when there are none: the shorted drives. The push fades out at the
+        release (the twist rate zero), where every leg's force is then only the velocity terms
+        (the six leg lines span the wrenches, so none can balance another); a shorted drive's
+        back-EMF torque -c alpha_dot_i is such a force only where its input rate is zero. A
+        guess that releases along x (every leg moving) leaves Ipopt to find that: 596
+        iterations on the 12 t push-off of planner/examples/separate.json at 20 intervals with
+        leg 2 shorted (objective 32.6 N^2 m^2 s, at Ipopt's acceptable level), 53 from this
+        release (25.7, converged)."""
+        F = problem.faults
+        shorted = ~F.commanded & ~F.locked & (F.damping(problem.params) > 0)
+        if not shorted.any() or not any(ph.push_only for ph in problem.phases):
+            return None
+        A = self.model(problem.params).functions["leg_matrix"]
+        return lambda q: np.array(A(q))[shorted]
 
     def _toppra_horizon(self, problem: Problem, q0: np.ndarray, ph) -> float | None:
         """TOPP-RA's time-optimal traversal of the straight pose path of a rest-to-rest phase
@@ -563,10 +711,12 @@ class Planner:
                                         solve_time=stats.solve_time + res.solve_time, intervals=tuple(intervals))
             L = nlp.layout
             T, X, A, U = L.unpack(res.x)
+            U = nlp.drive_torques(problem, res.x)  # what each drive gives (the command, or its fault's law)
             t = L.times(T, frac)
             J = nlp.torque_integral(res.x, given["p"])
             obj = problem.weight_torque * J + problem.weight_time * float(np.sum(T))
             iterate = dict(t=t, x=X, a=A, tau=U, horizons=T, phase=L.point_phase(), objective=obj, torque_integral=J,
+                           faults=problem.faults,
                            solver_state=SolverState(shape=nlp.shape, frac=frac, x=res.x, lam_x=res.lam_x,
                                                     lam_g=res.lam_g))
             if problem.base is not None:  # the relative states, and B's motion in I
@@ -583,8 +733,10 @@ class Planner:
                 return _timeout(last, done())
             pl_s, push_s = ver.phase_samples(np.asarray(problem.payload), [ph.payload for ph in problem.phases],
                                              [ph.push_only for ph in problem.phases], L.point_phase())
-            both = {} if problem.base is None else {"base": problem.base, "base_pose": iterate["base_pose"]}
-            checked = ver.verify(problem.params, t, iterate["x"], U, pl_s, problem.constraints, S, push=push_s, **both)
+            both = {} if problem.base is None else {"base": problem.base, "base_pose": iterate["base_pose"],
+                                                    "base_velocity": iterate["base_velocity"]}
+            checked = ver.verify(problem.params, t, iterate["x"], U, pl_s, problem.constraints, S, push=push_s,
+                                 faults=problem.faults, **both)
             v = checked.verification
             last = Plan(status="solved" if v.passed else "solver_failed", verification=v, solver=stats, **iterate)
             if v.passed:
@@ -636,12 +788,14 @@ class Planner:
             raise Timeout(f"the wall-clock budget ran out before the plan was resampled (reply.samples = {samples})")
         s = plan.sample(np.linspace(0.0, float(plan.t[-1]), samples))
         payload, push = ver.problem_samples(problem, s["phase"])
-        if problem.base is None:
+        if problem.base is None and not problem.faults:
             check = ver.verify_chunked(problem.params, s["t"], s["x"], s["tau"], payload, problem.constraints,
                                        self.settings, push=push, chunk=_RESAMPLE_CHUNK, deadline=deadline)
-        else:  # both bodies re-simulated at once (the chunks carry the ring's state only)
+        else:  # both bodies, or the failed drives' laws, re-simulated at once (the chunks carry the ring's state only)
+            both = {} if problem.base is None else {"base": problem.base, "base_pose": s["base_pose"],
+                                                    "base_velocity": s["base_velocity"]}
             check = ver.verify(problem.params, s["t"], s["x"], s["tau"], payload, problem.constraints, self.settings,
-                               push=push, base=problem.base, base_pose=s["base_pose"]).verification
+                               push=push, faults=problem.faults, **both).verification
         if check.passed:  # a floating base's pose and twist resampled with the rest (its stack is the plan's)
             return dataclasses.replace(plan, t=s["t"], x=s["x"], a=s["a"], tau=s["tau"], phase=s["phase"],
                                        verification=check, **{k: s[k] for k in ("base_pose", "base_velocity") if k in s})
@@ -664,7 +818,7 @@ class Planner:
         if problem.base is not None:
             att = s["base_pose"][:, 3:6] if "base_pose" in s else None
             return self._floating_guess(nlp, problem, frac, T, X, s["a"], s["tau"], att)
-        return L.pack(T, X, s["a"], L.knot_controls(s["tau"]))
+        return nlp.pack(problem, T, X, s["a"], s["tau"])
 
     def _guess_from_remainder(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray,
                               resume: Resume) -> np.ndarray:
@@ -688,7 +842,7 @@ class Planner:
         X = X + fade * (problem.x0 - X[0])
         if problem.base is not None:
             return self._floating_guess(nlp, problem, frac, T, X, smp["a"], smp["tau"])
-        return L.pack(T, X, smp["a"], L.knot_controls(smp["tau"]))
+        return nlp.pack(problem, T, X, smp["a"], smp["tau"])
 
     def _floating_guess(self, nlp: CollocationNLP, problem: Problem, frac: np.ndarray, T: np.ndarray,
                         X: np.ndarray, A: np.ndarray, tau: np.ndarray | None = None,
@@ -724,7 +878,7 @@ class Planner:
         Xf = np.hstack([X, att])
         if tau is None:
             tau = np.array(F.map(Np)(Xf.T, A.T, pl.T, H.T, np.tile(bp[:, None], (1, Np)))[1]).T
-        return L.pack(T, Xf, A, L.knot_controls(tau), H[1::d])
+        return nlp.pack(problem, T, Xf, A, tau, H[1::d])
 
     def _infeasibility_reason(self, nlp: CollocationNLP, problem: Problem, res: BackendResult,
                               given: dict[str, np.ndarray], t: np.ndarray) -> str:
@@ -738,6 +892,8 @@ class Planner:
         Ipopt's ``Restoration_Failed`` the multipliers are the restoration problem's, no
         certificate: only violated limits are named, and when none is, the reason says that no
         limit was shown to bind (and what the last iterate does violate).
+        With failed drives every message is prefixed by them ("with leg 3 free, ..."); a drive that
+        gives no command has no torque limit to bind, a locked one's brake has its holding torque.
         """
         p = problem.params
         L = nlp.layout
@@ -780,9 +936,12 @@ class Planner:
                 found.append((float(score[k, j]), lim.message(owner, float(path_g[k, sl][j]), int(j), float(tp[k]))))
         T, X, A, U = L.unpack(res.x)
         Uk = L.knot_controls(U)
+        F = problem.faults
         xu, lo, hi = res.x[L.u_index], given["lbx"][L.u_index], given["ubx"][L.u_index]
         # a knot torque at its limit: at (or beyond) a bound that is not a value fixed by the request
+        # or by a fault (a drive that gives no command)
         at_bound = (lo < hi) & ((np.abs(xu - lo) <= tol) | (np.abs(hi - xu) <= tol) | (xu < lo) | (xu > hi))
+        at_bound = at_bound & F.commanded[None, :]
         for lim in lim_.LIMITS:
             if lim.where != "knot" or lim.switch not in problem.constraints:
                 continue
@@ -791,6 +950,13 @@ class Planner:
             if lamU.max() > 1e-9:
                 k, j = np.unravel_index(int(np.argmax(lamU)), lamU.shape)
                 found.append((float(lamU[k, j]), lim.message(p, float(Uk[k, j]), int(j), float(t[L.u_points[k]]))))
+        brake = np.abs(res.lam_x[L.r_index]) if certified else np.zeros(0)  # (Np, k): locked legs' reactions at bounds
+        if brake.size and brake.max() > 1e-9:
+            m, j = np.unravel_index(int(np.argmax(brake)), brake.shape)
+            leg = int(np.flatnonzero(F.locked)[j])
+            found.append((float(brake[m, j]), f"brake holding torque: leg {leg + 1} reaction at "
+                                              f"{float(L.reactions(res.x)[m, j]):+.3f} N m (brake_torque = "
+                                              f"{p.brake_torque} N m) at t = {float(t[m]):.3f} s"))
         for k, ph in enumerate(problem.phases):
             lamT = abs(res.lam_x[L.T_index[k]]) if certified else 0.0
             if lamT > 1e-9 and T[k] >= ph.duration_max * (1 - 1e-6):
@@ -800,7 +966,9 @@ class Planner:
         parts = [msg for _, msg in found[:inf_s["report"]]]
         label = f"{_backend_label(nlp.backend_name)}: {res.status}"
         if parts:
-            return f"{label}; binding: " + "; ".join(parts)
+            return f"{label}; binding: " + "; ".join(f"with {F.describe()}, {m}" if F else m for m in parts)
+        if F:
+            label = f"{label}; with {F.describe()}"
         worst = float(viol.max(initial=0.0))
         limits_v = float(L.path_values(viol).max(initial=0.0))
         what = (f"; its largest violation is of the dynamics (the collocation equations, {worst:.2e} scaled)"
@@ -848,23 +1016,33 @@ def _refine(intervals: list[int], fracs: list[np.ndarray], bad: np.ndarray, fact
     return out_n, out_f
 
 
-def _separation_guess(ph, q0: np.ndarray, w0: np.ndarray, T: float, pts: np.ndarray
+def _separation_guess(ph, q0: np.ndarray, w0: np.ndarray, T: float, pts: np.ndarray,
+                      still: Callable[[np.ndarray], np.ndarray] | None = None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A push (from rest to the release speed along x) or a stop (from the release twist to
-    rest) at constant axial acceleration over T at local times pts: states (M, 12), twist
-    rates (M, 6), the end pose and end twist."""
-    v0 = float(w0[0])
-    v1 = float(ph.end_velocity_lb[0]) if ph.end_velocity_lb is not None else 0.0
+    rest) at constant acceleration over T at local times pts: states (M, 12), twist rates (M,
+    6), the end pose and end twist. ``still`` : the rows (k, 6) of the leg matrix at a pose of
+    the legs that must be still at the release (a shorted drive's: its back-EMF torque would
+    keep the push from fading out there, see :meth:`Planner._still_at_release`), or None: the
+    push releases at the nearest twist that keeps them still by a lateral velocity (the
+    release leaves v_y, v_z free), else along x."""
+    v0 = np.asarray(w0[0:3], float)
+    v1 = np.zeros(3)
+    if ph.end_velocity_lb is not None:
+        v1[0] = float(ph.end_velocity_lb[0])
+        for _ in range(3 if still is not None else 0):  # the end pose moves with the lateral velocity
+            rows = still(np.concatenate([q0[0:3] + 0.5 * (v0 + v1) * T, q0[3:6]]))[:, 0:3]
+            v1[1:3] = np.linalg.lstsq(rows[:, 1:3], -rows[:, 0] * v1[0], rcond=None)[0]
     acc = (v1 - v0) / T
     X = np.zeros((len(pts), 12))
     X[:, 0:6] = q0
-    X[:, 0] = q0[0] + v0 * pts + 0.5 * acc * pts ** 2
-    X[:, 6] = v0 + acc * pts
+    X[:, 0:3] = q0[0:3] + v0 * pts[:, None] + 0.5 * acc * pts[:, None] ** 2
+    X[:, 6:9] = v0 + acc * pts[:, None]
     A = np.zeros((len(pts), 6))
-    A[:, 0] = acc
+    A[:, 0:3] = acc
     q_end = q0.copy()
-    q_end[0] = q0[0] + v0 * T + 0.5 * acc * T ** 2
-    return X, A, q_end, np.array([v1, 0, 0, 0, 0, 0], float)
+    q_end[0:3] = q0[0:3] + v0 * T + 0.5 * acc * T ** 2
+    return X, A, q_end, np.concatenate([v1, np.zeros(3)])
 
 
 def _guess_function() -> dict[str, ca.Function]:
