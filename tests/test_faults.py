@@ -384,7 +384,7 @@ def test_the_gains_use_only_the_drives_left(planner, mode):
                  f["substep"], max_pole=f["pole_per_cycle"] * f["control_rate"], faults=problem.faults,
                  rank_tolerance=S["faults"]["rank_tolerance"])
     assert np.all(np.isfinite(K)) and np.all(K[:, LEG - 1, :] == 0.0) and np.abs(K).max() > 0
-    A, B = fb.linearization(problem.params, payload, plan.x, plan.a, plan.tau, problem.faults)
+    A, B = fb.linearization(problem.params, payload, plan.x, plan.a, plan.tau, faults=problem.faults)
     assert np.all(B[:, :, LEG - 1] == 0.0)
     mech = ref.Mechanism.from_mapping(problem.params.to_dict())
     pl = ref.payload_from_vector(problem.payload)
