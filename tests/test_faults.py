@@ -32,7 +32,7 @@ from planner import InvalidRequest, Planner, loads, parse, plan_request
 from planner.bench import cases
 from planner.config import default_settings
 from planner.problem import drive_rates
-from planner.verify import check_reply
+from planner.verify import ReplyError, check_reply
 
 SEPARATE = json.loads((Path(__file__).parents[1] / "planner" / "examples" / "separate.json").read_text())
 LEG = 2  # the failed drive of the single-fault cases
@@ -422,6 +422,21 @@ def test_check_reply_reverifies_a_plan_with_its_faults(planner):
     assert v["passed"] and v["faults"]["torque_error"] == pytest.approx(plan.verification.faults["torque_error"])
     assert v["worst"]["torque"]["leg"] != LEG  # the shorted drive's torque is no command: no torque limit
 
+
+
+@pytest.mark.parametrize("faults,field", [
+    ("x", "faults"), ([{"leg": 7, "mode": "free"}], "faults[0].leg"), ([{"leg": 2, "mode": "jammed"}], "faults[0].mode"),
+    ([{"leg": 2, "mode": "weak"}], "faults[0].torque_scale"),
+    ([{"leg": 2, "mode": "free"}, {"leg": 2, "mode": "locked"}], "faults[1].leg"),
+])
+def test_a_reply_whose_faults_echo_is_garbage_is_refused_naming_it(faults, field):
+    """The echo is read as a request's ``faults`` is: by the request schema, then the Faults rules."""
+    n = 3
+    reply = {"t": [0.0, 0.5, 1.0], "tau": [[0.0] * 6] * n, "pose": [[0.0] * 6] * n, "velocity": [[0.0] * 6] * n,
+             "faults": faults}
+    with pytest.raises(ReplyError) as exc:
+        check_reply(reply)
+    assert exc.value.field == field
 
 # -- measurements (python3 tests/test_faults.py) -----------------------------------------
 def bench(out=print) -> dict:
