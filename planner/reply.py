@@ -10,8 +10,11 @@ not the reply's to give: whoever files the plan adds it (:mod:`planner.store`).
 An optional part of a request that changes what a solved reply carries is an :class:`Addition`
 (:data:`REPLY_ADDITIONS`): a floating base (``base``) adds B's arrays and overrides the interface loads
 with the payload's absolute ones, echoes ``base`` (what a re-check needs) and adds ``stack``; its
-gains are designed on the two-body linearization. A reply without any addition is what it was
-before additions existed, byte for byte. A second kind (failed drives) slots in as one more entry.
+gains are designed on the two-body linearization. Failed drives (``faults``) echo the request's
+list, normalized (sorted by leg, a weak drive's ``torque_scale``): what a re-check needs to
+re-simulate with the faults; their arrays are the plan's own (``tau`` is already what each drive
+gives) and their gains come from ``faults`` itself. A reply without any addition is what it was
+before additions existed, byte for byte.
 """
 from __future__ import annotations
 
@@ -103,6 +106,9 @@ REPLY_ADDITIONS: tuple[Addition, ...] = (
              arrays=_base_arrays,
              gain_args=lambda pr, plan: {"base": pr.base.vector(), "attitude": plan.base_pose[:, 3:6],
                                          "momentum": plan.base_momentum()}),
+    Addition(name="faults", present=lambda pr: bool(pr.faults), check_fields=(),
+             echo=lambda pr: pr.faults.to_list(), objects=lambda pr, plan: {},
+             arrays=lambda pr, plan, model, arrays: {}, gain_args=lambda pr, plan: {}),
 )
 """The optional parts of a request that change its solved reply, in the order their fields come."""
 

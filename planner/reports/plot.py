@@ -20,6 +20,7 @@ import numpy as np
 
 from ..flight.mockup import attitude_change
 from ..limits import LIMITS, Limit
+from .summary import drive_limits
 from .text import plural
 
 __all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion", "PLOT_FORMATS",
@@ -51,6 +52,10 @@ _FLIGHT_SIZE_IN = (12.0, 11.0)  # three rows of the reply's four
 _ENVELOPE_SIZE_IN = (12.0, 9.0)
 _DPI = 150
 _LIMIT_STYLE = {"color": "0.25", "linestyle": "--", "linewidth": 1.0}
+# A failed drive's torque (dash-dot, so it reads apart from the dashed limits) and its own bound
+# (a weak drive's scaled tau_max, a locked drive's brake_torque: dotted, in the drive's colour).
+_FAILED_STYLE = {"linestyle": "-.", "linewidth": 1.6}
+_DRIVE_LIMIT_STYLE = {"linestyle": ":", "linewidth": 1.0}
 
 def _limits_on(array: str) -> list[Limit]:
     """The registry's limits drawn on a reply array, in registry order."""
@@ -193,7 +198,10 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike | None = None, 
         lim_name, unit = lim.parameters[0], lim.checks[0].unit
         a = _arr(reply, name, 6)
         if a is not None:
-            ax.plot(t, a, label=legs)
+            if name == "tau":
+                _torque_curves(ax, reply, t, a)
+            else:
+                ax.plot(t, a, label=legs)
             v = _limit(limits, lim_name)
             if v is not None:
                 ax.axhline(v, **_LIMIT_STYLE, label=f"+-{lim_name} {v:g} {unit}")
@@ -241,6 +249,21 @@ def plot_reply(reply: Mapping[str, Any], path: str | os.PathLike | None = None, 
         title = "dockplan: " + ", ".join(b for b in bits if b)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def _torque_curves(ax, reply: Mapping[str, Any], t: np.ndarray, tau: np.ndarray) -> None:
+    """Each drive's torque (N, 6) [N m]; a failed drive's dashed and labelled with its mode, a weak
+    drive's scaled bound and a locked drive's brake bound (brake_torque) drawn in its colour."""
+    for j, (mode, bound) in enumerate(drive_limits(reply)):
+        color = f"C{j}"
+        if mode == "healthy":
+            ax.plot(t, tau[:, j], color=color, label=f"leg {j + 1}")
+            continue
+        ax.plot(t, tau[:, j], color=color, **_FAILED_STYLE, label=f"leg {j + 1} ({mode})")
+        if bound is not None:
+            what = "brake_torque" if mode == "locked" else "scaled tau_max"
+            ax.axhline(bound, color=color, **_DRIVE_LIMIT_STYLE, label=f"leg {j + 1} {what} {bound:g} N m")
+            ax.axhline(-bound, color=color, **_DRIVE_LIMIT_STYLE)
 
 
 def _joint_panels(ax_cone, ax_det, reply: Mapping[str, Any], t: np.ndarray, pose: np.ndarray | None,

@@ -22,7 +22,7 @@ from .. import limits
 from ..analyses.cases import Case
 from .text import plural
 
-__all__ = ["summary_peaks", "summarize_reply", "verification_line", "format_check", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
+__all__ = ["summary_peaks", "drive_limits", "summarize_reply", "verification_line", "format_check", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
            "LIMIT_UNITS"]
 
@@ -80,8 +80,12 @@ def _peak_lines(reply: Mapping[str, Any]) -> list[str]:
             continue
         title = f"peak {_PEAK_TITLES.get(group, group)}".ljust(13)
         if len(row["peak"]) == 1:
-            legs = "  ".join(f"{x:.3f}" for x in value)
-            bound = f"   limit {lim:g} {unit}{_pct(max(value), lim)}" if lim else ""
+            marks = _drive_marks(reply) if row["array"] == "tau" else [""] * 6
+            legs = "  ".join(f"{x:.3f}{m}" for x, m in zip(value, marks))
+            share = _pct(_commanded_peak(value, marks), lim)
+            if share and any(marks):
+                share = share[:-1] + " of the drives commanded)"
+            bound = f"   limit {lim:g} {unit}{share}" if lim else ""
             lines.append(f"{title} legs 1-6: {legs} {unit}{bound}")
         else:
             v = value.get(row["peak"][-1])
@@ -91,6 +95,19 @@ def _peak_lines(reply: Mapping[str, Any]) -> list[str]:
             parts_of[group].append(f"{row['peak'][-1]} {_g(v, '.1f')}" + (f"/{lim:g}" if lim else "")
                                    + f" {unit}{_pct(v, lim)}")
     return [ln if isinstance(ln, str) else f"{ln[0]} " + ";  ".join(ln[1]) for ln in lines]
+
+
+def _drive_marks(reply: Mapping[str, Any]) -> list[str]:
+    """Per leg, the mark of a failed drive on the torque peaks ("[free]", ...), "" for a healthy one."""
+    faults = _reply_faults(reply)
+    return [f"[{faults[leg]['mode']}]" if leg in faults else "" for leg in range(1, 7)]
+
+
+def _commanded_peak(value: Sequence[float], marks: Sequence[str]) -> float:
+    """The largest peak of the drives that follow a command (healthy and weak; a weak drive's
+    bound is on its own fault line), the share of tau_max the peak line gives."""
+    kept = [x for x, m in zip(value, marks) if m in ("", "[weak]")]
+    return max(kept) if kept else 0.0
 
 
 def _vector(v: Any, n: int) -> list[float] | None:
@@ -121,9 +138,79 @@ def _base_lines(reply: Mapping[str, Any]) -> list[str]:
     return ["base          " + ", ".join(bits) + ("; the stack then " + " and ".join(after) if after else "")]
 
 
-# What an optional part of a request adds to the summary, one function per part (a floating base; failed drives
-# the same way): reply -> its lines, none when the reply lacks the part.
-_ADDITION_LINES = (_base_lines,)
+def _reply_faults(reply: Mapping[str, Any]) -> dict[int, Mapping[str, Any]]:
+    """The reply's ``faults`` echo by leg (1..6); empty without one (or when it is not a list of faults)."""
+    data = reply.get("faults")
+    if not isinstance(data, list):
+        return {}
+    return {f["leg"]: f for f in data if isinstance(f, Mapping) and isinstance(f.get("leg"), int)
+            and isinstance(f.get("mode"), str)}
+
+
+def _brake_torque(reply: Mapping[str, Any]) -> float:
+    """The brake's holding torque [N m] the reply was planned with: its verification's ``brake``
+    check's bound, else its ``model_overrides``, else the model's default."""
+    ver = reply.get("verification") if isinstance(reply.get("verification"), Mapping) else {}
+    worst = ver.get("worst") if isinstance(ver.get("worst"), Mapping) else {}
+    brake = worst.get("brake") if isinstance(worst.get("brake"), Mapping) else {}
+    over = reply.get("model_overrides") if isinstance(reply.get("model_overrides"), Mapping) else {}
+    for v in (brake.get("limit"), over.get("brake_torque")):
+        if _num(v) is not None:
+            return float(v)
+    from models import default  # local: the parameters' file is read only for a locked drive
+    return default().brake_torque
+
+
+def drive_limits(reply: Mapping[str, Any]) -> list[tuple[str, float | None]]:
+    """Each drive's (mode, torque bound [N m]) of a reply, legs 1-6: ("healthy", tau_max),
+    ("weak", torque_scale tau_max), ("free", None), ("shorted", None) (its torque is physics, not a
+    command), ("locked", brake_torque) (the brake's reaction); the bound None when the reply gives
+    no ``limits.tau_max``."""
+    lims = reply.get("limits") if isinstance(reply.get("limits"), Mapping) else {}
+    tau_max, faults = _num(lims.get("tau_max")), _reply_faults(reply)
+    out: list[tuple[str, float | None]] = []
+    for leg in range(1, 7):
+        f = faults.get(leg, {"mode": "healthy"})
+        mode, scale = f["mode"], _num(f.get("torque_scale"))
+        if mode == "locked":
+            out.append((mode, _brake_torque(reply)))
+        elif mode in ("free", "shorted"):
+            out.append((mode, None))
+        else:
+            out.append((mode, None if tau_max is None else tau_max * (scale if mode == "weak" and scale else 1.0)))
+    return out
+
+
+def _fault_lines(reply: Mapping[str, Any]) -> list[str]:
+    """Failed drives' line: each with what it gives and its peak torque [N m] against its own bound
+    (a weak drive's scaled tau_max, a locked drive's brake reaction against brake_torque); none
+    without faults."""
+    faults = _reply_faults(reply)
+    if not faults:
+        return []
+    peaks = summary_peaks(reply).get("tau")
+    bounds = drive_limits(reply)
+    parts = []
+    for leg, f in sorted(faults.items()):
+        peak, (mode, bound) = (None if peaks is None else peaks[leg - 1]), bounds[leg - 1]
+        against = "" if peak is None else (f"{peak:.3f}" + (f"/{bound:g} N m{_pct(peak, bound)}" if bound else " N m"))
+        if mode == "free":
+            what = "torque 0"
+        elif mode == "shorted":
+            what = "back-EMF torque" + (f", peak {against}" if against else "")
+        elif mode == "weak":
+            what = f"torque_scale {_g(_num(f.get('torque_scale')), 'g')}" + (f", peak {against}" if against else "")
+        elif mode == "locked":
+            what = "brake reaction" + (f" {against}" if against else "")
+        else:
+            what = "unknown mode"
+        parts.append(f"leg {leg} {mode} ({what})")
+    return ["faults        " + ", ".join(parts)]
+
+
+# What an optional part of a request adds to the summary, one function per part (a floating base, failed
+# drives): reply -> its lines, none when the reply lacks the part.
+_ADDITION_LINES = (_base_lines, _fault_lines)
 
 
 def _pct(value: float | None, limit: float | None) -> str:
