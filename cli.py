@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-from planner.analyses import cases, envelope, runner, studies
+from planner.analyses import cases, envelope, faults, runner, studies
 from planner.flight import mockup, plant
 from planner.reports import plot, replyfiles, summary, text
 from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code
@@ -337,6 +337,8 @@ def cmd_fly(args) -> int:
 
 
 _CASES = _arg("cases", metavar="CASES", help="a JSON-lines file (a request per line) or a folder of *.json")
+_FAULTS = _arg("--faults", type=_typed(functools.partial(faults.parse_faults, option="")), metavar="single|LEG:MODE,..",
+               help="failed drives: 'single' every single fault in turn, or a list (e.g. 2:free,5:weak:0.5) at once")
 
 
 @_command("batch", "plan every case into DIR/<case>.json, DIR/requests/, DIR/summary.csv; a rerun resumes", _CASES,
@@ -368,7 +370,7 @@ def _sweep_arg(flag: str) -> tuple:  # a swept condition's option (planner.analy
           _arg("--plot", nargs=2, metavar=("SUMMARY.csv", "FILE.png"), help="plot a batch summary instead"),
           _group("sweep (comma-separated values; the sweep is every combination)", *map(_sweep_arg, _SWEEP),
                  _arg("--kind", choices=("capture", "sequence"), default="capture", help="capture, or the sequence")),
-          _TRANSCRIPTION, _MODEL)
+          _FAULTS, _TRANSCRIPTION, _MODEL)
 def cmd_envelope(args) -> int:
     if bool(args.plot) == bool(args.output):
         raise CLIError("give either -o CASES.jsonl (build the sweep) or --plot SUMMARY.csv FILE.png" if args.plot
@@ -385,7 +387,7 @@ def cmd_envelope(args) -> int:
     sweep = _call("", envelope.EnvelopeSweep, kind=args.kind, **{name: getattr(args, name) for name in _SWEEP.values()})
     reqs = _call("the sweep gives an invalid request: ", envelope.envelope_cases, sweep,
                  functools.partial(contact_request, params=args.params), model={**o["model_base"], **o["model"]},
-                 request_grid=o["grid"], timeout=args.timeout)
+                 request_grid=o["grid"], timeout=args.timeout, faults=args.faults)
     written = _call(f"-o {args.output!r}: ", cases.write_cases, reqs, args.output)
     _out(f"{text.plural(len(reqs), 'case')} written to {written}")
     return EXIT_OK
@@ -398,7 +400,7 @@ def cmd_envelope(args) -> int:
           *(_arg(f"--{key}", type=_positive, metavar="X", help=f"{what} (default: " + ", ".join(
               f"{a} {getattr(_AXES[a], key):g} {u}" for a, u in studies.AXES.items()) + ")")
             for key, what in (("tol", "bracket width to reach"), ("max", "largest value probed"))),
-          _arg("--min", type=float, metavar="X", help="smallest value probed (default 0)"),
+          _arg("--min", type=float, metavar="X", help="smallest value probed (default 0)"), _FAULTS,
           _arg("--plot", metavar="FILE.png", help="draw the boundary against vehicle mass, by binding limit"), *_RUNNER)
 def cmd_boundary(args) -> int:
     from planner.analyses import boundary
@@ -406,19 +408,16 @@ def cmd_boundary(args) -> int:
     _call(f"-o {args.output!r}: ", replyfiles.check_output_path, args.output, (".json",))
     _check_outputs(args)
     rng = _call("--min/--max/--tol: ", boundary.axis_range, args.axis, args.min, args.max, args.tol)
-    overrides, todo, out = _overrides(args), _call("", cases.load_cases, args.cases), Path(args.output)
-    probes = _call(f"-o {args.output!r}: ", replyfiles.make_output_folder, boundary.replies_folder(out) / "probes")
-    _err(f"boundary: {text.plural(len(todo), 'case')} from {args.cases}, {args.axis} in [{rng.min:g}, {rng.max:g}] "
-         f"to {rng.tol:g}"
-         + " via zenoh" * (args.via == "zenoh"))
+    overrides, todo = _overrides(args), _call("", cases.load_cases, args.cases)
+    probes = _call(f"-o {args.output!r}: ", replyfiles.make_output_folder,
+                   boundary.replies_folder(args.output) / "probes")
     with _runner(args) as plan_many:  # Ctrl-C or a runner that fails: the probes done are kept for a rerun
-        rows = boundary.find_boundaries(todo, plan_many, axis=args.axis, lo=rng.min, hi=rng.max, tol=rng.tol,
-                                        overrides=overrides, cache=probes,
-                                        progress=not args.no_progress)
-    p = _call(f"-o {args.output!r}: ", boundary.write_boundaries, rows, out, settings={"axis": args.axis, **vars(rng)})
-    _out(boundary.format_boundaries(rows) + f"\nboundaries: {p}  ({text.plural(len(rows), 'case')})")
+        study = boundary.run_boundaries(todo, plan_many, args.output, rng, axis=args.axis, faults=args.faults,
+                                        overrides=overrides, cache=probes, progress=not args.no_progress,
+                                        via=args.via, source=args.cases)
+    _out(_call(f"-o {args.output!r}: ", study.write))
     if args.plot:
-        _draw("plot_boundary", [r.to_dict() for r in rows], args.plot)
+        _draw("plot_boundary", [r.to_dict() for r in study.rows], args.plot)
     return EXIT_OK
 
 

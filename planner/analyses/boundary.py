@@ -48,13 +48,16 @@ from models import default as default_params
 from ..errors import InvalidRequest
 from ..json_input import check_plain, finite_number
 from ..limits import BASE_LIMITS, LIMITS
+from ..problem import FAULT_MODES
 from ..reports.text import plural
 from .cases import Case, prepare_request
+from .faults import FAULT_SEPARATOR, fault_name, still_start, with_faults
 from .runner import PlanMany
 from .studies import AXES, AxisSettings, StudySettings, study_settings
 
 __all__ = ["BoundaryRow", "ROW_STATUSES", "axis_value", "with_axis_value", "binding_limit", "find_boundaries",
-           "write_boundaries", "read_boundaries", "case_family", "format_boundaries", "axis_range", "replies_folder"]
+           "write_boundaries", "read_boundaries", "case_family", "format_boundaries", "axis_range", "replies_folder",
+           "fault_cases", "format_fault_table", "BoundaryStudy", "run_boundaries"]
 
 log = logging.getLogger(__name__)
 
@@ -201,8 +204,13 @@ def binding_limit(reason: str | None) -> tuple[str | None, str | None]:
     found = []
     for part in text.split("; "):
         part = part.strip()
+        if part.startswith("with "):  # failed drives name themselves first: "with leg 3 free, <the limit's message>"
+            cuts = [i + 2 for i in range(len(part)) if part.startswith(", ", i)]
+            tails = [part[i:] for i in cuts] or [part]
+        else:
+            tails = [part]
         for prefix, name in (*_PREFIXES, *_OTHER):
-            if part.startswith(prefix):
+            if any(tail.startswith(prefix) for tail in tails):
                 found.append(name)
                 break
     limits = [n for n in found if n not in dict(_OTHER)]
@@ -241,6 +249,8 @@ class BoundaryRow:
         The case family: everything but the payload and the axis (see :func:`case_family`).
     payload_mass : float
         The vehicle mass [kg] (0 without payload).
+    faults : list or None
+        The case's failed drives (the request's ``faults``), None for six healthy drives.
     """
 
     id: str | None
@@ -259,12 +269,13 @@ class BoundaryRow:
     reason: str | None = None
     family: str = ""
     payload_mass: float = 0.0
+    faults: list | None = None
 
     def to_dict(self, files: Mapping[str, str] | None = None) -> dict[str, Any]:
         """The JSON row: ``id``, ``name``, ``axis``, ``status``, ``max_<axis>``, ``bracket``,
         ``tol_met``, ``binding``, ``binding_detail``, ``lo_request``, ``hi_request``,
         ``lo_reply_file``, ``hi_reply_file`` (``files``), ``probes``, ``reason``, ``family``,
-        ``payload_mass``."""
+        ``payload_mass``, ``faults`` (with failed drives only)."""
         files = files or {}
         return {"id": self.id, "name": self.name, "axis": self.axis, "status": self.status,
                 f"max_{self.axis}": self.max_value, "bracket": list(self.bracket),
@@ -272,7 +283,7 @@ class BoundaryRow:
                 "lo_request": self.lo_request, "hi_request": self.hi_request,
                 "lo_reply_file": files.get("lo"), "hi_reply_file": files.get("hi"),
                 "probes": self.probes, "reason": self.reason, "family": self.family,
-                "payload_mass": self.payload_mass}
+                "payload_mass": self.payload_mass, **({"faults": self.faults} if self.faults else {})}
 
 
 def case_family(request: Mapping[str, Any] | None, axis: str) -> str:
@@ -371,7 +382,7 @@ class _Search:
         self.queue = [rng.min, rng.max]
 
     def request(self, value: float) -> dict:
-        r = with_axis_value(self.base, self.axis, value)
+        r = still_start(with_axis_value(self.base, self.axis, value))  # a locked leg: a start that keeps it still
         if isinstance(self.base.get("id"), str):
             r["id"] = f"{self.base['id'][:_ID_KEEP]}@{self.axis}={value:.6g}"
         return r
@@ -386,7 +397,8 @@ class _Search:
             bracket=(lo[0] if lo else None, hi[0] if hi else None), binding=binding, binding_detail=detail,
             lo_request=lo[1] if lo else None, hi_request=hi[1] if hi else None,
             lo_reply=lo[2] if lo else None, hi_reply=hi[2] if hi else None, probes=self.probes,
-            reason=reason, family=case_family(self.base, self.axis), payload_mass=_mass(self.base))
+            reason=reason, family=case_family(self.base, self.axis), payload_mass=_mass(self.base),
+            faults=(self.base.get("faults") or None) if isinstance(self.base, dict) else None)
 
     def take(self, probes: Sequence[tuple[float, dict, dict]]) -> None:
         """Record the replies of one round's probes (value, request, reply) and decide what
@@ -432,6 +444,66 @@ class _Search:
             self._finish("bracketed", reason=f"the bracket [{lo[0]!r}, {hi[0]!r}] holds no float between its ends")
         else:
             self.queue = [0.5 * (lo[0] + hi[0])]
+
+
+def fault_cases(cases: Sequence[Case], faults: Sequence[Sequence[Mapping[str, Any]]]) -> list[Case]:
+    """Each case healthy, then with each fault set of ``faults``
+    (:func:`planner.analyses.faults.parse_faults`), named ``<name>__<fault set>`` (``idss__leg2-free``)
+    and its id suffixed alike; with a locked drive every probe's start keeps that leg still
+    (:func:`planner.analyses.faults.still_start`). A case that is no JSON object is kept once."""
+    out = []
+    for c in cases:
+        if c.request is None:
+            out.append(c)
+            continue
+        for fs in ([], *faults):
+            r = with_faults(c.request, fs)
+            if isinstance(r.get("id"), str):
+                r["id"] = f"{r['id']}{FAULT_SEPARATOR}{fault_name(fs)}"
+            out.append(Case(name=f"{c.name}{FAULT_SEPARATOR}{fault_name(fs)}", source=c.source,
+                            text=json.dumps(r, separators=(",", ":")), request=r))
+    return out
+
+
+def _cell(row: BoundaryRow) -> str:
+    """A row's boundary in a table cell: the value and what binds."""
+    v = row.max_value
+    if row.status == "bracketed":
+        return f"{v:.3f} {row.binding or ''}".rstrip()
+    if row.status == "solved_at_max":
+        return f">={v:.3f}"
+    if row.status == "infeasible_at_min":
+        return f"none {row.binding or ''}".rstrip()
+    return row.status
+
+
+def format_fault_table(rows: Sequence[BoundaryRow]) -> str:
+    """Rows of :func:`fault_cases` as one table per case: its healthy boundary, then per leg (1..6) the
+    boundary with each single fault (the columns: the modes met, with a weak drive's scale), the
+    limit binding above it; fault sets of several drives each on a line of their own."""
+    cases: dict[str, dict[str, BoundaryRow]] = {}
+    for r in rows:
+        case, _, faults = r.name.rpartition(FAULT_SEPARATOR)
+        cases.setdefault(case or r.name, {})[faults if case else "healthy"] = r
+    lines = []
+    for case, by in cases.items():
+        healthy = by.get("healthy")
+        unit = AXES.get(healthy.axis if healthy else rows[0].axis, "")
+        lines.append(f"{case}: largest {rows[0].axis} [{unit}] captured, and the limit binding above it; "
+                     f"healthy {_cell(healthy) if healthy else '-'}")
+        single = {(r.faults[0]["leg"], fault_name(r.faults).split("-", 1)[1]): r
+                  for r in by.values() if r.faults and len(r.faults) == 1}
+        modes = sorted({m for _, m in single}, key=lambda m: FAULT_MODES.index(m.rstrip("0123456789.")))
+        if single:
+            width = max(18, *(len(_cell(r)) + 2 for r in single.values()))
+            lines.append("leg  " + "".join(m.ljust(width) for m in modes).rstrip())
+            for leg in sorted({leg for leg, _ in single}):
+                lines.append(f"{leg:<5}" + "".join((_cell(single[(leg, m)]) if (leg, m) in single else "-").ljust(width)
+                                                   for m in modes).rstrip())
+        for name, r in by.items():
+            if r.faults and len(r.faults) > 1:
+                lines.append(f"{name}: {_cell(r)}")
+    return "\n".join(lines)
 
 
 def axis_range(axis: str, lo: float | None = None, hi: float | None = None, tol: float | None = None,
@@ -539,6 +611,40 @@ def find_boundaries(cases: Sequence[Case], plan_many: PlanMany, *, axis: str = "
             print(f"boundary: round {rnd}: {len(todo)} planned, {len(batch) - len(todo)} reused; "
                   f"{n_done} of {plural(len(searches), 'case')} done", file=sys.stderr, flush=True)
     return [s.done for s in searches]
+
+
+@dataclasses.dataclass(frozen=True)
+class BoundaryStudy:
+    """A boundary study done (:func:`run_boundaries`): its rows, where they go, what was searched."""
+
+    rows: list[BoundaryRow]
+    path: Path
+    settings: dict[str, Any]
+    faults: bool = False
+
+    def write(self) -> str:
+        """Write the rows (:func:`write_boundaries`) and return the printed text: the rows, with
+        faults their table (:func:`format_fault_table`) too, and the file written."""
+        p = write_boundaries(self.rows, self.path, settings=self.settings)
+        table = "\n\n" + format_fault_table(self.rows) if self.faults else ""
+        return format_boundaries(self.rows) + table + f"\nboundaries: {p}  ({plural(len(self.rows), 'case')})"
+
+
+def run_boundaries(cases: Sequence[Case], plan_many: PlanMany, path: str | os.PathLike, rng: AxisSettings, *,
+                   axis: str = "closing_speed", faults: Sequence[Sequence[Mapping[str, Any]]] | None = None,
+                   overrides: Mapping[str, Any] | None = None, cache: str | os.PathLike | None = None,
+                   progress: bool = True, via: str = "local", source: str = "") -> BoundaryStudy:
+    """``cli.py boundary``: each case (with ``faults``: healthy, then with each fault set,
+    :func:`fault_cases`) bracketed along ``axis`` within ``rng`` (:func:`find_boundaries`); one
+    line on stderr first. The rows are written by :meth:`BoundaryStudy.write`."""
+    todo = fault_cases(cases, faults) if faults else list(cases)
+    print(f"boundary: {plural(len(todo), 'case')} from {source or 'the cases'}"
+          + (f" ({plural(len(cases), 'case')}, healthy and with {plural(len(faults), 'fault set')})" if faults else "")
+          + f", {axis} in [{rng.min:g}, {rng.max:g}] to {rng.tol:g}" + " via zenoh" * (via == "zenoh"),
+          file=sys.stderr, flush=True)
+    rows = find_boundaries(todo, plan_many, axis=axis, lo=rng.min, hi=rng.max, tol=rng.tol, overrides=overrides,
+                           cache=cache, progress=progress)
+    return BoundaryStudy(rows=rows, path=Path(path), settings={"axis": axis, **vars(rng)}, faults=bool(faults))
 
 
 # -- files -------------------------------------------------------------------------------------

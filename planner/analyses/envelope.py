@@ -14,7 +14,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
+
+from .faults import FAULT_SEPARATOR, fault_name, with_faults
 
 __all__ = ["EnvelopeSweep", "envelope_cases", "CONDITIONS", "SWEPT_ADDITIONS", "base_of_mass", "default_text"]
 
@@ -114,11 +116,15 @@ def base_of_mass(mass: float, inertia_factor: float = 1.0, reference: Mapping[st
 def envelope_cases(sweep: EnvelopeSweep, contact_request: Callable[..., dict], *,
                    model: Mapping[str, Any] | None = None,
                    request_grid: Mapping[str, Any] | None = None,
-                   timeout: float | None = None, base_reference: Mapping[str, Any] | None = None) -> list[dict]:
+                   timeout: float | None = None, base_reference: Mapping[str, Any] | None = None,
+                   faults: Sequence[Sequence[Mapping[str, Any]]] | None = None) -> list[dict]:
     """The sweep's requests, built with ``contact_request`` (planner.contact.contact_request),
     each with an ``id`` naming its point; ``model`` overrides, ``request_grid`` (the
     transcription) and ``timeout`` [s] added to each; a floating base of each ``base_mass``
-    (:func:`base_of_mass` of ``base_reference``) when the sweep has one."""
+    (:func:`base_of_mass` of ``base_reference``) when the sweep has one. With ``faults``
+    (fault sets, :func:`planner.analyses.faults.parse_faults`) every point once per set, its id
+    suffixed ``__<set>`` (``__leg2-free``, :data:`~planner.analyses.faults.FAULT_SEPARATOR`), a locked drive's start kept still
+    (:func:`planner.analyses.faults.with_faults`)."""
     out = []
     for n, (s, d, u, az, tl, taz, rl, rt, m, mb, ib) in enumerate(itertools.product(*sweep.axes()), start=1):
         a, ta = math.radians(az), math.radians(taz)
@@ -140,4 +146,6 @@ def envelope_cases(sweep: EnvelopeSweep, contact_request: Callable[..., dict], *
         if timeout is not None:
             req.setdefault("timeout", timeout)
         out.append(req)
+    if faults:
+        out = [{**with_faults(r, fs), "id": f"{r['id']}{FAULT_SEPARATOR}{fault_name(fs)}"} for r in out for fs in faults]
     return out

@@ -21,7 +21,14 @@ inertia scaled with it: the same shape) and ``com_x``/``_y``/``_z``; a floating 
 nominal request's ``base``) ``base_mass`` (its inertia scaled with it), ``base_inertia`` (a
 factor on its inertia, nominal 1) and ``base_com_x``/``_y``/``_z``; and any model parameter as
 ``model.<name>`` (e.g. ``model.tau_max``). A quantity of an optional part of the request (the
-base; failed drives the same way) needs the nominal to have that part.
+base) needs the nominal to have that part.
+
+A failed drive is drawn too when the study has ``faults`` (:class:`FaultDraw`): with its
+``probability`` a sample has one failed drive, its leg uniform over 1..6, its mode by the
+``modes`` weights (a weak drive with ``torque_scale``, default studies.toml ``[faults]
+weak_scale``), from one more coordinate of the same design; a locked drive is locked from
+latching, so the sample's start twist keeps that leg still (:func:`planner.analyses.faults.still_start`).
+The report then gives the capture probability per fault mode (``by_fault``) beside the whole.
 
 A limit's margin in a solved sample is how far the re-simulated motion stays from it, as a
 fraction of the limit: 1 - peak/limit for an upper limit, (lowest - limit)/limit for a lower
@@ -46,13 +53,15 @@ import numpy as np
 from ..errors import InvalidRequest
 from ..json_input import check_plain, finite_number, read_json
 from ..limits import BASE_LIMITS, LIMITS
+from ..problem import FAULT_MODES, N_LEGS
 from .cases import Case
+from .faults import fault_name, with_faults
 from .runner import BatchResult, PlanMany, run_batch
 from .studies import SAMPLERS, StudySettings, study_settings
 
-__all__ = ["Dispersion", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "load_study", "study_from_dict",
+__all__ = ["Dispersion", "FaultDraw", "Study", "QUANTITIES", "DISTRIBUTIONS", "SAMPLERS", "load_study", "study_from_dict",
            "draw", "sample_requests", "sample_cases", "dispersion_report", "format_report", "wilson_interval",
-           "clopper_pearson_interval", "limit_margins", "StudyError", "StudyRun", "run_study", "STUDY_FILE",
+           "clopper_pearson_interval", "limit_margins", "sample_fault", "StudyError", "StudyRun", "run_study", "STUDY_FILE",
            "SAMPLES_FILE", "REPORT_FILE", "sample_count"]
 
 DISTRIBUTIONS = ("normal", "uniform", "truncnormal")
@@ -128,21 +137,94 @@ class Dispersion:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class Study:
-    """A dispersion study: the nominal request and the dispersed quantities (in file order).
+class FaultDraw:
+    """A failed drive drawn per sample: with ``probability`` (in [0, 1]) one drive fails, its leg
+    uniform over 1..6, its mode by ``modes`` (mode -> weight >= 0, at least one positive; the
+    modes of :data:`planner.problem.FAULT_MODES`); a weak drive gives ``torque_scale`` (in (0, 1))."""
 
-    digest : a hash of both (a results folder belongs to one study).
+    probability: float
+    modes: dict[str, float]
+    torque_scale: float
+
+    def pick(self, u: float) -> list[dict[str, Any]]:
+        """The fault list of a design coordinate u in (0, 1): empty when u >= probability, else
+        u / probability split uniformly over the legs, then over the modes by weight."""
+        if not u < self.probability:
+            return []
+        v = min(u / self.probability, 1.0 - 1e-16) * N_LEGS
+        leg = int(v)
+        w, total, acc = v - leg, sum(self.modes.values()), 0.0
+        names = [m for m in FAULT_MODES if self.modes.get(m, 0.0) > 0]
+        mode = names[-1]
+        for m in names:
+            acc += self.modes[m] / total
+            if w < acc:
+                mode = m
+                break
+        return [{"leg": leg + 1, "mode": mode, **({"torque_scale": self.torque_scale} if mode == "weak" else {})}]
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, spec: Any, where: str, settings: StudySettings | None = None) -> "FaultDraw":
+        """From a study's ``faults`` table {probability, modes, torque_scale (optional)}.
+
+        Raises
+        ------
+        StudyError
+            Naming the key (``faults.modes.jammed``) of what is missing or impossible.
+        """
+        if not isinstance(spec, Mapping):
+            raise StudyError(f"{where}: must be a table with probability, modes and (optional) torque_scale")
+        extra = set(spec) - {"probability", "modes", "torque_scale"}
+        if extra:
+            raise StudyError(f"{where}.{sorted(extra)[0]}: unknown key (known: probability, modes, torque_scale)")
+        for k in ("probability", "modes"):
+            if k not in spec:
+                raise StudyError(f"{where}.{k}: missing")
+        prob = _number(spec["probability"], f"{where}.probability")
+        if not 0.0 <= prob <= 1.0:
+            raise StudyError(f"{where}.probability: must lie in [0, 1], got {prob!r}")
+        modes = spec["modes"]
+        if not isinstance(modes, Mapping) or not modes:
+            raise StudyError(f"{where}.modes: must be a table mode -> weight (modes: {', '.join(FAULT_MODES)})")
+        weights = {}
+        for m, w in modes.items():
+            if m not in FAULT_MODES:
+                raise StudyError(f"{where}.modes.{m}: unknown mode (known: {', '.join(FAULT_MODES)})")
+            weights[m] = _number(w, f"{where}.modes.{m}")
+            if weights[m] < 0:
+                raise StudyError(f"{where}.modes.{m}: a weight must be >= 0, got {weights[m]!r}")
+        if not sum(weights.values()) > 0:
+            raise StudyError(f"{where}.modes: at least one weight must be positive")
+        scale = (settings or study_settings()).weak_scale
+        if "torque_scale" in spec:
+            scale = _number(spec["torque_scale"], f"{where}.torque_scale")
+            if not 0.0 < scale < 1.0:
+                raise StudyError(f"{where}.torque_scale: a weak drive's must lie in (0, 1), got {scale!r}")
+        return cls(probability=prob, modes=weights, torque_scale=scale)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Study:
+    """A dispersion study: the nominal request, the dispersed quantities (in file order) and,
+    optionally, a failed drive drawn per sample (``faults``).
+
+    digest : a hash of them (a results folder belongs to one study).
     """
 
     nominal: dict[str, Any]
     dispersions: tuple[Dispersion, ...]
     source: str = "<dict>"
+    faults: FaultDraw | None = None
 
     @property
     def digest(self) -> str:
-        text = json.dumps({"nominal": self.nominal, "dispersions": [d.to_dict() for d in self.dispersions]},
-                          sort_keys=True)
-        return hashlib.sha1(text.encode()).hexdigest()[:16]
+        data: dict[str, Any] = {"nominal": self.nominal, "dispersions": [d.to_dict() for d in self.dispersions]}
+        if self.faults is not None:  # a study without faults keeps the digest it had before they existed
+            data["faults"] = self.faults.to_dict()
+        return hashlib.sha1(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
     @property
     def quantities(self) -> list[str]:
@@ -227,9 +309,9 @@ def study_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Study:
     """
     if not isinstance(data, Mapping):
         raise StudyError(f"{source}: a study is an object with 'nominal' and 'dispersions'")
-    unknown = set(data) - {"nominal", "dispersions"}
+    unknown = set(data) - {"nominal", "dispersions", "faults"}
     if unknown:
-        raise StudyError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: nominal, dispersions)")
+        raise StudyError(f"{source}: unknown field {sorted(unknown)[0]!r} (known: nominal, dispersions, faults)")
     nominal = data.get("nominal")
     if not isinstance(nominal, Mapping):
         raise StudyError(f"{source}: 'nominal' (the nominal request, service/API.md) is missing or not an object")
@@ -287,7 +369,10 @@ def study_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Study:
                              f"{', the inertia scaled with them' if q == 'payload_mass' else ''}); give a narrower "
                              f"distribution")
         out.append(Dispersion(quantity=q, distribution=kind, **vals))
-    return Study(nominal=copy.deepcopy(dict(nominal)), dispersions=tuple(out), source=source)
+    faults = FaultDraw.from_dict(data["faults"], f"{source}: faults") if "faults" in data else None
+    if faults is not None and nominal.get("faults"):
+        raise StudyError(f"{source}: faults: the nominal request has faults of its own; draw them or give them")
+    return Study(nominal=copy.deepcopy(dict(nominal)), dispersions=tuple(out), source=source, faults=faults)
 
 
 def load_study(path: str | os.PathLike) -> Study:
@@ -333,7 +418,8 @@ def sample_count(n: int, settings: StudySettings | None = None) -> int:
 
 
 def draw(study: Study, n: int, *, seed: int = 0, sampler: str = "sobol") -> np.ndarray:
-    """(n, d) values of the d dispersed quantities (columns in :attr:`Study.quantities` order).
+    """(n, d) values of the d dispersed quantities (columns in :attr:`Study.quantities` order);
+    with ``faults`` one more column, the fault's design coordinate in (0, 1) (:meth:`FaultDraw.pick`).
 
     ``sobol``: scrambled Sobol points (balanced when n is a power of two); ``lhs``: a Latin
     hypercube; both seeded by ``seed``. Each coordinate u goes through its distribution's
@@ -342,7 +428,7 @@ def draw(study: Study, n: int, *, seed: int = 0, sampler: str = "sobol") -> np.n
     from scipy.stats import qmc
 
     sample_count(n)
-    d = len(study.dispersions)
+    d = len(study.dispersions) + (study.faults is not None)
     if sampler == "sobol":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "balance properties ... power of 2"
@@ -352,21 +438,29 @@ def draw(study: Study, n: int, *, seed: int = 0, sampler: str = "sobol") -> np.n
     else:
         raise ValueError(f"sampler {sampler!r} is not one of {', '.join(SAMPLERS)}")
     u = np.clip(u, *_DESIGN_ENDS)
-    return np.column_stack([disp.ppf(u[:, j]) for j, disp in enumerate(study.dispersions)])
+    cols = [disp.ppf(u[:, j]) for j, disp in enumerate(study.dispersions)]
+    return np.column_stack(cols + ([u[:, -1]] if study.faults is not None else []))
 
 
 def sample_requests(study: Study, values: np.ndarray) -> list[dict[str, Any]]:
-    """One request per row of ``values`` (n, d): the nominal with each quantity set, and an
-    ``id`` ``<nominal id or "sample">-<k>`` (k from 1)."""
+    """One request per row of ``values`` (n, d) (:func:`draw`): the nominal with each quantity set
+    (and the drawn fault, :func:`sample_fault`), and an ``id`` ``<nominal id or "sample">-<k>`` (k from 1)."""
     base = study.nominal.get("id") if isinstance(study.nominal.get("id"), str) else "sample"
     out = []
     for k, row in enumerate(np.atleast_2d(values), start=1):
         r = copy.deepcopy(study.nominal)
         for disp, v in zip(study.dispersions, row):
             _set(r, disp.quantity, float(v), study.nominal)
+        if study.faults is not None:
+            r = with_faults(r, sample_fault(study, row))
         r["id"] = f"{base[:200]}-{k:05d}"
         out.append(r)
     return out
+
+
+def sample_fault(study: Study, row: Sequence[float]) -> list[dict[str, Any]]:
+    """The failed drives of a sample (its row of :func:`draw`): none without ``study.faults``."""
+    return study.faults.pick(float(row[len(study.dispersions)])) if study.faults is not None else []
 
 
 def sample_cases(study: Study, values: np.ndarray) -> list[Case]:
@@ -450,7 +544,8 @@ def dispersion_report(study: Study, values: np.ndarray, cases: Sequence[Case], r
         margins = limit_margins(r) if status == "solved" else {}
         low = min(margins.items(), key=lambda kv: kv[1]) if margins else (None, None)
         err = (r or {}).get("error") if isinstance((r or {}).get("error"), Mapping) else {}
-        samples.append({"name": case.name, "status": status, "values": dict(zip(qs, map(float, row))),
+        fault = {"fault": fault_name(sample_fault(study, row))} if study.faults is not None else {}
+        samples.append({"name": case.name, "status": status, "values": dict(zip(qs, map(float, row))), **fault,
                         "margins": margins, "min_margin": low[1], "min_margin_check": low[0],
                         "reason": (r or {}).get("reason") if status == "infeasible" else
                         (f"{err.get('code')}: {err.get('message')}" if status == "error" else None)})
@@ -475,11 +570,33 @@ def dispersion_report(study: Study, values: np.ndarray, cases: Sequence[Case], r
     by_name = {c.name: c for c in cases}
     ranked = sorted((x for x in samples if x["status"] in ("infeasible", "solved")),
                     key=lambda x: (x["status"] != "infeasible", x["min_margin"] if x["min_margin"] is not None else 0.0))
-    worst = [{**{k2: x[k2] for k2 in ("name", "status", "values", "min_margin", "min_margin_check", "reason")},
+    worst = [{**{k2: x[k2] for k2 in ("name", "status", "values", "fault", "min_margin", "min_margin_check",
+                                      "reason") if k2 in x},
               "request": by_name[x["name"]].request} for x in ranked[:st.worst]]
-    return {"study": {"source": study.source, "digest": study.digest, "n": n, "seed": seed, "sampler": sampler,
-                      "dispersions": [{**d.to_dict(), "unit": _unit(d.quantity)} for d in study.dispersions]},
-            "counts": counts, "capture": capture, "margins": margins, "worst": worst, "samples": samples}
+    out = {"study": {"source": study.source, "digest": study.digest, "n": n, "seed": seed, "sampler": sampler,
+                     "dispersions": [{**d.to_dict(), "unit": _unit(d.quantity)} for d in study.dispersions]},
+           "counts": counts, "capture": capture, "margins": margins, "worst": worst, "samples": samples}
+    if study.faults is not None:
+        out["study"]["faults"] = study.faults.to_dict()
+        out["by_fault"] = _by_fault(samples, conf)
+    return out
+
+
+def _by_fault(samples: Sequence[Mapping[str, Any]], confidence: float) -> dict[str, Any]:
+    """Per fault mode ("healthy" for a sample without a failed drive, then the modes in
+    :data:`~planner.problem.FAULT_MODES` order): captured, determined, the probability and its
+    Wilson interval (errors and missing samples left out, as in the whole)."""
+    out = {}
+    for mode in ("healthy", *FAULT_MODES):
+        of = [x for x in samples if (x["fault"] == "healthy") == (mode == "healthy")
+              and (mode == "healthy" or x["fault"].split("-", 1)[1].startswith(mode))]
+        if not of:
+            continue
+        k = sum(x["status"] == "solved" for x in of)
+        m = k + sum(x["status"] == "infeasible" for x in of)
+        out[mode] = {"n": len(of), "captured": k, "determined": m, "probability": k / m if m else None,
+                     "wilson": list(wilson_interval(k, m, confidence))}
+    return out
 
 
 def format_report(report: Mapping[str, Any]) -> str:
@@ -505,10 +622,15 @@ def format_report(report: Mapping[str, Any]) -> str:
             p = mg["percentiles"]
             lines.append(f"              {key:<16} {p.get('0', float('nan')):6.3f} {p.get('5', float('nan')):6.3f} "
                          f"{p.get('50', float('nan')):6.3f}")
+    pct = int(round(100 * cap["confidence"]))
+    for mode, b in (report.get("by_fault") or {}).items():
+        p = "-" if b["probability"] is None else f"{b['probability']:.4f}"
+        lines.append(f"{'by fault' if mode == next(iter(report['by_fault'])) else '':<14}{mode:<8} P = {p} "
+                     f"({b['captured']}/{b['determined']}); {pct} % Wilson [{b['wilson'][0]:.4f}, {b['wilson'][1]:.4f}]")
     for w in report["worst"]:
         what = (w["reason"] or "").split("binding: ")[-1].split("; ")[0] if w["status"] == "infeasible" else \
             f"min margin {w['min_margin']:.3f} ({w['min_margin_check']})"
-        vals = ", ".join(f"{k}={v:.4g}" for k, v in w["values"].items())
+        vals = ", ".join(([w["fault"]] if "fault" in w else []) + [f"{k}={v:.4g}" for k, v in w["values"].items()])
         lines.append(f"worst         {w['name']} {w['status']}: {what}; {vals}")
     return "\n".join(lines)
 
@@ -583,7 +705,8 @@ def run_study(study: Study, n: int, out_dir: str | os.PathLike, plan_many: PlanM
                              "same file, number of samples, seed, sampler and overrides to resume")
     values = draw(study, n, seed=seed, sampler=sampler)
     cases = sample_cases(study, values)
-    _write_json({**meta, "source": study.source, "quantities": study.quantities, "values": values.tolist()},
+    quantities = study.quantities + (["fault"] if study.faults is not None else [])  # the fault's design coordinate
+    _write_json({**meta, "source": study.source, "quantities": quantities, "values": values.tolist()},
                 meta_file)
     from .cases import write_cases
     from ..reports.replyfiles import read_reply

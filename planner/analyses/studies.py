@@ -36,6 +36,7 @@ STUDIES_SCHEMA: Schema = {
                    "percentiles": Vector(Number(low=0.0, high=100.0)), "histogram_bins": Number(low=1, integer=True),
                    "worst": Number(low=0, integer=True), "max_samples": Number(low=1, integer=True)},
     "base": {"reference_mass": POSITIVE, "reference_inertia": Vector(POSITIVE), "com": Vector(Number())},
+    "faults": {"weak_scale": Number(low=0.0, high=1.0, low_open=True, high_open=True)},
 }
 """planner/analyses/studies.toml: its sections, keys and what each value must be."""
 
@@ -85,6 +86,9 @@ class StudySettings:
         reference_inertia (3,) [kg m^2, about its centre of mass, B axes], com (3,) [m, in B].
     max_samples : int
         The most samples a study draws.
+    weak_scale : float
+        The torque_scale of a weak drive in a study of single faults (``boundary --faults single``,
+        a ``weak`` drawn without its own scale), in (0, 1).
     """
 
     retries: int
@@ -95,6 +99,7 @@ class StudySettings:
     worst: int
     base: Mapping[str, object]
     max_samples: int
+    weak_scale: float
 
 
 def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
@@ -106,7 +111,7 @@ def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
         (a ValueError) an unknown, missing or impossible setting: ``path: section.key: reason``.
     """
     data = read_settings(path, STUDIES_SCHEMA)
-    b, m, fb = data["boundary"], data["montecarlo"], data["base"]
+    b, m, fb, ff = data["boundary"], data["montecarlo"], data["base"], data["faults"]
     for key, n in (("reference_inertia", 3), ("com", 3)):
         if len(fb[key]) != n:
             raise SettingsError(f"{path}: base.{key}: {n} numbers expected, got {fb[key]!r}")
@@ -121,7 +126,8 @@ def load_study_settings(path: str | Path = STUDIES_FILE) -> StudySettings:
                          histogram_bins=m["histogram_bins"], worst=m["worst"], max_samples=m["max_samples"],
                          base={"reference_mass": float(fb["reference_mass"]),
                                "reference_inertia": tuple(float(x) for x in fb["reference_inertia"]),
-                               "com": tuple(float(x) for x in fb["com"])})
+                               "com": tuple(float(x) for x in fb["com"])},
+                         weak_scale=float(ff["weak_scale"]))
 
 
 @functools.cache
