@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from planner.analyses import cases, envelope, faults, runner, studies
-from planner.flight import mockup, plant
+from planner.flight import events, mockup, plant
 from planner.reports import plot, replyfiles, summary, text
 from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code
 from planner.reports import exits
@@ -306,6 +306,10 @@ def cmd_plan(args) -> int:
           _arg("--seed", type=_count, default=0, metavar="N", help="seed of the sensor noise (default 0)"),
           _arg("--rate", type=_positive, metavar="HZ", help=f"replans per s (default {_FLIGHT.replan_rate:g})"),
           _arg("--hold", type=_nonnegative, metavar="S", help=f"start.hold [s] (default {_FLIGHT.hold:g})"),
+          _arg("--fault", type=_typed(events.parse_fault_event), action="append", default=[], metavar="LEG:MODE@T",
+               help="a drive fails at T [s]: weak[:SCALE], free, shorted, locked (e.g. 3:free@1.2); repeatable"),
+          _arg("--dropout", type=_typed(events.parse_dropout), action="append", default=[], metavar="T:D",
+               help="every drive gives zero from T [s] for D [s] (e.g. 1.0:0.15); repeatable"),
           _arg("--open-loop", action="store_true", help="fly the first plan's torques alone, to compare"),
           _arg("--via", choices=("local", "zenoh"), default="local", help="plans from this process or over Zenoh"),
           _arg("--plot", metavar="FILE.png", help="draw planned against flown (needs dockplan[plot])"),
@@ -314,22 +318,18 @@ def cmd_plan(args) -> int:
           f"< {math.degrees(_FLIGHT.rate):g} deg/s, planner/flight/flight.toml), 3 naming the misses.")
 def cmd_fly(args) -> int:
     _check_via(args)
-    overrides, request = _overrides(args), _call("", cases.read_request, args.request)
-    request = cases.merge_overrides({**request, "kind": "capture", "id": "default-capture"} if args.request is None
-                                    else request, **overrides)
+    request = mockup.flight_request(_call("", cases.read_request, args.request), args.request is None, _overrides(args))
     _check_outputs(args)
     settings = _call("--rate/--hold: ", _FLIGHT.replace, replan_rate=args.rate, hold=args.hold)
     truth = _call("the request is refused: ", plant.mismatched_plant, request, args.mismatch)
     from service.batch import open_plan_function
     try:  # over Zenoh: one session for the whole flight
-        with open_plan_function(args.via, prefix=args.prefix, wait=args.wait, connect=args.connect, mode=args.mode,
-                                config=args.config) as plan, text.native_stdout_to_stderr():
-            f = mockup.fly(request, plan, truth, mockup.Sensor(args.noise, seed=args.seed), settings=settings,
-                           closed_loop=not args.open_loop)
+        f = mockup.fly_through(functools.partial(open_plan_function, args.via, prefix=args.prefix, wait=args.wait,
+                               connect=args.connect, mode=args.mode, config=args.config), request, truth,
+                               mockup.Sensor(args.noise, seed=args.seed), settings=settings, closed_loop=not
+                               args.open_loop, events=_call("", events.InFlight, args.fault, args.dropout))
     except mockup.FlightError as exc:
-        raise CLIError(str(exc), exit_code(exc.reply) if exc.reply else EXIT_INVALID) from None
-    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types (no route, bad endpoint)
-        raise CLIError(f"flight failed: {_short(exc)}", EXIT_ERROR) from None
+        raise CLIError(str(exc), exc.code) from None
     _out(mockup.format_flight(f, settings, plant.mismatch_text(args.mismatch)))
     if args.plot:
         _draw("plot_flight", f, args.plot)
@@ -377,10 +377,9 @@ def cmd_envelope(args) -> int:
                        else "-o CASES.jsonl is required (or --plot SUMMARY.csv FILE.png)")
     if args.plot:
         _check_outputs(args, plot_file=args.plot[1])
-        rows = _call(f"{args.plot[0]!r}: ", summary.read_summary, args.plot[0])
-        _call(f"{args.plot[0]}: ", plot.plot_envelope, rows, args.plot[1])
+        counts = _call("", plot.envelope_figure, *args.plot)
         _err(f"plot written to {args.plot[1]}")
-        _out(summary.format_counts(rows))
+        _out(counts)
         return EXIT_OK
     from planner.contact import contact_request
     o = _overrides(args)  # the start pose: at the home extension of the parameters in use
@@ -409,8 +408,7 @@ def cmd_boundary(args) -> int:
     _check_outputs(args)
     rng = _call("--min/--max/--tol: ", boundary.axis_range, args.axis, args.min, args.max, args.tol)
     overrides, todo = _overrides(args), _call("", cases.load_cases, args.cases)
-    probes = _call(f"-o {args.output!r}: ", replyfiles.make_output_folder,
-                   boundary.replies_folder(args.output) / "probes")
+    probes = _call(f"-o {args.output!r}: ", boundary.probes_folder, args.output)
     with _runner(args) as plan_many:  # Ctrl-C or a runner that fails: the probes done are kept for a rerun
         study = boundary.run_boundaries(todo, plan_many, args.output, rng, axis=args.axis, faults=args.faults,
                                         overrides=overrides, cache=probes, progress=not args.no_progress,
@@ -455,14 +453,9 @@ def cmd_montecarlo(args) -> int:
 def cmd_check(args) -> int:
     reply = _call(f"cannot read {args.reply!r}: ", replyfiles.read_reply, args.reply)
     request, o = _call("", cases.read_request, args.request) if args.request else None, _overrides(args)
-    if not (isinstance(reply.get("t"), list) and reply["t"]):
-        raise CLIError(f"{args.reply}: the reply (status {reply.get('status')}) holds no plan to check")
-    if request is None and "payload" not in reply:
-        _err("check: no --request given and the reply carries no payload: assuming no payload and the default model")
-    from planner.verify import check_reply
     model = {**(o["model_base"] or {}), **(o["model"] or {})}  # --model-file, then --set, over the reply's own
-    with text.native_stdout_to_stderr():  # a reply that cannot be checked, a refused request: a ValueError
-        ver = _call(f"{args.request or args.reply}: cannot check: ", check_reply, reply, request, model=model)
+    ver = _call("", summary.check_saved, reply, request, model, reply_file=args.reply, request_file=args.request,
+                note=_err)
     _out(json.dumps(ver, separators=(",", ":"), default=text.jsonable) if args.json else
          summary.format_check(ver, reply))
     return EXIT_OK if ver.get("passed") else EXIT_INFEASIBLE

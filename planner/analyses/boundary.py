@@ -57,7 +57,7 @@ from .studies import AXES, AxisSettings, StudySettings, study_settings
 
 __all__ = ["BoundaryRow", "ROW_STATUSES", "axis_value", "with_axis_value", "binding_limit", "find_boundaries",
            "write_boundaries", "read_boundaries", "case_family", "format_boundaries", "axis_range", "replies_folder",
-           "fault_cases", "format_fault_table", "BoundaryStudy", "run_boundaries"]
+           "fault_cases", "format_fault_table", "BoundaryStudy", "probes_folder", "run_boundaries"]
 
 log = logging.getLogger(__name__)
 
@@ -672,6 +672,19 @@ def write_boundaries(rows: Sequence[BoundaryRow], path: str | os.PathLike, *,
     tmp.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n", encoding="utf-8")
     os.replace(tmp, p)
     return p
+
+
+def probes_folder(path: str | os.PathLike) -> Path:
+    """The probes' folder of a ``boundary -o OUT.json`` (``OUT.replies/probes/``), made.
+
+    Raises
+    ------
+    ValueError
+        It cannot be made (the reason said).
+    """
+    from ..reports.replyfiles import make_output_folder
+
+    return make_output_folder(replies_folder(path) / "probes")
 
 
 def replies_folder(path: str | os.PathLike) -> Path:

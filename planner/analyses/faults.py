@@ -25,7 +25,8 @@ from ..errors import InvalidRequest
 from ..problem import FAULT_MODES, N_LEGS, Faults, held_twist
 from .studies import StudySettings, study_settings
 
-__all__ = ["SINGLE", "FAULT_SEPARATOR", "parse_fault", "parse_faults", "single_faults", "with_faults", "fault_name", "still_start"]
+__all__ = ["SINGLE", "FAULT_SEPARATOR", "parse_fault", "parse_faults", "single_faults", "with_faults", "fault_name",
+           "still_start"]
 
 SINGLE = "single"
 """``--faults single``: every single fault in turn."""

@@ -49,7 +49,7 @@ from ..config import NON_NEGATIVE, POSITIVE, Derived, Schema, SettingsError, Tex
 
 __all__ = ["FLIGHT_FILE", "FLIGHT_SCHEMA", "FlightSettings", "flight_settings", "Plant", "Noise", "parse_noise", "Sensor", "Reference",
            "Replan", "Margins", "Flight", "FlightError", "PlanFunction", "fly", "replan_request",
-           "interface_components", "format_flight", "attitude_change", "BASE_STATE"]
+           "interface_components", "format_flight", "attitude_change", "BASE_STATE", "fly_through", "flight_request"]
 
 BASE_STATE = 24
 """The plant's state length with a floating base: (q, w, nu, B's pose in I) (module docstring)."""
@@ -61,11 +61,21 @@ PlanFunction = Callable[[Mapping[str, Any]], dict]
 
 class FlightError(ValueError):
     """A flight that cannot start: the request is no capture, or its first plan was not solved
-    (``reply``: that reply; None for a request that is no capture)."""
+    (``reply``: that reply; None for a request that is no capture); or, ``failed``, the plan
+    function itself failed (no route to a service, a bad endpoint)."""
 
-    def __init__(self, message: str, reply: Mapping[str, Any] | None = None):
+    def __init__(self, message: str, reply: Mapping[str, Any] | None = None, failed: bool = False):
         super().__init__(message)
         self.reply = reply
+        self.failed = failed
+
+    @property
+    def code(self) -> int:
+        """The command line's exit code (:mod:`planner.reports.exits`): the first reply's, 4 when the
+        plan function failed, else 2 (an input refused)."""
+        from ..reports.exits import EXIT_ERROR, EXIT_INVALID, exit_code
+
+        return exit_code(self.reply) if self.reply else (EXIT_ERROR if self.failed else EXIT_INVALID)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -78,7 +88,8 @@ class FlightSettings:
     (fraction over tau_max), stop [m] (allowed excursion past a leg stop), base (fraction over a
     floating base's rate_max and angle_max); ranges of the flight's inputs: mismatch_factor (low,
     high) [1] of mass and inertia, mismatch_com [m] the largest centre-of-mass shift, noise (4,) the
-    largest sensor noise (position [m], angle [rad], speed [m/s], rate [rad/s]).
+    largest sensor noise (position [m], angle [rad], speed [m/s], rate [rad/s]); detection_delay
+    [s]: how long after a drive fails in flight the loop knows of it.
     """
 
     control_rate: float
@@ -94,6 +105,7 @@ class FlightSettings:
     mismatch_factor: tuple[float, float]
     mismatch_com: float
     noise: tuple[float, float, float, float]
+    detection_delay: float
 
     def __post_init__(self) -> None:
         if not self.control_rate > 0:
@@ -128,6 +140,7 @@ FLIGHT_SCHEMA: Schema = {
     "targets": {"speed": POSITIVE, "rate": POSITIVE, "torque": NON_NEGATIVE, "stop": NON_NEGATIVE,
                 "base": NON_NEGATIVE},
     "ranges": {"mismatch_factor": Vector(POSITIVE, 2), "mismatch_com": POSITIVE, "noise": Vector(NON_NEGATIVE, 4)},
+    "faults": {"detection_delay": NON_NEGATIVE},
 }
 """planner/flight/flight.toml: its sections, keys and what each value must be; the loop's
 ``control_rate`` is the rate the planner designs its gains for (planner/settings.toml
@@ -153,7 +166,8 @@ def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
                               speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
                               stop=float(tg["stop"]), base=float(tg["base"]),
                               mismatch_factor=tuple(float(x) for x in rg["mismatch_factor"]),
-                              mismatch_com=float(rg["mismatch_com"]), noise=tuple(float(x) for x in rg["noise"]))
+                              mismatch_com=float(rg["mismatch_com"]), noise=tuple(float(x) for x in rg["noise"]),
+                              detection_delay=float(raw["faults"]["detection_delay"]))
     except ValueError as exc:
         raise SettingsError(f"{path}: loop: {exc}") from None
 
@@ -274,7 +288,8 @@ class Reference:
 class Replan:
     """One replan: sensed at ``t`` [s] (flight time), the reply's status (and error code or
     reason), the wall time of the call [s], whether it was used (from ``t + hold``), late (ready
-    later than hold) and warm (``solver.warm_start`` when the reply says)."""
+    later than hold) and warm (``solver.warm_start`` when the reply says); ``cause``: "schedule" (every
+    1 / replan_rate), "fault" (a failed drive just known), "dropout" (a dropout just over)."""
 
     t: float
     status: str
@@ -283,6 +298,7 @@ class Replan:
     used: bool
     late: bool
     warm_start: bool | None
+    cause: str = "schedule"
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -326,7 +342,10 @@ class Flight:
     the planned torque flown then; reference (M, 12) the planned state flown then; legs (M+1, 6)
     [m]; interface (M+1, 4) axial, lateral [N], bending, torsion [N m] (under the torque that
     follows, the last under the last torque); plans: the first reply and each used replan's;
-    replans; margins; closed_loop (False: the first plan's torques alone).
+    replans; margins; closed_loop (False: the first plan's torques alone). With drives failing in
+    flight (or the request's own ``faults``): events (:class:`planner.flight.events.InFlight`),
+    given (M, 6) the torque each drive gave [N m], jams: per drive locked in flight (t [s], leg,
+    its input rate just before [rad/s], the impulse that stopped it [N m s]).
     """
 
     t: np.ndarray
@@ -341,6 +360,9 @@ class Flight:
     replans: tuple[Replan, ...]
     margins: Margins
     closed_loop: bool
+    events: Any = None
+    given: np.ndarray | None = None
+    jams: tuple[tuple[float, int, float, float], ...] = ()
 
 
 def interface_components(wrench: np.ndarray) -> np.ndarray:
@@ -420,7 +442,7 @@ def _state0(request: Mapping[str, Any]) -> np.ndarray:
 
 def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Sensor, *,
         settings: FlightSettings | None = None, closed_loop: bool = True,
-        x0: np.ndarray | None = None) -> Flight:
+        x0: np.ndarray | None = None, events: Any = None) -> Flight:
     """Fly the capture ``request`` on ``plant``.
 
     Parameters
@@ -438,11 +460,18 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
         False: fly the first plan's torques alone (no feedback, no replans), to compare.
     x0 : (12,), optional
         The true state at t = 0 (default: the request's start).
+    events : planner.flight.events.InFlight, optional
+        Drives failing in flight and dropouts: the plant gives what the failed drives give (it must
+        take ``drives``: :class:`planner.flight.plant.ModelPlant`); ``detection_delay`` after a fault
+        the loop stops commanding that drive (a weak one it commands still) and replans at once with
+        the request's ``faults`` (a locked leg's sensed rate projected out); after a dropout it
+        replans at once. The request's own ``faults`` are the plant's from t = 0.
 
     Raises
     ------
     FlightError
-        Not a capture, or the first plan is not solved (its reply's status and detail).
+        Not a capture, the first plan is not solved (its reply's status and detail), or an event the
+        plan cannot have (:meth:`planner.flight.events.InFlight.check`: at or past its end).
     """
     s = settings if settings is not None else flight_settings()
     if request.get("kind") != "capture":
@@ -454,6 +483,13 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
     if ref is None:
         raise FlightError(f"the first plan was not solved: {reply0.get('status')}: {_detail(reply0)}", reply0)
     T = ref.end
+    declared = list(request.get("faults") or [])
+    if events:
+        try:
+            events.check(T, declared)
+        except ValueError as exc:
+            raise FlightError(str(exc)) from None
+    watch = _Watch(events, declared, s.detection_delay, plant) if (events or declared) else None
     dt = 1.0 / s.control_rate
     n_steps = max(1, math.ceil(T / dt - 1e-9))
     times = np.minimum(np.arange(n_steps + 1) * dt, T)
@@ -468,14 +504,22 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
         t, h = float(times[k]), float(times[k + 1] - times[k])
         if pending is not None and t >= pending[0] - 1e-9:
             ref, pending = pending[1], None
+        cause = watch.advance(k, times) if watch is not None else None
+        if cause == "jam":
+            x, cause = watch.jam(x, t), watch.advance(k, times, again=True)
+            xs[-1] = x
         y = sensor(x)
-        if replan_every and k > 0 and k % replan_every == 0 and T - t >= s.min_left:
+        scheduled = replan_every and k > 0 and k % replan_every == 0
+        if closed_loop and (scheduled or cause) and T - t >= s.min_left:
             number += 1
             req = replan_request(request, y, T - t, ref.plan_id, t - ref.t0, s.hold, s.fields, number)
+            if watch is not None:
+                req = watch.request(req, t)
             reply, new, wall = _ask(plan, req, t)
             warm = (reply.get("solver") or {}).get("warm_start")
             replans.append(Replan(t=t, status=str(reply.get("status")), detail=_detail(reply), wall_time=wall,
-                                  used=new is not None, late=wall > s.hold, warm_start=warm))
+                                  used=new is not None, late=wall > s.hold, warm_start=warm,
+                                  cause=cause or "schedule"))
             if new is not None:
                 pending = (t + s.hold, new)
                 plans.append(reply)
@@ -485,10 +529,16 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
             tau_p, q, w, _ = ref.sample(t - ref.t0)
             tau, r = tau_p, np.concatenate([q, w])
         tau_p = ref.sample(t - ref.t0)[0]
+        drives = None
+        if watch is not None:
+            tau, drives = watch.command(tau, t)
         with np.errstate(all="ignore"):
-            x_next = plant.step(x, tau, h)
+            x_next = plant.step(x, tau, h) if drives is None else plant.step(x, tau, h, drives)
+        given = tau if drives is None else plant.given(x, tau, drives)
+        if watch is not None:
+            watch.given.append(given)
         # after the step: a plant may keep the twist rate of its step's start for this
-        iface.append(interface_components(plant.interface_wrench(x, tau)))
+        iface.append(interface_components(plant.interface_wrench(x, given)))
         x = x_next
         xs.append(x)
         ys.append(y)
@@ -500,12 +550,101 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
             break
     X, U = np.array(xs), np.array(taus)
     legs = np.array([plant.leg_lengths(xi) for xi in X])
-    iface.append(interface_components(plant.interface_wrench(X[-1], U[-1])))
+    G = np.array(watch.given) if watch is not None else U
+    iface.append(interface_components(plant.interface_wrench(X[-1], G[-1])))
     iface = np.array(iface)
     margins = _margins(X, U, legs, iface, reply0, s, request.get("base"))
     return Flight(t=times, x=X, y=np.array(ys), tau=U, tau_plan=np.array(tplan), reference=np.array(refs),
                   legs=legs, interface=iface, plans=tuple(plans), replans=tuple(replans), margins=margins,
-                  closed_loop=closed_loop)
+                  closed_loop=closed_loop, events=events, given=G if watch is not None else None,
+                  jams=tuple(watch.jams) if watch is not None else ())
+
+
+class _Watch:
+    """The drives' side of a flight with failed drives (:func:`fly`): what the plant's drives give,
+    which faults the flight computer knows, the jams of drives locking in flight."""
+
+    def __init__(self, events: Any, declared: list, delay: float, plant: Plant):
+        from .events import InFlight
+
+        self.events = events if events else InFlight()
+        self.declared, self.delay, self.plant = declared, delay, plant
+        self.params = plant.params
+        self.known: list = []
+        self.given: list = []
+        self.jams: list[tuple[float, int, float, float]] = []
+        self._locking = np.zeros(6, bool)
+
+    def advance(self, k: int, times: np.ndarray, again: bool = False) -> str | None:
+        """At control instant k: "jam" when a drive locks now (then called ``again`` after the jam),
+        "fault" when a fault becomes known now, "dropout" when a dropout just ended, else None."""
+        t, t_prev = float(times[k]), float(times[k - 1]) if k > 0 else -1.0
+        if not again:
+            self._locking = self.events.locking(t_prev, t)
+            if self._locking.any():
+                return "jam"
+        known = self.events.known(t, self.delay)
+        cause = "fault" if len(known) > len(self.known) else None
+        self.known = known
+        if cause is None and k > 0 and self.events.dropout_ended(t_prev, t):
+            cause = "dropout"
+        return cause
+
+    def jam(self, x: np.ndarray, t: float) -> np.ndarray:
+        """The state just after the drives locking now jam (a plastic impact), the jam recorded."""
+        x_after, impulse, rates = self.plant.jam(x, self._locking)
+        for j in np.flatnonzero(self._locking):
+            self.jams.append((t, int(j) + 1, float(rates[j]), float(impulse[j])))
+        return x_after
+
+    def request(self, req: dict, t: float) -> dict:
+        """A replan request with the faults known (the request's own and those detected), a locked
+        leg's sensed input rate projected out (:func:`planner.analyses.faults.still_start`)."""
+        from ..analyses.faults import still_start
+
+        faults = [*self.declared, *self.known]
+        if not faults:
+            return req
+        return still_start({**req, "faults": [dict(f) for f in faults]})
+
+    def command(self, tau: np.ndarray, t: float) -> tuple[np.ndarray, Any]:
+        """(the commands sent: zero to a drive known to give none, the plant's drives at t or None)."""
+        off = [f["leg"] - 1 for f in [*self.declared, *self.known] if f["mode"] != "weak"]
+        tau = np.array(tau, float)
+        tau[off] = 0.0
+        return tau, self.events.drives(t, self.params, self.declared)
+
+
+def flight_request(request: Mapping[str, Any], default: bool, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """The capture ``cli.py fly`` flies: ``request`` (``default``: the embedded default's, made a
+    capture named ``default-capture``) with the command line's ``overrides``
+    (:func:`planner.analyses.cases.merge_overrides`)."""
+    from ..analyses.cases import merge_overrides
+
+    return merge_overrides({**request, "kind": "capture", "id": "default-capture"} if default else request, **overrides)
+
+
+def fly_through(open_plan: Callable[[], Any], request: Mapping[str, Any], plant: Plant, sensor: Sensor,
+                **options: Any) -> Flight:
+    """:func:`fly` (its keyword ``options``) with the plan function of the context manager
+    ``open_plan()`` returns (``service.batch.open_plan_function``: this process's planner, or one
+    Zenoh session for the whole flight), native output kept off stdout.
+
+    Raises
+    ------
+    FlightError
+        As :func:`fly`; or ``failed``: the plan function failed (a session that cannot open, no route).
+    """
+    from ..reports.text import native_stdout_to_stderr
+
+    try:
+        with open_plan() as plan, native_stdout_to_stderr():
+            return fly(request, plan, plant, sensor, **options)
+    except FlightError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types (no route, bad endpoint)
+        raise FlightError(f"flight failed: {type(exc).__name__}: {str(exc).split(' at /', 1)[0].strip()}",
+                          failed=True) from None
 
 
 def _margins(X: np.ndarray, U: np.ndarray, legs: np.ndarray, iface: np.ndarray, reply: Mapping[str, Any],
@@ -551,6 +690,34 @@ def _margins(X: np.ndarray, U: np.ndarray, legs: np.ndarray, iface: np.ndarray, 
                    failures=tuple(failures), **floating)
 
 
+def _event_lines(f: Flight, settings: FlightSettings) -> list[str]:
+    """What the drives' events did: each fault (when it struck, when the loop knew, the replan
+    with it), each jam (the input rate it stopped, its impulse), each dropout (the replan after
+    it), and the peak torque each failed drive gave; none without events."""
+    ev, lines = f.events, []
+    if not ev and not f.jams:
+        return lines
+
+    def replan(t: float, cause: str) -> str:
+        r = next((r for r in f.replans if r.cause == cause and r.t >= t - 1e-9), None)
+        if r is None:
+            return "no replan (less than min_left was left)"
+        return f"replanned at {r.t:.3f} s: {r.status}" + ("" if r.used else f" ({r.detail}; the old plan flew on)")
+
+    for d in (ev.faults if ev else ()):
+        known = d.t + settings.detection_delay
+        leg = d.fault["leg"]
+        after = f.given[f.t[:-1] >= d.t - 1e-9, leg - 1] if f.given is not None else np.zeros(0)
+        gave = f", then gave at most {np.max(np.abs(after)):.3f} N m" if after.size else ""
+        lines.append(f"fault: {d.describe()}, known at {known:.3f} s{gave}; {replan(known, 'fault')}")
+    for t, leg, rate, impulse in f.jams:
+        lines.append(f"jam: leg {leg} at {t:.3f} s, its input link stopped from {rate:.2f} rad/s by an impulse of "
+                     f"{abs(impulse):.3g} N m s (a lock in flight is a jam: the brake's torque is not modelled there)")
+    for d in (ev.dropouts if ev else ()):
+        lines.append(f"dropout: {d.describe()}; {replan(d.end, 'dropout')}")
+    return lines
+
+
 _LOAD_UNITS = {"axial": "N", "lateral": "N", "bending": "N m", "torsion": "N m"}
 
 
@@ -578,6 +745,7 @@ def format_flight(f: Flight, settings: FlightSettings, vehicle: str = "as declar
                      + (f" (rate_max {lim['rate_max']:g})" if "rate_max" in lim else "")
                      + f", attitude change {m.base_peak_angle:.4g} rad"
                      + (f" (angle_max {lim['angle_max']:g})" if "angle_max" in lim else ""))
+    lines += _event_lines(f, settings)
     if f.replans:
         times = [r.wall_time for r in f.replans]
         counts: dict[str, int] = {}
@@ -588,6 +756,7 @@ def format_flight(f: Flight, settings: FlightSettings, vehicle: str = "as declar
                      + f"{sum(bool(r.warm_start) for r in f.replans)} warm-started; "
                      + f"{sum(r.late for r in f.replans)} came later than the {settings.hold:g} s hold (flown from "
                      + "the hold all the same: the simulated clock waits for the planner)")
-        lines += [f"  at {r.t:.2f} s: {r.status}: {r.detail} (the old plan flew on)" for r in f.replans if not r.used]
+        lines += [f"  at {r.t:.2f} s ({r.cause}): {r.status}: {r.detail} (the old plan flew on)"
+                  for r in f.replans if not r.used]
     lines.append("within the targets" if m.met else "missed: " + "; ".join(m.failures))
     return "\n".join(lines)

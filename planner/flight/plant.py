@@ -22,7 +22,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["ModelPlant", "Mismatch", "parse_mismatch", "true_payload", "true_base", "mismatched_plant",
+__all__ = ["ModelPlant", "Drives", "Mismatch", "parse_mismatch", "true_payload", "true_base", "mismatched_plant",
            "mismatch_text", "MISMATCH_NAMES"]
 
 MISMATCH_NAMES = ("mass", "inertia", "com", "base_mass", "base_inertia")
@@ -158,6 +158,69 @@ def _functions(params: Any, substeps: int, floating: bool = False):
     return step, iface, legs
 
 
+@functools.lru_cache(maxsize=8)
+def _fault_functions(params: Any, substeps: int):
+    """(step, given, jam) of the mechanism with failed drives (:func:`planner.simulate.fault_dynamics`):
+    x (12) after h under the commands u (6) with each drive's damping (6) and lock flags (6); the
+    torque each drive gives (6) at x; the twist just after the legs of ``lock`` are jammed at x
+    (a plastic impact: the impulse along those drives that stops their input links), that
+    impulse (6) [N m s] and the input rates (6) [rad/s] before it."""
+    import casadi as ca
+
+    from models import PAYLOAD_SIZE
+    from models import dynamics as dyn
+    from models import kinematics as kin
+
+    from ..simulate import fault_dynamics
+
+    x, u, h = ca.SX.sym("x", 12), ca.SX.sym("u", 6), ca.SX.sym("h")
+    c, lock, pl = ca.SX.sym("damping", 6), ca.SX.sym("lock", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+
+    def rate(z):
+        a = fault_dynamics(params, z, u, c, lock, pl)[0]
+        return ca.vertcat(kin.pose_rate(z[0:6], z[6:12]), a)
+
+    z, dt = x, h / substeps
+    for _ in range(substeps):
+        k1 = rate(z)
+        k2 = rate(z + 0.5 * dt * k1)
+        k3 = rate(z + 0.5 * dt * k2)
+        k4 = rate(z + dt * k3)
+        z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function("fault_step", [x, u, c, lock, pl, h], [z])
+    given = ca.Function("given", [x, u, c, lock, pl], [fault_dynamics(params, x, u, c, lock, pl)[1]])
+    # The jam: M dw = B rho (an impulse rho per drive, entering as a torque does) with the jammed
+    # drives' input rates zero after it, C (w + dw) = 0 on those rows, rho zero on the others.
+    q, w, a, tau = x[0:6], x[6:12], ca.SX.sym("a", 6), ca.SX.sym("tau", 6)
+    res = dyn.dynamics_residual(params, q, w, a, tau, ca.DM.zeros(6), pl)
+    M, B = ca.jacobian(res, a), -ca.jacobian(res, tau)
+    C = ca.jacobian(kin.input_rates(params, q, w), w)
+    L = ca.diag(lock)
+    rho = ca.SX.sym("rho", 6)
+    e = ca.vertcat(L @ (C @ (w + ca.solve(M, B @ rho))) + (ca.DM.eye(6) - L) @ rho)
+    rho_sol = ca.solve(ca.jacobian(e, rho), -ca.substitute(e, rho, ca.DM.zeros(6)))
+    w_after = w + ca.solve(M, B @ rho_sol)
+    jam = ca.Function("jam", [x, lock, pl], [ca.vertcat(q, w_after), rho_sol, C @ w])
+    return step, given, jam
+
+
+@dataclasses.dataclass(frozen=True)
+class Drives:
+    """What the drives give in flight (:meth:`ModelPlant.step`): ``commanded`` (6,) bool, the
+    drives that follow the command (a weak one within ``limit`` (6,) [N m]); ``damping`` (6,)
+    [N m s/rad] a shorted drive's back-EMF; ``locked`` (6,) bool the jammed or braked drives. A
+    drive neither commanded nor locked nor shorted gives zero (free, or every drive in a dropout)."""
+
+    commanded: np.ndarray
+    limit: np.ndarray
+    damping: np.ndarray
+    locked: np.ndarray
+
+    def commands(self, tau: np.ndarray) -> np.ndarray:
+        """The commands (6,) [N m] the drives follow of the torques asked ``tau`` (6,)."""
+        return np.where(self.commanded, np.clip(tau, -self.limit, self.limit), 0.0)
+
+
 class ModelPlant:
     """The model's mechanism carrying ``payload`` (10-vector, the true vehicle), integrated by
     ``substeps`` RK4 steps per control cycle (planner.flight.mockup.Plant); with ``base`` (the
@@ -172,9 +235,33 @@ class ModelPlant:
         # what the Functions take: the payload, with a floating base's vector appended
         self._bodies = self.payload if self.base is None else np.concatenate([self.payload, self.base])
         self._step, self._iface, self._legs = _functions(params, int(substeps), self.base is not None)
+        self._substeps = int(substeps)
 
-    def step(self, x: np.ndarray, tau: np.ndarray, h: float) -> np.ndarray:
-        return np.array(self._step(x, tau, self._bodies, h), float).ravel()
+    def step(self, x: np.ndarray, tau: np.ndarray, h: float, drives: Drives | None = None) -> np.ndarray:
+        """The state after h [s] under the torques tau (6,) [N m]; with ``drives`` (failed drives,
+        a dropout) under what they give of it (:func:`planner.simulate.fault_dynamics`)."""
+        if drives is None:
+            return np.array(self._step(x, tau, self._bodies, h), float).ravel()
+        step = self._faulty()[0]
+        return np.array(step(x, drives.commands(tau), drives.damping, drives.locked.astype(float), self.payload, h),
+                        float).ravel()
+
+    def given(self, x: np.ndarray, tau: np.ndarray, drives: Drives) -> np.ndarray:
+        """The torque (6,) [N m] each drive gives at x of the torques asked ``tau``: a command, zero,
+        the back-EMF law's, a locked drive's reaction."""
+        return np.array(self._faulty()[1](x, drives.commands(tau), drives.damping, drives.locked.astype(float),
+                                          self.payload), float).ravel()
+
+    def jam(self, x: np.ndarray, legs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(state (12,) just after the drives ``legs`` (6,) bool lock at x, the impulse (6,) [N m s]
+        each locked drive took to stop its input link, the input rates (6,) [rad/s] just before)."""
+        out = self._faulty()[2](x, np.asarray(legs, float), self.payload)
+        return tuple(np.array(o, float).ravel() for o in out)
+
+    def _faulty(self):
+        if self.base is not None:
+            raise ValueError("failed drives in flight are modelled on an inertial base only (the request has a base)")
+        return _fault_functions(self.params, self._substeps)
 
     def leg_lengths(self, x: np.ndarray) -> np.ndarray:
         return np.array(self._legs(x), float).ravel()

@@ -23,7 +23,7 @@ from ..limits import LIMITS, Limit
 from .summary import drive_limits
 from .text import plural
 
-__all__ = ["plot_reply", "plot_envelope", "plot_flight", "plot_boundary", "plot_dispersion", "PLOT_FORMATS",
+__all__ = ["plot_reply", "plot_envelope", "envelope_figure", "plot_flight", "plot_boundary", "plot_dispersion", "PLOT_FORMATS",
            "plotting_missing"]
 
 log = logging.getLogger(__name__)
@@ -347,6 +347,29 @@ _ENVELOPE_PANELS = (
     ("tilt_deg", "roll_deg", "pitch/yaw misalignment [deg]", "roll misalignment [deg]"),
     ("rate_deg_s", "payload_mass", "angular rate |omega| [deg/s]", "payload mass [t]"),
 )
+
+
+def envelope_figure(summary_csv: str | os.PathLike, path: str | os.PathLike) -> str:
+    """``cli.py envelope --plot SUMMARY.csv FILE.png``: a batch's ``summary.csv`` drawn by
+    :func:`plot_envelope` into ``path``; returns its counts line (:func:`planner.reports.summary.format_counts`).
+
+    Raises
+    ------
+    ValueError, OSError
+        The summary cannot be read, or the figure not drawn (the summary named).
+    """
+    from .summary import format_counts, read_summary
+
+    try:
+        rows = read_summary(summary_csv)
+    except (OSError, ValueError) as exc:
+        raise type(exc)(f"{str(summary_csv)!r}: {exc.strerror if isinstance(exc, OSError) and exc.strerror else exc}") \
+            from None
+    try:
+        plot_envelope(rows, path)
+    except ValueError as exc:
+        raise ValueError(f"{summary_csv}: {exc}") from None
+    return format_counts(rows)
 
 
 def plot_envelope(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike | None = None, *,

@@ -22,7 +22,7 @@ from .. import limits
 from ..analyses.cases import Case
 from .text import plural
 
-__all__ = ["summary_peaks", "drive_limits", "summarize_reply", "verification_line", "format_check", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
+__all__ = ["summary_peaks", "drive_limits", "summarize_reply", "verification_line", "format_check", "check_saved", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
            "LIMIT_UNITS"]
 
@@ -379,6 +379,33 @@ def format_check(ver: Mapping[str, Any], reply: Mapping[str, Any]) -> str:
     note = f"\nnote: {ver['note']}" if isinstance(ver.get("note"), str) and ver["note"] else ""
     own = f"\n(the reply itself says: {'passed' if said['passed'] else 'FAILED'})" if "passed" in said else ""
     return verification_line(ver) + note + own
+
+
+def check_saved(reply: Mapping[str, Any], request: Mapping[str, Any] | None = None,
+                model: Mapping[str, Any] | None = None, *, reply_file: str = "the reply",
+                request_file: str | None = None, note: Any = None) -> dict[str, Any]:
+    """``cli.py check``: a saved reply re-verified (:func:`planner.verify.check_reply`) with the
+    ``request`` it answers when given and ``model`` overrides over its own; ``note`` (a callable)
+    is told when neither the request nor the reply gives a payload.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: the reply holds no plan, or it cannot be checked (the field at fault).
+    """
+    from ..verify import check_reply
+    from .text import native_stdout_to_stderr
+
+    if not (isinstance(reply.get("t"), list) and reply["t"]):
+        raise ValueError(f"{reply_file}: the reply (status {reply.get('status')}) holds no plan to check")
+    if request is None and "payload" not in reply and note is not None:
+        note("check: no --request given and the reply carries no payload: assuming no payload and the default model")
+    with native_stdout_to_stderr():  # a reply that cannot be checked, a refused request: a ValueError
+        try:
+            return check_reply(reply, request, model=model)
+        except ValueError as exc:
+            field = f"[field {exc.field}] " if getattr(exc, "field", None) else ""
+            raise ValueError(f"{request_file or reply_file}: cannot check: {field}{exc}") from None
 
 
 # --------------------------------------------------------------------------------------------
