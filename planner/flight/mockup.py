@@ -484,6 +484,9 @@ def fly(request: Mapping[str, Any], plan: PlanFunction, plant: Plant, sensor: Se
         raise FlightError(f"the first plan was not solved: {reply0.get('status')}: {_detail(reply0)}", reply0)
     T = ref.end
     declared = list(request.get("faults") or [])
+    if (events or declared) and request.get("base") is not None:
+        raise FlightError("base: failed drives in flight are modelled on an inertial base only (the request has a "
+                          "base)")
     if events:
         try:
             events.check(T, declared)
