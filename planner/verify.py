@@ -843,8 +843,9 @@ def _reply_faults(reply: Mapping[str, Any]) -> Faults:
     if data is None:
         return Faults()
     from .request import schema  # local: request imports this module's package
-    import jsonschema.exceptions
-    err = jsonschema.exceptions.best_match(jsonschema.Draft202012Validator(schema()["properties"]["faults"]).iter_errors(data))
+    import jsonschema
+    from jsonschema.exceptions import best_match
+    err = best_match(jsonschema.Draft202012Validator(schema()["properties"]["faults"]).iter_errors(data))
     if err is not None:
         where = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in err.absolute_path)
         raise ReplyError(f"not a faults list as a request gives it: {err.message[:200]}", f"faults{where}")
