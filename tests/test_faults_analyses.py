@@ -208,13 +208,18 @@ STUDY_BAD = [({"probability": 1.5, "modes": {"free": 1}}, "faults.probability"),
 
 
 @pytest.mark.parametrize("spec,field", STUDY_BAD, ids=[f"bad{i}" for i in range(len(STUDY_BAD))])
-def test_a_bad_faults_table_is_refused_naming_its_key(spec, field):
+def test_a_bad_faults_table_is_refused_naming_its_key(spec, field, tmp_path, capsys):
     base = montecarlo.load_study(EXAMPLES / "dispersion.toml")
     data = {"nominal": base.nominal, "dispersions": {d.quantity: {k: v for k, v in d.to_dict().items()
                                                                   if k != "quantity"} for d in base.dispersions},
             "faults": spec}
     with pytest.raises(montecarlo.StudyError, match=field.replace(".", r"\.")):
         montecarlo.study_from_dict(data)
+    path = tmp_path / "study.json"
+    path.write_text(json.dumps(data))
+    assert cli.main(["montecarlo", str(path), "-n", "2", "-o", str(tmp_path / "mc")]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err
 
 
 def test_the_report_gives_the_capture_probability_per_mode():

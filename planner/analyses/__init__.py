@@ -11,6 +11,8 @@
   separation speed) captured per case, by bracketing, with the binding limit;
 * :mod:`~planner.analyses.montecarlo`  capture probability under dispersed contact states and
   vehicles, with confidence intervals, margins and worst cases;
+* :mod:`~planner.analyses.faults`      failed drives in the studies: ``--faults`` lists (every
+  single fault, or a list at once), a request given faults (a locked leg's start kept still);
 * :mod:`~planner.analyses.studies`     the settings of the studies (``studies.toml``).
 
 They plan through a runner passed in, of the :class:`~planner.analyses.runner.PlanMany`

@@ -5,7 +5,9 @@
   caller gives (this process's planner, or a service's over Zenoh: ``service.batch``); the
   flight's judgement and its printed account (settings with their reasoning in ``flight.toml``);
 * :mod:`~planner.flight.plant`   the plant: the planner's model carrying the true (mismatched)
-  vehicle, built from a request and a mismatch.
+  vehicle, built from a request and a mismatch; with failed drives the planner's fault dynamics;
+* :mod:`~planner.flight.events`  drives failing in flight (``--fault LEG:MODE@T``) and dropouts
+  (``--dropout T:D``): what the drives give and what the loop knows, instant by instant.
 
 Nothing here imports the service: the plan function is passed in.
 """

@@ -114,6 +114,18 @@ def true_base(declared: Mapping[str, Any], mismatch: Mismatch) -> np.ndarray:
     return v
 
 
+def _rk4(rate: Any, x: Any, h: Any, substeps: int) -> Any:
+    """x after h by ``substeps`` classical RK4 steps of dx/dt = rate(x) (CasADi expressions)."""
+    z, dt = x, h / substeps
+    for _ in range(substeps):
+        k1 = rate(z)
+        k2 = rate(z + 0.5 * dt * k1)
+        k3 = rate(z + 0.5 * dt * k2)
+        k4 = rate(z + dt * k3)
+        z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return z
+
+
 @functools.lru_cache(maxsize=8)
 def _functions(params: Any, substeps: int, floating: bool = False):
     """(step, interface, legs): x (12, or 24 with a floating base) after h under tau, the
@@ -140,13 +152,7 @@ def _functions(params: Any, substeps: int, floating: bool = False):
             return ca.vertcat(kin.pose_rate(z[0:6], z[6:12]), a, nu_dot, tb.base_pose_rate(z[18:24], z[12:18]))
         return ca.vertcat(kin.pose_rate(z[0:6], z[6:12]), a)
 
-    z, dt = x, h / substeps
-    for _ in range(substeps):
-        k1 = rate(z)
-        k2 = rate(z + 0.5 * dt * k1)
-        k3 = rate(z + 0.5 * dt * k2)
-        k4 = rate(z + dt * k3)
-        z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    z = _rk4(rate, x, h, substeps)
     step = ca.Function("step", [x, tau, pl, h], [z])
     wdot, nu_dot = accel(x)
     if floating:  # the payload's absolute momentum rate
@@ -180,13 +186,7 @@ def _fault_functions(params: Any, substeps: int):
         a = fault_dynamics(params, z, u, c, lock, pl)[0]
         return ca.vertcat(kin.pose_rate(z[0:6], z[6:12]), a)
 
-    z, dt = x, h / substeps
-    for _ in range(substeps):
-        k1 = rate(z)
-        k2 = rate(z + 0.5 * dt * k1)
-        k3 = rate(z + 0.5 * dt * k2)
-        k4 = rate(z + dt * k3)
-        z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    z = _rk4(rate, x, h, substeps)
     step = ca.Function("fault_step", [x, u, c, lock, pl, h], [z])
     given = ca.Function("given", [x, u, c, lock, pl], [fault_dynamics(params, x, u, c, lock, pl)[1]])
     # The jam: M dw = B rho (an impulse rho per drive, entering as a torque does) with the jammed
