@@ -174,6 +174,11 @@ def test_a_free_drive_is_flown_through_and_replanned_with(free_flight):
     assert len(replans) == len(f.replans)
     for req, rp in zip(replans, f.replans):
         assert req.get("faults", []) == ([{"leg": 3, "mode": "free"}] if rp.t >= known - 1e-9 else [])
+    pytest.importorskip("matplotlib")
+    from planner.reports.plot import plot_flight
+    ax = next(a for a in plot_flight(f).axes if a.get_title().startswith("commanded"))
+    (given,) = [ln for ln in ax.get_lines() if ln.get_label() == "leg 3 given (free from 1.2 s)"]
+    assert np.all(given.get_ydata()[given.get_xdata() >= T + 1.0 / SETTINGS.control_rate] == 0)
     text = mockup.format_flight(f, SETTINGS)
     assert f"fault: leg 3 free at 1.200 s, known at {known:.3f} s, then gave at most 0.000 N m; replanned at" in text
     assert text.splitlines()[-1] == ("within the targets" if f.margins.met else "missed: " + "; ".join(f.margins.failures))

@@ -448,8 +448,8 @@ def plot_flight(flight: Any, path: str | os.PathLike | None = None, *,
     """Draw a flight (:class:`planner.flight.mockup.Flight`): planned against flown.
 
     Panels: ring centre [mm] (x_c left, y_c and z_c on a twin axis); ring angles [deg]; linear
-    velocity [mm/s]; angular velocity [deg/s]; commanded torques [N m] with +-tau_max; leg
-    lengths [m] with the stops. Flown (true) states and commanded torques are solid, the plan
+    velocity [mm/s]; angular velocity [deg/s]; commanded torques [N m] with +-tau_max (a drive
+    failed in flight: also what it gave, dash-dot); leg lengths [m] with the stops. Flown (true) states and commanded torques are solid, the plan
     in charge at each instant dashed (it jumps where a replan takes over). Replans are marked
     at the bottom of each panel: grey when the new plan was used, red when not.
 
@@ -508,6 +508,10 @@ def plot_flight(flight: Any, path: str | os.PathLike | None = None, *,
     for j in range(6):
         ax.step(tc, U[:, j], where="post", color=f"C{j}", linewidth=0.8, label=f"leg {j + 1}")
         ax.plot(tc, Up[:, j], color=f"C{j}", **dashed)
+    for d in (flight.events.faults if getattr(flight, "events", None) else ()):  # what a failed drive gave
+        j = d.fault["leg"] - 1
+        ax.step(tc, np.asarray(flight.given, float)[:, j], where="post", color=f"C{j}", **_FAILED_STYLE,
+                label=f"leg {j + 1} given ({d.fault['mode']} from {d.t:g} s)")
     v = _limit(limits, "tau_max")
     if v is not None:
         ax.axhline(v, **_LIMIT_STYLE, label=f"+-tau_max {v:g} N m")
