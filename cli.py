@@ -15,8 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-from planner.analyses import cases, envelope, runner, studies
-from planner.flight import mockup, plant
+from planner.analyses import cases, envelope, faults, runner, studies
+from planner.flight import events, mockup, plant
 from planner.reports import plot, replyfiles, summary, text
 from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code
 from planner.reports import exits
@@ -306,6 +306,10 @@ def cmd_plan(args) -> int:
           _arg("--seed", type=_count, default=0, metavar="N", help="seed of the sensor noise (default 0)"),
           _arg("--rate", type=_positive, metavar="HZ", help=f"replans per s (default {_FLIGHT.replan_rate:g})"),
           _arg("--hold", type=_nonnegative, metavar="S", help=f"start.hold [s] (default {_FLIGHT.hold:g})"),
+          _arg("--fault", type=_typed(events.parse_fault_event), action="append", default=[], metavar="LEG:MODE@T",
+               help="a drive fails at T [s]: weak[:SCALE], free, shorted, locked (e.g. 3:free@1.2); repeatable"),
+          _arg("--dropout", type=_typed(events.parse_dropout), action="append", default=[], metavar="T:D",
+               help="every drive gives zero from T [s] for D [s] (e.g. 1.0:0.15); repeatable"),
           _arg("--open-loop", action="store_true", help="fly the first plan's torques alone, to compare"),
           _arg("--via", choices=("local", "zenoh"), default="local", help="plans from this process or over Zenoh"),
           _arg("--plot", metavar="FILE.png", help="draw planned against flown (needs dockplan[plot])"),
@@ -314,22 +318,18 @@ def cmd_plan(args) -> int:
           f"< {math.degrees(_FLIGHT.rate):g} deg/s, planner/flight/flight.toml), 3 naming the misses.")
 def cmd_fly(args) -> int:
     _check_via(args)
-    overrides, request = _overrides(args), _call("", cases.read_request, args.request)
-    request = cases.merge_overrides({**request, "kind": "capture", "id": "default-capture"} if args.request is None
-                                    else request, **overrides)
+    request = mockup.flight_request(_call("", cases.read_request, args.request), args.request is None, _overrides(args))
     _check_outputs(args)
     settings = _call("--rate/--hold: ", _FLIGHT.replace, replan_rate=args.rate, hold=args.hold)
     truth = _call("the request is refused: ", plant.mismatched_plant, request, args.mismatch)
     from service.batch import open_plan_function
     try:  # over Zenoh: one session for the whole flight
-        with open_plan_function(args.via, prefix=args.prefix, wait=args.wait, connect=args.connect, mode=args.mode,
-                                config=args.config) as plan, text.native_stdout_to_stderr():
-            f = mockup.fly(request, plan, truth, mockup.Sensor(args.noise, seed=args.seed), settings=settings,
-                           closed_loop=not args.open_loop)
+        f = mockup.fly_through(functools.partial(open_plan_function, args.via, prefix=args.prefix, wait=args.wait,
+                               connect=args.connect, mode=args.mode, config=args.config), request, truth,
+                               mockup.Sensor(args.noise, seed=args.seed), settings=settings, closed_loop=not
+                               args.open_loop, events=_call("", events.InFlight, args.fault, args.dropout))
     except mockup.FlightError as exc:
-        raise CLIError(str(exc), exit_code(exc.reply) if exc.reply else EXIT_INVALID) from None
-    except Exception as exc:  # noqa: BLE001 - zenoh raises its own error types (no route, bad endpoint)
-        raise CLIError(f"flight failed: {_short(exc)}", EXIT_ERROR) from None
+        raise CLIError(str(exc), exc.code) from None
     _out(mockup.format_flight(f, settings, plant.mismatch_text(args.mismatch)))
     if args.plot:
         _draw("plot_flight", f, args.plot)
@@ -337,6 +337,8 @@ def cmd_fly(args) -> int:
 
 
 _CASES = _arg("cases", metavar="CASES", help="a JSON-lines file (a request per line) or a folder of *.json")
+_FAULTS = _arg("--faults", type=_typed(functools.partial(faults.parse_faults, option="")), metavar="single|LEG:MODE,..",
+               help="failed drives: 'single' every single fault in turn, or a list (e.g. 2:free,5:weak:0.5) at once")
 
 
 @_command("batch", "plan every case into DIR/<case>.json, DIR/requests/, DIR/summary.csv; a rerun resumes", _CASES,
@@ -368,24 +370,23 @@ def _sweep_arg(flag: str) -> tuple:  # a swept condition's option (planner.analy
           _arg("--plot", nargs=2, metavar=("SUMMARY.csv", "FILE.png"), help="plot a batch summary instead"),
           _group("sweep (comma-separated values; the sweep is every combination)", *map(_sweep_arg, _SWEEP),
                  _arg("--kind", choices=("capture", "sequence"), default="capture", help="capture, or the sequence")),
-          _TRANSCRIPTION, _MODEL)
+          _FAULTS, _TRANSCRIPTION, _MODEL)
 def cmd_envelope(args) -> int:
     if bool(args.plot) == bool(args.output):
         raise CLIError("give either -o CASES.jsonl (build the sweep) or --plot SUMMARY.csv FILE.png" if args.plot
                        else "-o CASES.jsonl is required (or --plot SUMMARY.csv FILE.png)")
     if args.plot:
         _check_outputs(args, plot_file=args.plot[1])
-        rows = _call(f"{args.plot[0]!r}: ", summary.read_summary, args.plot[0])
-        _call(f"{args.plot[0]}: ", plot.plot_envelope, rows, args.plot[1])
+        counts = _call("", plot.envelope_figure, *args.plot)
         _err(f"plot written to {args.plot[1]}")
-        _out(summary.format_counts(rows))
+        _out(counts)
         return EXIT_OK
     from planner.contact import contact_request
     o = _overrides(args)  # the start pose: at the home extension of the parameters in use
     sweep = _call("", envelope.EnvelopeSweep, kind=args.kind, **{name: getattr(args, name) for name in _SWEEP.values()})
     reqs = _call("the sweep gives an invalid request: ", envelope.envelope_cases, sweep,
                  functools.partial(contact_request, params=args.params), model={**o["model_base"], **o["model"]},
-                 request_grid=o["grid"], timeout=args.timeout)
+                 request_grid=o["grid"], timeout=args.timeout, faults=args.faults)
     written = _call(f"-o {args.output!r}: ", cases.write_cases, reqs, args.output)
     _out(f"{text.plural(len(reqs), 'case')} written to {written}")
     return EXIT_OK
@@ -398,7 +399,7 @@ def cmd_envelope(args) -> int:
           *(_arg(f"--{key}", type=_positive, metavar="X", help=f"{what} (default: " + ", ".join(
               f"{a} {getattr(_AXES[a], key):g} {u}" for a, u in studies.AXES.items()) + ")")
             for key, what in (("tol", "bracket width to reach"), ("max", "largest value probed"))),
-          _arg("--min", type=float, metavar="X", help="smallest value probed (default 0)"),
+          _arg("--min", type=float, metavar="X", help="smallest value probed (default 0)"), _FAULTS,
           _arg("--plot", metavar="FILE.png", help="draw the boundary against vehicle mass, by binding limit"), *_RUNNER)
 def cmd_boundary(args) -> int:
     from planner.analyses import boundary
@@ -406,19 +407,15 @@ def cmd_boundary(args) -> int:
     _call(f"-o {args.output!r}: ", replyfiles.check_output_path, args.output, (".json",))
     _check_outputs(args)
     rng = _call("--min/--max/--tol: ", boundary.axis_range, args.axis, args.min, args.max, args.tol)
-    overrides, todo, out = _overrides(args), _call("", cases.load_cases, args.cases), Path(args.output)
-    probes = _call(f"-o {args.output!r}: ", replyfiles.make_output_folder, boundary.replies_folder(out) / "probes")
-    _err(f"boundary: {text.plural(len(todo), 'case')} from {args.cases}, {args.axis} in [{rng.min:g}, {rng.max:g}] "
-         f"to {rng.tol:g}"
-         + " via zenoh" * (args.via == "zenoh"))
+    overrides, todo = _overrides(args), _call("", cases.load_cases, args.cases)
+    probes = _call(f"-o {args.output!r}: ", boundary.probes_folder, args.output)
     with _runner(args) as plan_many:  # Ctrl-C or a runner that fails: the probes done are kept for a rerun
-        rows = boundary.find_boundaries(todo, plan_many, axis=args.axis, lo=rng.min, hi=rng.max, tol=rng.tol,
-                                        overrides=overrides, cache=probes,
-                                        progress=not args.no_progress)
-    p = _call(f"-o {args.output!r}: ", boundary.write_boundaries, rows, out, settings={"axis": args.axis, **vars(rng)})
-    _out(boundary.format_boundaries(rows) + f"\nboundaries: {p}  ({text.plural(len(rows), 'case')})")
+        study = boundary.run_boundaries(todo, plan_many, args.output, rng, axis=args.axis, faults=args.faults,
+                                        overrides=overrides, cache=probes, progress=not args.no_progress,
+                                        via=args.via, source=args.cases)
+    _out(_call(f"-o {args.output!r}: ", study.write))
     if args.plot:
-        _draw("plot_boundary", [r.to_dict() for r in rows], args.plot)
+        _draw("plot_boundary", [r.to_dict() for r in study.rows], args.plot)
     return EXIT_OK
 
 
@@ -456,14 +453,9 @@ def cmd_montecarlo(args) -> int:
 def cmd_check(args) -> int:
     reply = _call(f"cannot read {args.reply!r}: ", replyfiles.read_reply, args.reply)
     request, o = _call("", cases.read_request, args.request) if args.request else None, _overrides(args)
-    if not (isinstance(reply.get("t"), list) and reply["t"]):
-        raise CLIError(f"{args.reply}: the reply (status {reply.get('status')}) holds no plan to check")
-    if request is None and "payload" not in reply:
-        _err("check: no --request given and the reply carries no payload: assuming no payload and the default model")
-    from planner.verify import check_reply
     model = {**(o["model_base"] or {}), **(o["model"] or {})}  # --model-file, then --set, over the reply's own
-    with text.native_stdout_to_stderr():  # a reply that cannot be checked, a refused request: a ValueError
-        ver = _call(f"{args.request or args.reply}: cannot check: ", check_reply, reply, request, model=model)
+    ver = _call("", summary.check_saved, reply, request, model, reply_file=args.reply, request_file=args.request,
+                note=_err)
     _out(json.dumps(ver, separators=(",", ":"), default=text.jsonable) if args.json else
          summary.format_check(ver, reply))
     return EXIT_OK if ver.get("passed") else EXIT_INFEASIBLE
