@@ -35,17 +35,19 @@ import numpy as np
 
 from models import Params, default
 
+from . import library as plan_library
 from .config import default_settings
 from .errors import PlannerError, Timeout, error_reply
+from .library import PlanLibrary
 from .problem import CONSTRAINTS, KINDS, METHODS
 from .reply import reply_from_plan
-from .request import REPLY_FIELDS, Request, loads, parse
+from .request import ARRAY_FIELDS, GAIN_FIELD, REPLY_FIELDS, Request, loads, parse
 from .results import Plan
 from .solve import Planner, Resume
 from .store import PlanStore, StoredPlan, shared_store
 
 __all__ = ["plan_request", "plan_validated", "solve_request", "planner_info", "shared_planner", "version",
-           "resume_of", "Reply", "plan_reply"]
+           "resume_of", "library_start", "warm", "Reply", "plan_reply"]
 
 log = logging.getLogger(__name__)
 
@@ -118,9 +120,22 @@ def resume_of(req: Request, continued: StoredPlan | None) -> tuple[Resume | None
     return None, f"planned cold: {why}{held}"
 
 
+def library_start(req: Request, library: PlanLibrary | None, planner: Planner
+                  ) -> tuple[Resume | None, float | None]:
+    """The warm start of a first capture from ``library``'s nearest plan (:mod:`planner.library`)
+    and its scaled distance; (None, None) when the request continues a plan or the library has no
+    plan near enough that fits it."""
+    if library is None or req.continuation is not None:
+        return None, None
+    hit = library.nearest(req.problem, req.transcription, planner.settings)
+    if hit is None:
+        return None, None
+    return Resume(stored=hit[0], at=0.0, guess_only=True), hit[1]
+
+
 def plan_validated(req: Request, *, timeout: float | None = None, start: float | None = None,
-                   continued: StoredPlan | None = None, planner: Planner | None = None
-                   ) -> tuple[dict[str, Any], StoredPlan | None]:
+                   continued: StoredPlan | None = None, planner: Planner | None = None,
+                   library: PlanLibrary | None = None) -> tuple[dict[str, Any], StoredPlan | None]:
     """Plan a validated request: its service/API.md reply, without ``plan_id`` (whoever files the
     plan names it), and the solved plan to file (on its own mesh, as a ``continue`` maps it; None
     unless solved).
@@ -131,10 +146,17 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     continued : the plan the request's ``continue`` names, when the caller holds it (a warm
     start; else planned cold, and ``verification.note`` says why). A solve's failure (timeout,
     solver failure) is a reply; an exception is a fault (:class:`PlannerError` or a bug) for the
-    caller's boundary to answer.
+    caller's boundary to answer. library : plans a first capture starts from
+    (:func:`library_start`; default the process's, :func:`planner.library.current`): the reply's
+    ``solver.library_distance`` says it did. A plan slower than a warm process's compiled ones
+    says why in ``solver.note`` (:meth:`~planner.solve.Planner.slow_note`).
     """
     pl = planner if planner is not None else shared_planner()
     resume, cold = resume_of(req, continued)
+    distance = None
+    if resume is None:
+        resume, distance = library_start(req, library if library is not None else plan_library.current(), pl)
+    warm = resume is not None and not resume.guess_only
     t0 = time.monotonic() if start is None else start
     deadline = _deadline(t0, timeout, req.timeout)
     plan = pl.solve(req.problem, req.transcription, deadline=deadline, resume=resume)
@@ -142,12 +164,43 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     try:  # the reply's samples and gains are inside the budget too
         sent = pl.resampled(plan, req.problem, req.samples, deadline=deadline)
         reply = reply_from_plan(req, plan, sent=sent, model=model, settings=pl.settings,
-                                warm_start=resume is not None, note=cold, deadline=deadline)
+                                warm_start=warm, note=cold, deadline=deadline)
+        solved = StoredPlan.of(req.problem, plan) if plan.status == "solved" else None
     except Timeout as exc:
         late = dataclasses.replace(plan, status="timeout", reason=exc.message)
-        return reply_from_plan(req, late, model=model, settings=pl.settings, warm_start=resume is not None,
-                               note=cold), None
-    return reply, (StoredPlan.of(req.problem, plan) if plan.status == "solved" else None)
+        reply = reply_from_plan(req, late, model=model, settings=pl.settings, warm_start=warm, note=cold)
+        solved = None
+    if distance is not None:
+        reply["solver"]["library_distance"] = round(distance, 3)
+    slow = pl.slow_note(req.problem, req.transcription, plan)
+    if slow is not None:
+        reply["solver"]["note"] = slow
+    return reply, solved
+
+
+def warm(kinds: tuple[str, ...] = ("capture", "sequence"), *, planner: Planner | None = None) -> dict[str, Any]:
+    """Put the compiled code of the default shapes in the cache (``nlp.cache_dir``): the embedded
+    default case planned as each of ``kinds`` with its gains, compiled code waited for (``jit``
+    "wait": the element blocks, the re-simulation, the limit checks, the gains' linearization;
+    a minute or two of gcc on an empty cache, then loaded in milliseconds by every process).
+    ``python3 cli.py warm`` runs it; the service's workers do before they serve.
+
+    planner : the planner to warm (default: the process's); its own jit mode is restored after.
+    Returns {"kinds", "statuses", "seconds" [s]}.
+    """
+    from .contact import default_request
+
+    pl = planner if planner is not None else shared_planner()
+    t0 = time.perf_counter()
+    before = pl.settings
+    pl.use_jit("wait")
+    try:
+        statuses = [plan_validated(parse(dict(default_request(), kind=kind, id=f"warm-{kind}",
+                                              reply={"fields": [*ARRAY_FIELDS, GAIN_FIELD]})), planner=pl)[0].get("status")
+                    for kind in kinds]
+    finally:
+        pl.settings = before
+    return {"kinds": list(kinds), "statuses": statuses, "seconds": time.perf_counter() - t0}
 
 
 def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None,

@@ -558,11 +558,12 @@ class CollocationNLP:
             # takes the NLP's derivatives from the blocks only (no_nlp_grad), never by
             # differentiating through E. In "background" mode the blocks not yet cached are
             # evaluated interpreted (and compiled for the next build).
-            out = [compiled(f, self.settings, wait=mode == "wait") for f in fns]
+            out = [compiled(f, self.settings, mode=mode) for f in fns]
             self.compiled_blocks = sum(o is not None for o in out)
-            if mode == "background":
+            if mode in ("background", "cached"):
                 self._compiling = [compiled_path(f, self.settings) for o, f in zip(out, fns) if o is None]
             fns = tuple(o if o is not None else f for o, f in zip(out, fns))
+        self.interpreted_blocks = len(fns) - self.compiled_blocks  # evaluated interpreted (all, with "off")
         return fns
 
 

@@ -299,7 +299,7 @@ def read_settings(path: str | Path, schema: Schema) -> dict[str, Any]:
 # -- the planner's settings --------------------------------------------------------------------
 _COUNT = Number(low=1, integer=True)
 _HORIZON_BOUNDS = Table({"min": POSITIVE, "max": POSITIVE})
-_JIT = Choice((False, True, "background"))
+_JIT = Choice((False, True, "background", "cached"))
 _YES_NO = Choice(("yes", "no"), optional=True)
 _IPOPT_PUSH = Number(low=0.0, low_open=True, optional=True)
 
@@ -354,6 +354,8 @@ PLANNER_SCHEMA: Schema = {
                  "torque": POSITIVE, "substep": POSITIVE, "control_rate": POSITIVE, "pole_per_cycle": POSITIVE},
     "store": {"plans": _COUNT},
     "replan": {"min_interval": FRACTION, "min_hold": POSITIVE},
+    "library": {"position": POSITIVE, "angle": POSITIVE, "velocity": POSITIVE, "angular_velocity": POSITIVE,
+                "mass": POSITIVE, "max_distance": POSITIVE},
     "faults": {"still_rate": POSITIVE, "lock_tolerance": POSITIVE,
                "rank_tolerance": Number(low=0.0, high=1.0, low_open=True, high_open=True)},
 }

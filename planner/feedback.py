@@ -50,6 +50,7 @@ import time
 import casadi as ca
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from models import BASE_SIZE, PAYLOAD_SIZE, Params
 from models import dynamics as dyn
@@ -59,6 +60,7 @@ from models import two_body as tb
 from .collocation import drive_torque
 from .config import Settings
 from .errors import InvalidRequest, Timeout
+from .jit import Loaded, jit_mode
 from .problem import Faults
 
 __all__ = ["Weights", "GainDesignError", "linearization", "gains", "riccati", "stationary_cost"]
@@ -66,6 +68,22 @@ __all__ = ["Weights", "GainDesignError", "linearization", "gains", "riccati", "s
 # Substeps (or samples) of the Riccati integration and of the linearization computed at once
 # between two looks at the deadline: a few MB of 24 x 24 matrices, tens of milliseconds.
 _CHUNK = 2048
+# The linearization's Functions as settings ``simulation.jit`` allows (compiled, mapped over the samples).
+_COMPILED = Loaded()
+# A Schur basis of the stable subspace whose first block has a condition number above this is
+# left to scipy's solver (balanced QZ): 1/sqrt(eps), where the basis' P loses half its digits.
+_SCHUR_CONDITION = 1.0 / math.sqrt(np.finfo(float).eps)
+# LAPACK's dgesv called directly: a twelfth of numpy.linalg.solve's call overhead, in a loop of a
+# few hundred 12 x 12 solves.
+_gesv = scipy.linalg.lapack.dgesv
+
+
+def _loaded(key: tuple, build, settings: Settings | None) -> ca.Function:
+    """The Function ``build()`` of ``key``, compiled as settings ``simulation.jit`` allows
+    (interpreted without settings)."""
+    if settings is None:
+        return build()
+    return _COMPILED.get(key, build, settings, jit_mode(settings["simulation"]["jit"]))
 
 
 class GainDesignError(InvalidRequest):
@@ -163,7 +181,8 @@ def _fault_parts(params: Params, floating: bool = False) -> ca.Function:
 
 
 def _fault_linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray, tau: np.ndarray,
-                         faults: Faults, base_args: list) -> tuple[np.ndarray, np.ndarray]:
+                         faults: Faults, base_args: list, settings: Settings | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`linearization` with failed drives: tau (N, 6) the torque each drive gives (the
     commands of the drives left, a locked drive's reaction); ``base_args`` a floating base's
     inputs (attitude (3, N), momentum (3, N), base (10, N); empty: B inertial). The twist rate
@@ -176,7 +195,8 @@ def _fault_linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: 
     u = np.where(cmd[None, :], tau, 0.0)
     r = np.where(lock[None, :], tau, 0.0)
     rep = (lambda v: np.tile(np.asarray(v, float)[:, None], (1, n)))
-    F = _fault_parts(params, bool(base_args)).map(n)
+    floating = bool(base_args)
+    F = _loaded(("fault_parts", params, floating), lambda: _fault_parts(params, floating), settings).map(n)
     fixed = (pl.T if pl.ndim == 2 else rep(pl), rep(faults.damping(params)), rep(lock.astype(float)), *base_args)
     out = F(x.T, a.T, u.T, r.T, *fixed)
     Ez, e = np.array(out[1]), np.array(out[4])
@@ -196,7 +216,7 @@ def _fault_linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: 
 def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndarray,
                   tau: np.ndarray, base: np.ndarray | None = None, attitude: np.ndarray | None = None,
                   momentum: np.ndarray | None = None, faults: Faults = Faults(),
-                  deadline: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+                  deadline: float = math.inf, settings: Settings | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A (N, 12, 12) and B (N, 12, 6) of x_dot = f(x, tau) at the samples x (N, 12), twist
     rates a (N, 6) and torques tau (N, 6), for a payload (10,) or one per sample (N, 10) (a
     separation carries it in its push phase only).
@@ -206,12 +226,14 @@ def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndar
     [N m s] at the samples (a plan's ``base_pose[:, 3:6]`` and :meth:`Plan.base_momentum`). With
     ``faults`` the inputs are the drives left (B's other columns zero) and the faults' laws are
     in f (module docstring), with or without a base.
-    ``deadline`` (time.monotonic): :class:`~planner.errors.Timeout` past it, between chunks."""
+    ``deadline`` (time.monotonic): :class:`~planner.errors.Timeout` past it, between chunks.
+    ``settings``: the Functions are compiled as its ``simulation.jit`` allows (None: interpreted;
+    the same figures to round-off)."""
     n = len(x)
     base_args = [] if base is None else [np.asarray(attitude, float).T, np.asarray(momentum, float).T,
                                          np.tile(np.asarray(base, float)[:, None], (1, n))]
     if faults:
-        return _fault_linearization(params, payload, x, a, tau, faults, base_args)
+        return _fault_linearization(params, payload, x, a, tau, faults, base_args, settings)
     pl = np.asarray(payload, float)
     pl = pl if pl.ndim == 2 else np.tile(pl[None, :], (n, 1))
     A = np.empty((n, 12, 12))
@@ -222,9 +244,9 @@ def linearization(params: Params, payload: np.ndarray, x: np.ndarray, a: np.ndar
         m = s.stop - s.start
         args = [x[s].T, a[s].T, tau[s].T, pl[s].T]
         if base is None:
-            F = _linear_parts(params).map(m)
+            F = _loaded(("linear_parts", params), lambda: _linear_parts(params), settings).map(m)
         else:
-            F = _two_body_linear_parts(params).map(m)
+            F = _loaded(("two_body_linear_parts", params), lambda: _two_body_linear_parts(params), settings).map(m)
             args += [np.asarray(attitude, float)[s].T, np.asarray(momentum, float)[s].T,
                      np.tile(np.asarray(base, float)[:, None], (1, m))]
         Jq, H, Rx, Rt = (np.array(o) for o in F(*args)[:4])
@@ -243,7 +265,7 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
           tau: np.ndarray, weights: Weights, step: float = 4.0, max_pole: float = math.inf,
           base: np.ndarray | None = None, attitude: np.ndarray | None = None,
           momentum: np.ndarray | None = None, faults: Faults = Faults(), rank_tolerance: float = 0.0,
-          deadline: float = math.inf) -> np.ndarray:
+          deadline: float = math.inf, settings: Settings | None = None) -> np.ndarray:
     """Gains K (N, 6, 12) at the sample times t (N,) of a plan (states x (N, 12), twist rates a
     (N, 6), torques tau (N, 6); payload (10,) or (N, 10)) [N m per unit of state error];
     ``step``: the time constants a substep of the Riccati integration spans at most (settings
@@ -260,7 +282,8 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     faults : the failed drives (their rows of K zero, their laws in the dynamics);
     ``rank_tolerance`` : with faults, the stationary designs are :func:`stationary_cost`'s on
     the controllable subspace (settings ``[faults] rank_tolerance``; 0: the plain algebraic
-    Riccati equation).
+    Riccati equation). ``settings``: the linearization compiled as its ``simulation.jit``
+    allows (:func:`linearization`).
 
     Raises
     ------
@@ -269,7 +292,8 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     planner.errors.Timeout
         Past ``deadline`` (time.monotonic), checked between chunks of the work.
     """
-    A, B = linearization(params, payload, x, a, tau, base, attitude, momentum, faults, deadline=deadline)
+    A, B = linearization(params, payload, x, a, tau, base, attitude, momentum, faults, deadline=deadline,
+                         settings=settings)
     rank_tolerance = rank_tolerance if faults else 0.0  # six healthy drives reach every mode
     q, r = np.asarray(weights.Q, float), np.asarray(weights.R, float)
     # Only Q relative to R shapes the gains (P scales with both, R^-1 B^T P not): scale both to
@@ -277,14 +301,18 @@ def gains(params: Params, payload: np.ndarray, t: np.ndarray, x: np.ndarray, a: 
     c = 1.0 / math.sqrt(max(float(q.max()), np.finfo(float).tiny) * float(r.max()))
     Q, R = np.diag(q * c), np.diag(r * c)
     probes = sorted({0, len(t) // 2, len(t) - 1})
+    P_end = None
     for _ in range(3):
         _check_deadline(deadline, "the bandwidth check")
-        fastest = max(_stationary(A[k], B[k], Q, R, rank_tolerance)[1] for k in probes)
+        designs = {k: _stationary(A[k], B[k], Q, R, rank_tolerance) for k in probes}
+        fastest = max(d[1] for d in designs.values())
         if fastest <= max_pole * (1 + 1e-3):
+            P_end = designs[len(t) - 1][0]  # the last probe's, with this R: the terminal cost
             break
         R = R * (fastest / max_pole) ** 2
     # Terminal cost: the stationary solution at the end (the gain that holds it at rest).
-    P_end = _stationary(A[-1], B[-1], Q, R, rank_tolerance)[0]
+    if P_end is None:
+        P_end = _stationary(A[-1], B[-1], Q, R, rank_tolerance)[0]
     return riccati(np.asarray(t, float), A, B, Q, R, P_end, step, deadline=deadline)
 
 
@@ -323,7 +351,9 @@ def _stationary(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rank
     T = _controllable_basis(A, B, rank_tolerance) if rank_tolerance > 0 else None
     Ar, Br, Qr = (A, B, Q) if T is None else (T.T @ A @ T, T.T @ B, T.T @ Q @ T)
     try:
-        P = scipy.linalg.solve_continuous_are(Ar, Br, Qr, R)
+        P = _schur_care(Ar, Br, Qr, R)
+        if P is None:
+            P = scipy.linalg.solve_continuous_are(Ar, Br, Qr, R)
         ev = np.linalg.eigvals(Ar - Br @ np.linalg.solve(R, Br.T @ P))
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise GainDesignError(f"no stabilizing feedback gains exist for these weights on this plan (the "
@@ -332,6 +362,24 @@ def _stationary(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, rank
         raise GainDesignError("no stabilizing feedback gains exist for these weights on this plan (the Riccati "
                               "solution leaves the closed loop unstable)")
     return (P if T is None else T @ P @ T.T), float(np.max(np.abs(ev)))
+
+
+def _schur_care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray | None:
+    """The stabilizing solution P (n, n) of the algebraic Riccati equation from the ordered real
+    Schur form of its Hamiltonian (Laub's method: P = U21 U11^-1 of the stable invariant
+    subspace [U11; U21]), a fifth of the time of scipy's balanced QZ on these 24 x 24 systems and
+    equal to it to about 1e-11 relative; None (scipy's solver decides) when the Hamiltonian has
+    not n stable eigenvalues or the basis is ill-conditioned (:data:`_SCHUR_CONDITION`)."""
+    n = len(A)
+    H = np.block([[A, -B @ np.linalg.solve(R, B.T)], [-Q, -A.T]])
+    if not np.all(np.isfinite(H)):
+        return None
+    _, Z, stable = scipy.linalg.schur(H, sort="lhp")
+    U11, U21 = Z[:n, :n], Z[n:, :n]
+    if stable != n or np.linalg.cond(U11) > _SCHUR_CONDITION:
+        return None
+    P = np.linalg.solve(U11.T, U21.T).T
+    return 0.5 * (P + P.T)
 
 
 def riccati(t: np.ndarray, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
@@ -379,9 +427,10 @@ def riccati(t: np.ndarray, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.nd
                 Bs = B[kk] + frac * (B[kk + 1] - B[kk])
                 M = _expm(-_hamiltonian(As, Bs, Rinv, Q) * (h[kk] / np.maximum(m[kk], 1))[:, None, None])
             Mj = M[j - first]
-            X = Mj[:n, :n] + Mj[:n, n:] @ P
-            Y = Mj[n:, :n] + Mj[n:, n:] @ P
-            P = np.linalg.solve(X.T, Y.T)  # (Y X^-1)^T = Y X^-1: P is symmetric
+            W = Mj[:, :n] + Mj[:, n:] @ P  # [X; Y], one product
+            _, _, P, info = _gesv(W[:n].T, W[n:].T)  # (Y X^-1)^T = Y X^-1: P is symmetric
+            if info != 0:
+                raise np.linalg.LinAlgError(f"the Riccati substep's X is singular (LAPACK gesv info {info})")
             P = 0.5 * (P + P.T)
         K[k] = Rinv @ B[k].T @ P
     return K
@@ -395,19 +444,30 @@ def _hamiltonian(A: np.ndarray, B: np.ndarray, Rinv: np.ndarray, Q: np.ndarray) 
                            np.concatenate([-Qb, -np.swapaxes(A, -1, -2)], axis=-1)], axis=-2)
 
 
+# 1/k! for k = 0..12: the Taylor coefficients of :func:`_expm`.
+_TAYLOR = tuple(1.0 / math.factorial(k) for k in range(13))
+
+
 def _expm(Ms: np.ndarray) -> np.ndarray:
     """Matrix exponentials of a stack (K, n, n): scaling and squaring with a degree-12 Taylor
-    polynomial of the matrices scaled to 1-norm <= 1/2 (truncation 0.5^13 / 13! < 2e-14)."""
+    polynomial of the matrices scaled to 1-norm <= 1/2 (truncation 0.5^13 / 13! < 2e-14),
+    evaluated by Paterson-Stockmeyer in powers of X^4: 5 stacked products where term by term
+    takes 12 (the same polynomial; the sums differ in round-off only)."""
     if len(Ms) == 0:
         return Ms.copy()
     norm = np.abs(Ms).sum(axis=-2).max()
     sq = max(0, math.ceil(math.log2(max(norm, 1e-300) / 0.5)))
     X = Ms / 2.0 ** sq
-    E = np.broadcast_to(np.eye(Ms.shape[-1]), Ms.shape).copy()
-    term = E.copy()
-    for i in range(1, 13):
-        term = term @ X / i
-        E += term
+    I = np.eye(Ms.shape[-1])
+    X2 = X @ X
+    X3 = X2 @ X
+    X4 = X2 @ X2
+    c = _TAYLOR
+
+    def block(j: int) -> np.ndarray:  # c[4j] I + c[4j+1] X + c[4j+2] X^2 + c[4j+3] X^3
+        return c[4 * j] * I + c[4 * j + 1] * X + c[4 * j + 2] * X2 + c[4 * j + 3] * X3
+
+    E = block(0) + X4 @ (block(1) + X4 @ (block(2) + c[12] * X4))
     for _ in range(sq):
         E = E @ E
     return E

@@ -111,13 +111,34 @@ def _additions(pr: Problem) -> tuple[Addition, ...]:
     return tuple(a for a in REPLY_ADDITIONS if a.present(pr))
 
 
+# Significant digits of the reply's diagnostic floats (the verification's errors and its worst
+# values and times, the solver's times, the peaks): a figure held against a tolerance means two or three;
+# seven keep every reader's comparison with a re-check to 1e-6 relative, and part 0 of a
+# floating base's reply (about 90 such floats) within zenoh-pico's 4096 bytes. The plan's arrays,
+# the limits and the tolerances (parameter values) are never rounded.
+_DIAGNOSTIC_DIGITS = 7
+_EXACT = frozenset(("limit", "tolerances"))
+
+
+def _compact(value: Any) -> Any:
+    """``value`` with its floats rounded to :data:`_DIAGNOSTIC_DIGITS` significant digits (not
+    under the keys of :data:`_EXACT`)."""
+    if isinstance(value, float):
+        return float(f"{value:.{_DIAGNOSTIC_DIGITS}g}") if math.isfinite(value) else value
+    if isinstance(value, dict):
+        return {k: (v if k in _EXACT else _compact(v)) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_compact(v) for v in value]
+    return value
+
+
 def _verification(v: Verification | None, note: str | None = None) -> dict[str, Any]:
     if v is None:
         out: dict[str, Any] = {"max_state_error": None, "max_limit_violation": None}
         if note:
             out["note"] = note
         return out
-    return (dataclasses.replace(v, note=note) if note else v).to_dict()
+    return _compact((dataclasses.replace(v, note=note) if note else v).to_dict())
 
 
 def reply_from_plan(req: Request, plan: Plan, *, model: Model, settings: Settings, sent: Plan | None = None,
@@ -138,7 +159,7 @@ def reply_from_plan(req: Request, plan: Plan, *, model: Model, settings: Setting
     p = pr.params
     out: dict[str, Any] = {"id": req.id, "status": None, "reason": plan.reason, "error": None,
                            "kind": pr.kind, "objective": plan.objective, "model_digest": p.digest()}
-    out["solver"] = plan.solver.to_dict()
+    out["solver"] = _compact(plan.solver.to_dict())
     out["solver"]["warm_start"] = bool(warm_start)
     if plan.status == "infeasible":
         out["status"] = "infeasible"
@@ -179,7 +200,7 @@ def reply_from_plan(req: Request, plan: Plan, *, model: Model, settings: Setting
     if rel is not None:
         out["release"] = rel
     out["limits"] = lim_.reply_limits(p)
-    out["peaks"] = lim_.peaks_from_arrays(arrays)
+    out["peaks"] = _compact(lim_.peaks_from_arrays(arrays))
     for a in added:
         out.update(a.objects(pr, sent))
     for k in REPLY_FIELDS:
@@ -203,7 +224,7 @@ def _gains(req: Request, plan: Plan, settings: Settings, deadline: float = math.
     extra = {k: v for a in _additions(pr) for k, v in a.gain_args(pr, plan).items()}
     return fb.gains(pr.params, payload, plan.t, plan.x, plan.a, plan.tau, w, f["substep"],
                     max_pole=f["pole_per_cycle"] * f["control_rate"], faults=pr.faults,
-                    rank_tolerance=settings["faults"]["rank_tolerance"], deadline=deadline, **extra)
+                    rank_tolerance=settings["faults"]["rank_tolerance"], deadline=deadline, settings=settings, **extra)
 
 
 def payload_object(v) -> dict[str, Any]:

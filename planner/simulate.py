@@ -314,10 +314,10 @@ class RKSimulator:
             out = None
             if self.config.jit != "off":
                 try:
-                    out = compiled(f, self.settings, wait=self.config.jit == "wait")
+                    out = compiled(f, self.settings, mode=self.config.jit)
                 except (OSError, RuntimeError, subprocess.CalledProcessError) as exc:  # no compiler: interpret
                     log.warning("re-simulation not compiled (%s); evaluating it interpreted", exc)
-            if out is None and self.config.jit == "background":
+            if out is None and self.config.jit in ("background", "cached"):
                 self._pending[key] = compiled_path(f, self.settings)
             else:
                 self._pending.pop(key, None)

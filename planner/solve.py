@@ -36,13 +36,13 @@ from . import verify as ver
 from .backends import BackendResult, Outcome
 from .config import Settings, default_settings
 from .errors import Timeout
-from .jit import JIT_MODES
+from .jit import JIT_MODES, jit_mode
 from .problem import Problem, Transcription, capture_horizon, held_twist, stop_time, x_max_coaxial, x_min_coaxial
 from .results import Plan, SolverState, SolverStats
 from .store import StoredPlan
 from .collocation import BASE_PARAMETERS, CollocationNLP, Shape, base_parameters, floating_point_function
 
-__all__ = ["Plan", "Planner", "Resume", "precheck", "fault_precheck", "onto_locks", "hold_mesh", "resume_multipliers",
+__all__ = ["Plan", "Planner", "Resume", "resumed_problem", "precheck", "fault_precheck", "onto_locks", "hold_mesh", "resume_multipliers",
            "warm_multipliers"]
 
 log = logging.getLogger(__name__)
@@ -402,12 +402,16 @@ class Resume:
 
     stored : the earlier plan (same parameters and phase kinds as the problem); at : the time
     [s] into it at which the problem's start state was sensed; hold : the time [s] from the
-    start on which the new plan's torque is the earlier plan's (its torque at ``at + t``).
+    start on which the new plan's torque is the earlier plan's (its torque at ``at + t``);
+    guess_only : the earlier plan is a guess and nothing more (a plan library's neighbour,
+    :mod:`planner.library`): the problem is the request's own, its start torque the kind's rule
+    (a continue's starts from the earlier plan's torque at ``at``, :func:`resumed_problem`).
     """
 
     stored: StoredPlan
     at: float
     hold: float = 0.0
+    guess_only: bool = False
 
 
 def hold_mesh(resume: Resume, intervals: int, horizon: float, settings: Settings) -> np.ndarray:
@@ -432,6 +436,22 @@ def hold_mesh(resume: Resume, intervals: int, horizon: float, settings: Settings
     rest = intervals - len(breaks)
     h = np.diff(np.concatenate([[0.0], breaks]))
     return np.concatenate([h, np.full(rest, (horizon - hold) / rest)]) / horizon
+
+
+def resumed_problem(problem: Problem, resume: Resume) -> Problem:
+    """``problem`` started from the torque the drives hold at the sensing instant: the earlier
+    plan's at ``resume.at`` (linear between its samples), as its start torque.
+
+    A drive cannot step its torque (the ``torque_rate`` limit holds at t = 0 too), and at the
+    sensing instant the drives give the continued plan's torque, not the torque of the kind's
+    rule (a capture's is the one that held the ring before latching: zero in orbit, while 0.25 s
+    into a capture the drives hold up to 0.7 N m). With ``start.hold`` the held knots on [0,
+    hold] begin with that same torque; without, the first knot is fixed to it. Measured on the
+    IDSS-corner capture 0.25 s in: the replan's optimum then depends on its mesh by 0.0004 %
+    against 0.49 % from the rule's zero. A drive that gives no command (failed) keeps its fault's
+    law, as with any start torque."""
+    tau0 = resume.stored.torque(np.array([resume.at]))[0]
+    return dataclasses.replace(problem, start_torque=tuple(float(v) for v in tau0))
 
 
 def _remainder_spans(resume: Resume, n_phases: int) -> tuple[np.ndarray, np.ndarray]:
@@ -546,6 +566,21 @@ class Planner:
         while len(self._nlps) > self.cache_size:
             self._nlps.popitem(last=False)
         return nlp, False
+
+    def slow_note(self, problem: Problem, tr: Transcription, plan: Plan) -> str | None:
+        """Why ``plan`` (of ``problem`` with ``tr``) took longer than a warm process's compiled
+        plans, when it did (the reply's ``solver.note``): its NLP evaluated interpreted blocks
+        although compiled code is asked for (nlp.jit not off) but not in the cache yet, and
+        whether its NLP was built for it (the first plan of its shape in this process); else None."""
+        parts = []
+        nlp = self._nlps.get(Shape.of(problem, dataclasses.replace(tr, intervals=tuple(plan.solver.intervals))))
+        mode = jit_mode(self.settings["nlp"]["jit"])
+        if nlp is not None and nlp.interpreted_blocks and mode != "off":  # short: it travels in part 0
+            later = ", compiling" if mode == "background" else ", run `python3 cli.py warm`"
+            parts.append(f"interpreted, about 3x slower: compiled blocks not cached{later}")
+        if not plan.solver.cached:
+            parts.append(f"NLP built for this plan ({plan.solver.build_time:.3f} s)")
+        return "; ".join(parts) or None
 
     def cached_shapes(self) -> tuple[Shape, ...]:
         """The shapes whose NLP is built, oldest first."""
@@ -676,6 +711,8 @@ class Planner:
 
         if out_of_time():
             return _timeout(None, done())
+        if resume is not None and not resume.guess_only:
+            problem = resumed_problem(problem, resume)
         model = self.model(problem.params)
         reason = precheck(problem, model, S)
         if reason is not None:

@@ -50,6 +50,7 @@ from models import two_body as tb
 
 from . import simulate as rk
 from .config import Settings, default_settings
+from .jit import Loaded, jit_mode
 from .errors import InvalidRequest, Timeout
 from .json_input import finite_number
 from .limits import LIMITS, base_check, table
@@ -203,6 +204,51 @@ def _limit_model(params: Params) -> _LimitModel:
     return _LimitModel(Model(params), ca.Function("accel", [xs, us, pl], [a_s]))
 
 
+# The limit quantities' Functions as settings ``simulation.jit`` allows (the verification's
+# compiled code: one C function of every quantity at a point, mapped over the check points).
+_COMPILED = Loaded()
+
+
+def _limit_point_function(params: Params, floating: bool) -> ca.Function:
+    """What the limit checks evaluate at one point, in one Function: (x (12), tau (6), payload)
+    -> (leg_length, cone_base, cone_ring [rad], alpha_dot [rad/s] (6 each), det (1), force_R [N],
+    moment_R [N m] (3 each), the interface load from the forward dynamics' twist rate);
+    ``floating``: the kinematic quantities only, (x (12)) -> the first five (a floating base's
+    interface loads come from the two-body dynamics, :func:`_two_body_loads`)."""
+    lm = _limit_model(params)
+    F = lm.model.functions
+    x = ca.SX.sym("x", 12)
+    q, w = x[0:6], x[6:12]
+    ik = F["inverse_kinematics"](q)
+    kinematic = [ik[1], ik[3], ik[4], F["input_rates"](q, w), F["singularity"](q)]
+    names = ["leg_length", "cone_base", "cone_ring", "alpha_dot", "det"]
+    if floating:
+        return ca.Function("limit_kinematics", [x], kinematic, ["x"], names)
+    u, pl = ca.SX.sym("tau", 6), ca.SX.sym("payload", PAYLOAD_SIZE)
+    f, m = F["interface_load"](q, w, lm.accel(x, u, pl), pl)
+    return ca.Function("limit_quantities", [x, u, pl], kinematic + [f, m], ["x", "tau", "payload"],
+                       names + ["force_R", "moment_R"])
+
+
+def _limit_functions(params: Params, settings: Settings, floating: bool) -> ca.Function | None:
+    """:func:`_limit_point_function` compiled (None when settings ``simulation.jit`` is off or
+    its code is not in the cache yet: the checks then evaluate the model's Functions
+    interpreted, with the same results to round-off)."""
+    mode = jit_mode(settings["simulation"]["jit"])
+    if mode == "off":
+        return None
+    key = ("limits", params, floating)
+    f = _COMPILED.get(key, lambda: _limit_point_function(params, floating), settings, mode)
+    return f if _COMPILED.compiled(key) else None
+
+
+def _two_body_loads_loaded(params: Params, settings: Settings | None) -> ca.Function:
+    """:func:`_two_body_loads`, compiled as settings ``simulation.jit`` allows."""
+    mode = "off" if settings is None else jit_mode(settings["simulation"]["jit"])
+    return _COMPILED.get(("two_body_loads", params), lambda: _two_body_loads(params),
+                         settings if settings is not None else default_settings(), mode)
+
+
 def torque_rates(t: np.ndarray | None, U: np.ndarray) -> np.ndarray:
     """Rate [N m/s] of the torque linear between samples, (M, 6): at each sample (in any order,
     times t (M,)) the rate over the segment from the sample before it in time; 0 at the first
@@ -234,6 +280,19 @@ class _Samples(Mapping[str, np.ndarray]):
         self._cache: dict[str, np.ndarray] = {"tau": U}
         if drive_scale is not None:
             self._cache["drive_scale"] = np.asarray(drive_scale, float)
+
+    def fill(self, f: ca.Function) -> None:
+        """Every quantity at once from the compiled :func:`_limit_point_function` ``f`` (of a
+        floating base: the kinematic ones)."""
+        M = len(self.X)
+        if f.n_in() == 1:
+            out = f.map(M)(self.X[:, 0:12].T)
+        else:
+            out = f.map(M)(self.X[:, 0:12].T, self.U.T, _per_sample(self.payload, M).T)
+        out = [np.array(o).T for o in out]
+        self._cache.update(L=out[0], cone_base=out[1], cone_ring=out[2], alpha_dot=out[3], det=out[4].ravel())
+        if len(out) > 5:
+            self._cache["interface"] = _four_loads(out[5], out[6])
 
     def _ik(self) -> None:
         ik = self.sim.model.functions["inverse_kinematics"].map(len(self.X))(self.X[:, 0:6].T)
@@ -285,14 +344,15 @@ class _TwoBodySamples(_Samples):
     [rad/s] and base_angle (M,) B's attitude change [rad] for the active vehicle's limits."""
 
     def __init__(self, sim: "_LimitModel", X: np.ndarray, U: np.ndarray, payload: np.ndarray,
-                 t: np.ndarray | None, base: Base, drive_scale: np.ndarray | None = None):
+                 t: np.ndarray | None, base: Base, drive_scale: np.ndarray | None = None,
+                 settings: Settings | None = None):
         super().__init__(sim, X, U, payload, t, drive_scale)
-        self.base = base
+        self.base, self.settings = base, settings
 
     def __getitem__(self, key: str) -> np.ndarray:
         if key not in self._cache and key in ("interface", "base_angle"):
             M = len(self.X)
-            f, m, ang = _two_body_loads(self.sim.model.params).map(M)(
+            f, m, ang = _two_body_loads_loaded(self.sim.model.params, self.settings).map(M)(
                 self.X.T, self.U.T, _per_sample(self.payload, M).T, np.tile(self.base.vector()[:, None], (1, M)))
             f, m = np.array(f).T, np.array(m).T
             self._cache["interface"] = _four_loads(f, m)
@@ -319,7 +379,11 @@ def limit_report(params: Params, X: np.ndarray, U: np.ndarray, payload: np.ndarr
     The twist rate at each state comes from the forward dynamics (for the interface loads).
     """
     enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
-    viol, worst = check_limits(_Samples(_limit_model(params), X, U, payload, t, drive_scale), params, enabled, t)
+    S = _Samples(_limit_model(params), X, U, payload, t, drive_scale)
+    f = _limit_functions(params, settings if settings is not None else default_settings(), False)
+    if f is not None:
+        S.fill(f)
+    viol, worst = check_limits(S, params, enabled, t)
     return {"violations": viol, "worst": worst}
 
 
@@ -696,7 +760,10 @@ def _verify_two_body(params: Params, t: np.ndarray, X: np.ndarray, U: np.ndarray
             X_all.T, U_all.T, rows_pl.T, np.tile(bvec[:, None], (1, M)), np.tile(drives[0][:, None], (1, M)),
             np.tile(drives[1][:, None], (1, M)))).T
     S = _TwoBodySamples(_limit_model(params), X_all, U_all, rows_pl, times, base,
-                        faults.limit_scale if faults else None)
+                        faults.limit_scale if faults else None, settings)
+    f = _limit_functions(params, settings, True)
+    if f is not None:
+        S.fill(f)
     enabled = enabled if enabled is not None else frozenset(lim.switch for lim in LIMITS)
     viol, worst = check_limits(S, params, enabled, times)
     bviol, bworst = base_check(S, base, times)

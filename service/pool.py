@@ -19,6 +19,8 @@ so a crash or a hang is charged to exactly the request that caused it.
   spent waiting, or waiting for a replaced worker to import the planner, is never charged to
   it; its ``kill_after`` is a hard limit counted from there.
 * A worker that dies mid-solve is replaced and its request answered ``internal``.
+* Each worker's numpy and scipy run on ``pool.blas_threads`` BLAS threads (threadpoolctl, in the
+  worker only): workers are one per core and Ipopt keeps each core busy.
 * Workers ignore SIGINT from their first instruction (they are started with it blocked), so
   a terminal's Ctrl-C reaches only the process that owns the pool.
 * :meth:`WorkerPool.stop` takes no new request and goes on solving those in flight for a grace
@@ -46,6 +48,8 @@ import time
 from multiprocessing.connection import wait as mp_wait
 from typing import Any, Callable
 
+import threadpoolctl
+
 from planner.contact import default_request
 from planner.errors import Busy, PlannerError, Timeout
 from planner.request import parse
@@ -53,7 +57,7 @@ from planner.request import parse
 from .handler import Answer, Job, WorkerPlan, answer, error_body, plan_with_planner
 from .settings import settings
 
-__all__ = ["WorkerPool", "JobResult", "PoolError", "warm_up", "WARM_UP_KINDS", "SHUTTING_DOWN"]
+__all__ = ["WorkerPool", "JobResult", "PoolError", "warm_up", "load_library", "WARM_UP_KINDS", "SHUTTING_DOWN"]
 
 log = logging.getLogger(__name__)
 
@@ -87,9 +91,10 @@ def warm_up() -> dict[str, Any]:
 
     Plans the default shapes (a capture and the sequence of the embedded default case, the
     default grid) twice on the worker's planner (:func:`planner.api.shared_planner`): first with
-    compiled element blocks and re-simulation waited for (``jit`` "wait": loaded from the cache,
-    ``~/.cache/dockplan``, or compiled now, a minute of gcc once per machine, before the service
-    declares its liveliness token), then as it will serve (``jit`` "background": NLPs of other
+    compiled element blocks, re-simulation, limit checks and gains waited for
+    (:func:`planner.api.warm`, ``jit`` "wait": loaded from the cache, ``~/.cache/dockplan``, or
+    compiled now, a minute of gcc once per machine, before the service declares its liveliness
+    token), then as it will serve (``jit`` "background": NLPs of other
     parameter sets use compiled blocks when cached and are otherwise evaluated interpreted while
     their blocks compile in the background, so no request waits on gcc), which also pays each
     NLP's solver set-up. The mode is the planner's own (:meth:`planner.solve.Planner.use_jit`);
@@ -97,16 +102,35 @@ def warm_up() -> dict[str, Any]:
 
     Returns {"kinds", "statuses", "seconds" [s]} (what the worker reports with ``ready``).
     """
-    from planner.api import plan_validated, shared_planner  # CasADi: in the worker only
+    from planner.api import plan_validated, shared_planner, warm  # CasADi: in the worker only
 
     t0 = time.perf_counter()
     planner = shared_planner()
+    warm(WARM_UP_KINDS, planner=planner)  # jit "wait", with the gains: every compiled Function a plan uses
+    planner.use_jit("background")
     requests = [parse(dict(default_request(), kind=kind, id=f"warm-up-{kind}")) for kind in WARM_UP_KINDS]
-    statuses: list[Any] = []
-    for mode in ("wait", "background"):
-        planner.use_jit(mode)
-        statuses = [plan_validated(r, planner=planner)[0].get("status") for r in requests]
+    statuses = [plan_validated(r, planner=planner)[0].get("status") for r in requests]
     return {"kinds": list(WARM_UP_KINDS), "statuses": statuses, "seconds": time.perf_counter() - t0}
+
+
+def load_library() -> dict[str, Any] | None:
+    """Load the plan library of settings ``pool.library`` (if set) as this worker's
+    (:func:`planner.library.use`); {"plans", "bytes", "seconds"} of it, None without one.
+
+    Raises
+    ------
+    planner.library.LibraryError
+        The file cannot be read as a plan library (the worker then fails to start).
+    """
+    path = settings()["pool"].get("library")
+    if not path:
+        return None
+    from planner import library
+
+    t0 = time.perf_counter()
+    lib = library.PlanLibrary.load(path)
+    library.use(lib)
+    return {"plans": len(lib), "bytes": lib.nbytes, "seconds": time.perf_counter() - t0}
 
 
 def _worker_main(conn, plan: WorkerPlan, warm: bool = False) -> None:
@@ -120,6 +144,9 @@ def _worker_main(conn, plan: WorkerPlan, warm: bool = False) -> None:
         os.dup2(2, 1)  # native prints (Ipopt's banner) go to stderr: the service's stdout stays clean
     except OSError:
         pass
+    # One BLAS thread per worker (settings pool.blas_threads): this process's numpy and scipy
+    # only, kept for its life; the owner's environment and threads are not touched.
+    threadpoolctl.threadpool_limits(limits=int(settings()["pool"]["blas_threads"]))
     info = None
     if plan is plan_with_planner:
         try:
@@ -127,9 +154,12 @@ def _worker_main(conn, plan: WorkerPlan, warm: bool = False) -> None:
             # loaded machine) is imported now, before the worker reports ready, so that no
             # request's budget or hard limit pays for it.
             importlib.import_module("planner.api")
+            lib = load_library()
             if warm:
                 conn.send(("warming", os.getpid()))  # the pool waits for it beyond start_timeout
                 info = warm_up()
+            if lib is not None:
+                info = {**(info or {}), "library": lib}
         except Exception as exc:  # noqa: BLE001 - the worker's start: reported to the pool, which fails to start
             conn.send(("failed", f"{type(exc).__name__}: {exc}"))
             return

@@ -41,6 +41,8 @@ import json
 import math
 from typing import Any, Iterable, Mapping
 
+import orjson
+
 from planner.errors import InvalidRequest
 from planner.store import PLAN_ID_MAX
 
@@ -114,7 +116,19 @@ def _plain(value: Any) -> Any:
 
 
 def encode(obj: Any) -> bytes:
-    """Compact ASCII JSON bytes of ``obj``; NaN and Infinity become ``null``."""
+    """Compact ASCII JSON bytes of ``obj``; NaN and Infinity become ``null``.
+
+    By orjson (a reply's arrays of tens of thousands of floats: about 50x faster than the
+    standard library, the floats in the same shortest round-trip digits, NaN and Infinity as
+    null), unless the text is not ASCII (a non-ASCII string, which the standard library escapes
+    as ``\\uXXXX``) or orjson refuses the value (a non-string key, an integer beyond 64 bits):
+    then by the standard library, with the same meaning."""
+    try:
+        body = orjson.dumps(obj)
+        if body.isascii():
+            return body
+    except TypeError:  # orjson.JSONEncodeError is a TypeError
+        pass
     try:
         text = json.dumps(obj, separators=(",", ":"), allow_nan=False)
     except ValueError:

@@ -169,14 +169,14 @@ def test_background_compilation_lands_in_the_cache(tmp_path, monkeypatch):
     x = ca.SX.sym("x", 3)
     f = ca.Function(f"bg_test_{time.time_ns()}", [x], [ca.sin(x) * ca.sumsqr(x)])
     s = default_settings()
-    assert compiled(f, s, wait=False) is None  # not cached: compiling in a detached process
-    assert compiled(f, s, wait=False) is None  # not started twice
+    assert compiled(f, s, mode="background") is None  # not cached: compiling in a detached process
+    assert compiled(f, s, mode="background") is None  # not started twice
     so = compiled_path(f, s)
     end = time.monotonic() + 300.0  # bound of the wait (gcc on a loaded machine), not a timing
     while not so.exists():
         assert time.monotonic() < end, "the background compilation never landed"
         time.sleep(0.1)
-    g = compiled(f, s, wait=False)
+    g = compiled(f, s, mode="background")
     assert g is not None
     v = np.array([0.3, -1.2, 2.0])
     assert np.allclose(np.array(g(v)).ravel(), np.array(f(v)).ravel(), rtol=0, atol=1e-14)

@@ -77,8 +77,8 @@ def test_a_continue_warm_starts_from_the_plan_and_needs_fewer_iterations(first):
     assert warm["solver"]["warm_start"] is True and cold["solver"]["warm_start"] is False
     assert "not known here" in cold["verification"]["note"]
     assert warm["solver"]["iterations"] < cold["solver"]["iterations"], (warm["solver"], cold["solver"])
-    # the same optimum either way (the problem does not depend on where the guess came from)
-    assert warm["objective"] == pytest.approx(cold["objective"], rel=1e-4)
+    # held here, it starts from the torque the drives hold (no step); planned cold, from the capture's rule (zero)
+    assert np.abs(np.array(warm["tau"][0]) - _lin(np.array([0.25]), np.array(reply["t"]), np.array(reply["tau"]))[0]).max() <= 1e-9 and not np.any(cold["tau"][0])
     # a replan is a plan of its own: it starts at the sensed state and names a new plan
     assert np.allclose(warm["pose"][0] + warm["velocity"][0], cont["start"]["pose"] + cont["start"]["velocity"])
     assert warm["plan_id"] not in (reply["plan_id"], cold["plan_id"])

@@ -76,7 +76,7 @@ BROKEN = [
     ("planner", lambda t: _set(t, "intervals", "1"), r"grid\.intervals: must be >= 2, got 1"),
     ("planner", lambda t: _set(t, "intervals", "40.5"), r"grid\.intervals: must be an integer, got 40\.5"),
     ("planner", lambda t: _set(t, "method", '"euler"'), r"grid\.method: must be one of 'hermite-simpson'"),
-    ("planner", lambda t: _set(t, "jit", "1"), r"nlp\.jit: must be one of false, true, 'background', got 1"),
+    ("planner", lambda t: _set(t, "jit", "1"), r"nlp\.jit: must be one of false, true, 'background', 'cached', got 1"),
     ("planner", lambda t: _set(t, "capture", "{ min = 1.0 }"), r"duration\.capture\.max: missing"),
     ("planner", lambda t: _set(t, "com", "[3.0, 0.0]"), r"vehicle\.com: must be a list of 3 items"),
     ("planner", lambda t: _set(t, "stroke_use", "1.5"), r"guess\.stroke_use: must be in \(0, 1\], got 1\.5"),
