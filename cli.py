@@ -21,6 +21,7 @@ from planner.reports import plot, replyfiles, summary, text
 from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code
 from planner.reports import exits
 from planner.reports.exits import exit_codes_help, run_exit_code
+from planner.reports.options import json_value as _json, numbers as _numbers, setting as _setting
 from service.settings import settings  # the service's defaults, which the help texts state
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INVALID", "EXIT_INFEASIBLE", "EXIT_ERROR", "EXIT_INTERRUPTED",
@@ -55,22 +56,6 @@ def _typed(parse: Callable[[str], Any]) -> Callable[[str], Any]:  # ValueError: 
     return convert
 
 
-def _numbers(text: str, what: str, n: int | None = None, low: float = -math.inf) -> list[float]:
-    out = []
-    for s in (s.strip() for s in text.split(",")):
-        try:
-            out.append(float(s))
-        except ValueError:
-            raise ValueError(f"{s!r} is not a number (expected {what})") from None
-        if not math.isfinite(out[-1]):
-            raise ValueError(f"{s!r} is not a finite number (expected {what})")
-    if n is not None and len(out) != n:
-        raise ValueError(f"expected {what}; got {len(out)} in {text!r}")
-    if min(out) < low:
-        raise ValueError(f"values must be >= {low:g} (a magnitude), got {out}")
-    return out
-
-
 def _at_least(low: float, cast: type = float, strict: bool = False) -> Callable[[str], Any]:
     def parse(text: str) -> Any:
         try:
@@ -85,28 +70,6 @@ def _at_least(low: float, cast: type = float, strict: bool = False) -> Callable[
 
 _positive_int, _count, _positive, _nonnegative = _at_least(1, int), _at_least(0, int), _at_least(0, strict=True), \
     _at_least(0)
-
-
-def _json(text: str, from_file: bool = False) -> Any:  # JSON (no NaN); from_file: or the file named
-    try:
-        src = Path(text).read_text() if from_file and not text.lstrip().startswith("{") else text
-    except (OSError, UnicodeDecodeError) as exc:
-        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
-        raise ValueError(f"{text!r} is neither a JSON object nor a readable file ({why})") from None
-    try:
-        return json.loads(src, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"{c} is not a number")))
-    except (ValueError, RecursionError) as exc:
-        raise ValueError(f"not valid JSON ({exc})") from None
-
-
-def _setting(text: str) -> tuple[str, Any]:
-    name, sep, value = (s.strip() for s in text.partition("="))
-    if not sep or not name:
-        raise ValueError(f"expected name=value (e.g. tau_max=5 or g=[0,0,-9.81]), got {text!r}")
-    try:
-        return name, _json(value)
-    except ValueError:
-        raise ValueError(f"the value of {name!r} must be a JSON number or list, got {value!r}") from None
 
 
 def _join_negative_values(argv: list[str]) -> list[str]:  # --pose -0.1,0,.. -> --pose=-0.1,0,.. (not an option)
@@ -528,21 +491,38 @@ def cmd_serve(args) -> int:
         raise CLIError(str(exc)) from None
 
 
+@_command("warm", "compile the planner's code into the cache (~/.cache/dockplan, a minute or two of gcc once): from "
+          "then on every plan of the default shapes, from Python, the command line or a service, runs compiled")
+def cmd_warm(args) -> int:
+    from planner.api import warm
+    with text.native_stdout_to_stderr():
+        _out(text.pretty_json(warm()))
+    return EXIT_OK
+
+
+@_command("library", "build a plan library: captures over the envelope whose nearest starts a first capture "
+          "(service/settings.toml pool.library)", _arg("-o", "--output", metavar="FILE.npz", required=True),
+          _arg("--per-axis", type=_positive_int, default=3, metavar="N", help="plans per axis of closing speed, "
+               "lateral offset and mass: N^3 plans (default 3)"),
+          _arg("--intervals", type=_positive_int, metavar="N", help="collocation intervals (default the settings')"))
+def cmd_library(args) -> int:
+    from planner import library
+    _call(f"-o {args.output!r}: ", replyfiles.check_output_path, args.output, (".npz",))
+    with text.native_stdout_to_stderr():
+        done = _call(f"-o {args.output!r}: ", library.build_file, args.output, args.per_axis, args.intervals,
+                     progress=lambda i, n: _err(f"library: {i}/{n} planned"))
+    _out(text.pretty_json(done))
+    return EXIT_OK
+
+
 @_command("bench", "benchmarks of the model, the planner and the service (a section not available: exit 4)",
           _arg("--quick", action="store_true", help="fewer repetitions and sizes (a smoke run)"),
           _arg("--only", choices=tuple(_BENCH), action="append", help="run only this section (repeatable)"),
           _arg("--json", metavar="FILE", dest="json_file", help="also save the tables as JSON"))
 def cmd_bench(args) -> int:
-    from planner.reports.bench import run_sections
-    done = run_sections(_BENCH, args.only, quick=args.quick, on_start=lambda name: _err(
-        f"bench: running {name}{' (quick)' * args.quick} ..."), on_tables=lambda tables: _out(
-        "".join(text.format_bench_table(t) + "\n\n" for t in tables).rstrip("\n") + "\n"))
-    for note in done.notes:
-        _err(f"bench: {note}")
-    if args.json_file:
-        _call(f"--json {args.json_file!r}: ", Path(args.json_file).write_text,
-              json.dumps(done.to_dict(), indent=1, default=text.jsonable) + "\n")
-        _err(f"bench: tables written to {args.json_file}")
+    from planner.reports.bench import report_sections
+    done = _call(f"--json {args.json_file!r}: ", report_sections, _BENCH, args.only, quick=args.quick,
+                 json_file=args.json_file, say=_err, show=_out)
     return EXIT_ERROR if done.unavailable else EXIT_OK
 
 

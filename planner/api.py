@@ -93,8 +93,9 @@ def resume_of(req: Request, continued: StoredPlan | None) -> tuple[Resume | None
     not held here), and why there is none (None when there is one or when the request does not
     continue).
 
-    A floating base: the problem is the request's alone, so that a ``continue`` planned cold (the
-    plan not held where it lands) plans the same problem. Its frame I is B at the sensing instant
+    The problem is the request's, started from the continued plan's torque at ``at`` (the drives
+    hold it then: :func:`planner.solve.resumed_problem`); a ``continue`` planned cold (the plan not
+    held where it lands) starts from the kind's rule. A floating base: its frame I is B at the sensing instant
     and the stack's momentum is that of its ``start`` (relative) with B's twist ``base.velocity``
     (the active vehicle's navigation gives it; omitted, zero as in any request); the stored plan
     gives the guess only: its remainder's relative states, torques and multipliers, with B's

@@ -36,7 +36,8 @@ from .solve import Planner
 from . import limits as lim_
 from .collocation import point_function
 
-__all__ = ["run", "realtime", "two_bodies", "cases", "plain_opti", "shifted_request", "req_dict_near"]
+__all__ = ["run", "realtime", "fixed_costs", "two_bodies", "cases", "plain_opti", "shifted_request", "req_dict_near",
+           "continue_request"]
 
 DEG = math.pi / 180
 
@@ -189,80 +190,94 @@ def shifted_request(req: dict[str, Any], plan, at: float) -> dict[str, Any]:
                 duration=left)
 
 
-def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
-    """The real-time figures with the element blocks compiled (nlp.jit, simulation.jit true): end-to-end
-    request to reply in a warm process (parse, precheck, guess, solve, verification, reply),
-    cold (the cheap guess) and warm-started from a plan (same shape: its multipliers too), a
-    re-plan from the state 0.25 s along a plan, the sequence, the infeasible verdicts and the
-    scaling with the mesh, side by side with plain Opti in the same run."""
-    from .api import plan_request
-    from .request import parse as parse_request
-
-    reps = 3 if quick else 9
-    # Compiled blocks through this planner's own settings (the environment is left as it is).
+def _compiled_planner() -> Planner:
+    """A planner whose element blocks, re-simulation, limit checks and gains run compiled (jit
+    "wait": loaded from the cache, compiled on an empty one), through its own settings (the
+    environment is left as it is)."""
     compiled = default_settings().to_dict()
     compiled["nlp"]["jit"] = compiled["simulation"]["jit"] = True
-    jp = Planner(Settings(compiled, "planner/settings.toml, blocks compiled"))
+    return Planner(Settings(compiled, "planner/settings.toml, blocks compiled"))
+
+
+_GAIN_FIELDS = ("t", "tau", "pose", "velocity", "alpha", "alpha_dot", "leg_length", "interface_load", "phase", "gain")
+
+
+def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
+    """The real-time figures, end to end as the service's worker answers (parse, plan_validated,
+    the reply encoded), in a warm process with compiled code, each a median and a ratio to the
+    plain Opti transcription of the same capture measured in the same run: a cold capture, with
+    its gains, a first capture started from a plan library, a replan 0.25 s along (continue,
+    start.hold, gains), the sequence; then where the milliseconds of a cold capture with gains and
+    of that replan go (:func:`fixed_costs`), the floating base beside the inertial one, and the
+    infeasible verdicts."""
+    from . import library as plan_library
+    from .api import plan_request, plan_validated
+    from .request import parse as parse_request
+    from .store import StoredPlan
+
+    from service.protocol import encode
+
+    reps = 3 if quick else 9
+    jp = _compiled_planner()
     cs = cases()
     rows: list[list[Any]] = []
+    none = plan_library.PlanLibrary(plans=(), keys=np.zeros((0, 13)), ids=(), scales=plan_library._scales(jp.settings))
 
-    def e2e(request: dict[str, Any], n: int = reps, start_from=None):
-        """Median end-to-end [ms] of the request (parse to reply dict) and the plan of the last call."""
+    def e2e(request: dict[str, Any], n: int = reps, continued: StoredPlan | None = None, library=none):
+        """Median end-to-end [s] of the request (parse to encoded reply) and the last reply."""
         def once():
-            r = parse_request(request)
-            plan = jp.solve(r.problem, r.transcription, start_from=start_from)
-            reply_from_plan(r, plan, sent=jp.resampled(plan, r.problem, r.samples),
-                            model=jp.model(r.problem.params), settings=jp.settings)
-            return plan
-        once()  # builds the shape (and compiles or loads its blocks)
+            reply = plan_validated(parse_request(request), planner=jp, continued=continued, library=library)[0]
+            encode(reply)
+            return reply
+        once()  # builds the shape (and compiles or loads its code)
         return _median_call(once, n)
 
-    from .reply import reply_from_plan
-
-    def row(what, target_ms, med, plan, opti_ms=None, note=""):
-        ms = med * 1e3
-        met = None if target_ms is None else ("met" if ms < target_ms else "NOT met")
-        v = plan.verification
-        rows.append([what, round(ms, 1), plan.solver.iterations, plan.status,
-                     None if plan.objective is None else round(plan.objective, 6),
-                     None if v is None else bool(v.passed), target_ms, met,
-                     None if opti_ms is None else round(opti_ms, 1),
-                     None if opti_ms is None else round(opti_ms / ms, 1), note])
-
     cap = dict(cs["capture"], grid={"method": "hermite-simpson", "intervals": 40})
-    med, cold = e2e(cap)
     rq = parse_request(cap)
     opti = [plain_opti(rq.problem, 40) for _ in range(1 if quick else 3)]
     t_opti = statistics.median(o[0] for o in opti)
-    gap = None if opti[-1][1] is None or cold.objective is None else abs(opti[-1][1] - cold.objective) / abs(opti[-1][1])
-    row("capture HS40 cold (cheap guess)", 30.0, med, cold, t_opti * 1e3,
-        "" if gap is None else f"objective {gap * 100:.4f} % from plain Opti's exact-Hessian optimum")
-    med, same = e2e(cap, start_from=cold)
-    row("capture HS40 same problem, warm (multipliers)", None, med, same)
-    near = parse_request(req_dict_near(cap, 0.004))
-    med_n, near_plan = _median_call(lambda: jp.solve(near.problem, near.transcription, start_from=cold), reps)
-    row("capture HS40 neighbour (+4 mm/s), warm", None, med_n, near_plan, note="solve only (no parse/reply)")
-    rep = shifted_request(cap, cold, 0.25)
-    med, replan = e2e(rep, start_from=cold)
-    row("replan 0.25 s in, time left, warm", 10.0, med, replan)
-    med, replan_cold = e2e(rep)
-    row("replan 0.25 s in, time left, cold", None, med, replan_cold)
+
+    def row(what, target, med, reply, note=""):
+        ms = med * 1e3
+        v, sv = reply.get("verification") or {}, reply.get("solver") or {}
+        rows.append([what, round(ms, 1), sv.get("iterations"), reply["status"],
+                     None if reply.get("objective") is None else round(reply["objective"], 6), v.get("passed"),
+                     round(t_opti * 1e3, 1), round(t_opti / med, 1), target, note])
+        return ms
+
+    med, cold = e2e(cap)
+    gap = None if opti[-1][1] is None else abs(opti[-1][1] - cold["objective"]) / abs(opti[-1][1])
+    cold_ms = row("capture HS40 cold", "< 30 ms", med, cold,
+                  "" if gap is None else f"objective {gap * 100:.4f} % from plain Opti's optimum")
+    gained = dict(cap, reply={"fields": list(_GAIN_FIELDS)})
+    med, with_gain = e2e(gained)
+    gain_ms = row("capture HS40 cold, with gains", "gains < 10 % of the solve", med, with_gain,
+                  f"gains {med * 1e3 - cold_ms:.1f} ms = {(med * 1e3 - cold_ms) / cold_ms * 100:.0f} % of the cold capture")
+    lib = plan_library.build(plan_library.grid_requests(2 if quick else 3), planner=jp)
+    med, first = e2e(cap, library=lib)
+    row(f"first capture from a plan library of {len(lib)}", None, med, first,
+        f"distance {first['solver'].get('library_distance')}; objective "
+        f"{abs(first['objective'] - cold['objective']) / cold['objective'] * 100:.4f} % from cold")
+    solved = plan_validated(parse_request(gained), planner=jp)[1]
+    replan = continue_request(gained, solved, 0.25)
+    replan["start"]["hold"] = 0.05
+    med, rp = e2e(replan, continued=solved)
+    row("replan 0.25 s along (continue, hold 0.05 s, gains)", "< 1/5 of the cold capture, <= 2 iterations", med, rp,
+        f"{med * 1e3 / gain_ms:.2f} of the cold capture with gains")
     seq = dict(cs["sequence"], grid={"method": "hermite-simpson", "intervals": 40})
     med, sp = e2e(seq, n=max(3, reps // 3))
-    row("sequence 3 x 40 cold", 100.0, med, sp)
-    for n in (20, 40, 80):
-        med, pn = e2e(dict(cap, grid={"method": "hermite-simpson", "intervals": n}), n=max(3, reps // 3))
-        row(f"capture HS{n} cold (scaling)", None, med, pn, note=f"{med * 1e3 / n:.2f} ms per interval")
+    row("sequence 3 x 40 cold", "< 100 ms", med, sp)
     out = [{
-        "title": "planner: real time, end to end in a warm process (parse to reply), element blocks compiled",
+        "title": "planner: real time, end to end in a warm process (parse to encoded reply), compiled code",
         "columns": ["case", f"median of {reps} [ms]", "iterations", "status", "objective", "verified",
-                    "target [ms]", "target", "plain Opti [ms]", "vs plain", "note"],
+                    "plain Opti [ms]", "vs plain Opti", "target", "note"],
         "rows": rows,
-        "notes": ("medians measured in one run on a shared machine (compare side by side, not across runs). "
-                  "warm: Planner.solve(start_from=plan) with the plan's states and, for the same NLP shape, its "
-                  "multipliers. plain Opti: rebuilt per solve, forward dynamics, start state as guess."),
+        "notes": ("medians measured in one run on a shared machine (compare side by side, not across runs); "
+                  "end to end = planner.api.plan_validated and service.protocol.encode, as a worker answers. "
+                  "plain Opti: the same capture rebuilt per solve, forward dynamics, start state as guess."),
     }]
-    out.append(two_bodies(e2e, reps))
+    out.append(fixed_costs(jp, gained, replan, solved, reps))
+    out.append(two_bodies(lambda r, n: _plan_e2e(jp, r, n), reps))
     # Infeasible verdicts: the outside cases of the feasibility suite (the reason each names).
     inf_rows = []
     for rid, body in _outside_cases():
@@ -275,6 +290,112 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
                 "columns": ["case", "end to end [ms]", "status", "reason", "target [ms]", "target"],
                 "rows": inf_rows, "notes": "the shared process planner (plan_request); its NLPs built by then."})
     return out
+
+
+def _plan_e2e(jp: Planner, request: dict[str, Any], n: int):
+    """Median [s] of n end-to-end solves (parse, solve, verification, reply dict) and the last plan."""
+    from .reply import reply_from_plan
+    from .request import parse as parse_request
+
+    def once():
+        r = parse_request(request)
+        plan = jp.solve(r.problem, r.transcription)
+        reply_from_plan(r, plan, sent=jp.resampled(plan, r.problem, r.samples), model=jp.model(r.problem.params),
+                        settings=jp.settings)
+        return plan
+    once()
+    return _median_call(once, n)
+
+
+def continue_request(req: dict[str, Any], stored, at: float) -> dict[str, Any]:
+    """A ``continue`` of the stored plan (:class:`~planner.store.StoredPlan`) ``at`` [s] in, from its
+    own state there (linear between samples), the time left as duration (its ``plan_id`` is a
+    placeholder: the bench hands the plan over itself)."""
+    x = np.stack([np.interp(at, stored.t, stored.x[:, j]) for j in range(12)])
+    return dict(req, id=f"{req.get('id', 'request')}-replan", start={"pose": x[:6].tolist(), "velocity": x[6:].tolist()},
+                duration=float(np.sum(stored.horizons)) - at, **{"continue": {"id": "bench-1", "at": at}})
+
+
+def fixed_costs(jp: Planner, request: dict[str, Any], replan: dict[str, Any], continued, reps: int
+                ) -> dict[str, Any]:
+    """Where the milliseconds of a cold capture with gains and of a replan (continue, hold, gains)
+    go: each stage timed alone (medians of ``reps``) on the same plans, in the order a worker runs
+    them. The Ipopt call's fixed cost is the call on its own optimum with its multipliers (it
+    converges at once)."""
+    from . import feedback as fb
+    from . import verify as ver
+    from .api import resume_of
+    from .reply import reply_from_plan
+    from .request import parse as parse_request
+    from .solve import precheck, resume_multipliers, resumed_problem
+
+    from service.protocol import encode
+
+    def stages(req_dict: dict[str, Any], resume_from) -> dict[str, float]:
+        r = parse_request(req_dict)
+        resume = resume_of(r, resume_from)[0] if resume_from is not None else None
+        plan = jp.solve(r.problem, r.transcription, resume=resume)
+        pr = r.problem if resume is None else resumed_problem(r.problem, resume)
+        nlp = jp.nlp(pr, r.transcription)[0]
+        frac = plan.solver_state.frac
+        model = jp.model(pr.params)
+        S = jp.settings
+        payload = ver.problem_samples(pr, plan.phase)[0]
+        pts = np.linspace(0.0, float(plan.t[-1]), len(plan.t) + (len(plan.t) - 1) * S["verification"]["check_points_per_interval"])
+        dense = plan.sample(pts)
+        f = S["feedback"]
+        w = fb.Weights.from_settings(S, r.feedback_q, r.feedback_r)
+        A, B = fb.linearization(pr.params, payload, plan.x, plan.a, plan.tau, settings=S)
+        q, rr = np.asarray(w.Q), np.asarray(w.R)
+        c = 1.0 / math.sqrt(q.max() * rr.max())
+        Q, R = np.diag(q * c), np.diag(rr * c)
+        P_end = fb.stationary_cost(A[-1], B[-1], Q, R)
+        reply = reply_from_plan(r, plan, model=model, settings=S)
+        if resume is None:
+            guess = lambda: jp.guess(nlp, pr, frac)  # noqa: E731 - one stage each
+        else:
+            guess = lambda: (jp._guess_from_remainder(nlp, pr, frac, resume),  # noqa: E731
+                             resume_multipliers(nlp, resume, frac, S))
+        st = plan.solver_state
+        timed = {
+            "parse + schema": lambda: parse_request(req_dict),
+            "precheck": lambda: precheck(pr, model, S),
+            "guess (+ multipliers mapped)": guess,
+            "verification": lambda: ver.verify(pr.params, plan.t, plan.x, plan.tau, payload, pr.constraints, S),
+            "  limit checks (compiled, 401 points)": lambda: ver.limit_report(
+                pr.params, dense["x"], dense["tau"], np.asarray(pr.payload), pr.constraints, pts, S),
+            "reply dict (arrays, peaks)": lambda: reply_from_plan(r, plan, model=model, settings=S),
+            "gains": lambda: fb.gains(pr.params, payload, plan.t, plan.x, plan.a, plan.tau, w, f["substep"],
+                                      max_pole=f["pole_per_cycle"] * f["control_rate"], settings=S),
+            "  linearization (compiled)": lambda: fb.linearization(pr.params, payload, plan.x, plan.a, plan.tau,
+                                                                   settings=S),
+            "  one stationary design (ARE)": lambda: fb.stationary_cost(A[-1], B[-1], Q, R),
+            "  Riccati sweep": lambda: fb.riccati(plan.t, A, B, Q, R, P_end, f["substep"]),
+            "JSON encode (orjson)": lambda: encode(reply),
+        }
+        out = {k: _median_call(fn, reps)[0] * 1e3 for k, fn in timed.items()}
+        runs = [jp.solve(r.problem, r.transcription, resume=resume).solver for _ in range(reps)]
+        out["Ipopt call"] = statistics.median(s.solve_time for s in runs) * 1e3
+        out["Ipopt iterations"] = statistics.median(s.iterations for s in runs)
+        zero = [nlp.solve(pr, frac, st.x, lam_x=st.lam_x, lam_g=st.lam_g)[0] for _ in range(reps)]
+        out["Ipopt fixed cost (on its optimum)"] = statistics.median(z.solve_time for z in zero) * 1e3
+        out["  its iterations"] = statistics.median(z.iterations for z in zero)
+        out["reply bytes [kB]"] = len(encode(reply)) / 1e3
+        return out
+
+    a, b = stages(request, None), stages(replan, continued)
+    order = ["parse + schema", "precheck", "guess (+ multipliers mapped)", "Ipopt call", "Ipopt iterations",
+             "Ipopt fixed cost (on its optimum)", "  its iterations", "verification",
+             "  limit checks (compiled, 401 points)", "reply dict (arrays, peaks)", "gains",
+             "  linearization (compiled)", "  one stationary design (ARE)", "  Riccati sweep", "JSON encode (orjson)",
+             "reply bytes [kB]"]
+    return {"title": "planner: where the milliseconds go, capture HS40 cold with gains and its replan 0.25 s along "
+                     "(continue, hold 0.05 s, gains), compiled code",
+            "columns": ["stage", "capture cold + gains [ms]", "replan [ms]"],
+            "rows": [[k, round(a[k], 2), round(b[k], 2)] for k in order],
+            "notes": (f"each stage timed alone, medians of {reps}, in one run on a shared machine; the gains' design "
+                      "makes 3 to 6 stationary designs (the bandwidth check at the first, middle and last sample) "
+                      "besides the sweep.")}
 
 
 # The two-body case: a Gateway-class 40 t vehicle captured by an Orion-class 26 t one (the

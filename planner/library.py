@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import os
+import time
 from typing import Any, Sequence
 
 import numpy as np
@@ -29,8 +30,8 @@ from .config import Settings, default_settings
 from .problem import Problem, Transcription
 from .store import StoredPlan
 
-__all__ = ["PlanLibrary", "LibraryError", "distance", "features", "eligible", "grid_requests", "build", "use",
-           "current", "FORMAT"]
+__all__ = ["PlanLibrary", "LibraryError", "distance", "features", "eligible", "grid_requests", "build", "build_file",
+           "use", "current", "FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -226,6 +227,17 @@ def build(requests: Sequence[dict[str, Any]], *, planner: Any = None, settings: 
             progress(i + 1, len(requests))
     return PlanLibrary(plans=tuple(plans), keys=np.array(keys).reshape(len(keys), -1), ids=tuple(ids),
                        scales=_scales(s))
+
+
+def build_file(path: str | os.PathLike, per_axis: int, intervals: int | None = None, *, progress: Any = None
+               ) -> dict[str, Any]:
+    """``python3 cli.py library``: the library of :func:`grid_requests` (``per_axis``^3 captures,
+    ``intervals`` per capture, default the settings') built and saved to ``path``; {"file",
+    "plans", "bytes", "seconds" [s]}."""
+    t0 = time.perf_counter()
+    lib = build(grid_requests(per_axis, grid={"intervals": intervals} if intervals else None), progress=progress)
+    lib.save(path)
+    return {"file": str(path), "plans": len(lib), "bytes": lib.nbytes, "seconds": round(time.perf_counter() - t0, 3)}
 
 
 _CURRENT: PlanLibrary | None = None

@@ -288,7 +288,7 @@ def test_a_continue_of_a_floating_plan_is_warm_and_plans_the_requests_problem(fr
     assert warm["status"] == cold["status"] == "solved"
     assert warm["solver"]["warm_start"] and not cold["solver"]["warm_start"]
     assert warm["solver"]["iterations"] < cold["solver"]["iterations"]
-    assert warm["objective"] == pytest.approx(cold["objective"], rel=1e-5)
+    assert np.abs(np.array(warm["tau"][0]) - free["tau"][k]).max() <= 1e-9 and not np.any(cold["tau"][0])  # held torque, no step
     inertial = plan_request(dict({k2: v2 for k2, v2 in req.items() if k2 != "base"},
                                  **{"continue": {"id": free["plan_id"], "at": t[k]}}))
     assert inertial["solver"]["warm_start"] is False

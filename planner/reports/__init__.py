@@ -11,5 +11,6 @@
 * :mod:`~planner.reports.text`        readable JSON, benchmark tables, a stdout kept clean of
   native output;
 * :mod:`~planner.reports.bench`       benchmark sections run by name, their tables collected;
-* :mod:`~planner.reports.exits`       the command line's exit codes, one table.
+* :mod:`~planner.reports.exits`       the command line's exit codes, one table;
+* :mod:`~planner.reports.options`     the command line's option values parsed (numbers, JSON, ``--set``).
 """

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 from typing import Any, Callable, Iterable, Mapping
 
-__all__ = ["BenchReport", "run_sections"]
+__all__ = ["BenchReport", "run_sections", "report_sections"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,3 +61,24 @@ def run_sections(sections: Mapping[str, str], names: Iterable[str] | None = None
         if on_tables is not None:
             on_tables(got)
     return BenchReport(tables=tables, unavailable=unavailable, notes=notes)
+
+
+def report_sections(sections: Mapping[str, str], names: Iterable[str] | None = None, *, quick: bool = False,
+                    json_file: str | None = None, say: Callable[[str], None] = print,
+                    show: Callable[[str], None] = print) -> BenchReport:
+    """:func:`run_sections` as ``cli.py bench`` runs it: ``say`` (stderr) names each section as it starts and
+    each note, ``show`` (stdout) prints each section's tables as they come
+    (:func:`planner.reports.text.format_bench_table`); with ``json_file`` the tables are also written there as
+    JSON (an OSError when it cannot be written, after the run)."""
+    from .text import format_bench_table, jsonable
+
+    done = run_sections(sections, names, quick=quick, on_start=lambda name: say(
+        f"bench: running {name}{' (quick)' * quick} ..."), on_tables=lambda tables: show(
+        "".join(format_bench_table(t) + "\n\n" for t in tables).rstrip("\n") + "\n"))
+    for note in done.notes:
+        say(f"bench: {note}")
+    if json_file:
+        with open(json_file, "w") as f:
+            f.write(json.dumps(done.to_dict(), indent=1, default=jsonable) + "\n")
+        say(f"bench: tables written to {json_file}")
+    return done
