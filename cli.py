@@ -500,17 +500,18 @@ def cmd_warm(args) -> int:
     return EXIT_OK
 
 
-@_command("library", "build a plan library: captures over the envelope whose nearest starts a first capture "
+@_command("library", "build a plan library: plans over the envelope whose nearest starts a first plan of its kind "
           "(service/settings.toml pool.library)", _arg("-o", "--output", metavar="FILE.npz", required=True),
           _arg("--per-axis", type=_positive_int, default=3, metavar="N", help="plans per axis of closing speed, "
                "lateral offset and mass: N^3 plans (default 3)"),
-          _arg("--intervals", type=_positive_int, metavar="N", help="collocation intervals (default the settings')"))
+          _arg("--intervals", type=_positive_int, metavar="N", help="collocation intervals (default the settings')"),
+          _arg("--kind", choices=("capture", "sequence"), default="capture", help="the plans' kind (default capture)"))
 def cmd_library(args) -> int:
     from planner import library
     _call(f"-o {args.output!r}: ", replyfiles.check_output_path, args.output, (".npz",))
     with text.native_stdout_to_stderr():
         done = _call(f"-o {args.output!r}: ", library.build_file, args.output, args.per_axis, args.intervals,
-                     progress=lambda i, n: _err(f"library: {i}/{n} planned"))
+                     kind=args.kind, progress=lambda i, n: _err(f"library: {i}/{n} planned"))
     _out(text.pretty_json(done))
     return EXIT_OK
 

@@ -29,7 +29,7 @@ import importlib.metadata
 import logging
 import math
 import time
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -121,14 +121,14 @@ def resume_of(req: Request, continued: StoredPlan | None) -> tuple[Resume | None
     return None, f"planned cold: {why}{held}"
 
 
-def library_start(req: Request, library: PlanLibrary | None, planner: Planner
+def library_start(req: Request, libraries: Sequence[PlanLibrary], planner: Planner
                   ) -> tuple[Resume | None, float | None]:
-    """The warm start of a first capture from ``library``'s nearest plan (:mod:`planner.library`)
-    and its scaled distance; (None, None) when the request continues a plan or the library has no
+    """The warm start of a first plan from the nearest plan of ``libraries`` (:mod:`planner.library`)
+    and its scaled distance; (None, None) when the request continues a plan or no library has a
     plan near enough that fits it."""
-    if library is None or req.continuation is not None:
+    if not libraries or req.continuation is not None:
         return None, None
-    hit = library.nearest(req.problem, req.transcription, planner.settings)
+    hit = plan_library.nearest(libraries, req.problem, req.transcription, planner.settings)
     if hit is None:
         return None, None
     return Resume(stored=hit[0], at=0.0, guess_only=True), hit[1]
@@ -136,7 +136,8 @@ def library_start(req: Request, library: PlanLibrary | None, planner: Planner
 
 def plan_validated(req: Request, *, timeout: float | None = None, start: float | None = None,
                    continued: StoredPlan | None = None, planner: Planner | None = None,
-                   library: PlanLibrary | None = None) -> tuple[dict[str, Any], StoredPlan | None]:
+                   library: PlanLibrary | Sequence[PlanLibrary] | None = None
+                   ) -> tuple[dict[str, Any], StoredPlan | None]:
     """Plan a validated request: its service/API.md reply, without ``plan_id`` (whoever files the
     plan names it), and the solved plan to file (on its own mesh, as a ``continue`` maps it; None
     unless solved).
@@ -147,7 +148,7 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     continued : the plan the request's ``continue`` names, when the caller holds it (a warm
     start; else planned cold, and ``verification.note`` says why). A solve's failure (timeout,
     solver failure) is a reply; an exception is a fault (:class:`PlannerError` or a bug) for the
-    caller's boundary to answer. library : plans a first capture starts from
+    caller's boundary to answer. library : plans a first plan starts from, one library or several
     (:func:`library_start`; default the process's, :func:`planner.library.current`): the reply's
     ``solver.library_distance`` says it did. A plan slower than a warm process's compiled ones
     says why in ``solver.note`` (:meth:`~planner.solve.Planner.slow_note`).
@@ -156,7 +157,9 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     resume, cold = resume_of(req, continued)
     distance = None
     if resume is None:
-        resume, distance = library_start(req, library if library is not None else plan_library.current(), pl)
+        libs = plan_library.current() if library is None else (library,) if isinstance(library, PlanLibrary) \
+            else tuple(library)
+        resume, distance = library_start(req, libs, pl)
     warm = resume is not None and not resume.guess_only
     t0 = time.monotonic() if start is None else start
     deadline = _deadline(t0, timeout, req.timeout)

@@ -7,10 +7,11 @@ inside the dynamics), no scaling, no reuse, the start state as the initial guess
 the same discretized problem (same objective, same tightened limits), so its objective must
 agree with ours; the ratio of the medians is the speed-up of the design.
 
-:func:`realtime` (full runs, or quick ones under DOCKPLAN_JIT) gives the real-time figures
-with compiled element blocks, each beside its target: a capture end to end in a warm process
-(cold, warm-started from its plan, from a neighbour), a re-plan from the state 0.25 s along a
-plan (:func:`shifted_request`), the sequence, the scaling with the mesh and the infeasible
+:func:`realtime` (full runs, or quick ones under DOCKPLAN_JIT) gives the real-time figures with
+compiled code, end to end as a service's worker answers, each a median beside its target and as a
+ratio to the plain Opti transcription measured in the same run: a cold capture, with its gains, a
+first capture and a first sequence from a plan library, a replan 0.25 s along (continue,
+start.hold, gains), the sequence; :func:`fixed_costs` where their milliseconds go; the infeasible
 verdicts of the feasibility suite's outside cases; :func:`two_bodies` the capture of a 40 t
 vehicle by a 26 t one on a floating base beside the same capture on an inertial base.
 """
@@ -36,8 +37,8 @@ from .solve import Planner
 from . import limits as lim_
 from .collocation import point_function
 
-__all__ = ["run", "realtime", "fixed_costs", "two_bodies", "cases", "plain_opti", "shifted_request", "req_dict_near",
-           "continue_request"]
+__all__ = ["run", "realtime", "fixed_costs", "two_bodies", "cases", "plain_opti", "continue_request",
+           "library_neighbour"]
 
 DEG = math.pi / 180
 
@@ -181,15 +182,6 @@ def _median_call(f, n: int) -> tuple[float, Any]:
     return statistics.median(times), out
 
 
-def shifted_request(req: dict[str, Any], plan, at: float) -> dict[str, Any]:
-    """The request re-planned from the plan's state ``at`` [s] in, with the time left as its
-    (fixed) duration: what a flight computer asks ``at`` seconds into the plan."""
-    x = plan.sample(np.array([at]))["x"][0]
-    left = float(np.sum(plan.horizons)) - at
-    return dict(req, id=f"{req.get('id', 'request')}-replan", start={"pose": x[:6].tolist(), "velocity": x[6:].tolist()},
-                duration=left)
-
-
 def _compiled_planner() -> Planner:
     """A planner whose element blocks, re-simulation, limit checks and gains run compiled (jit
     "wait": loaded from the cache, compiled on an empty one), through its own settings (the
@@ -253,11 +245,15 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
     med, with_gain = e2e(gained)
     gain_ms = row("capture HS40 cold, with gains", "gains < 10 % of the solve", med, with_gain,
                   f"gains {med * 1e3 - cold_ms:.1f} ms = {(med * 1e3 - cold_ms) / cold_ms * 100:.0f} % of the cold capture")
-    lib = plan_library.build(plan_library.grid_requests(2 if quick else 3), planner=jp)
-    med, first = e2e(cap, library=lib)
-    row(f"first capture from a plan library of {len(lib)}", None, med, first,
-        f"distance {first['solver'].get('library_distance')}; objective "
-        f"{abs(first['objective'] - cold['objective']) / cold['objective'] * 100:.4f} % from cold")
+    per_axis = 2 if quick else 3
+    lib = plan_library.build(plan_library.grid_requests(per_axis), planner=jp)
+    near = library_neighbour("capture")
+    med_c, near_cold = e2e(near)
+    med, first = e2e(near, library=lib)
+    row(f"first capture, off the library's grid, from a plan library of {len(lib)}", None, med, first,
+        f"distance {first['solver'].get('library_distance')}; cold {med_c * 1e3:.1f} ms, "
+        f"{near_cold['solver']['iterations']} iterations; objective "
+        f"{abs(first['objective'] - near_cold['objective']) / near_cold['objective'] * 100:.4f} % from cold")
     solved = plan_validated(parse_request(gained), planner=jp)[1]
     replan = continue_request(gained, solved, 0.25)
     replan["start"]["hold"] = 0.05
@@ -267,6 +263,14 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
     seq = dict(cs["sequence"], grid={"method": "hermite-simpson", "intervals": 40})
     med, sp = e2e(seq, n=max(3, reps // 3))
     row("sequence 3 x 40 cold", "< 100 ms", med, sp)
+    seq_lib = plan_library.build(plan_library.grid_requests(per_axis, kind="sequence"), planner=jp)
+    near_seq = library_neighbour("sequence")
+    med_c, seq_cold = e2e(near_seq, n=max(3, reps // 3))
+    med, seq_first = e2e(near_seq, n=max(3, reps // 3), library=seq_lib)
+    row(f"first sequence 3 x 40, off the grid, from a library of {len(seq_lib)}", "< 100 ms", med, seq_first,
+        f"distance {seq_first['solver'].get('library_distance')}; cold {med_c * 1e3:.1f} ms, "
+        f"{seq_cold['solver']['iterations']} iterations; objective "
+        f"{abs(seq_first['objective'] - seq_cold['objective']) / seq_cold['objective'] * 100:.4f} % from cold")
     out = [{
         "title": "planner: real time, end to end in a warm process (parse to encoded reply), compiled code",
         "columns": ["case", f"median of {reps} [ms]", "iterations", "status", "objective", "verified",
@@ -290,6 +294,23 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
                 "columns": ["case", "end to end [ms]", "status", "reason", "target [ms]", "target"],
                 "rows": inf_rows, "notes": "the shared process planner (plan_request); its NLPs built by then."})
     return out
+
+
+def library_neighbour(kind: str) -> dict[str, Any]:
+    """A first plan of ``kind`` between the points of a library's grid (planner.library.grid_requests):
+    closing at 0.085 m/s, 0.06 m off the axis, a 9 t vehicle, the other conditions at the middle of
+    the envelope as the library's are."""
+    from .analyses.envelope import EnvelopeSweep, envelope_cases
+    from .contact import contact_request
+
+    env = EnvelopeSweep()
+
+    def mid(v):
+        return (0.5 * (min(v) + max(v)),)
+
+    sweep = EnvelopeSweep(closing_speed=(0.085,), lateral_offset=(0.06,), payload_mass=(9000.0,), kind=kind,
+                          lateral_speed=mid(env.lateral_speed), tilt=mid(env.tilt), roll=mid(env.roll), rate=mid(env.rate))
+    return dict(envelope_cases(sweep, contact_request)[0], grid={"method": "hermite-simpson", "intervals": 40})
 
 
 def _plan_e2e(jp: Planner, request: dict[str, Any], n: int):
@@ -448,10 +469,3 @@ def _outside_cases() -> list[tuple[str, dict[str, Any]]]:
                                    contact_request(0.10, payload_mass=500000.0, id="too-heavy"),
                                    contact_request(-0.10, payload_mass=500000.0, id="rebound-too-heavy"),
                                    contact_request(0.10, payload_mass=12000.0, id="too-short", duration=0.3))]
-
-
-def req_dict_near(req: dict[str, Any], dv: float) -> dict[str, Any]:
-    """The request with its closing speed changed by dv [m/s] (a neighbouring contact)."""
-    v = list(req["start"]["velocity"])
-    v[0] -= dv
-    return dict(req, start={"pose": req["start"]["pose"], "velocity": v})

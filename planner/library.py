@@ -1,18 +1,18 @@
 """A plan library: plans precomputed over the capture envelope, whose nearest warm-starts a first capture.
 
-A first capture has no earlier plan to continue; Ipopt starts it from the cheap guess and takes
-6-9 iterations. A :class:`PlanLibrary` holds solved captures over the contact envelope (built
-offline, :func:`build`, ``python3 cli.py library build -o FILE``; saved as ``.npz``). A capture
-request that neither continues a plan nor has a floating base or failed drives, on the library's
-parameters and grid, starts from the library plan nearest to it by the scaled contact-state
-distance (:func:`distance`, settings ``[library]``): its states, twist rates and torques stretched
+A first plan has no earlier plan to continue; Ipopt starts it from the cheap guess and takes
+6-9 iterations. A :class:`PlanLibrary` holds solved plans of one kind (captures, or the default
+sequence) over the contact envelope (built offline, :func:`build`, ``python3 cli.py library -o
+FILE``; saved as ``.npz``). A request of that kind that neither continues a plan nor has a
+floating base or failed drives, on the library's parameters and grid, starts from the library
+plan nearest to it by the scaled contact-state distance (:func:`distance`, settings ``[library]``): its states, twist rates and torques stretched
 onto the request's horizon, the start difference faded out, and its constraint multipliers mapped
 as a ``continue``'s are (:class:`planner.solve.Resume` with ``guess_only``: the problem stays the
 request's own, planned and verified as any other). Nearer than ``[library] max_distance`` only; a
 neighbour further off than that helps no more than the cheap guess.
 
-:func:`use` makes a library the process's (the service's workers load ``pool.library`` at
-start; :func:`planner.api.plan_validated` consults it); :func:`current` is that library or None.
+:func:`use` makes libraries the process's (the service's workers load ``pool.library`` at
+start; :func:`planner.api.plan_validated` consults them); :func:`current` is that tuple.
 """
 from __future__ import annotations
 
@@ -30,8 +30,8 @@ from .config import Settings, default_settings
 from .problem import Problem, Transcription
 from .store import StoredPlan
 
-__all__ = ["PlanLibrary", "LibraryError", "distance", "features", "eligible", "grid_requests", "build", "build_file",
-           "use", "current", "FORMAT"]
+__all__ = ["PlanLibrary", "LibraryError", "KINDS", "distance", "features", "eligible", "grid_requests", "build",
+           "build_file", "use", "current", "nearest", "FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -59,10 +59,14 @@ def distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(np.asarray(a, float) - np.asarray(b, float)))
 
 
+# The plans a library holds: a capture, or the default sequence (capture, align, retract).
+KINDS = (("capture",), ("capture", "align", "retract"))
+
+
 def eligible(problem: Problem) -> bool:
-    """Whether a library plan can start ``problem``: one capture phase, an inertial base, six healthy drives."""
-    return (len(problem.phases) == 1 and problem.phases[0].kind == "capture" and problem.base is None
-            and not problem.faults)
+    """Whether a library plan can start ``problem``: a capture or the default sequence
+    (:data:`KINDS`), an inertial base, six healthy drives."""
+    return tuple(ph.kind for ph in problem.phases) in KINDS and problem.base is None and not problem.faults
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
@@ -92,14 +96,15 @@ class PlanLibrary:
     def nearest(self, problem: Problem, transcription: Transcription, settings: Settings | None = None
                 ) -> tuple[StoredPlan, float] | None:
         """The plan nearest to ``problem`` and its distance, when one can start it: the problem
-        :func:`eligible`, of the library's parameters and grid (method, intervals, degree), the
-        nearest within ``[library] max_distance``; else None."""
+        :func:`eligible`, of the library's kinds, parameters and grid (method, intervals, degree),
+        the nearest within ``[library] max_distance``; else None."""
         s = settings if settings is not None else default_settings()
         if not self.plans or not eligible(problem):
             return None
         first = self.plans[0]
-        n = tuple(transcription.per_phase(1))
-        if (problem.params.digest() != first.digest or transcription.method != first.method
+        n = tuple(transcription.per_phase(len(problem.phases)))
+        if (tuple(ph.kind for ph in problem.phases) != first.kinds or problem.params.digest() != first.digest
+                or transcription.method != first.method
                 or n != tuple(first.intervals)
                 or (first.method != "hermite-simpson" and transcription.degree != first.degree)):
             return None
@@ -158,12 +163,15 @@ def _scales(settings: Settings) -> tuple[float, ...]:
     return tuple(float(s[k]) for k in ("position", "angle", "velocity", "angular_velocity", "mass"))
 
 
-def grid_requests(per_axis: int, *, grid: dict[str, Any] | None = None) -> list[dict[str, Any]]:
-    """Capture requests on a grid of ``per_axis`` values along each of the capture envelope's
+def grid_requests(per_axis: int, *, grid: dict[str, Any] | None = None, kind: str = "capture"
+                  ) -> list[dict[str, Any]]:
+    """Requests of ``kind`` ("capture" or "sequence") on a grid of ``per_axis`` values along each of the capture envelope's
     three widest axes (planner/analyses/envelope.py's defaults: closing speed 0.05-0.10 m/s,
     lateral offset 0-0.10 m, payload mass 5-25 t geometrically), the other conditions at the
     middle of their ranges (lateral speed 0.02 m/s, tilt and roll 2 deg, rate 0.1 deg/s):
     ``per_axis``^3 requests; one value per axis is the middle. ``grid``: the requests' transcription."""
+    if kind not in ("capture", "sequence"):
+        raise ValueError(f"a plan library holds captures or sequences, not {kind!r}")
     from .analyses.envelope import EnvelopeSweep, envelope_cases
     from .contact import contact_request
 
@@ -182,13 +190,13 @@ def grid_requests(per_axis: int, *, grid: dict[str, Any] | None = None) -> list[
 
     sweep = EnvelopeSweep(closing_speed=axis(env.closing_speed), lateral_offset=axis(env.lateral_offset),
                           payload_mass=axis(env.payload_mass, geometric=True), lateral_speed=middle(env.lateral_speed),
-                          tilt=middle(env.tilt), roll=middle(env.roll), rate=middle(env.rate))
+                          tilt=middle(env.tilt), roll=middle(env.roll), rate=middle(env.rate), kind=kind)
     return envelope_cases(sweep, contact_request, request_grid=grid)
 
 
 def build(requests: Sequence[dict[str, Any]], *, planner: Any = None, settings: Settings | None = None,
           progress: Any = None) -> PlanLibrary:
-    """Solve ``requests`` (captures) cold and keep the solved plans as a library.
+    """Solve ``requests`` (captures, or sequences: one kind) cold and keep the solved plans as a library.
 
     planner : a :class:`planner.solve.Planner` (default: the process's); progress : called with
     (done, total) after each request. Requests not solved are left out (logged).
@@ -210,11 +218,12 @@ def build(requests: Sequence[dict[str, Any]], *, planner: Any = None, settings: 
         req = parse(r)
         pr = req.problem
         if not eligible(pr):
-            raise ValueError(f"request {r.get('id', i)!r}: a plan library holds captures of an inertial base "
-                             "with six healthy drives")
-        this = (pr.params.digest(), req.transcription.method, tuple(req.transcription.per_phase(1)))
+            raise ValueError(f"request {r.get('id', i)!r}: a plan library holds captures or default sequences of "
+                             "an inertial base with six healthy drives")
+        this = (tuple(ph.kind for ph in pr.phases), pr.params.digest(), req.transcription.method,
+                tuple(req.transcription.per_phase(len(pr.phases))))
         if shape is not None and this != shape:
-            raise ValueError(f"request {r.get('id', i)!r}: other parameters or grid than the library's first")
+            raise ValueError(f"request {r.get('id', i)!r}: other kinds, parameters or grid than the library's first")
         shape = this
         plan = pl.solve(pr, req.transcription)
         if plan.status == "solved":
@@ -229,27 +238,39 @@ def build(requests: Sequence[dict[str, Any]], *, planner: Any = None, settings: 
                        scales=_scales(s))
 
 
-def build_file(path: str | os.PathLike, per_axis: int, intervals: int | None = None, *, progress: Any = None
-               ) -> dict[str, Any]:
-    """``python3 cli.py library``: the library of :func:`grid_requests` (``per_axis``^3 captures,
-    ``intervals`` per capture, default the settings') built and saved to ``path``; {"file",
+def build_file(path: str | os.PathLike, per_axis: int, intervals: int | None = None, *, kind: str = "capture",
+               progress: Any = None) -> dict[str, Any]:
+    """``python3 cli.py library``: the library of :func:`grid_requests` (``per_axis``^3 plans of
+    ``kind``, ``intervals`` per phase, default the settings') built and saved to ``path``; {"file",
     "plans", "bytes", "seconds" [s]}."""
     t0 = time.perf_counter()
-    lib = build(grid_requests(per_axis, grid={"intervals": intervals} if intervals else None), progress=progress)
+    lib = build(grid_requests(per_axis, grid={"intervals": intervals} if intervals else None, kind=kind),
+                progress=progress)
     lib.save(path)
     return {"file": str(path), "plans": len(lib), "bytes": lib.nbytes, "seconds": round(time.perf_counter() - t0, 3)}
 
 
-_CURRENT: PlanLibrary | None = None
+_CURRENT: tuple[PlanLibrary, ...] = ()
 
 
-def use(library: PlanLibrary | None) -> None:
-    """Make ``library`` this process's (None: none): first captures start from its nearest plan."""
+def use(*libraries: PlanLibrary) -> None:
+    """Make ``libraries`` this process's (none: no library): a first plan starts from the nearest
+    plan of the first of them that fits it."""
     global _CURRENT
-    _CURRENT = library
+    _CURRENT = tuple(libraries)
 
 
-def current() -> PlanLibrary | None:
-    """This process's plan library (:func:`use`), or None."""
+def current() -> tuple[PlanLibrary, ...]:
+    """This process's plan libraries (:func:`use`), possibly none."""
     return _CURRENT
+
+
+def nearest(libraries: Sequence[PlanLibrary], problem: Problem, transcription: Transcription,
+            settings: Settings | None = None) -> tuple[StoredPlan, float] | None:
+    """:meth:`PlanLibrary.nearest` of the first of ``libraries`` that has a plan for ``problem``."""
+    for lib in libraries:
+        hit = lib.nearest(problem, transcription, settings)
+        if hit is not None:
+            return hit
+    return None
 

@@ -114,23 +114,24 @@ def warm_up() -> dict[str, Any]:
 
 
 def load_library() -> dict[str, Any] | None:
-    """Load the plan library of settings ``pool.library`` (if set) as this worker's
-    (:func:`planner.library.use`); {"plans", "bytes", "seconds"} of it, None without one.
+    """Load the plan libraries of settings ``pool.library`` (if set: a list of files) as this
+    worker's (:func:`planner.library.use`); {"plans", "bytes", "seconds"} of them, None without.
 
     Raises
     ------
     planner.library.LibraryError
-        The file cannot be read as a plan library (the worker then fails to start).
+        A file cannot be read as a plan library (the worker then fails to start, naming it).
     """
-    path = settings()["pool"].get("library")
-    if not path:
+    paths = settings()["pool"].get("library")
+    if not paths:
         return None
     from planner import library
 
     t0 = time.perf_counter()
-    lib = library.PlanLibrary.load(path)
-    library.use(lib)
-    return {"plans": len(lib), "bytes": lib.nbytes, "seconds": time.perf_counter() - t0}
+    libs = [library.PlanLibrary.load(p) for p in paths]
+    library.use(*libs)
+    return {"plans": sum(len(lib) for lib in libs), "bytes": sum(lib.nbytes for lib in libs),
+            "seconds": time.perf_counter() - t0}
 
 
 def _worker_main(conn, plan: WorkerPlan, warm: bool = False) -> None:

@@ -16,7 +16,7 @@ from typing import Sequence
 
 import zenoh
 
-from planner.config import (NON_NEGATIVE, POSITIVE, Derived, Number, Schema, Settings, Text,
+from planner.config import (NON_NEGATIVE, POSITIVE, Derived, Number, Schema, Settings, Text, Vector,
                             load_settings)
 
 __all__ = ["SERVICE_SETTINGS_FILE", "SERVICE_SCHEMA", "settings", "file_config"]
@@ -29,7 +29,7 @@ SERVICE_SCHEMA: Schema = {
               "inbox_max": Number(low=1, integer=True)},
     "pool": {"queue": Number(low=0, integer=True), "default_timeout": POSITIVE, "max_timeout": POSITIVE,
              "kill_grace": NON_NEGATIVE, "start_timeout": POSITIVE, "shutdown_grace": NON_NEGATIVE,
-             "blas_threads": Number(low=1, integer=True), "library": Text(optional=True)},
+             "blas_threads": Number(low=1, integer=True), "library": Vector(Text(), optional=True)},
     "client": {"timeout": Derived("pool.default_timeout"), "connect": Derived("zenoh.default_listen"),
                "info_timeout": POSITIVE, "busy_retries": Number(low=0, integer=True), "busy_backoff": POSITIVE,
                "busy_backoff_max": POSITIVE},

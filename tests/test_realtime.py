@@ -318,3 +318,27 @@ def test_a_replan_without_hold_reaches_the_optimum_of_its_problem_from_the_cheap
     assert warm_reply["status"] == cold["status"] == "solved"
     assert cold["solver"]["iterations"] > warm_reply["solver"]["iterations"] <= 2
     assert warm_reply["objective"] == pytest.approx(cold["objective"], rel=5e-3)
+
+
+def test_a_first_sequence_starts_from_a_sequence_library_and_the_process_libraries_are_searched_in_turn(library):
+    """A library of sequences (the default phases) starts a neighbouring sequence; the process's
+    libraries (planner.library.use, what a worker loads from pool.library) are searched in turn,
+    each for the requests of its kind."""
+    captures, _, pl = library
+    seqs = plan_library.build([dict(_capture(0.10, 0.10, 12000.0, id="s"), kind="sequence")], planner=pl)
+    assert seqs.plans[0].kinds == ("capture", "align", "retract")
+    req = parse(dict(_capture(0.097, 0.09, 12500.0), kind="sequence"))
+    cap = parse(_capture(0.097, 0.09, 12500.0))
+    try:
+        plan_library.use(captures, seqs)
+        assert plan_library.current() == (captures, seqs)
+        first, _ = plan_validated(req, planner=pl)
+        cap_first, _ = plan_validated(cap, planner=pl)
+    finally:
+        plan_library.use()
+    cold, _ = plan_validated(req, planner=pl)
+    assert plan_library.current() == () and "library_distance" not in cold["solver"]
+    assert first["status"] == "solved" and first["verification"]["passed"] and "library_distance" in first["solver"]
+    assert first["solver"]["iterations"] < cold["solver"]["iterations"]
+    assert abs(first["objective"] - cold["objective"]) <= 5e-3 * cold["objective"]
+    assert "library_distance" in cap_first["solver"]  # the capture from the capture library
