@@ -25,6 +25,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import orjson
 
 from models import dynamics as dyn
 from models import kinematics as kin
@@ -207,7 +208,7 @@ def realtime(*, quick: bool = False) -> list[dict[str, Any]]:
     from .request import parse as parse_request
     from .store import StoredPlan
 
-    from service.protocol import encode
+    encode = orjson.dumps  # the service's reply encoding (service.protocol.encode), which the planner does not import
 
     reps = 3 if quick else 9
     jp = _compiled_planner()
@@ -350,7 +351,7 @@ def fixed_costs(jp: Planner, request: dict[str, Any], replan: dict[str, Any], co
     from .request import parse as parse_request
     from .solve import precheck, resume_multipliers, resumed_problem
 
-    from service.protocol import encode
+    encode = orjson.dumps  # as service.protocol.encode
 
     def stages(req_dict: dict[str, Any], resume_from) -> dict[str, float]:
         r = parse_request(req_dict)
@@ -371,7 +372,8 @@ def fixed_costs(jp: Planner, request: dict[str, Any], replan: dict[str, Any], co
         c = 1.0 / math.sqrt(q.max() * rr.max())
         Q, R = np.diag(q * c), np.diag(rr * c)
         P_end = fb.stationary_cost(A[-1], B[-1], Q, R)
-        reply = reply_from_plan(r, plan, model=model, settings=S)
+        reply = reply_from_plan(r, plan, model=model, settings=S)  # with its gains: what is encoded
+        plain = parse_request({**req_dict, "reply": {"fields": [k for k in _GAIN_FIELDS if k != "gain"]}})
         if resume is None:
             guess = lambda: jp.guess(nlp, pr, frac)  # noqa: E731 - one stage each
         else:
@@ -385,7 +387,7 @@ def fixed_costs(jp: Planner, request: dict[str, Any], replan: dict[str, Any], co
             "verification": lambda: ver.verify(pr.params, plan.t, plan.x, plan.tau, payload, pr.constraints, S),
             "  limit checks (compiled, 401 points)": lambda: ver.limit_report(
                 pr.params, dense["x"], dense["tau"], np.asarray(pr.payload), pr.constraints, pts, S),
-            "reply dict (arrays, peaks)": lambda: reply_from_plan(r, plan, model=model, settings=S),
+            "reply dict (arrays, peaks; no gains)": lambda: reply_from_plan(plain, plan, model=model, settings=S),
             "gains": lambda: fb.gains(pr.params, payload, plan.t, plan.x, plan.a, plan.tau, w, f["substep"],
                                       max_pole=f["pole_per_cycle"] * f["control_rate"], settings=S),
             "  linearization (compiled)": lambda: fb.linearization(pr.params, payload, plan.x, plan.a, plan.tau,
@@ -407,7 +409,7 @@ def fixed_costs(jp: Planner, request: dict[str, Any], replan: dict[str, Any], co
     a, b = stages(request, None), stages(replan, continued)
     order = ["parse + schema", "precheck", "guess (+ multipliers mapped)", "Ipopt call", "Ipopt iterations",
              "Ipopt fixed cost (on its optimum)", "  its iterations", "verification",
-             "  limit checks (compiled, 401 points)", "reply dict (arrays, peaks)", "gains",
+             "  limit checks (compiled, 401 points)", "reply dict (arrays, peaks; no gains)", "gains",
              "  linearization (compiled)", "  one stationary design (ARE)", "  Riccati sweep", "JSON encode (orjson)",
              "reply bytes [kB]"]
     return {"title": "planner: where the milliseconds go, capture HS40 cold with gains and its replan 0.25 s along "

@@ -30,7 +30,7 @@ from .config import Settings, default_settings
 from .problem import Problem, Transcription
 from .store import StoredPlan
 
-__all__ = ["PlanLibrary", "LibraryError", "KINDS", "distance", "features", "eligible", "grid_requests", "build",
+__all__ = ["PlanLibrary", "LibraryError", "LIBRARY_KINDS", "distance", "features", "eligible", "grid_requests", "build",
            "build_file", "use", "current", "nearest", "FORMAT"]
 
 log = logging.getLogger(__name__)
@@ -60,13 +60,13 @@ def distance(a: np.ndarray, b: np.ndarray) -> float:
 
 
 # The plans a library holds: a capture, or the default sequence (capture, align, retract).
-KINDS = (("capture",), ("capture", "align", "retract"))
+LIBRARY_KINDS = (("capture",), ("capture", "align", "retract"))
 
 
 def eligible(problem: Problem) -> bool:
     """Whether a library plan can start ``problem``: a capture or the default sequence
-    (:data:`KINDS`), an inertial base, six healthy drives."""
-    return tuple(ph.kind for ph in problem.phases) in KINDS and problem.base is None and not problem.faults
+    (:data:`LIBRARY_KINDS`), an inertial base, six healthy drives."""
+    return tuple(ph.kind for ph in problem.phases) in LIBRARY_KINDS and problem.base is None and not problem.faults
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True, eq=False)
