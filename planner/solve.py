@@ -538,7 +538,8 @@ class Planner:
     def use_jit(self, mode: str) -> None:
         """From now on build NLPs and re-simulate with compiled code in ``mode`` ("off", "wait":
         compile what is not cached now, "background": interpreted until a background compilation
-        lands); the NLPs built so far are kept as they are."""
+        lands, "cached": what is cached, nothing compiled); the NLPs built so far are kept as they
+        are (one built on interpreted blocks is rebuilt once their compiled code is cached)."""
         if mode not in JIT_MODES:
             raise ValueError(f"jit must be one of {', '.join(JIT_MODES)}, got {mode!r}")
         s = self.settings.to_dict()
