@@ -8,7 +8,9 @@ Layers, kept apart:
 * how: :mod:`planner.limits` (every limit one object), :mod:`planner.layout` (the NLP's
   variables and rows, stage by stage), :mod:`planner.collocation` (the collocation NLP of a
   problem shape, built once), :mod:`planner.backends` (the NLP solver behind four outcomes),
-  :mod:`planner.solve` (guesses, mesh refinement, verdicts);
+  :mod:`planner.solve` (guesses, mesh refinement, verdicts), :mod:`planner.library` (plans
+  precomputed over the envelope whose nearest starts a first plan), :mod:`planner.jit` (the cache
+  of compiled code every caller uses when it is there);
 * the result: :mod:`planner.results` (typed plans), :mod:`planner.verify` (re-simulation and
   limit checks), :mod:`planner.feedback` (gains for the closed loop), :mod:`planner.retime`
   (TOPP-RA);
