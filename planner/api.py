@@ -29,23 +29,25 @@ import importlib.metadata
 import logging
 import math
 import time
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from models import Params, default
 
+from . import library as plan_library
 from .config import default_settings
 from .errors import PlannerError, Timeout, error_reply
+from .library import PlanLibrary
 from .problem import CONSTRAINTS, KINDS, METHODS
 from .reply import reply_from_plan
-from .request import REPLY_FIELDS, Request, loads, parse
+from .request import ARRAY_FIELDS, GAIN_FIELD, REPLY_FIELDS, Request, loads, parse
 from .results import Plan
 from .solve import Planner, Resume
 from .store import PlanStore, StoredPlan, shared_store
 
 __all__ = ["plan_request", "plan_validated", "solve_request", "planner_info", "shared_planner", "version",
-           "resume_of", "Reply", "plan_reply"]
+           "resume_of", "library_start", "warm", "Reply", "plan_reply"]
 
 log = logging.getLogger(__name__)
 
@@ -91,8 +93,9 @@ def resume_of(req: Request, continued: StoredPlan | None) -> tuple[Resume | None
     not held here), and why there is none (None when there is one or when the request does not
     continue).
 
-    A floating base: the problem is the request's alone, so that a ``continue`` planned cold (the
-    plan not held where it lands) plans the same problem. Its frame I is B at the sensing instant
+    The problem is the request's, started from the continued plan's torque at ``at`` (the drives
+    hold it then: :func:`planner.solve.resumed_problem`); a ``continue`` planned cold (the plan not
+    held where it lands) starts from the kind's rule. A floating base: its frame I is B at the sensing instant
     and the stack's momentum is that of its ``start`` (relative) with B's twist ``base.velocity``
     (the active vehicle's navigation gives it; omitted, zero as in any request); the stored plan
     gives the guess only: its remainder's relative states, torques and multipliers, with B's
@@ -118,8 +121,22 @@ def resume_of(req: Request, continued: StoredPlan | None) -> tuple[Resume | None
     return None, f"planned cold: {why}{held}"
 
 
+def library_start(req: Request, libraries: Sequence[PlanLibrary], planner: Planner
+                  ) -> tuple[Resume | None, float | None]:
+    """The warm start of a first plan from the nearest plan of ``libraries`` (:mod:`planner.library`)
+    and its scaled distance; (None, None) when the request continues a plan or no library has a
+    plan near enough that fits it."""
+    if not libraries or req.continuation is not None:
+        return None, None
+    hit = plan_library.nearest(libraries, req.problem, req.transcription, planner.settings)
+    if hit is None:
+        return None, None
+    return Resume(stored=hit[0], at=0.0, guess_only=True), hit[1]
+
+
 def plan_validated(req: Request, *, timeout: float | None = None, start: float | None = None,
-                   continued: StoredPlan | None = None, planner: Planner | None = None
+                   continued: StoredPlan | None = None, planner: Planner | None = None,
+                   library: PlanLibrary | Sequence[PlanLibrary] | None = None
                    ) -> tuple[dict[str, Any], StoredPlan | None]:
     """Plan a validated request: its service/API.md reply, without ``plan_id`` (whoever files the
     plan names it), and the solved plan to file (on its own mesh, as a ``continue`` maps it; None
@@ -131,10 +148,19 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     continued : the plan the request's ``continue`` names, when the caller holds it (a warm
     start; else planned cold, and ``verification.note`` says why). A solve's failure (timeout,
     solver failure) is a reply; an exception is a fault (:class:`PlannerError` or a bug) for the
-    caller's boundary to answer.
+    caller's boundary to answer. library : plans a first plan starts from, one library or several
+    (:func:`library_start`; default the process's, :func:`planner.library.current`): the reply's
+    ``solver.library_distance`` says it did. A plan slower than a warm process's compiled ones
+    says why in ``solver.note`` (:meth:`~planner.solve.Planner.slow_note`).
     """
     pl = planner if planner is not None else shared_planner()
     resume, cold = resume_of(req, continued)
+    distance = None
+    if resume is None:
+        libs = plan_library.current() if library is None else (library,) if isinstance(library, PlanLibrary) \
+            else tuple(library)
+        resume, distance = library_start(req, libs, pl)
+    warm = resume is not None and not resume.guess_only
     t0 = time.monotonic() if start is None else start
     deadline = _deadline(t0, timeout, req.timeout)
     plan = pl.solve(req.problem, req.transcription, deadline=deadline, resume=resume)
@@ -142,12 +168,43 @@ def plan_validated(req: Request, *, timeout: float | None = None, start: float |
     try:  # the reply's samples and gains are inside the budget too
         sent = pl.resampled(plan, req.problem, req.samples, deadline=deadline)
         reply = reply_from_plan(req, plan, sent=sent, model=model, settings=pl.settings,
-                                warm_start=resume is not None, note=cold, deadline=deadline)
+                                warm_start=warm, note=cold, deadline=deadline)
+        solved = StoredPlan.of(req.problem, plan) if plan.status == "solved" else None
     except Timeout as exc:
         late = dataclasses.replace(plan, status="timeout", reason=exc.message)
-        return reply_from_plan(req, late, model=model, settings=pl.settings, warm_start=resume is not None,
-                               note=cold), None
-    return reply, (StoredPlan.of(req.problem, plan) if plan.status == "solved" else None)
+        reply = reply_from_plan(req, late, model=model, settings=pl.settings, warm_start=warm, note=cold)
+        solved = None
+    if distance is not None:
+        reply["solver"]["library_distance"] = round(distance, 3)
+    slow = pl.slow_note(req.problem, req.transcription, plan)
+    if slow is not None:
+        reply["solver"]["note"] = slow
+    return reply, solved
+
+
+def warm(kinds: tuple[str, ...] = ("capture", "sequence"), *, planner: Planner | None = None) -> dict[str, Any]:
+    """Put the compiled code of the default shapes in the cache (``nlp.cache_dir``): the embedded
+    default case planned as each of ``kinds`` with its gains, compiled code waited for (``jit``
+    "wait": the element blocks, the re-simulation, the limit checks, the gains' linearization;
+    a minute or two of gcc on an empty cache, then loaded in milliseconds by every process).
+    ``python3 cli.py warm`` runs it; the service's workers do before they serve.
+
+    planner : the planner to warm (default: the process's); its own jit mode is restored after.
+    Returns {"kinds", "statuses", "seconds" [s]}.
+    """
+    from .contact import default_request
+
+    pl = planner if planner is not None else shared_planner()
+    t0 = time.perf_counter()
+    before = pl.settings
+    pl.use_jit("wait")
+    try:
+        statuses = [plan_validated(parse(dict(default_request(), kind=kind, id=f"warm-{kind}",
+                                              reply={"fields": [*ARRAY_FIELDS, GAIN_FIELD]})), planner=pl)[0].get("status")
+                    for kind in kinds]
+    finally:
+        pl.settings = before
+    return {"kinds": list(kinds), "statuses": statuses, "seconds": time.perf_counter() - t0}
 
 
 def plan_request(request: Mapping[str, Any] | bytes | str, *, timeout: float | None = None,
