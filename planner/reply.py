@@ -119,10 +119,11 @@ def _additions(pr: Problem) -> tuple[Addition, ...]:
 
 # Significant digits of the reply's diagnostic floats (the verification's errors and its worst
 # values and times, the solver's times, the peaks): a figure held against a tolerance means two or three;
-# seven keep every reader's comparison with a re-check to 1e-6 relative, and part 0 of a
-# floating base's reply (about 90 such floats) within zenoh-pico's 4096 bytes. The plan's arrays,
+# six keep every reader's comparison with a re-check to 1e-5 relative, and part 0 of a reply of
+# a floating base with a failed drive (about 100 such floats, and the first plan's solver note)
+# within zenoh-pico's 4096 bytes (at seven it measured 4117). The plan's arrays,
 # the limits and the tolerances (parameter values) are never rounded.
-_DIAGNOSTIC_DIGITS = 7
+_DIAGNOSTIC_DIGITS = 6
 _EXACT = frozenset(("limit", "tolerances"))
 
 

@@ -165,7 +165,7 @@ def _head(reply: dict) -> int:
 def test_part_0_of_a_floating_or_faulted_reply_fits_zenoh_picos_buffer(extra):
     """Measured: the scalar fields of these replies, the plan id's room included, within 4096 bytes
     (zenoh-pico's default), so that ``reply.max_bytes`` 4096 splits them; the plan's arrays are
-    sent at full precision, the diagnostics at 7 significant digits."""
+    sent at full precision, the diagnostics at 6 significant digits."""
     reply = plan_request(dict(cases()["capture"], grid={"intervals": 16}, id=ID, **extra, reply={"max_bytes": 4096}))
     assert reply["status"] == "solved", reply.get("reason") or reply.get("error")
     assert _head(reply) <= 4096, _head(reply)
