@@ -84,8 +84,9 @@ def test_a_faulted_reply_checks_alone_and_needs_its_echo(shorted, locked, tmp_pa
     for reply in (shorted, locked):
         v = check_reply(reply)
         assert v["passed"], v
+        # the reply's diagnostics are rounded to 6 significant digits (service/API.md): 5e-6 relative
         assert v["faults"]["torque_error"] == pytest.approx(reply["verification"]["faults"]["torque_error"],
-                                                            rel=1e-6, abs=1e-9)
+                                                            rel=5e-6, abs=1e-9)
     assert check_reply(locked)["worst"]["brake"]["leg"] == LOCKED
     no_echo = {k: v for k, v in shorted.items() if k != "faults"}
     assert not check_reply(no_echo)["passed"]
