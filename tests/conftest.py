@@ -11,6 +11,7 @@ import pytest
 
 import models
 import reference
+from helpers import WAIT
 
 SEED = 20240611
 POSE_BOX = np.array([0.15, 0.10, 0.10, 0.10, 0.10, 0.10])  # |q - q_home| per component [m, rad]
@@ -95,3 +96,25 @@ def states() -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
         pl = sample_payload(r, mass) if mass > 0 else np.zeros(models.PAYLOAD_SIZE)
         out.append((sample_pose(r), sample_twist(r), sample_twist(r, 0.5, 0.5), pl))
     return out
+
+
+@pytest.fixture
+def fake_log(tmp_path, monkeypatch):
+    """The file service.testing.fake_plan logs its calls to (``<id> <pid>`` a line), set for this
+    test in ``$DOCKPLAN_FAKE_LOG`` (the workers it starts inherit it); read it with
+    helpers.fake_calls and helpers.fake_pids."""
+    from service.testing import FAKE_LOG_ENV
+
+    log = tmp_path / "calls.log"
+    monkeypatch.setenv(FAKE_LOG_ENV, str(log))
+    return log
+
+
+@pytest.fixture(scope="module")
+def live():
+    """A planner service with the real planner (one worker, a queue of one) on a free loopback
+    port, and a client session to it: service.testing.serving's {"endpoint", "session", "info"}."""
+    from service.testing import serving
+
+    with serving(wait=WAIT, workers=1, queue=1) as svc:
+        yield svc

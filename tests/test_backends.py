@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from helpers import DeferredCompiles
 from planner import verify as ver
 from planner.config import Settings, default_settings
 from planner.request import parse
@@ -169,13 +170,14 @@ def test_background_compilation_lands_in_the_cache(tmp_path, monkeypatch):
     x = ca.SX.sym("x", 3)
     f = ca.Function(f"bg_test_{time.time_ns()}", [x], [ca.sin(x) * ca.sumsqr(x)])
     s = default_settings()
+    compiles = DeferredCompiles(monkeypatch)  # held, and run to its end below: no race with gcc
     assert compiled(f, s, wait=False) is None  # not cached: compiling in a detached process
     assert compiled(f, s, wait=False) is None  # not started twice
+    assert len(compiles.commands) == 1
     so = compiled_path(f, s)
-    end = time.monotonic() + 300.0  # bound of the wait (gcc on a loaded machine), not a timing
-    while not so.exists():
-        assert time.monotonic() < end, "the background compilation never landed"
-        time.sleep(0.1)
+    assert not so.exists()
+    compiles.land()
+    assert so.exists()
     g = compiled(f, s, wait=False)
     assert g is not None
     v = np.array([0.3, -1.2, 2.0])

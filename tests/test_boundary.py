@@ -13,7 +13,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import subprocess
 import sys
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import pytest
 import models
 import plant as plant_mod
 import reference as ref
+from helpers import alive, fake_calls, fake_pids, interrupt, run_cli
 from runners import ListRunner
 from planner import check_reply, plan_request
 from planner.analyses.boundary import ROW_STATUSES, axis_value, binding_limit, case_family, find_boundaries, \
@@ -327,11 +327,6 @@ def test_boundary_file_keeps_end_requests_and_reply_files(tmp_path):
         read_boundaries(tmp_path / "x.json")
 
 
-def run_cli(*args, timeout=600):
-    return subprocess.run([sys.executable, str(ROOT / "cli.py"), *map(str, args)], capture_output=True, text=True,
-                          cwd=ROOT, timeout=timeout)
-
-
 def test_cli_boundary_end_to_end_with_check_and_plan_on_the_ends(tmp_path):
     c = contact_request(0.1, misalignment=(0.0, TILT, TILT), payload_mass=25000, grid={"intervals": 10})
     cases = write_cases([{**c, "id": "v25"}], tmp_path / "cases.jsonl")
@@ -390,55 +385,33 @@ print("DONE", flush=True)
 """
 
 
-def test_ctrl_c_stops_the_workers_and_a_rerun_reuses_the_probes_done(tmp_path, monkeypatch):
+def test_ctrl_c_stops_the_workers_and_a_rerun_reuses_the_probes_done(tmp_path, fake_log):
     """SIGINT to the process group while a worker hangs in a probe (service.testing.fake_plan:
     an id "hang#..." hangs, any other is solved): the run stops without a traceback, no worker
     survives, the probes done are kept and a rerun plans only what is missing."""
-    import os
-    import signal
-    import time
-
     from service.batch import LocalPlanMany
-    from service.testing import FAKE_LOG_ENV, fake_plan
+    from service.testing import fake_plan
 
-    log = tmp_path / "calls.log"
-    monkeypatch.setenv(FAKE_LOG_ENV, str(log))
     ok, hang = contact_request(0.1, id="ok#1"), contact_request(0.1, id="hang#1")
     f = write_cases([ok, hang], tmp_path / "cases.jsonl")
     cache = tmp_path / "probes"
     script = _INTERRUPTIBLE.format(root=str(ROOT), cases=str(f), cache=str(cache))
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-
-    def logged():
-        return [line.split() for line in log.read_text().splitlines()] if log.exists() else []
-
-    try:
-        deadline = time.monotonic() + 120
-        # Round 1: four probes on two workers; the ok case's two are answered, then both hang.
-        while time.monotonic() < deadline and sum(x[0].startswith("hang") for x in logged()) < 2:
-            time.sleep(0.05)
-        assert sum(x[0].startswith("hang") for x in logged()) == 2
-        os.killpg(proc.pid, signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130 and stdout.split() == ["INTERRUPTED"], stderr
+    # Round 1: four probes on two workers; the ok case's two are answered, then both hang.
+    code, stdout, stderr = interrupt([sys.executable, "-c", script],
+                                     lambda: sum(c.startswith("hang") for c in fake_calls(fake_log)) == 2,
+                                     "both workers inside a hung probe")
+    assert code == 130 and stdout.split() == ["INTERRUPTED"], stderr
     assert "Traceback" not in stderr
-    pids = {int(x[1]) for x in logged()}
-    assert len(pids) == 2 and not any(Path(f"/proc/{p}").exists() and
-                                      Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-                                      for p in pids)
+    pids = fake_pids(fake_log)
+    assert len(pids) == 2 and not any(alive(p) for p in pids)
     assert len(list(cache.glob("*.json"))) == 2  # the ok case's two ends
     # Rerun: the ok case is served from the kept probes; the hung one times out twice per end
     # (kill_after) and is reported undetermined, not guessed.
-    log.unlink()
+    fake_log.unlink()
     with LocalPlanMany(2, plan=fake_plan, kill_after=1.0) as pm:
         rows = find_boundaries(load_cases(f), pm, tol=0.01, cache=cache, progress=False)
     assert [r.status for r in rows] == ["solved_at_max", "undetermined"]
-    assert rows[0].probes == 0 and all(x[0].startswith("hang") for x in logged())
+    assert rows[0].probes == 0 and all(c.startswith("hang") for c in fake_calls(fake_log))
     assert "timeout" in rows[1].reason
 
 

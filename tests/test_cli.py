@@ -20,15 +20,10 @@ import pytest
 
 import cli
 import models
+from helpers import run
 
 ROOT = Path(__file__).resolve().parents[1]
 RTOL = 1e-9
-
-
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    code = cli.main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def run_json(capsys, *argv: str) -> dict:

@@ -17,16 +17,14 @@ import dataclasses
 import json
 import math
 import os
-import signal
-import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from helpers import alive, fake_calls, fake_pids, interrupt, png_size, wait_until
 from planner.analyses import cases as cases_mod
 from planner.analyses import envelope
 from planner.analyses.runner import run_batch
@@ -34,7 +32,7 @@ from planner.reports import replyfiles, summary
 from planner.reports.plot import plot_envelope, plot_reply
 from planner.request import parse
 from service import batch
-from service.testing import FAKE_LOG_ENV, fake_plan, fake_plan_reply, request_view
+from service.testing import fake_plan, fake_plan_reply, request_view
 
 ROOT = Path(__file__).resolve().parents[1]
 FAKE = fake_plan
@@ -74,31 +72,6 @@ def fake_reply(rid: str | None = None, n: int = N_SAMPLES, horizon: float = 6.0)
     if rid is not None:
         r["id"] = rid
     return r
-
-
-def alive(pid: int) -> bool:
-    """Whether pid is a live process (a zombie awaiting its reaping is dead already)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
-
-
-def calls(log: Path) -> list[str]:
-    """The ids the fake planner was called with, in call order."""
-    return [line.split()[0] for line in log.read_text().splitlines()] if log.exists() else []
-
-
-def worker_pids(log: Path) -> set[int]:
-    return {int(line.split()[1]) for line in log.read_text().splitlines()} if log.exists() else set()
-
-
-@pytest.fixture
-def fake_log(tmp_path, monkeypatch) -> Path:
-    log = tmp_path / "calls.log"
-    monkeypatch.setenv(FAKE_LOG_ENV, str(log))
-    return log
 
 
 def write_jsonl(path: Path, lines: list) -> Path:
@@ -203,7 +176,7 @@ def test_batch_of_mixed_cases_records_every_status(tmp_path, fake_log):
     assert not list(out.glob("*.part"))
     # Every case that passed validation reached a worker exactly once (the crash too); the
     # broken line was refused without a solve, as the service refuses it.
-    assert sorted(calls(fake_log)) == sorted(["ok#1", "infeasible#1", "raise#1", "crash#1", "ok#2"])
+    assert sorted(fake_calls(fake_log)) == sorted(["ok#1", "infeasible#1", "raise#1", "crash#1", "ok#2"])
     table = summary.format_table(res.rows)
     assert "6 cases: 2 solved, 1 infeasible, 3 error" in table
     assert table.splitlines()[0].split()[:3] == ["case", "status", "horizon"]
@@ -214,17 +187,17 @@ def test_batch_resumes_recomputing_only_what_is_missing(tmp_path, fake_log):
     cases = cases_mod.load_cases(f)
     out = tmp_path / "out"
     run_local(cases, out, jobs=2, plan=FAKE, progress=False)
-    assert len(calls(fake_log)) == 5
+    assert len(fake_calls(fake_log)) == 5
     (out / "ok_3.json").unlink()
     (out / "ok_1.json").write_text('{"status": "solv')  # a torn file counts as not done
     fake_log.unlink()
     res = run_local(cases, out, jobs=2, plan=FAKE, progress=False)
-    assert sorted(calls(fake_log)) == ["ok#1", "ok#3"]
+    assert sorted(fake_calls(fake_log)) == ["ok#1", "ok#3"]
     assert sorted(res.planned) == ["ok_1", "ok_3"] and sorted(res.skipped) == ["ok_0", "ok_2", "ok_4"]
     assert [r["status"] for r in res.rows] == ["solved"] * 5
     fake_log.unlink()
     res = run_local(cases, out, jobs=2, plan=FAKE, progress=False)
-    assert calls(fake_log) == [] and res.planned == []
+    assert fake_calls(fake_log) == [] and res.planned == []
 
 
 def test_kill_after_replaces_a_hung_worker(tmp_path, fake_log):
@@ -240,7 +213,7 @@ def test_kill_after_replaces_a_hung_worker(tmp_path, fake_log):
         assert "hard limit of 1 s" in by[name]["detail"]
     assert [by[n]["status"] for n in ("ok_1", "ok_2", "ok_3")] == ["solved"] * 3
     # Three worker processes: the first, and one replacement per hung case.
-    assert len(worker_pids(fake_log)) == 3
+    assert len(fake_pids(fake_log)) == 3
 
 
 def test_overrides_reach_the_plan_function(tmp_path, fake_log):
@@ -329,14 +302,12 @@ def test_the_local_runner_yields_replies_as_they_come_and_stops(fake_log):
         first = [next(replies), next(replies)]
         assert sorted(i for i, _ in first) == [1, 2]  # the refusal comes without a worker, ok#1 while hang#1 hangs
         assert {i: r["status"] for i, r in first} == {1: "solved", 2: "error"}
-        deadline = time.monotonic() + 60
-        while len(worker_pids(fake_log)) < 2 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        pids = worker_pids(fake_log)
+        wait_until(lambda: len(fake_pids(fake_log)) == 2, "both workers to take a case")
+        pids = fake_pids(fake_log)
         assert len(pids) == 2 and runner.stop() == []  # nothing had finished unyielded
         assert not any(alive(p) for p in pids)
         assert [r["status"] for _, r in runner([req("ok#2")])] == ["solved"]
-    assert sorted(calls(fake_log)) == ["hang#1", "ok#1", "ok#2"]
+    assert sorted(fake_calls(fake_log)) == ["hang#1", "ok#1", "ok#2"]
 
 
 def test_retry_errors_replans_failures_but_not_refusals(tmp_path, fake_log):
@@ -345,9 +316,9 @@ def test_retry_errors_replans_failures_but_not_refusals(tmp_path, fake_log):
     run_local(cases, out, jobs=1, plan=FAKE, progress=False)
     fake_log.unlink()
     run_local(cases, out, jobs=1, plan=FAKE, progress=False)
-    assert calls(fake_log) == []
+    assert fake_calls(fake_log) == []
     res = run_local(cases, out, jobs=1, plan=FAKE, progress=False, retry_errors=True)
-    assert calls(fake_log) == ["raise#1"] and res.planned == ["raise_1"]
+    assert fake_calls(fake_log) == ["raise#1"] and res.planned == ["raise_1"]
 
 
 _INTERRUPTIBLE = """
@@ -374,23 +345,11 @@ def test_ctrl_c_stops_cleanly_keeping_what_is_done_and_rerun_resumes(tmp_path, f
     f = write_jsonl(tmp_path / "cases.jsonl", lines)
     out = tmp_path / "out"
     script = _INTERRUPTIBLE.format(root=str(ROOT), cases=str(f), out=str(out))
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    try:
-        # Wait until both workers are inside a hung case: ok#1, ok#2 done, hang#1, hang#2 taken.
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and sorted(calls(fake_log)) != ["hang#1", "hang#2", "ok#1", "ok#2"]:
-            time.sleep(0.05)
-        assert sorted(calls(fake_log)) == ["hang#1", "hang#2", "ok#1", "ok#2"]
-        for _ in range(presses):
-            os.killpg(proc.pid, signal.SIGINT)
-            time.sleep(0.01)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130, stderr
+    # Interrupted once both workers are inside a hung case: ok#1, ok#2 done, hang#1, hang#2 taken.
+    code, stdout, stderr = interrupt(
+        [sys.executable, "-c", script], lambda: sorted(fake_calls(fake_log)) == ["hang#1", "hang#2", "ok#1", "ok#2"],
+        "both workers inside a hung case", presses=presses)
+    assert code == 130, stderr
     assert stdout.split() == ["INTERRUPTED", "2", "3"]
     assert "Traceback" not in stderr  # workers ignore SIGINT; the parent handles it
     assert sorted(p.name for p in out.glob("*.json")) == ["ok_1.json", "ok_2.json"]
@@ -398,12 +357,12 @@ def test_ctrl_c_stops_cleanly_keeping_what_is_done_and_rerun_resumes(tmp_path, f
     rows = summary.read_summary(out / "summary.csv")
     assert [r["case"] for r in rows] == ["ok_1", "ok_2"]
     # No worker survived the interruption (both were inside a hang).
-    pids = worker_pids(fake_log)
+    pids = fake_pids(fake_log)
     assert len(pids) == 2 and not any(alive(p) for p in pids)
     # Rerun: only the three missing cases are planned (the hung ones stopped by --kill-after).
     fake_log.unlink()
     res = run_local(cases_mod.load_cases(f), out, jobs=2, plan=FAKE, kill_after=1.0, progress=False)
-    assert sorted(calls(fake_log)) == ["hang#1", "hang#2", "ok#3"]
+    assert sorted(fake_calls(fake_log)) == ["hang#1", "hang#2", "ok#3"]
     assert [r["case"] for r in res.rows] == ["ok_1", "ok_2", "hang_1", "hang_2", "ok_3"]
     assert [r["status"] for r in res.rows] == ["solved", "solved", "error", "error", "solved"]
 
@@ -561,12 +520,6 @@ def test_peaks_fall_back_to_the_arrays():
 
 
 # -- plots ---------------------------------------------------------------------------------------
-def png_size(path: Path) -> tuple[int, int]:
-    data = path.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
-    assert data[12:16] == b"IHDR"
-    return struct.unpack(">II", data[16:24])
-
 
 def test_plot_reply_writes_a_png_of_the_plan(tmp_path):
     p = tmp_path / "sub" / "plan.png"

@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import signal
-import struct
 import subprocess
 import sys
 import time
@@ -23,25 +20,13 @@ import numpy as np
 import pytest
 
 import cli
+from helpers import interrupt, png_size, run
 from planner.reports import replyfiles, summary
 from planner.contact import contact_request
 from planner.request import parse
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = {"intervals": 20}
-
-
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def png_size(path: Path) -> tuple[int, int]:
-    data = Path(path).read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
-    assert data[12:16] == b"IHDR"
-    return struct.unpack(">II", data[16:24])
 
 
 def feasible(rid: str, speed: float = 0.08, intervals: int = GRID["intervals"]) -> dict:
@@ -317,20 +302,9 @@ def test_ctrl_c_on_a_cli_batch_keeps_what_is_done(tmp_path):
     reqs = [feasible(f"c{n}", intervals=n) for n in (20, 80, 120, 160)]
     cases.write_text("".join(json.dumps(r) + "\n" for r in reqs))
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, str(ROOT / "cli.py"), "batch", str(cases), "-o", str(out), "--jobs", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and not (out / "c20.json").exists():
-            time.sleep(0.05)
-        assert (out / "c20.json").exists()
-        os.killpg(proc.pid, signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == cli.EXIT_INTERRUPTED, stderr
+    code, stdout, stderr = interrupt([sys.executable, ROOT / "cli.py", "batch", cases, "-o", out, "--jobs", "1"],
+                                     lambda: (out / "c20.json").exists(), "the first case's result")
+    assert code == cli.EXIT_INTERRUPTED, stderr
     assert "Ipopt" not in stdout and stdout.splitlines()[0].split()[:2] == ["case", "status"]
     assert "interrupted" in stderr and "rerun the same command to resume" in stderr
     assert "Traceback" not in stderr

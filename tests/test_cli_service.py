@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 import cli
+from helpers import run
 from planner.reports import summary
 
 import zenoh  # noqa: E402
@@ -31,12 +32,6 @@ from service import client  # noqa: E402
 from service.testing import fake_plan, free_port, valid_request  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def run(capsys, *argv) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

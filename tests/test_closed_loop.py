@@ -21,15 +21,14 @@ import pytest
 
 import cli
 import models
+from helpers import WAIT
 import plant as plant_mod
 import reference as ref
 from planner import default_request
 from planner.flight import mockup as flight
 from planner.flight import plant as model_plant
 from service.batch import zenoh_plan_function
-from service.testing import serving
 
-WAIT = 120.0   # s: bound of every wait on the service (worker start-up on a loaded machine)
 GRID = {"intervals": 20}   # a smaller grid than the default 40 keeps the 17 replans quick
 NOISE = flight.Noise(position=0.2e-3, angle=math.radians(0.01), speed=0.2e-3, rate=math.radians(0.005))
 MISMATCH = {"mass": 1.1, "inertia": 1.15, "com": 0.05}
@@ -227,12 +226,6 @@ def test_mismatch_parsing():
 # --------------------------------------------------------------------------------------------
 # The closed loop through a live service, and the same plant open loop
 # --------------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def live():
-    with serving(wait=WAIT, workers=1, queue=1) as svc:
-        yield svc
-
-
 @pytest.fixture(scope="module")
 def flights(live):
     req = capture_request()

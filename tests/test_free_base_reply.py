@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import struct
 from pathlib import Path
 
 import jsonschema
@@ -25,6 +24,7 @@ import cli
 import models
 import reference as ref
 import reference_two_body as rt
+from helpers import png_size
 from planner import contact_request, parse, plan_request, solve_request
 from planner import feedback as fb
 from planner.analyses import boundary, envelope, montecarlo
@@ -253,12 +253,6 @@ def test_the_summary_has_a_base_line(free):
         summary.verification_line(free["verification"])
     row = summary.summary_row(cli.cases.Case("free", "-", "", free_request()), free)
     assert row["base_mass"] == BASE["mass"] and row["base_peak_rate"] == st["base_peak_rate"]
-
-
-def png_size(path: Path) -> tuple[int, int]:
-    data = Path(path).read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
-    return struct.unpack(">II", data[16:24])
 
 
 def test_the_figure_has_a_row_for_the_base(free, tmp_path):

@@ -673,14 +673,12 @@ def test_a_horizon_below_the_shortest_phase_is_refused_on_duration(duration):
 # payloads; boundary, montecarlo, fly and check) under hostile input, one regression test per
 # class of the fuzz campaign, then property tests of the new fields and of the commands' files.
 # =============================================================================================
-import contextlib
 import dataclasses
-import io
 import math
 import time
 import zlib
 
-import cli
+from helpers import run
 import plant as plant_mod
 import reference as ref
 from planner import feedback as fb
@@ -702,14 +700,6 @@ SMALL = {"intervals": 10}
 CAPTURE = dict(default_request(), kind="capture", id="cap", grid=SMALL)
 PARAMS = models.default()
 MECH = ref.Mechanism.from_mapping(PARAMS.to_dict())
-
-
-def run_cli(*argv: Any) -> tuple[int, str, str]:
-    """cli.main in this process: (exit code, stdout, stderr); an exception escapes (a traceback)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main([str(a) for a in argv])
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -872,8 +862,8 @@ def test_hard_stop_ends_the_process_with_the_report_at_its_bound():
     assert r.returncode == EXIT_ERROR and r.stdout.strip() == "stopped at the bound", r
 
 
-def test_cli_plan_has_a_budget_by_default_and_honours_timeout():
-    code, out, _ = run_cli("plan", "--timeout", "1e-9", "--intervals", "4")
+def test_cli_plan_has_a_budget_by_default_and_honours_timeout(capsys):
+    code, out, _ = run(capsys, "plan", "--timeout", "1e-9", "--intervals", "4")
     assert code == EXIT_ERROR and "error         timeout: the wall-clock budget ran out" in out
 
 
@@ -924,7 +914,7 @@ def _mutations(reply: dict) -> dict[str, dict]:
     return out
 
 
-def test_check_of_a_malformed_reply_is_one_line_naming_the_field_or_a_failed_check(separate_reply, tmp_path):
+def test_check_of_a_malformed_reply_is_one_line_naming_the_field_or_a_failed_check(separate_reply, tmp_path, capsys):
     """Every malformed file of the campaign's kinds, in every format plan -o writes: exit 2 with
     the field named, or (a motion beyond floats) exit 3, never a traceback, never passed."""
     for name, bad in _mutations(separate_reply).items():
@@ -934,7 +924,7 @@ def test_check_of_a_malformed_reply_is_one_line_naming_the_field_or_a_failed_che
                 replyfiles.write_reply(bad, f)
             except (TypeError, ValueError, OverflowError):
                 continue  # a format that cannot hold it (the .npz and .csv carry numbers only)
-            code, out, err = run_cli("check", f)
+            code, out, err = run(capsys, "check", f)
             assert code in (EXIT_INVALID, EXIT_INFEASIBLE), (name, ext, code, out, err)
             if code == EXIT_INVALID:
                 assert "dockplan check: error:" in err and "Traceback" not in err, (name, ext, err)
@@ -942,21 +932,21 @@ def test_check_of_a_malformed_reply_is_one_line_naming_the_field_or_a_failed_che
                 assert "FAILED" in out, (name, ext, out)
 
 
-def test_check_names_the_unknown_limit_and_refuses_it(separate_reply, capture_reply, tmp_path):
+def test_check_names_the_unknown_limit_and_refuses_it(separate_reply, capture_reply, tmp_path, capsys):
     for cons, field in ((["torque", "nope"], "constraints[1]"), ("torque", "constraints"), (5, "constraints")):
         f = tmp_path / "r.json"
         f.write_text(json.dumps(dict(separate_reply, constraints=cons)))
-        code, _, err = run_cli("check", f)
+        code, _, err = run(capsys, "check", f)
         assert code == EXIT_INVALID and f"[field {field}]" in err, err
     with pytest.raises(ver.ReplyError) as exc:
         ver.check_reply(dict(separate_reply, constraints=["nope"]))
     assert exc.value.field == "constraints[0]"
     f.write_text(json.dumps(dict(capture_reply, constraints=[])))  # every switch off (no push either): it says so
-    code, out, _ = run_cli("check", f)
+    code, out, _ = run(capsys, "check", f)
     assert "no limit checked (none is enabled)" in out and "limit excess" not in out
 
 
-def test_damaged_reply_files_are_one_line(separate_reply, tmp_path):
+def test_damaged_reply_files_are_one_line(separate_reply, tmp_path, capsys):
     good = replyfiles.write_reply(separate_reply, tmp_path / "good.npz")
     raw = good.read_bytes()
     cases: dict[str, bytes | None] = {f"cut{k}.npz": raw[: len(raw) * k // 8] for k in range(1, 8)}
@@ -976,21 +966,21 @@ def test_damaged_reply_files_are_one_line(separate_reply, tmp_path):
         (tmp_path / f"{name}.meta.json").write_text(json.dumps(dict(meta, arrays=arrays)))
         cases[f"{name}.csv"] = None
     for name in cases:
-        code, _, err = run_cli("check", tmp_path / name)
+        code, _, err = run(capsys, "check", tmp_path / name)
         assert code == EXIT_INVALID and "cannot read" in err, (name, err)
     assert zlib  # the decompression error of a damaged archive is one of these refusals
 
 
-def test_a_reply_checks_alone_against_other_parameters(separate_reply, tmp_path):
+def test_a_reply_checks_alone_against_other_parameters(separate_reply, tmp_path, capsys):
     """check REPLY --set tau_max=X needs no --request: the reply's own payload and limits with
     the parameter changed. Below the plan's peak torque (read from its arrays here) it fails,
     naming the torque; above it passes."""
     f = tmp_path / "r.json"
     f.write_text(json.dumps(separate_reply))
     peak = float(np.max(np.abs(separate_reply["tau"])))
-    code, out, _ = run_cli("check", f, "--set", f"tau_max={0.5 * peak}")
+    code, out, _ = run(capsys, "check", f, "--set", f"tau_max={0.5 * peak}")
     assert code == EXIT_INFEASIBLE and "torque" in out and "FAILED" in out, out
-    code, out, _ = run_cli("check", f, "--set", f"tau_max={2 * peak}")
+    code, out, _ = run(capsys, "check", f, "--set", f"tau_max={2 * peak}")
     assert code == EXIT_OK and out.splitlines()[0].endswith(": passed"), out
 
 
@@ -1026,11 +1016,11 @@ def test_the_tolerance_is_bounded_by_the_float_spacing_and_the_bisection_ends():
     assert len(runner.calls) <= 2 + math.ceil(math.log2(0.5 / finest))  # each round halves the bracket
 
 
-def test_boundary_refuses_output_folders_it_cannot_make(tmp_path):
+def test_boundary_refuses_output_folders_it_cannot_make(tmp_path, capsys):
     cases = tmp_path / "c.jsonl"
     cases.write_text(json.dumps(CAPTURE) + "\n")
     (tmp_path / "out.replies").write_text("a file where the replies' folder goes")
-    code, _, err = run_cli("boundary", cases, "-o", tmp_path / "out.json", "--no-progress")
+    code, _, err = run(capsys, "boundary", cases, "-o", tmp_path / "out.json", "--no-progress")
     assert code == EXIT_INVALID and "-o" in err and "cannot make" in err, err
 
 
@@ -1042,7 +1032,7 @@ def study_dict() -> dict:
     return tomllib.loads((ROOT / "planner" / "examples" / "dispersion.toml").read_text())
 
 
-def test_study_files_that_cannot_be_a_study_are_refused_naming_what(study_dict, tmp_path):
+def test_study_files_that_cannot_be_a_study_are_refused_naming_what(study_dict, tmp_path, capsys):
     src = (ROOT / "planner" / "examples" / "dispersion.toml").read_bytes()
     files = {"nonutf.toml": src + b"\n# \xff\xfe\n", "deep.json": ('{"nominal": ' + "[" * 5000 + "]" * 5000 + "}").encode()}
     big = copy.deepcopy(study_dict)
@@ -1061,17 +1051,17 @@ def test_study_files_that_cannot_be_a_study_are_refused_naming_what(study_dict, 
         (tmp_path / name).write_bytes(data)
         with pytest.raises(mc.StudyError, match=re.escape(expected[name])):
             mc.load_study(tmp_path / name)
-        code, _, err = run_cli("montecarlo", tmp_path / name, "-n", 4, "-o", tmp_path / f"out-{name}")
+        code, _, err = run(capsys, "montecarlo", tmp_path / name, "-n", 4, "-o", tmp_path / f"out-{name}")
         assert code == EXIT_INVALID and expected[name] in err, err
         assert not (tmp_path / f"out-{name}").exists()
 
 
-def test_the_number_of_samples_is_bounded_before_any_work(tmp_path):
+def test_the_number_of_samples_is_bounded_before_any_work(tmp_path, capsys):
     most = mc.study_settings().max_samples
     with pytest.raises(mc.StudyError, match=f"1 to {most}"):
         mc.sample_count(most + 1)
     assert mc.sample_count(most) == most
-    code, _, err = run_cli("montecarlo", ROOT / "planner" / "examples" / "dispersion.toml", "-n", 10 ** 9, "-o",
+    code, _, err = run(capsys, "montecarlo", ROOT / "planner" / "examples" / "dispersion.toml", "-n", 10 ** 9, "-o",
                            tmp_path / "out")
     assert code == EXIT_INVALID and "-n: the number of samples must be 1 to" in err and not (tmp_path / "out").exists()
 
@@ -1085,10 +1075,10 @@ def test_a_uniform_over_the_float_range_draws_finite_values():
 # ------------------------------------------------------------------------ class 9: fly inputs
 @pytest.mark.parametrize("text,what", [("mass=1e308", "mismatch mass"), ("inertia=1e-300", "mismatch inertia"),
                                        ("com=1e6", "mismatch com"), ("mass=0", "mismatch mass")])
-def test_a_mismatch_beyond_its_physical_range_is_refused(text, what):
+def test_a_mismatch_beyond_its_physical_range_is_refused(text, what, capsys):
     with pytest.raises(ValueError, match=what):
         flight_plant.parse_mismatch(text)
-    code, _, err = run_cli("fly", "--mismatch", text)
+    code, _, err = run(capsys, "fly", "--mismatch", text)
     assert code == EXIT_INVALID and what in err
 
 
@@ -1217,10 +1207,10 @@ def _json_mutation(draw, obj: dict) -> str:
 
 @FILE_PROPERTY
 @given(st.data())
-def test_check_answers_every_mutated_reply_file_with_a_verdict_or_one_line(tiny_reply, tmp_path, data):
+def test_check_answers_every_mutated_reply_file_with_a_verdict_or_one_line(tiny_reply, tmp_path, capsys, data):
     f = tmp_path / "r.json"
     f.write_text(_json_mutation(data.draw, tiny_reply))
-    code, out, err = run_cli("check", f)
+    code, out, err = run(capsys, "check", f)
     assert code in (EXIT_OK, EXIT_INVALID, EXIT_INFEASIBLE), (code, out, err)
     if code == EXIT_INVALID:
         assert err.startswith("dockplan check: error:") and "Traceback" not in err, err
@@ -1319,10 +1309,10 @@ def test_the_verification_line_gives_each_figure_against_its_tolerance_in_its_un
         "1.39e-02 rad, 4.99e-03 rad/s; open-loop (rk4): passed")
 
 
-def test_counts_and_flags_are_in_words():
+def test_counts_and_flags_are_in_words(capsys):
     assert summary.format_counts([{"status": "solved"}]) == "1 case: 1 solved, 0 infeasible, 0 error"
     assert summary.format_counts([{"status": "solved"}, {"status": "error"}]).startswith("2 cases: ")
-    code, _, err = run_cli("batch", ROOT / "README.md", "-o", "/nonexistent/x", "--connect", "tcp/127.0.0.1:1")
+    code, _, err = run(capsys, "batch", ROOT / "README.md", "-o", "/nonexistent/x", "--connect", "tcp/127.0.0.1:1")
     assert code == EXIT_INVALID and "--connect needs --via zenoh" in err
 
 

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -21,6 +19,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from helpers import fake_calls, interrupt, run_cli, wait_until
 from planner.analyses import montecarlo as mc
 from planner.limits import LIMITS
 from planner.reports.summary import read_summary
@@ -74,16 +73,11 @@ PLAN = study_plan
 
 
 @pytest.fixture
-def log(tmp_path, monkeypatch):
-    f = tmp_path / "calls.log"
-    monkeypatch.setenv(FAKE_LOG_ENV, str(f))
+def log(fake_log, monkeypatch):
+    """The call log of :func:`study_plan` (conftest's fake_log), no sample hanging."""
     monkeypatch.setenv("HANG", "")
     monkeypatch.syspath_prepend(str(ROOT / "tests"))  # the workers import this module
-    return f
-
-
-def calls(f: Path) -> list[str]:
-    return [line.split()[0] for line in f.read_text().splitlines()] if f.exists() else []
+    return fake_log
 
 
 # -- the study file ------------------------------------------------------------------------------
@@ -193,7 +187,7 @@ def test_the_report_equals_the_per_sample_results_and_a_rerun_skips_them(tmp_pat
     values = mc.draw(s, 16, seed=3)
     # Read back independently: the reply files and the batch's summary.csv.
     status = {f.stem: json.loads(f.read_text())["status"] for f in out.glob("sample-*.json")}
-    assert len(status) == 16 and sorted(calls(log)) == sorted(f"mc-{k:05d}" for k in range(1, 17))
+    assert len(status) == 16 and sorted(fake_calls(log)) == sorted(f"mc-{k:05d}" for k in range(1, 17))
     solved = sum(v == "solved" for v in status.values())
     infeasible = sum(v == "infeasible" for v in status.values())
     assert solved == int(np.sum(values[:, 0] <= 0.16)) and solved + infeasible == 16
@@ -220,7 +214,7 @@ def test_the_report_equals_the_per_sample_results_and_a_rerun_skips_them(tmp_pat
     # A rerun plans nothing; another design in the same folder is refused.
     log.unlink()
     again = run_local(s, 16, out, seed=3)
-    assert calls(log) == [] and again.result.planned == [] and again.report["capture"] == rep["capture"]
+    assert fake_calls(log) == [] and again.result.planned == [] and again.report["capture"] == rep["capture"]
     with pytest.raises(mc.StudyError, match="holds another study or design"):
         run_local(s, 16, out, seed=4)
 
@@ -259,21 +253,10 @@ def test_ctrl_c_keeps_the_samples_done_and_a_rerun_resumes(tmp_path, log, monkey
     data = {"nominal": NOMINAL, "dispersions": {d.quantity: {k: v for k, v in d.to_dict().items() if k != "quantity"}
                                                 for d in s.dispersions}}
     script = _INTERRUPTIBLE.format(root=str(ROOT), tests=str(ROOT / "tests"), study=data, out=str(out))
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 120
-        want = ["mc-00001", "mc-00002", "mc-00003", "mc-00004"]
-        while time.monotonic() < deadline and sorted(calls(log)) != want:
-            time.sleep(0.05)
-        assert sorted(calls(log)) == want
-        os.killpg(proc.pid, signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 130, stderr
+    want = ["mc-00001", "mc-00002", "mc-00003", "mc-00004"]
+    code, stdout, stderr = interrupt([sys.executable, "-c", script], lambda: sorted(fake_calls(log)) == want,
+                                     "both workers inside a hung sample")
+    assert code == 130, stderr
     assert stdout.split() == ["INTERRUPTED", "2", "3", "3"]
     assert "Traceback" not in stderr
     assert sorted(p.name for p in out.glob("sample-*.json")) == ["sample-00001.json", "sample-00002.json"]
@@ -282,7 +265,7 @@ def test_ctrl_c_keeps_the_samples_done_and_a_rerun_resumes(tmp_path, log, monkey
     # their samples as errors, excluded from the probability and said so.
     log.unlink()
     done = run_local(s, 5, out, kill_after=1.0, seed=1)
-    assert sorted(calls(log)) == ["mc-00003", "mc-00004", "mc-00005"]
+    assert sorted(fake_calls(log)) == ["mc-00003", "mc-00004", "mc-00005"]
     c = done.report["capture"]
     assert done.report["counts"]["error"] == 2 and c["errors"] == 2 and c["determined"] == 3
     assert {x["name"]: x["status"] for x in done.report["samples"]}["sample-00003"] == "error"
@@ -290,11 +273,6 @@ def test_ctrl_c_keeps_the_samples_done_and_a_rerun_resumes(tmp_path, log, monkey
 
 
 # -- the command line ----------------------------------------------------------------------------
-def run_cli(*args, timeout=600):
-    return subprocess.run([sys.executable, str(ROOT / "cli.py"), *map(str, args)], capture_output=True, text=True,
-                          cwd=ROOT, timeout=timeout)
-
-
 def test_cli_montecarlo_with_the_real_planner(tmp_path):
     out = tmp_path / "mc"
     args = ["montecarlo", EXAMPLE, "-n", "4", "-o", out, "--jobs", "2", "--intervals", "10", "--no-progress",
@@ -350,10 +328,8 @@ def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
         for s in svcs:
             s.start()
         with client.open_session(connect=ep) as session:
-            end = time.monotonic() + 60
-            while len(client.discover(session=session, prefix="test/studies")) < 2:
-                assert time.monotonic() < end, "both instances to be discovered"
-                time.sleep(0.05)
+            wait_until(lambda: len(client.discover(session=session, prefix="test/studies")) == 2,
+                       "both instances to be discovered")
             runner = batch.ZenohPlanMany(session, prefix="test/studies", wait=30)
             s = study()
             done = mc.run_study(s, 16, tmp_path / "remote", runner, seed=3, progress=False)

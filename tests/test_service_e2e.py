@@ -11,28 +11,23 @@ import json
 import os
 import signal
 import threading
-import time
 
 import numpy as np
 import pytest
 import zenoh
 
+from helpers import WAIT, cpu_seconds, wait_until
 from service import client, protocol
-from service.testing import serving
 
 pytestmark = pytest.mark.slow
 
-WAIT = 120.0   # s: bound of every wait (worker start-up and first NLP builds on a loaded machine)
 GRID = {"intervals": 10}
+# CPU time [s] a worker has spent on a request once it is surely working on it (its reply to the
+# previous one sent, it waits for the next without using the CPU); the victim below takes seconds.
+BUSY_CPU = 0.3
 # Ring at rest / coaxial, as the planner verifies them: 0.5 mm and 0.05 deg (the accuracy a
 # capture plan must keep to be flown), with a factor 2 for the re-sampled end point.
 POS_TOL, ANG_TOL = 1e-3, 2 * 8.726646259971648e-4
-
-
-@pytest.fixture(scope="module")
-def live():
-    with serving(wait=WAIT, workers=1, queue=1) as svc:
-        yield svc
 
 
 def ask(live, request, timeout=WAIT):
@@ -146,10 +141,19 @@ def test_a_worker_killed_mid_solve_fails_its_request_and_the_next_is_served(live
         except client.ServiceError as exc:
             box["error"] = exc
 
+    pids: list = [None]
+
+    def ready() -> bool:  # None while a worker is being replaced (and warming up: using the CPU)
+        pids[:] = client.service_info(session=live["session"], instance=zid)["instance"]["worker_pids"]
+        return pids[0] is not None
+
+    wait_until(ready, "a ready worker")
+    pid = pids[0]
+    idle = cpu_seconds(pid)
     th = threading.Thread(target=send)
     th.start()
-    time.sleep(0.5)  # the request is in the worker by now (validation takes milliseconds)
-    pid = client.service_info(session=live["session"], instance=zid)["instance"]["worker_pids"][0]
+    # The request is in the worker once the worker works: an idle worker uses no CPU time.
+    wait_until(lambda: cpu_seconds(pid) > idle + BUSY_CPU, "the worker to take the request")
     os.kill(pid, signal.SIGKILL)
     th.join(WAIT)
     assert "error" in box, box

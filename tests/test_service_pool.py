@@ -1,7 +1,8 @@
 """The worker pool (service.pool) with the fake plan function: busy, deadlines, crashes, shutdown.
 
-No network here; the fake plan (service.testing.fake_plan) sleeps, hangs or crashes on demand.
-Waits are bounded (``WAIT``), never asserted on.
+No network here; the fake plan (service.testing.fake_plan) sleeps, hangs or crashes on demand
+and logs each call it starts (``$DOCKPLAN_FAKE_LOG``), so that a test knows when a job is in a
+worker. Waits are bounded (``WAIT``) and poll a condition, never asserted on.
 """
 from __future__ import annotations
 
@@ -13,12 +14,12 @@ import time
 
 import pytest
 
+from helpers import WAIT, fake_calls, wait_until
 from service import handler
 from service.pool import JobResult, PoolError, WorkerPool
-from service.testing import fake_plan, valid_request
+from service.testing import FAKE_LOG_ENV, fake_plan, valid_request
 
 FAKE = fake_plan
-WAIT = 60.0  # s: upper bound of every wait below (worker start-up on a loaded machine included)
 
 
 class Recorder:
@@ -58,15 +59,18 @@ def submit(pool: WorkerPool, rec: Recorder, rid: str, **fields) -> bool:
     return pool.submit(job(rid, **fields), rec.done(rid))
 
 
-def wait_until(pred, what: str) -> None:
-    end = time.monotonic() + WAIT
-    while not pred():
-        assert time.monotonic() < end, f"timed out waiting for {what}"
-        time.sleep(0.01)
+@pytest.fixture(scope="module")
+def calls_log(tmp_path_factory):
+    """The fake's call log of the module's pool (its workers, replacements included, inherit it)."""
+    log = tmp_path_factory.mktemp("pool") / "calls.log"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(FAKE_LOG_ENV, str(log))
+        yield log
 
 
 @pytest.fixture(scope="module")
-def pool():
+def pool(calls_log):
+    """One worker and a queue of one (capacity 2), kill_grace 0.2 s."""
     p = WorkerPool(1, plan=FAKE, queue=1, kill_grace=0.2)
     p.start()
     yield p
@@ -81,10 +85,11 @@ def test_full_pool_refuses_at_once_and_every_accepted_request_gets_one_outcome(p
     assert accepted == [True, True] and refused == [False, False, False]
     got = rec.wait("sleep:0.3#0", "sleep:0.3#1")
     assert all(reply_of(o)[1]["status"] == "solved" for o in got.values())
-    time.sleep(0.2)  # a second call would land by now
-    assert sorted(rec.calls) == ["sleep:0.3#0", "sleep:0.3#1"] and all(len(v) == 1 for v in rec.calls.values())
     wait_until(lambda: pool.in_flight == 0, "the pool to drain")
     assert submit(pool, rec, "after") and reply_of(rec.wait("after")["after"])[0]
+    # The one runner settles its jobs in order: once "after" is answered, a second outcome of
+    # an earlier job would be here.
+    assert sorted(rec.calls) == ["after", "sleep:0.3#0", "sleep:0.3#1"] and all(len(v) == 1 for v in rec.calls.values())
 
 
 def test_a_hung_solve_is_killed_at_its_deadline_and_the_worker_replaced(pool):
@@ -109,13 +114,12 @@ def test_a_crashing_worker_is_replaced_and_its_request_answered(pool):
     assert reply_of(rec.wait("next")["next"])[1]["status"] == "solved"
 
 
-def test_a_worker_killed_mid_solve_fails_its_request_and_the_next_is_served(pool):
+def test_a_worker_killed_mid_solve_fails_its_request_and_the_next_is_served(pool, calls_log):
     rec = Recorder()
-    assert submit(pool, rec, "sleep:30", timeout=60)
-    wait_until(lambda: pool.in_flight == 1 and not pool._pending, "the solve to start")
-    time.sleep(0.3)  # the job is in the worker (the runner sends it as soon as it takes it)
+    assert submit(pool, rec, "sleep:30#killed", timeout=60)
+    wait_until(lambda: "sleep:30#killed" in fake_calls(calls_log), "the solve to start in the worker")
     os.kill(pool.pids()[0], signal.SIGKILL)
-    ok, body = reply_of(rec.wait("sleep:30")["sleep:30"])
+    ok, body = reply_of(rec.wait("sleep:30#killed")["sleep:30#killed"])
     assert not ok and body["error"]["code"] == "internal" and "signal 9" in body["error"]["message"]
     assert submit(pool, rec, "next")
     assert reply_of(rec.wait("next")["next"])[1]["status"] == "solved"
@@ -199,17 +203,19 @@ def test_a_batch_job_is_clocked_from_when_a_ready_worker_takes_it(pool):
 
 
 def test_kill_after_is_a_hard_limit_from_the_start_of_the_solve(pool):
-    """A hung job is killed at kill_after; the next one, queued while the replacement worker
-    starts (seconds on a loaded machine), is not charged that start."""
+    """A hung job is killed at kill_after; the next one, queued while the hung one runs and the
+    replacement worker starts, is not charged that wait: it waited longer than its own
+    kill_after and was still solved (a 0.1 s solve within 1 s: room for a loaded machine)."""
     rec = Recorder()
-    assert pool.submit(job("hang", timeout=60), rec.done("hang"), from_start=True, kill_after=0.5)
-    assert pool.submit(job("sleep:0.2", timeout=60), rec.done("sleep:0.2"), from_start=True, kill_after=0.5)
-    got = rec.wait("hang", "sleep:0.2")
+    assert pool.submit(job("hang", timeout=60), rec.done("hang"), from_start=True, kill_after=1.0)
+    assert pool.submit(job("sleep:0.1", timeout=60), rec.done("sleep:0.1"), from_start=True, kill_after=1.0)
+    got = rec.wait("hang", "sleep:0.1")
     ok, body = reply_of(got["hang"])
     assert not ok and body["error"]["code"] == "timeout"
-    assert "hard limit of 0.5 s" in body["error"]["message"] and body["id"] == "hang"
-    ok, body = reply_of(got["sleep:0.2"])
+    assert "hard limit of 1 s" in body["error"]["message"] and body["id"] == "hang"
+    ok, body = reply_of(got["sleep:0.1"])
     assert ok and body["status"] == "solved"
+    assert got["sleep:0.1"].wait_time > 1.0  # it waited out the hung job's kill_after first
     with pytest.raises(ValueError, match="kill_after must be positive"):
         pool.submit(job("x"), rec.done("x"), kill_after=0.0)
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 
 import pytest
 import zenoh
 
+from helpers import wait_until
 from service import client, protocol, testing
 from service.protocol import keys
 from service.serve import Service, make_config
@@ -23,14 +23,6 @@ from service.testing import fake_plan, free_port, loopback_config, valid_request
 FAKE = fake_plan
 WAIT = 60.0  # s: bound of every wait for Zenoh to propagate a declaration or a token
 NONE = zenoh.ConsolidationMode.NONE
-
-
-def wait_until(pred, what, bound: float = WAIT) -> None:
-    """Poll ``pred`` until true; fail after ``bound`` s (``what``: text, or a callable giving it)."""
-    end = time.monotonic() + bound
-    while not pred():
-        assert time.monotonic() < end, f"timed out waiting for {what() if callable(what) else what}"
-        time.sleep(0.02)
 
 
 def get_all(session, key, payload=None, *, target=zenoh.QueryTarget.BEST_MATCHING, encoding=None, timeout=10.0):
@@ -236,27 +228,37 @@ def test_the_next_instance_takes_over_when_the_leader_stops(router, session):
 
 
 def test_shutdown_while_busy_answers_or_refuses_every_query(router, session):
+    """One worker, a queue of one: two long solves fill the pool; a third query is refused at
+    once (the queue is full); the instance then shuts down (grace 0.5 s) and refuses the two it
+    holds (shutting down). Every query gets exactly one answer, busy, that says why. The
+    arrivals are ordered (the third is sent once the pool holds two, and the shutdown begins
+    once it is answered), so that which refusal each gets does not depend on timing."""
     (svc,) = start_all([make_config(connect=[router])], "test/shutdown", workers=1, queue=1)
     closed = False
+
+    def ask(i: int):
+        return session.get(key, payload=json.dumps(valid_request(id=f"sleep:30#{i}", timeout=60)).encode(),
+                           consolidation=NONE, timeout=60)
+
     try:
         key = keys("test/shutdown")["plan"]
         steady(session, key)
-        handlers = [session.get(key, payload=json.dumps(valid_request(id=f"sleep:{s}#{i}", timeout=60)).encode(),
-                                consolidation=NONE, timeout=60) for i, s in enumerate((30, 30, 30))]
+        held = [ask(0), ask(1)]
         wait_until(lambda: svc.pool.in_flight == 2, "two requests in the pool")
+        refused_at_once = list(ask(2))
         svc.close(grace=0.5)
         closed = True
-        replies = [list(h) for h in handlers]
+        replies = [list(h) for h in held] + [refused_at_once]
     finally:
         if not closed:
             svc.close(grace=0.0)
     assert [len(r) for r in replies] == [1, 1, 1]
-    for (r,) in replies:
-        assert r.err is not None
-        body = json.loads(r.err.payload.to_bytes())
-        assert body["error"]["code"] == "busy"
-    messages = sorted(json.loads(r.err.payload.to_bytes())["error"]["message"] for (r,) in replies)
-    assert sum("shutting down" in m for m in messages) == 2 and sum("queue" in m for m in messages) == 1
+    bodies = [json.loads(r.err.payload.to_bytes()) for (r,) in replies if r.err is not None]
+    assert len(bodies) == 3 and [b["error"]["code"] for b in bodies] == ["busy"] * 3
+    assert [b["id"] for b in bodies] == ["sleep:30#0", "sleep:30#1", "sleep:30#2"]
+    held_msgs, queue_msg = [b["error"]["message"] for b in bodies[:2]], bodies[2]["error"]["message"]
+    assert all("shutting down" in m for m in held_msgs), held_msgs
+    assert "queue" in queue_msg and "full" in queue_msg, queue_msg
 
 
 def test_make_config_defaults():

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import models
+from helpers import DeferredCompiles
 from planner.config import Settings, default_settings
 from planner import verify as ver
 from planner.contact import contact_request
@@ -140,19 +141,21 @@ def test_bad_inputs_and_settings_are_named():
 
 @pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("flock") is None, reason="no gcc or flock")
 def test_background_mode_is_interpreted_until_the_compiled_code_lands(tmp_path, monkeypatch):
-    import time
-
+    """The background compilation is held (helpers.DeferredCompiles) and landed when the test
+    says: interpreted for every run before, compiled for the first run after, same numbers."""
     monkeypatch.setenv("DOCKPLAN_CACHE", str(tmp_path))
     monkeypatch.delenv("DOCKPLAN_JIT", raising=False)
+    compiles = DeferredCompiles(monkeypatch)
     p, x0, pl, t, tau = _motion()
     rk = RKSimulator(p, SimulationConfig.from_settings(jit="background"))
     n = rk.config.substeps
     a = rk.run(t, tau, x0, pl)
+    assert len(compiles.commands) == 1  # one compilation started, in the background
     assert rk.segment(n).class_name() != "External"  # interpreted meanwhile
-    end = time.monotonic() + 300.0  # bound of the wait for gcc (a loaded machine), not a timing
-    while not list(tmp_path.glob("*.so")):
-        assert time.monotonic() < end, "the background compilation never landed"
-        time.sleep(0.1)
+    rk.run(t, tau, x0, pl)
+    assert rk.segment(n).class_name() != "External" and len(compiles.commands) == 1  # still, not restarted
+    compiles.land()
+    assert len(list(tmp_path.glob("*.so"))) == 1
     b = rk.run(t, tau, x0, pl)
     assert rk.segment(n).class_name() == "External"  # swapped in once it landed
     assert np.allclose(a.x, b.x, rtol=0, atol=1e-12) and np.allclose(a.error_bound, b.error_bound, rtol=0, atol=1e-12)
