@@ -16,14 +16,13 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 import types
 from pathlib import Path
 
 import pytest
 
 import cli
-from helpers import run
+from helpers import run, wait_until
 from planner.reports import summary
 
 import zenoh  # noqa: E402
@@ -88,7 +87,9 @@ def test_query_timeout_is_the_solve_budget_and_wait_the_reply_wait(service, caps
     slow = write(tmp_path / "s.json", valid_request(id="sleep:3"))
     code, out, _ = run(capsys, "query", slow, "--connect", service, "--timeout", "10", "--wait", "0.5")
     assert code == cli.EXIT_ERROR and out.startswith("status        error   (id sleep:3)")
-    time.sleep(3)  # let the fake's single worker finish before the next test
+    # The next tests find the single worker free: a request queued behind the slow one is
+    # answered once it is done.
+    assert client.plan(valid_request(id="drain"), connect=service, timeout=60)["status"] == "solved"
 
 
 def test_query_keeps_the_id_of_an_error(service, capsys, tmp_path):
@@ -263,15 +264,15 @@ def test_cli_serve_subprocess_with_the_real_planner(tmp_path):
     proc = subprocess.Popen([sys.executable, str(ROOT / "cli.py"), "serve", "--listen", endpoint, "--workers", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
     try:
-        deadline = time.monotonic() + 120
-        while True:
+        def up() -> bool:
             try:
                 client.service_info(connect=endpoint, timeout=1.0)
-                break
+                return True
             except (client.ServiceError, zenoh.ZError):  # not answering yet / not listening yet
                 assert proc.poll() is None, proc.communicate()[1]
-                time.sleep(0.2)
-                assert time.monotonic() < deadline, "the service did not come up"
+                return False
+
+        wait_until(up, "the service to come up")
         req = write(tmp_path / "align.json", {"kind": "align", "id": "e2e", "start": {"pose": [0.45, 0.03, 0, 0, 0.02, 0]},
                                               "grid": {"intervals": 20}})
         r = subprocess.run([sys.executable, str(ROOT / "cli.py"), "query", str(req), "--connect", endpoint,
