@@ -24,6 +24,18 @@ E_X, E_Y, E_Z = np.eye(3)
 
 
 # -- rotations --------------------------------------------------------------------------
+def cross(a, b) -> np.ndarray:
+    """a x b for 3-vectors or rows of (n, 3) arrays (np.cross's arithmetic without its axis
+    handling, which cost most of the reference dynamics' time in the re-simulations)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.ndim == 1 and b.ndim == 1:
+        a0, a1, a2 = a.tolist()
+        b0, b1, b2 = b.tolist()
+        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def rot_x(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -172,23 +184,20 @@ def leg_matrix(mech: Mechanism, q) -> np.ndarray:
     u = l / np.linalg.norm(l, axis=1)[:, None]
     Rb = mech.b @ R.T
     # u . (omega x r) = omega . (r x u)
-    return np.hstack([u, np.cross(Rb, u)])
+    return np.hstack([u, cross(Rb, u)])
 
 
 def leg_accelerations(mech: Mechanism, q, w, wdot) -> np.ndarray:
     """d^2 L_i / dt^2, (6,) [m/s^2], from L^2 = l.l differentiated twice."""
     p, R = _pose(q)
     v, om, a, al = (np.asarray(x, float) for x in (w[:3], w[3:], wdot[:3], wdot[3:]))
-    out = np.empty(6)
-    for i, bi in enumerate(mech.b):
-        r = R @ bi
-        l = p + r - mech.a[i]
-        ld = v + np.cross(om, r)
-        ldd = a + np.cross(al, r) + np.cross(om, np.cross(om, r))
-        L = np.linalg.norm(l)
-        Ld = l @ ld / L
-        out[i] = (ld @ ld + l @ ldd - Ld * Ld) / L
-    return out
+    r = mech.b @ R.T  # (6, 3): the ring points in the base frame, one leg a row
+    l = p + r - mech.a
+    ld = v + cross(om, r)
+    ldd = a + cross(al, r) + cross(om, cross(om, r))
+    L = np.linalg.norm(l, axis=1)
+    Ld = np.einsum("ij,ij->i", l, ld) / L
+    return (np.einsum("ij,ij->i", ld, ld) + np.einsum("ij,ij->i", l, ldd) - Ld * Ld) / L
 
 
 # -- mass properties --------------------------------------------------------------------
@@ -238,7 +247,7 @@ def kinetic_energy(mech: Mechanism, q, w, payload: Payload = Payload()) -> float
     v, om = np.asarray(w[:3], float), np.asarray(w[3:], float)
     ad = leg_matrix(mech, q) @ np.asarray(w, float) / mech.lam
     m, c, I_c = composite(mech, payload)
-    vc = v + np.cross(om, R @ c)
+    vc = v + cross(om, R @ c)
     om_R = R.T @ om
     return 0.5 * mech.J_in * (ad @ ad) + 0.5 * m * (vc @ vc) + 0.5 * om_R @ I_c @ om_R
 
@@ -250,7 +259,7 @@ def kinetic_energy_bodies(mech: Mechanism, q, w, payload: Payload = Payload()) -
     ad = leg_matrix(mech, q) @ np.asarray(w, float) / mech.lam
     T = 0.5 * mech.J_in * (ad @ ad)
     for mk, ck, Ik in _bodies(mech, payload):
-        vk = v + np.cross(om, R @ ck)
+        vk = v + cross(om, R @ ck)
         T += 0.5 * mk * (vk @ vk) + 0.5 * om @ (R @ Ik @ R.T) @ om
     return float(T)
 
@@ -259,10 +268,10 @@ def _momentum_rate(mk, ck, Ik, R, w, wdot):
     """(F, M about the ring centre) in B that body k needs: m a_k, dH_k/dt + r_k x m a_k."""
     om, a, al = (np.asarray(x, float) for x in (w[3:], wdot[:3], wdot[3:]))
     r = R @ ck
-    ak = a + np.cross(al, r) + np.cross(om, np.cross(om, r))
+    ak = a + cross(al, r) + cross(om, cross(om, r))
     IB = R @ Ik @ R.T
     F = mk * ak
-    return F, IB @ al + np.cross(om, IB @ om) + np.cross(r, F)
+    return F, IB @ al + cross(om, IB @ om) + cross(r, F)
 
 
 def inverse_dynamics_pose(mech: Mechanism, q, w, wdot, wrench=None,
@@ -284,7 +293,7 @@ def inverse_dynamics_pose(mech: Mechanism, q, w, wdot, wrench=None,
         F_need += F
         M_need += M
         F_g += mk * g
-        M_g += np.cross(R @ ck, mk * g)
+        M_g += cross(R @ ck, mk * g)
     A = leg_matrix(mech, q)
     f = np.linalg.solve(A.T, np.concatenate([F_need, M_need]) - W - np.concatenate([F_g, M_g]))
     addot = leg_accelerations(mech, q, w, wdot) / mech.lam
@@ -300,7 +309,7 @@ def interface_load(mech: Mechanism, q, w, wdot, payload: Payload):
     F, M = _momentum_rate(payload.mass, payload.c, payload.I, R, w, wdot)
     Fg = payload.mass * np.asarray(mech.g, float)
     F = F - Fg
-    M = M - np.cross(R @ payload.c, Fg)
+    M = M - cross(R @ payload.c, Fg)
     return R.T @ F, R.T @ M
 
 
@@ -337,9 +346,11 @@ def fault_forward_dynamics(mech: Mechanism, q, w, u, damping, locked, payload: P
     locked = np.asarray(locked, bool)
     tau_known = np.asarray(u, float) - np.asarray(damping, float) * input_rates(mech, q, w)
     M, b = _affine(lambda z: inverse_dynamics_pose(mech, q, w, z, payload=payload))
-    G, h = _affine(lambda z: leg_accelerations(mech, q, w, z))
     legs = np.flatnonzero(locked)
     k = len(legs)
+    if k == 0:  # no lock row: the drives' torques give the twist rate
+        return np.linalg.solve(M, tau_known - b), tau_known
+    G, h = _affine(lambda z: leg_accelerations(mech, q, w, z))
     S = np.eye(6)[legs]  # (k, 6)
     K = np.block([[M, -S.T], [S @ G, np.zeros((k, k))]])
     rhs = np.concatenate([np.where(locked, 0.0, tau_known) - b, -S @ h])

@@ -23,7 +23,7 @@ import dataclasses
 import numpy as np
 
 import reference as ref
-from reference import Mechanism, Payload, skew
+from reference import Mechanism, Payload, cross, skew
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,17 +76,6 @@ class Accel:
     def of(cls, x) -> "Accel":
         x = np.asarray(x, float)
         return cls(x[0:3], x[3:6], x[6:9], x[9:12])
-
-
-def cross(a, b) -> np.ndarray:
-    """a x b for 3-vectors or rows of (n, 3) arrays (np.cross, without its overhead)."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    if a.ndim == 1 and b.ndim == 1:
-        a0, a1, a2 = a.tolist()
-        b0, b1, b2 = b.tolist()
-        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
 
 
 def vee(S: np.ndarray) -> np.ndarray:

@@ -44,6 +44,20 @@ def planner():
     return Planner()
 
 
+@pytest.fixture(scope="module")
+def solved(planner):
+    """``solved(request)``: (problem, plan) of a request, solved once for the module (several
+    claims below read the same plan: a mode's capture, the healthy one)."""
+    plans: dict[str, tuple] = {}
+
+    def get(request: dict):
+        key = json.dumps(request, sort_keys=True)
+        if key not in plans:
+            plans[key] = solve(planner, request)
+        return plans[key]
+    return get
+
+
 def capture(faults, **extra) -> dict:
     """The IDSS-corner capture of a 12 t vehicle (the benchmark's) on INTERVALS intervals."""
     return dict(cases()["capture"], grid={"intervals": INTERVALS}, faults=faults, **extra)
@@ -171,13 +185,13 @@ def test_faults_travel_as_plain_frozen_data():
 
 
 # -- each mode against the reference -----------------------------------------------------
-def test_a_locked_leg_is_held_and_its_reaction_is_the_plans(planner):
+def test_a_locked_leg_is_held_and_its_reaction_is_the_plans(solved):
     """Re-simulated with the five other drives' torques, leg 2's length stays constant to 1e-9 m
     (the integration's own error is below 1e-11 m at rtol 1e-11), and the brake's reaction the
     re-simulation needs equals the plan's torque of leg 2 within 1 % of brake_torque (the
     resolution that matters for whether the brake holds; the two differ by the collocation's
     error, measured 0.1 % of brake_torque at 20 intervals). The brake holds: within brake_torque."""
-    problem, plan = solve(planner, still(capture([{"leg": LEG, "mode": "locked"}]), LEG))
+    problem, plan = solved(still(capture([{"leg": LEG, "mode": "locked"}]), LEG))
     assert plan.status == "solved", plan.reason
     assert plan.faults == problem.faults
     X, tau = resimulate(problem, plan)
@@ -196,11 +210,11 @@ def test_a_locked_leg_is_held_and_its_reaction_is_the_plans(planner):
     assert np.max(np.abs(rates)) <= 1e-6 * p.alpha_dot_max  # the plan's: Ipopt's tolerance on the lock rows
 
 
-def test_a_free_drive_gives_no_torque_and_the_plan_flies(planner):
+def test_a_free_drive_gives_no_torque_and_the_plan_flies(solved):
     """Leg 2's torque is zero at every sample (a fixed control, exactly), and the plan flown on
     the reference model with the other five torques stays within the 0.5 mm the verification
     demands."""
-    problem, plan = solve(planner, capture([{"leg": LEG, "mode": "free"}]))
+    problem, plan = solved(capture([{"leg": LEG, "mode": "free"}]))
     assert plan.status == "solved", plan.reason
     assert np.all(plan.tau[:, LEG - 1] == 0.0)
     X, tau = resimulate(problem, plan)
@@ -209,13 +223,13 @@ def test_a_free_drive_gives_no_torque_and_the_plan_flies(planner):
     assert np.max(np.abs(X[:, 3:6] - plan.x[:, 3:6])) <= default_settings()["verification"]["angle_tolerance"]
 
 
-def test_a_shorted_drive_gives_its_back_emf_torque(planner):
+def test_a_shorted_drive_gives_its_back_emf_torque(solved):
     """Leg 2's torque is -c alpha_dot at every sample of the plan, alpha_dot from the plan's
     states by the reference kinematics (the same number computed twice: to round-off, 1e-12 of
     the peak); flown on the reference model under that law, the plan stays within 0.5 mm; and
     the law is what the plan is made of: the damping dissipates energy, so the capture costs
     the five drives left less than the six healthy ones (2.99 against 3.69 N^2 m^2 s here)."""
-    problem, plan = solve(planner, capture([{"leg": LEG, "mode": "shorted"}]))
+    problem, plan = solved(capture([{"leg": LEG, "mode": "shorted"}]))
     assert plan.status == "solved", plan.reason
     p = problem.params
     mech = ref.Mechanism.from_mapping(p.to_dict())
@@ -225,21 +239,21 @@ def test_a_shorted_drive_gives_its_back_emf_torque(planner):
     assert np.max(np.abs(plan.tau[:, LEG - 1] - law)) <= 1e-12 * peak
     X, tau = resimulate(problem, plan)
     assert np.max(np.abs(X[:, 0:3] - plan.x[:, 0:3])) <= 0.5e-3
-    _, healthy = solve(planner, capture([]))
+    _, healthy = solved(capture([]))
     assert plan.objective < healthy.objective
 
 
-def test_a_weak_drive_stays_within_its_scaled_limits(planner):
+def test_a_weak_drive_stays_within_its_scaled_limits(solved):
     """Leg 1 at 20 % (0.8 N m, 4 N m/s): the healthy plan's leg 1 peaks at 1.01 N m, so the
     scaled bound binds (at its tightened value, 0.8 x (1 - 0.002 - 0.10)), the other legs keep
     the full limits, and the verification checks leg 1 against 0.8 N m."""
     scale = 0.2
-    problem, plan = solve(planner, capture([{"leg": 1, "mode": "weak", "torque_scale": scale}]))
+    problem, plan = solved(capture([{"leg": 1, "mode": "weak", "torque_scale": scale}]))
     assert plan.status == "solved", plan.reason
     p = problem.params
     ms = default_settings()["margins"]
     tight = scale * p.tau_max * (1 - ms["limit"] - ms["torque"])
-    _, healthy = solve(planner, capture([]))
+    _, healthy = solved(capture([]))
     assert np.max(np.abs(healthy.tau[:, 0])) > tight
     peak = np.max(np.abs(plan.tau[:, 0]))
     assert tight * (1 - 1e-3) <= peak <= tight * (1 + 1e-6)
@@ -287,11 +301,11 @@ def test_a_precheck_decides_without_an_nlp(request_, reason):
         assert ref.leg_lengths(mech, [0.3, 0, 0, 0, 0, 0])[1] == pytest.approx(0.5103, abs=5e-5)
 
 
-def test_an_align_with_a_locked_leg_ends_where_the_leg_allows(planner):
+def test_an_align_with_a_locked_leg_ends_where_the_leg_allows(solved):
     """An align has a coaxial end at any x_c: with leg 6 locked there is exactly one, where leg
     6 keeps its length (x_c = sqrt(L^2 - d^2), d its lateral span); the plan ends there."""
     start = [0.3, 0.06, 0.04, 0.03, -0.02, 0.02]
-    problem, plan = solve(planner, {"kind": "align", "start": {"pose": start}, "payload": cases()["align"]["payload"],
+    problem, plan = solved({"kind": "align", "start": {"pose": start}, "payload": cases()["align"]["payload"],
                                     "grid": {"intervals": INTERVALS}, "faults": [{"leg": 6, "mode": "locked"}]})
     assert plan.status == "solved", plan.reason
     mech = ref.Mechanism.from_mapping(problem.params.to_dict())
@@ -314,8 +328,8 @@ MATRIX = [(k, m) for k in ("capture", "align", "retract", "separate", "sequence"
 
 
 @pytest.mark.parametrize("kind,mode", MATRIX, ids=[f"{k}-{m}" for k, m in MATRIX])
-def test_every_kind_with_each_mode_solves_and_verifies_or_names_the_fault(planner, kind, mode):
-    problem, plan = solve(planner, _kind_request(kind, mode))
+def test_every_kind_with_each_mode_solves_and_verifies_or_names_the_fault(solved, kind, mode):
+    problem, plan = solved(_kind_request(kind, mode))
     if plan.status == "infeasible":
         assert f"with leg {LEG} {mode}" in plan.reason
         return
@@ -346,13 +360,13 @@ MAIN_CAPTURE_20 = {
 }
 
 
-def test_the_healthy_plan_is_mains(planner):
+def test_the_healthy_plan_is_mains(planner, solved):
     """Failed drives change nothing of a healthy NLP but its parameters: the same size, and the
     same optimum (main's figures, to round-off: the derivative blocks are now built from merged
     subexpressions, which reorders sums; measured 2.4e-16 relative on the objective and 3e-15
     of each array's range, so 1e-12 and 1e-9 leave room for another machine's arithmetic and
     still catch any change of the problem)."""
-    problem, plan = solve(planner, capture([]))
+    problem, plan = solved(capture([]))
     req = parse(capture([]))
     nlp, _ = planner.nlp(req.problem, req.transcription)
     assert (nlp.layout.nv, nlp.layout.ng) == (MAIN_CAPTURE_20["nv"], MAIN_CAPTURE_20["ng"])
@@ -365,7 +379,7 @@ def test_the_healthy_plan_is_mains(planner):
 
 # -- gains -------------------------------------------------------------------------------
 @pytest.mark.parametrize("mode", ["free", "shorted", "locked"])
-def test_the_gains_use_only_the_drives_left(planner, mode):
+def test_the_gains_use_only_the_drives_left(solved, mode):
     """The failed drive's row of every gain is zero; the linearization the gains are designed
     on is the reference's fault dynamics differentiated by central differences (step 1e-6 of
     each coordinate's scale: truncation 1e-12 relative, round-off 1e-10; 1e-6 of the largest
@@ -375,7 +389,7 @@ def test_the_gains_use_only_the_drives_left(planner, mode):
     from planner import verify as ver
 
     req = capture([{"leg": LEG, "mode": mode}])
-    problem, plan = solve(planner, still(req, LEG) if mode == "locked" else req)
+    problem, plan = solved(still(req, LEG) if mode == "locked" else req)
     assert plan.status == "solved", plan.reason
     S = default_settings()
     f = S["feedback"]
@@ -408,11 +422,11 @@ def test_the_gains_use_only_the_drives_left(planner, mode):
 
 
 # -- a reply's re-check ------------------------------------------------------------------
-def test_check_reply_reverifies_a_plan_with_its_faults(planner):
+def test_check_reply_reverifies_a_plan_with_its_faults(solved):
     """A reply carrying its faults re-checks on its own: the shorted drive's torque comes from
     the law along the re-simulation (without the faults the same arrays are a plan of six
     commanded drives, which the re-check also passes: the law's samples reproduce it)."""
-    problem, plan = solve(planner, capture([{"leg": LEG, "mode": "shorted"}]))
+    problem, plan = solved(capture([{"leg": LEG, "mode": "shorted"}]))
     reply = {"t": plan.t.tolist(), "tau": plan.tau.tolist(), "pose": plan.x[:, 0:6].tolist(),
              "velocity": plan.x[:, 6:12].tolist(), "faults": problem.faults.to_list(),
              "payload": {"mass": problem.payload[0], "com": list(problem.payload[1:4]),

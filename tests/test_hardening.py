@@ -1214,8 +1214,9 @@ def test_check_answers_every_mutated_reply_file_with_a_verdict_or_one_line(tiny_
     assert code in (EXIT_OK, EXIT_INVALID, EXIT_INFEASIBLE), (code, out, err)
     if code == EXIT_INVALID:
         assert err.startswith("dockplan check: error:") and "Traceback" not in err, err
-    else:
-        assert out.startswith("verification  ") and (": passed" in out) == (code == EXIT_OK), out
+    else:  # the verdict is the first line's (a later line may quote the reply's own: "says: passed")
+        verdict = out.splitlines()[0]
+        assert verdict.startswith("verification  ") and verdict.endswith(": passed") == (code == EXIT_OK), out
 
 
 @FILE_PROPERTY
