@@ -57,6 +57,7 @@ CASES = [c for c in envelope_cases() if c["id"].startswith("interior")] + \
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c["id"] for c in CASES])
+@pytest.mark.slow
 def test_levers_keep_the_status_and_the_optimum(planners, case):
     fast, plain = planners
     r = _req(case)
@@ -158,7 +159,7 @@ def test_impulse_precheck_refuses_a_too_short_capture_without_a_solve(planners):
     assert reason is None or "momentum" not in reason
 
 
-def test_jit_modes():
+def test_jit_settings_map_to_a_mode_and_an_unknown_one_is_refused():
     assert jit_mode(True) == "wait" and jit_mode(False) == "off" and jit_mode("background") == "background"
     with pytest.raises(ValueError, match="jit must be"):
         jit_mode("sometimes")

@@ -259,6 +259,7 @@ def fly(reply: dict, request: dict) -> np.ndarray:
     return P.fly(x0, law, 0.0, float(t[-1]))
 
 
+@pytest.mark.slow
 def test_speed_bound_boundary_of_a_25t_vehicle_4deg_misaligned_checked_independently():
     """The analyst's question: up to what closing speed is a 25 t vehicle arriving 4 deg
     misaligned captured, and which limit stops it? (On the default unit the input-link speed
@@ -327,6 +328,7 @@ def test_boundary_file_keeps_end_requests_and_reply_files(tmp_path):
         read_boundaries(tmp_path / "x.json")
 
 
+@pytest.mark.slow
 def test_cli_boundary_end_to_end_with_check_and_plan_on_the_ends(tmp_path):
     c = contact_request(0.1, misalignment=(0.0, TILT, TILT), payload_mass=25000, grid={"intervals": 10})
     cases = write_cases([{**c, "id": "v25"}], tmp_path / "cases.jsonl")
@@ -348,6 +350,7 @@ def test_cli_boundary_end_to_end_with_check_and_plan_on_the_ends(tmp_path):
     assert read_boundaries(out)["rows"][0]["bracket"] == row["bracket"]
 
 
+@pytest.mark.slow
 def test_cli_boundary_refuses_flags_of_the_other_runner(tmp_path):
     f = write_cases([contact_request(0.1)], tmp_path / "c.jsonl")
     r = run_cli("boundary", f, "-o", tmp_path / "b.json", "--via", "zenoh", "--jobs", "2")
@@ -385,6 +388,7 @@ print("DONE", flush=True)
 """
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_the_workers_and_a_rerun_reuses_the_probes_done(tmp_path, fake_log):
     """SIGINT to the process group while a worker hangs in a probe (service.testing.fake_plan:
     an id "hang#..." hangs, any other is solved): the run stops without a traceback, no worker

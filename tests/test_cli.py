@@ -133,6 +133,7 @@ def test_exit_codes_are_one_table_that_the_help_prints():
         == (cli.EXIT_INTERRUPTED, cli.EXIT_ERROR, cli.EXIT_OK)
 
 
+@pytest.mark.slow
 def test_the_model_commands_load_no_solver_and_the_planner_no_service():
     """`model info` (and the help) never import CasADi, jsonschema or matplotlib; the analyses, reports and the
     flight loop depend on no module of service/ (the runners and the plan function come from the caller)."""

@@ -143,6 +143,7 @@ def test_overrides_the_command_line_wins():
 
 
 # -- batch ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_batch_of_mixed_cases_records_every_status(tmp_path, fake_log):
     f = write_jsonl(tmp_path / "cases.jsonl", [req("ok#1"), req("infeasible#1"), "{broken", req("raise#1"),
                                                 req("crash#1"), req("ok#2")])
@@ -182,6 +183,7 @@ def test_batch_of_mixed_cases_records_every_status(tmp_path, fake_log):
     assert table.splitlines()[0].split()[:3] == ["case", "status", "horizon"]
 
 
+@pytest.mark.slow
 def test_batch_resumes_recomputing_only_what_is_missing(tmp_path, fake_log):
     f = write_jsonl(tmp_path / "cases.jsonl", [req(f"ok#{i}") for i in range(5)])
     cases = cases_mod.load_cases(f)
@@ -200,6 +202,7 @@ def test_batch_resumes_recomputing_only_what_is_missing(tmp_path, fake_log):
     assert fake_calls(fake_log) == [] and res.planned == []
 
 
+@pytest.mark.slow
 def test_kill_after_replaces_a_hung_worker(tmp_path, fake_log):
     """A hung case is killed at --kill-after; the cases after it, on the replaced worker, are
     not charged the new worker's start (on a loaded machine it takes seconds, far more than the
@@ -216,6 +219,7 @@ def test_kill_after_replaces_a_hung_worker(tmp_path, fake_log):
     assert len(fake_pids(fake_log)) == 3
 
 
+@pytest.mark.slow
 def test_overrides_reach_the_plan_function(tmp_path, fake_log):
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("echo", model={"m_r": 50.0})]))
     res = run_local(cases, tmp_path / "out", jobs=1, plan=FAKE, model={"tau_max": 5.0},
@@ -231,6 +235,7 @@ def test_overrides_reach_the_plan_function(tmp_path, fake_log):
     assert request_view(parse(kept)) == echo
 
 
+@pytest.mark.slow
 def test_progress_lines_off_a_terminal(tmp_path, fake_log, capsys):
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1"), req("infeasible#1")]))
     run_local(cases, tmp_path / "out", jobs=1, plan=FAKE)  # stderr is not a terminal here
@@ -294,6 +299,7 @@ def test_remote_batch_goes_through_plan_many_in_chunks(tmp_path, monkeypatch):
     assert sorted(p.name for p in (tmp_path / "out2").glob("ok_*.json")) == ["ok_0.json", "ok_1.json"]
 
 
+@pytest.mark.slow
 def test_the_local_runner_yields_replies_as_they_come_and_stops(fake_log):
     """A reply that is ready comes before one still being solved; stop() kills the worker of the hung one, and
     the next call starts new workers."""
@@ -310,6 +316,7 @@ def test_the_local_runner_yields_replies_as_they_come_and_stops(fake_log):
     assert sorted(fake_calls(fake_log)) == ["hang#1", "ok#1", "ok#2"]
 
 
+@pytest.mark.slow
 def test_retry_errors_replans_failures_but_not_refusals(tmp_path, fake_log):
     cases = cases_mod.load_cases(write_jsonl(tmp_path / "c.jsonl", [req("ok#1"), req("raise#1"), "{bad"]))
     out = tmp_path / "out"
@@ -338,6 +345,7 @@ sys.exit(130 if res.interrupted else 0)
 
 
 @pytest.mark.parametrize("presses", [1, 2], ids=["one Ctrl-C", "two Ctrl-C"])
+@pytest.mark.slow
 def test_ctrl_c_stops_cleanly_keeping_what_is_done_and_rerun_resumes(tmp_path, fake_log, presses):
     """SIGINT to the whole process group, as a terminal's Ctrl-C does, while two workers hang;
     a second press right after the first must not lose what is done either."""
@@ -521,6 +529,7 @@ def test_peaks_fall_back_to_the_arrays():
 
 # -- plots ---------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_plot_reply_writes_a_png_of_the_plan(tmp_path):
     p = tmp_path / "sub" / "plan.png"
     fig = plot_reply(fake_reply("fig"), p)

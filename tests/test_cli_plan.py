@@ -51,6 +51,7 @@ def solved(tmp_path_factory):
     return d, code
 
 
+@pytest.mark.slow
 def test_plan_solves_and_writes_the_reply_and_plot(solved, capsys):
     d, code = solved
     assert code == 0
@@ -64,7 +65,7 @@ def test_plan_solves_and_writes_the_reply_and_plot(solved, capsys):
     assert parse(json.loads((d / "saved.json").read_text())).id == "cli-1"
 
 
-def test_plan_summary_lines(capsys, tmp_path):
+def test_plan_summary_lines_give_the_replys_figures(capsys, tmp_path):
     req = tmp_path / "req.json"
     req.write_text(json.dumps(feasible("cli-2", speed=0.07)))
     code, out, err = run(capsys, "plan", req, "-o", tmp_path / "r.npz")
@@ -180,6 +181,7 @@ def test_plan_reads_stdin_and_applies_overrides(capsys, monkeypatch):
     assert json.loads(out)["id"] == "stdin"
 
 
+@pytest.mark.slow
 def test_plan_stdout_carries_only_the_json(tmp_path):
     """In a fresh process Ipopt prints its banner on file descriptor 1: it must not reach stdout."""
     req = tmp_path / "r.json"
@@ -190,6 +192,7 @@ def test_plan_stdout_carries_only_the_json(tmp_path):
     assert json.loads(r.stdout)["id"] == "pipe"
 
 
+@pytest.mark.slow
 def test_plan_default_request_is_the_idss_corner_sequence(capsys):
     """The main job on the embedded default (at 20 intervals per phase to keep the suite short)."""
     code, out, err = run(capsys, "plan", "--intervals", "20")
@@ -241,6 +244,7 @@ def test_check_reads_every_format_plan_writes(solved, capsys, tmp_path):
 
 
 # -- batch -----------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_batch_of_mixed_cases_and_resume(capsys, tmp_path):
     cases = tmp_path / "cases.jsonl"
     lines = [json.dumps(feasible("ok-a")), json.dumps(too_fast("fast")),
@@ -293,6 +297,7 @@ def test_batch_refuses_bad_cases_and_options(capsys, tmp_path):
     assert code == 2 and "cannot make the results folder" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_ctrl_c_on_a_cli_batch_keeps_what_is_done(tmp_path):
     """SIGINT to the process group (as Ctrl-C in a terminal) while the worker builds a new shape."""
     cases = tmp_path / "cases.jsonl"
@@ -335,6 +340,7 @@ def test_envelope_default_grid_is_the_idss_envelope(capsys, tmp_path):
         parse(r)  # every request is one the planner accepts
 
 
+@pytest.mark.slow
 def test_envelope_sweep_batch_and_plot(capsys, tmp_path):
     cases, out = tmp_path / "env.jsonl", tmp_path / "out"
     code, _, _ = run(capsys, "envelope", "-o", cases, "--closing-speed", "0.05,0.5", "--lateral-offset", "0",
@@ -357,6 +363,6 @@ def test_envelope_sweep_batch_and_plot(capsys, tmp_path):
     (["envelope", "-o", "x.jsonl", "--closing-speed", "0.05,abc"], "'abc' is not a number"),
     (["envelope", "-o", "x.jsonl", "--payload-mass", "-5"], "--payload-mass: values must be >= 0"),
 ])
-def test_envelope_bad_options(capsys, tmp_path, argv, match):
+def test_envelope_bad_options_exit_2_naming_the_option(capsys, tmp_path, argv, match):
     code, _, err = run(capsys, *argv)
     assert code == 2 and match in err

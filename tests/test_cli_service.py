@@ -75,6 +75,7 @@ def test_query_prints_the_summary_and_saves_the_reply(service, capsys, tmp_path)
     assert code == 0 and json.loads(out)["status"] == "solved"
 
 
+@pytest.mark.slow
 def test_query_timeout_is_the_solve_budget_and_wait_the_reply_wait(service, capsys, tmp_path):
     """--timeout goes into the request (the solve's budget, as in plan and batch); --wait is how
     long the client waits. The fake echoes the request it got and the budget it was given."""
@@ -128,7 +129,7 @@ def test_query_without_a_service_is_an_error(capsys, tmp_path):
     assert "error         timeout" in out and "no planner answered" in out
 
 
-def test_batch_via_zenoh(service, capsys, tmp_path):
+def test_batch_via_zenoh_files_every_case_with_its_status_and_code(service, capsys, tmp_path):
     cases = tmp_path / "cases.jsonl"
     cases.write_text("\n".join([json.dumps(valid_request(id="a")), json.dumps(valid_request(id="infeasible")),
                                 "{not json", json.dumps(valid_request(id="raise")),

@@ -197,7 +197,7 @@ def test_the_command_law_is_tau_minus_gain_times_error():
     np.testing.assert_allclose(ref_.sample(5.0)[1], rep["pose"][-1], atol=0)
 
 
-def test_settings_noise_and_sensor():
+def test_flight_settings_are_checked_and_the_sensor_noise_is_seeded_with_its_sigma():
     s = flight.flight_settings()
     assert s.control_rate == 100.0 and s.replan_rate == 4.0 and s.hold == 0.1
     with pytest.raises(ValueError, match="hold"):
@@ -214,7 +214,7 @@ def test_settings_noise_and_sensor():
         flight.fly({"kind": "align", "start": {"pose": [0.5, 0, 0, 0, 0, 0]}}, None, Drift(), sensor)
 
 
-def test_mismatch_parsing():
+def test_a_mismatch_is_parsed_and_a_bad_name_or_factor_refused():
     m = model_plant.parse_mismatch("mass=1.1, inertia=1.15,com=0.05")
     assert m == model_plant.Mismatch(1.1, 1.15, 0.05)
     with pytest.raises(ValueError, match="NAME one of mass, inertia, com"):

@@ -185,6 +185,7 @@ def test_faults_travel_as_plain_frozen_data():
 
 
 # -- each mode against the reference -----------------------------------------------------
+@pytest.mark.slow
 def test_a_locked_leg_is_held_and_its_reaction_is_the_plans(solved):
     """Re-simulated with the five other drives' torques, leg 2's length stays constant to 1e-9 m
     (the integration's own error is below 1e-11 m at rtol 1e-11), and the brake's reaction the
@@ -210,6 +211,7 @@ def test_a_locked_leg_is_held_and_its_reaction_is_the_plans(solved):
     assert np.max(np.abs(rates)) <= 1e-6 * p.alpha_dot_max  # the plan's: Ipopt's tolerance on the lock rows
 
 
+@pytest.mark.slow
 def test_a_free_drive_gives_no_torque_and_the_plan_flies(solved):
     """Leg 2's torque is zero at every sample (a fixed control, exactly), and the plan flown on
     the reference model with the other five torques stays within the 0.5 mm the verification
@@ -223,6 +225,7 @@ def test_a_free_drive_gives_no_torque_and_the_plan_flies(solved):
     assert np.max(np.abs(X[:, 3:6] - plan.x[:, 3:6])) <= default_settings()["verification"]["angle_tolerance"]
 
 
+@pytest.mark.slow
 def test_a_shorted_drive_gives_its_back_emf_torque(solved):
     """Leg 2's torque is -c alpha_dot at every sample of the plan, alpha_dot from the plan's
     states by the reference kinematics (the same number computed twice: to round-off, 1e-12 of
@@ -243,6 +246,7 @@ def test_a_shorted_drive_gives_its_back_emf_torque(solved):
     assert plan.objective < healthy.objective
 
 
+@pytest.mark.slow
 def test_a_weak_drive_stays_within_its_scaled_limits(solved):
     """Leg 1 at 20 % (0.8 N m, 4 N m/s): the healthy plan's leg 1 peaks at 1.01 N m, so the
     scaled bound binds (at its tightened value, 0.8 x (1 - 0.002 - 0.10)), the other legs keep
@@ -301,6 +305,7 @@ def test_a_precheck_decides_without_an_nlp(request_, reason):
         assert ref.leg_lengths(mech, [0.3, 0, 0, 0, 0, 0])[1] == pytest.approx(0.5103, abs=5e-5)
 
 
+@pytest.mark.slow
 def test_an_align_with_a_locked_leg_ends_where_the_leg_allows(solved):
     """An align has a coaxial end at any x_c: with leg 6 locked there is exactly one, where leg
     6 keeps its length (x_c = sqrt(L^2 - d^2), d its lateral span); the plan ends there."""
@@ -328,6 +333,7 @@ MATRIX = [(k, m) for k in ("capture", "align", "retract", "separate", "sequence"
 
 
 @pytest.mark.parametrize("kind,mode", MATRIX, ids=[f"{k}-{m}" for k, m in MATRIX])
+@pytest.mark.slow
 def test_every_kind_with_each_mode_solves_and_verifies_or_names_the_fault(solved, kind, mode):
     problem, plan = solved(_kind_request(kind, mode))
     if plan.status == "infeasible":
@@ -360,6 +366,7 @@ MAIN_CAPTURE_20 = {
 }
 
 
+@pytest.mark.slow
 def test_the_healthy_plan_is_mains(planner, solved):
     """Failed drives change nothing of a healthy NLP but its parameters: the same size, and the
     same optimum (main's figures, to round-off: the derivative blocks are now built from merged
@@ -379,6 +386,7 @@ def test_the_healthy_plan_is_mains(planner, solved):
 
 # -- gains -------------------------------------------------------------------------------
 @pytest.mark.parametrize("mode", ["free", "shorted", "locked"])
+@pytest.mark.slow
 def test_the_gains_use_only_the_drives_left(solved, mode):
     """The failed drive's row of every gain is zero; the linearization the gains are designed
     on is the reference's fault dynamics differentiated by central differences (step 1e-6 of

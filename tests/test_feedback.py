@@ -112,6 +112,7 @@ def test_the_last_gain_holds_the_end_as_scipy_care_on_the_plant(capture):
 
 
 @pytest.mark.parametrize("mass", [5000.0, 25000.0])
+@pytest.mark.slow
 def test_the_bandwidth_stays_within_what_the_loop_rate_holds_for_any_vehicle(mass):
     """The default weights would give a light vehicle a faster loop than a heavy one (the poles go
     as 1 / mass); the gains' fastest closed-loop pole stays at most pole_per_cycle x control_rate
@@ -154,6 +155,7 @@ def test_the_closed_loop_at_100_hz_is_stable_along_the_plan(capture):
     assert max(rho) < 1.0, max(rho)
 
 
+@pytest.mark.slow
 def test_gains_come_on_the_reply_samples_and_only_when_asked(capture):
     req, _, reply = capture
     assert np.shape(reply["gain"]) == (len(reply["t"]), 6, 12)
@@ -168,6 +170,7 @@ def test_gains_come_on_the_reply_samples_and_only_when_asked(capture):
         1e-3 * np.abs(reply["gain"][-1]).max()
 
 
+@pytest.mark.slow
 def test_request_weights_replace_the_settings_and_scale_out(capture):
     req, _, reply = capture
     w = fb.Weights.from_settings(default_settings())

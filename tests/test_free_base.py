@@ -168,6 +168,7 @@ def test_without_a_base_the_nlp_and_the_plan_are_todays(planner):
 
 # -- a planned capture against the reference ----------------------------------------------------------
 @pytest.mark.parametrize("case", ["capture40", "capture12"])
+@pytest.mark.slow
 def test_the_stack_keeps_its_momentum_along_a_planned_capture(request, mech, case):
     """Both bodies rebuilt from the plan (relative state, B's pose and twist in I) and their
     momenta computed by the reference: constant to round-off, and the plan's own figures. The
@@ -205,6 +206,7 @@ def test_the_energy_follows_the_drives_work(capture40, mech):
     assert np.abs((T[knots] - T[0]) - W).max() <= 1e-5 * exchanged
 
 
+@pytest.mark.slow
 def test_the_reference_flies_the_plan_to_relative_rest(capture40, mech):
     """The reference integrates the three bodies in I under the plan's torques (linear between
     samples) by RK4 on 4 steps per interval (its own error: 3e-9 m against 8 steps, measured):
@@ -243,6 +245,7 @@ def test_the_floating_plan_against_the_inertial_one(capture40):
 
 
 # -- the limits of models/MODEL.md ----------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_heavy_base_plans_todays_plan(planner):
     """B as heavy as 1e9 kg (its shape kept: the same radii of gyration): the objective leaves
     today's to first order in the base's mobility, as 1/m_B (the gap times m_B the same at 1e9
@@ -257,6 +260,7 @@ def test_a_heavy_base_plans_todays_plan(planner):
     assert abs(gap[1e12]) <= 1e-6
 
 
+@pytest.mark.slow
 def test_pure_axial_motion_is_the_fixed_base_with_the_reduced_mass(exact):
     """Coaxial start, closing along the axis, both centres of mass on it: nothing turns, the
     relative motion is the fixed base's with the moving mass m = m_r + m_p replaced by
@@ -300,6 +304,7 @@ KINDS = {
 
 
 @pytest.mark.parametrize("kind", list(KINDS))
+@pytest.mark.slow
 def test_every_kind_with_a_base_solves_and_verifies(planner, kind):
     """With B drifting and turning at t = 0: solved, both bodies re-simulated within the
     tolerances, every phase end at relative rest, and B's motion starting where I is and as fast
@@ -316,6 +321,7 @@ def test_every_kind_with_a_base_solves_and_verifies(planner, kind):
 
 
 @pytest.mark.parametrize("kind", ["separate", "retract-separate"])
+@pytest.mark.slow
 def test_a_release_leaves_what_stays_with_its_own_momentum(exact, mech, kind):
     """Up to the release the three bodies keep the start's momentum; after it the base and the
     ring alone keep theirs (the reference on the plan's states, ring only), which the plan's
@@ -337,6 +343,7 @@ def test_a_release_leaves_what_stays_with_its_own_momentum(exact, mech, kind):
 
 
 # -- the active vehicle's limits ---------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_attitude_change_limit_holds_and_an_off_limit_costs_nothing(planner, capture12):
     """angle_max below the free plan's attitude change: the plan keeps to it (the back-off
     inside), verified on the re-simulation, at more torque. Without the field no row exists."""
@@ -514,6 +521,7 @@ def test_a_warm_start_from_a_floating_plan_resolves_it(planner, capture12):
     assert again.objective == pytest.approx(plan.objective, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_the_floating_nlp_is_its_own_shape(capture12):
     r, _ = capture12
     shape = Shape.of(r.problem, r.transcription)

@@ -124,6 +124,7 @@ def test_base_arrays_need_a_base():
 
 
 # -- the reply with a base -----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_floating_reply_follows_the_schema_and_carries_the_base(free):
     jsonschema.validate(free, REPLY_SCHEMA)
     assert free["base"] == {"mass": BASE["mass"], "inertia": [[BASE["inertia"][i] if i == j else 0.0 for j in range(3)]
@@ -194,6 +195,7 @@ def test_the_gains_are_designed_on_the_two_body_dynamics(free):
     assert np.abs(K_fixed - K).max() > 0.05 * np.abs(K).max()
 
 
+@pytest.mark.slow
 def test_resampled_and_split_replies_carry_the_base(free):
     """reply.samples resamples B's arrays with the rest (verified again: both bodies re-simulated
     under the resampled torques), and reply.max_bytes cuts them like every array."""
@@ -255,6 +257,7 @@ def test_the_summary_has_a_base_line(free):
     assert row["base_mass"] == BASE["mass"] and row["base_peak_rate"] == st["base_peak_rate"]
 
 
+@pytest.mark.slow
 def test_the_figure_has_a_row_for_the_base(free, tmp_path):
     plot.plot_reply(free, tmp_path / "free.png")
     assert png_size(tmp_path / "free.png") == (1800, 2700)  # 12 x 18 in at 150 dpi
@@ -263,6 +266,7 @@ def test_the_figure_has_a_row_for_the_base(free, tmp_path):
 
 
 # -- continue -----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_continue_of_a_floating_plan_is_warm_and_plans_the_requests_problem(free):
     """From the plan's state 0.25 s in, B's twist then as base.velocity: warm-started from the
     plan's remainder in fewer iterations than the same request cold, to the same optimum (within
@@ -366,6 +370,7 @@ def test_boundaries_of_cases_with_a_base(free):
     assert row.bracket[0] <= 0.06 < row.bracket[1] and row.bracket[1] - row.bracket[0] <= 0.005
 
 
+@pytest.mark.slow
 def test_a_rate_limit_below_the_locked_stacks_rate_is_refused_before_any_solve(free):
     """At relative rest the stack turns with the start's angular momentum whatever the plan: a
     rate_max below the bound the precheck takes from the start state (|H| over the largest locked

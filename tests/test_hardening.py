@@ -441,6 +441,7 @@ def test_the_client_says_no_planner_serves_the_key_at_once():
     assert exc.value.code == "timeout" and isinstance(exc.value, client.NoReply)
 
 
+@pytest.mark.slow
 def test_the_client_says_no_answer_came_within_the_wait():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     held: list = []
@@ -580,6 +581,7 @@ PROPERTY = hsettings(max_examples=300, derandomize=True, deadline=None, database
 
 @PROPERTY
 @given(st.one_of(mutated_requests(), mutated_requests(NEW_BASES), extreme_requests(NEW_BASES)))
+@pytest.mark.slow
 def test_prepare_answers_every_mutated_request_with_a_job_or_invalid_request(payload):
     try:
         job = handler.prepare(payload)
@@ -592,6 +594,7 @@ def test_prepare_answers_every_mutated_request_with_a_job_or_invalid_request(pay
 
 @PROPERTY
 @given(st.one_of(mutated_requests(), mutated_requests(NEW_BASES), extreme_requests(NEW_BASES)))
+@pytest.mark.slow
 def test_the_handler_answers_every_mutated_request_within_the_contract(payload):
     rec = Recorder()
     bodies = handler.handle_parts(payload, plan=rec)
@@ -613,6 +616,7 @@ def test_the_handler_answers_every_mutated_request_within_the_contract(payload):
 
 @PROPERTY
 @given(extreme_requests())
+@pytest.mark.slow
 def test_the_handler_answers_extreme_valid_numbers_within_the_contract(payload):
     rec = Recorder()
     ok, body = handler.handle(payload, plan=rec)
@@ -914,6 +918,7 @@ def _mutations(reply: dict) -> dict[str, dict]:
     return out
 
 
+@pytest.mark.slow
 def test_check_of_a_malformed_reply_is_one_line_naming_the_field_or_a_failed_check(separate_reply, tmp_path, capsys):
     """Every malformed file of the campaign's kinds, in every format plan -o writes: exit 2 with
     the field named, or (a motion beyond floats) exit 3, never a traceback, never passed."""
@@ -1105,6 +1110,7 @@ def test_a_nan_in_a_flight_is_a_failure_never_within_the_targets():
 
 
 # ------------------------------------------------------------- class 10: infeasibility reasons
+@pytest.mark.slow
 def test_no_fixed_torque_nor_the_push_floor_is_named_as_a_limit_and_a_failed_restoration_says_so():
     """An align far too short for its misalignment: infeasible. Its reason names no torque at the
     fixed start value (0 N m: 0 % of tau_max); the same last iterate under Ipopt's
@@ -1128,6 +1134,7 @@ def test_no_fixed_torque_nor_the_push_floor_is_named_as_a_limit_and_a_failed_res
         assert "no limit was shown to bind at the last iterate" in text
 
 
+@pytest.mark.slow
 def test_the_push_floor_is_named_as_the_push_not_as_the_axial_limit():
     """A 500 kg push-off at 0.35 m/s from 0.25 m (a campaign case): Ipopt proves it infeasible
     with the push's floor of zero axial load binding; the reason names the push (the ring cannot
@@ -1141,6 +1148,7 @@ def test_the_push_floor_is_named_as_the_push_not_as_the_axial_limit():
 
 
 # -------------------------------------------------------------- class 11: point-mass payloads
+@pytest.mark.slow
 def test_a_point_mass_payload_is_planned_true_segment_by_segment():
     """12 t on the axis with no inertia of its own: the roll is the ring's 16 kg m^2 against the
     capture's leg loads, unstable in open loop (a state error grows > 500 times along the plan),
@@ -1207,6 +1215,7 @@ def _json_mutation(draw, obj: dict) -> str:
 
 @FILE_PROPERTY
 @given(st.data())
+@pytest.mark.slow
 def test_check_answers_every_mutated_reply_file_with_a_verdict_or_one_line(tiny_reply, tmp_path, capsys, data):
     f = tmp_path / "r.json"
     f.write_text(_json_mutation(data.draw, tiny_reply))

@@ -84,6 +84,7 @@ def test_disabled_limits_are_free_and_enabled_ones_tightened():
     assert np.all(np.isinf(lb[rest])) and np.all(np.isinf(ub[rest]))
 
 
+@pytest.mark.slow
 def test_huge_limits_do_not_overflow():
     """lateral_max, bending_max >= 1e160: their square overflows a double. The constraint is
     scaled before squaring: finite values and bounds, and a capture plans as without the limit."""

@@ -54,6 +54,7 @@ def test_holding_torque_matches_the_reference_newton_euler(rng):
     assert np.all(holding_torque(P, P.q_home, sample_payload(rng)) == 0)  # in orbit: nothing to hold
 
 
+@pytest.mark.slow
 def test_every_rest_of_the_sequence_is_an_equilibrium(sequence):
     """At each phase end: twist zero and (the twist rate being zero there) the torque is the
     holding torque, zero in orbit. The dynamics residual holds to Ipopt's tolerance, 1e-6 of
@@ -109,6 +110,7 @@ def test_plans_keep_their_back_offs(sequence):
     assert np.all(il.max(axis=0) <= lim * (1 - MARGINS["interface"] + m))
 
 
+@pytest.mark.slow
 def test_a_stand_plan_starts_and_ends_on_the_holding_torques():
     """On a ground stand: a capture starts from the torque holding the ring alone at the start
     pose (what the drives held before latching) and ends at rest on the torque holding ring and
@@ -161,6 +163,7 @@ def _capture_from(q, w):
             "payload": VEHICLE, "duration": 3.0}
 
 
+@pytest.mark.slow
 def test_a_start_inside_the_stroke_back_off_is_planned_and_recovers():
     """Leg 1 at 0.4006 m (inside the 3 mm stroke back-off, within L_min = 0.4 m) shortening at
     3 mm/s: planned and verified against the hard stop; the back-off is back once the recovery

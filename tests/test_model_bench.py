@@ -4,9 +4,12 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from models import bench
 
 
+@pytest.mark.slow
 def test_bench_tables_follow_the_contract():
     tables = bench.run(quick=True)
     assert isinstance(tables, list) and tables

@@ -179,6 +179,7 @@ def run_local(study, n, out, *, jobs=2, kill_after=None, **options):
         return mc.run_study(study, n, out, runner, progress=False, **options)
 
 
+@pytest.mark.slow
 def test_the_report_equals_the_per_sample_results_and_a_rerun_skips_them(tmp_path, log):
     s = study()
     out = tmp_path / "mc"
@@ -243,6 +244,7 @@ sys.exit(130 if r.interrupted else 0)
 """
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_the_samples_done_and_a_rerun_resumes(tmp_path, log, monkeypatch):
     """SIGINT to the process group while both workers hang in samples 3 and 4, as
     tests/test_cli_batch.py does for a batch: samples 1 and 2 are kept, the report counts 3
@@ -273,6 +275,7 @@ def test_ctrl_c_keeps_the_samples_done_and_a_rerun_resumes(tmp_path, log, monkey
 
 
 # -- the command line ----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_cli_montecarlo_with_the_real_planner(tmp_path):
     out = tmp_path / "mc"
     args = ["montecarlo", EXAMPLE, "-n", "4", "-o", out, "--jobs", "2", "--intervals", "10", "--no-progress",
@@ -295,6 +298,7 @@ def test_cli_montecarlo_with_the_real_planner(tmp_path):
     assert r3.returncode == 2 and "holds another study or design" in r3.stderr
 
 
+@pytest.mark.slow
 def test_cli_montecarlo_refuses_bad_input(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"nominal": NOMINAL, "dispersions": {"closing_speed": {"distribution": "normal"}}}))
@@ -307,6 +311,7 @@ def test_cli_montecarlo_refuses_bad_input(tmp_path):
 
 
 # -- over Zenoh: every live instance behind a router -----------------------------------------------
+@pytest.mark.slow
 def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
     """A zenoh-python router-mode session as the router (no zenohd), two planner instances of
     one worker each planning with :func:`study_plan`; the dispersion study through the batch's
@@ -348,6 +353,7 @@ def test_both_studies_spread_over_two_instances_behind_a_router(tmp_path, log):
         router.close()
 
 
+@pytest.mark.slow
 def test_cli_studies_without_a_reachable_service_exit_4(tmp_path):
     from planner.analyses.cases import write_cases
     from service.testing import free_port

@@ -95,6 +95,7 @@ def test_torque_integral_is_exact_for_the_declared_interpolation(method):
     assert nlp.torque_integral(v, nlp.parameters(req.problem, frac)) == pytest.approx(exact, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_shape_is_built_once_and_reused(planner):
     req = parse(CAPTURE)
     first = planner.solve(req.problem, req.transcription)
@@ -104,6 +105,7 @@ def test_shape_is_built_once_and_reused(planner):
     assert second.objective == pytest.approx(first.objective, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_hermite_simpson_and_radau_agree(planner):
     """Two transcriptions of the same problem converge to the same optimum (1 %). Both with
     the torque linear on 40 intervals: the torque-rate limit binds in the ramp from the start
@@ -115,6 +117,7 @@ def test_hermite_simpson_and_radau_agree(planner):
     assert lgr.objective == pytest.approx(hs.objective, rel=0.01)
 
 
+@pytest.mark.slow
 def test_warm_start_from_a_neighbouring_plan(planner):
     req = parse(CAPTURE)
     base = planner.solve(req.problem, req.transcription)
@@ -127,6 +130,7 @@ def test_warm_start_from_a_neighbouring_plan(planner):
     assert warm.solver.iterations <= cold.solver.iterations
 
 
+@pytest.mark.slow
 def test_coarse_mesh_is_refined_until_verified(planner):
     """On 2 intervals the re-simulated motion departs from the plan by more than 0.5 mm (shown
     by a planner allowed no refinement), so the mesh is refined (intervals split where the
@@ -184,6 +188,7 @@ def test_resampled_reply_is_verified_as_sent():
 
 
 # -- objectives and retiming ---------------------------------------------------------------
+@pytest.mark.slow
 def test_min_time_retract_is_no_slower_than_toppra_on_the_straight_path(planner):
     """Collocation optimizes the path as well as its timing: its minimum time cannot exceed
     TOPP-RA's time-optimal traversal of the straight path under the same limits (interface off;
@@ -210,6 +215,7 @@ def test_min_time_retract_is_no_slower_than_toppra_on_the_straight_path(planner)
     assert np.abs(ad).max() == pytest.approx(tight.alpha_dot_max, rel=0.01)
 
 
+@pytest.mark.slow
 def test_toppra_retiming_respects_every_limit_and_is_time_optimal():
     p = models.default()
     payload = models.payload_from_request({"mass": 12000.0, "inertia": [24000, 48000, 48000], "com": [3, 0, 0]})
@@ -233,7 +239,8 @@ def test_toppra_retiming_respects_every_limit_and_is_time_optimal():
 
 
 # -- replies -------------------------------------------------------------------------------
-def test_default_sequence_reply():
+@pytest.mark.slow
+def test_the_default_sequence_ends_retracted_at_rest_at_every_phase_boundary():
     req = default_request()
     reply = plan_request(req)
     assert reply["status"] == "solved", reply.get("reason")
@@ -255,7 +262,7 @@ def test_default_sequence_reply():
     json.dumps(reply)  # plain data
 
 
-def test_reply_fields_and_samples():
+def test_reply_fields_and_samples_select_what_the_reply_carries():
     reply = plan_request(dict(CAPTURE, reply={"fields": ["t", "tau"], "samples": 120}))
     assert reply["status"] == "solved"
     assert "leaves out pose, velocity" in reply["verification"]["note"]  # cannot be re-checked alone
@@ -266,6 +273,7 @@ def test_reply_fields_and_samples():
         assert k in reply
 
 
+@pytest.mark.slow
 def test_check_reply_catches_a_tampered_plan():
     reply = plan_request(CAPTURE)
     assert check_reply(reply, CAPTURE)["passed"]
@@ -277,6 +285,7 @@ def test_check_reply_catches_a_tampered_plan():
     assert not check["passed"] and check["max_pose_error"] > 0.5e-3
 
 
+@pytest.mark.slow
 def test_replies_follow_the_published_reply_schema():
     import jsonschema
 
@@ -292,6 +301,7 @@ def test_replies_follow_the_published_reply_schema():
 STAND = {"g": [-9.81, 0.0, 0.0]}
 
 
+@pytest.mark.slow
 def test_ground_stand_plan_is_verified_segment_by_segment():
     """Under gravity the mechanism under constant torques is unstable (real eigenvalues of a few
     1/s): the open-loop re-simulation departs whatever the plan, so each segment is

@@ -88,6 +88,7 @@ NOISE_SIGMA = np.repeat([0.2e-3, np.radians(0.01), 0.2e-3, np.radians(0.005)], 3
 
 
 @pytest.mark.parametrize("at, hold, draws", [(0.25, 0.1, 0), (0.25, 0.1, 4), (1.0, 0.05, 4)])
+@pytest.mark.slow
 def test_a_continue_from_the_plans_own_state_is_warm(first, monkeypatch, at, hold, draws):
     """A replan from the plan's state (exact, or sensed with the flight's noise: ``draws``
     draws) starts from the plan's remainder and its multipliers (the store keeps them): 2 Ipopt
@@ -161,6 +162,7 @@ def test_malformed_replans_are_refused_naming_the_field(change, field, words):
     assert reply["error"]["field"] == field and words in reply["error"]["message"], reply["error"]
 
 
+@pytest.mark.slow
 def test_a_continue_past_the_plan_or_of_another_model_is_planned_cold(first):
     req, reply = first
     late = plan_request({**continuation(req, reply, 0.25), "continue": {"id": reply["plan_id"], "at": 99.0}})
@@ -247,6 +249,7 @@ def _ask(session, request, **kw):
             time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_a_continue_reaches_the_instance_that_made_the_plan(two):
     svcs, session = two
     follower = next(s for s in svcs if not s.is_leader)
@@ -267,6 +270,7 @@ def test_a_continue_reaches_the_instance_that_made_the_plan(two):
     assert cold["solver"]["warm_start"] is False and instance_of(cold["plan_id"]) == leader.zid
 
 
+@pytest.mark.slow
 def test_a_continue_whose_instance_is_gone_is_planned_cold(two):
     svcs, session = two
     follower = next(s for s in svcs if not s.is_leader)

@@ -52,6 +52,7 @@ def _fly(plant: Plant, x0, t, tau):
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_the_example_is_a_push_then_a_stop(separation):
     req, plan = separation
     assert req.problem.kind == "separate" and [ph.kind for ph in req.problem.phases] == ["push", "stop"]
@@ -65,6 +66,7 @@ def test_the_example_is_a_push_then_a_stop(separation):
     assert P.L_min <= ver.limit_report(P, plan.x, plan.tau, np.zeros(10))["worst"]["stroke_min"]["value"]
 
 
+@pytest.mark.slow
 def test_re_simulated_across_the_release_by_the_independent_plant(separation):
     """Vehicle on the ring to the release, the ring alone from the plant's own release state
     to the end: both within the verification's 0.5 mm and 0.05 deg of the plan, and the ring
@@ -126,6 +128,7 @@ def test_a_speed_beyond_the_stroke_is_refused_naming_the_reachable_speed():
     assert "interface axial load" in reply["reason"] and f"below {v_max:.4f} m/s" in reply["reason"]
 
 
+@pytest.mark.slow
 def test_check_reply_knows_the_release():
     """A separation reply re-checks alone (its phases say where the payload goes); checked as
     if the vehicle stayed on, the same reply fails."""
@@ -145,6 +148,7 @@ def test_summary_prints_the_release(separation):
     assert any(line.startswith("release       t ") and "v (0.1000" in line for line in lines)
 
 
+@pytest.mark.slow
 def test_a_sequence_can_end_with_a_separation():
     req = parse({"kind": "sequence", "phases": ["retract", "separate"], "start": {"pose": [0.3, 0, 0, 0, 0, 0]},
                  "payload": EXAMPLE["payload"], "separation": {"speed": 0.05}})
@@ -171,6 +175,7 @@ def test_separation_requests_are_refused_naming_the_field(request_, field):
     assert exc.value.field == field
 
 
+@pytest.mark.slow
 def test_the_push_never_pulls_even_with_the_interface_limits_off():
     """Open latches are physics, not a limit to switch off: with constraints.interface false
     the push still keeps the axial load >= 0 and the verification still checks it."""
@@ -182,6 +187,7 @@ def test_the_push_never_pulls_even_with_the_interface_limits_off():
     assert plan.verification.worst["push"]["value"] >= -1e-3 * P.axial_max
 
 
+@pytest.mark.slow
 def test_the_reply_carries_the_release_and_the_ring_alone_after_it():
     """The reply as sent: ``release`` is the vehicle's motion at the last push sample, the
     interface carries nothing once the vehicle has left (the stop phase), the reply follows the

@@ -77,6 +77,7 @@ def pool(calls_log):
     p.stop(grace=0.0)
 
 
+@pytest.mark.slow
 def test_full_pool_refuses_at_once_and_every_accepted_request_gets_one_outcome(pool):
     rec = Recorder()
     assert pool.capacity == 2
@@ -92,6 +93,7 @@ def test_full_pool_refuses_at_once_and_every_accepted_request_gets_one_outcome(p
     assert sorted(rec.calls) == ["after", "sleep:0.3#0", "sleep:0.3#1"] and all(len(v) == 1 for v in rec.calls.values())
 
 
+@pytest.mark.slow
 def test_a_hung_solve_is_killed_at_its_deadline_and_the_worker_replaced(pool):
     rec = Recorder()
     before, pid = pool.restarts, pool.pids()[0]
@@ -125,6 +127,7 @@ def test_a_worker_killed_mid_solve_fails_its_request_and_the_next_is_served(pool
     assert reply_of(rec.wait("next")["next"])[1]["status"] == "solved"
 
 
+@pytest.mark.slow
 def test_a_request_that_outwaits_its_timeout_in_the_queue_is_not_solved(pool):
     rec = Recorder()
     assert submit(pool, rec, "sleep:1.0", timeout=10)
@@ -136,6 +139,7 @@ def test_a_request_that_outwaits_its_timeout_in_the_queue_is_not_solved(pool):
     assert reply_of(got["sleep:1.0"])[0]
 
 
+@pytest.mark.slow
 def test_shutdown_while_busy_refuses_every_request_in_flight():
     rec = Recorder()
     p = WorkerPool(1, plan=FAKE, queue=2)
@@ -152,6 +156,7 @@ def test_shutdown_while_busy_refuses_every_request_in_flight():
     assert all(w is None or not w.alive() for w in p._workers)
 
 
+@pytest.mark.slow
 def test_shutdown_lets_a_solve_under_way_finish_within_the_grace():
     rec = Recorder()
     p = WorkerPool(1, plan=FAKE, queue=0)
@@ -189,6 +194,7 @@ def test_a_solved_result_carries_its_plan_unnamed_and_a_failure_none(pool):
     assert handler.finish(got["raise"], store) == list(got["raise"].bodies) and len(store) == 1
 
 
+@pytest.mark.slow
 def test_a_batch_job_is_clocked_from_when_a_ready_worker_takes_it(pool):
     """from_start: the budget runs from the start of the solve, not from the arrival; a
     service request with the same budget times out in the queue instead (test above)."""
@@ -202,6 +208,7 @@ def test_a_batch_job_is_clocked_from_when_a_ready_worker_takes_it(pool):
     assert body["budget"] == pytest.approx(0.3, abs=1e-9)  # and still got all of it
 
 
+@pytest.mark.slow
 def test_kill_after_is_a_hard_limit_from_the_start_of_the_solve(pool):
     """A hung job is killed at kill_after; the next one, queued while the hung one runs and the
     replacement worker starts, is not charged that wait: it waited longer than its own
@@ -220,6 +227,7 @@ def test_kill_after_is_a_hard_limit_from_the_start_of_the_solve(pool):
         pool.submit(job("x"), rec.done("x"), kill_after=0.0)
 
 
+@pytest.mark.slow
 def test_the_error_shape_is_the_same_from_planner_handler_pool_and_client(pool):
     """Every error reply made from an exception, wherever (the planner's Python API, the pure
     handler, the pool, the client), has the same fields: those of planner.errors.error_reply

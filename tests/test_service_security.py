@@ -115,6 +115,7 @@ def eventually_answers(session, key=f"{PREFIX}/plan", request=None) -> list[tupl
         time.sleep(0.05)
 
 
+@pytest.mark.slow
 def test_an_operator_with_a_password_gets_plans_through_the_gateway(secure):
     with zenoh.open(operator(secure["pki"], secure["gateway"])) as s:
         got = eventually_answers(s)

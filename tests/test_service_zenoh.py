@@ -93,6 +93,7 @@ def steady(session, key: str) -> None:
     wait_until(one, lambda: f"one answer on {key} (last answers: {seen[-3:]})")
 
 
+@pytest.mark.slow
 def test_exactly_one_instance_answers_the_shared_key_whatever_the_target(pair, session):
     key = keys("test/pair")["plan"]
     steady(session, key)
@@ -119,6 +120,7 @@ def test_each_instance_answers_its_own_key_and_is_discovered(pair, session):
         assert client.service_info(session=session, prefix="test/pair", instance=s.zid)["instance"]["workers"] == 1
 
 
+@pytest.mark.slow
 def test_plan_many_spreads_a_batch_over_both_instances(pair, session):
     reqs = [valid_request(id=f"sleep:0.4#{i}") for i in range(6)]
     served: list = []
@@ -165,6 +167,7 @@ def test_errors_are_error_replies_with_the_json_body_and_the_service_goes_on(pai
     assert client.plan(valid_request(id="fine"), session=session, prefix="test/pair", timeout=30)["status"] == "solved"
 
 
+@pytest.mark.slow
 def test_concurrent_clients_beyond_the_queue_get_busy_and_one_reply_each(pair, router):
     target = pair[0]
     key = keys("test/pair", target.zid)["own_plan"]
@@ -208,6 +211,7 @@ def test_the_inbox_bound_is_a_setting_and_a_constructor_argument():
         Service(cfg, plan=FAKE, workers=1, inbox_max=-1)
 
 
+@pytest.mark.slow
 def test_the_next_instance_takes_over_when_the_leader_stops(router, session):
     svcs = start_all([make_config(connect=[router]) for _ in range(2)], "test/failover", workers=1, queue=0)
     try:
@@ -227,6 +231,7 @@ def test_the_next_instance_takes_over_when_the_leader_stops(router, session):
             s.close(grace=0.0)
 
 
+@pytest.mark.slow
 def test_shutdown_while_busy_answers_or_refuses_every_query(router, session):
     """One worker, a queue of one: two long solves fill the pool; a third query is refused at
     once (the queue is full); the instance then shuts down (grace 0.5 s) and refuses the two it
@@ -261,7 +266,7 @@ def test_shutdown_while_busy_answers_or_refuses_every_query(router, session):
     assert "queue" in queue_msg and "full" in queue_msg, queue_msg
 
 
-def test_make_config_defaults():
+def test_make_config_defaults_to_a_loopback_peer_without_multicast():
     cfg = make_config()
     assert json.loads(cfg.get_json("mode")) == "peer"
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
@@ -282,6 +287,7 @@ def test_make_config_passes_a_file_through_with_flags_on_top(tmp_path):
     assert json.loads(cfg.get_json("queries_default_timeout")) == 1234
 
 
+@pytest.mark.slow
 def test_takeovers_never_leave_the_shared_key_unanswered(router, session):
     """A newcomer with a smaller id takes over, then leaves, then the old leader leaves: a client
     querying all along gets one reply per query, two for a moment of a takeover, never none."""

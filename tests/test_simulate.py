@@ -85,6 +85,7 @@ def test_error_estimate_matches_the_true_error_and_grows_when_coarsened(tight_cv
     assert 8.0 <= est[1] / est[2] <= 32.0, est
 
 
+@pytest.mark.slow
 def test_segment_restart_agrees_with_cvodes_on_the_ground_stand(tight_cvodes):
     """Under gravity every segment restarts from the planned state (here: a reference path)."""
     p, x0, pl, t, tau = _motion(100.0, STAND)
@@ -115,6 +116,7 @@ def test_steps_are_doubled_until_the_bound_meets_the_allowance():
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="no C compiler")
+@pytest.mark.slow
 def test_compiled_equals_interpreted(tmp_path, monkeypatch):
     monkeypatch.setenv("DOCKPLAN_CACHE", str(tmp_path))
     p, x0, pl, t, tau = _motion()
@@ -140,6 +142,7 @@ def test_bad_inputs_and_settings_are_named():
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("flock") is None, reason="no gcc or flock")
+@pytest.mark.slow
 def test_background_mode_is_interpreted_until_the_compiled_code_lands(tmp_path, monkeypatch):
     """The background compilation is held (helpers.DeferredCompiles) and landed when the test
     says: interpreted for every run before, compiled for the first run after, same numbers."""

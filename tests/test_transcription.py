@@ -37,6 +37,7 @@ def _nlp(kind: str, method: str, intervals: int, degree: int):
 
 @pytest.mark.parametrize("kind", ["capture", "sequence"])
 @pytest.mark.parametrize("method,intervals,degree", GRIDS)
+@pytest.mark.slow
 def test_hand_assembled_derivatives_equal_casadi_ad(planner, kind, method, intervals, degree):
     """Jacobian of g, gradient of f and the upper triangle of the Lagrangian Hessian, entry by
     entry (structural zeros included) against AD of f and g as one expression. Both are exact:
@@ -70,6 +71,7 @@ def _assert_derivatives_exact(nlp, v0: np.ndarray, pvec: np.ndarray) -> None:
             assert np.abs(mine - ref).max() <= 1e-9 * np.abs(ref).max() + 1e-12
 
 
+@pytest.mark.slow
 def test_optimum_equals_the_plain_opti_transcription(planner):
     """The IDSS-corner capture on 6 intervals: our NLP (separated Hermite-Simpson, implicit
     dynamics, scaled) and a plain Opti one (compressed form, forward dynamics, unscaled) are
@@ -106,6 +108,7 @@ def test_layout_is_stagewise():
     assert np.allclose(v[L.interval_T_index] * L.scales.horizon, np.repeat([2.0, 3.0, 4.0], 3))
 
 
+@pytest.mark.slow
 def test_the_torque_rate_limit_is_imposed_and_binds():
     """The torque-rate limit, an "interval" limit of the registry: rows in every element with
     exact derivatives; with tau_dot_max at half the peak knot rate of the plan made without it,
@@ -172,6 +175,7 @@ def test_ipopt_backend_maps_its_statuses_to_four_outcomes(case, outcome):
         assert np.allclose(res.x, [2.0, 0.5], atol=1e-6) and res.iterations > 0
 
 
+@pytest.mark.slow
 def test_the_planner_uses_the_settings_it_is_given():
     """Settings are passed in, not read globally: a planner on a tighter pose tolerance reports
     and applies it, the default planner is unaffected."""

@@ -300,6 +300,7 @@ def _absolute(y) -> rt.State:
     return rt.absolute_state(y[0:6], y[6:12], y[12:18], ref.rotation(y[21:24]), y[18:21])
 
 
+@pytest.mark.slow
 def test_motion_keeps_the_momentum_and_balances_the_energy(mech, motion):
     """P and H (about the stack's centre of mass) in I, by the reference, stay at their start
     values while the bodies exchange thousands of N s; T changes by the drives' work. DOP853 at
@@ -330,6 +331,7 @@ def test_motion_keeps_the_momentum_and_balances_the_energy(mech, motion):
     assert np.abs(sol.y[21:24, -1]).max() > 5e-3 and np.abs(sol.y[18:21, -1]).max() > 0.02
 
 
+@pytest.mark.slow
 def test_motion_matches_the_reference_rk4(mech, motion):
     """The reference integrates its inertial-frame equations (RK4, rotation matrices) over the
     first 0.5 s in 10 and 20 steps. RK4's error at the finer step is then about e = (fine -
