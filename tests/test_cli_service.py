@@ -10,10 +10,7 @@ bench modules exist yet nor runs a real benchmark here.
 from __future__ import annotations
 
 import json
-import os
-import signal
 import socket
-import subprocess
 import sys
 import threading
 import types
@@ -22,7 +19,7 @@ from pathlib import Path
 import pytest
 
 import cli
-from helpers import run, wait_until
+from helpers import interrupt, run, run_cli
 from planner.reports import summary
 
 import zenoh  # noqa: E402
@@ -260,33 +257,27 @@ def test_batch_flags_mean_one_thing_per_mode(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_cli_serve_subprocess_with_the_real_planner(tmp_path):
-    """`cli.py serve` on loopback, queried by `cli.py query`, stopped by SIGINT (exit 0)."""
+    """`cli.py serve` on loopback, queried by `cli.py query` once it answers, then stopped by
+    SIGINT (exit 0)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, str(ROOT / "cli.py"), "serve", "--listen", endpoint, "--workers", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
-    try:
-        def up() -> bool:
-            try:
-                client.service_info(connect=endpoint, timeout=1.0)
-                return True
-            except (client.ServiceError, zenoh.ZError):  # not answering yet / not listening yet
-                assert proc.poll() is None, proc.communicate()[1]
-                return False
+    req = write(tmp_path / "align.json", {"kind": "align", "id": "e2e", "start": {"pose": [0.45, 0.03, 0, 0, 0.02, 0]},
+                                          "grid": {"intervals": 20}})
+    queried: list = []
 
-        wait_until(up, "the service to come up")
-        req = write(tmp_path / "align.json", {"kind": "align", "id": "e2e", "start": {"pose": [0.45, 0.03, 0, 0, 0.02, 0]},
-                                              "grid": {"intervals": 20}})
-        r = subprocess.run([sys.executable, str(ROOT / "cli.py"), "query", str(req), "--connect", endpoint,
-                            "--wait", "90"], capture_output=True, text=True, cwd=ROOT, timeout=120)
-        assert r.returncode == 0, r.stdout + r.stderr
-        assert r.stdout.startswith("status        solved   (id e2e)")
-        os.killpg(proc.pid, signal.SIGINT)
-        proc.communicate(timeout=60)
-        assert proc.returncode == 0
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    def served() -> bool:  # up (it answers its info query), then queried once
+        try:
+            client.service_info(connect=endpoint, timeout=1.0)
+        except (client.ServiceError, zenoh.ZError):  # not answering yet / not listening yet
+            return False
+        queried.append(run_cli("query", req, "--connect", endpoint, "--wait", "90"))
+        return True
+
+    code, _, stderr = interrupt([sys.executable, ROOT / "cli.py", "serve", "--listen", endpoint, "--workers", "1"],
+                                served, "the service to come up and answer the query")
+    (r,) = queried
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith("status        solved   (id e2e)")
+    assert code == 0, stderr
 
 
 # -- bench -----------------------------------------------------------------------------------
