@@ -70,6 +70,20 @@ def model() -> models.Model:
     return m
 
 
+@pytest.fixture(scope="session")
+def mech() -> reference.Mechanism:
+    """The default mechanism in the reference's terms (tests/reference.py, not models/)."""
+    return reference.Mechanism.from_mapping(models.default().to_dict())
+
+
+@pytest.fixture(scope="module")
+def planner():
+    """A Planner with the default settings, one per test file (its built NLPs shared by the file's tests)."""
+    from planner import Planner
+
+    return Planner()
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     """A fresh generator with the suite's seed (each test sees the same stream)."""

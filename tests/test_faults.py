@@ -40,11 +40,6 @@ INTERVALS = 20  # enough for every capture here to pass verification without ref
 
 
 @pytest.fixture(scope="module")
-def planner():
-    return Planner()
-
-
-@pytest.fixture(scope="module")
 def solved(planner):
     """``solved(request)``: (problem, plan) of a request, solved once for the module (several
     claims below read the same plan: a mode's capture, the healthy one)."""

@@ -54,11 +54,6 @@ def heavy(mass: float) -> dict:
 
 
 @pytest.fixture(scope="module")
-def planner() -> Planner:
-    return Planner()
-
-
-@pytest.fixture(scope="module")
 def exact() -> Planner:
     """A planner solving to a tight optimality tolerance, for the identities that hold exactly (the
     planner's own Ipopt tol, 1e-5 scaled, leaves equalities such as a release's momentum link met
@@ -85,11 +80,6 @@ def capture40(planner):
 @pytest.fixture(scope="module")
 def capture12(planner):
     return solved(planner, dict(corner(12000.0), base=BASE))
-
-
-@pytest.fixture(scope="module")
-def mech() -> ref.Mechanism:
-    return ref.Mechanism.from_mapping(models.default().to_dict())
 
 
 def body(base: models.Base) -> rt.FreeBody:

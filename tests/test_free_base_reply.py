@@ -63,11 +63,6 @@ def free() -> dict:
     return reply
 
 
-@pytest.fixture(scope="module")
-def mech() -> ref.Mechanism:
-    return ref.Mechanism.from_mapping(models.default().to_dict())
-
-
 def body(b: dict) -> rt.FreeBody:
     return rt.FreeBody(b["mass"], tuple(b["com"]), tuple(map(tuple, b["inertia"])))
 

@@ -37,11 +37,6 @@ def close(a, b, rtol=RTOL, scale=None) -> bool:
 
 
 @pytest.fixture(scope="module")
-def mech(model) -> ref.Mechanism:
-    return ref.Mechanism.from_mapping(model.params.to_dict())
-
-
-@pytest.fixture(scope="module")
 def ground() -> models.Model:
     """A ground test stand: the docking axis vertical, gravity towards the base."""
     return models.Model(models.default().replace({"g": [-9.81, 0.0, 0.0]}))

@@ -21,11 +21,6 @@ CAPTURE = contact_request(0.08, (0.05, 0.02), (0.02, -0.01), (2 * DEG, 1 * DEG, 
                           payload_mass=12000.0, id="capture")
 
 
-@pytest.fixture(scope="module")
-def planner():
-    return Planner()
-
-
 # -- requests --------------------------------------------------------------------------
 BAD = [
     (b"not json", None, "not valid JSON"),

@@ -14,11 +14,6 @@ from models import dynamics as dyn
 PAYLOAD = ref.Payload(12000.0, (3.0, 0.1, -0.05), ((24000.0, 0, 0), (0, 48000.0, 0), (0, 0, 48000.0)))
 
 
-@pytest.fixture(scope="module")
-def mech():
-    return ref.Mechanism.from_mapping(default().to_dict())
-
-
 def test_plant_accel_equals_the_model_forward_dynamics(mech):
     p = default()
     P = plant_mod.Plant(mech, PAYLOAD)

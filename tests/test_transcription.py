@@ -24,11 +24,6 @@ from planner.collocation import CollocationNLP, Shape
 GRIDS = [("hermite-simpson", 3, 3), ("legendre-gauss-radau", 3, 2), ("legendre-gauss-radau", 2, 3)]
 
 
-@pytest.fixture(scope="module")
-def planner():
-    return Planner()
-
-
 def _nlp(kind: str, method: str, intervals: int, degree: int):
     base = cases()["sequence" if kind == "sequence" else "capture"]
     req = parse(dict(base, grid={"method": method, "intervals": intervals, "degree": degree}))

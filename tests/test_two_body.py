@@ -55,11 +55,6 @@ def free_body(base: Base) -> rt.FreeBody:
 
 
 @pytest.fixture(scope="module")
-def mech(model) -> ref.Mechanism:
-    return ref.Mechanism.from_mapping(model.params.to_dict())
-
-
-@pytest.fixture(scope="module")
 def cases(states):
     """The six seeded states of conftest with a base, its twist and rate, torques and a frame."""
     r = np.random.default_rng(20240612)
