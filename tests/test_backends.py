@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from helpers import DeferredCompiles
 from planner import verify as ver
 from planner.config import Settings, default_settings
 from planner.request import parse
@@ -56,6 +57,7 @@ CASES = [c for c in envelope_cases() if c["id"].startswith("interior")] + \
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c["id"] for c in CASES])
+@pytest.mark.slow
 def test_levers_keep_the_status_and_the_optimum(planners, case):
     fast, plain = planners
     r = _req(case)
@@ -157,7 +159,7 @@ def test_impulse_precheck_refuses_a_too_short_capture_without_a_solve(planners):
     assert reason is None or "momentum" not in reason
 
 
-def test_jit_modes():
+def test_jit_settings_map_to_a_mode_and_an_unknown_one_is_refused():
     assert jit_mode(True) == "wait" and jit_mode(False) == "off" and jit_mode("background") == "background"
     with pytest.raises(ValueError, match="jit must be"):
         jit_mode("sometimes")
@@ -169,13 +171,14 @@ def test_background_compilation_lands_in_the_cache(tmp_path, monkeypatch):
     x = ca.SX.sym("x", 3)
     f = ca.Function(f"bg_test_{time.time_ns()}", [x], [ca.sin(x) * ca.sumsqr(x)])
     s = default_settings()
+    compiles = DeferredCompiles(monkeypatch)  # held, and run to its end below: no race with gcc
     assert compiled(f, s, mode="background") is None  # not cached: compiling in a detached process
     assert compiled(f, s, mode="background") is None  # not started twice
+    assert len(compiles.commands) == 1
     so = compiled_path(f, s)
-    end = time.monotonic() + 300.0  # bound of the wait (gcc on a loaded machine), not a timing
-    while not so.exists():
-        assert time.monotonic() < end, "the background compilation never landed"
-        time.sleep(0.1)
+    assert not so.exists()
+    compiles.land()
+    assert so.exists()
     g = compiled(f, s, mode="background")
     assert g is not None
     v = np.array([0.3, -1.2, 2.0])

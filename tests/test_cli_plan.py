@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import signal
-import struct
 import subprocess
 import sys
 import time
@@ -23,25 +20,13 @@ import numpy as np
 import pytest
 
 import cli
+from helpers import interrupt, png_size, run
 from planner.reports import replyfiles, summary
 from planner.contact import contact_request
 from planner.request import parse
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = {"intervals": 20}
-
-
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def png_size(path: Path) -> tuple[int, int]:
-    data = Path(path).read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG"
-    assert data[12:16] == b"IHDR"
-    return struct.unpack(">II", data[16:24])
 
 
 def feasible(rid: str, speed: float = 0.08, intervals: int = GRID["intervals"]) -> dict:
@@ -66,6 +51,7 @@ def solved(tmp_path_factory):
     return d, code
 
 
+@pytest.mark.slow
 def test_plan_solves_and_writes_the_reply_and_plot(solved, capsys):
     d, code = solved
     assert code == 0
@@ -79,7 +65,7 @@ def test_plan_solves_and_writes_the_reply_and_plot(solved, capsys):
     assert parse(json.loads((d / "saved.json").read_text())).id == "cli-1"
 
 
-def test_plan_summary_lines(capsys, tmp_path):
+def test_plan_summary_lines_give_the_replys_figures(capsys, tmp_path):
     req = tmp_path / "req.json"
     req.write_text(json.dumps(feasible("cli-2", speed=0.07)))
     code, out, err = run(capsys, "plan", req, "-o", tmp_path / "r.npz")
@@ -195,6 +181,7 @@ def test_plan_reads_stdin_and_applies_overrides(capsys, monkeypatch):
     assert json.loads(out)["id"] == "stdin"
 
 
+@pytest.mark.slow
 def test_plan_stdout_carries_only_the_json(tmp_path):
     """In a fresh process Ipopt prints its banner on file descriptor 1: it must not reach stdout."""
     req = tmp_path / "r.json"
@@ -205,6 +192,7 @@ def test_plan_stdout_carries_only_the_json(tmp_path):
     assert json.loads(r.stdout)["id"] == "pipe"
 
 
+@pytest.mark.slow
 def test_plan_default_request_is_the_idss_corner_sequence(capsys):
     """The main job on the embedded default (at 20 intervals per phase to keep the suite short)."""
     code, out, err = run(capsys, "plan", "--intervals", "20")
@@ -256,6 +244,7 @@ def test_check_reads_every_format_plan_writes(solved, capsys, tmp_path):
 
 
 # -- batch -----------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_batch_of_mixed_cases_and_resume(capsys, tmp_path):
     cases = tmp_path / "cases.jsonl"
     lines = [json.dumps(feasible("ok-a")), json.dumps(too_fast("fast")),
@@ -308,6 +297,7 @@ def test_batch_refuses_bad_cases_and_options(capsys, tmp_path):
     assert code == 2 and "cannot make the results folder" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_ctrl_c_on_a_cli_batch_keeps_what_is_done(tmp_path):
     """SIGINT to the process group (as Ctrl-C in a terminal) while the worker builds a new shape."""
     cases = tmp_path / "cases.jsonl"
@@ -317,20 +307,9 @@ def test_ctrl_c_on_a_cli_batch_keeps_what_is_done(tmp_path):
     reqs = [feasible(f"c{n}", intervals=n) for n in (20, 80, 120, 160)]
     cases.write_text("".join(json.dumps(r) + "\n" for r in reqs))
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, str(ROOT / "cli.py"), "batch", str(cases), "-o", str(out), "--jobs", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and not (out / "c20.json").exists():
-            time.sleep(0.05)
-        assert (out / "c20.json").exists()
-        os.killpg(proc.pid, signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == cli.EXIT_INTERRUPTED, stderr
+    code, stdout, stderr = interrupt([sys.executable, ROOT / "cli.py", "batch", cases, "-o", out, "--jobs", "1"],
+                                     lambda: (out / "c20.json").exists(), "the first case's result")
+    assert code == cli.EXIT_INTERRUPTED, stderr
     assert "Ipopt" not in stdout and stdout.splitlines()[0].split()[:2] == ["case", "status"]
     assert "interrupted" in stderr and "rerun the same command to resume" in stderr
     assert "Traceback" not in stderr
@@ -361,6 +340,7 @@ def test_envelope_default_grid_is_the_idss_envelope(capsys, tmp_path):
         parse(r)  # every request is one the planner accepts
 
 
+@pytest.mark.slow
 def test_envelope_sweep_batch_and_plot(capsys, tmp_path):
     cases, out = tmp_path / "env.jsonl", tmp_path / "out"
     code, _, _ = run(capsys, "envelope", "-o", cases, "--closing-speed", "0.05,0.5", "--lateral-offset", "0",
@@ -383,6 +363,6 @@ def test_envelope_sweep_batch_and_plot(capsys, tmp_path):
     (["envelope", "-o", "x.jsonl", "--closing-speed", "0.05,abc"], "'abc' is not a number"),
     (["envelope", "-o", "x.jsonl", "--payload-mass", "-5"], "--payload-mass: values must be >= 0"),
 ])
-def test_envelope_bad_options(capsys, tmp_path, argv, match):
+def test_envelope_bad_options_exit_2_naming_the_option(capsys, tmp_path, argv, match):
     code, _, err = run(capsys, *argv)
     assert code == 2 and match in err

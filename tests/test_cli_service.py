@@ -10,19 +10,16 @@ bench modules exist yet nor runs a real benchmark here.
 from __future__ import annotations
 
 import json
-import os
-import signal
 import socket
-import subprocess
 import sys
 import threading
-import time
 import types
 from pathlib import Path
 
 import pytest
 
 import cli
+from helpers import interrupt, run, run_cli
 from planner.reports import summary
 
 import zenoh  # noqa: E402
@@ -31,12 +28,6 @@ from service import client  # noqa: E402
 from service.testing import fake_plan, free_port, valid_request  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def run(capsys, *argv) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")
@@ -81,6 +72,7 @@ def test_query_prints_the_summary_and_saves_the_reply(service, capsys, tmp_path)
     assert code == 0 and json.loads(out)["status"] == "solved"
 
 
+@pytest.mark.slow
 def test_query_timeout_is_the_solve_budget_and_wait_the_reply_wait(service, capsys, tmp_path):
     """--timeout goes into the request (the solve's budget, as in plan and batch); --wait is how
     long the client waits. The fake echoes the request it got and the budget it was given."""
@@ -93,7 +85,9 @@ def test_query_timeout_is_the_solve_budget_and_wait_the_reply_wait(service, caps
     slow = write(tmp_path / "s.json", valid_request(id="sleep:3"))
     code, out, _ = run(capsys, "query", slow, "--connect", service, "--timeout", "10", "--wait", "0.5")
     assert code == cli.EXIT_ERROR and out.startswith("status        error   (id sleep:3)")
-    time.sleep(3)  # let the fake's single worker finish before the next test
+    # The next tests find the single worker free: a request queued behind the slow one is
+    # answered once it is done.
+    assert client.plan(valid_request(id="drain"), connect=service, timeout=60)["status"] == "solved"
 
 
 def test_query_keeps_the_id_of_an_error(service, capsys, tmp_path):
@@ -132,7 +126,7 @@ def test_query_without_a_service_is_an_error(capsys, tmp_path):
     assert "error         timeout" in out and "no planner answered" in out
 
 
-def test_batch_via_zenoh(service, capsys, tmp_path):
+def test_batch_via_zenoh_files_every_case_with_its_status_and_code(service, capsys, tmp_path):
     cases = tmp_path / "cases.jsonl"
     cases.write_text("\n".join([json.dumps(valid_request(id="a")), json.dumps(valid_request(id="infeasible")),
                                 "{not json", json.dumps(valid_request(id="raise")),
@@ -263,33 +257,27 @@ def test_batch_flags_mean_one_thing_per_mode(capsys, tmp_path):
 
 @pytest.mark.slow
 def test_cli_serve_subprocess_with_the_real_planner(tmp_path):
-    """`cli.py serve` on loopback, queried by `cli.py query`, stopped by SIGINT (exit 0)."""
+    """`cli.py serve` on loopback, queried by `cli.py query` once it answers, then stopped by
+    SIGINT (exit 0)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, str(ROOT / "cli.py"), "serve", "--listen", endpoint, "--workers", "1"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                client.service_info(connect=endpoint, timeout=1.0)
-                break
-            except (client.ServiceError, zenoh.ZError):  # not answering yet / not listening yet
-                assert proc.poll() is None, proc.communicate()[1]
-                time.sleep(0.2)
-                assert time.monotonic() < deadline, "the service did not come up"
-        req = write(tmp_path / "align.json", {"kind": "align", "id": "e2e", "start": {"pose": [0.45, 0.03, 0, 0, 0.02, 0]},
-                                              "grid": {"intervals": 20}})
-        r = subprocess.run([sys.executable, str(ROOT / "cli.py"), "query", str(req), "--connect", endpoint,
-                            "--wait", "90"], capture_output=True, text=True, cwd=ROOT, timeout=120)
-        assert r.returncode == 0, r.stdout + r.stderr
-        assert r.stdout.startswith("status        solved   (id e2e)")
-        os.killpg(proc.pid, signal.SIGINT)
-        proc.communicate(timeout=60)
-        assert proc.returncode == 0
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    req = write(tmp_path / "align.json", {"kind": "align", "id": "e2e", "start": {"pose": [0.45, 0.03, 0, 0, 0.02, 0]},
+                                          "grid": {"intervals": 20}})
+    queried: list = []
+
+    def served() -> bool:  # up (it answers its info query), then queried once
+        try:
+            client.service_info(connect=endpoint, timeout=1.0)
+        except (client.ServiceError, zenoh.ZError):  # not answering yet / not listening yet
+            return False
+        queried.append(run_cli("query", req, "--connect", endpoint, "--wait", "90"))
+        return True
+
+    code, _, stderr = interrupt([sys.executable, ROOT / "cli.py", "serve", "--listen", endpoint, "--workers", "1"],
+                                served, "the service to come up and answer the query")
+    (r,) = queried
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith("status        solved   (id e2e)")
+    assert code == 0, stderr
 
 
 # -- bench -----------------------------------------------------------------------------------

@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import struct
 from pathlib import Path
 
 import jsonschema
@@ -25,6 +24,7 @@ import cli
 import models
 import reference as ref
 import reference_two_body as rt
+from helpers import png_size
 from planner import contact_request, parse, plan_request, solve_request
 from planner import feedback as fb
 from planner.analyses import boundary, envelope, montecarlo
@@ -61,11 +61,6 @@ def free() -> dict:
     reply = plan_request(free_request(reply={"fields": ALL}))
     assert reply["status"] == "solved", reply.get("reason") or reply.get("error")
     return reply
-
-
-@pytest.fixture(scope="module")
-def mech() -> ref.Mechanism:
-    return ref.Mechanism.from_mapping(models.default().to_dict())
 
 
 def body(b: dict) -> rt.FreeBody:
@@ -124,6 +119,7 @@ def test_base_arrays_need_a_base():
 
 
 # -- the reply with a base -----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_floating_reply_follows_the_schema_and_carries_the_base(free):
     jsonschema.validate(free, REPLY_SCHEMA)
     assert free["base"] == {"mass": BASE["mass"], "inertia": [[BASE["inertia"][i] if i == j else 0.0 for j in range(3)]
@@ -194,6 +190,7 @@ def test_the_gains_are_designed_on_the_two_body_dynamics(free):
     assert np.abs(K_fixed - K).max() > 0.05 * np.abs(K).max()
 
 
+@pytest.mark.slow
 def test_resampled_and_split_replies_carry_the_base(free):
     """reply.samples resamples B's arrays with the rest (verified again: both bodies re-simulated
     under the resampled torques), and reply.max_bytes cuts them like every array."""
@@ -255,12 +252,7 @@ def test_the_summary_has_a_base_line(free):
     assert row["base_mass"] == BASE["mass"] and row["base_peak_rate"] == st["base_peak_rate"]
 
 
-def png_size(path: Path) -> tuple[int, int]:
-    data = Path(path).read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
-    return struct.unpack(">II", data[16:24])
-
-
+@pytest.mark.slow
 def test_the_figure_has_a_row_for_the_base(free, tmp_path):
     plot.plot_reply(free, tmp_path / "free.png")
     assert png_size(tmp_path / "free.png") == (1800, 2700)  # 12 x 18 in at 150 dpi
@@ -269,6 +261,7 @@ def test_the_figure_has_a_row_for_the_base(free, tmp_path):
 
 
 # -- continue -----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_continue_of_a_floating_plan_is_warm_and_plans_the_requests_problem(free):
     """From the plan's state 0.25 s in, B's twist then as base.velocity: warm-started from the
     plan's remainder in fewer iterations than the same request cold, to the same optimum (within
@@ -372,6 +365,7 @@ def test_boundaries_of_cases_with_a_base(free):
     assert row.bracket[0] <= 0.06 < row.bracket[1] and row.bracket[1] - row.bracket[0] <= 0.005
 
 
+@pytest.mark.slow
 def test_a_rate_limit_below_the_locked_stacks_rate_is_refused_before_any_solve(free):
     """At relative rest the stack turns with the start's angular momentum whatever the plan: a
     rate_max below the bound the precheck takes from the start state (|H| over the largest locked

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 
 import pytest
 import zenoh
 
+from helpers import wait_until
 from service import client, protocol, testing
 from service.protocol import keys
 from service.serve import Service, make_config
@@ -23,14 +23,6 @@ from service.testing import fake_plan, free_port, loopback_config, valid_request
 FAKE = fake_plan
 WAIT = 60.0  # s: bound of every wait for Zenoh to propagate a declaration or a token
 NONE = zenoh.ConsolidationMode.NONE
-
-
-def wait_until(pred, what, bound: float = WAIT) -> None:
-    """Poll ``pred`` until true; fail after ``bound`` s (``what``: text, or a callable giving it)."""
-    end = time.monotonic() + bound
-    while not pred():
-        assert time.monotonic() < end, f"timed out waiting for {what() if callable(what) else what}"
-        time.sleep(0.02)
 
 
 def get_all(session, key, payload=None, *, target=zenoh.QueryTarget.BEST_MATCHING, encoding=None, timeout=10.0):
@@ -101,6 +93,7 @@ def steady(session, key: str) -> None:
     wait_until(one, lambda: f"one answer on {key} (last answers: {seen[-3:]})")
 
 
+@pytest.mark.slow
 def test_exactly_one_instance_answers_the_shared_key_whatever_the_target(pair, session):
     key = keys("test/pair")["plan"]
     steady(session, key)
@@ -127,6 +120,7 @@ def test_each_instance_answers_its_own_key_and_is_discovered(pair, session):
         assert client.service_info(session=session, prefix="test/pair", instance=s.zid)["instance"]["workers"] == 1
 
 
+@pytest.mark.slow
 def test_plan_many_spreads_a_batch_over_both_instances(pair, session):
     reqs = [valid_request(id=f"sleep:0.4#{i}") for i in range(6)]
     served: list = []
@@ -173,6 +167,7 @@ def test_errors_are_error_replies_with_the_json_body_and_the_service_goes_on(pai
     assert client.plan(valid_request(id="fine"), session=session, prefix="test/pair", timeout=30)["status"] == "solved"
 
 
+@pytest.mark.slow
 def test_concurrent_clients_beyond_the_queue_get_busy_and_one_reply_each(pair, router):
     target = pair[0]
     key = keys("test/pair", target.zid)["own_plan"]
@@ -216,6 +211,7 @@ def test_the_inbox_bound_is_a_setting_and_a_constructor_argument():
         Service(cfg, plan=FAKE, workers=1, inbox_max=-1)
 
 
+@pytest.mark.slow
 def test_the_next_instance_takes_over_when_the_leader_stops(router, session):
     svcs = start_all([make_config(connect=[router]) for _ in range(2)], "test/failover", workers=1, queue=0)
     try:
@@ -235,31 +231,42 @@ def test_the_next_instance_takes_over_when_the_leader_stops(router, session):
             s.close(grace=0.0)
 
 
+@pytest.mark.slow
 def test_shutdown_while_busy_answers_or_refuses_every_query(router, session):
+    """One worker, a queue of one: two long solves fill the pool; a third query is refused at
+    once (the queue is full); the instance then shuts down (grace 0.5 s) and refuses the two it
+    holds (shutting down). Every query gets exactly one answer, busy, that says why. The
+    arrivals are ordered (the third is sent once the pool holds two, and the shutdown begins
+    once it is answered), so that which refusal each gets does not depend on timing."""
     (svc,) = start_all([make_config(connect=[router])], "test/shutdown", workers=1, queue=1)
     closed = False
+
+    def ask(i: int):
+        return session.get(key, payload=json.dumps(valid_request(id=f"sleep:30#{i}", timeout=60)).encode(),
+                           consolidation=NONE, timeout=60)
+
     try:
         key = keys("test/shutdown")["plan"]
         steady(session, key)
-        handlers = [session.get(key, payload=json.dumps(valid_request(id=f"sleep:{s}#{i}", timeout=60)).encode(),
-                                consolidation=NONE, timeout=60) for i, s in enumerate((30, 30, 30))]
+        held = [ask(0), ask(1)]
         wait_until(lambda: svc.pool.in_flight == 2, "two requests in the pool")
+        refused_at_once = list(ask(2))
         svc.close(grace=0.5)
         closed = True
-        replies = [list(h) for h in handlers]
+        replies = [list(h) for h in held] + [refused_at_once]
     finally:
         if not closed:
             svc.close(grace=0.0)
     assert [len(r) for r in replies] == [1, 1, 1]
-    for (r,) in replies:
-        assert r.err is not None
-        body = json.loads(r.err.payload.to_bytes())
-        assert body["error"]["code"] == "busy"
-    messages = sorted(json.loads(r.err.payload.to_bytes())["error"]["message"] for (r,) in replies)
-    assert sum("shutting down" in m for m in messages) == 2 and sum("queue" in m for m in messages) == 1
+    bodies = [json.loads(r.err.payload.to_bytes()) for (r,) in replies if r.err is not None]
+    assert len(bodies) == 3 and [b["error"]["code"] for b in bodies] == ["busy"] * 3
+    assert [b["id"] for b in bodies] == ["sleep:30#0", "sleep:30#1", "sleep:30#2"]
+    held_msgs, queue_msg = [b["error"]["message"] for b in bodies[:2]], bodies[2]["error"]["message"]
+    assert all("shutting down" in m for m in held_msgs), held_msgs
+    assert "queue" in queue_msg and "full" in queue_msg, queue_msg
 
 
-def test_make_config_defaults():
+def test_make_config_defaults_to_a_loopback_peer_without_multicast():
     cfg = make_config()
     assert json.loads(cfg.get_json("mode")) == "peer"
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
@@ -280,6 +287,7 @@ def test_make_config_passes_a_file_through_with_flags_on_top(tmp_path):
     assert json.loads(cfg.get_json("queries_default_timeout")) == 1234
 
 
+@pytest.mark.slow
 def test_takeovers_never_leave_the_shared_key_unanswered(router, session):
     """A newcomer with a smaller id takes over, then leaves, then the old leader leaves: a client
     querying all along gets one reply per query, two for a moment of a takeover, never none."""
