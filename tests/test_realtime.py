@@ -120,7 +120,26 @@ def test_the_gains_own_riccati_solver_and_exponential_equal_scipys(capture):
         assert np.abs(E[k] - ref).max() <= 1e-12 * np.abs(ref).max()
 
 
-def test_the_compiled_gains_equal_the_interpreted_ones(capture):
+def _taylor_expm(Ms: np.ndarray) -> np.ndarray:
+    """The gains' exponential as it was before this pass: the degree-12 Taylor sum term by term,
+    scaled to 1-norm 1/2 and squared back."""
+    norm = np.abs(Ms).sum(axis=-2).max()
+    sq = max(0, math.ceil(math.log2(max(norm, 1e-300) / 0.5)))
+    X = Ms / 2.0 ** sq
+    E = np.broadcast_to(np.eye(Ms.shape[-1]), Ms.shape).copy()
+    term = E.copy()
+    for i in range(1, 13):
+        term = term @ X / i
+        E += term
+    for _ in range(sq):
+        E = E @ E
+    return E
+
+
+def test_the_compiled_gains_equal_the_interpreted_ones_and_those_before_this_pass(capture, monkeypatch):
+    """Compiled linearization, Schur stationary designs and Paterson-Stockmeyer exponentials against
+    the interpreted linearization, scipy's CARE and the term-by-term Taylor exponential the gains
+    used before: the same gains to 1e-9 relative."""
     req, plan = capture
     pr = req.problem
     f = default_settings()["feedback"]
@@ -129,6 +148,10 @@ def test_the_compiled_gains_equal_the_interpreted_ones(capture):
     kw = dict(max_pole=f["pole_per_cycle"] * f["control_rate"])
     K1, K0 = fb.gains(*args, **kw, settings=COMPILED), fb.gains(*args, **kw)
     assert np.abs(K1 - K0).max() <= 1e-9 * np.abs(K0).max()
+    monkeypatch.setattr(fb, "_schur_care", lambda *a: None)  # scipy's solver decides every design
+    monkeypatch.setattr(fb, "_expm", _taylor_expm)
+    before = fb.gains(*args, **kw)
+    assert np.abs(K1 - before).max() <= 1e-9 * np.abs(before).max()
 
 
 def test_a_loaded_function_is_swapped_for_its_compiled_code_once_cached(tmp_path, monkeypatch):
