@@ -32,7 +32,7 @@ def planner():
 def _nlp(kind: str, method: str, intervals: int, degree: int):
     base = cases()["sequence" if kind == "sequence" else "capture"]
     req = parse(dict(base, grid={"method": method, "intervals": intervals, "degree": degree}))
-    return req, CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription), default_settings())
+    return req, CollocationNLP(req.problem.params, Shape.of(req.problem, req.transcription), Planner(jit="off").settings)  # AD needs SX blocks
 
 
 @pytest.mark.parametrize("kind", ["capture", "sequence"])
@@ -112,7 +112,7 @@ def test_the_torque_rate_limit_is_imposed_and_binds():
     the knot torques change no faster than its tightened value, which binds, and the verification
     reports the sampled rate against tau_dot_max itself."""
     base = dict(cases()["capture"], grid={"intervals": 10})
-    planner = Planner()
+    planner = Planner(jit="off")  # interpreted blocks: the derivatives are checked against AD through them
     free = planner.solve(parse(dict(base, constraints={"torque_rate": False})).problem,
                          parse(base).transcription)
     assert free.status == "solved", free.reason
