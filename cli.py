@@ -522,6 +522,8 @@ def cmd_library(args) -> int:
           _arg("--json", metavar="FILE", dest="json_file", help="also save the tables as JSON"))
 def cmd_bench(args) -> int:
     from planner.reports.bench import report_sections
+    if args.json_file:  # before any work, as every output path
+        _call(f"--json {args.json_file!r}: ", replyfiles.check_output_path, args.json_file, (".json",))
     done = _call(f"--json {args.json_file!r}: ", report_sections, _BENCH, args.only, quick=args.quick,
                  json_file=args.json_file, say=_err, show=_out)
     return EXIT_ERROR if done.unavailable else EXIT_OK
