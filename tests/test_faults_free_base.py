@@ -15,26 +15,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import models
 import reference as ref
 import reference_two_body as rt
 from planner import InvalidRequest, parse
-from planner.config import default_settings
-from planner.solve import Planner
 from test_free_base import BASE, ROUND_OFF, body, corner, states
 
 LEG = 2
 INTERVALS = 20  # the claims are about the law and the momentum at every point, not the mesh
-
-
-@pytest.fixture(scope="module")
-def planner() -> Planner:
-    return Planner(default_settings())
-
-
-@pytest.fixture(scope="module")
-def mech() -> ref.Mechanism:
-    return ref.Mechanism.from_mapping(models.default().to_dict())
 
 
 def floating(fault: dict) -> dict:
@@ -50,6 +37,7 @@ def solved(request, planner):
     return request.param, r.problem, plan
 
 
+@pytest.mark.slow
 def test_a_faulted_floating_capture_is_verified_on_both_bodies(solved):
     mode, problem, plan = solved
     v = plan.verification
@@ -58,6 +46,7 @@ def test_a_faulted_floating_capture_is_verified_on_both_bodies(solved):
     assert v.mode == ("open-loop" if mode == "weak" else "segments")
 
 
+@pytest.mark.slow
 def test_the_stack_keeps_its_momentum_with_a_failed_drive(solved, mech):
     _, problem, plan = solved
     b, pl = problem.base, ref.payload_from_vector(problem.payload)
@@ -67,6 +56,7 @@ def test_the_stack_keeps_its_momentum_with_a_failed_drive(solved, mech):
     assert np.abs(PH - PH[0]).max() <= ROUND_OFF * exchanged
 
 
+@pytest.mark.slow
 def test_the_failed_drive_gives_what_its_mode_says(solved, mech):
     mode, problem, plan = solved
     p = problem.params

@@ -90,7 +90,9 @@ def _same(a, b, path="reply"):
         for i, (x, y) in enumerate(zip(a, b)):
             _same(x, y, f"{path}[{i}]")
     elif isinstance(a, float):
-        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), path
+        # the diagnostics are sent at 6 significant digits (service/API.md), the recording has them whole
+        rel = 5e-6 if path.startswith(("reply.verification", "reply.peaks")) else 1e-9
+        assert a == pytest.approx(b, rel=rel, abs=1e-12), path
     else:
         assert a == b, path
 
@@ -103,6 +105,7 @@ def test_without_a_base_the_reply_is_todays():
     assert isinstance(reply.pop("plan_id"), str)
     for k in TIMING:
         reply["solver"][k] = None
+    reply["solver"].pop("note", None)  # whether this process had the compiled blocks cached: not the plan
     # The gains come from a backward Riccati sweep that amplifies the plan's round-off (its
     # Hamiltonian's condition, about 1e5): a plan equal to 1e-14 (another machine, or an NLP rebuilt
     # on compiled blocks in this process) leaves them equal to about 1e-9 of their largest entry.
