@@ -110,9 +110,9 @@ def test_reply_limits_and_peaks_come_from_the_registry():
         "tau_max", "tau_dot_max", "alpha_dot_max", "L_min", "L_max", "cone", "axial_max", "lateral_max", "bending_max",
         "torsion_max", "singularity_margin")}
     tau, il = np.abs(reply["tau"]), np.abs(reply["interface_load"])
-    assert reply["peaks"]["tau"] == [float(f"{v:.7g}") for v in tau.max(axis=0)]  # a diagnostic: 7 digits
-    assert reply["peaks"]["alpha_dot"] == [float(f"{v:.7g}") for v in np.abs(reply["alpha_dot"]).max(axis=0)]
-    assert reply["peaks"]["interface"] == dict(zip(("axial", "lateral", "bending", "torsion"), [float(f"{v:.7g}") for v in il.max(axis=0)]))
+    assert reply["peaks"]["tau"] == [float(f"{v:.6g}") for v in tau.max(axis=0)]  # a diagnostic: 6 significant digits (service/API.md)
+    assert reply["peaks"]["alpha_dot"] == [float(f"{v:.6g}") for v in np.abs(reply["alpha_dot"]).max(axis=0)]
+    assert reply["peaks"]["interface"] == dict(zip(("axial", "lateral", "bending", "torsion"), [float(f"{v:.6g}") for v in il.max(axis=0)]))
     for row in L.table():  # every listed peak can be read from the reply, with its parameter
         assert row["parameter"] in reply["limits"] and row["key"] in reply["verification"]["limit_violations"]
         if row["peak"] is not None:

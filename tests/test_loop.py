@@ -91,7 +91,7 @@ def test_the_default_sequence_has_no_torque_step(sequence):
     tight = P.tau_dot_max * (1 - MARGINS["limit"] - MARGINS["torque_rate"])
     assert rate.max() <= tight * (1 + 1e-6)
     v = sequence["verification"]
-    assert v["worst"]["torque_rate"]["value"] == pytest.approx(rate.max(), rel=1e-6)
+    assert v["worst"]["torque_rate"]["value"] == pytest.approx(rate.max(), rel=5e-6)  # sent at 6 significant digits (service/API.md)
     assert v["worst"]["torque_rate"]["limit"] == P.tau_dot_max and v["limit_violations"]["torque_rate"] == 0.0
     assert "torque_rate" in sequence["constraints"] and sequence["limits"]["tau_dot_max"] == P.tau_dot_max
 
