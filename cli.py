@@ -17,10 +17,10 @@ from typing import Any, Callable, Mapping, Sequence
 
 from planner.analyses import cases, envelope, faults, runner, studies
 from planner.flight import events, mockup, plant
+from planner.flight.settings import flight_settings
 from planner.reports import plot, replyfiles, summary, text
-from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code
-from planner.reports import exits
-from planner.reports.exits import exit_codes_help, run_exit_code
+from planner.reports.exits import (EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, exit_code,
+                                   exit_codes_help, run_exit_code)
 from planner.reports.options import json_value as _json, numbers as _numbers, setting as _setting
 from service.settings import settings  # the service's defaults, which the help texts state
 
@@ -36,7 +36,7 @@ _VIA_ONLY = {"zenoh": ("jobs", "kill_after"), "local": ("per_instance", "wait", 
 _BENCH = {"models": "models.bench", "planner": "planner.bench", "service": "service.bench"}
 _RESUMABLE, _RESUME = ("batch", "boundary", "montecarlo"), "; what is done is kept: rerun the same command to resume"
 _VERBOSE = ("verbose", "verbose_cmd", "verbose_sub")  # -v before the command, after it, after model's subcommand
-_ST, _FLIGHT, _AXES = settings(), mockup.flight_settings(), studies.study_settings().axes
+_ST, _FLIGHT, _AXES = settings(), flight_settings(), studies.study_settings().axes
 
 
 class CLIError(Exception):
@@ -243,9 +243,10 @@ def cmd_plan(args) -> int:
               text.pretty_json(request) + "\n")
         _err(f"request written to {args.save_request}")
     if args.command == "plan":
+        from planner.api import plan_in_process
         with text.native_stdout_to_stderr():
-            reply = exits.plan_in_process(request, default_budget=_ST["pool"]["default_timeout"],
-                                          grace=_ST["pool"]["kill_grace"], report=lambda r: _report_reply(r, args))
+            reply = plan_in_process(request, default_budget=_ST["pool"]["default_timeout"],
+                                    grace=_ST["pool"]["kill_grace"], report=lambda r: _report_reply(r, args))
         return _report_reply(reply, args)
     from service import client
     try:
@@ -500,10 +501,11 @@ def cmd_warm(args) -> int:
           _arg("--kind", choices=("capture", "sequence"), default="capture", help="the plans' kind (default capture)"))
 def cmd_library(args) -> int:
     from planner import library
+    from planner.api import shared_planner
     _call(f"-o {args.output!r}: ", replyfiles.check_output_path, args.output, (".npz",))
     with text.native_stdout_to_stderr():
         done = _call(f"-o {args.output!r}: ", library.build_file, args.output, args.per_axis, args.intervals,
-                     kind=args.kind, progress=lambda i, n: _err(f"library: {i}/{n} planned"))
+                     planner=shared_planner(), kind=args.kind, progress=lambda i, n: _err(f"library: {i}/{n} planned"))
     _out(text.pretty_json(done))
     return EXIT_OK
 

@@ -29,7 +29,7 @@ import importlib.metadata
 import logging
 import math
 import time
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -40,6 +40,7 @@ from .config import default_settings
 from .errors import PlannerError, Timeout, error_reply
 from .library import PlanLibrary
 from .problem import CONSTRAINTS, KINDS, METHODS
+from .reports.exits import hard_stop
 from .reply import reply_from_plan
 from .request import ARRAY_FIELDS, GAIN_FIELD, REPLY_FIELDS, Request, loads, parse
 from .results import Plan
@@ -47,7 +48,7 @@ from .solve import Planner, Resume
 from .store import PlanStore, StoredPlan, shared_store
 
 __all__ = ["plan_request", "plan_validated", "solve_request", "planner_info", "shared_planner", "version",
-           "resume_of", "library_start", "warm", "Reply", "plan_reply"]
+           "resume_of", "library_start", "warm", "Reply", "plan_reply", "plan_in_process"]
 
 log = logging.getLogger(__name__)
 
@@ -382,3 +383,18 @@ def plan_reply(request: Mapping[str, Any] | bytes | str, *, timeout: float | Non
     """:func:`plan_request` with its reply as a :class:`Reply` (arrays as numpy arrays); like it,
     never raises for a user's error (see ``status`` and ``error``)."""
     return Reply.of(plan_request(request, timeout=timeout, store=store))
+
+
+def plan_in_process(request: Mapping[str, Any], *, default_budget: float, grace: float,
+                    report: Callable[[Mapping[str, Any]], int]) -> Mapping[str, Any]:
+    """Plan ``request`` in this process (:func:`plan_request`) within its budget, as the
+    service bounds a worker: the request's ``timeout`` [s] (else ``default_budget``), and ``grace``
+    [s] past it the process ends with ``report(timeout error reply)``'s exit code, whatever the solve
+    is doing. Returns the reply."""
+    own = request.get("timeout")
+    budget = float(own) if isinstance(own, (int, float)) and not isinstance(own, bool) and own > 0 else \
+        float(default_budget)
+    rid = request.get("id") if isinstance(request.get("id"), str) else None
+    late = Timeout(f"no answer within the budget of {budget:g} s (+ {grace:g} s): the plan was stopped")
+    with hard_stop(budget + grace, lambda: report(error_reply(late, rid))):
+        return plan_request(request, timeout=budget)

@@ -149,7 +149,7 @@ class PlanLibrary:
             raise LibraryError(f"{path}: plan library format {meta.get('format')!r}, this planner reads {FORMAT}")
         if tuple(meta["scales"]) != _scales(s):
             raise LibraryError(f"{path}: keyed with the [library] scales {meta['scales']}, the settings' are "
-                               f"{list(_scales(s))}: rebuild it (python3 cli.py library build)")
+                               f"{list(_scales(s))}: rebuild it (python3 cli.py library -o FILE)")
         plans = tuple(StoredPlan(digest=meta["digest"], kinds=tuple(meta["kinds"]), t=arrays["t"][i],
                                  x=arrays["x"][i], a=arrays["a"][i], tau=arrays["tau"][i],
                                  horizons=arrays["horizons"][i], phase=arrays["phase"][i], method=meta["method"],
@@ -194,11 +194,12 @@ def grid_requests(per_axis: int, *, grid: dict[str, Any] | None = None, kind: st
     return envelope_cases(sweep, contact_request, request_grid=grid)
 
 
-def build(requests: Sequence[dict[str, Any]], *, planner: Any = None, settings: Settings | None = None,
+def build(requests: Sequence[dict[str, Any]], *, planner: Any, settings: Settings | None = None,
           progress: Any = None) -> PlanLibrary:
     """Solve ``requests`` (captures, or sequences: one kind) cold and keep the solved plans as a library.
 
-    planner : a :class:`planner.solve.Planner` (default: the process's); progress : called with
+    planner : the :class:`planner.solve.Planner` that solves them (a process's own is
+    :func:`planner.api.shared_planner`); progress : called with
     (done, total) after each request. Requests not solved are left out (logged).
 
     Raises
@@ -207,10 +208,9 @@ def build(requests: Sequence[dict[str, Any]], *, planner: Any = None, settings: 
         A request that is not a capture a library can hold (:func:`eligible`), or of other
         parameters or grid than the first one.
     """
-    from .api import shared_planner
     from .request import parse
 
-    pl = planner if planner is not None else shared_planner()
+    pl = planner
     s = settings if settings is not None else pl.settings
     plans, keys, ids = [], [], []
     shape = None
@@ -238,14 +238,14 @@ def build(requests: Sequence[dict[str, Any]], *, planner: Any = None, settings: 
                        scales=_scales(s))
 
 
-def build_file(path: str | os.PathLike, per_axis: int, intervals: int | None = None, *, kind: str = "capture",
-               progress: Any = None) -> dict[str, Any]:
+def build_file(path: str | os.PathLike, per_axis: int, intervals: int | None = None, *, planner: Any,
+               kind: str = "capture", progress: Any = None) -> dict[str, Any]:
     """``python3 cli.py library``: the library of :func:`grid_requests` (``per_axis``^3 plans of
-    ``kind``, ``intervals`` per phase, default the settings') built and saved to ``path``; {"file",
-    "plans", "bytes", "seconds" [s]}."""
+    ``kind``, ``intervals`` per phase, default the settings') built by ``planner`` and saved to
+    ``path``; {"file", "plans", "bytes", "seconds" [s]}."""
     t0 = time.perf_counter()
     lib = build(grid_requests(per_axis, grid={"intervals": intervals} if intervals else None, kind=kind),
-                progress=progress)
+                planner=planner, progress=progress)
     lib.save(path)
     return {"file": str(path), "plans": len(lib), "bytes": lib.nbytes, "seconds": round(time.perf_counter() - t0, 3)}
 

@@ -63,7 +63,7 @@ from models import Params
 __all__ = ["Check", "Limit", "LIMITS", "POINT_LIMITS", "N_PATH", "path_layout", "path_expression",
            "path_bounds", "interval_limits", "interval_expression", "interval_bounds", "check", "within_limits",
            "table", "reply_limits", "peaks_from_arrays", "limit_message", "knot_bound",
-           "BASE_LIMITS", "base_limits_on", "base_path_expression", "base_path_bounds", "base_check"]
+           "BASE_LIMITS", "base_limits_on", "base_path_expression", "base_path_bounds", "base_check", "attitude_change"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -247,6 +247,18 @@ LIMITS: tuple[Limit, ...] = (
 POINT_LIMITS = tuple(lim for lim in LIMITS if lim.where == "point")
 N_PATH = sum(lim.size for lim in POINT_LIMITS)
 _CHECKS = {c.key: (lim, c) for lim in LIMITS for c in lim.checks}
+
+
+def attitude_change(angles: np.ndarray) -> np.ndarray:
+    """The angle [rad] (N,) of the rotations Rz(phi) Ry(theta) Rx(psi) of angles (N, 3) [rad]:
+    2 acos |w|, w the scalar part of each one's quaternion (accurate at small angles too)."""
+    h = 0.5 * np.asarray(angles, float)
+    c, s = np.cos(h), np.sin(h)
+    w = c[:, 0] * c[:, 1] * c[:, 2] + s[:, 0] * s[:, 1] * s[:, 2]
+    v = np.stack([s[:, 0] * c[:, 1] * c[:, 2] - c[:, 0] * s[:, 1] * s[:, 2],
+                  c[:, 0] * s[:, 1] * c[:, 2] + s[:, 0] * c[:, 1] * s[:, 2],
+                  c[:, 0] * c[:, 1] * s[:, 2] - s[:, 0] * s[:, 1] * c[:, 2]], axis=1)
+    return 2.0 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w))
 
 
 # -- the active vehicle's limits (a floating base) ------------------------------------------------

@@ -22,7 +22,7 @@ from planner import plan_request
 from planner.bench import cases
 from planner.flight import events as ev
 from planner.flight import mockup, plant
-from planner.flight.mockup import flight_settings
+from planner.flight.settings import flight_settings
 
 P = models.default()
 MECH = ref.Mechanism.from_mapping(P.to_dict())

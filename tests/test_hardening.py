@@ -695,6 +695,7 @@ from planner.config import default_settings
 from planner.contact import default_request
 from planner.errors import Timeout
 from planner.flight import mockup, plant as flight_plant
+from planner.flight.settings import flight_settings
 from planner.reports import replyfiles, summary
 from planner.reports.exits import EXIT_ERROR, EXIT_INFEASIBLE, EXIT_INVALID, EXIT_OK
 from planner.store import PlanStore
@@ -1096,11 +1097,11 @@ def test_sensor_noise_beyond_its_physical_range_is_refused(text):
 @pytest.mark.parametrize("rate,hold", [(1e-308, None), (1e6, None), (None, 5e-324)])
 def test_replan_rates_and_holds_outside_what_can_be_flown_are_refused(rate, hold):
     with pytest.raises(ValueError, match="replan rate|hold"):
-        mockup.flight_settings().replace(replan_rate=rate, hold=hold)
+        flight_settings().replace(replan_rate=rate, hold=hold)
 
 
 def test_a_nan_in_a_flight_is_a_failure_never_within_the_targets():
-    s = mockup.flight_settings()
+    s = flight_settings()
     X = np.zeros((3, 12))
     X[2, 6] = np.nan
     U, legs = np.zeros((2, 6)), np.full((3, 6), 0.6)
@@ -1281,7 +1282,7 @@ def test_fly_options_are_taken_or_refused_with_a_value_error(mismatch, noise, ra
         except ValueError as exc:
             assert str(exc)
     try:
-        s = mockup.flight_settings().replace(replan_rate=rate, hold=hold)
+        s = flight_settings().replace(replan_rate=rate, hold=hold)
     except ValueError as exc:
         assert str(exc)
     else:
@@ -1351,7 +1352,7 @@ def test_a_typed_reply_has_numpy_arrays_a_sample_and_a_figure(capture_reply):
 def _flight(late: bool) -> mockup.Flight:
     """A two-step flight at rest (plain data), with one replan that came later than the hold."""
     n = 3
-    s = mockup.flight_settings()
+    s = flight_settings()
     reply = {"limits": {"tau_max": 4.0, "L_min": 0.4, "L_max": 0.86}}
     X = np.zeros((n, 12))
     X[:, 0] = 0.5
@@ -1363,8 +1364,8 @@ def _flight(late: bool) -> mockup.Flight:
 
 
 def test_fly_explains_replies_later_than_the_hold_and_its_plot_has_no_empty_panel():
-    text = mockup.format_flight(_flight(late=True), mockup.flight_settings())
-    hold = mockup.flight_settings().hold
+    text = mockup.format_flight(_flight(late=True), flight_settings())
+    hold = flight_settings().hold
     assert f"1 came later than the {hold:g} s hold (flown from the hold all the same" in text
     from planner.reports.plot import plot_flight
 

@@ -21,7 +21,7 @@ import pytest
 from planner.analyses.studies import STUDIES_FILE, AxisSettings, load_study_settings
 from planner.config import (PLANNER_SCHEMA, PLANNER_SETTINGS_FILE, Settings, SettingsError, default_settings,
                             load_settings, read_settings)
-from planner.flight.mockup import FLIGHT_FILE, flight_settings
+from planner.flight.settings import FLIGHT_FILE, flight_settings
 from planner.problem import METHODS
 from service.settings import SERVICE_SCHEMA, SERVICE_SETTINGS_FILE, settings as service_settings
 

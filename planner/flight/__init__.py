@@ -7,7 +7,9 @@
 * :mod:`~planner.flight.plant`   the plant: the planner's model carrying the true (mismatched)
   vehicle, built from a request and a mismatch; with failed drives the planner's fault dynamics;
 * :mod:`~planner.flight.events`  drives failing in flight (``--fault LEG:MODE@T``) and dropouts
-  (``--dropout T:D``): what the drives give and what the loop knows, instant by instant.
+  (``--dropout T:D``): what the drives give and what the loop knows, instant by instant;
+* :mod:`~planner.flight.settings` the flight settings (``flight.toml``: the loop, the targets,
+  the inputs' physical ranges, the detection delay), read strictly, shared by plant and loop.
 
 Nothing here imports the service: the plan function is passed in.
 """

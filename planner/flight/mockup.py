@@ -37,24 +37,21 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import math
 import time
-from pathlib import Path
 from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from ..config import NON_NEGATIVE, POSITIVE, Derived, Schema, SettingsError, Text, Vector, default_settings, read_settings
+from ..limits import attitude_change
+from .settings import FlightSettings, flight_settings
 
-__all__ = ["FLIGHT_FILE", "FLIGHT_SCHEMA", "FlightSettings", "flight_settings", "Plant", "Noise", "parse_noise", "Sensor", "Reference",
+__all__ = ["Plant", "Noise", "parse_noise", "Sensor", "Reference",
            "Replan", "Margins", "Flight", "FlightError", "PlanFunction", "fly", "replan_request",
-           "interface_components", "format_flight", "attitude_change", "BASE_STATE", "fly_through", "flight_request"]
+           "interface_components", "format_flight", "BASE_STATE", "fly_through", "flight_request"]
 
 BASE_STATE = 24
 """The plant's state length with a floating base: (q, w, nu, B's pose in I) (module docstring)."""
-
-FLIGHT_FILE = Path(__file__).with_name("flight.toml")
 
 PlanFunction = Callable[[Mapping[str, Any]], dict]
 """A request (dict) in, the service/API.md reply (dict) out; never raises for a refusal."""
@@ -76,100 +73,6 @@ class FlightError(ValueError):
         from ..reports.exits import EXIT_ERROR, EXIT_INVALID, exit_code
 
         return exit_code(self.reply) if self.reply else (EXIT_ERROR if self.failed else EXIT_INVALID)
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class FlightSettings:
-    """How the loop flies (planner/flight/flight.toml).
-
-    control_rate [Hz], replan_rate [Hz] (0: open-loop flights use none), hold [s], min_left [s]
-    (no replan with less time left), fields (reply.fields asked for: "gain" among them);
-    targets: speed [m/s], rate [rad/s], torque
-    (fraction over tau_max), stop [m] (allowed excursion past a leg stop), base (fraction over a
-    floating base's rate_max and angle_max); ranges of the flight's inputs: mismatch_factor (low,
-    high) [1] of mass and inertia, mismatch_com [m] the largest centre-of-mass shift, noise (4,) the
-    largest sensor noise (position [m], angle [rad], speed [m/s], rate [rad/s]); detection_delay
-    [s]: how long after a drive fails in flight the loop knows of it.
-    """
-
-    control_rate: float
-    replan_rate: float
-    hold: float
-    min_left: float
-    fields: tuple[str, ...]
-    speed: float
-    rate: float
-    torque: float
-    stop: float
-    base: float
-    mismatch_factor: tuple[float, float]
-    mismatch_com: float
-    noise: tuple[float, float, float, float]
-    detection_delay: float
-
-    def __post_init__(self) -> None:
-        if not self.control_rate > 0:
-            raise ValueError(f"control_rate must be > 0 Hz, got {self.control_rate!r}")
-        # A replan period longer than the longest plan never replans; more than one per control cycle
-        # cannot be flown.
-        slowest = 1.0 / default_settings()["duration"]["max"]
-        if not (self.replan_rate == 0 or slowest <= self.replan_rate <= self.control_rate):
-            raise ValueError(f"replan rate must be 0 (no replans) or within [{slowest:g}, {self.control_rate:g}] Hz "
-                             f"(one per longest plan, {default_settings()['duration']['max']:g} s, to one per control "
-                             f"cycle), got {self.replan_rate!r}")
-        least = default_settings()["replan"]["min_hold"]
-        if not (self.hold == 0 or self.hold >= least):
-            raise ValueError(f"hold must be 0 or at least {least:g} s (the planner's shortest start.hold), "
-                             f"got {self.hold!r}")
-        if self.replan_rate > 0 and self.hold >= 1.0 / self.replan_rate:
-            raise ValueError(f"hold ({self.hold} s) must be shorter than the replan period "
-                             f"({1.0 / self.replan_rate} s)")
-        if "gain" not in self.fields:
-            raise ValueError(f"fields must ask for 'gain' (the closed loop flies the reply's gains), got {self.fields!r}")
-        if not self.min_left >= self.hold:
-            raise ValueError(f"min_left ({self.min_left} s) must be at least hold ({self.hold} s)")
-
-    def replace(self, **changes: Any) -> "FlightSettings":
-        """A copy with ``changes`` (field names) applied and checked."""
-        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
-
-
-FLIGHT_SCHEMA: Schema = {
-    "loop": {"control_rate": Derived("feedback.control_rate", default_settings), "replan_rate": NON_NEGATIVE,
-             "hold": NON_NEGATIVE, "min_left": NON_NEGATIVE, "fields": Vector(Text())},
-    "targets": {"speed": POSITIVE, "rate": POSITIVE, "torque": NON_NEGATIVE, "stop": NON_NEGATIVE,
-                "base": NON_NEGATIVE},
-    "ranges": {"mismatch_factor": Vector(POSITIVE, 2), "mismatch_com": POSITIVE, "noise": Vector(NON_NEGATIVE, 4)},
-    "faults": {"detection_delay": NON_NEGATIVE},
-}
-"""planner/flight/flight.toml: its sections, keys and what each value must be; the loop's
-``control_rate`` is the rate the planner designs its gains for (planner/settings.toml
-``feedback.control_rate``), never a second number."""
-
-
-@functools.cache
-def flight_settings(path: str | Path = FLIGHT_FILE) -> FlightSettings:
-    """The flight settings of ``path`` (default planner/flight/flight.toml), read through the strict
-    reader of :mod:`planner.config` (:data:`FLIGHT_SCHEMA`).
-
-    Raises
-    ------
-    SettingsError
-        (a ValueError) an unknown, missing or impossible setting: ``path: section.key: reason``.
-    """
-    raw = read_settings(path, FLIGHT_SCHEMA)
-    lp, tg = raw["loop"], raw["targets"]
-    try:
-        rg = raw["ranges"]
-        return FlightSettings(control_rate=float(lp["control_rate"]), replan_rate=float(lp["replan_rate"]),
-                              hold=float(lp["hold"]), min_left=float(lp["min_left"]), fields=tuple(lp["fields"]),
-                              speed=float(tg["speed"]), rate=float(tg["rate"]), torque=float(tg["torque"]),
-                              stop=float(tg["stop"]), base=float(tg["base"]),
-                              mismatch_factor=tuple(float(x) for x in rg["mismatch_factor"]),
-                              mismatch_com=float(rg["mismatch_com"]), noise=tuple(float(x) for x in rg["noise"]),
-                              detection_delay=float(raw["faults"]["detection_delay"]))
-    except ValueError as exc:
-        raise SettingsError(f"{path}: loop: {exc}") from None
 
 
 class Plant(Protocol):
@@ -370,18 +273,6 @@ def interface_components(wrench: np.ndarray) -> np.ndarray:
     reply's ``interface_load``."""
     F, M = wrench[0:3], wrench[3:6]
     return np.array([F[0], math.hypot(F[1], F[2]), math.hypot(M[1], M[2]), M[0]])
-
-
-def attitude_change(angles: np.ndarray) -> np.ndarray:
-    """The angle [rad] (N,) of the rotations Rz(phi) Ry(theta) Rx(psi) of angles (N, 3) [rad]:
-    2 acos |w|, w the scalar part of each one's quaternion (accurate at small angles too)."""
-    h = 0.5 * np.asarray(angles, float)
-    c, s = np.cos(h), np.sin(h)
-    w = c[:, 0] * c[:, 1] * c[:, 2] + s[:, 0] * s[:, 1] * s[:, 2]
-    v = np.stack([s[:, 0] * c[:, 1] * c[:, 2] - c[:, 0] * s[:, 1] * s[:, 2],
-                  c[:, 0] * s[:, 1] * c[:, 2] + s[:, 0] * c[:, 1] * s[:, 2],
-                  c[:, 0] * c[:, 1] * s[:, 2] - s[:, 0] * s[:, 1] * c[:, 2]], axis=1)
-    return 2.0 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w))
 
 
 def replan_request(request: Mapping[str, Any], sensed: np.ndarray, left: float, plan_id: str | None,

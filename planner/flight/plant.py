@@ -44,7 +44,7 @@ class Mismatch:
     base_inertia: float = 1.0
 
     def __post_init__(self) -> None:
-        from .mockup import flight_settings  # the physical ranges of a flight's inputs (flight.toml [ranges])
+        from .settings import flight_settings  # the physical ranges of a flight's inputs (flight.toml [ranges])
 
         s = flight_settings()
         lo, hi = s.mismatch_factor

@@ -14,7 +14,7 @@ import threading
 from typing import Any, Callable, Iterator, Mapping, NamedTuple
 
 __all__ = ["ExitCode", "EXIT_CODES", "EXIT_OK", "EXIT_INVALID", "EXIT_INFEASIBLE", "EXIT_ERROR", "EXIT_INTERRUPTED",
-           "exit_code", "run_exit_code", "exit_codes_help", "hard_stop", "plan_in_process"]
+           "exit_code", "run_exit_code", "exit_codes_help", "hard_stop"]
 
 
 class ExitCode(NamedTuple):
@@ -92,21 +92,3 @@ def hard_stop(after: float, report: Callable[[], int]) -> Iterator[None]:
         yield
     finally:
         timer.cancel()
-
-
-def plan_in_process(request: Mapping[str, Any], *, default_budget: float, grace: float,
-                    report: Callable[[Mapping[str, Any]], int]) -> Mapping[str, Any]:
-    """Plan ``request`` in this process (:func:`planner.api.plan_request`) within its budget, as the
-    service bounds a worker: the request's ``timeout`` [s] (else ``default_budget``), and ``grace``
-    [s] past it the process ends with ``report(timeout error reply)``'s exit code, whatever the solve
-    is doing. Returns the reply."""
-    from ..api import plan_request
-    from ..errors import Timeout, error_reply
-
-    own = request.get("timeout")
-    budget = float(own) if isinstance(own, (int, float)) and not isinstance(own, bool) and own > 0 else \
-        float(default_budget)
-    rid = request.get("id") if isinstance(request.get("id"), str) else None
-    late = Timeout(f"no answer within the budget of {budget:g} s (+ {grace:g} s): the plan was stopped")
-    with hard_stop(budget + grace, lambda: report(error_reply(late, rid))):
-        return plan_request(request, timeout=budget)

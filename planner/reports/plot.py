@@ -18,8 +18,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..flight.mockup import attitude_change
-from ..limits import LIMITS, Limit
+from ..limits import LIMITS, Limit, attitude_change
 from .summary import drive_limits
 from .text import plural
 

@@ -14,13 +14,19 @@ import math
 import os
 import re
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 
 from .. import limits
-from ..analyses.cases import Case
 from .text import plural
+
+
+class NamedRequest(Protocol):
+    """What a summary row reads of a case (:class:`planner.analyses.cases.Case` is one)."""
+
+    name: str
+    request: Mapping[str, Any]
 
 __all__ = ["summary_peaks", "drive_limits", "summarize_reply", "verification_line", "format_check", "check_saved", "SUMMARY_COLUMNS", "SUMMARY_UNITS",
            "summary_row", "write_summary", "read_summary", "format_table", "format_counts", "status_counts",
@@ -476,7 +482,7 @@ def _contact_columns(request: Mapping[str, Any] | None) -> dict[str, Any]:
     return out
 
 
-def summary_row(case: Case, reply: Mapping[str, Any], file: str = "") -> dict[str, Any]:
+def summary_row(case: NamedRequest, reply: Mapping[str, Any], file: str = "") -> dict[str, Any]:
     """One summary row (keys :data:`SUMMARY_COLUMNS`) for a case and its reply."""
     row: dict[str, Any] = {k: None for k in SUMMARY_COLUMNS}
     row.update(_contact_columns(case.request))
